@@ -1,0 +1,214 @@
+"""Constrained forward kinematics on the multibody model, checked against
+the paper's closed forms (an independent path) and against itself."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from verne_mb import analytic, closure
+from verne_mb.rotations import rot_x
+
+from .conftest import random_working_poses
+
+
+@pytest.fixture(scope="module")
+def round_trip(machine, nominal):
+    """2000 random working-mode poses: analytic IK -> rho -> multibody FK from home."""
+    x, y, z, alpha, rho = random_working_poses(nominal, 2000, seed=2026)
+    results = [closure.solve(machine, r) for r in rho]
+    return x, y, z, alpha, rho, results
+
+
+def test_multibody_fk_inverts_the_paper_ik(round_trip):
+    x, y, z, alpha, _, results = round_trip
+    assert [r.status for r in results] == ["ok"] * len(results)
+    pos = np.array([[r.pose.x_mm, r.pose.y_mm, r.pose.z_mm] for r in results])
+    ang = np.radians([r.pose.alpha_deg for r in results])
+    assert np.abs(pos - np.c_[x, y, z]).max() <= 1e-6  # mm
+    assert np.abs(ang - alpha).max() <= 1e-9  # rad
+    assert max(r.residual_m for r in results) <= 1e-10
+    assert all(r.working_mode for r in results)
+
+
+def test_legs_II_and_III_block_rotation_about_y_and_z(round_trip):
+    results = round_trip[-1]
+    rot = np.radians([[r.pose.rot_y_deg, r.pose.rot_z_deg] for r in results])
+    assert np.abs(rot).max() <= 1e-9
+
+
+def test_sign_rule_of_eq_15(round_trip, nominal):
+    p = nominal
+    _, _, _, _, rho, results = round_trip
+    y = np.array([r.pose.y_mm for r in results])
+    z = np.array([r.pose.z_mm for r in results])
+    a = np.radians([r.pose.alpha_deg for r in results])
+    # Eq. 15 holds on the multibody solutions ...
+    lhs = y * (p.R1 * np.cos(a) - p.r1)
+    rhs = p.R1 * np.sin(a) * (rho[:, 0] - z)
+    assert np.abs(lhs - rhs).max() <= 1e-6  # mm^2
+    # ... so in the working mode (rho1 < z) sign(alpha) = -sign(y)
+    big = np.abs(y) > 1e-6
+    assert np.all(np.sign(a[big]) == -np.sign(y[big]))
+
+
+def test_alpha_is_zero_where_y_is_zero(machine, nominal):
+    xs = np.linspace(-280, 240, 14)
+    rho, alpha, ok = analytic.ik(xs, 0.0, 1000.0, nominal)
+    assert ok.all() and np.all(alpha == 0.0)  # exactly, in the closed form
+    for r in rho:
+        res = closure.solve(machine, r)
+        assert res.ok
+        assert abs(math.radians(res.pose.alpha_deg)) <= 1e-12
+        assert abs(res.pose.y_mm) <= 1e-9
+
+
+def _pose_near_leg1_singularity(p, alpha, y_target=-150.0, z=1000.0):
+    """A pose on the Eq. 6 half ellipse at tilt alpha (> 0, so y < 0) with y
+    near y_target, x on the side of legs II and III."""
+    a, b = analytic.ellipse_axes(alpha, p)
+    t = math.pi - math.asin(min(1.0, abs(y_target) / b))
+    return p.d1 - p.D1 + a * math.cos(t), -b * math.sin(t), z
+
+
+def _leg1_closure_pose(machine, p, alpha, y_target, z=1000.0):
+    """A pose on the Eq. 6 half ellipse at tilt alpha (> 0, so y < 0) with y
+    near ``y_target``, x on the side of legs II and III; rho1 from Eq. 15
+    (z - rho1 = -y k / (R1 sin a), k = R1 cos a - r1), rho2, rho3 from rods
+    21, 31. Returns the pose X = (x, y, z, alpha), rho and the multibody
+    configuration with every rod aimed at its platform joint."""
+    a, b = analytic.ellipse_axes(alpha, p)
+    t = math.pi - math.asin(min(1.0, abs(y_target) / b))
+    x, y = p.d1 - p.D1 + a * math.cos(t), -b * math.sin(t)
+    k = p.R1 * math.cos(alpha) - p.r1
+    rho = analytic.rho_of_pose(x, y, z, alpha, p)
+    rho[0] = z + y * k / (p.R1 * math.sin(alpha))
+    q = machine.aim_rods(rho * 1e-3, np.array([x, y, z]) * 1e-3, rot_x(alpha))
+    return np.array([x, y, z, alpha]), rho, q
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "Measured: approaching R1 cos(alpha) = r1 along the leg-I closure at y = -150 mm, "
+    "sigma_min of the passive closure Jacobian stays near 4.6e-3 (8 deg away: 5.2e-3; "
+    "0.125 deg: 4.6e-3), and the paper's reduced 4x4 Jacobian stays regular too. Eq. 14 "
+    "is where Eq. 15 forces z = rho1, so one rod of leg I points up (outside the working "
+    "mode), not a parallel singularity of this model. See "
+    "test_multibody_and_closed_form_share_a_parallel_singularity for the one they do have."))
+def test_sigma_min_vanishes_at_the_leg_I_singularity(machine, nominal):
+    """Issue 2 asks: sigma_min -> 0 as cos(alpha) -> r1/R1 (paper Eq. 14)."""
+    p = nominal
+    alpha1 = math.acos(p.r1 / p.R1)
+    sigmas = []
+    for gap_deg in (8.0, 4.0, 2.0, 1.0, 0.5, 0.25, 0.125):
+        _, _, q = _leg1_closure_pose(machine, p, alpha1 - math.radians(gap_deg), -150.0)
+        r, J = machine.residual_and_jacobian(q)
+        assert machine.closure_errors(r).max() <= 1e-12  # the pose is a true closure
+        sigmas.append(closure.passive_sigma_min(machine, J))
+    assert sigmas[-1] < 0.02 * sigmas[0]
+
+
+def test_eq15_forces_a_leg_I_rod_up_before_the_eq14_singularity(machine, nominal):
+    """On the closure of leg I the rods drop by (z - rho1) +- R1 sin(alpha);
+    z - rho1 = -y k / (R1 sin a) tends to 0 with k = R1 cos a - r1, so the
+    working mode (both drops > 0) ends before cos(alpha) = r1/R1: that is
+    why leg1_singularity never bounds the workspace."""
+    p = nominal
+    alpha1 = math.acos(p.r1 / p.R1)
+    drops = []
+    for gap_deg in (8.0, 2.0, 0.5):
+        X, rho, q = _leg1_closure_pose(machine, p, alpha1 - math.radians(gap_deg), -150.0)
+        machine.residual(q)
+        drops.append(machine.rod_drops()[:2] * 1e3)
+    drops = np.array(drops)
+    assert np.all(drops[:, 0] > 0) and np.all(drops[:, 1] < 0)  # rod 12 points up
+    assert np.all(np.diff(np.abs(drops[:, 0] + drops[:, 1])) < 0)  # 2 (z - rho1) -> 0
+
+
+def test_multibody_and_closed_form_share_a_parallel_singularity(machine, nominal):
+    """Along the leg-I closure at alpha1 - 1 deg, y from -40 to -12 mm, the
+    determinant of the paper's reduced Jacobian d(2a, 2b, 3, 4)/d(x, y, z, alpha)
+    changes sign once (a parallel singularity). The multibody passive closure
+    Jacobian, an independent model, must change sign in the same place and
+    lose rank there."""
+    p = nominal
+    alpha = math.acos(p.r1 / p.R1) - math.radians(1.0)
+
+    def dets(y_target):
+        X, rho, q = _leg1_closure_pose(machine, p, alpha, y_target)
+        r, J = machine.residual_and_jacobian(q)
+        assert machine.closure_errors(r).max() <= 1e-12
+        Ja = analytic._closure_jacobian(X, rho, p)
+        return np.linalg.det(Ja), np.linalg.det(J[:, machine.passive_v]), J
+
+    lo, hi = -40.0, -12.0
+    d_lo, m_lo, _ = dets(lo)
+    d_hi, m_hi, _ = dets(hi)
+    assert np.sign(d_lo) != np.sign(d_hi) and np.sign(m_lo) != np.sign(m_hi)
+    for _ in range(50):  # bisect the closed-form determinant
+        mid = 0.5 * (lo + hi)
+        d_mid, _, _ = dets(mid)
+        lo, hi = (mid, hi) if np.sign(d_mid) == np.sign(d_lo) else (lo, mid)
+    _, m_a, _ = dets(lo - 1e-6)
+    _, m_b, J = dets(hi + 1e-6)
+    assert np.sign(m_a) != np.sign(m_b)  # the multibody determinant flips there too
+    _, _, J_far = dets(-40.0)
+    assert closure.passive_sigma_min(machine, J) < 1e-6 * closure.passive_sigma_min(machine, J_far)
+
+
+def test_jacobian_matches_finite_differences_of_the_residual(machine):
+    rng = np.random.default_rng(3)
+    q = machine.integrate(machine.home_q, rng.normal(0, 0.05, machine.model.nv))
+    r0, J = machine.residual_and_jacobian(q)
+    h = 1e-7
+    fd = np.empty_like(J)
+    for k in range(machine.model.nv):
+        dv = np.zeros(machine.model.nv)
+        dv[k] = h
+        fd[:, k] = (machine.residual(machine.integrate(q, dv)) - machine.residual(
+            machine.integrate(q, -dv))) / (2 * h)
+    assert np.abs(fd - J).max() <= 1e-6
+
+
+def test_stroke_outside_the_limits_is_out_of_stroke(machine, nominal):
+    for rho in ((-0.001, 500, 500), (500, 1100.5, 500), (500, 500, 5000)):
+        res = closure.solve(machine, rho)
+        assert res.status == "out_of_stroke" and res.pose is None and "rho" in res.message
+
+
+def test_sliders_far_apart_are_unassemblable_not_a_crash(machine):
+    for rho in ((0, 1100, 1100), (1100, 0, 0), (0, 0, 1100), (1100, 1100, 0)):
+        res = closure.solve(machine, rho)
+        assert res.status == "unassemblable", (rho, res.status, res.message)
+        assert res.message
+
+
+def test_warm_starts_reach_the_same_solution_as_cold(machine, nominal):
+    _, _, _, _, rho = random_working_poses(nominal, 60, seed=5)
+    previous = closure.solve(machine, rho[0])
+    for r in rho[1:]:
+        cold = closure.solve(machine, r)
+        warm = closure.solve(machine, r, previous.q)
+        assert cold.ok and warm.ok
+        assert np.abs(machine.difference(cold.q, warm.q)).max() <= 1e-9
+        previous = warm
+
+
+def test_continuation_along_a_grid_line_matches_cold_solves(machine):
+    start = closure.solve(machine, (300, 400, 420), sigma=True)
+    walk = closure.Continuation(machine, start)
+    for k in range(1, 80):
+        rho = (300 + 5 * k, 400, 420)
+        res = walk.solve(rho)
+        cold = closure.solve(machine, rho)
+        assert res.ok and cold.ok
+        assert res.residual_m <= 1e-10
+        assert np.abs(machine.difference(cold.q, res.q)).max() <= 1e-9
+
+
+def test_analytic_seed_closes_the_multibody_loops(machine, nominal):
+    _, _, _, _, rho = random_working_poses(nominal, 50, seed=9)
+    for r in rho:
+        q = closure.analytic_seed(machine, r)
+        assert machine.closure_errors(machine.residual(q)).max() <= 1e-11

@@ -1,0 +1,124 @@
+"""The model file: nominal values load; every invalid file is refused with
+exit status 2 and a message naming the offending key."""
+
+from __future__ import annotations
+
+import copy
+import subprocess
+import sys
+import tomllib
+
+import pytest
+
+from verne_mb import cli, params
+from verne_mb.exceptions import ModelFileError
+
+
+def test_nominal_values_match_the_spec(nominal):
+    # the spec's table (shared/spec/verne-model.md), written out independently
+    expected = dict(d1=550, D1=250, r1=150, R1=200, L1=700, d2=-550, D2=-250, r4=400,
+                    R2=150, L2=700, L3=700, e=100, rho_min=0, rho_max=1100, z_hood=560,
+                    l_p2=100, l_p1=150, z_table=1500)
+    for key, value in expected.items():
+        assert getattr(nominal, key) == value, key
+    assert nominal.tool_lengths == (0, 50, 100, 150, 200)
+    assert nominal.housings["A11"] == (-25.4, -4.1, 0.0)
+    assert nominal.housings["B31"] == (-162.2, -20.9, 0.0)
+    assert nominal.glk_beta_max_deg == (30.0, 29.0, 26.0, 19.8, 14.5, 0.0)
+    assert "not the manufacturer" in nominal.provenance
+
+
+def _raw():
+    with open(params.NOMINAL_MODEL, "rb") as f:
+        return tomllib.load(f)
+
+
+def _set(raw, dotted, value):
+    node = raw
+    *head, last = dotted.split(".")
+    for k in head:
+        node = node[k]
+    if value is _DELETE:
+        del node[last]
+    else:
+        node[last] = value
+    return raw
+
+
+_DELETE = object()
+
+BAD = [
+    ("L1", _DELETE, "L1", "missing"),
+    ("d1", "550", "d1", "expected a number"),
+    ("L2", -700.0, "L2", "positive"),
+    ("e", 0.0, "e", "positive"),
+    ("r1", 250.0, "r1", "smaller than R1"),
+    ("rho_min", 1100.0, "rho_min", "smaller than rho_max"),
+    ("home.rho", [400.0, 420.0], "home.rho", "expected 3"),
+    ("home.rho", [400.0, 420.0, 2000.0], "home.rho[2]", "outside the stroke"),
+    ("housings.A11.psi", True, "housings.A11.psi", "expected a number"),
+    ("housings.B22", _DELETE, "housings.B22", "missing"),
+    ("glk.delta_deg", [0.0, 20.0, 10.0, 30.0, 35.0, 40.0], "glk.delta_deg", "increase"),
+    ("shapes.rod_radius", -1.0, "shapes.rod_radius", "positive"),
+    ("shapes.hood_x", [250.0, -250.0], "shapes.hood_x", "low < high"),
+    ("collision.pairs", [["rod11", "hoood"]], "collision.pairs[0]", "unknown body 'hoood'"),
+    ("collision.pairs", [["rod11", "carriage1"]], "collision.pairs[0]", "joined"),
+    ("tool_lengths", [0.0, -50.0], "tool_lengths[1]", "negative"),
+    ("Lx", 3.0, "Lx", "unknown key"),
+]
+
+
+@pytest.mark.parametrize("dotted,value,key,words", BAD, ids=[b[2] + ":" + b[3] for b in BAD])
+def test_invalid_model_is_refused_naming_the_key(dotted, value, key, words):
+    raw = _set(copy.deepcopy(_raw()), dotted, value)
+    with pytest.raises(ModelFileError) as err:
+        params.from_dict(raw, source="bad.toml")
+    assert err.value.key == key
+    assert f"'{key}'" in str(err.value) and words in str(err.value)
+
+
+def _write(tmp_path, raw):
+    """Write a model file (a tiny TOML writer: enough for this file's shapes)."""
+    def value(v):
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", " ") + '"'
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, list):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        if isinstance(v, dict):
+            return "{ " + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + " }"
+        return repr(v)
+
+    lines = [f"{k} = {value(v)}" for k, v in raw.items() if not isinstance(v, dict)]
+    for k, v in raw.items():
+        if isinstance(v, dict):
+            lines.append(f"[{k}]")
+            lines += [f"{kk} = {value(vv)}" for kk, vv in v.items()]
+    path = tmp_path / "m.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_cli_exits_2_naming_the_key_without_traceback(tmp_path):
+    path = _write(tmp_path, _set(_raw(), "R1", 100.0))  # now r1 >= R1
+    proc = subprocess.run([sys.executable, "-m", "verne_mb", "fk", "400", "420", "420",
+                           "--model", str(path)], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert "'r1'" in proc.stderr and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert proc.stdout == ""
+
+
+def test_home_pose_that_does_not_assemble_is_refused(tmp_path, capsys):
+    # sliders 1100 mm apart: the legs cannot all point down to one platform
+    path = _write(tmp_path, _set(_raw(), "home.rho", [0.0, 1100.0, 1100.0]))
+    assert cli.main(["fk", "0", "0", "0", "--model", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "'home.rho'" in err and "does not assemble" in err
+
+
+def test_written_model_round_trips(tmp_path, nominal):
+    # the test's own writer reproduces the nominal model: guards the tests above
+    assert params.load(_write(tmp_path, _raw())) == nominal.__class__(
+        **{**nominal.__dict__, "source": str(tmp_path / "m.toml")})

@@ -1,0 +1,273 @@
+"""The paper's closed forms, vectorised over numpy arrays.
+
+Ground truth for tests and a fast predictor; never a silent substitute for
+the multibody solve (:mod:`verne_mb.closure`). Lengths in mm, angles in
+radians, the paper's fixed frame (z down). The platform rotation is
+``Rx(alpha)`` (legs II and III block the others).
+
+Equations (Kanaan, Wenger, Chablat):
+
+* rod lengths (2a), (2b), (3), (4): ``|B_ij - A_ij| = L_i``;
+* leg-I coupling (5), (6): for a given alpha, P lies on the ellipse
+  ``(x + D1 - d1)^2 / a^2 + y^2 / b^2 = 1``;
+* sign rule (15): ``y (R1 cos a - r1) = R1 sin a (rho1 - z)``, so in the working
+  mode (``rho1 < z``) and before the leg-I singularity (``R1 cos a > r1``)
+  ``sign(y) = -sign(alpha)``;
+* tool tip (17): ``U = (x, y - d_pu sin a, z + d_pu cos a)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from verne_mb.params import RODS, Params
+
+
+def alpha_of_xy(x, y, p: Params, iterations: int = 45):
+    """Platform tilt alpha (rad) of a P position by the closure of leg I.
+
+    Solves rods 11 and 12 for a common rho1 in the working mode (Eqs. 2a,
+    2b; equivalently Eq. 5 with the sign rule of Eq. 15): the root of
+    ``h(a) = 2 R1 sin a - sqrt(Q - (y + k)^2) + sqrt(Q - (y - k)^2)``,
+    ``k = R1 cos a - r1``, ``Q = L1^2 - (x + D1 - d1)^2``, taken between 0 and
+    ``-sign(y) alpha1`` (Eq. 16), by bisection, then polished by Newton.
+    Near the reach of leg I there can be two such roots (the paper's
+    uniqueness holds inside the workspace); this returns the one of
+    smallest |alpha|.
+
+    Returns:
+        (alpha, valid): alpha in rad (exactly 0 where y = 0) and a mask of
+        the positions where such a root exists.
+    """
+    x, y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+    X = x + p.D1 - p.d1
+    Q = p.L1**2 - X**2
+    ay = np.abs(y)
+    alpha1 = np.arccos(p.r1 / p.R1)
+    # Work with y >= 0 (alpha <= 0) and mirror: the equations are symmetric
+    # under (y, alpha) -> (-y, -alpha).
+    # Domain: both square roots real for |a| in [a_lo, alpha1]; the binding
+    # one is rod 11 (y + k largest), real once k <= sqrt(Q) - |y|.
+    with np.errstate(invalid="ignore"):
+        sq = np.sqrt(np.maximum(Q, 0.0))
+        k_max = sq - ay
+        cos_lo = np.clip((k_max + p.r1) / p.R1, -1.0, 1.0)
+        a_lo = np.where(k_max >= p.R1 - p.r1, 0.0, np.arccos(cos_lo))
+        valid = (Q > 0) & (k_max > 0) & (a_lo < alpha1)
+
+    def h(a):  # a = |alpha| >= 0, for y >= 0 (alpha = -a)
+        c, s = np.cos(a), np.sin(a)
+        k = p.R1 * c - p.r1
+        s1 = np.sqrt(np.maximum(Q - (ay + k) ** 2, 0.0))
+        s2 = np.sqrt(np.maximum(Q - (ay - k) ** 2, 0.0))
+        return -2.0 * p.R1 * s - s1 + s2, (c, s, k, s1, s2)
+
+    lo = np.where(valid, a_lo, 0.0)
+    h_lo, _ = h(lo)
+    valid &= (h_lo >= 0.0) | (ay == 0.0)
+    # Near the reach of leg I, h can have two roots: bracket the one of
+    # smallest |alpha| (continuous with alpha = 0 at y = 0) by a coarse scan.
+    hi = np.full_like(lo, alpha1)
+    found = np.zeros(lo.shape, dtype=bool)
+    previous = lo
+    for f in np.linspace(0.0, 1.0, 33)[1:]:
+        a_f = lo + (alpha1 - lo) * f
+        h_f, _ = h(a_f)
+        first = ~found & (h_f <= 0.0)
+        hi = np.where(first, a_f, hi)
+        lo_new = np.where(first, previous, lo)
+        found |= first
+        previous = np.where(found, previous, a_f)
+        lo = np.where(first, lo_new, lo)
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        hm, _ = h(mid)
+        up = hm > 0.0
+        lo = np.where(up, mid, lo)
+        hi = np.where(up, hi, mid)
+    a = 0.5 * (lo + hi)
+    for _ in range(2):  # Newton polish; the root is simple
+        ha, (c, s, k, s1, s2) = h(a)
+        dk = -p.R1 * s
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dh = -2.0 * p.R1 * c + (ay + k) * dk / s1 + (ay - k) * dk / s2
+            step = np.where(np.isfinite(ha / dh), ha / dh, 0.0)
+        a_new = a - step
+        a = np.where((a_new >= lo - 1e-12) & (a_new <= hi + 1e-12), a_new, a)
+    alpha = np.where(y > 0, -a, a)
+    alpha = np.where(y == 0, 0.0, alpha)
+    return alpha, valid
+
+
+def platform_joints(x, y, z, alpha, p: Params):
+    """Platform joint centres B_ij (..., 6, 3), mm, world frame: ``P + Rx(alpha) b_ij``."""
+    x, y, z, alpha = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (x, y, z, alpha)))
+    c, s = np.cos(alpha), np.sin(alpha)
+    out = np.empty(x.shape + (6, 3))
+    for n, rod in enumerate(RODS):
+        bx, by, _ = p.platform_joint(rod)
+        out[..., n, 0] = x + bx
+        out[..., n, 1] = y + c * by
+        out[..., n, 2] = z + s * by
+    return out
+
+
+def base_joints(rho, p: Params):
+    """Base joint centres A_ij (..., 6, 3), mm, world frame, from rho (..., 3)."""
+    rho = np.asarray(rho, dtype=float)
+    out = np.empty(rho.shape[:-1] + (6, 3))
+    for n, rod in enumerate(RODS):
+        ax, ay = p.base_joint_xy(rod)
+        out[..., n, 0] = ax
+        out[..., n, 1] = ay
+        out[..., n, 2] = rho[..., int(rod[0]) - 1]
+    return out
+
+
+def rho_of_pose(x, y, z, alpha, p: Params):
+    """Slider positions (..., 3), mm, that put the platform at P = (x, y, z)
+    (mm) with tilt alpha (rad), from rods 11, 21, 31 in the working mode
+    (``rho_i = z_B - sqrt(L^2 - horizontal^2)``); NaN where a rod cannot
+    reach. Rods 12, 22, 32 agree only on the closure of leg I (Eq. 5)."""
+    B = platform_joints(x, y, z, alpha, p)
+    rho = np.empty(B.shape[:-2] + (3,))
+    for i, n in ((0, 0), (1, 2), (2, 4)):
+        ax, ay = p.base_joint_xy(RODS[n])
+        vert2 = p.rod_length(RODS[n]) ** 2 - (B[..., n, 0] - ax) ** 2 - (B[..., n, 1] - ay) ** 2
+        with np.errstate(invalid="ignore"):
+            rho[..., i] = np.where(vert2 > 0.0, B[..., n, 2] - np.sqrt(vert2), np.nan)
+    return rho
+
+
+def ik(x, y, z, p: Params):
+    """Inverse kinematics of P in the working mode (paper Eqs. 5, 15, then 2-4).
+
+    Args:
+        x: P x in mm (x, y, z broadcast together).
+        y: P y in mm.
+        z: P z in mm (down).
+        p: the model.
+
+    Returns:
+        (rho, alpha, valid): rho (..., 3) in mm, alpha in rad, and a mask of
+        the positions reachable in the working mode with cos(alpha) > r1/R1
+        (rods pointing down: ``z_B - rho_i > 0`` for every rod). The stroke
+        is not checked here.
+    """
+    x, y, z = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (x, y, z)))
+    alpha, valid = alpha_of_xy(x, y, p)
+    rho = rho_of_pose(x, y, z, alpha, p)
+    valid &= np.all(np.isfinite(rho), axis=-1)
+    rho = np.where(valid[..., None], rho, np.nan)
+    alpha = np.where(valid, alpha, np.nan)
+    return rho, alpha, valid
+
+
+def closure_equations(X, rho, p: Params):
+    """Residuals of Eqs. 2a, 2b, 3, 4 (mm^2) for X = (x, y, z, alpha) (..., 4)."""
+    x, y, z, a = (X[..., i] for i in range(4))
+    c, s = np.cos(a), np.sin(a)
+    r1, r2, r3 = rho[..., 0], rho[..., 1], rho[..., 2]
+    f = np.empty(X.shape)
+    f[..., 0] = (x + p.D1 - p.d1) ** 2 + (y + p.R1 * c - p.r1) ** 2 + (z + p.R1 * s - r1) ** 2 - p.L1**2
+    f[..., 1] = (x + p.D1 - p.d1) ** 2 + (y - p.R1 * c + p.r1) ** 2 + (z - p.R1 * s - r1) ** 2 - p.L1**2
+    f[..., 2] = (x + p.D2 - p.d2) ** 2 + (y - p.R2 * c + p.r4) ** 2 + (z - p.R2 * s - r2) ** 2 - p.L2**2
+    f[..., 3] = (x + p.D2 - p.d2) ** 2 + (y + p.R2 * c - p.r4) ** 2 + (z + p.R2 * s - r3) ** 2 - p.L3**2
+    return f
+
+
+def _closure_jacobian(X, rho, p: Params):
+    x, y, z, a = (X[..., i] for i in range(4))
+    c, s = np.cos(a), np.sin(a)
+    r1, r2, r3 = rho[..., 0], rho[..., 1], rho[..., 2]
+    J = np.empty(X.shape + (4,))
+    rows = (
+        (x + p.D1 - p.d1, y + p.R1 * c - p.r1, z + p.R1 * s - r1, p.R1),
+        (x + p.D1 - p.d1, y - p.R1 * c + p.r1, z - p.R1 * s - r1, -p.R1),
+        (x + p.D2 - p.d2, y - p.R2 * c + p.r4, z - p.R2 * s - r2, -p.R2),
+        (x + p.D2 - p.d2, y + p.R2 * c - p.r4, z + p.R2 * s - r3, p.R2),
+    )
+    for i, (dx, dy, dz, R) in enumerate(rows):
+        J[..., i, 0] = 2 * dx
+        J[..., i, 1] = 2 * dy
+        J[..., i, 2] = 2 * dz
+        J[..., i, 3] = 2 * dy * (-R * s) + 2 * dz * (R * c)
+    return J
+
+
+def fk(rho, p: Params, X0=None, iterations: int = 30, tol: float = 1e-9):
+    """Reduced forward kinematics (Eqs. 2a, 2b, 3, 4) by vectorised Newton.
+
+    Args:
+        rho: slider positions (..., 3), mm.
+        p: the model.
+        iterations: Newton steps (fixed count, every sample takes them all).
+        X0: starting (x, y, z, alpha) (..., 4), mm and rad; default
+            x = y = alpha = 0, z = max(rho) + 0.85 L.
+        tol: accepted residual of the rod-length equations, expressed as a
+            length error in mm.
+
+    Returns:
+        (X, ok): (x, y, z, alpha) (..., 4) in mm and rad, and a mask of the
+        solutions that converged in the working mode (every ``z_B > rho_i``).
+    """
+    rho = np.asarray(rho, dtype=float)
+    if X0 is None:
+        X = np.zeros(rho.shape[:-1] + (4,))
+        X[..., 2] = rho.max(axis=-1) + 0.85 * min(p.L1, p.L2, p.L3)
+    else:
+        X = np.array(np.broadcast_to(X0, rho.shape[:-1] + (4,)), dtype=float)
+    for _ in range(iterations):
+        f = closure_equations(X, rho, p)
+        J = _closure_jacobian(X, rho, p)
+        # a singular system takes no step (and ends up not ok)
+        singular = ~(np.abs(np.linalg.det(J)) > 1e-300)
+        J[singular] = np.eye(4)
+        f[singular] = 0.0
+        dX = np.linalg.solve(J, -f[..., None])[..., 0]
+        dX[..., 3] = np.clip(dX[..., 3], -0.2, 0.2)
+        X = X + np.nan_to_num(dX)
+    f = closure_equations(X, rho, p)
+    # |B-A|^2 - L^2 = f  ->  length error ~ f / (2 L)
+    ok = np.all(np.abs(f) / (2 * p.L1) <= tol, axis=-1)
+    B = platform_joints(X[..., 0], X[..., 1], X[..., 2], X[..., 3], p)
+    A = base_joints(rho, p)
+    ok &= np.all(B[..., 2] - A[..., 2] > 0.0, axis=-1)
+    ok &= np.cos(X[..., 3]) > p.r1 / p.R1
+    return X, ok
+
+
+def ellipse_axes(alpha, p: Params):
+    """Semi-axes (a, b), mm, of the leg-I ellipse of Eq. 6 at tilt alpha (rad).
+
+    The ellipse is centred at ``(d1 - D1, 0)``; ``a`` along x, ``b`` along y.
+    NaN where ``a^2 <= 0`` (leg I too short).
+    """
+    alpha = np.asarray(alpha, dtype=float)
+    m = p.R1**2 + p.r1**2 - 2 * p.R1 * p.r1 * np.cos(alpha)
+    a2 = p.L1**2 - m
+    with np.errstate(invalid="ignore"):
+        a = np.where(a2 > 0, np.sqrt(np.maximum(a2, 0.0)), np.nan)
+        b = np.where(a2 > 0, np.sqrt(np.maximum(p.R1**2 * np.sin(alpha) ** 2 * a2 / m, 0.0)), np.nan)
+    return a, b
+
+
+def half_ellipse(alpha: float, p: Params, n: int = 721):
+    """Points (x, y), mm, of the working half of the Eq. 6 ellipse at tilt
+    ``alpha`` (rad): the half with ``sign(y) = -sign(alpha)`` (Eq. 15); at
+    alpha = 0 the segment ``y = 0``, ``|x + D1 - d1| <= a``.
+
+    Returns arrays x, y of ``n`` points from one end of the half to the other.
+    """
+    a, b = ellipse_axes(alpha, p)
+    t = np.linspace(0.0, np.pi, n)
+    x = p.d1 - p.D1 + a * np.cos(t)
+    y = -np.sign(alpha) * b * np.sin(t)
+    return x, y
+
+
+def tool_tip(x, y, z, alpha, d_pu):
+    """Paper Eq. 17: tool tip U (mm) of P = (x, y, z) at tilt alpha (rad),
+    ``d_pu = l_p1 + l_u`` in mm: ``(x, y - d_pu sin a, z + d_pu cos a)``."""
+    x, y, z, alpha = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (x, y, z, alpha)))
+    return x.copy(), y - d_pu * np.sin(alpha), z + d_pu * np.cos(alpha)

@@ -1,0 +1,187 @@
+"""The ``verne-mb`` command line (contract: ``shared/spec/interfaces.md``).
+
+Millimetres and degrees at the command line and in every JSON output.
+Exit status: 0 when the command did what it was asked, 1 when the pose could
+not be computed (the JSON ``status`` says why), 2 for bad input, with a
+one-line message naming the argument or key and no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from verne_mb.exceptions import InputError, VerneError
+
+EXIT_OK, EXIT_NOT_COMPUTED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error and exit status 2."""
+
+    def error(self, message: str):  # noqa: D401 - argparse API
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
+
+
+def _finite(name: str):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: expected a number in mm, got {text!r}") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"{name}: expected a finite number, got {text!r}")
+        return value
+    return parse
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--model", metavar="PATH", default=argparse.SUPPRESS,
+                        help="model file (default: the nominal VERNE model shipped with verne_mb)")
+    common.add_argument("--json", action="store_true", default=argparse.SUPPRESS,
+                        help="print one JSON object on stdout")
+    parser = _Parser(prog="verne-mb", parents=[common],
+                     description="Workspace verification of the VERNE parallel module "
+                                 "on a Pinocchio multibody model (mm, degrees).")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    fk = sub.add_parser("fk", parents=[common], help="multibody forward kinematics: sliders -> pose")
+    for i in (1, 2, 3):
+        fk.add_argument(f"rho{i}", metavar=f"RHO{i}", type=_finite(f"RHO{i}"), help=f"slider {i}, mm")
+
+    ik = sub.add_parser("ik", parents=[common], help="inverse kinematics of P in the working mode")
+    for name in ("X", "Y", "Z"):
+        ik.add_argument(name.lower(), metavar=name, type=_finite(name), help=f"P {name.lower()}, mm")
+
+    build = sub.add_parser("build-model", parents=[common],
+                           help="generate the URDF and loop-closure file from the model file")
+    build.add_argument("--out", metavar="DIR", default=None,
+                       help="directory for <model>.urdf and <model>.closures.toml "
+                            "(default: beside the model file)")
+    build.add_argument("--check", action="store_true",
+                       help="only compare the files on disk with what would be generated (exit 1 if stale)")
+    return parser
+
+
+def _emit(args, payload: dict, text: str) -> None:
+    if getattr(args, "json", False):
+        sys.stdout.write(json.dumps(payload, allow_nan=False) + "\n")
+    else:
+        sys.stdout.write(text.rstrip() + "\n")
+
+
+def _load_params(args):
+    from verne_mb import params
+
+    return params.load(getattr(args, "model", None))
+
+
+def _load_machine(args):
+    from verne_mb import closure
+
+    return closure.build(_load_params(args))
+
+
+def _cmd_fk(args) -> int:
+    from verne_mb import closure
+
+    machine = _load_machine(args)
+    res = closure.solve(machine, (args.rho1, args.rho2, args.rho3), sigma=True)
+    payload = res.as_dict()
+    lines = [f"status     {res.status}" + (f"  ({res.message})" if res.message else "")]
+    if res.pose is not None and res.status not in ("out_of_stroke",):
+        P = res.pose
+        lines += [
+            f"P          x = {P.x_mm:.6f} mm   y = {P.y_mm:.6f} mm   z = {P.z_mm:.6f} mm",
+            f"rotation   alpha = {P.alpha_deg:.9f} deg   rot_y = {P.rot_y_deg:.3g} deg   "
+            f"rot_z = {P.rot_z_deg:.3g} deg",
+            f"residual   {res.residual_m:.3g} m after {res.iterations} iterations",
+        ]
+    _emit(args, payload, "\n".join(lines))
+    return EXIT_OK if res.ok else EXIT_NOT_COMPUTED
+
+
+def _cmd_ik(args) -> int:
+    import numpy as np
+
+    from verne_mb import analytic, closure
+
+    machine = _load_machine(args)
+    p = machine.params
+    rho, alpha, valid = analytic.ik(args.x, args.y, args.z, p)
+    if not bool(valid):
+        payload = {"status": "unreachable", "rho_mm": None, "alpha_deg": None,
+                   "message": "no working-mode solution (rods pointing down, cos(alpha) > r1/R1)"}
+        _emit(args, payload, f"status     unreachable  ({payload['message']})")
+        return EXIT_NOT_COMPUTED
+    rho = [float(r) for r in rho]
+    in_stroke = all(p.rho_min <= r <= p.rho_max for r in rho)
+    # the closed form is checked on the multibody model: assemble at rho
+    check = closure.solve(machine, rho, check_stroke=False)
+    payload = {"status": "ok", "rho_mm": rho, "alpha_deg": math.degrees(float(alpha)),
+               "in_stroke": in_stroke}
+    if check.pose is not None:
+        err = float(np.linalg.norm(np.array([check.pose.x_mm - args.x, check.pose.y_mm - args.y,
+                                             check.pose.z_mm - args.z])))
+        payload["multibody_status"] = check.status
+        payload["multibody_error_mm"] = err
+    text = [f"status     ok{'' if in_stroke else '  (outside the stroke)'}",
+            "rho        " + "   ".join(f"rho{i + 1} = {r:.6f} mm" for i, r in enumerate(rho)),
+            f"alpha      {payload['alpha_deg']:.9f} deg"]
+    if "multibody_error_mm" in payload:
+        text.append(f"multibody  fk at these rho: {check.status}, P within "
+                    f"{payload['multibody_error_mm']:.2g} mm")
+    _emit(args, payload, "\n".join(text))
+    return EXIT_OK
+
+
+def _cmd_build_model(args) -> int:
+    from verne_mb import urdf
+
+    p = _load_params(args)
+    if args.check:
+        urdf_path, closures_path = urdf.output_paths(p.source, args.out)
+        stale = [str(path) for path, text in
+                 ((urdf_path, urdf.urdf_text(p, urdf_path.stem)),
+                  (closures_path, urdf.closures_text(p, urdf_path.name)))
+                 if not path.exists() or path.read_text(encoding="utf-8") != text]
+        payload = {"status": "stale" if stale else "ok", "stale": stale}
+        _emit(args, payload, "up to date" if not stale else "stale: " + ", ".join(stale))
+        return EXIT_NOT_COMPUTED if stale else EXIT_OK
+    paths = urdf.write(p, args.out)
+    payload = {"status": "ok", "urdf": str(paths[0]), "closures": str(paths[1])}
+    _emit(args, payload, f"wrote {paths[0]}\nwrote {paths[1]}")
+    return EXIT_OK
+
+
+_COMMANDS = {"fk": _cmd_fk, "ik": _cmd_ik, "build-model": _cmd_build_model}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``verne-mb``; returns the exit status."""
+    parser = _build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "model", None) is not None and not Path(args.model).is_file():
+        sys.stderr.write(f"verne-mb: error: --model: no such file: {args.model}\n")
+        return EXIT_BAD_INPUT
+    try:
+        return _COMMANDS[args.command](args)
+    except InputError as exc:
+        sys.stderr.write(f"verne-mb: error: {exc}\n")
+        return EXIT_BAD_INPUT
+    except VerneError as exc:
+        sys.stderr.write(f"verne-mb: error: {exc}\n")
+        return EXIT_NOT_COMPUTED
+    except KeyboardInterrupt:
+        sys.stderr.write("verne-mb: interrupted\n")
+        return 130
+
+
+def entry_point() -> None:
+    """Console-script entry point."""
+    sys.exit(main())

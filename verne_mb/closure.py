@@ -1,0 +1,446 @@
+"""Constrained forward kinematics: sliders rho1..rho3 -> platform pose.
+
+With the sliders fixed, the 18 passive coordinates (12 universal-joint
+angles, the platform's 6) are solved so that the six ball closures hold:
+Newton's method on Pinocchio's closure residual, steps taken with
+``pin.integrate``, falling back to Levenberg-Marquardt damping when a step
+does not reduce the residual.
+
+Inputs and outputs at this level are in mm and degrees (the user's units);
+``q`` is Pinocchio's configuration (m, rad). The pose is that of the
+platform frame in the paper's fixed frame (z down): P = (x, y, z) and the
+rotation ``R = Rz(rot_z) Ry(rot_y) Rx(alpha)``.
+
+Statuses:
+
+* ``ok``: residual <= ``tol`` (1e-10 m) in the working mode (every rod points
+  down from its slider, ``z_B - z_A > 0``), Jacobian regular;
+* ``out_of_stroke``: some rho_i outside [rho_min, rho_max] (not solved);
+* ``unassemblable``: no closure in the working mode: either the solver
+  stalls at a non-zero least-squares minimum, or it assembles only with some
+  rod pointing up (``working_mode`` is then False and ``message`` names the rods);
+* ``singular``: the passive closure Jacobian is (nearly) singular there;
+* ``not_converged``: none of the above within ``max_iter`` steps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from verne_mb.exceptions import ModelFileError
+from verne_mb.machine import Machine
+from verne_mb.params import RODS, Params
+from verne_mb.rotations import rot_x, rpy_from_matrix
+
+STATUSES = ("ok", "out_of_stroke", "unassemblable", "singular", "not_converged")
+#: Closure residual accepted as assembled (m).
+TOL = 1e-10
+#: Residual at which Newton stops iterating (m): well below TOL so that the
+#: pose error (about cond(J) times the residual) stays below 1e-9 m.
+TOL_STOP = 1e-12
+#: Smallest singular value of the passive closure Jacobian (m per unit step)
+#: below which a configuration is reported ``singular``.
+SIGMA_TOL = 1e-6
+_MM = 1e-3
+
+
+@dataclass(frozen=True)
+class Pose:
+    """Platform pose: P in mm (world frame, z down), rotations in degrees."""
+
+    x_mm: float
+    y_mm: float
+    z_mm: float
+    alpha_deg: float
+    rot_y_deg: float
+    rot_z_deg: float
+
+    def as_dict(self) -> dict[str, float]:
+        """The pose as the JSON object of ``interfaces.md``."""
+        return {k: float(getattr(self, k)) for k in
+                ("x_mm", "y_mm", "z_mm", "alpha_deg", "rot_y_deg", "rot_z_deg")}
+
+
+@dataclass
+class FKResult:
+    """Outcome of one constrained forward-kinematics solve.
+
+    Attributes:
+        status: one of :data:`STATUSES`.
+        rho_mm: the slider positions asked for, mm.
+        pose: platform pose (None when not solved).
+        residual_m: largest closure distance at the returned ``q``, m.
+        iterations: Newton / LM steps taken.
+        q: Pinocchio configuration at the end (None when not solved).
+        working_mode: every rod points down from its slider at ``q``.
+        sigma_min: smallest singular value of the passive closure Jacobian
+            at ``q`` (NaN when not computed).
+        message: a sentence for the user when the status is not ``ok``.
+        jacobian: closure Jacobian d r / d v at ``q`` (18, nv), for predictors.
+    """
+
+    status: str
+    rho_mm: tuple[float, float, float]
+    pose: Pose | None = None
+    residual_m: float = math.nan
+    iterations: int = 0
+    q: np.ndarray | None = None
+    working_mode: bool = False
+    sigma_min: float = math.nan
+    message: str = ""
+    jacobian: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    def as_dict(self) -> dict:
+        """JSON object of ``verne-mb fk`` (mm, degrees)."""
+        closed = self.pose is not None and self.residual_m <= TOL
+        out = {
+            "status": self.status,
+            "pose": self.pose.as_dict() if closed and self.working_mode else None,
+            "residual_m": None if math.isnan(self.residual_m) else float(self.residual_m),
+            "iterations": int(self.iterations),
+            "rho_mm": [float(r) for r in self.rho_mm],
+            "working_mode": bool(self.working_mode),
+        }
+        if closed and not self.working_mode:
+            out["other_mode_pose"] = self.pose.as_dict()
+        if not math.isnan(self.sigma_min):
+            out["sigma_min"] = float(self.sigma_min)
+        if self.message:
+            out["message"] = self.message
+        return out
+
+
+def pose_of(machine: Machine, q: np.ndarray) -> Pose:
+    """Platform pose (mm, degrees) of configuration ``q``."""
+    P, R = machine.platform_placement(q)
+    alpha, rot_y, rot_z = rpy_from_matrix(R)
+    return Pose(P[0] / _MM, P[1] / _MM, P[2] / _MM,
+                math.degrees(alpha), math.degrees(rot_y), math.degrees(rot_z))
+
+
+def passive_sigma_min(machine: Machine, J: np.ndarray) -> float:
+    """Smallest singular value of the passive part of a closure Jacobian."""
+    return float(np.linalg.svd(J[:, machine.passive_v], compute_uv=False)[-1])
+
+
+def rods_pointing_up(machine: Machine, q: np.ndarray) -> list[str]:
+    """Rods ij whose tip is not below their base joint (z down) at ``q``.
+
+    Valid after a residual evaluation at ``q`` (the solver's last one).
+    """
+    drop = machine.rod_drops()
+    return [rod for rod, dz in zip(RODS, drop) if not dz > 0.0]
+
+
+def solve(machine: Machine, rho_mm, q0: np.ndarray | None = None, *,
+          tol: float = TOL, max_iter: int = 50, check_stroke: bool = True,
+          sigma: bool | None = None, retry_home: bool = True) -> FKResult:
+    """Solve the closures with the sliders at ``rho_mm`` (mm).
+
+    Args:
+        machine: the multibody model (with its home configuration attached).
+        rho_mm: rho1, rho2, rho3 in mm.
+        q0: warm start (any configuration; its sliders are replaced by
+            ``rho_mm``); default the machine's home configuration.
+        tol: closure residual accepted, m.
+        max_iter: Newton / LM steps allowed.
+        check_stroke: report ``out_of_stroke`` without solving when some
+            rho_i is outside the stroke (False: solve anyway; the verdict
+            reports the ``stroke`` constraint itself).
+        sigma: compute the smallest singular value of the passive Jacobian
+            at the end (an 18x18 SVD). ``None``: only when convergence was
+            slow, which is what a singular Jacobian causes; a status
+            ``singular`` is always backed by that value.
+        retry_home: when the solve does not end ``ok`` (another assembly
+            mode, a stall), walk the sliders from the home pose to ``rho_mm``
+            in sub-steps, solving at each, and keep that answer if it is ``ok``.
+
+    Returns:
+        an :class:`FKResult`; a pose that does not assemble is a status,
+        never an exception.
+    """
+    rho_mm = tuple(float(r) for r in rho_mm)
+    p = machine.params
+    if check_stroke and not all(p.rho_min <= r <= p.rho_max for r in rho_mm):
+        bad = [f"rho{i + 1} = {r:g}" for i, r in enumerate(rho_mm) if not p.rho_min <= r <= p.rho_max]
+        return FKResult("out_of_stroke", rho_mm, message=(
+            f"{', '.join(bad)} mm outside the stroke [{p.rho_min:g}, {p.rho_max:g}] mm"))
+    home = machine.home_q if machine.home_q is not None else machine.neutral()
+    start = home if q0 is None else q0
+    result = _newton(machine, rho_mm, start, tol, max_iter, sigma)
+    if retry_home and result.status in ("unassemblable", "not_converged"):
+        # A long Newton path may cross into another assembly mode. Walk the
+        # sliders from the home pose instead, solving at each sub-step, so
+        # that the iterate stays on the working-mode branch.
+        again = _walk_from_home(machine, rho_mm, home, tol, max_iter, sigma)
+        again.iterations += result.iterations
+        if again.status == "ok" or result.status == "not_converged":
+            result = again
+    return result
+
+
+def _walk_from_home(machine: Machine, rho_mm, home, tol, max_iter, sigma, substeps: int = 8):
+    rho_home = machine.rho(home) / _MM
+    target = np.asarray(rho_mm, dtype=float)
+    q, steps = home, 0
+    for k in range(1, substeps + 1):
+        rho_k = rho_home + (target - rho_home) * (k / substeps)
+        res = _newton(machine, tuple(rho_k), q, tol, max_iter, sigma if k == substeps else False)
+        steps += res.iterations
+        if not res.ok:
+            break
+        q = res.q
+    res.iterations = steps
+    return res
+
+
+def _newton(machine: Machine, rho_mm, q0, tol, max_iter, sigma) -> FKResult:
+    passive = machine.passive_v
+    nv = machine.model.nv
+    q = machine.with_rho(q0, np.asarray(rho_mm) * _MM)
+    r, J = machine.residual_and_jacobian(q)
+    norm2 = float(r @ r)
+    lam = 0.0
+    steps = 0
+    n_new = norm2
+    stalled = False
+    while steps < max_iter:
+        if norm2 <= TOL_STOP**2:
+            break
+        Jp = J[:, passive]
+        dvp = None
+        if lam == 0.0:
+            try:
+                dvp = np.linalg.solve(Jp, -r)
+            except np.linalg.LinAlgError:
+                lam = 1e-9
+        if dvp is None:
+            dvp = np.linalg.solve(Jp.T @ Jp + lam * np.eye(len(passive)), -(Jp.T @ r))
+        # keep a step within one radian / one metre: beyond that the
+        # linearisation says nothing and the iterate may jump branches
+        scale = np.abs(dvp).max()
+        if scale > 1.0:
+            dvp = dvp / scale
+        v = np.zeros(nv)
+        v[passive] = dvp
+        q_new = machine.integrate(q, v)
+        r_new, J_new = machine.residual_and_jacobian(q_new)
+        steps += 1
+        n_new = float(r_new @ r_new)
+        if n_new < norm2:
+            q, r, J, norm2 = q_new, r_new, J_new, n_new
+            lam = 0.0 if lam < 1e-10 else lam * 0.1
+        else:
+            lam = max(lam * 10.0, 1e-9)
+            if lam > 1e6:
+                stalled = True
+                break
+    if steps and n_new >= norm2:
+        # the Machine's data hold the rejected point; make them q's again
+        r, J = machine.residual_and_jacobian(q)
+    return _finish(machine, rho_mm, q, r, J, steps, tol, sigma, stalled)
+
+
+def _finish(machine: Machine, rho_mm, q, r, J, steps, tol, sigma, stalled=False) -> FKResult:
+    """Classify the end point of a solve (the Machine's data must be at ``q``)."""
+    err = float(machine.closure_errors(r).max())
+    up = rods_pointing_up(machine, q)
+    converged = err <= tol
+    want_sigma = sigma if sigma is not None else (not converged or steps > 8)
+    if want_sigma and J is None:
+        r, J = machine.residual_and_jacobian(q)
+    smin = passive_sigma_min(machine, J) if want_sigma else math.nan
+    result = FKResult("ok", tuple(rho_mm), pose_of(machine, q), err, steps, q,
+                      not up, smin, "", J)
+    if converged:
+        if smin < SIGMA_TOL:
+            result.status = "singular"
+            result.message = f"passive closure Jacobian singular (sigma_min = {smin:.3g})"
+        elif up:
+            result.status = "unassemblable"
+            result.message = ("assembles only outside the working mode: rod(s) "
+                              + ", ".join(up) + " point up from the slider")
+        return result
+    Jp = J[:, machine.passive_v]
+    gradient_cos = float(np.linalg.norm(Jp.T @ r)
+                         / max(np.linalg.norm(Jp) * np.linalg.norm(r), 1e-300))
+    if err > 1e-6 and (stalled or gradient_cos < 1e-6):
+        result.status = "unassemblable"
+        result.message = f"the closures cannot be met: least-squares residual {err * 1e3:.3g} mm"
+    elif smin < SIGMA_TOL:
+        result.status = "singular"
+        result.message = f"passive closure Jacobian singular (sigma_min = {smin:.3g})"
+    else:
+        result.status = "not_converged"
+        result.message = f"residual {err:.3g} m after {steps} steps"
+    return result
+
+
+@dataclass(frozen=True)
+class Linearization:
+    """The closure Jacobian at a solved configuration, factored for reuse.
+
+    Attributes:
+        q: the configuration (m, rad); rho_m its sliders (m).
+        Jp_inv: inverse of the passive Jacobian (18, 18).
+        tangent: d q_passive / d rho = -Jp^-1 J_a (18, 3), implicit-function theorem.
+    """
+
+    q: np.ndarray
+    rho_m: np.ndarray
+    Jp_inv: np.ndarray
+    tangent: np.ndarray
+
+
+def linearize(machine: Machine, result: FKResult) -> Linearization:
+    """Factor the Jacobian of a solved ``result`` (which must carry one)."""
+    J = result.jacobian
+    Jp_inv = np.linalg.inv(J[:, machine.passive_v])
+    return Linearization(result.q, machine.rho(result.q).copy(), Jp_inv,
+                         -Jp_inv @ J[:, machine.rho_v])
+
+
+class Continuation:
+    """Warm solves along a path of slider triples (a grid line, a trajectory).
+
+    Each call predicts the configuration from the previous solution with
+    the tangent d q_passive / d rho of a stored :class:`Linearization`, then
+    runs chord-Newton steps that reuse its factored Jacobian (one residual
+    evaluation each, no new Jacobian). When the chord steps contract by less
+    than a factor 10, or need more than ``refresh_after`` steps, the solve
+    falls back to full Newton (:func:`solve`) and the linearization is
+    refreshed at the new solution. Statuses and acceptance are those of
+    :func:`solve`.
+    """
+
+    def __init__(self, machine: Machine, start: FKResult, *, refresh_after: int = 3,
+                 max_chord: int = 8):
+        if start.q is None or start.jacobian is None:
+            raise ValueError("a continuation starts from a solved result with its Jacobian")
+        self.machine = machine
+        self.lin = linearize(machine, start)
+        self.q = start.q
+        self.rho_m = machine.rho(start.q).copy()
+        self.refresh_after = refresh_after
+        self.max_chord = max_chord
+        self.refreshes = 0
+        # the last steps (tangent vectors between successive solutions) and
+        # their slider increments, for second-order extrapolation
+        self._last_step: tuple[np.ndarray, np.ndarray] | None = None
+        self._step_before: tuple[np.ndarray, np.ndarray] | None = None
+
+    def solve(self, rho_mm, *, tol: float = TOL, check_stroke: bool = True,
+              sigma: bool | None = None) -> FKResult:
+        """Solve at ``rho_mm`` (mm) starting from the previous solution."""
+        machine = self.machine
+        rho_mm = tuple(float(r) for r in rho_mm)
+        p = machine.params
+        if check_stroke and not all(p.rho_min <= r <= p.rho_max for r in rho_mm):
+            return solve(machine, rho_mm, check_stroke=True)
+        rho_m = np.asarray(rho_mm) * _MM
+        nv = machine.model.nv
+        passive = machine.passive_v
+        lin = self.lin
+        drho = rho_m - self.rho_m
+        last, before = self._last_step, self._step_before
+        if (last is not None and before is not None and np.array_equal(drho, last[0])
+                and np.array_equal(drho, before[0])):
+            # equal steps along a line: quadratic extrapolation of q
+            v = 2.0 * last[1] - before[1]
+        else:
+            v = np.zeros(nv)
+            v[machine.rho_v] = drho
+            v[passive] = lin.tangent @ drho
+        q = machine.integrate(self.q, v)
+        previous = math.inf
+        result = None
+        for steps in range(self.max_chord + 1):
+            r = machine.residual(q)
+            norm2 = float(r @ r)
+            if norm2 <= TOL_STOP**2:
+                result = _finish(machine, rho_mm, q, r, None, steps, tol, sigma)
+                break
+            if steps == self.max_chord or norm2 > 0.01 * previous:
+                break
+            previous = norm2
+            v = np.zeros(nv)
+            v[passive] = -(lin.Jp_inv @ r)
+            q = machine.integrate(q, v)
+        if result is None:
+            result = solve(machine, rho_mm, q, tol=tol, check_stroke=False, sigma=sigma)
+            result.iterations += steps
+        if result.ok:
+            if result.iterations > self.refresh_after or result.jacobian is not None:
+                if result.jacobian is None:
+                    _, result.jacobian = machine.residual_and_jacobian(result.q)
+                self.lin = linearize(machine, result)
+                self.refreshes += 1
+            self._step_before = self._last_step
+            self._last_step = (drho, machine.difference(self.q, result.q))
+            self.q, self.rho_m = result.q, rho_m
+        else:
+            self._last_step = self._step_before = None
+        return result
+
+
+def predict(machine: Machine, result: FKResult, rho_mm) -> np.ndarray:
+    """First-order predictor: the configuration at new sliders ``rho_mm`` (mm)
+    from a solved ``result``, by the implicit-function theorem
+    (d q_passive / d rho = -J_p^-1 J_a). Feed it to :func:`solve` as ``q0``."""
+    J = result.jacobian
+    drho = (np.asarray(rho_mm, dtype=float) - np.asarray(result.rho_mm)) * _MM
+    v = np.zeros(machine.model.nv)
+    v[machine.rho_v] = drho
+    v[machine.passive_v] = -np.linalg.solve(J[:, machine.passive_v], J[:, machine.rho_v] @ drho)
+    return machine.integrate(result.q, v)
+
+
+def home_seed(machine: Machine) -> np.ndarray:
+    """A starting configuration built from the model alone (no closed form):
+    sliders at the home rho, the platform unrotated at the mean of
+    (rod tip - b_ij) with every universal joint at zero (rods along their
+    base housings), then the rods aimed at their platform joints."""
+    rho_m = np.asarray(machine.params.home_rho) * _MM
+    q = machine.with_rho(machine.neutral(), rho_m)
+    tips = machine.frame_positions(q, machine.tip_frames)
+    P = (tips - machine.b_local).mean(axis=0)
+    return machine.aim_rods(rho_m, P, np.eye(3))
+
+
+def analytic_seed(machine: Machine, rho_mm) -> np.ndarray | None:
+    """A starting configuration from the paper's reduced forward kinematics
+    (:func:`verne_mb.analytic.fk`): platform at the closed-form pose, rods
+    aimed at it. A predictor only: :func:`solve` still has to close the
+    loops on the multibody model. None where the closed form fails."""
+    from verne_mb import analytic
+
+    X, ok = analytic.fk(np.asarray(rho_mm, dtype=float), machine.params)
+    if not ok:
+        return None
+    rho_m = np.asarray(rho_mm, dtype=float) * _MM
+    return machine.aim_rods(rho_m, X[:3] * _MM, rot_x(X[3]))
+
+
+def build(params: Params) -> Machine:
+    """The machine of a model file, assembled at its home pose.
+
+    Raises:
+        ModelFileError: key ``home.rho`` when the home pose does not assemble
+            in the working mode.
+    """
+    machine = Machine.from_params(params)
+    res = solve(machine, params.home_rho, home_seed(machine), max_iter=100, sigma=True,
+                retry_home=False)
+    if not res.ok:
+        raise ModelFileError("home.rho", f"the model does not assemble at the home pose "
+                                         f"{list(params.home_rho)} mm: {res.status} ({res.message})",
+                             params.source)
+    machine.home_q = res.q
+    return machine

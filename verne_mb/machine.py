@@ -1,0 +1,254 @@
+"""The multibody model: the generated URDF and closures loaded into Pinocchio.
+
+This module is the only one that touches Pinocchio's constraint API (it
+changed between Pinocchio 3 and 4 and will change again). Everything it
+returns is plain numpy.
+
+Units inside: metres and radians (Pinocchio's), the paper's frame with z
+down. Configuration ``q`` (size ``model.nq``) holds the three slider
+coordinates ``rho_i`` (m), the twelve universal-joint angles
+``delta_ij``, ``beta_ij`` (rad) and the platform's free-flyer pose
+``[x, y, z, qx, qy, qz, qw]``. A velocity or step vector ``v`` has size
+``model.nv`` = 21: the sliders are *actuated*, the other 18 coordinates are
+*passive*.
+
+The closure residual stacks, for the six ball closures ``rod{ij}_tip`` =
+``B{ij}``, Pinocchio's ``constraint_position_error`` (3 numbers each, the
+offset between the two frames expressed in the rod-tip frame, m); its
+Jacobian is Pinocchio's constraint Jacobian, d residual / d v.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from verne_mb import urdf
+from verne_mb.exceptions import ModelBuildError
+from verne_mb.params import RODS, Params
+
+
+@dataclass(frozen=True)
+class Closure:
+    """One loop closure as declared in the closures file."""
+
+    name: str
+    type: str
+    frame1: str
+    frame2: str
+
+
+def parse_closures(text: str) -> tuple[tuple[str, ...], tuple[Closure, ...]]:
+    """Read a closures declaration (TOML): actuated joint names and closures."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ModelBuildError(f"closures file is not valid TOML: {exc}") from None
+    try:
+        actuated = tuple(str(j) for j in data["actuated_joints"])
+        closures = tuple(
+            Closure(str(c["name"]), str(c["type"]), str(c["frame1"]), str(c["frame2"]))
+            for c in data["closures"]
+        )
+    except (KeyError, TypeError) as exc:
+        raise ModelBuildError(f"closures file lacks {exc}") from None
+    return actuated, closures
+
+
+class Machine:
+    """The VERNE module in Pinocchio: open tree, six ball closures, sliders.
+
+    Build it with :meth:`from_params` (URDF generated in memory from the
+    model file) or :meth:`from_files` (the committed URDF and closures).
+
+    Attributes:
+        params: the model file it was built from (mm, degrees).
+        model, data: Pinocchio model and its data (not thread-safe: one
+            Machine per process or thread).
+        rho_q: indices in ``q`` of rho1, rho2, rho3.
+        rho_v: indices in ``v`` of rho1, rho2, rho3.
+        passive_v: indices in ``v`` of the 18 passive coordinates.
+        platform_q: index in ``q`` of the platform free flyer (7 numbers).
+    """
+
+    def __init__(self, params: Params, urdf_xml: str, closures_text: str):
+        self.params = params
+        try:
+            self.model = pin.buildModelFromXML(urdf_xml)
+        except (RuntimeError, ValueError) as exc:
+            raise ModelBuildError(f"Pinocchio cannot read the URDF: {exc}") from None
+        self.data = self.model.createData()
+        actuated, closures = parse_closures(closures_text)
+        model = self.model
+        self.rho_q = np.array([model.idx_qs[self._joint(j)] for j in actuated])
+        self.rho_v = np.array([model.idx_vs[self._joint(j)] for j in actuated])
+        self.passive_v = np.setdiff1d(np.arange(model.nv), self.rho_v)
+        self.platform_joint = self._joint("platform")
+        self.platform_q = model.idx_qs[self.platform_joint]
+        self.closures = closures
+        self.constraints = []
+        for c in closures:
+            if c.type != "3D":
+                raise ModelBuildError(f"closure {c.name}: type {c.type!r} is not supported (3D only)")
+            f1, f2 = self.model.frames[self._frame(c.frame1)], self.model.frames[self._frame(c.frame2)]
+            self.constraints.append(pin.PointAnchorConstraintModel(
+                model, f1.parentJoint, f1.placement, f2.parentJoint, f2.placement))
+        self.constraint_datas = [c.createData() for c in self.constraints]
+        self._pairs = list(zip(self.constraints, self.constraint_datas))
+        # Base-joint origins A_ij: the joint placement of A{ij}_beta (same point as A{ij}_delta).
+        self.base_joint_ids = [self._joint(f"A{rod}_beta") for rod in RODS]
+        self.universal_q = np.array(
+            [[model.idx_qs[self._joint(f"A{rod}_delta")], model.idx_qs[self._joint(f"A{rod}_beta")]]
+             for rod in RODS])
+        # rod vector A -> tip in the tip frame (c1), to read z_B - z_A off oMc1
+        self._rod_local = [c.joint1_placement.rotation.T @ c.joint1_placement.translation
+                           for c in self.constraints]
+        self.tip_frames = [self._frame(f"rod{rod}_tip") for rod in RODS]
+        self.platform_frames = [self._frame(f"B{rod}") for rod in RODS]
+        self.home_q: np.ndarray | None = None  # set by closure.build
+        # Constant geometry read off the model at the neutral configuration:
+        # base housing rotations (world), base joint offsets from their
+        # slider (world axes), platform joint positions b_ij (platform frame).
+        q0 = pin.neutral(model)
+        pin.framesForwardKinematics(model, self.data, q0)
+        delta_ids = [self._joint(f"A{rod}_delta") for rod in RODS]
+        self.base_housing = np.array([self.data.oMi[j].rotation for j in delta_ids])
+        self.base_offset = np.array([self.data.oMi[j].translation for j in delta_ids])
+        self.slider_of_rod = np.array([list(self.rho_q).index(model.idx_qs[model.parents[j]])
+                                       for j in delta_ids])
+        self.b_local = np.array([model.frames[f].placement.translation for f in self.platform_frames])
+        self.platform_housing = np.array([model.frames[f].placement.rotation
+                                          for f in self.platform_frames])
+
+    # -- construction ------------------------------------------------------
+    @classmethod
+    def from_params(cls, params: Params) -> Machine:
+        """Generate the URDF and closures from ``params`` and load them."""
+        return cls(params, urdf.urdf_text(params), urdf.closures_text(params))
+
+    @classmethod
+    def from_files(cls, params: Params, urdf_path: str | Path, closures_path: str | Path) -> Machine:
+        """Load a URDF and its closures file written by :func:`verne_mb.urdf.write`."""
+        return cls(params, Path(urdf_path).read_text(encoding="utf-8"),
+                   Path(closures_path).read_text(encoding="utf-8"))
+
+    def _joint(self, name: str) -> int:
+        jid = self.model.getJointId(name)
+        if jid >= self.model.njoints:  # Pinocchio returns njoints for a missing name
+            raise ModelBuildError(f"joint {name!r} is not in the URDF")
+        return jid
+
+    def _frame(self, name: str) -> int:
+        fid = self.model.getFrameId(name)
+        if fid >= self.model.nframes:
+            raise ModelBuildError(f"frame {name!r} is not in the URDF")
+        return fid
+
+    # -- configuration helpers --------------------------------------------
+    def with_rho(self, q: np.ndarray, rho_m: np.ndarray) -> np.ndarray:
+        """Copy of ``q`` with the sliders set to ``rho_m`` (m)."""
+        q = np.array(q, dtype=float)
+        q[self.rho_q] = rho_m
+        return q
+
+    def rho(self, q: np.ndarray) -> np.ndarray:
+        """Slider positions rho1..rho3 of ``q``, m."""
+        return np.asarray(q)[self.rho_q]
+
+    def platform_placement(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Platform origin P (m, world) and rotation matrix R (platform to world)."""
+        x = np.asarray(q)[self.platform_q:self.platform_q + 7]
+        R = pin.Quaternion(x[6], x[3], x[4], x[5]).normalized().toRotationMatrix()
+        return x[:3].copy(), R
+
+    def set_platform(self, q: np.ndarray, P_m: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """Copy of ``q`` with the platform at origin ``P_m`` (m) and rotation ``R``."""
+        q = np.array(q, dtype=float)
+        quat = pin.Quaternion(np.asarray(R, dtype=float))
+        q[self.platform_q:self.platform_q + 7] = np.concatenate([P_m, quat.coeffs()])
+        return q
+
+    def integrate(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``pin.integrate``: q moved by tangent step ``v`` (size nv)."""
+        return pin.integrate(self.model, q, v)
+
+    def difference(self, q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
+        """``pin.difference``: the tangent step (size nv) from q1 to q2."""
+        return pin.difference(self.model, q1, q2)
+
+    def neutral(self) -> np.ndarray:
+        """Neutral configuration: sliders at 0, universal joints at 0, platform at O."""
+        return pin.neutral(self.model)
+
+    def aim_rods(self, rho_m: np.ndarray, P_m: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """A configuration with the sliders at ``rho_m``, the platform at
+        (``P_m``, ``R``) and every rod's universal joint aimed at its platform
+        joint B_ij (rod tips then lie on the line A_ij B_ij; the closures
+        hold exactly when every |B_ij - A_ij| equals the rod length).
+
+        Rod direction u in the base housing frame is
+        ``Ry(delta) Rx(beta) e_z = (sin d cos b, -sin b, cos d cos b)``
+        (paper Eq. 10-11), so ``delta = atan2(u_x, u_z)``, ``beta = -asin(u_y)``.
+        """
+        q = self.set_platform(self.with_rho(self.neutral(), rho_m), P_m, R)
+        A = self.base_offset.copy()
+        A[:, 2] += np.asarray(rho_m)[self.slider_of_rod]
+        B = np.asarray(P_m) + self.b_local @ np.asarray(R).T
+        u = np.einsum("kji,kj->ki", self.base_housing, B - A)
+        u /= np.linalg.norm(u, axis=1)[:, None]
+        q[self.universal_q[:, 0]] = np.arctan2(u[:, 0], u[:, 2])
+        q[self.universal_q[:, 1]] = -np.arcsin(np.clip(u[:, 1], -1.0, 1.0))
+        return q
+
+    # -- closures ----------------------------------------------------------
+    def residual(self, q: np.ndarray) -> np.ndarray:
+        """Closure residual (18,), m, at ``q`` (runs forward kinematics)."""
+        model, data = self.model, self.data
+        pin.forwardKinematics(model, data, q)
+        for c, cd in self._pairs:
+            c.calc(model, data, cd)
+        return np.concatenate([cd.constraint_position_error for cd in self.constraint_datas])
+
+    def residual_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Closure residual (18,) and its Jacobian d r / d v (18, nv) at ``q``."""
+        model, data = self.model, self.data
+        pin.computeJointJacobians(model, data, q)
+        pairs = self._pairs
+        for c, cd in pairs:
+            c.calc(model, data, cd)
+        r = np.concatenate([cd.constraint_position_error for _, cd in pairs])
+        J = np.concatenate([c.jacobian(model, data, cd) for c, cd in pairs])
+        return r, J
+
+    def closure_errors(self, r: np.ndarray) -> np.ndarray:
+        """Per-closure distance (6,), m, from a stacked residual."""
+        return np.linalg.norm(np.reshape(r, (-1, 3)), axis=1)
+
+    def rod_endpoints(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Base joint centres A_ij and rod tips (6, 3), m, world frame.
+
+        Call after :meth:`residual` or :meth:`residual_and_jacobian` at ``q``.
+        """
+        A = np.array([self.data.oMi[j].translation for j in self.base_joint_ids])
+        tips = np.array([cd.oMc1.translation for cd in self.constraint_datas])
+        return A, tips
+
+    def rod_drops(self) -> np.ndarray:
+        """z_B - z_A (6,), m, of every rod at the last evaluated configuration
+        (positive: the rod points down from its slider, z being down)."""
+        return np.array([cd.oMc1.rotation[2] @ l
+                         for cd, l in zip(self.constraint_datas, self._rod_local)])
+
+    def frame_positions(self, q: np.ndarray, frames: list[int]) -> np.ndarray:
+        """World positions (len(frames), 3), m, of the given frame ids at ``q``."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return np.array([self.data.oMf[f].translation for f in frames])
+
+    def frame_rotations(self, q: np.ndarray, frames: list[int]) -> np.ndarray:
+        """World rotations (len(frames), 3, 3) of the given frame ids at ``q``."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return np.array([self.data.oMf[f].rotation for f in frames])
