@@ -209,6 +209,10 @@ def test_continuation_along_a_grid_line_matches_cold_solves(machine):
 
 def test_analytic_seed_closes_the_multibody_loops(machine, nominal):
     _, _, _, _, rho = random_working_poses(nominal, 50, seed=9)
-    for r in rho:
-        q = closure.analytic_seed(machine, r)
+    seeds = closure.analytic_seed(machine, rho)
+    assert seeds.shape == (len(rho), machine.model.nq)
+    for r, q in zip(rho, seeds):
+        assert np.array_equal(machine.rho(q), r * 1e-3)
         assert machine.closure_errors(machine.residual(q)).max() <= 1e-11
+        single = closure.analytic_seed(machine, r)
+        assert np.abs(machine.difference(single, q)).max() <= 1e-12

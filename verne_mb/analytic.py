@@ -226,7 +226,10 @@ def fk(rho, p: Params, X0=None, iterations: int = 30, tol: float = 1e-9):
         f[singular] = 0.0
         dX = np.linalg.solve(J, -f[..., None])[..., 0]
         dX[..., 3] = np.clip(dX[..., 3], -0.2, 0.2)
-        X = X + np.nan_to_num(dX)
+        dX = np.nan_to_num(dX)
+        X = X + dX
+        if np.abs(dX).max(initial=0.0) <= 1e-13 * (1.0 + np.abs(X).max(initial=0.0)):
+            break  # every sample converged
     f = closure_equations(X, rho, p)
     # |B-A|^2 - L^2 = f  ->  length error ~ f / (2 L)
     ok = np.all(np.abs(f) / (2 * p.L1) <= tol, axis=-1)

@@ -96,8 +96,9 @@ def _cmd_fk(args) -> int:
     lines = [f"status     {res.status}" + (f"  ({res.message})" if res.message else "")]
     if res.pose is not None and res.status not in ("out_of_stroke",):
         P = res.pose
+        label = "P" if res.working_mode else "P (other mode)"
         lines += [
-            f"P          x = {P.x_mm:.6f} mm   y = {P.y_mm:.6f} mm   z = {P.z_mm:.6f} mm",
+            f"{label:<10} x = {P.x_mm:.6f} mm   y = {P.y_mm:.6f} mm   z = {P.z_mm:.6f} mm",
             f"rotation   alpha = {P.alpha_deg:.9f} deg   rot_y = {P.rot_y_deg:.3g} deg   "
             f"rot_z = {P.rot_z_deg:.3g} deg",
             f"residual   {res.residual_m:.3g} m after {res.iterations} iterations",

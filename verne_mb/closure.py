@@ -29,11 +29,12 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg.lapack import dgesv as _dgesv
 
 from verne_mb.exceptions import ModelFileError
 from verne_mb.machine import Machine
 from verne_mb.params import RODS, Params
-from verne_mb.rotations import rot_x, rpy_from_matrix
+from verne_mb.rotations import rpy_from_matrix
 
 STATUSES = ("ok", "out_of_stroke", "unassemblable", "singular", "not_converged")
 #: Closure residual accepted as assembled (m).
@@ -205,8 +206,11 @@ def _newton(machine: Machine, rho_mm, q0, tol, max_iter, sigma) -> FKResult:
     passive = machine.passive_v
     nv = machine.model.nv
     q = machine.with_rho(q0, np.asarray(rho_mm) * _MM)
-    r, J = machine.residual_and_jacobian(q)
+    r = machine.residual(q)
     norm2 = float(r @ r)
+    if norm2 <= TOL_STOP**2:  # already closed (a good predictor): no Jacobian needed
+        return _finish(machine, rho_mm, q, r, None, 0, tol, sigma)
+    r, J = machine.residual_and_jacobian(q)
     lam = 0.0
     steps = 0
     n_new = norm2
@@ -217,17 +221,18 @@ def _newton(machine: Machine, rho_mm, q0, tol, max_iter, sigma) -> FKResult:
         Jp = J[:, passive]
         dvp = None
         if lam == 0.0:
-            try:
-                dvp = np.linalg.solve(Jp, -r)
-            except np.linalg.LinAlgError:
-                lam = 1e-9
+            _, _, dvp, info = _dgesv(Jp, -r)
+            if info != 0:
+                dvp, lam = None, 1e-9
         if dvp is None:
             dvp = np.linalg.solve(Jp.T @ Jp + lam * np.eye(len(passive)), -(Jp.T @ r))
-        # keep a step within one radian / one metre: beyond that the
-        # linearisation says nothing and the iterate may jump branches
-        scale = np.abs(dvp).max()
-        if scale > 1.0:
-            dvp = dvp / scale
+        if norm2 > 1e-6:
+            # far from a solution, keep a step within one radian / one metre:
+            # beyond that the linearisation says nothing and the iterate may
+            # jump to another assembly mode
+            scale = np.abs(dvp).max()
+            if scale > 1.0:
+                dvp = dvp / scale
         v = np.zeros(nv)
         v[passive] = dvp
         q_new = machine.integrate(q, v)
@@ -299,9 +304,16 @@ class Linearization:
     tangent: np.ndarray
 
 
+def _jacobian(machine: Machine, result: FKResult) -> np.ndarray:
+    """The closure Jacobian at ``result.q``, computed and kept if missing."""
+    if result.jacobian is None:
+        _, result.jacobian = machine.residual_and_jacobian(result.q)
+    return result.jacobian
+
+
 def linearize(machine: Machine, result: FKResult) -> Linearization:
-    """Factor the Jacobian of a solved ``result`` (which must carry one)."""
-    J = result.jacobian
+    """Factor the closure Jacobian of a solved ``result``."""
+    J = _jacobian(machine, result)
     Jp_inv = np.linalg.inv(J[:, machine.passive_v])
     return Linearization(result.q, machine.rho(result.q).copy(), Jp_inv,
                          -Jp_inv @ J[:, machine.rho_v])
@@ -322,8 +334,8 @@ class Continuation:
 
     def __init__(self, machine: Machine, start: FKResult, *, refresh_after: int = 3,
                  max_chord: int = 8):
-        if start.q is None or start.jacobian is None:
-            raise ValueError("a continuation starts from a solved result with its Jacobian")
+        if start.q is None or not start.ok:
+            raise ValueError(f"a continuation starts from a solved pose, not {start.status}")
         self.machine = machine
         self.lin = linearize(machine, start)
         self.q = start.q
@@ -378,8 +390,6 @@ class Continuation:
             result.iterations += steps
         if result.ok:
             if result.iterations > self.refresh_after or result.jacobian is not None:
-                if result.jacobian is None:
-                    _, result.jacobian = machine.residual_and_jacobian(result.q)
                 self.lin = linearize(machine, result)
                 self.refreshes += 1
             self._step_before = self._last_step
@@ -394,7 +404,7 @@ def predict(machine: Machine, result: FKResult, rho_mm) -> np.ndarray:
     """First-order predictor: the configuration at new sliders ``rho_mm`` (mm)
     from a solved ``result``, by the implicit-function theorem
     (d q_passive / d rho = -J_p^-1 J_a). Feed it to :func:`solve` as ``q0``."""
-    J = result.jacobian
+    J = _jacobian(machine, result)
     drho = (np.asarray(rho_mm, dtype=float) - np.asarray(result.rho_mm)) * _MM
     v = np.zeros(machine.model.nv)
     v[machine.rho_v] = drho
@@ -414,18 +424,25 @@ def home_seed(machine: Machine) -> np.ndarray:
     return machine.aim_rods(rho_m, P, np.eye(3))
 
 
-def analytic_seed(machine: Machine, rho_mm) -> np.ndarray | None:
-    """A starting configuration from the paper's reduced forward kinematics
-    (:func:`verne_mb.analytic.fk`): platform at the closed-form pose, rods
-    aimed at it. A predictor only: :func:`solve` still has to close the
-    loops on the multibody model. None where the closed form fails."""
+def analytic_seed(machine: Machine, rho_mm) -> np.ndarray:
+    """Starting configurations from the paper's reduced forward kinematics
+    (:func:`verne_mb.analytic.fk`, vectorised): the platform at the
+    closed-form pose, the rods aimed at it. ``rho_mm`` (..., 3) in mm gives q
+    (..., nq); where the closed form fails the home configuration is used.
+    A predictor only: :func:`solve` still closes the loops on the multibody
+    model and judges the result."""
     from verne_mb import analytic
 
-    X, ok = analytic.fk(np.asarray(rho_mm, dtype=float), machine.params)
-    if not ok:
-        return None
-    rho_m = np.asarray(rho_mm, dtype=float) * _MM
-    return machine.aim_rods(rho_m, X[:3] * _MM, rot_x(X[3]))
+    rho_mm = np.asarray(rho_mm, dtype=float)
+    X, ok = analytic.fk(rho_mm, machine.params)
+    alpha = X[..., 3]
+    c, s = np.cos(alpha), np.sin(alpha)
+    R = np.zeros(alpha.shape + (3, 3))
+    R[..., 0, 0] = 1.0
+    R[..., 1, 1], R[..., 1, 2], R[..., 2, 1], R[..., 2, 2] = c, -s, s, c  # Rx(alpha)
+    q = machine.aim_rods(rho_mm * _MM, X[..., :3] * _MM, R)
+    home = machine.home_q if machine.home_q is not None else machine.neutral()
+    return np.where(ok[..., None], q, home)
 
 
 def build(params: Params) -> Machine:

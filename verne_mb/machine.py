@@ -30,6 +30,7 @@ import pinocchio as pin
 from verne_mb import urdf
 from verne_mb.exceptions import ModelBuildError
 from verne_mb.params import RODS, Params
+from verne_mb.rotations import quaternion_from_matrix
 
 
 @dataclass(frozen=True)
@@ -185,23 +186,29 @@ class Machine:
         return pin.neutral(self.model)
 
     def aim_rods(self, rho_m: np.ndarray, P_m: np.ndarray, R: np.ndarray) -> np.ndarray:
-        """A configuration with the sliders at ``rho_m``, the platform at
-        (``P_m``, ``R``) and every rod's universal joint aimed at its platform
-        joint B_ij (rod tips then lie on the line A_ij B_ij; the closures
-        hold exactly when every |B_ij - A_ij| equals the rod length).
+        """Configurations with the sliders at ``rho_m`` (..., 3), the platform at
+        origin ``P_m`` (..., 3) with rotation ``R`` (..., 3, 3), and every rod's
+        universal joint aimed at its platform joint B_ij (rod tips then lie on
+        the line A_ij B_ij; the closures hold exactly when every |B_ij - A_ij|
+        equals the rod length). Returns q (..., nq). Metres, world frame.
 
         Rod direction u in the base housing frame is
         ``Ry(delta) Rx(beta) e_z = (sin d cos b, -sin b, cos d cos b)``
         (paper Eq. 10-11), so ``delta = atan2(u_x, u_z)``, ``beta = -asin(u_y)``.
         """
-        q = self.set_platform(self.with_rho(self.neutral(), rho_m), P_m, R)
-        A = self.base_offset.copy()
-        A[:, 2] += np.asarray(rho_m)[self.slider_of_rod]
-        B = np.asarray(P_m) + self.b_local @ np.asarray(R).T
-        u = np.einsum("kji,kj->ki", self.base_housing, B - A)
-        u /= np.linalg.norm(u, axis=1)[:, None]
-        q[self.universal_q[:, 0]] = np.arctan2(u[:, 0], u[:, 2])
-        q[self.universal_q[:, 1]] = -np.arcsin(np.clip(u[:, 1], -1.0, 1.0))
+        rho_m, P_m, R = np.asarray(rho_m, float), np.asarray(P_m, float), np.asarray(R, float)
+        batch = rho_m.shape[:-1]
+        q = np.broadcast_to(self.neutral(), batch + (self.model.nq,)).copy()
+        q[..., self.rho_q] = rho_m
+        q[..., self.platform_q:self.platform_q + 3] = P_m
+        q[..., self.platform_q + 3:self.platform_q + 7] = quaternion_from_matrix(R)
+        A = self.base_offset + np.zeros(batch + (1, 1))
+        A[..., 2] += rho_m[..., self.slider_of_rod]
+        B = P_m[..., None, :] + np.einsum("...ij,kj->...ki", R, self.b_local)
+        u = np.einsum("kji,...kj->...ki", self.base_housing, B - A)
+        u /= np.linalg.norm(u, axis=-1)[..., None]
+        q[..., self.universal_q[:, 0]] = np.arctan2(u[..., 0], u[..., 2])
+        q[..., self.universal_q[:, 1]] = -np.arcsin(np.clip(u[..., 1], -1.0, 1.0))
         return q
 
     # -- closures ----------------------------------------------------------

@@ -51,3 +51,25 @@ def rpy_from_matrix(R: np.ndarray) -> tuple[float, float, float]:
 def matrix_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """Inverse of :func:`rpy_from_matrix`: ``Rz(yaw) Ry(pitch) Rx(roll)``."""
     return rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)
+
+
+def quaternion_from_matrix(R: np.ndarray) -> np.ndarray:
+    """Unit quaternions ``(x, y, z, w)`` (..., 4) of rotation matrices (..., 3, 3),
+    with w >= 0 (Shepperd's method, vectorised)."""
+    R = np.asarray(R, dtype=float)
+    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    cands = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22,
+                      1 - m00 + m11 - m22, 1 - m00 - m11 + m22], axis=-1)
+    k = np.argmax(cands, axis=-1)
+    t = np.sqrt(np.take_along_axis(cands, k[..., None], axis=-1)[..., 0]) * 2.0  # 4 |q_k|
+    q = np.empty(R.shape[:-2] + (4,))
+    d21, d02, d10 = R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]
+    s21, s02, s10 = R[..., 2, 1] + R[..., 1, 2], R[..., 0, 2] + R[..., 2, 0], R[..., 1, 0] + R[..., 0, 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = np.select([k == 0, k == 1, k == 2, k == 3], [t / 4, d21 / t, d02 / t, d10 / t])
+        x = np.select([k == 0, k == 1, k == 2, k == 3], [d21 / t, t / 4, s10 / t, s02 / t])
+        y = np.select([k == 0, k == 1, k == 2, k == 3], [d02 / t, s10 / t, t / 4, s21 / t])
+        z = np.select([k == 0, k == 1, k == 2, k == 3], [d10 / t, s02 / t, s21 / t, t / 4])
+    q[..., 0], q[..., 1], q[..., 2], q[..., 3] = x, y, z, w
+    q *= np.where(q[..., 3:4] < 0, -1.0, 1.0)
+    return q
