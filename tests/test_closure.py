@@ -93,8 +93,8 @@ def _leg1_closure_pose(machine, p, alpha, y_target, z=1000.0):
     "Measured: approaching R1 cos(alpha) = r1 along the leg-I closure at y = -150 mm, "
     "sigma_min of the passive closure Jacobian stays near 4.6e-3 (8 deg away: 5.2e-3; "
     "0.125 deg: 4.6e-3), and the paper's reduced 4x4 Jacobian stays regular too. Eq. 14 "
-    "is where Eq. 15 forces z = rho1, so one rod of leg I points up (outside the working "
-    "mode), not a parallel singularity of this model. See "
+    "is where Eq. 15 forces z = rho1, so one rod of leg I points up there (at fixed y), "
+    "not a parallel singularity of this model. See "
     "test_multibody_and_closed_form_share_a_parallel_singularity for the one they do have."))
 def test_sigma_min_vanishes_at_the_leg_I_singularity(machine, nominal):
     """Issue 2 asks: sigma_min -> 0 as cos(alpha) -> r1/R1 (paper Eq. 14)."""
@@ -111,9 +111,9 @@ def test_sigma_min_vanishes_at_the_leg_I_singularity(machine, nominal):
 
 def test_eq15_forces_a_leg_I_rod_up_before_the_eq14_singularity(machine, nominal):
     """On the closure of leg I the rods drop by (z - rho1) +- R1 sin(alpha);
-    z - rho1 = -y k / (R1 sin a) tends to 0 with k = R1 cos a - r1, so the
-    working mode (both drops > 0) ends before cos(alpha) = r1/R1: that is
-    why leg1_singularity never bounds the workspace."""
+    z - rho1 = -y k / (R1 sin a) tends to 0 with k = R1 cos a - r1, so on a
+    path at fixed y the working mode (both drops > 0) ends before
+    cos(alpha) = r1/R1 is reached."""
     p = nominal
     alpha1 = math.acos(p.r1 / p.R1)
     drops = []

@@ -58,6 +58,16 @@ def _build_parser() -> argparse.ArgumentParser:
     for name in ("X", "Y", "Z"):
         ik.add_argument(name.lower(), metavar=name, type=_finite(name), help=f"P {name.lower()}, mm")
 
+    check = sub.add_parser("check", parents=[common],
+                           help="every constraint for one slider triple: stroke, assembly, "
+                                "joints, interference")
+    for i in (1, 2, 3):
+        check.add_argument(f"rho{i}", metavar=f"RHO{i}", type=_finite(f"RHO{i}"), help=f"slider {i}, mm")
+    check.add_argument("--tool", metavar="MM", type=_finite("--tool"), default=0.0,
+                       help="tool length l_u, mm (default 0)")
+    check.add_argument("--collisions", choices=("coal", "paper"), default="coal",
+                       help="interference model: coal shapes (default) or the paper's inequalities")
+
     build = sub.add_parser("build-model", parents=[common],
                            help="generate the URDF and loop-closure file from the model file")
     build.add_argument("--out", metavar="DIR", default=None,
@@ -141,6 +151,36 @@ def _cmd_ik(args) -> int:
     return EXIT_OK
 
 
+def _cmd_check(args) -> int:
+    from verne_mb import closure
+    from verne_mb.limits import JOINTS
+    from verne_mb.verdict import Checker
+
+    if args.tool < 0:
+        raise InputError(f"--tool: a tool length cannot be negative, got {args.tool:g} mm")
+    checker = Checker(closure.build(_load_params(args)))
+    v = checker.check((args.rho1, args.rho2, args.rho3), args.tool, args.collisions)
+    lines = [f"status      {v.fk.status}" + (f"  ({v.fk.message})" if v.fk.message else ""),
+             f"feasible    {'yes' if v.feasible else 'no'}"
+             + (f"   violations: {', '.join(v.violations)}" if v.violations else "")]
+    if v.computed:
+        P = v.fk.pose
+        U = v.tool_tip_mm
+        lines += [
+            f"P           x = {P.x_mm:.3f}  y = {P.y_mm:.3f}  z = {P.z_mm:.3f} mm   "
+            f"alpha = {P.alpha_deg:.4f} deg",
+            f"tool tip    x = {U[0]:.3f}  y = {U[1]:.3f}  z = {U[2]:.3f} mm   (l_u = {args.tool:g} mm)",
+            "joint       delta deg   beta deg   margin deg",
+        ]
+        lines += [f"{n:<10} {d:10.3f} {b:10.3f} {mg:12.3f}" for n, (d, b, mg) in zip(JOINTS, v.joints)]
+        if args.collisions == "coal":
+            lines.append("collisions  " + (", ".join(f"{a}-{b}" for a, b in v.collisions) or "none")
+                         + f"   (min distance {v.min_distance_mm:.2f} mm)")
+        lines.append(f"margins     sigma_min = {v.sigma_min:.3g}   serial = {v.serial_margin_deg:.2f} deg")
+    _emit(args, v.as_dict(), "\n".join(lines))
+    return EXIT_OK if v.computed else EXIT_NOT_COMPUTED
+
+
 def _cmd_build_model(args) -> int:
     from verne_mb import urdf
 
@@ -160,7 +200,7 @@ def _cmd_build_model(args) -> int:
     return EXIT_OK
 
 
-_COMMANDS = {"fk": _cmd_fk, "ik": _cmd_ik, "build-model": _cmd_build_model}
+_COMMANDS = {"fk": _cmd_fk, "ik": _cmd_ik, "check": _cmd_check, "build-model": _cmd_build_model}
 
 
 def main(argv: list[str] | None = None) -> int:

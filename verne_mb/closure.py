@@ -149,7 +149,9 @@ def solve(machine: Machine, rho_mm, q0: np.ndarray | None = None, *,
         machine: the multibody model (with its home configuration attached).
         rho_mm: rho1, rho2, rho3 in mm.
         q0: warm start (any configuration; its sliders are replaced by
-            ``rho_mm``); default the machine's home configuration.
+            ``rho_mm``). Without one (a cold solve) the sliders are walked
+            from the home pose in sub-steps of at most ``WALK_STEP_MM``,
+            solving at each, so the answer lies on the home pose's branch.
         tol: closure residual accepted, m.
         max_iter: Newton / LM steps allowed.
         check_stroke: report ``out_of_stroke`` without solving when some
@@ -159,9 +161,9 @@ def solve(machine: Machine, rho_mm, q0: np.ndarray | None = None, *,
             at the end (an 18x18 SVD). ``None``: only when convergence was
             slow, which is what a singular Jacobian causes; a status
             ``singular`` is always backed by that value.
-        retry_home: when the solve does not end ``ok`` (another assembly
-            mode, a stall), walk the sliders from the home pose to ``rho_mm``
-            in sub-steps, solving at each, and keep that answer if it is ``ok``.
+        retry_home: when a warm solve does not end ``ok`` (another assembly
+            mode, a stall), walk from the home pose as a cold solve does and
+            keep that answer if it is ``ok``.
 
     Returns:
         an :class:`FKResult`; a pose that does not assemble is a status,
@@ -174,12 +176,13 @@ def solve(machine: Machine, rho_mm, q0: np.ndarray | None = None, *,
         return FKResult("out_of_stroke", rho_mm, message=(
             f"{', '.join(bad)} mm outside the stroke [{p.rho_min:g}, {p.rho_max:g}] mm"))
     home = machine.home_q if machine.home_q is not None else machine.neutral()
-    start = home if q0 is None else q0
-    result = _newton(machine, rho_mm, start, tol, max_iter, sigma)
+    if q0 is None:
+        # Cold: walk the sliders from the home pose in sub-steps, so that the
+        # iterate follows the assembly branch of the home pose (a long Newton
+        # path can jump to another branch: all rods down, platform flipped).
+        return _walk_from_home(machine, rho_mm, home, tol, max_iter, sigma)
+    result = _newton(machine, rho_mm, q0, tol, max_iter, sigma)
     if retry_home and result.status in ("unassemblable", "not_converged"):
-        # A long Newton path may cross into another assembly mode. Walk the
-        # sliders from the home pose instead, solving at each sub-step, so
-        # that the iterate stays on the working-mode branch.
         again = _walk_from_home(machine, rho_mm, home, tol, max_iter, sigma)
         again.iterations += result.iterations
         if again.status == "ok" or result.status == "not_converged":
@@ -187,17 +190,31 @@ def solve(machine: Machine, rho_mm, q0: np.ndarray | None = None, *,
     return result
 
 
-def _walk_from_home(machine: Machine, rho_mm, home, tol, max_iter, sigma, substeps: int = 8):
+#: Largest slider move (mm) of one sub-step of a cold solve from home.
+WALK_STEP_MM = 200.0
+
+
+def _walk_from_home(machine: Machine, rho_mm, home, tol, max_iter, sigma):
     rho_home = machine.rho(home) / _MM
     target = np.asarray(rho_mm, dtype=float)
+    substeps = max(1, math.ceil(np.abs(target - rho_home).max() / WALK_STEP_MM))
     q, steps = home, 0
     for k in range(1, substeps + 1):
-        rho_k = rho_home + (target - rho_home) * (k / substeps)
+        rho_k = target if k == substeps else rho_home + (target - rho_home) * (k / substeps)
         res = _newton(machine, tuple(rho_k), q, tol, max_iter, sigma if k == substeps else False)
         steps += res.iterations
         if not res.ok:
             break
         q = res.q
+    if k < substeps:
+        # the home branch ends before the target: report the target itself,
+        # solved from the last point of the walk
+        stop = rho_k
+        res = _newton(machine, tuple(target), q, tol, max_iter, sigma)
+        steps += res.iterations
+        if not res.ok:
+            res.message += (f" (walking the sliders from home, the assembly was lost near rho = "
+                            f"{', '.join(f'{r:.1f}' for r in stop)} mm)")
     res.iterations = steps
     return res
 
@@ -428,7 +445,8 @@ def analytic_seed(machine: Machine, rho_mm) -> np.ndarray:
     """Starting configurations from the paper's reduced forward kinematics
     (:func:`verne_mb.analytic.fk`, vectorised): the platform at the
     closed-form pose, the rods aimed at it. ``rho_mm`` (..., 3) in mm gives q
-    (..., nq); where the closed form fails the home configuration is used.
+    (..., nq); where the closed form fails, the home configuration with
+    the sliders at ``rho_mm``.
     A predictor only: :func:`solve` still closes the loops on the multibody
     model and judges the result."""
     from verne_mb import analytic
@@ -442,7 +460,9 @@ def analytic_seed(machine: Machine, rho_mm) -> np.ndarray:
     R[..., 1, 1], R[..., 1, 2], R[..., 2, 1], R[..., 2, 2] = c, -s, s, c  # Rx(alpha)
     q = machine.aim_rods(rho_mm * _MM, X[..., :3] * _MM, R)
     home = machine.home_q if machine.home_q is not None else machine.neutral()
-    return np.where(ok[..., None], q, home)
+    q = np.where(ok[..., None], q, home)
+    q[..., machine.rho_q] = rho_mm * _MM  # where the closed form failed: home, at these sliders
+    return q
 
 
 def build(params: Params) -> Machine:

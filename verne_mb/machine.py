@@ -111,6 +111,9 @@ class Machine:
         self.tip_frames = [self._frame(f"rod{rod}_tip") for rod in RODS]
         self.platform_frames = [self._frame(f"B{rod}") for rod in RODS]
         self.home_q: np.ndarray | None = None  # set by closure.build
+        #: the configuration of the last residual evaluation (data and
+        #: constraint datas hold its frames)
+        self.evaluated_q: np.ndarray | None = None
         # Constant geometry read off the model at the neutral configuration:
         # base housing rotations (world), base joint offsets from their
         # slider (world axes), platform joint positions b_ij (platform frame).
@@ -216,6 +219,7 @@ class Machine:
         """Closure residual (18,), m, at ``q`` (runs forward kinematics)."""
         model, data = self.model, self.data
         pin.forwardKinematics(model, data, q)
+        self.evaluated_q = q
         for c, cd in self._pairs:
             c.calc(model, data, cd)
         return np.concatenate([cd.constraint_position_error for cd in self.constraint_datas])
@@ -224,6 +228,7 @@ class Machine:
         """Closure residual (18,) and its Jacobian d r / d v (18, nv) at ``q``."""
         model, data = self.model, self.data
         pin.computeJointJacobians(model, data, q)
+        self.evaluated_q = q
         pairs = self._pairs
         for c, cd in pairs:
             c.calc(model, data, cd)
@@ -243,6 +248,11 @@ class Machine:
         A = np.array([self.data.oMi[j].translation for j in self.base_joint_ids])
         tips = np.array([cd.oMc1.translation for cd in self.constraint_datas])
         return A, tips
+
+    def ensure_evaluated(self, q: np.ndarray) -> None:
+        """Make the data hold the frames of ``q`` (evaluate only if needed)."""
+        if self.evaluated_q is not q:
+            self.residual(q)
 
     def rod_drops(self) -> np.ndarray:
         """z_B - z_A (6,), m, of every rod at the last evaluated configuration

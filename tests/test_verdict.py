@@ -1,0 +1,247 @@
+"""The per-pose verdict: every constraint named, all failures listed; the
+paper's interference inequalities against the coal shapes."""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+
+import numpy as np
+import pytest
+
+from verne_mb import analytic, cli, closure, params
+from verne_mb.verdict import Checker
+
+TOOL = 100.0
+
+
+@pytest.fixture(scope="module")
+def checker(machine):
+    return Checker(machine)
+
+
+def _task_space_samples(p, n, seed):
+    """Slider triples of random P positions over a box larger than the
+    workspace (every constraint fails somewhere in it), with their pose."""
+    rng = np.random.default_rng(seed)
+    x, y, z = rng.uniform(-380, 380, n), rng.uniform(-380, 380, n), rng.uniform(450, 1600, n)
+    rho, alpha, ok = analytic.ik(x, y, z, p)
+    return x[ok], y[ok], z[ok], alpha[ok], rho[ok]
+
+
+def _GLK(delta, beta):
+    d = np.abs(delta)
+    return (d <= 40) & (np.abs(beta) <= np.interp(d, [0, 10, 20, 30, 35, 40], [30, 29, 26, 19.8, 14.5, 0]))
+
+
+def _Rot(axis, a):
+    c, s = math.cos(a), math.sin(a)
+    return {"x": np.array([[1, 0, 0], [0, c, -s], [0, s, c]]),
+            "y": np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]),
+            "z": np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])}[axis]
+
+
+def _expected_paper_violations(p, x, y, z, alpha, rho, tool):
+    """The spec's constraints written out from the closed-form pose."""
+    out = []
+    if not np.all((rho >= p.rho_min) & (rho <= p.rho_max)):
+        out.append("stroke")
+    if not math.cos(alpha) > p.r1 / p.R1:
+        out.append("leg1_singularity")
+    A = analytic.base_joints(rho, p)
+    B = analytic.platform_joints(x, y, z, alpha, p)
+    base_ok, plat_ok = True, True
+    for k, rod in enumerate(("11", "12", "21", "22", "31", "32")):
+        H = [np.radians(a) for a in p.housings["A" + rod]]
+        u = (_Rot("y", H[0]) @ _Rot("x", H[1]) @ _Rot("z", H[2])).T @ (B[k] - A[k])
+        L = p.rod_length(rod)
+        base_ok &= bool(_GLK(math.degrees(math.atan2(u[0], u[2])), -math.degrees(math.asin(u[1] / L))))
+        H = [np.radians(a) for a in p.housings["B" + rod]]
+        w = (_Rot("x", alpha) @ _Rot("y", H[0]) @ _Rot("x", H[1]) @ _Rot("z", H[2])).T @ (A[k] - B[k])
+        plat_ok &= bool(_GLK(math.degrees(math.atan2(w[0], w[2])), -math.degrees(math.asin(w[1] / L))))
+    if not base_ok:
+        out.append("glk_base")
+    if not plat_ok:
+        out.append("glk_platform")
+    if not (x + p.D1 - p.d1 < 0 and x + p.D2 - p.d2 > 0):  # Eq. 7
+        out.append("slider_leg")
+    if not z > p.z_hood + p.l_p2 * math.cos(alpha):  # Eq. 9b
+        out.append("hood")
+    if not z + (p.l_p1 + tool) * math.cos(alpha) < p.z_table:  # Eq. 9a
+        out.append("table")
+    return out
+
+
+def test_paper_verdict_equals_the_spec_formulas_pose_by_pose(checker, nominal):
+    samples = _task_space_samples(nominal, 1500, seed=31)
+    seen = set()
+    for x, y, z, alpha, rho in zip(*samples):
+        v = checker.check(rho, TOOL, "paper", margins=False)
+        assert v.computed, (rho, v.fk.status)
+        expected = _expected_paper_violations(nominal, x, y, z, alpha, rho, TOOL)
+        assert v.violations == expected, (x, y, z)
+        seen.update(expected)
+        if not v.violations:
+            assert v.feasible
+    # the sample box is wide enough that these constraints all show up
+    assert {"stroke", "glk_base", "glk_platform", "slider_leg", "hood", "table"} <= seen
+
+
+def _first_with_only(checker, samples, name, model):
+    for rho in samples[-1]:
+        v = checker.check(rho, TOOL, model, margins=False)
+        if v.violations == [name]:
+            return v
+    return None
+
+
+@pytest.mark.parametrize("name,model", [("stroke", "paper"), ("glk_base", "paper"),
+                                        ("glk_platform", "paper"), ("slider_leg", "paper"),
+                                        ("hood", "paper"), ("table", "paper"), ("stroke", "coal"),
+                                        ("glk_base", "coal"), ("collision", "coal")])
+def test_a_pose_violating_exactly_one_constraint_is_reported_by_that_name(checker, nominal, name, model):
+    v = _first_with_only(checker, _task_space_samples(nominal, 4000, seed=32), name, model)
+    assert v is not None, f"no pose with only {name} in the sample"
+    assert not v.feasible and v.as_dict()["violations"] == [name]
+
+
+def test_assembly_alone(checker):
+    v = checker.check((0.0, 1100.0, 1100.0), TOOL, "coal")
+    assert v.violations == ["assembly"] and not v.computed and v.as_dict()["pose"] is None
+
+
+def test_leg1_singularity_alone_in_a_relaxed_variant(nominal):
+    """Beyond Eq. 14 (k = R1 cos a - r1 < 0) the working mode needs
+    |y| |k| > R1^2 sin^2 a (from Eq. 15): out of reach on the nominal machine.
+    A variant with a narrow leg I (R1 = 20, r1 = 15, alpha1 = 41.4 deg), d1
+    moved out, joint limits and hood/table relaxed reaches alpha = 60 deg with
+    every rod down; leg1_singularity is then the one name reported."""
+    raw = copy.deepcopy(nominal.raw)
+    raw["glk"] = {"name": "wide", "delta_deg": [0.0, 89.0], "beta_max_deg": [89.0, 89.0]}
+    raw.update(z_hood=-5000.0, z_table=50000.0, R1=20.0, r1=15.0, d1=932.0)
+    p = params.from_dict(raw)
+    machine = closure.build(p)
+    alpha, y, z = math.radians(60.0), 150.0, 1000.0
+    k = p.R1 * math.cos(alpha) - p.r1
+    m = p.R1**2 + p.r1**2 - 2 * p.R1 * p.r1 * math.cos(alpha)
+    w = -y * k / (p.R1 * math.sin(alpha))  # z - rho1, Eq. 15
+    x = p.d1 - p.D1 - math.sqrt(p.L1**2 - m - y**2 - w**2)  # the closure of leg I
+    rho = analytic.rho_of_pose(x, y, z, alpha, p)
+    assert rho[0] == pytest.approx(z - w)
+    seed = machine.aim_rods(rho * 1e-3, np.array([x, y, z]) * 1e-3, _Rot("x", alpha))
+    v = Checker(machine).check(rho, 0.0, "paper", q0=seed)
+    assert v.computed and v.fk.working_mode and v.fk.pose.alpha_deg == pytest.approx(60.0)
+    assert v.violations == ["leg1_singularity"]
+
+
+def test_paper_and_coal_agree_on_hood_and_table_at_alpha_zero(checker, nominal, machine):
+    """At alpha = 0 (y = 0) with the paper's inequalities holding by a margin,
+    coal sees no platform, spindle or tool touching hood or table, and the
+    platform-to-hood distance is the analytic z_P - l_p2 - z_hood."""
+    p = nominal
+    cm = checker.collision_model(TOOL)
+    d_pu = p.l_p1 + TOOL
+    for x in (-120.0, -30.0, 80.0):
+        for z in (p.z_hood + p.l_p2 + 5.0, 900.0, p.z_table - d_pu - 5.0):
+            rho, alpha, ok = analytic.ik(x, 0.0, z, p)
+            assert ok and alpha == 0.0
+            paper = checker.check(rho, TOOL, "paper")
+            coal = checker.check(rho, TOOL, "coal")
+            assert "hood" not in paper.violations and "table" not in paper.violations
+            touching = {pair for pair in coal.collisions if {"hood", "table"} & set(pair)}
+            assert not {pr for pr in touching if {"platform", "spindle", "tool"} & set(pr)}
+            assert cm.distance(machine, coal.fk.q, "platform", "hood") == pytest.approx(
+                z - p.l_p2 - p.z_hood, abs=1e-6)
+            assert cm.distance(machine, coal.fk.q, "tool", "table") == pytest.approx(
+                p.z_table - z - d_pu, abs=1e-6)
+
+
+def test_tilted_platform_corner_rises_into_the_hood_where_the_paper_sees_none(checker, nominal, machine):
+    """Eq. 9b checks the platform centre line (l_p2 cos alpha); the box's
+    corner at |y| = 120 rises a further 120 sin|alpha|. Between the two the
+    paper finds no hood violation but coal finds the platform in the hood,
+    by exactly the corner's rise less the paper's margin."""
+    p = nominal
+    half_y = p.shapes["platform_y"][1]
+    cm = checker.collision_model(TOOL)
+    found = 0
+    for y in (60.0, 90.0, 120.0):  # the raised corner stays under the hood (|y| + 120 <= 250)
+        _, alpha, _ = analytic.ik(0.0, y, 900.0, p)  # alpha depends on (x, y) only
+        rise = half_y * abs(math.sin(alpha))
+        for margin in (0.25 * rise, 0.5 * rise, 0.9 * rise):
+            z = p.z_hood + p.l_p2 * math.cos(alpha) + margin  # the paper's bound, plus a margin
+            rho, alpha_z, ok = analytic.ik(0.0, y, z, p)
+            assert ok and alpha_z == pytest.approx(alpha)
+            paper = checker.check(rho, TOOL, "paper")
+            coal = checker.check(rho, TOOL, "coal")
+            assert "hood" not in paper.violations
+            assert ("platform", "hood") in coal.collisions
+            assert cm.distance(machine, coal.fk.q, "platform", "hood") == pytest.approx(
+                margin - rise, abs=1e-6)
+            found += 1
+    assert found == 9
+
+
+@pytest.mark.parametrize("edit,key", [(("shapes", "rod_radius", -12.0), "shapes.rod_radius"),
+                                      (("collision", "pairs", [["rod11", "bogus"]]), "collision.pairs[0]")])
+def test_bad_shapes_and_pairs_exit_2_naming_the_key(tmp_path, capsys, nominal, edit, key):
+    from .test_params import _write
+
+    raw = copy.deepcopy(nominal.raw)
+    raw[edit[0]][edit[1]] = edit[2]
+    path = _write(tmp_path, raw)
+    assert cli.main(["check", "400", "420", "420", "--model", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert f"'{key}'" in err and len(err.strip().splitlines()) == 1
+    if key.startswith("collision"):
+        assert "bogus" in err
+
+
+def test_negative_tool_exits_2(capsys):
+    assert cli.main(["check", "400", "420", "420", "--tool", "-5"]) == 2
+    assert "--tool" in capsys.readouterr().err
+
+
+def test_check_json_has_the_interface_fields(capsys):
+    assert cli.main(["check", "400", "420", "420", "--tool", "50", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert {"status", "feasible", "violations", "pose", "tool_tip_mm", "joints", "collisions",
+            "min_distance_mm"} <= set(data)
+    assert set(data["joints"]) == {f"{s}{r}" for s in "AB" for r in params.RODS}
+    assert data["feasible"] is True and data["min_distance_mm"] > 0
+    P = data["pose"]
+    alpha = math.radians(P["alpha_deg"])
+    d_pu = 150.0 + 50.0
+    assert data["tool_tip_mm"] == pytest.approx(
+        [P["x_mm"], P["y_mm"] - d_pu * math.sin(alpha), P["z_mm"] + d_pu * math.cos(alpha)], abs=1e-9)
+
+
+def test_check_that_cannot_assemble_exits_1(capsys):
+    assert cli.main(["check", "0", "1100", "1100", "--json"]) == 1
+    data = json.loads(capsys.readouterr().out)
+    assert data["violations"] == ["assembly"] and data["feasible"] is False
+
+
+@pytest.mark.parametrize("model", ["paper", "coal"])
+def test_batched_verdicts_equal_one_at_a_time(checker, model):
+    """check_batch (closed-form seeds, vectorised readings, batched coal)
+    gives the verdicts, poses and joint angles of check, sample by sample,
+    over the whole stroke box and beyond (unassemblable and out-of-stroke
+    triples included)."""
+    rng = np.random.default_rng(44)
+    rho = rng.uniform(-30, 1130, (300, 3))
+    bv = checker.check_batch(rho, TOOL, model)
+    assert bv.closed.sum() > 100 and (~bv.closed).sum() > 20
+    for n, r in enumerate(rho):
+        v = checker.check(r, TOOL, model, margins=False)
+        assert bv.violations(n) == v.violations
+        assert bool(bv.closed[n]) == v.computed
+        if v.computed:
+            P = v.fk.pose
+            pose = [P.x_mm, P.y_mm, P.z_mm, P.alpha_deg, P.rot_y_deg, P.rot_z_deg]
+            assert np.abs(bv.pose[n] - pose).max() <= 1e-6
+            assert np.abs(bv.joints[n] - v.joints[:, :2]).max() <= 1e-9
+            assert np.abs(bv.margins[n] - v.joints[:, 2]).max() <= 1e-9
+            assert np.abs(bv.tool_tip[n] - v.tool_tip_mm).max() <= 1e-6
+            assert bv.serial_margin[n] == pytest.approx(v.serial_margin_deg, abs=1e-9)

@@ -1,0 +1,158 @@
+"""The coal collision model: the machine's shapes as a Pinocchio GeometryModel.
+
+Shapes and pairs come from the model file (``[shapes]``, ``[collision]``),
+sizes in mm there, metres here. Bodies (names as in the model file):
+
+* ``rod{ij}``: capsule of radius ``rod_radius`` from A_ij to the rod tip,
+  on the rod joint;
+* ``platform``: box, platform frame x in ``platform_x``, y in ``platform_y``,
+  z in [-l_p2, 0]; ``spindle``: cylinder of ``spindle_radius`` on the platform
+  z axis, z in [0, l_p1]; ``tool``: cylinder of ``tool_radius``, z in
+  [l_p1, l_p1 + l_u] (absent for l_u = 0);
+* ``hood``: world box x in ``hood_x``, y in ``hood_y``, z in
+  [z_hood - hood_thickness, z_hood]; ``table``: world box x in ``table_x``,
+  y in ``table_y``, z in [z_table, z_table + table_thickness] (zero tilt);
+* ``guideway{i}``: world box behind the joint plane of slider i,
+  ``guideway_gap`` to ``guideway_gap + guideway_depth`` away from it in x,
+  z in ``guideway_z``, y spanning the slider's joints +- ``guideway_margin_y``;
+* ``carriage{i}``: box on slider i carrying its joints: x from the guideway
+  face across the joints, the same y span, z in rho_i +- carriage_height / 2.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from verne_mb.machine import Machine
+from verne_mb.params import RODS
+
+_MM = 1e-3
+
+
+def _box(x, y, z):
+    """coal box and its centre (m) from [lo, hi] intervals in mm."""
+    lo = np.array([x[0], y[0], z[0]]) * _MM
+    hi = np.array([x[1], y[1], z[1]]) * _MM
+    return coal.Box(*(hi - lo)), (lo + hi) / 2
+
+
+def slider_boxes(p, i: int, rho_mm: float | None = None):
+    """x, y, z intervals (mm) of guideway i (world) and carriage i (z about
+    ``rho_mm``, or about 0 in the slider frame when None)."""
+    s = p.shapes
+    if i == 1:
+        xj, ys = (p.d1, p.d1), (-p.r1, p.r1)
+        face = p.d1 + s["guideway_gap"]
+        guide_x = (face, face + s["guideway_depth"])
+        carriage_x = (p.d1, face)
+    else:
+        xj, ys = (p.d2, p.d2 + p.e), ((-p.r4, -p.r4) if i == 2 else (p.r4, p.r4))
+        face = p.d2 - s["guideway_gap"]
+        guide_x = (face - s["guideway_depth"], face)
+        carriage_x = (face, xj[1])
+    m = s["guideway_margin_y"]
+    y = (min(ys) - m, max(ys) + m)
+    zc = 0.0 if rho_mm is None else rho_mm
+    h = s["carriage_height"] / 2
+    return (guide_x, y, tuple(s["guideway_z"])), (carriage_x, y, (zc - h, zc + h))
+
+
+@dataclass
+class CollisionModel:
+    """A coal geometry model of the machine for one tool length.
+
+    Attributes:
+        tool_mm: the tool length l_u it was built for.
+        geom_model, geom_data: Pinocchio's GeometryModel and its data.
+        pairs: the (body, body) names of each collision pair, in order.
+    """
+
+    tool_mm: float
+    geom_model: pin.GeometryModel
+    geom_data: pin.GeometryData
+    pairs: list[tuple[str, str]]
+    _pool: object = None
+
+    def check(self, machine: Machine, q: np.ndarray, distances: bool = True):
+        """Colliding pairs (names) and the minimum distance (mm) over all pairs
+        at ``q``. Signed: negative for penetration (coal's convention)."""
+        model, data = machine.model, machine.data
+        hits = []
+        if pin.computeCollisions(model, data, self.geom_model, self.geom_data, q, False):
+            results = self.geom_data.collisionResults
+            hits = [self.pairs[k] for k in range(len(self.pairs)) if results[k].isCollision()]
+        d_min = float("nan")
+        if distances:
+            pin.computeDistances(self.geom_model, self.geom_data)
+            d_min = min(r.min_distance for r in self.geom_data.distanceResults) / _MM
+        return hits, d_min
+
+    def any_collision_batch(self, machine: Machine, Q: np.ndarray) -> np.ndarray:
+        """For configurations ``Q`` (N, nq): True where some pair collides.
+
+        One call into Pinocchio's batched collision check (a GeometryPool,
+        one thread: parallelism comes from the worker processes)."""
+        if self._pool is None:
+            self._pool = pin.GeometryPool(machine.model, self.geom_model, 1)
+        if len(Q) == 0:
+            return np.zeros(0, dtype=bool)
+        return np.asarray(pin.computeCollisionsInParallel(
+            1, self._pool, np.ascontiguousarray(np.asarray(Q, dtype=float).T), False), dtype=bool)
+
+    def distance(self, machine: Machine, q: np.ndarray, a: str, b: str) -> float:
+        """Distance (mm) between two named bodies at ``q`` (they need not be a pair)."""
+        pin.updateGeometryPlacements(machine.model, machine.data, self.geom_model, self.geom_data, q)
+        ga = self.geom_model.geometryObjects[self.geom_model.getGeometryId(a)]
+        gb = self.geom_model.geometryObjects[self.geom_model.getGeometryId(b)]
+        req, res = coal.DistanceRequest(), coal.DistanceResult()
+        coal.distance(ga.geometry, coal.Transform3s(self.geom_data.oMg[self.geom_model.getGeometryId(a)]),
+                      gb.geometry, coal.Transform3s(self.geom_data.oMg[self.geom_model.getGeometryId(b)]),
+                      req, res)
+        return res.min_distance / _MM
+
+
+def build(machine: Machine, tool_mm: float) -> CollisionModel:
+    """The collision model of ``machine`` with a tool of length ``tool_mm`` (mm)."""
+    from verne_mb.exceptions import InputError
+
+    if not tool_mm >= 0.0:
+        raise InputError(f"--tool: a tool length cannot be negative, got {tool_mm:g} mm")
+    p, model = machine.params, machine.model
+    s = p.shapes
+    gm = pin.GeometryModel()
+
+    def add(name, joint, shape, centre):
+        obj = pin.GeometryObject(name, int(joint), pin.SE3(np.eye(3), np.asarray(centre, float)), shape)
+        gm.addGeometryObject(obj)
+
+    for rod in RODS:
+        L = p.rod_length(rod) * _MM
+        add(f"rod{rod}", model.getJointId(f"A{rod}_beta"), coal.Capsule(s["rod_radius"] * _MM, L),
+            (0.0, 0.0, L / 2))
+    platform = machine.platform_joint
+    box, centre = _box(s["platform_x"], s["platform_y"], (-p.l_p2, 0.0))
+    add("platform", platform, box, centre)
+    add("spindle", platform, coal.Cylinder(s["spindle_radius"] * _MM, p.l_p1 * _MM),
+        (0.0, 0.0, p.l_p1 * _MM / 2))
+    if tool_mm > 0.0:
+        add("tool", platform, coal.Cylinder(s["tool_radius"] * _MM, tool_mm * _MM),
+            (0.0, 0.0, (p.l_p1 + tool_mm / 2) * _MM))
+    box, centre = _box(s["hood_x"], s["hood_y"], (p.z_hood - s["hood_thickness"], p.z_hood))
+    add("hood", 0, box, centre)
+    box, centre = _box(s["table_x"], s["table_y"], (p.z_table, p.z_table + s["table_thickness"]))
+    add("table", 0, box, centre)
+    for i in (1, 2, 3):
+        guide, carriage = slider_boxes(p, i)
+        add(f"guideway{i}", 0, *_box(*guide))
+        add(f"carriage{i}", model.getJointId(f"rho{i}"), *_box(*carriage))
+    names = [g.name for g in gm.geometryObjects]
+    pairs = []
+    for a, b in p.collision_pairs:
+        if a in names and b in names:  # the tool is absent for l_u = 0
+            gm.addCollisionPair(pin.CollisionPair(names.index(a), names.index(b)))
+            pairs.append((a, b))
+    return CollisionModel(float(tool_mm), gm, pin.GeometryData(gm), pairs)
