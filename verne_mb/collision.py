@@ -115,8 +115,11 @@ class CollisionModel:
         return res.min_distance / _MM
 
 
-def build(machine: Machine, tool_mm: float) -> CollisionModel:
-    """The collision model of ``machine`` with a tool of length ``tool_mm`` (mm)."""
+def build(machine: Machine, tool_mm: float, only_with: str | None = None) -> CollisionModel:
+    """The collision model of ``machine`` with a tool of length ``tool_mm`` (mm).
+
+    ``only_with``: keep only the pairs that involve this body (the others'
+    objects stay in the model but are not checked)."""
     from verne_mb.exceptions import InputError
 
     if not tool_mm >= 0.0:
@@ -152,6 +155,8 @@ def build(machine: Machine, tool_mm: float) -> CollisionModel:
     names = [g.name for g in gm.geometryObjects]
     pairs = []
     for a, b in p.collision_pairs:
+        if only_with is not None and only_with not in (a, b):
+            continue
         if a in names and b in names:  # the tool is absent for l_u = 0
             gm.addCollisionPair(pin.CollisionPair(names.index(a), names.index(b)))
             pairs.append((a, b))

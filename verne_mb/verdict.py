@@ -110,12 +110,20 @@ class Checker:
     def __init__(self, machine: Machine):
         self.machine = machine
         self.glk = GLKLimit.from_params(machine.params)
-        self._coal: dict[float, collision.CollisionModel] = {}
+        self._coal: dict[tuple[float, str], collision.CollisionModel] = {}
 
     def collision_model(self, tool_mm: float) -> collision.CollisionModel:
-        key = float(tool_mm)
+        """The coal model with every body and pair, for a tool of ``tool_mm``."""
+        key = (float(tool_mm), "all")
         if key not in self._coal:
-            self._coal[key] = collision.build(self.machine, key)
+            self._coal[key] = collision.build(self.machine, key[0])
+        return self._coal[key]
+
+    def tool_collision_model(self, tool_mm: float) -> collision.CollisionModel:
+        """Only the pairs that involve the tool (the rest does not depend on it)."""
+        key = (float(tool_mm), "tool")
+        if key not in self._coal:
+            self._coal[key] = collision.build(self.machine, key[0], only_with="tool")
         return self._coal[key]
 
     def check_batch(self, rho_mm, tool_mm: float = 0.0, collisions: str = "coal",
@@ -129,7 +137,10 @@ class Checker:
         it exceeds the solver's stopping residual, solved by :func:`closure.solve`.
         Collisions go through Pinocchio's batched coal check. No margins
         beyond the joints' and the serial one (see :meth:`check`)."""
-        return _check_batch(self, rho_mm, tool_mm, collisions, q0)
+        constraint_names(collisions)
+        if not tool_mm >= 0.0:
+            raise InputError(f"--tool: a tool length cannot be negative, got {tool_mm:g} mm")
+        return judge_batch(self, solve_batch(self, rho_mm, q0), tool_mm, collisions)
 
     def check(self, rho_mm, tool_mm: float = 0.0, collisions: str = "coal",
               q0: np.ndarray | None = None, margins: bool = True) -> Verdict:
@@ -197,91 +208,141 @@ class Checker:
 
 
 @dataclass
+class BatchState:
+    """Many slider triples solved on the multibody model, with what every
+    verdict reads off them (tool independent). Arrays over N samples.
+
+    Attributes:
+        rho: (N, 3) sliders, mm. q: (N, nq) configurations (seeds where not closed).
+        closed: (N,) the closures hold (residual <= 1e-10 m) in the working mode.
+        status: (N,) the solve's status. residual: (N,) largest closure distance, m.
+        P_m: (N, 3) platform origin, m; R: (N, 3, 3) platform rotation.
+        pose: (N, 6) x, y, z (mm), alpha, rot_y, rot_z (deg); NaN where not closed.
+        rod_vec: (N, 6, 3) A_ij -> B_ij, m, world.
+        joints: (N, 12, 2) delta, beta (deg); margins: (N, 12) GLK margins (deg);
+        inside: (N, 12) within the GLK limit; serial_margin: (N,) degrees.
+        tangent: (N, 6, 3) d(platform v, omega in the platform frame) / d rho
+            (implicit-function theorem), when asked for; NaN where not closed.
+    """
+
+    rho: np.ndarray
+    q: np.ndarray
+    closed: np.ndarray
+    status: np.ndarray
+    residual: np.ndarray
+    P_m: np.ndarray
+    R: np.ndarray
+    pose: np.ndarray
+    rod_vec: np.ndarray
+    joints: np.ndarray
+    margins: np.ndarray
+    inside: np.ndarray
+    serial_margin: np.ndarray
+    tangent: np.ndarray | None = None
+
+
+@dataclass
 class BatchVerdict:
-    """Verdicts of N slider triples, as arrays (mm, degrees).
+    """Verdicts of N slider triples (see :class:`BatchState` for the readings).
 
     Attributes:
         names: the constraint names, in the order of the columns of ``violated``.
         violated: (N, len(names)) bool, True where that constraint fails.
-        closed: (N,) the closures hold in the working mode (pose computed).
-        status: (N,) the closure solve's status.
-        q: (N, nq) the configurations (seeds where not closed).
-        pose: (N, 6) x, y, z (mm), alpha, rot_y, rot_z (deg); NaN where not closed.
-        tool_tip: (N, 3) U (mm); joints: (N, 12, 2) delta, beta (deg);
-        margins: (N, 12) GLK margins (deg); serial_margin: (N,) degrees.
-        residual: (N,) largest closure distance, m.
+        tool_tip: (N, 3) U (mm), Eq. 17 with the solved rotation.
     """
 
+    state: BatchState
+    tool_mm: float
     names: tuple[str, ...]
     violated: np.ndarray
-    closed: np.ndarray
-    status: np.ndarray
-    q: np.ndarray
-    pose: np.ndarray
     tool_tip: np.ndarray
-    joints: np.ndarray
-    margins: np.ndarray
-    serial_margin: np.ndarray
-    residual: np.ndarray
+
+    def __getattr__(self, name):  # the readings: pose, joints, margins, closed, ...
+        if name == "state":
+            raise AttributeError(name)
+        return getattr(self.state, name)
 
     @property
     def feasible(self) -> np.ndarray:
-        return self.closed & ~self.violated.any(axis=1)
+        return self.state.closed & ~self.violated.any(axis=1)
 
     def violations(self, n: int) -> list[str]:
         """Names of the constraints sample ``n`` fails."""
         return [name for name, bad in zip(self.names, self.violated[n]) if bad]
 
 
-def _check_batch(checker: Checker, rho_mm, tool_mm: float, collisions: str,
-                 q0: np.ndarray | None = None) -> BatchVerdict:
-    """See :meth:`Checker.check_batch`."""
+def solve_batch(checker: Checker, rho_mm, q0: np.ndarray | None = None, *,
+                max_iter: int = 50, budget_iter: int | None = None,
+                tangents: bool = False) -> BatchState:
+    """Solve and read N slider triples (N, 3), mm.
+
+    Each sample starts from the closed-form predictor (or ``q0``); its closure
+    residual is evaluated on the multibody model and, where it exceeds the
+    solver's stopping residual, solved by :func:`closure.solve` (up to
+    ``max_iter`` steps, walking from home when that fails). Where the
+    predictor itself found no working-mode pose, ``budget_iter`` (if given)
+    caps the multibody attempt instead: a Newton/LM solve from the seed with
+    that many steps and no walk (sampling uses it: over the stroke box a
+    third of the triples cannot assemble, and the full fallback would
+    dominate the run; tests check that the capped attempt misses no assembly).
+    """
+    from verne_mb import analytic
     from verne_mb.rotations import matrices_from_quaternions, rpy_from_matrices
 
-    names = constraint_names(collisions)
-    if not tool_mm >= 0.0:
-        raise InputError(f"--tool: a tool length cannot be negative, got {tool_mm:g} mm")
     m, p = checker.machine, checker.machine.params
     rho = np.asarray(rho_mm, dtype=float).reshape(-1, 3)
     N = len(rho)
-    Q = closure.analytic_seed(m, rho) if q0 is None else np.array(q0, dtype=float)
+    if q0 is None:
+        predicted = analytic.fk(rho, p)[1]
+        Q = closure.analytic_seed(m, rho)
+    else:
+        predicted = np.ones(N, dtype=bool)
+        Q = np.array(q0, dtype=float)
     Q[:, m.rho_q] = rho * _MM
     status = np.full(N, "ok", dtype="<U16")
-    residual = np.empty(N)
-    R_rod = np.empty((N, 6, 3, 3))
-    R_housing = np.empty((N, 6, 3, 3))
-    closed = np.zeros(N, dtype=bool)
+    residual = np.full(N, np.inf)
+    R_rod = np.full((N, 6, 3, 3), np.nan)
+    R_housing = np.full((N, 6, 3, 3), np.nan)
+    tangent = np.full((N, 6, 3), np.nan) if tangents else None
+    passive = m.passive_v
+    platform_rows = np.searchsorted(passive, m.model.idx_vs[m.platform_joint] + np.arange(6))
     stop2 = closure.TOL_STOP**2
     cds = m.constraint_datas
     for n in range(N):
         q = Q[n]
-        r = m.residual(q)
+        r, J = m.residual_and_jacobian(q) if tangents else (m.residual(q), None)
         if r @ r > stop2:  # the predictor is not close enough: solve on the model
-            res = closure.solve(m, rho[n], q, check_stroke=False, sigma=False)
+            if predicted[n] or budget_iter is None:
+                res = closure.solve(m, rho[n], q, check_stroke=False, sigma=False, max_iter=max_iter)
+            else:
+                res = closure.solve(m, rho[n], q, check_stroke=False, sigma=False,
+                                    max_iter=budget_iter, retry_home=False)
             status[n] = res.status
-            if res.q is None:
+            if not (res.residual_m <= closure.TOL):
                 continue
             Q[n] = res.q
-            m.ensure_evaluated(res.q)
-            r = m.residual(Q[n])
+            r, J = m.residual_and_jacobian(res.q) if tangents else (m.residual(res.q), None)
         residual[n] = np.sqrt((r.reshape(6, 3) ** 2).sum(axis=1)).max()
         for k, cd in enumerate(cds):
             R_rod[n, k] = cd.oMc1.rotation
             R_housing[n, k] = cd.oMc2.rotation
-        closed[n] = residual[n] <= closure.TOL
-    # rods: A -> tip = R_rod @ l_k (tip-frame coordinates of the rod vector)
-    rod_local = np.array(m._rod_local)
-    rod_vec = np.einsum("nkij,kj->nki", R_rod, rod_local)
-    drop = rod_vec[..., 2]
-    closed &= np.all(drop > 0.0, axis=1)
+        if tangents:
+            Jp = J[:, passive]
+            try:
+                tangent[n] = -np.linalg.solve(Jp, J[:, m.rho_v])[platform_rows]
+            except np.linalg.LinAlgError:
+                pass
+    closed = residual <= closure.TOL
+    # rods: A -> tip = R_rod @ l_k (the rod vector in tip-frame coordinates)
+    rod_vec = np.einsum("nkij,kj->nki", R_rod, np.array(m._rod_local))
+    with np.errstate(invalid="ignore"):
+        closed &= np.all(rod_vec[..., 2] > 0.0, axis=1)
     status[(status == "ok") & ~closed] = "unassemblable"
     nan = np.where(closed, 1.0, np.nan)
-    P = Q[:, m.platform_q:m.platform_q + 3] / _MM
+    P_m = Q[:, m.platform_q:m.platform_q + 3]
     R = matrices_from_quaternions(Q[:, m.platform_q + 3:m.platform_q + 7])
     alpha, rot_y, rot_z = rpy_from_matrices(R)
-    pose = np.c_[P, np.degrees(alpha), np.degrees(rot_y), np.degrees(rot_z)] * nan[:, None]
-    d_pu = p.l_p1 + tool_mm
-    tool_tip = (P + R[:, :, 2] * d_pu) * nan[:, None]
+    pose = np.c_[P_m / _MM, np.degrees(alpha), np.degrees(rot_y), np.degrees(rot_z)] * nan[:, None]
     joints = np.empty((N, 12, 2))
     base = np.degrees(Q[:, m.universal_q])
     joints[:, :6] = (base + 180.0) % 360.0 - 180.0
@@ -289,29 +350,50 @@ def _check_batch(checker: Checker, rho_mm, tool_mm: float, collisions: str,
     joints[:, 6:, 0], joints[:, 6:, 1] = angles_of_direction(w)
     joints *= nan[:, None, None]
     glk = checker.glk
-    margins = glk.margin(joints[..., 0], joints[..., 1]) * nan[:, None]
+    margins = glk.margin(joints[..., 0], joints[..., 1])
     inside = glk.inside(joints[..., 0], joints[..., 1])
-    u = rod_vec / np.linalg.norm(rod_vec, axis=-1)[..., None]
-    serial = np.degrees(np.arcsin(np.clip(u[..., 2], -1.0, 1.0))).min(axis=1) * nan
+    with np.errstate(invalid="ignore"):
+        u = rod_vec / np.linalg.norm(rod_vec, axis=-1)[..., None]
+        serial = np.degrees(np.arcsin(np.clip(u[..., 2], -1.0, 1.0))).min(axis=1) * nan
+    if tangents:
+        tangent *= nan[:, None, None]
+    return BatchState(rho, Q, closed, status, residual, P_m, R, pose, rod_vec, joints, margins,
+                      inside, serial, tangent)
 
+
+def judge_batch(checker: Checker, state: BatchState, tool_mm: float, collisions: str) -> BatchVerdict:
+    """Every constraint for a solved batch with a tool of ``tool_mm`` (mm)."""
+    names = constraint_names(collisions)
+    if not tool_mm >= 0.0:
+        raise InputError(f"--tool: a tool length cannot be negative, got {tool_mm:g} mm")
+    p = checker.machine.params
+    s = state
+    N = len(s.rho)
+    d_pu = p.l_p1 + tool_mm
+    tool_tip = (s.P_m / _MM + s.R[:, :, 2] * d_pu) * np.where(s.closed, 1.0, np.nan)[:, None]
+    alpha = np.radians(s.pose[:, 3])
     col = {name: i for i, name in enumerate(names)}
     violated = np.zeros((N, len(names)), dtype=bool)
-    violated[:, col["stroke"]] = ~np.all((rho >= p.rho_min) & (rho <= p.rho_max), axis=1)
-    violated[:, col["assembly"]] = ~closed
-    ok = closed
-    violated[:, col["leg1_singularity"]] = ok & ~(np.cos(alpha) > p.r1 / p.R1)
-    violated[:, col["glk_base"]] = ok & ~inside[:, :6].all(axis=1)
-    violated[:, col["glk_platform"]] = ok & ~inside[:, 6:].all(axis=1)
-    if collisions == "paper":
-        dx = rod_vec[..., 0] / _MM
-        eq7 = np.all(dx[:, :2] < 0.0, axis=1) & np.all(dx[:, 2:] > 0.0, axis=1)
-        violated[:, col["slider_leg"]] = ok & ~eq7
-        z = P[:, 2]
-        violated[:, col["hood"]] = ok & ~(z > p.z_hood + p.l_p2 * np.cos(alpha))
-        violated[:, col["table"]] = ok & ~(z + d_pu * np.cos(alpha) < p.z_table)
-    else:
-        hit = np.zeros(N, dtype=bool)
-        hit[ok] = checker.collision_model(tool_mm).any_collision_batch(m, Q[ok])
-        violated[:, col["collision"]] = hit
-    return BatchVerdict(names, violated, closed, status, Q, pose, tool_tip, joints, margins,
-                        serial, residual)
+    ok = s.closed
+    violated[:, col["stroke"]] = ~np.all((s.rho >= p.rho_min) & (s.rho <= p.rho_max), axis=1)
+    violated[:, col["assembly"]] = ~ok
+    with np.errstate(invalid="ignore"):
+        violated[:, col["leg1_singularity"]] = ok & ~(np.cos(alpha) > p.r1 / p.R1)
+        violated[:, col["glk_base"]] = ok & ~s.inside[:, :6].all(axis=1)
+        violated[:, col["glk_platform"]] = ok & ~s.inside[:, 6:].all(axis=1)
+        if collisions == "paper":
+            dx = s.rod_vec[..., 0] / _MM
+            eq7 = np.all(dx[:, :2] < 0.0, axis=1) & np.all(dx[:, 2:] > 0.0, axis=1)
+            violated[:, col["slider_leg"]] = ok & ~eq7
+            z = s.pose[:, 2]
+            violated[:, col["hood"]] = ok & ~(z > p.z_hood + p.l_p2 * np.cos(alpha))
+            violated[:, col["table"]] = ok & ~(z + d_pu * np.cos(alpha) < p.z_table)
+        else:
+            hit = np.zeros(N, dtype=bool)
+            Q = s.q[ok]
+            hit_ok = checker.collision_model(0.0).any_collision_batch(checker.machine, Q)
+            if tool_mm > 0.0:
+                hit_ok |= checker.tool_collision_model(tool_mm).any_collision_batch(checker.machine, Q)
+            hit[ok] = hit_ok
+            violated[:, col["collision"]] = hit
+    return BatchVerdict(s, float(tool_mm), names, violated, tool_tip)
