@@ -201,7 +201,9 @@ def fk(rho, p: Params, X0=None, iterations: int = 30, tol: float = 1e-9):
     Args:
         rho: slider positions (..., 3), mm.
         p: the model.
-        iterations: Newton steps (fixed count, every sample takes them all).
+        iterations: Newton steps at most; a sample stops once its step is
+            below 1e-13 of its size, or once it is clearly lost (its
+            residual grows past the rods' length squared).
         X0: starting (x, y, z, alpha) (..., 4), mm and rad; default
             x = y = alpha = 0, z = max(rho) + 0.85 L.
         tol: accepted residual of the rod-length equations, expressed as a
@@ -217,19 +219,28 @@ def fk(rho, p: Params, X0=None, iterations: int = 30, tol: float = 1e-9):
         X[..., 2] = rho.max(axis=-1) + 0.85 * min(p.L1, p.L2, p.L3)
     else:
         X = np.array(np.broadcast_to(X0, rho.shape[:-1] + (4,)), dtype=float)
+    shape = X.shape
+    X, rho = X.reshape(-1, 4), np.broadcast_to(rho, shape[:-1] + (3,)).reshape(-1, 3)
+    active = np.arange(len(X))  # samples still iterating
+    lost = 4.0 * max(p.L1, p.L2, p.L3) ** 2
     for _ in range(iterations):
-        f = closure_equations(X, rho, p)
-        J = _closure_jacobian(X, rho, p)
+        if len(active) == 0:
+            break
+        Xa, ra = X[active], rho[active]
+        f = closure_equations(Xa, ra, p)
+        J = _closure_jacobian(Xa, ra, p)
         # a singular system takes no step (and ends up not ok)
         singular = ~(np.abs(np.linalg.det(J)) > 1e-300)
         J[singular] = np.eye(4)
         f[singular] = 0.0
         dX = np.linalg.solve(J, -f[..., None])[..., 0]
-        dX[..., 3] = np.clip(dX[..., 3], -0.2, 0.2)
+        dX[:, 3] = np.clip(dX[:, 3], -0.2, 0.2)
         dX = np.nan_to_num(dX)
-        X = X + dX
-        if np.abs(dX).max(initial=0.0) <= 1e-13 * (1.0 + np.abs(X).max(initial=0.0)):
-            break  # every sample converged
+        X[active] = Xa + dX
+        going = (np.abs(dX).max(axis=1) > 1e-13 * (1.0 + np.abs(Xa).max(axis=1))) & ~singular
+        going &= np.abs(f).max(axis=1) < lost
+        active = active[going]
+    X, rho = X.reshape(shape), rho.reshape(shape[:-1] + (3,))
     f = closure_equations(X, rho, p)
     # |B-A|^2 - L^2 = f  ->  length error ~ f / (2 L)
     ok = np.all(np.abs(f) / (2 * p.L1) <= tol, axis=-1)

@@ -68,6 +68,27 @@ def _build_parser() -> argparse.ArgumentParser:
     check.add_argument("--collisions", choices=("coal", "paper"), default="coal",
                        help="interference model: coal shapes (default) or the paper's inequalities")
 
+    sample = sub.add_parser("sample", parents=[common],
+                            help="forward sampling of the strokes: reachable set of P and the tool tip")
+    sample.add_argument("--tool", metavar="MM", type=_finite("--tool"), action="append",
+                        help="tool length l_u, mm; repeat for several (default: the model's tool_lengths)")
+    grid = sample.add_mutually_exclusive_group()
+    grid.add_argument("--step", metavar="MM", type=_finite("--step"),
+                      help="regular grid of cell centres, cell size in mm (default 10)")
+    grid.add_argument("--samples", metavar="N", type=int, help="seeded uniform random samples")
+    sample.add_argument("--seed", metavar="S", type=int, default=0, help="random seed (default 0)")
+    sample.add_argument("--collisions", choices=("coal", "paper"), default="coal",
+                        help="interference model (default coal)")
+    sample.add_argument("--workers", metavar="N", type=int, default=None,
+                        help="worker processes (default: the number of cores)")
+    sample.add_argument("--out", metavar="DIR", default="out/sample",
+                        help="output directory; rerunning on it resumes (default out/sample)")
+    sample.add_argument("--ignore", metavar="NAME", action="append", default=[],
+                        help="leave a constraint out of feasibility (still counted); repeatable")
+    sample.add_argument("--chunk-size", metavar="N", type=int, default=4096, help="samples per chunk")
+    sample.add_argument("--voxel", metavar="MM", type=_finite("--voxel"), default=8.0,
+                        help="voxel size of the check volume estimate (default 8)")
+
     build = sub.add_parser("build-model", parents=[common],
                            help="generate the URDF and loop-closure file from the model file")
     build.add_argument("--out", metavar="DIR", default=None,
@@ -181,6 +202,57 @@ def _cmd_check(args) -> int:
     return EXIT_OK if v.computed else EXIT_NOT_COMPUTED
 
 
+def _progress_bar(label: str):
+    """A progress callback drawing a bar on stderr (tqdm)."""
+    from tqdm import tqdm
+
+    bar = None
+
+    def update(done: int, total: int) -> None:
+        nonlocal bar
+        if bar is None:
+            bar = tqdm(total=total, initial=done, unit="chunk", desc=label, file=sys.stderr,
+                       disable=None, leave=False)
+        else:
+            bar.update(done - bar.n)
+        if done >= total:
+            bar.close()
+
+    return update
+
+
+def _cmd_sample(args) -> int:
+    from verne_mb import sampling
+
+    p = _load_params(args)
+    if args.workers is not None and args.workers < 1:
+        raise InputError(f"--workers: expected at least 1, got {args.workers}")
+    if args.voxel <= 0:
+        raise InputError(f"--voxel: expected a positive size in mm, got {args.voxel:g}")
+    tools = tuple(args.tool) if args.tool else p.tool_lengths
+    step = args.step if args.step is not None or args.samples is not None else 10.0
+    plan = sampling.Plan.make(p, step_mm=step, samples=args.samples, seed=args.seed,
+                              chunk_size=args.chunk_size)
+    try:
+        summary = sampling.run(p, plan, tools, args.collisions, args.out, workers=args.workers,
+                               ignore=tuple(args.ignore), voxel_mm=args.voxel,
+                               progress=_progress_bar("sampling"))
+    except KeyboardInterrupt:
+        sys.stderr.write(f"verne-mb: interrupted; finished chunks are kept in {args.out}: "
+                         "rerun the same command to resume\n")
+        return 130
+    lines = [f"{summary['samples']} samples ({plan.mode}), {args.collisions} interference model, "
+             f"{summary['elapsed_s']:.1f} s"
+             + (f", {summary['samples_per_s']:.0f} samples/s" if summary["samples_per_s"] else ""),
+             "tool mm  point  volume m3   stderr m3   voxel m3   feasible",]
+    for r in summary["results"]:
+        lines.append(f"{r['tool_mm']:7g}  {r['point']:>5}  {r['volume_m3']:.5f}   {r['volume_stderr_m3']:.5f}"
+                     f"     {r['volume_voxel_m3']:.5f}    {r['feasible_samples']}")
+    lines.append(f"written to {args.out}/summary.json")
+    _emit(args, summary, "\n".join(lines))
+    return EXIT_OK
+
+
 def _cmd_build_model(args) -> int:
     from verne_mb import urdf
 
@@ -200,7 +272,8 @@ def _cmd_build_model(args) -> int:
     return EXIT_OK
 
 
-_COMMANDS = {"fk": _cmd_fk, "ik": _cmd_ik, "check": _cmd_check, "build-model": _cmd_build_model}
+_COMMANDS = {"fk": _cmd_fk, "ik": _cmd_ik, "check": _cmd_check, "sample": _cmd_sample,
+             "build-model": _cmd_build_model}
 
 
 def main(argv: list[str] | None = None) -> int:

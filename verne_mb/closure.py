@@ -429,6 +429,42 @@ def predict(machine: Machine, result: FKResult, rho_mm) -> np.ndarray:
     return machine.integrate(result.q, v)
 
 
+def capped_attempt(machine: Machine, rho_mm, q0: np.ndarray, steps: int = 1) -> tuple[str, np.ndarray]:
+    """A short multibody attempt where no good start is known: at most
+    ``steps`` plain Newton steps from ``q0`` with the sliders at ``rho_mm``.
+
+    Returns (status, q): ``ok`` when the closures then hold to ``TOL`` in the
+    working mode, ``unassemblable`` when they hold in another mode,
+    ``not_converged`` otherwise (no claim that no assembly exists). Leaves
+    the Machine's data at the returned q."""
+    q = machine.with_rho(q0, np.asarray(rho_mm, dtype=float) * _MM)
+    for _ in range(steps):
+        r, J = machine.residual_and_jacobian(q)
+        _, _, dvp, info = _dgesv(J[:, machine.passive_v], -r)
+        if info != 0:
+            break
+        scale = np.abs(dvp).max()
+        v = np.zeros(machine.model.nv)
+        v[machine.passive_v] = dvp / max(scale, 1.0)
+        q = machine.integrate(q, v)
+    r = machine.residual(q)
+    if machine.closure_errors(r).max() > TOL:
+        return "not_converged", q
+    return ("ok" if (machine.rod_drops() > 0.0).all() else "unassemblable"), q
+
+
+def platform_tangent(machine: Machine, q: np.ndarray) -> np.ndarray:
+    """d(v, omega)/d rho (6, 3) of the platform at a solved ``q``: its linear
+    and angular velocity, in the platform frame, per unit slider velocity
+    (m/m and rad/m), by the implicit-function theorem on the closures,
+    ``d q_passive / d rho = -J_p^-1 J_a``."""
+    _, J = machine.residual_and_jacobian(q)
+    _, _, T, info = _dgesv(J[:, machine.passive_v], -J[:, machine.rho_v])
+    if info != 0:
+        return np.full((6, 3), np.nan)
+    return T[machine.platform_rows]
+
+
 def home_seed(machine: Machine) -> np.ndarray:
     """A starting configuration built from the model alone (no closed form):
     sliders at the home rho, the platform unrotated at the mean of

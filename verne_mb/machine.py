@@ -90,6 +90,9 @@ class Machine:
         self.passive_v = np.setdiff1d(np.arange(model.nv), self.rho_v)
         self.platform_joint = self._joint("platform")
         self.platform_q = model.idx_qs[self.platform_joint]
+        #: rows of the platform's 6 coordinates (v, omega, platform frame) among the passive ones
+        self.platform_rows = np.searchsorted(self.passive_v,
+                                             model.idx_vs[self.platform_joint] + np.arange(6))
         self.closures = closures
         self.constraints = []
         for c in closures:

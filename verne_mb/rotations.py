@@ -102,3 +102,11 @@ def matrices_from_quaternions(quat: np.ndarray) -> np.ndarray:
     R[..., 2, 1] = 2 * (y * z + x * w)
     R[..., 2, 2] = 1 - 2 * (x * x + y * y)
     return R
+
+
+def z_axes_from_rpy(roll, pitch, yaw) -> np.ndarray:
+    """Third columns (..., 3) of ``Rz(yaw) Ry(pitch) Rx(roll)`` (angles in rad)."""
+    cr, sr = np.cos(roll), np.sin(roll)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    return np.stack([cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr], axis=-1)

@@ -221,8 +221,6 @@ class BatchState:
         rod_vec: (N, 6, 3) A_ij -> B_ij, m, world.
         joints: (N, 12, 2) delta, beta (deg); margins: (N, 12) GLK margins (deg);
         inside: (N, 12) within the GLK limit; serial_margin: (N,) degrees.
-        tangent: (N, 6, 3) d(platform v, omega in the platform frame) / d rho
-            (implicit-function theorem), when asked for; NaN where not closed.
     """
 
     rho: np.ndarray
@@ -238,7 +236,8 @@ class BatchState:
     margins: np.ndarray
     inside: np.ndarray
     serial_margin: np.ndarray
-    tangent: np.ndarray | None = None
+    #: coal hits of the tool-free bodies, computed once for all tool lengths
+    base_hits: np.ndarray | None = None
 
 
 @dataclass
@@ -272,8 +271,7 @@ class BatchVerdict:
 
 
 def solve_batch(checker: Checker, rho_mm, q0: np.ndarray | None = None, *,
-                max_iter: int = 50, budget_iter: int | None = None,
-                tangents: bool = False) -> BatchState:
+                max_iter: int = 50, budget_iter: int | None = None) -> BatchState:
     """Solve and read N slider triples (N, 3), mm.
 
     Each sample starts from the closed-form predictor (or ``q0``); its closure
@@ -281,10 +279,11 @@ def solve_batch(checker: Checker, rho_mm, q0: np.ndarray | None = None, *,
     solver's stopping residual, solved by :func:`closure.solve` (up to
     ``max_iter`` steps, walking from home when that fails). Where the
     predictor itself found no working-mode pose, ``budget_iter`` (if given)
-    caps the multibody attempt instead: a Newton/LM solve from the seed with
-    that many steps and no walk (sampling uses it: over the stroke box a
-    third of the triples cannot assemble, and the full fallback would
-    dominate the run; tests check that the capped attempt misses no assembly).
+    caps the multibody attempt instead (:func:`closure.capped_attempt`, that
+    many Newton steps, no walk; status ``not_converged`` when it fails).
+    Sampling uses it: over the stroke box a third of the triples cannot
+    assemble, and the full fallback would dominate the run; a test checks
+    that the full solve finds no assembly where the capped attempt fails.
     """
     from verne_mb import analytic
     from verne_mb.rotations import matrices_from_quaternions, rpy_from_matrices
@@ -303,35 +302,29 @@ def solve_batch(checker: Checker, rho_mm, q0: np.ndarray | None = None, *,
     residual = np.full(N, np.inf)
     R_rod = np.full((N, 6, 3, 3), np.nan)
     R_housing = np.full((N, 6, 3, 3), np.nan)
-    tangent = np.full((N, 6, 3), np.nan) if tangents else None
-    passive = m.passive_v
-    platform_rows = np.searchsorted(passive, m.model.idx_vs[m.platform_joint] + np.arange(6))
     stop2 = closure.TOL_STOP**2
     cds = m.constraint_datas
     for n in range(N):
         q = Q[n]
-        r, J = m.residual_and_jacobian(q) if tangents else (m.residual(q), None)
-        if r @ r > stop2:  # the predictor is not close enough: solve on the model
-            if predicted[n] or budget_iter is None:
-                res = closure.solve(m, rho[n], q, check_stroke=False, sigma=False, max_iter=max_iter)
-            else:
-                res = closure.solve(m, rho[n], q, check_stroke=False, sigma=False,
-                                    max_iter=budget_iter, retry_home=False)
+        capped = budget_iter is not None and not predicted[n]
+        r = None if capped else m.residual(q)
+        if capped:
+            status[n], q_end = closure.capped_attempt(m, rho[n], q, budget_iter)
+            if status[n] != "ok":
+                continue
+            Q[n] = q_end
+            r = m.residual(q_end)
+        elif r @ r > stop2:  # the predictor is not close enough: solve on the model
+            res = closure.solve(m, rho[n], q, check_stroke=False, sigma=False, max_iter=max_iter)
             status[n] = res.status
             if not (res.residual_m <= closure.TOL):
                 continue
             Q[n] = res.q
-            r, J = m.residual_and_jacobian(res.q) if tangents else (m.residual(res.q), None)
+            r = m.residual(res.q)
         residual[n] = np.sqrt((r.reshape(6, 3) ** 2).sum(axis=1)).max()
         for k, cd in enumerate(cds):
             R_rod[n, k] = cd.oMc1.rotation
             R_housing[n, k] = cd.oMc2.rotation
-        if tangents:
-            Jp = J[:, passive]
-            try:
-                tangent[n] = -np.linalg.solve(Jp, J[:, m.rho_v])[platform_rows]
-            except np.linalg.LinAlgError:
-                pass
     closed = residual <= closure.TOL
     # rods: A -> tip = R_rod @ l_k (the rod vector in tip-frame coordinates)
     rod_vec = np.einsum("nkij,kj->nki", R_rod, np.array(m._rod_local))
@@ -355,10 +348,8 @@ def solve_batch(checker: Checker, rho_mm, q0: np.ndarray | None = None, *,
     with np.errstate(invalid="ignore"):
         u = rod_vec / np.linalg.norm(rod_vec, axis=-1)[..., None]
         serial = np.degrees(np.arcsin(np.clip(u[..., 2], -1.0, 1.0))).min(axis=1) * nan
-    if tangents:
-        tangent *= nan[:, None, None]
     return BatchState(rho, Q, closed, status, residual, P_m, R, pose, rod_vec, joints, margins,
-                      inside, serial, tangent)
+                      inside, serial)
 
 
 def judge_batch(checker: Checker, state: BatchState, tool_mm: float, collisions: str) -> BatchVerdict:
@@ -391,7 +382,9 @@ def judge_batch(checker: Checker, state: BatchState, tool_mm: float, collisions:
         else:
             hit = np.zeros(N, dtype=bool)
             Q = s.q[ok]
-            hit_ok = checker.collision_model(0.0).any_collision_batch(checker.machine, Q)
+            if s.base_hits is None:
+                s.base_hits = checker.collision_model(0.0).any_collision_batch(checker.machine, Q)
+            hit_ok = s.base_hits.copy()
             if tool_mm > 0.0:
                 hit_ok |= checker.tool_collision_model(tool_mm).any_collision_batch(checker.machine, Q)
             hit[ok] = hit_ok
