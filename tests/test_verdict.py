@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from verne_mb import analytic, cli, closure, params
-from verne_mb.verdict import Checker
+from verne_mb.verdict import Checker, solve_batch
 
 TOOL = 100.0
 
@@ -245,3 +245,22 @@ def test_batched_verdicts_equal_one_at_a_time(checker, model):
             assert np.abs(bv.margins[n] - v.joints[:, 2]).max() <= 1e-9
             assert np.abs(bv.tool_tip[n] - v.tool_tip_mm).max() <= 1e-6
             assert bv.serial_margin[n] == pytest.approx(v.serial_margin_deg, abs=1e-9)
+
+
+def test_batched_collisions_do_not_depend_on_the_order_of_the_batch(checker, machine, nominal):
+    """A deep penetration (the spindle inside the table at rho = 745, 995,
+    965) among 2000 neighbours of a 10 mm grid: the batched coal verdicts,
+    forward and reversed, equal the one-at-a-time ones (coal's cached GJK
+    guess made them order-dependent)."""
+    from verne_mb import sampling
+
+    plan = sampling.Plan.make(nominal, step_mm=10.0)
+    _, rho = plan.chunk(221)
+    assert np.any(np.all(rho == [745.0, 995.0, 965.0], axis=1))
+    state = solve_batch(checker, rho[:2000], budget_iter=1)
+    Q = state.q[state.closed]
+    cm = checker.collision_model(0.0)
+    forward = cm.any_collision_batch(machine, Q)
+    backward = cm.any_collision_batch(machine, Q[::-1])[::-1]
+    one_by_one = np.array([bool(cm.check(machine, q, distances=False)[0]) for q in Q])
+    assert np.array_equal(forward, backward) and np.array_equal(forward, one_by_one)

@@ -98,6 +98,8 @@ class CollisionModel:
         one thread: parallelism comes from the worker processes)."""
         if self._pool is None:
             self._pool = pin.GeometryPool(machine.model, self.geom_model, 1)
+            for gd in self._pool.getGeometryDatas():
+                _no_cached_guess(gd)
         if len(Q) == 0:
             return np.zeros(0, dtype=bool)
         return np.asarray(pin.computeCollisionsInParallel(
@@ -113,6 +115,21 @@ class CollisionModel:
                       gb.geometry, coal.Transform3s(self.geom_data.oMg[self.geom_model.getGeometryId(b)]),
                       req, res)
         return res.min_distance / _MM
+
+
+def _no_cached_guess(geom_data: pin.GeometryData) -> None:
+    """Start every GJK from coal's default guess, not from the previous call's.
+
+    Measured with coal 3.0.3: with the cached guess (Pinocchio's default) the
+    verdict of a deep penetration (spindle inside the table) depended on
+    which configuration was checked before it, so a batch gave another
+    answer in reverse order. Each verdict must depend on its pose alone."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # the flag is deprecated, still honoured
+        for request in geom_data.collisionRequests:
+            request.enable_cached_gjk_guess = False
 
 
 def build(machine: Machine, tool_mm: float, only_with: str | None = None) -> CollisionModel:
@@ -160,4 +177,6 @@ def build(machine: Machine, tool_mm: float, only_with: str | None = None) -> Col
         if a in names and b in names:  # the tool is absent for l_u = 0
             gm.addCollisionPair(pin.CollisionPair(names.index(a), names.index(b)))
             pairs.append((a, b))
-    return CollisionModel(float(tool_mm), gm, pin.GeometryData(gm), pairs)
+    gd = pin.GeometryData(gm)
+    _no_cached_guess(gd)
+    return CollisionModel(float(tool_mm), gm, gd, pairs)
