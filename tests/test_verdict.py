@@ -264,3 +264,27 @@ def test_batched_collisions_do_not_depend_on_the_order_of_the_batch(checker, mac
     backward = cm.any_collision_batch(machine, Q[::-1])[::-1]
     one_by_one = np.array([bool(cm.check(machine, q, distances=False)[0]) for q in Q])
     assert np.array_equal(forward, backward) and np.array_equal(forward, one_by_one)
+
+
+def test_coal_collide_agrees_with_coal_distance_pair_by_pair(checker, machine):
+    """Two coal queries, one question: a pair collides exactly where its
+    signed distance is negative. (coal 3.0.3 without the contact asked for
+    missed a spindle 49 mm deep in the table, at rho = 865, 725, 815.)"""
+    import pinocchio as pin
+
+    rng = np.random.default_rng(45)
+    rho = np.vstack([[865.0, 725.0, 815.0], rng.uniform(0, 1100, (500, 3))])
+    state = solve_batch(checker, rho, budget_iter=1)
+    cm = checker.collision_model(TOOL)
+    checked = 0
+    for q in state.q[state.closed]:
+        pin.computeCollisions(machine.model, machine.data, cm.geom_model, cm.geom_data, q, False)
+        pin.computeDistances(cm.geom_model, cm.geom_data)
+        for k in range(len(cm.pairs)):
+            d = cm.geom_data.distanceResults[k].min_distance
+            if abs(d) > 1e-6:
+                assert cm.geom_data.collisionResults[k].isCollision() == (d < 0), (cm.pairs[k], d)
+                checked += 1
+    assert checked > 10000
+    v = checker.check((865.0, 725.0, 815.0), 0.0, "coal")
+    assert ("spindle", "table") in v.collisions

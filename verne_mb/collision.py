@@ -99,7 +99,7 @@ class CollisionModel:
         if self._pool is None:
             self._pool = pin.GeometryPool(machine.model, self.geom_model, 1)
             for gd in self._pool.getGeometryDatas():
-                _no_cached_guess(gd)
+                _robust_requests(gd)
         if len(Q) == 0:
             return np.zeros(0, dtype=bool)
         return np.asarray(pin.computeCollisionsInParallel(
@@ -117,19 +117,26 @@ class CollisionModel:
         return res.min_distance / _MM
 
 
-def _no_cached_guess(geom_data: pin.GeometryData) -> None:
-    """Start every GJK from coal's default guess, not from the previous call's.
+def _robust_requests(geom_data: pin.GeometryData) -> None:
+    """Make every collision request answer from the pose alone, correctly.
 
-    Measured with coal 3.0.3: with the cached guess (Pinocchio's default) the
-    verdict of a deep penetration (spindle inside the table) depended on
-    which configuration was checked before it, so a batch gave another
-    answer in reverse order. Each verdict must depend on its pose alone."""
+    Measured with coal 3.0.3 and Pinocchio 4.1:
+
+    * with the cached GJK guess (Pinocchio's default) the verdict of a deep
+      penetration depended on the configuration checked before it (a batch
+      answered otherwise in reverse order): start from the default guess;
+    * with ``enable_contact = False`` (Pinocchio's default) ``collide`` missed
+      a spindle (cylinder) 49 mm deep inside the table (box) that
+      ``distance`` measured, and found it with the shapes swapped: ask for
+      the contact, which takes coal's other, correct path.
+    """
     import warnings
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)  # the flag is deprecated, still honoured
         for request in geom_data.collisionRequests:
             request.enable_cached_gjk_guess = False
+            request.enable_contact = True
 
 
 def build(machine: Machine, tool_mm: float, only_with: str | None = None) -> CollisionModel:
@@ -178,5 +185,5 @@ def build(machine: Machine, tool_mm: float, only_with: str | None = None) -> Col
             gm.addCollisionPair(pin.CollisionPair(names.index(a), names.index(b)))
             pairs.append((a, b))
     gd = pin.GeometryData(gm)
-    _no_cached_guess(gd)
+    _robust_requests(gd)
     return CollisionModel(float(tool_mm), gm, gd, pairs)

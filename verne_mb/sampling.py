@@ -42,7 +42,7 @@ _MM = 1e-3
 #: Newton/LM steps given to the multibody model where the closed-form
 #: predictor found no working-mode pose (see verdict.solve_batch).
 BUDGET_ITER = 1
-FORMAT = 2  # bump when chunk contents change: older runs are then refused, not mixed
+FORMAT = 3  # bump when chunk contents change: older runs are then refused, not mixed
 
 
 @dataclass(frozen=True)
