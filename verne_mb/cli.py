@@ -89,6 +89,20 @@ def _build_parser() -> argparse.ArgumentParser:
     sample.add_argument("--voxel", metavar="MM", type=_finite("--voxel"), default=8.0,
                         help="voxel size of the check volume estimate (default 8)")
 
+    geo = sub.add_parser("geometric", parents=[common],
+                         help="the paper's geometric method (Steps 1-15): workspace volumes, f1/f2 files")
+    geo.add_argument("--tool", metavar="MM", type=_finite("--tool"), action="append",
+                     help="tool length l_u, mm; repeat for several (default: the model's tool_lengths)")
+    geo.add_argument("--dz", metavar="MM", type=_finite("--dz"), default=5.0, help="z step, mm (default 5)")
+    geo.add_argument("--dalpha", metavar="DEG", type=_finite("--dalpha"), default=0.1,
+                     help="alpha step, degrees (default 0.1)")
+    geo.add_argument("--dt", metavar="MM", type=_finite("--dt"), default=0.5,
+                     help="step along each half ellipse, mm (default 0.5)")
+    geo.add_argument("--f2-step", metavar="MM", type=_finite("--f2-step"), default=10.0,
+                     help="x step of the f2 points, mm (default 10)")
+    geo.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    geo.add_argument("--out", metavar="DIR", default="out/geometric", help="output directory")
+
     build = sub.add_parser("build-model", parents=[common],
                            help="generate the URDF and loop-closure file from the model file")
     build.add_argument("--out", metavar="DIR", default=None,
@@ -253,6 +267,22 @@ def _cmd_sample(args) -> int:
     return EXIT_OK
 
 
+def _cmd_geometric(args) -> int:
+    from verne_mb import geometric
+
+    p = _load_params(args)
+    tools = tuple(args.tool) if args.tool else p.tool_lengths
+    summary = geometric.run(p, tools, args.out, dz=args.dz, dalpha_deg=args.dalpha, dt_mm=args.dt,
+                            f2_dx_mm=args.f2_step, figures=not args.no_figures)
+    lines = [f"geometric method: dz = {summary['steps']['dz_mm']:.3f} mm, "
+             f"dalpha = {summary['steps']['dalpha_deg']:.4f} deg, {summary['elapsed_s']:.1f} s",
+             "tool mm  point  volume m3"]
+    lines += [f"{r['tool_mm']:7g}  {r['point']:>5}  {r['volume_m3']:.5f}" for r in summary["results"]]
+    lines.append(f"written to {args.out}/summary.json (f1, f2 files and figures beside it)")
+    _emit(args, summary, "\n".join(lines))
+    return EXIT_OK
+
+
 def _cmd_build_model(args) -> int:
     from verne_mb import urdf
 
@@ -273,7 +303,7 @@ def _cmd_build_model(args) -> int:
 
 
 _COMMANDS = {"fk": _cmd_fk, "ik": _cmd_ik, "check": _cmd_check, "sample": _cmd_sample,
-             "build-model": _cmd_build_model}
+             "geometric": _cmd_geometric, "build-model": _cmd_build_model}
 
 
 def main(argv: list[str] | None = None) -> int:
