@@ -178,3 +178,16 @@ def test_bad_sample_arguments_exit_2(tmp_path, capsys, argv, name):
 
     assert cli.main(["sample", "--out", str(tmp_path / "x"), *argv]) == 2
     assert name in capsys.readouterr().err
+
+
+def test_forward_sampling_and_the_geometric_method_agree_on_the_volumes(paper_run, nominal):
+    """The two independent witnesses: the multibody forward sampling (paper
+    interference model) and the paper's geometric method (no multibody model
+    at all) measure the same workspace volumes, for P and the tool tip."""
+    from verne_mb import geometric
+
+    _, _, s = paper_run
+    ws = geometric.scan(geometric.GeometricModel(nominal), (0.0, 200.0), dz=10.0, dalpha_deg=0.25, dt_mm=1.0)
+    for r in s["results"]:
+        g = ws.volume[(r["tool_mm"], r["point"])]
+        assert abs(r["volume_m3"] - g) <= max(3 * r["volume_stderr_m3"], 0.005 * g), (r, g)
