@@ -103,6 +103,18 @@ def _build_parser() -> argparse.ArgumentParser:
     geo.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     geo.add_argument("--out", metavar="DIR", default="out/geometric", help="output directory")
 
+    snap = sub.add_parser("snapshot", parents=[common],
+                          help="a meshcat scene of the machine (and workspace) saved as one HTML file")
+    snap.add_argument("--rho", metavar=("R1", "R2", "R3"), nargs=3, type=_finite("--rho"),
+                      help="slider positions, mm (default: the home pose)")
+    snap.add_argument("--tool", metavar="MM", type=_finite("--tool"), default=0.0, help="tool length, mm")
+    snap.add_argument("--workspace", metavar="DIR", help="a verne-mb sample output to show")
+    snap.add_argument("--infeasible", action="store_true", help="also show infeasible sampled poses")
+    snap.add_argument("--path", metavar="FILE", help="animate a path: rows of RHO1 RHO2 RHO3 (mm)")
+    snap.add_argument("--tip-path", metavar="FILE",
+                      help="animate a path of tool-tip points: rows of X Y Z (mm)")
+    snap.add_argument("--out", metavar="FILE.html", required=True, help="the HTML file to write")
+
     build = sub.add_parser("build-model", parents=[common],
                            help="generate the URDF and loop-closure file from the model file")
     build.add_argument("--out", metavar="DIR", default=None,
@@ -283,6 +295,52 @@ def _cmd_geometric(args) -> int:
     return EXIT_OK
 
 
+def _read_rows(path: str, option: str):
+    import numpy as np
+
+    try:
+        rows = np.loadtxt(path, delimiter="," if path.endswith(".csv") else None, ndmin=2)
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{option}: cannot read {path}: {exc}") from None
+    if rows.shape[1] != 3 or len(rows) < 2:
+        raise InputError(f"{option}: expected at least two rows of three numbers in {path}")
+    return rows
+
+
+def _cmd_snapshot(args) -> int:
+    import numpy as np
+
+    from verne_mb import closure, viewer
+    from verne_mb.verdict import Checker
+
+    if args.tool < 0:
+        raise InputError(f"--tool: a tool length cannot be negative, got {args.tool:g} mm")
+    if args.workspace and not (Path(args.workspace) / "summary.json").is_file():
+        raise InputError(f"--workspace: {args.workspace} holds no verne-mb sample output (summary.json)")
+    p = _load_params(args)
+    checker = Checker(closure.build(p))
+    path = None
+    if args.path:
+        path = _read_rows(args.path, "--path")
+    elif args.tip_path:
+        path = viewer.tip_path_to_rho(p, _read_rows(args.tip_path, "--tip-path"), p.l_p1 + args.tool)
+        if np.isnan(path).any():
+            bad = int(np.flatnonzero(np.isnan(path).any(axis=1))[0])
+            raise InputError(f"--tip-path: row {bad + 1} is out of reach")
+    try:
+        snap = viewer.snapshot(checker, args.rho, args.tool, args.workspace, path, args.out,
+                               infeasible=args.infeasible)
+    except ValueError as exc:
+        sys.stderr.write(f"verne-mb: {exc}\n")
+        return EXIT_NOT_COMPUTED
+    v = snap.verdict
+    payload = {"status": v.fk.status, "out": args.out, "feasible": v.feasible, "violations": v.violations,
+               "collisions": [list(c) for c in v.collisions]}
+    _emit(args, payload, f"wrote {args.out}  (pose {v.fk.status}, "
+                         f"{'feasible' if v.feasible else 'violations: ' + ', '.join(v.violations)})")
+    return EXIT_OK
+
+
 def _cmd_build_model(args) -> int:
     from verne_mb import urdf
 
@@ -303,7 +361,7 @@ def _cmd_build_model(args) -> int:
 
 
 _COMMANDS = {"fk": _cmd_fk, "ik": _cmd_ik, "check": _cmd_check, "sample": _cmd_sample,
-             "geometric": _cmd_geometric, "build-model": _cmd_build_model}
+             "geometric": _cmd_geometric, "snapshot": _cmd_snapshot, "build-model": _cmd_build_model}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -206,7 +206,7 @@ def run_signature(p: Params, plan: Plan, tools, collisions, ignore) -> dict:
 
 
 def run(p: Params, plan: Plan, tools, collisions: str, out_dir: str | Path, *,
-        workers: int | None = None, ignore=(), voxel_mm: float = 8.0,
+        workers: int | None = None, ignore=(), voxel_mm: float = 8.0, meshes: bool = True,
         progress: Callable[[int, int], None] | None = None) -> dict:
     """Sample, judge, write ``out_dir``; returns the summary (also ``summary.json``).
 
@@ -219,6 +219,8 @@ def run(p: Params, plan: Plan, tools, collisions: str, out_dir: str | Path, *,
         workers: worker processes (default: the number of cores).
         ignore: constraint names left out of feasibility (still counted).
         voxel_mm: voxel size of the independent volume estimate.
+        meshes: also write the workspace surfaces (marching cubes over the
+            voxels) as ``meshes/<P|U>_tool<L>mm.stl``, in mm.
         progress: called with (finished chunks, total chunks) as chunks finish.
     """
     names = constraint_names(collisions)
@@ -276,7 +278,17 @@ def run(p: Params, plan: Plan, tools, collisions: str, out_dir: str | Path, *,
     elapsed = time.perf_counter() - t0
     data = load(out)
     computed = sum(min(plan.chunk_size, plan.samples - c * plan.chunk_size) for c in todo)
-    summary = summarize(p, plan, data, tools, collisions, ignore, voxel_mm)
+    grids: dict = {}
+    summary = summarize(p, plan, data, tools, collisions, ignore, voxel_mm, grids)
+    if meshes:
+        from verne_mb import meshes as mesh_io
+
+        for (tool, point), occ in grids.items():
+            mesh = mesh_io.surface(occ)
+            path = mesh_io.write_stl(mesh, out / "meshes" / f"{point}_tool{tool:g}mm.stl")
+            res = next(r for r in summary["results"] if r["tool_mm"] == tool and r["point"] == point)
+            res["mesh"] = {"stl": str(path.relative_to(out)), "volume_m3": float(abs(mesh.volume)) * 1e-9,
+                           "watertight": bool(mesh.is_watertight)}
     summary.update({
         "elapsed_s": elapsed,
         "samples_per_s": computed / elapsed if computed and elapsed > 0 else None,
@@ -371,25 +383,43 @@ def _stderr(plan: Plan, f: np.ndarray, rho: np.ndarray) -> float:
     return float(parts.std(ddof=1) / math.sqrt(8))
 
 
-def voxel_volume(p: Params, plan: Plan, data, feasible: np.ndarray, point: str, d_pu_mm: float,
-                 voxel_mm: float) -> float:
-    """Independent volume estimate (m^3): task-space voxels of ``voxel_mm``
-    whose centre maps, by the closed-form inverse kinematics (for U through
-    Eq. 17 solved for P), to slider positions whose sample cell (grid) or
-    nearest sample (random) is feasible."""
+@dataclass
+class Occupancy:
+    """Task-space voxels classified feasible (see :func:`occupancy`).
+
+    Attributes:
+        origin_mm: centre of voxel (0, 0, 0), mm. voxel_mm: voxel size.
+        grid: (nx, ny, nz) bool, True where the voxel centre is feasible.
+    """
+
+    origin_mm: np.ndarray
+    voxel_mm: float
+    grid: np.ndarray
+
+    @property
+    def volume_m3(self) -> float:
+        return float(self.grid.sum()) * (self.voxel_mm * _MM) ** 3
+
+
+def occupancy(p: Params, plan: Plan, data, feasible: np.ndarray, point: str, d_pu_mm: float,
+              voxel_mm: float) -> Occupancy:
+    """Task-space voxels of ``voxel_mm`` whose centre maps, by the closed-form
+    inverse kinematics (for U through Eq. 17 solved for P), to slider
+    positions whose sample cell (grid) or nearest sample (random) is feasible.
+    The grid spans the feasible points plus three voxels on every side."""
     from verne_mb import analytic
 
     pts = points_of(data, point, d_pu_mm)[feasible]
     if len(pts) == 0:
-        return 0.0
+        return Occupancy(np.zeros(3), voxel_mm, np.zeros((1, 1, 1), dtype=bool))
     lo = pts.min(axis=0) - 3 * voxel_mm
     hi = pts.max(axis=0) + 3 * voxel_mm
     axes = [np.arange(a + voxel_mm / 2, b, voxel_mm) for a, b in zip(lo, hi)]
+    grid = np.zeros(tuple(len(a) for a in axes), dtype=bool)
     if plan.mode == "random":
         from scipy.spatial import cKDTree
 
         tree = cKDTree(data["rho_mm"])
-    count = 0
     X, Y = np.meshgrid(axes[0], axes[1], indexing="ij")
     X, Y = X.ravel(), Y.ravel()
     # alpha depends on (x, y) of P only (Eq. 5); for U, P_y = U_y + d_pu sin(alpha)
@@ -401,7 +431,7 @@ def voxel_volume(p: Params, plan: Plan, data, feasible: np.ndarray, point: str, 
             Py = Y + d_pu_mm * np.sin(alpha)
             alpha, ok_col = analytic.alpha_of_xy(X, Py, p)
     lift = d_pu_mm * np.cos(alpha) if point == "U" else 0.0
-    for z in axes[2]:
+    for iz, z in enumerate(axes[2]):
         rho = analytic.rho_of_pose(X, Py, z - lift, alpha, p)
         with np.errstate(invalid="ignore"):
             ok = ok_col & np.all((rho >= plan.rho_min) & (rho <= plan.rho_max), axis=1)
@@ -410,16 +440,32 @@ def voxel_volume(p: Params, plan: Plan, data, feasible: np.ndarray, point: str, 
         r = rho[ok]
         if plan.mode == "grid":
             ijk = np.clip(((r - plan.rho_min) / plan.step_mm).astype(int), 0, plan.n_per_axis - 1)
-            flat = np.ravel_multi_index(ijk.T, (plan.n_per_axis,) * 3)
-            count += int(feasible[flat].sum())
+            hit = feasible[np.ravel_multi_index(ijk.T, (plan.n_per_axis,) * 3)]
         else:
-            _, nearest = tree.query(r)
-            count += int(feasible[nearest].sum())
-    return count * (voxel_mm * _MM) ** 3
+            hit = feasible[tree.query(r)[1]]
+        column = np.zeros(len(X), dtype=bool)
+        column[np.flatnonzero(ok)[hit]] = True
+        grid[:, :, iz] = column.reshape(len(axes[0]), len(axes[1]))
+    return Occupancy(np.array([a[0] for a in axes]), voxel_mm, grid)
 
 
-def summarize(p: Params, plan: Plan, data, tools, collisions, ignore, voxel_mm) -> dict:
-    """The ``summary.json`` of a run (interfaces.md), from its loaded chunks."""
+def voxel_volume(p: Params, plan: Plan, data, feasible: np.ndarray, point: str, d_pu_mm: float,
+                 voxel_mm: float) -> float:
+    """Independent volume estimate (m^3): the feasible voxels of :func:`occupancy`."""
+    return occupancy(p, plan, data, feasible, point, d_pu_mm, voxel_mm).volume_m3
+
+
+def _occupancy_into(grids, key, *args) -> Occupancy:
+    occ = occupancy(*args)
+    if grids is not None:
+        grids[key] = occ
+    return occ
+
+
+def summarize(p: Params, plan: Plan, data, tools, collisions, ignore, voxel_mm,
+              grids: dict | None = None) -> dict:
+    """The ``summary.json`` of a run (interfaces.md), from its loaded chunks.
+    ``grids``, if given, receives the voxel occupancy per (tool, point)."""
     names = constraint_names(collisions)
     N = len(data["index"])
     if N != plan.samples:
@@ -439,7 +485,8 @@ def summarize(p: Params, plan: Plan, data, tools, collisions, ignore, voxel_mm) 
                 "point": point,
                 "volume_m3": float(plan.weight_m3 * det.sum()),
                 "volume_stderr_m3": _stderr(plan, det, data["rho_mm"]),
-                "volume_voxel_m3": voxel_volume(p, plan, data, feas, point, d_pu, voxel_mm),
+                "volume_voxel_m3": _occupancy_into(grids, (tool, point), p, plan, data, feas, point,
+                                                   d_pu, voxel_mm).volume_m3,
                 "voxel_mm": voxel_mm,
                 "feasible_samples": int(feas.sum()),
                 "violations": counts,

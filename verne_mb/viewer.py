@@ -1,0 +1,362 @@
+"""Meshcat scenes of the machine and its workspace, saved as one HTML file.
+
+The scene is drawn from the same shapes as the coal collision model, at a
+solved pose, and shown with z up for the eye (the model keeps the paper's
+z down: the root of the scene is turned 180 degrees about x). Colliding
+bodies are red; a joint beyond its GLK limit is a red sphere. With a
+sampling output, the workspace of P and of the tool tip is added as point
+clouds coloured by the constraint that binds them nearest, and as
+surfaces; every layer can be toggled in meshcat's control panel.
+
+No meshcat server is used: :class:`SceneRecorder` takes meshcat's drawing
+commands as a server would, and :meth:`SceneRecorder.html` writes them,
+with meshcat's JavaScript inlined, into a page that opens from disk with no
+network. Lengths in the scene: metres (three.js units).
+"""
+
+from __future__ import annotations
+
+import base64
+import math
+from pathlib import Path
+
+import meshcat
+import meshcat.geometry as mg
+import meshcat.transformations as mtf
+import numpy as np
+import umsgpack
+
+from verne_mb.params import RODS
+
+_MM = 1e-3
+#: Colours (0xRRGGBB) of the bodies, of the joints and of the binding constraints.
+COLOURS = {
+    "rod": 0xB0B0B0, "platform": 0x4C72B0, "spindle": 0x55A868, "tool": 0xDD8452,
+    "hood": 0x8172B3, "table": 0x937860, "guideway": 0x606060, "carriage": 0xC4AD66,
+    "collision": 0xE02020, "joint_ok": 0x30B030, "joint_bad": 0xE02020,
+}
+BINDING_COLOURS = {
+    "stroke": (0.12, 0.47, 0.71), "assembly": (0.5, 0.5, 0.5), "leg1_singularity": (0.58, 0.4, 0.74),
+    "glk_base": (1.0, 0.5, 0.05), "glk_platform": (0.84, 0.15, 0.16), "slider_leg": (0.55, 0.34, 0.29),
+    "hood": (0.09, 0.75, 0.81), "table": (0.74, 0.74, 0.13), "collision": (0.17, 0.63, 0.17),
+}
+
+
+class SceneRecorder:
+    """A meshcat window that records drawing commands into a scene tree.
+
+    Pass it as ``meshcat.Visualizer(window=SceneRecorder())``; nothing is
+    sent anywhere. ``html()`` replays the tree the way meshcat's server
+    does for its static page."""
+
+    def __init__(self):
+        from meshcat.servers.tree import SceneTree
+
+        self.tree = SceneTree()
+
+    def send(self, command) -> None:
+        from meshcat.servers.tree import find_node
+
+        data = command.lower()
+        kind = data["type"]
+        path = [part for part in data["path"].split("/") if part]
+        packed = umsgpack.packb(data)
+        if kind == "delete":
+            if path:
+                find_node(self.tree, path[:-1]).pop(path[-1], None)
+            else:
+                self.tree.clear()
+            return
+        node = find_node(self.tree, path)
+        if kind == "set_object":
+            node.object, node.properties = packed, []
+        elif kind == "set_transform":
+            node.transform = packed
+        elif kind == "set_property":
+            node.properties.append(packed)
+        elif kind == "set_animation":
+            node.animation = packed
+
+    def commands(self) -> list[bytes]:
+        """The recorded commands, in the order a viewer must receive them."""
+        from meshcat.servers.tree import walk
+
+        out = []
+        for node in walk(self.tree):
+            if node.object is not None:
+                out.append(node.object)
+            out.extend(node.properties)
+            if node.transform is not None:
+                out.append(node.transform)
+            if node.animation is not None:
+                out.append(node.animation)
+        return out
+
+    def html(self, title: str = "verne_mb") -> str:
+        """A self-contained page: meshcat's viewer script inlined, then the
+        commands as base64 strings decoded in the page (no fetch, no network)."""
+        js = (Path(meshcat.__file__).parent / "viewer" / "dist" / "main.min.js").read_text(encoding="utf-8")
+        if "</script" in js.lower():
+            raise RuntimeError("meshcat's script contains '</script': it cannot be inlined as is")
+        blobs = ",\n".join(f'"{base64.b64encode(c).decode("ascii")}"' for c in self.commands())
+        return f"""<!DOCTYPE html>
+<html>
+<head><meta charset="utf-8"><title>{title}</title>
+<style>body {{ margin: 0; }} #meshcat-pane {{ width: 100vw; height: 100vh; overflow: hidden; }}</style>
+</head>
+<body>
+<div id="meshcat-pane"></div>
+<script>
+{js}
+</script>
+<script>
+var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
+var verne_commands = [
+{blobs}
+];
+for (const text of verne_commands) {{
+  const raw = atob(text);
+  const bytes = new Uint8Array(raw.length);
+  for (let i = 0; i < raw.length; i++) bytes[i] = raw.charCodeAt(i);
+  viewer.handle_command_bytearray(bytes);
+}}
+</script>
+</body>
+</html>
+"""
+
+
+def _material(colour: int, opacity: float = 1.0):
+    return mg.MeshLambertMaterial(color=colour, opacity=opacity, transparent=opacity < 1.0)
+
+
+def _shape_nodes(shape) -> list[tuple[object, np.ndarray]]:
+    """meshcat geometries (and their local transforms) for a coal shape."""
+    import coal
+
+    if isinstance(shape, coal.Box):
+        return [(mg.Box(2.0 * np.asarray(shape.halfSide)), np.eye(4))]
+    # meshcat cylinders run along y: turn them onto z
+    to_z = mtf.rotation_matrix(math.pi / 2, [1, 0, 0])
+    if isinstance(shape, coal.Cylinder):
+        return [(mg.Cylinder(2.0 * shape.halfLength, shape.radius), to_z)]
+    if isinstance(shape, coal.Capsule):
+        h = shape.halfLength
+        return [(mg.Cylinder(2.0 * h, shape.radius), to_z),
+                (mg.Sphere(shape.radius), mtf.translation_matrix([0, 0, h])),
+                (mg.Sphere(shape.radius), mtf.translation_matrix([0, 0, -h]))]
+    raise TypeError(f"no drawing for {type(shape).__name__}")
+
+
+def _colour_of(name: str) -> int:
+    for key in ("rod", "guideway", "carriage"):
+        if name.startswith(key):
+            return COLOURS[key]
+    return COLOURS.get(name, 0xAAAAAA)
+
+
+def _se3(M) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = M.rotation, M.translation
+    return T
+
+
+class Snapshot:
+    """Builds one scene: the machine at a pose, optional workspace layers and
+    animation; :meth:`save` writes the HTML."""
+
+    def __init__(self, checker, tool_mm: float = 0.0):
+        self.checker = checker
+        self.machine = checker.machine
+        self.tool_mm = float(tool_mm)
+        self.recorder = SceneRecorder()
+        self.vis = meshcat.Visualizer(window=self.recorder)
+        p = self.machine.params
+        # z up for the eye: turn the paper's frame 180 deg about x, and lift it
+        # so that the middle of the stroke sits at the origin the camera orbits
+        mid = 0.5 * (p.rho_min + p.rho_max + p.L1) * _MM
+        root = self.vis["verne"]
+        root.set_transform(mtf.translation_matrix([0, 0, mid]) @ mtf.rotation_matrix(math.pi, [1, 0, 0]))
+        self.root = root
+        self.vis["/Grid"].set_property("visible", False)
+        self.vis["/Axes"].set_property("visible", False)
+        self.vis["/Cameras/default/rotated/<object>"].set_property("position", [2.1, 0.9, 1.8])
+        self.cm = checker.collision_model(tool_mm)
+        self.verdict = None
+
+    # -- the machine ------------------------------------------------------------
+    def machine_at(self, rho_mm) -> Snapshot:
+        """Draw the machine at sliders ``rho_mm`` (mm), judged by the coal verdict."""
+        import pinocchio as pin
+
+        v = self.checker.check(rho_mm, self.tool_mm, "coal")
+        self.verdict = v
+        if not v.computed:
+            raise ValueError(f"the machine does not assemble at rho = {list(rho_mm)}: {v.fk.message}")
+        m, gm, gd = self.machine, self.cm.geom_model, self.cm.geom_data
+        pin.updateGeometryPlacements(m.model, m.data, gm, gd, v.fk.q)
+        hit = {name for pair in v.collisions for name in pair}
+        for k, obj in enumerate(gm.geometryObjects):
+            colour = COLOURS["collision"] if obj.name in hit else _colour_of(obj.name)
+            opacity = 0.35 if obj.name in ("hood", "table") else 1.0
+            node = self.root["machine"][obj.name]
+            for j, (geom, local) in enumerate(_shape_nodes(obj.geometry)):
+                node[f"part{j}"].set_object(geom, _material(colour, opacity))
+                node[f"part{j}"].set_transform(local)
+            node.set_transform(_se3(gd.oMg[k]))
+        A, B = m.rod_endpoints(v.fk.q)
+        for k, rod in enumerate(RODS):
+            for side, pos, margin in (("A", A[k], v.joints[k, 2]), ("B", B[k], v.joints[6 + k, 2])):
+                colour = COLOURS["joint_ok"] if margin >= 0 else COLOURS["joint_bad"]
+                node = self.root["joints"][side + rod]
+                node.set_object(mg.Sphere(0.018), _material(colour))
+                node.set_transform(mtf.translation_matrix(pos))
+        return self
+
+    # -- the workspace ------------------------------------------------------------
+    def workspace(self, run_dir, max_points: int = 60_000, infeasible: bool = False) -> Snapshot:
+        """Add the sampled workspace of ``run_dir`` (a ``verne-mb sample`` output)
+        for the tool length nearest this snapshot's: point clouds of P and U
+        coloured by the binding constraint, and the surfaces (STL) if present."""
+        import json
+
+        from verne_mb import sampling
+
+        run_dir = Path(run_dir)
+        summary = json.loads((run_dir / "summary.json").read_text())
+        sig = json.loads((run_dir / "run.json").read_text())
+        tools = sig["tools_mm"]
+        t = int(np.argmin([abs(x - self.tool_mm) for x in tools]))
+        tool = tools[t]
+        names = summary["constraints"]
+        data = sampling.load(run_dir)
+        feas = sampling.feasible_mask(data, t, names, tuple(sig["ignore"]))
+        p = self.machine.params
+        binding = binding_constraints(data, t, feas, names, (p.rho_min, p.rho_max))
+        rng = np.random.default_rng(0)
+        d_pu = self.machine.params.l_p1 + tool
+        ws = self.root["workspace"]
+        for point in ("P", "U"):
+            pts = sampling.points_of(data, point, d_pu)[feas]
+            keep = rng.permutation(len(pts))[:max_points]
+            colours = np.array([BINDING_COLOURS.get(b, (0.3, 0.3, 0.3)) for b in binding[keep]])
+            ws[f"{point}_points"].set_object(mg.PointCloud((pts[keep] * _MM).T, colours.T, size=0.006))
+            stl = run_dir / "meshes" / f"{point}_tool{tool:g}mm.stl"
+            if stl.exists():
+                import trimesh
+
+                mesh = trimesh.load(stl)
+                ws[f"{point}_surface"].set_object(
+                    mg.TriangularMeshGeometry(np.asarray(mesh.vertices) * _MM, np.asarray(mesh.faces)),
+                    _material(0x4C72B0 if point == "P" else 0xDD8452, 0.25))
+        if infeasible:
+            bad = ~feas & data["closed"]
+            pts = data["pose"][bad, :3]
+            keep = rng.permutation(len(pts))[:max_points]
+            ws["infeasible_P"].set_object(mg.PointCloud((pts[keep] * _MM).T, np.full((3, len(keep)), 0.6),
+                                                        size=0.004))
+        return self
+
+    # -- animation --------------------------------------------------------------------
+    def animate(self, rho_path, fps: int = 10) -> Snapshot:
+        """Play a path of slider triples (N, 3), mm, as a meshcat animation."""
+        import pinocchio as pin
+        from meshcat.animation import Animation
+
+        from verne_mb import closure
+
+        m, gm = self.machine, self.cm.geom_model
+        gd = pin.GeometryData(gm)
+        anim = Animation(default_framerate=fps)
+        q = None
+        for i, rho in enumerate(np.asarray(rho_path, dtype=float)):
+            res = closure.solve(m, rho, q)
+            if not res.ok:
+                raise ValueError(f"animation frame {i}: rho = {list(rho)} does not assemble ({res.status})")
+            q = res.q
+            pin.updateGeometryPlacements(m.model, m.data, gm, gd, q)
+            A, B = m.rod_endpoints(q)
+            with anim.at_frame(self.vis, i) as frame:
+                for k, obj in enumerate(gm.geometryObjects):
+                    frame["verne"]["machine"][obj.name].set_transform(_se3(gd.oMg[k]))
+                for k, rod in enumerate(RODS):
+                    frame["verne"]["joints"]["A" + rod].set_transform(mtf.translation_matrix(A[k]))
+                    frame["verne"]["joints"]["B" + rod].set_transform(mtf.translation_matrix(B[k]))
+        self.vis.set_animation(anim, play=True, repetitions=0)
+        return self
+
+    def html(self) -> str:
+        return self.recorder.html("verne_mb: VERNE parallel module")
+
+    def save(self, path) -> Path:
+        """Write the page (one file, no outside reference) atomically."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp")
+        tmp.write_text(self.html(), encoding="utf-8")
+        tmp.replace(path)
+        return path
+
+
+def binding_constraints(data, t: int, feasible: np.ndarray, names, stroke=None) -> np.ndarray:
+    """For every feasible sample, the constraint that binds it nearest: the
+    first constraint failed by its nearest infeasible sample in slider space,
+    or ``stroke`` when the stroke box's face is nearer (the samples all lie
+    inside the stroke, so no sample fails it). ``stroke``: (rho_min, rho_max),
+    mm; default the extent of the samples."""
+    from scipy.spatial import cKDTree
+
+    rho = data["rho_mm"]
+    bits = data["bits"][t]
+    bad = np.flatnonzero(~feasible)
+    out = np.full(int(feasible.sum()), "none", dtype="<U20")
+    if not feasible.any():
+        return out
+    lo, hi = stroke if stroke is not None else (rho.min(), rho.max())
+    r = rho[feasible]
+    to_face = np.minimum(r - lo, hi - r).min(axis=1)
+    dist = np.full(len(r), np.inf)
+    if len(bad):
+        dist, nearest = cKDTree(rho[bad]).query(r)
+        nb = bits[bad][nearest]
+        for k in reversed(range(len(names))):  # the first failed constraint wins
+            out[(nb >> k) & 1 == 1] = names[k]
+    out[to_face < dist] = "stroke"
+    return out
+
+
+def tip_path_to_rho(p, tips_mm, d_pu_mm: float, iterations: int = 8) -> np.ndarray:
+    """Slider triples (N, 3), mm, that put the tool tip at ``tips_mm`` (N, 3):
+    Eq. 17 solved for P (alpha depends on P's x, y: a fixed point), then the
+    closed-form inverse kinematics. NaN rows where unreachable."""
+    from verne_mb import analytic
+
+    U = np.asarray(tips_mm, dtype=float).reshape(-1, 3)
+    Py = U[:, 1].copy()
+    for _ in range(iterations):
+        alpha, _ = analytic.alpha_of_xy(U[:, 0], Py, p)
+        Py = U[:, 1] + d_pu_mm * np.sin(alpha)
+    rho, _, ok = analytic.ik(U[:, 0], Py, U[:, 2] - d_pu_mm * np.cos(alpha), p)
+    return np.where(ok[:, None], rho, np.nan)
+
+
+def snapshot(params_or_checker, rho_mm=None, tool_mm: float = 0.0, workspace_dir=None,
+             animation_rho=None, out=None, infeasible: bool = False) -> Snapshot:
+    """The machine at ``rho_mm`` (default: the home pose), with the workspace
+    of a sampling output and an animation if given; saved to ``out`` if given.
+    The report reuses this."""
+    from verne_mb import closure
+    from verne_mb.verdict import Checker
+
+    checker = params_or_checker
+    if not isinstance(checker, Checker):
+        checker = Checker(closure.build(params_or_checker))
+    snap = Snapshot(checker, tool_mm)
+    snap.machine_at(rho_mm if rho_mm is not None else checker.machine.params.home_rho)
+    if workspace_dir is not None:
+        snap.workspace(workspace_dir, infeasible=infeasible)
+    if animation_rho is not None:
+        snap.animate(animation_rho)
+    if out is not None:
+        snap.save(out)
+    return snap
