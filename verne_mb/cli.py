@@ -115,6 +115,15 @@ def _build_parser() -> argparse.ArgumentParser:
                       help="animate a path of tool-tip points: rows of X Y Z (mm)")
     snap.add_argument("--out", metavar="FILE.html", required=True, help="the HTML file to write")
 
+    rep = sub.add_parser("report", parents=[common],
+                         help="the main job: sampling, geometric method, comparison, one HTML report")
+    rep.add_argument("--out", metavar="DIR", default="out/report", help="report directory (default out/report)")
+    rep.add_argument("--step", metavar="MM", type=_finite("--step"), default=20.0,
+                     help="grid step of the forward sampling, mm (default 20; finer is slower)")
+    rep.add_argument("--tool", metavar="MM", type=_finite("--tool"), action="append",
+                     help="tool length, mm; repeat (default: the model's tool_lengths)")
+    rep.add_argument("--workers", metavar="N", type=int, default=None, help="sampling worker processes")
+
     build = sub.add_parser("build-model", parents=[common],
                            help="generate the URDF and loop-closure file from the model file")
     build.add_argument("--out", metavar="DIR", default=None,
@@ -341,6 +350,38 @@ def _cmd_snapshot(args) -> int:
     return EXIT_OK
 
 
+def _cmd_report(args) -> int:
+    from tqdm import tqdm
+
+    from verne_mb import report
+
+    p = _load_params(args)
+    if args.step <= 0:
+        raise InputError(f"--step: expected a positive length in mm, got {args.step:g}")
+    for t in args.tool or ():
+        if t < 0:
+            raise InputError(f"--tool: a tool length cannot be negative, got {t:g} mm")
+    bar = tqdm(total=6, unit="stage", desc="report", file=sys.stderr, disable=None, leave=False)
+
+    def progress(label, done, total):
+        bar.total = total
+        bar.set_postfix_str(label)
+        bar.update(done - bar.n)
+
+    try:
+        rep = report.build(p, args.out, step_mm=args.step, tools=args.tool, workers=args.workers,
+                           progress=progress)
+    except KeyboardInterrupt:
+        sys.stderr.write(f"verne-mb: interrupted; rerun the same command to resume the sampling in {args.out}\n")
+        return 130
+    finally:
+        bar.close()
+    _emit(args, {"status": "ok", "index": str(Path(args.out) / "index.html"), "findings": rep["findings"],
+                 "elapsed_s": rep["elapsed_s"]},
+          f"{rep['findings']}\n\nwrote {Path(args.out) / 'index.html'} ({rep['elapsed_s']:.0f} s)")
+    return EXIT_OK
+
+
 def _cmd_build_model(args) -> int:
     from verne_mb import urdf
 
@@ -361,7 +402,8 @@ def _cmd_build_model(args) -> int:
 
 
 _COMMANDS = {"fk": _cmd_fk, "ik": _cmd_ik, "check": _cmd_check, "sample": _cmd_sample,
-             "geometric": _cmd_geometric, "snapshot": _cmd_snapshot, "build-model": _cmd_build_model}
+             "geometric": _cmd_geometric, "snapshot": _cmd_snapshot, "report": _cmd_report,
+             "build-model": _cmd_build_model}
 
 
 def main(argv: list[str] | None = None) -> int:

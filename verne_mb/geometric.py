@@ -399,6 +399,37 @@ def f2_points(gm: GeometricModel, f1_rows: np.ndarray, dx_mm: float = 10.0) -> n
     return np.vstack(out) if out else np.zeros((0, 4))
 
 
+def _in_S1_points(gm: GeometricModel, x, y, alpha, alpha_bin_deg: float) -> np.ndarray:
+    """Membership of points in S1 at their own alpha: the box, the disks
+    about A'(alpha) exactly, the base joint regions (fixed shapes about A'),
+    the platform joint regions from polygons built per alpha bin."""
+    p = gm.p
+    step = math.radians(alpha_bin_deg)
+    bins = np.round(alpha / step).astype(np.int64)
+    inside = shapely.contains_xy(gm._box, x, y)
+    for rod in STUDIED:
+        c = gm.centre(rod, alpha)
+        hx, hy = x - c[..., 0], y - c[..., 1]
+        L = p.rod_length(rod)
+        inside &= hx * hx + hy * hy <= L * L
+        inside[inside] = shapely.contains_xy(gm.base_shapes[rod], hx[inside], hy[inside])
+        for b in np.unique(bins[inside]):
+            sel = inside & (bins == b)
+            inside[sel] = shapely.contains_xy(gm.platform_shape(rod, b * step), hx[sel], hy[sel])
+    return inside
+
+
+def _in_annuli(gm: GeometricModel, x, y, z, alpha) -> np.ndarray:
+    """Every studied rod's stroke annulus holds P = (x, y, z) at tilt alpha (arrays broadcast)."""
+    inside = np.ones(np.broadcast(x, y, z, alpha).shape, dtype=bool)
+    for rod in STUDIED:
+        c = gm.centre(rod, alpha)
+        d2 = (x - c[..., 0]) ** 2 + (y - c[..., 1]) ** 2
+        r_in, r_out = gm.annulus_radii(rod, alpha, z)
+        inside &= (d2 >= r_in**2) & (d2 <= r_out**2)
+    return inside
+
+
 def classify(gm: GeometricModel, x, y, z, tool_mm: float = 0.0, alpha_bin_deg: float = 0.005):
     """Is P = (x, y, z) in the workspace by the same regions? (section G)
 
@@ -409,31 +440,36 @@ def classify(gm: GeometricModel, x, y, z, tool_mm: float = 0.0, alpha_bin_deg: f
     alpha: within a bin its boundary moves by under 0.03 mm), the box's z
     range and z_U <= z_table. Returns (inside, alpha)."""
     x, y, z = np.broadcast_arrays(*(np.asarray(v, float) for v in (x, y, z)))
+    x, y, z = x.ravel(), y.ravel(), z.ravel()
     p = gm.p
     alpha = gm.alpha_of(x, y)
     z_lo, z_hi = gm.z_range(tool_mm)
     inside = np.isfinite(alpha) & (z > z_lo) & (z < z_hi)
     a = np.where(np.isfinite(alpha), alpha, 0.0)
     inside &= z + (p.l_p1 + tool_mm) * np.cos(a) <= p.z_table
-    for rod in STUDIED:
-        c = gm.centre(rod, a)
-        d2 = (x - c[..., 0]) ** 2 + (y - c[..., 1]) ** 2
-        r_in, r_out = gm.annulus_radii(rod, a, z)
-        inside &= (d2 >= r_in**2) & (d2 <= r_out**2)
-    step = math.radians(alpha_bin_deg)
-    bins = np.round(a / step).astype(np.int64)
-    inside &= shapely.contains_xy(gm._box, x, y)
-    for rod in STUDIED:
-        c = gm.centre(rod, a)
-        hx, hy = x - c[..., 0], y - c[..., 1]
-        L = p.rod_length(rod)
-        inside &= (hx * hx + hy * hy <= L * L)
-        inside[inside] = shapely.contains_xy(gm.base_shapes[rod], hx[inside], hy[inside])
-        for b in np.unique(bins[inside]):
-            sel = inside & (bins == b)
-            inside[sel] = shapely.contains_xy(gm.platform_shape(rod, b * step), hx[sel], hy[sel])
+    inside &= _in_annuli(gm, x, y, z, a)
+    inside[inside] = _in_S1_points(gm, x[inside], y[inside], a[inside], alpha_bin_deg)
     return inside, alpha
 
+
+def classify_columns(gm: GeometricModel, x, y, z_of_column, tool_mm: float = 0.0,
+                     alpha_bin_deg: float = 0.005) -> np.ndarray:
+    """:func:`classify` for vertical columns: points (x[i], y[i], z) for every z
+    of ``z_of_column`` (i, k) (mm). alpha and S1 depend on (x, y) alone, so
+    they are found once per column. Returns (len(x), K) bool."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    Z = np.asarray(z_of_column, float)
+    p = gm.p
+    alpha = gm.alpha_of(x, y)
+    ok = np.isfinite(alpha)
+    a = np.where(ok, alpha, 0.0)
+    col = ok.copy()
+    col[ok] = _in_S1_points(gm, x[ok], y[ok], a[ok], alpha_bin_deg)
+    z_lo, z_hi = gm.z_range(tool_mm)
+    inside = col[:, None] & (Z > z_lo) & (Z < z_hi)
+    inside &= Z + (p.l_p1 + tool_mm) * np.cos(a)[:, None] <= p.z_table
+    inside &= _in_annuli(gm, x[:, None], y[:, None], Z, a[:, None])
+    return inside
 
 
 # -- files and the command -----------------------------------------------------
