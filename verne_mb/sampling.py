@@ -152,25 +152,33 @@ def evaluate_chunk(checker, rho: np.ndarray, tools: tuple[float, ...], collision
 
 # -- running -----------------------------------------------------------------
 
-_WORKER: dict = {}
+_CHECKERS: dict = {}
 
 
-def _worker_init(model_path: str | None, raw: dict) -> None:
+def _checker_for(source: str | None, raw: dict):
+    """The Checker of a model, built once per worker process and model."""
     from verne_mb import closure, params
     from verne_mb.verdict import Checker
 
-    p = params.from_dict(raw, source=model_path)
-    _WORKER["checker"] = Checker(closure.build(p))
+    key = hashlib.sha256(json.dumps(raw, sort_keys=True).encode()).hexdigest()
+    if key not in _CHECKERS:
+        if len(_CHECKERS) > 8:
+            _CHECKERS.clear()
+        _CHECKERS[key] = Checker(closure.build(params.from_dict(raw, source=source)))
+    return _CHECKERS[key]
 
 
-def _worker_run(job) -> tuple[int, float]:
-    c, plan, tools, collisions, ignore, chunk_dir = job
+def compute_chunk(job) -> tuple[int, float]:
+    """Evaluate one chunk and write it atomically. ``job`` is a tuple
+    (source, raw model, chunk, plan, tools, collisions, ignore, chunk dir),
+    all picklable: multiprocessing and dask workers run the same function."""
+    source, raw, c, plan, tools, collisions, ignore, chunk_dir = job
     t0 = time.perf_counter()
     idx, rho = plan.chunk(c)
-    arrays = evaluate_chunk(_WORKER["checker"], rho, tools, collisions, ignore)
+    arrays = evaluate_chunk(_checker_for(source, raw), rho, tools, collisions, ignore)
     arrays["index"] = idx
     arrays["compute_s"] = np.array(time.perf_counter() - t0)
-    _atomic_savez(chunk_dir / _chunk_name(c), arrays)
+    _atomic_savez(Path(chunk_dir) / _chunk_name(c), arrays)
     return c, float(arrays["compute_s"])
 
 
@@ -205,24 +213,33 @@ def run_signature(p: Params, plan: Plan, tools, collisions, ignore) -> dict:
             "tools_mm": [float(t) for t in tools], "collisions": collisions, "ignore": sorted(ignore)}
 
 
-def run(p: Params, plan: Plan, tools, collisions: str, out_dir: str | Path, *,
-        workers: int | None = None, ignore=(), voxel_mm: float = 8.0, meshes: bool = True,
-        progress: Callable[[int, int], None] | None = None) -> dict:
-    """Sample, judge, write ``out_dir``; returns the summary (also ``summary.json``).
+@dataclass
+class PreparedRun:
+    """A run directory checked and ready: the chunks still to compute.
 
-    Args:
-        p: the model.
-        plan: which samples.
-        tools: tool lengths l_u, mm.
-        collisions: ``"coal"`` or ``"paper"``.
-        out_dir: output directory (chunks, summary.json, feasible files).
-        workers: worker processes (default: the number of cores).
-        ignore: constraint names left out of feasibility (still counted).
-        voxel_mm: voxel size of the independent volume estimate.
-        meshes: also write the workspace surfaces (marching cubes over the
-            voxels) as ``meshes/<P|U>_tool<L>mm.stl``, in mm.
-        progress: called with (finished chunks, total chunks) as chunks finish.
+    Attributes:
+        jobs: one :func:`compute_chunk` job per chunk still missing.
+        reused: chunks found finished on disk.
     """
+
+    p: Params
+    plan: Plan
+    tools: tuple[float, ...]
+    collisions: str
+    ignore: tuple[str, ...]
+    out: Path
+    jobs: list
+    reused: int
+
+    @property
+    def computed_samples(self) -> int:
+        return sum(min(self.plan.chunk_size, self.plan.samples - job[2] * self.plan.chunk_size)
+                   for job in self.jobs)
+
+
+def prepare(p: Params, plan: Plan, tools, collisions: str, out_dir, ignore=()) -> PreparedRun:
+    """Validate the arguments, claim ``out_dir`` (or check that it holds the
+    same run) and list the chunks to compute."""
     names = constraint_names(collisions)
     tools = tuple(float(t) for t in tools)
     for t in tools:
@@ -250,36 +267,18 @@ def run(p: Params, plan: Plan, tools, collisions: str, out_dir: str | Path, *,
     for stale in chunk_dir.glob(".*.tmp.npz"):  # left by an interrupted run
         stale.unlink(missing_ok=True)
     todo = [c for c in range(plan.n_chunks) if not _chunk_ok(chunk_dir / _chunk_name(c))]
-    reused = plan.n_chunks - len(todo)
-    t0 = time.perf_counter()
-    workers = max(1, workers or os.cpu_count() or 1)
-    jobs = [(c, plan, tools, collisions, ignore, chunk_dir) for c in todo]
-    done = reused
-    if progress:
-        progress(done, plan.n_chunks)
-    if workers == 1 or len(jobs) <= 1:
-        _worker_init(p.source, p.raw)
-        for job in jobs:
-            _worker_run(job)
-            done += 1
-            if progress:
-                progress(done, plan.n_chunks)
-    else:
-        ctx = multiprocessing.get_context("fork" if os.name == "posix" else "spawn")
-        with ctx.Pool(min(workers, len(jobs)), _worker_init, (p.source, p.raw)) as pool:
-            try:
-                for _ in pool.imap_unordered(_worker_run, jobs):
-                    done += 1
-                    if progress:
-                        progress(done, plan.n_chunks)
-            except BaseException:
-                pool.terminate()
-                raise
-    elapsed = time.perf_counter() - t0
+    jobs = [(p.source, p.raw, c, plan, tools, collisions, ignore, str(chunk_dir)) for c in todo]
+    return PreparedRun(p, plan, tools, collisions, ignore, out, jobs, plan.n_chunks - len(todo))
+
+
+def finish(run: PreparedRun, elapsed: float, workers: int, voxel_mm: float = 8.0,
+           meshes: bool = True) -> dict:
+    """Summarize a run whose chunks are all on disk; write summary.json, the
+    feasible files and (``meshes``) the STL surfaces."""
+    p, plan, out = run.p, run.plan, run.out
     data = load(out)
-    computed = sum(min(plan.chunk_size, plan.samples - c * plan.chunk_size) for c in todo)
     grids: dict = {}
-    summary = summarize(p, plan, data, tools, collisions, ignore, voxel_mm, grids)
+    summary = summarize(p, plan, data, run.tools, run.collisions, run.ignore, voxel_mm, grids)
     if meshes:
         from verne_mb import meshes as mesh_io
 
@@ -289,17 +288,62 @@ def run(p: Params, plan: Plan, tools, collisions: str, out_dir: str | Path, *,
             res = next(r for r in summary["results"] if r["tool_mm"] == tool and r["point"] == point)
             res["mesh"] = {"stl": str(path.relative_to(out)), "volume_m3": float(abs(mesh.volume)) * 1e-9,
                            "watertight": bool(mesh.is_watertight)}
+    computed = run.computed_samples
     summary.update({
         "elapsed_s": elapsed,
         "samples_per_s": computed / elapsed if computed and elapsed > 0 else None,
         "computed_samples": computed,
-        "reused_chunks": reused,
+        "reused_chunks": run.reused,
         "workers": workers,
         "compute_s": float(data["compute_s"].sum()),
     })
-    write_feasible(out, p, data, tools, collisions, ignore, plan)
+    write_feasible(out, p, data, run.tools, run.collisions, run.ignore, plan)
     _atomic_write_text(out / "summary.json", json.dumps(summary, indent=1, allow_nan=False))
     return summary
+
+
+def run(p: Params, plan: Plan, tools, collisions: str, out_dir: str | Path, *,
+        workers: int | None = None, ignore=(), voxel_mm: float = 8.0, meshes: bool = True,
+        progress: Callable[[int, int], None] | None = None) -> dict:
+    """Sample, judge, write ``out_dir``; returns the summary (also ``summary.json``).
+
+    Args:
+        p: the model.
+        plan: which samples.
+        tools: tool lengths l_u, mm.
+        collisions: ``"coal"`` or ``"paper"``.
+        out_dir: output directory (chunks, summary.json, feasible files).
+        workers: worker processes (default: the number of cores).
+        ignore: constraint names left out of feasibility (still counted).
+        voxel_mm: voxel size of the independent volume estimate.
+        meshes: also write the workspace surfaces (marching cubes over the
+            voxels) as ``meshes/<P|U>_tool<L>mm.stl``, in mm.
+        progress: called with (finished chunks, total chunks) as chunks finish.
+    """
+    prepared = prepare(p, plan, tools, collisions, out_dir, ignore)
+    t0 = time.perf_counter()
+    workers = max(1, workers or os.cpu_count() or 1)
+    done = prepared.reused
+    if progress:
+        progress(done, plan.n_chunks)
+    if workers == 1 or len(prepared.jobs) <= 1:
+        for job in prepared.jobs:
+            compute_chunk(job)
+            done += 1
+            if progress:
+                progress(done, plan.n_chunks)
+    else:
+        ctx = multiprocessing.get_context("fork" if os.name == "posix" else "spawn")
+        with ctx.Pool(min(workers, len(prepared.jobs))) as pool:
+            try:
+                for _ in pool.imap_unordered(compute_chunk, prepared.jobs):
+                    done += 1
+                    if progress:
+                        progress(done, plan.n_chunks)
+            except BaseException:
+                pool.terminate()
+                raise
+    return finish(prepared, time.perf_counter() - t0, workers, voxel_mm, meshes)
 
 
 def load(out_dir: str | Path) -> dict[str, np.ndarray]:
