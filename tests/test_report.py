@@ -55,7 +55,7 @@ def test_report_json_holds_every_table_of_the_page(report_dir):
     assert len(rep["volumes"]) == 2 * 2 * 2  # models x tools x points
     for row in rep["volumes"]:  # every row of the volume table is on the page
         assert f"{row['volume_sampled_m3']:.5f}" in page and f"{row['iou']:.4f}" in page
-    for k, v in rep["model"]["parameters_mm_deg"].items():
+    for k in rep["model"]["parameters_mm_deg"]:
         if k != "provenance":
             assert f"<td>{k}</td>" in page
     assert html.escape(rep["findings"][:60]) in page
@@ -77,3 +77,15 @@ def test_page_opens_in_a_headless_browser_offline(report_dir, tmp_path):
     errors = [c for c in console if ("Uncaught" in c or "rror" in c or "net::" in c) and "GL Driver" not in c]
     assert not errors, errors
     assert (tmp_path / "report.png").stat().st_size > 10_000
+
+
+def test_compare_command_writes_compare_json(tmp_path, capsys):
+    out = tmp_path / "cmp"
+    assert cli.main(["compare", "--tool", "100", "--collisions", "paper", "--step", "50",
+                     "--out", str(out), "--json"]) == 0
+    c = json.loads(capsys.readouterr().out)
+    assert c == json.loads((out / "compare.json").read_text())
+    assert c["collisions"] == "paper"
+    keys = {"tool_mm", "point", "volume_sampled_m3", "volume_geometric_m3", "iou", "hausdorff_mm", "agree",
+            "only_sampled", "only_geometric", "causes"}
+    assert [r["point"] for r in c["results"]] == ["P", "U"] and all(keys <= set(r) for r in c["results"])

@@ -115,6 +115,17 @@ def _build_parser() -> argparse.ArgumentParser:
                       help="animate a path of tool-tip points: rows of X Y Z (mm)")
     snap.add_argument("--out", metavar="FILE.html", required=True, help="the HTML file to write")
 
+    cmp_ = sub.add_parser("compare", parents=[common],
+                          help="forward sampling against the geometric method: counts, IoU, causes")
+    cmp_.add_argument("--tool", metavar="MM", type=_finite("--tool"), action="append",
+                      help="tool length, mm; repeat (default: the model's tool_lengths)")
+    cmp_.add_argument("--collisions", choices=("coal", "paper"), default="coal",
+                      help="interference model of the forward sampling (default coal)")
+    cmp_.add_argument("--step", metavar="MM", type=_finite("--step"), default=20.0,
+                      help="grid step of the forward sampling, mm (default 20)")
+    cmp_.add_argument("--workers", metavar="N", type=int, default=None, help="sampling worker processes")
+    cmp_.add_argument("--out", metavar="DIR", default="out/compare", help="output directory")
+
     rep = sub.add_parser("report", parents=[common],
                          help="the main job: sampling, geometric method, comparison, one HTML report")
     rep.add_argument("--out", metavar="DIR", default="out/report", help="report directory (default out/report)")
@@ -350,6 +361,36 @@ def _cmd_snapshot(args) -> int:
     return EXIT_OK
 
 
+def _cmd_compare(args) -> int:
+    import json
+
+    from verne_mb import compare, geometric, sampling
+
+    p = _load_params(args)
+    if args.step <= 0:
+        raise InputError(f"--step: expected a positive length in mm, got {args.step:g}")
+    tools = tuple(args.tool) if args.tool else p.tool_lengths
+    for t in tools:
+        if t < 0:
+            raise InputError(f"--tool: a tool length cannot be negative, got {t:g} mm")
+    out = Path(args.out)
+    plan = sampling.Plan.make(p, step_mm=args.step)
+    sampling.run(p, plan, tools, args.collisions, out / "sample", workers=args.workers,
+                 progress=_progress_bar("sampling"))
+    geo = geometric.run(p, tools, out / "geometric")
+    result, _ = compare.compare_run(p, out / "sample", geo, args.collisions, progress=_progress_bar("comparing"))
+    (out / "compare.json").write_text(json.dumps(result, indent=1, allow_nan=False))
+    lines = ["tool mm  point  sampled m3  geometric m3   IoU     Hausdorff mm  only sampled  only geometric"]
+    for r in result["results"]:
+        lines.append(f"{r['tool_mm']:7g}  {r['point']:>5}  {r['volume_sampled_m3']:.5f}     "
+                     f"{r['volume_geometric_m3']:.5f}      {r['iou']:.4f}  {r['hausdorff_mm']:8.1f}      "
+                     f"{r['only_sampled']:8d}      "
+                     f"{r['only_geometric']:8d}   {r['causes']}")
+    lines.append(f"written to {out / 'compare.json'}")
+    _emit(args, result, "\n".join(lines))
+    return EXIT_OK
+
+
 def _cmd_report(args) -> int:
     from tqdm import tqdm
 
@@ -402,7 +443,8 @@ def _cmd_build_model(args) -> int:
 
 
 _COMMANDS = {"fk": _cmd_fk, "ik": _cmd_ik, "check": _cmd_check, "sample": _cmd_sample,
-             "geometric": _cmd_geometric, "snapshot": _cmd_snapshot, "report": _cmd_report,
+             "geometric": _cmd_geometric, "snapshot": _cmd_snapshot, "compare": _cmd_compare,
+             "report": _cmd_report,
              "build-model": _cmd_build_model}
 
 
