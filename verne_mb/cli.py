@@ -115,6 +115,22 @@ def _build_parser() -> argparse.ArgumentParser:
                       help="animate a path of tool-tip points: rows of X Y Z (mm)")
     snap.add_argument("--out", metavar="FILE.html", required=True, help="the HTML file to write")
 
+    sw = sub.add_parser("sweep", parents=[common],
+                        help="design and tool-length sweeps on dask.distributed")
+    sw.add_argument("--param", metavar="KEY=V1,V2,...", action="append", required=True,
+                    help="a model-file key and its values (mm, deg); repeat for a cartesian product")
+    sw.add_argument("--tool", metavar="MM", type=_finite("--tool"), action="append",
+                    help="tool length, mm; repeat (default: the model's tool_lengths)")
+    sw_grid = sw.add_mutually_exclusive_group()
+    sw_grid.add_argument("--step", metavar="MM", type=_finite("--step"), help="grid of cell centres, mm")
+    sw_grid.add_argument("--samples", metavar="N", type=int, help="seeded random samples (default 100000)")
+    sw.add_argument("--seed", metavar="S", type=int, default=0)
+    sw.add_argument("--collisions", choices=("coal", "paper"), default="coal")
+    sw.add_argument("--scheduler", metavar="ADDRESS", help="an existing dask scheduler (default: a LocalCluster)")
+    sw.add_argument("--workers", metavar="N", type=int, default=None, help="LocalCluster workers (default: cores)")
+    sw.add_argument("--chunk-size", metavar="N", type=int, default=4096)
+    sw.add_argument("--out", metavar="DIR", required=True, help="output directory (resumable)")
+
     cmp_ = sub.add_parser("compare", parents=[common],
                           help="forward sampling against the geometric method: counts, IoU, causes")
     cmp_.add_argument("--tool", metavar="MM", type=_finite("--tool"), action="append",
@@ -361,6 +377,37 @@ def _cmd_snapshot(args) -> int:
     return EXIT_OK
 
 
+def _cmd_sweep(args) -> int:
+    from verne_mb import sampling, sweep
+
+    p = _load_params(args)
+    swept = [sweep.parse_param(t) for t in args.param]
+    if len({k for k, _ in swept}) != len(swept):
+        raise InputError("--param: a key is given twice")
+    if args.workers is not None and args.workers < 1:
+        raise InputError(f"--workers: expected at least 1, got {args.workers}")
+    tools = tuple(args.tool) if args.tool else p.tool_lengths
+    samples = args.samples if args.samples is not None or args.step is not None else 100_000
+    plan = sampling.Plan.make(p, step_mm=args.step, samples=samples, seed=args.seed, chunk_size=args.chunk_size)
+    result = sweep.run(p, swept, plan, tools, args.collisions, args.out, scheduler=args.scheduler,
+                       n_workers=args.workers, progress=_progress_bar("sweep"))
+    plot = sweep.plot_sensitivity(result, Path(args.out) / "sensitivity.png") if result["sensitivity"] else None
+    lines = []
+    for v in result["variants"]:
+        tag = ", ".join(f"{k} = {x:g}" for k, x in v["params"].items())
+        if not v["valid"]:
+            lines.append(f"{tag}: invalid ({v['error']})")
+            continue
+        vols = "  ".join(f"{r['point']}@{r['tool_mm']:g}: {r['volume_m3']:.5f}" for r in v["results"])
+        lines.append(f"{tag}: {vols}")
+    for k, s in result["sensitivity"].items():
+        lines.append(f"d V / d {k}: " + "  ".join(f"{x['point']}@{x['tool_mm']:g}: {x['dV_dkey_m3_per_unit']:.3e}"
+                                                 for x in s["slopes"]))
+    lines.append(f"written to {Path(args.out) / 'sweep.json'}" + (f" and {plot}" if plot else ""))
+    _emit(args, result, "\n".join(lines))
+    return EXIT_OK
+
+
 def _cmd_compare(args) -> int:
     import json
 
@@ -443,7 +490,7 @@ def _cmd_build_model(args) -> int:
 
 
 _COMMANDS = {"fk": _cmd_fk, "ik": _cmd_ik, "check": _cmd_check, "sample": _cmd_sample,
-             "geometric": _cmd_geometric, "snapshot": _cmd_snapshot, "compare": _cmd_compare,
+             "geometric": _cmd_geometric, "snapshot": _cmd_snapshot, "compare": _cmd_compare, "sweep": _cmd_sweep,
              "report": _cmd_report,
              "build-model": _cmd_build_model}
 

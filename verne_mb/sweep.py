@@ -1,0 +1,226 @@
+"""Design and tool-length sweeps on dask.distributed.
+
+The cartesian product of the values given for some model-file keys is
+sampled as ``verne-mb sample`` does, each variant in its own run directory
+under ``<out>/variants``, its chunks spread over a dask cluster (a
+``LocalCluster`` sized to the machine, or an existing scheduler). Finished
+chunks and variants are reused on a rerun. Each variant is validated like a
+model file; an invalid one is reported and skipped.
+
+Sensitivity: for each swept key, the change of every volume per unit change
+of the key (m^3 per mm or per degree), by a least-squares line through the
+variants that differ from the base variant in that key only.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from verne_mb import params, sampling
+from verne_mb.exceptions import InputError, ModelFileError
+
+
+def parse_param(text: str) -> tuple[str, list[float]]:
+    """``KEY=V1,V2,...`` -> (key, values); the key may be dotted (``housings.A11.psi``)."""
+    if "=" not in text:
+        raise InputError(f"--param: expected KEY=V1,V2,..., got {text!r}")
+    key, _, values = text.partition("=")
+    key = key.strip()
+    try:
+        vals = [float(v) for v in values.split(",") if v.strip()]
+    except ValueError:
+        raise InputError(f"--param {key}: the values must be numbers, got {values!r}") from None
+    if not key or not vals:
+        raise InputError(f"--param: expected KEY=V1,V2,..., got {text!r}")
+    return key, vals
+
+
+def _set(raw: dict, key: str, value: float) -> None:
+    node = raw
+    *head, last = key.split(".")
+    for k in head:
+        if not isinstance(node, dict) or k not in node:
+            raise InputError(f"--param: {key!r} is not a key of the model file")
+        node = node[k]
+    if not isinstance(node, dict) or last not in node or isinstance(node[last], (dict, list, str)):
+        raise InputError(f"--param: {key!r} is not a numeric key of the model file")
+    node[last] = value
+
+
+def _get(raw: dict, key: str) -> float:
+    node = raw
+    for k in key.split("."):
+        node = node[k]
+    return float(node)
+
+
+def variants(base: params.Params, swept: list[tuple[str, list[float]]]) -> list[dict]:
+    """Every combination: ``{"params": {key: value}, "raw": ..., "error": ...}``."""
+    for key, _ in swept:
+        _set(copy.deepcopy(base.raw), key, 0.0)  # the key exists and is numeric
+    out = []
+    for combo in itertools.product(*(vals for _, vals in swept)):
+        raw = copy.deepcopy(base.raw)
+        values = {}
+        for (key, _), v in zip(swept, combo):
+            _set(raw, key, v)
+            values[key] = v
+        entry = {"params": values, "raw": raw, "error": None}
+        try:
+            params.from_dict(raw, source=base.source)
+        except ModelFileError as exc:
+            entry["error"] = str(exc)
+        out.append(entry)
+    return out
+
+
+def _variant_dir(out: Path, values: dict) -> Path:
+    tag = "_".join(f"{k}={v:g}" for k, v in values.items()) or "nominal"
+    digest = hashlib.sha256(json.dumps(values, sort_keys=True).encode()).hexdigest()[:8]
+    return out / "variants" / f"{tag}_{digest}"
+
+
+def _home_check(raw: dict, source) -> str | None:
+    """The model must assemble at its home pose (a multibody check, on the client)."""
+    from verne_mb import closure
+
+    try:
+        closure.build(params.from_dict(raw, source=source))
+    except ModelFileError as exc:
+        return str(exc)
+    return None
+
+
+def run(base: params.Params, swept, plan: sampling.Plan, tools, collisions: str, out_dir, *,
+        scheduler: str | None = None, n_workers: int | None = None, progress=None) -> dict:
+    """Run the sweep; returns (and writes) ``sweep.json``.
+
+    Args:
+        base: the model file the variants start from.
+        swept: [(key, values)] from :func:`parse_param`.
+        plan: the sampling plan (the same for every variant).
+        tools: tool lengths, mm.
+        collisions: ``"coal"`` or ``"paper"``.
+        out_dir: output directory.
+        scheduler: address of an existing dask scheduler; None starts a
+            LocalCluster of single-threaded worker processes.
+        n_workers: the LocalCluster's size (default: the cores).
+        progress: called with (finished chunks, total chunks).
+    """
+    import os
+
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    entries = variants(base, swept)
+    prepared = []
+    for e in entries:
+        if e["error"] is None:
+            e["error"] = _home_check(e["raw"], base.source)
+        if e["error"] is not None:
+            continue
+        p = params.from_dict(e["raw"], source=base.source)
+        e["dir"] = _variant_dir(out, e["params"])
+        prepared.append((e, sampling.prepare(p, plan, tools, collisions, e["dir"])))
+    jobs = [job for _, pr in prepared for job in pr.jobs]
+    total = sum(plan.n_chunks for _ in prepared)
+    done = total - len(jobs)
+    if progress:
+        progress(done, total)
+    cluster = None
+    if jobs:
+        if scheduler:
+            client = Client(scheduler)
+        else:
+            cluster = LocalCluster(n_workers=n_workers or os.cpu_count() or 1, threads_per_worker=1,
+                                   processes=True, dashboard_address=None)
+            client = Client(cluster)
+        try:
+            futures = client.map(sampling.compute_chunk, jobs, pure=False)
+            for _ in as_completed(futures):
+                done += 1
+                if progress:
+                    progress(done, total)
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    result = {"base_model": base.source, "swept": {k: v for k, v in swept}, "collisions": collisions,
+              "plan": plan.describe(), "tools_mm": [float(t) for t in tools], "variants": []}
+    for e in entries:
+        item = {"params": e["params"], "valid": e["error"] is None}
+        if e["error"] is not None:
+            item["error"] = e["error"]
+        else:
+            pr = next(pr for en, pr in prepared if en is e)
+            summary = sampling.finish(pr, time.perf_counter() - t0, n_workers or 0, meshes=False)
+            item["results"] = summary["results"]
+            item["dir"] = str(e["dir"].relative_to(out))
+        result["variants"].append(item)
+    result["sensitivity"] = sensitivity(base, swept, result["variants"])
+    result["elapsed_s"] = time.perf_counter() - t0
+    (out / "sweep.json").write_text(json.dumps(result, indent=1, allow_nan=False))
+    return result
+
+
+def sensitivity(base: params.Params, swept, items) -> dict:
+    """dV/dkey for each swept key and each (tool, point): the slope of the
+    least-squares line through the valid variants that share the base
+    values of every other key (the nominal value if swept, else the first)."""
+    base_values = {}
+    for key, vals in swept:
+        nominal = _get(base.raw, key)
+        base_values[key] = nominal if nominal in vals else vals[0]
+    out = {}
+    for key, _ in swept:
+        line = [it for it in items if it["valid"]
+                and all(it["params"][k] == v for k, v in base_values.items() if k != key)]
+        if len(line) < 2:
+            continue
+        xs = np.array([it["params"][key] for it in line])
+        slopes = []
+        for r0 in line[0]["results"]:
+            ys = np.array([next(r["volume_m3"] for r in it["results"]
+                                if r["tool_mm"] == r0["tool_mm"] and r["point"] == r0["point"]) for it in line])
+            slope = float(np.polyfit(xs, ys, 1)[0]) if np.ptp(xs) > 0 else float("nan")
+            slopes.append({"tool_mm": r0["tool_mm"], "point": r0["point"], "dV_dkey_m3_per_unit": slope})
+        out[key] = {"at": {k: v for k, v in base_values.items() if k != key}, "values": xs.tolist(),
+                    "slopes": slopes}
+    return out
+
+
+def plot_sensitivity(result: dict, path) -> Path:
+    """Bar chart of dV/dkey (tool 0 or the first tool, P and U) per swept key."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sens = result["sensitivity"]
+    keys = list(sens)
+    tool = result["tools_mm"][0]
+    fig, ax = plt.subplots(figsize=(max(5, 1.6 * len(keys) + 2), 4))
+    w = 0.38
+    for i, point in enumerate(("P", "U")):
+        vals = [next((s["dV_dkey_m3_per_unit"] for s in sens[k]["slopes"]
+                      if s["tool_mm"] == tool and s["point"] == point), np.nan) for k in keys]
+        ax.bar(np.arange(len(keys)) + (i - 0.5) * w, vals, w, label=point)
+    ax.set_xticks(np.arange(len(keys)), keys)
+    ax.axhline(0, color="k", lw=0.5)
+    ax.set_ylabel("dV / dkey (m^3 per mm or deg)")
+    ax.set_title(f"Workspace volume sensitivity, tool {tool:g} mm")
+    ax.legend()
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
