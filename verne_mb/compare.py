@@ -270,7 +270,11 @@ def compare_run(p: Params, run_dir, geo_summary: dict, collisions: str, *, n_geo
         grids: dict = {}
         for point in ("P", "U"):
             d_pu = p.l_p1 + tool
-            occ_s = sampling.occupancy(p, plan, data, feas, point, d_pu, 8.0)
+            # the common grid has a voxel face on the table plane both methods
+            # bound the set with (z_P = z_table - d_pu at alpha = 0; z_U = z_table),
+            # so that no voxel straddles it
+            z_face = p.z_table - (d_pu if point == "P" else 0.0)
+            occ_s = sampling.occupancy(p, plan, data, feas, point, d_pu, 8.0, z_face)
             occ_g = geometric_occupancy(gm, occ_s, point, tool)
             # a sample cell (plan step) maps to about as much task space: cover it
             width = max(1, math.ceil(0.6 * (plan.step_mm if plan.mode == "grid" else 10.0) / 8.0))

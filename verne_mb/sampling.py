@@ -446,11 +446,12 @@ class Occupancy:
 
 
 def occupancy(p: Params, plan: Plan, data, feasible: np.ndarray, point: str, d_pu_mm: float,
-              voxel_mm: float) -> Occupancy:
+              voxel_mm: float, z_face: float | None = None) -> Occupancy:
     """Task-space voxels of ``voxel_mm`` whose centre maps, by the closed-form
     inverse kinematics (for U through Eq. 17 solved for P), to slider
     positions whose sample cell (grid) or nearest sample (random) is feasible.
-    The grid spans the feasible points plus three voxels on every side."""
+    The grid spans the feasible points plus three voxels on every side; with
+    ``z_face`` (mm) a voxel face lies on that plane."""
     from verne_mb import analytic
 
     pts = points_of(data, point, d_pu_mm)[feasible]
@@ -458,6 +459,8 @@ def occupancy(p: Params, plan: Plan, data, feasible: np.ndarray, point: str, d_p
         return Occupancy(np.zeros(3), voxel_mm, np.zeros((1, 1, 1), dtype=bool))
     lo = pts.min(axis=0) - 3 * voxel_mm
     hi = pts.max(axis=0) + 3 * voxel_mm
+    if z_face is not None:
+        lo[2] = z_face - math.ceil((z_face - lo[2]) / voxel_mm) * voxel_mm
     axes = [np.arange(a + voxel_mm / 2, b, voxel_mm) for a, b in zip(lo, hi)]
     grid = np.zeros(tuple(len(a) for a in axes), dtype=bool)
     if plan.mode == "random":
