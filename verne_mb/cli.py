@@ -408,18 +408,24 @@ def _cmd_sweep(args) -> int:
     return EXIT_OK
 
 
-def _cmd_compare(args) -> int:
-    import json
-
-    from verne_mb import compare, geometric, sampling
-
-    p = _load_params(args)
+def _step_and_tools(args, p) -> tuple[float, ...]:
+    """Check --step and --tool; the tool lengths asked for (default the model's)."""
     if args.step <= 0:
         raise InputError(f"--step: expected a positive length in mm, got {args.step:g}")
     tools = tuple(args.tool) if args.tool else p.tool_lengths
     for t in tools:
         if t < 0:
             raise InputError(f"--tool: a tool length cannot be negative, got {t:g} mm")
+    return tools
+
+
+def _cmd_compare(args) -> int:
+    import json
+
+    from verne_mb import compare, geometric, sampling
+
+    p = _load_params(args)
+    tools = _step_and_tools(args, p)
     out = Path(args.out)
     plan = sampling.Plan.make(p, step_mm=args.step)
     sampling.run(p, plan, tools, args.collisions, out / "sample", workers=args.workers,
@@ -444,11 +450,7 @@ def _cmd_report(args) -> int:
     from verne_mb import report
 
     p = _load_params(args)
-    if args.step <= 0:
-        raise InputError(f"--step: expected a positive length in mm, got {args.step:g}")
-    for t in args.tool or ():
-        if t < 0:
-            raise InputError(f"--tool: a tool length cannot be negative, got {t:g} mm")
+    tools = _step_and_tools(args, p)
     bar = tqdm(total=6, unit="stage", desc="report", file=sys.stderr, disable=None, leave=False)
 
     def progress(label, done, total):
@@ -457,7 +459,7 @@ def _cmd_report(args) -> int:
         bar.update(done - bar.n)
 
     try:
-        rep = report.build(p, args.out, step_mm=args.step, tools=args.tool, workers=args.workers,
+        rep = report.build(p, args.out, step_mm=args.step, tools=tools, workers=args.workers,
                            progress=progress)
     except KeyboardInterrupt:
         sys.stderr.write(f"verne-mb: interrupted; rerun the same command to resume the sampling in {args.out}\n")
