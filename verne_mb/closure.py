@@ -417,18 +417,6 @@ class Continuation:
         return result
 
 
-def predict(machine: Machine, result: FKResult, rho_mm) -> np.ndarray:
-    """First-order predictor: the configuration at new sliders ``rho_mm`` (mm)
-    from a solved ``result``, by the implicit-function theorem
-    (d q_passive / d rho = -J_p^-1 J_a). Feed it to :func:`solve` as ``q0``."""
-    J = _jacobian(machine, result)
-    drho = (np.asarray(rho_mm, dtype=float) - np.asarray(result.rho_mm)) * _MM
-    v = np.zeros(machine.model.nv)
-    v[machine.rho_v] = drho
-    v[machine.passive_v] = -np.linalg.solve(J[:, machine.passive_v], J[:, machine.rho_v] @ drho)
-    return machine.integrate(result.q, v)
-
-
 def capped_attempt(machine: Machine, rho_mm, q0: np.ndarray, steps: int = 1) -> tuple[str, np.ndarray]:
     """A short multibody attempt where no good start is known: at most
     ``steps`` plain Newton steps from ``q0`` with the sliders at ``rho_mm``.

@@ -267,8 +267,3 @@ class Machine:
         """World positions (len(frames), 3), m, of the given frame ids at ``q``."""
         pin.framesForwardKinematics(self.model, self.data, q)
         return np.array([self.data.oMf[f].translation for f in frames])
-
-    def frame_rotations(self, q: np.ndarray, frames: list[int]) -> np.ndarray:
-        """World rotations (len(frames), 3, 3) of the given frame ids at ``q``."""
-        pin.framesForwardKinematics(self.model, self.data, q)
-        return np.array([self.data.oMf[f].rotation for f in frames])
