@@ -19,22 +19,13 @@ import cProfile
 import pstats
 import time
 
-import numpy as np
-
 from verne_mb import analytic, closure, params
 from verne_mb.verdict import Checker
 
 
 def samples(p, n, seed=3):
     """Slider triples in the stroke whose pose lies in the nominal workspace's box."""
-    rng = np.random.default_rng(seed)
-    x = rng.uniform(-300, 260, 3 * n)
-    y = rng.uniform(-290, 290, 3 * n)
-    z = rng.uniform(660, 1350, 3 * n)
-    rho, _, ok = analytic.ik(x, y, z, p)
-    with np.errstate(invalid="ignore"):
-        ok &= np.all((rho >= p.rho_min) & (rho <= p.rho_max), axis=1)
-    return rho[ok][:n]
+    return analytic.random_poses(p, n, seed, (-300, -290, 660), (260, 290, 1350))[4]
 
 
 def main():

@@ -22,17 +22,8 @@ from verne_mb import analytic, closure, params
 
 
 def random_rho(p, n, seed=1):
-    rng = np.random.default_rng(seed)
-    out = []
-    while sum(len(o) for o in out) < n:
-        x = rng.uniform(-300, 260, 4 * n)
-        y = rng.uniform(-290, 290, 4 * n)
-        z = rng.uniform(660, 1350, 4 * n)
-        rho, alpha, ok = analytic.ik(x, y, z, p)
-        with np.errstate(invalid="ignore"):
-            ok &= np.all((rho >= p.rho_min) & (rho <= p.rho_max), axis=1)
-        out.append(rho[ok])
-    return np.concatenate(out)[:n]
+    """Slider triples in the stroke whose pose lies in the nominal workspace's box."""
+    return analytic.random_poses(p, n, seed, (-300, -290, 660), (260, 290, 1350))[4]
 
 
 def timed(label, fn, items, n_solves=None):

@@ -163,6 +163,25 @@ def ik(x, y, z, p: Params):
     return rho, alpha, valid
 
 
+def random_poses(p: Params, n: int, seed: int, lo, hi, cos_margin: float = 0.0):
+    """``n`` random P positions drawn uniformly in the box [lo, hi] (mm) whose
+    working-mode sliders lie within the stroke and with
+    cos(alpha) > r1/R1 + ``cos_margin``. Returns x, y, z (mm), alpha (rad)
+    and rho (n, 3) in mm, from :func:`ik`."""
+    rng = np.random.default_rng(seed)
+    out = []
+    while sum(len(o[0]) for o in out) < n:
+        x = rng.uniform(lo[0], hi[0], 4 * n)
+        y = rng.uniform(lo[1], hi[1], 4 * n)
+        z = rng.uniform(lo[2], hi[2], 4 * n)
+        rho, alpha, ok = ik(x, y, z, p)
+        with np.errstate(invalid="ignore"):
+            ok &= np.all((rho >= p.rho_min) & (rho <= p.rho_max), axis=1)
+            ok &= np.cos(alpha) > p.r1 / p.R1 + cos_margin
+        out.append((x[ok], y[ok], z[ok], alpha[ok], rho[ok]))
+    return tuple(np.concatenate([o[i] for o in out])[:n] for i in range(5))
+
+
 def closure_equations(X, rho, p: Params):
     """Residuals of Eqs. 2a, 2b, 3, 4 (mm^2) for X = (x, y, z, alpha) (..., 4)."""
     x, y, z, a = (X[..., i] for i in range(4))

@@ -143,22 +143,8 @@ class GeometricModel:
         studied rod, in its disk and both joint regions (tested in each rod's
         own frame about A'). The same set as the polygon :meth:`S1`, without
         building the intersection."""
-        x, y = np.asarray(x, float), np.asarray(y, float)
-        inside = shapely.contains_xy(self._box, x, y)
-        for rod in STUDIED:
-            if not inside.any():
-                break
-            cx, cy = self.centre(rod, alpha)
-            hx, hy = x - cx, y - cy
-            L = self.p.rod_length(rod)
-            inside &= hx * hx + hy * hy <= L * L
-            sel = np.flatnonzero(inside)
-            ok = shapely.contains_xy(self.base_shapes[rod], hx[sel], hy[sel])
-            sel = sel[ok]
-            ok = shapely.contains_xy(self.platform_shape(rod, alpha), hx[sel], hy[sel])
-            inside[:] = False
-            inside[sel[ok]] = True
-        return inside
+        x = np.asarray(x, float)
+        return _in_S1_points(self, x, np.asarray(y, float), np.full(x.shape, float(alpha)), None)
 
     def box_xy(self) -> Polygon:
         """Section C: x in (d2 - D2, d1 - D1) (Eq. 7), y in (r4 - R2 - L3, L2 + R2 - r4) (Eq. 8)."""
@@ -399,13 +385,18 @@ def f2_points(gm: GeometricModel, f1_rows: np.ndarray, dx_mm: float = 10.0) -> n
     return np.vstack(out) if out else np.zeros((0, 4))
 
 
-def _in_S1_points(gm: GeometricModel, x, y, alpha, alpha_bin_deg: float) -> np.ndarray:
+def _in_S1_points(gm: GeometricModel, x, y, alpha, alpha_bin_deg: float | None) -> np.ndarray:
     """Membership of points in S1 at their own alpha: the box, the disks
     about A'(alpha) exactly, the base joint regions (fixed shapes about A'),
-    the platform joint regions from polygons built per alpha bin."""
+    the platform joint regions from polygons built per alpha bin (per
+    distinct alpha when ``alpha_bin_deg`` is None)."""
     p = gm.p
-    step = math.radians(alpha_bin_deg)
-    bins = np.round(alpha / step).astype(np.int64)
+    if alpha_bin_deg is None:
+        levels, bins = np.unique(alpha, return_inverse=True)
+        step = None
+    else:
+        step = math.radians(alpha_bin_deg)
+        bins = np.round(alpha / step).astype(np.int64)
     inside = shapely.contains_xy(gm._box, x, y)
     for rod in STUDIED:
         c = gm.centre(rod, alpha)
@@ -415,7 +406,8 @@ def _in_S1_points(gm: GeometricModel, x, y, alpha, alpha_bin_deg: float) -> np.n
         inside[inside] = shapely.contains_xy(gm.base_shapes[rod], hx[inside], hy[inside])
         for b in np.unique(bins[inside]):
             sel = inside & (bins == b)
-            inside[sel] = shapely.contains_xy(gm.platform_shape(rod, b * step), hx[sel], hy[sel])
+            a_b = levels[b] if step is None else b * step
+            inside[sel] = shapely.contains_xy(gm.platform_shape(rod, a_b), hx[sel], hy[sel])
     return inside
 
 
