@@ -19,8 +19,9 @@ import cProfile
 import pstats
 import time
 
-from verne_mb import analytic, closure, params
-from verne_mb.verdict import Checker
+from verne_mb.kinematics import analytic, closure
+from verne_mb.model import params
+from verne_mb.verdict.checker import Checker
 
 
 def samples(p, n, seed=3):

@@ -18,7 +18,8 @@ import time
 import numpy as np
 from scipy.optimize import least_squares
 
-from verne_mb import analytic, closure, params
+from verne_mb.kinematics import analytic, closure
+from verne_mb.model import params
 
 
 def random_rho(p, n, seed=1):

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import time
 
-from verne_mb import geometric, params
+from verne_mb.geometric import method as geometric
+from verne_mb.model import params
 
 
 def main():

@@ -19,8 +19,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from verne_mb import closure, params, sampling
-from verne_mb.verdict import Checker
+from verne_mb.kinematics import closure
+from verne_mb.model import params
+from verne_mb.verdict.checker import Checker
+from verne_mb.workspace import sampling
 
 
 def main():

@@ -16,7 +16,8 @@ import json
 import sys
 from pathlib import Path
 
-from verne_mb import params, sampling
+from verne_mb.model import params
+from verne_mb.workspace import sampling
 
 
 def main():

@@ -12,7 +12,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from verne_mb import params, sampling, sweep
+from verne_mb.model import params
+from verne_mb.workspace import sampling, sweep
 
 
 def main():

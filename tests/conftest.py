@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from verne_mb import analytic, closure, params
+from verne_mb.kinematics import analytic, closure
+from verne_mb.model import params
 
 
 @pytest.fixture(scope="session")

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from verne_mb import analytic
+from verne_mb.kinematics import analytic
 
 from .conftest import random_working_poses
 

@@ -8,7 +8,8 @@ import math
 
 import pytest
 
-from verne_mb import analytic, cli
+from verne_mb import cli
+from verne_mb.kinematics import analytic
 
 
 def run(capsys, *argv):

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from verne_mb import analytic, closure
-from verne_mb.rotations import rot_x
+from verne_mb.kinematics import analytic, closure
+from verne_mb.kinematics.rotations import rot_x
 
 from .conftest import random_working_poses
 

@@ -12,7 +12,8 @@ import sys
 import numpy as np
 import pytest
 
-from verne_mb import cli, geometric
+from verne_mb import cli
+from verne_mb.geometric import method as geometric
 
 
 @pytest.fixture(scope="module")
@@ -21,10 +22,11 @@ def gm(nominal):
 
 
 def test_the_module_imports_nothing_of_the_multibody_side():
-    code = ("import sys, verne_mb.geometric, verne_mb.geometric_plots; "
-            "bad = [m for m in ('pinocchio', 'coal', 'verne_mb.machine', 'verne_mb.closure', "
-            "'verne_mb.limits', 'verne_mb.collision', 'verne_mb.verdict', 'verne_mb.sampling', "
-            "'verne_mb.analytic') if m in sys.modules]; print(bad); sys.exit(1 if bad else 0)")
+    code = ("import sys, verne_mb.geometric.method, verne_mb.geometric.plots; "
+            "bad = [m for m in ('pinocchio', 'coal', 'verne_mb.model.machine', 'verne_mb.kinematics.closure', "
+            "'verne_mb.verdict.limits', 'verne_mb.verdict.collision', 'verne_mb.verdict.checker', "
+            "'verne_mb.workspace.sampling', "
+            "'verne_mb.kinematics.analytic') if m in sys.modules]; print(bad); sys.exit(1 if bad else 0)")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout + proc.stderr
 

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from verne_mb import analytic, closure
-from verne_mb.limits import GLKLimit, joint_angles
+from verne_mb.kinematics import analytic, closure
+from verne_mb.verdict.limits import GLKLimit, joint_angles
 
 from .conftest import random_working_poses
 

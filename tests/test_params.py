@@ -10,8 +10,9 @@ import tomllib
 
 import pytest
 
-from verne_mb import cli, params
+from verne_mb import cli
 from verne_mb.exceptions import ModelFileError
+from verne_mb.model import params
 
 
 def test_nominal_values_match_the_spec(nominal):

@@ -14,8 +14,9 @@ import time
 import numpy as np
 import pytest
 
-from verne_mb import analytic, closure, sampling
-from verne_mb.verdict import Checker, solve_batch
+from verne_mb.kinematics import analytic, closure
+from verne_mb.verdict.checker import Checker, solve_batch
+from verne_mb.workspace import sampling
 
 ONLY_STROKE = ("glk_base", "glk_platform", "slider_leg", "hood", "table")
 
@@ -184,7 +185,7 @@ def test_forward_sampling_and_the_geometric_method_agree_on_the_volumes(paper_ru
     """The two independent witnesses: the multibody forward sampling (paper
     interference model) and the paper's geometric method (no multibody model
     at all) measure the same workspace volumes, for P and the tool tip."""
-    from verne_mb import geometric
+    from verne_mb.geometric import method as geometric
 
     _, _, s = paper_run
     ws = geometric.scan(geometric.GeometricModel(nominal), (0.0, 200.0), dz=10.0, dalpha_deg=0.25, dt_mm=1.0)

@@ -13,7 +13,7 @@ import time
 
 import pytest
 
-from verne_mb import sampling, sweep
+from verne_mb.workspace import sampling, sweep
 
 pytest.importorskip("distributed")
 

@@ -9,8 +9,8 @@ import pinocchio as pin
 import pytest
 import yourdfpy
 
-from verne_mb import params, urdf
-from verne_mb.machine import Machine, parse_closures
+from verne_mb.model import params, urdf
+from verne_mb.model.machine import Machine, parse_closures
 
 MODELS = params.NOMINAL_MODEL.parent
 

@@ -10,8 +10,10 @@ import math
 import numpy as np
 import pytest
 
-from verne_mb import analytic, cli, closure, params
-from verne_mb.verdict import Checker, solve_batch
+from verne_mb import cli
+from verne_mb.kinematics import analytic, closure
+from verne_mb.model import params
+from verne_mb.verdict.checker import Checker, solve_batch
 
 TOOL = 100.0
 
@@ -252,7 +254,7 @@ def test_batched_collisions_do_not_depend_on_the_order_of_the_batch(checker, mac
     965) among 2000 neighbours of a 10 mm grid: the batched coal verdicts,
     forward and reversed, equal the one-at-a-time ones (coal's cached GJK
     guess made them order-dependent)."""
-    from verne_mb import sampling
+    from verne_mb.workspace import sampling
 
     plan = sampling.Plan.make(nominal, step_mm=10.0)
     _, rho = plan.chunk(221)

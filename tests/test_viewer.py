@@ -12,8 +12,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from verne_mb import cli, sampling, viewer
-from verne_mb.verdict import Checker
+from verne_mb import cli
+from verne_mb.report import viewer
+from verne_mb.verdict.checker import Checker
+from verne_mb.workspace import sampling
 
 BROWSER = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
 

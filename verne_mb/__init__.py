@@ -1,11 +1,13 @@
-"""verne_mb: workspace verification of the VERNE parallel module on a
-Pinocchio multibody model.
+"""verne_mb: workspace verification of the VERNE parallel module on a Pinocchio
+multibody model.
 
-Modules, in the order data flows: :mod:`~verne_mb.params` (model file),
-:mod:`~verne_mb.urdf` (URDF and closures), :mod:`~verne_mb.machine`
-(Pinocchio model and constraints), :mod:`~verne_mb.closure` (constrained
-forward kinematics), :mod:`~verne_mb.analytic` (the paper's closed forms),
-:mod:`~verne_mb.cli` (the ``verne-mb`` command).
+Subpackages, in the order data flows: :mod:`verne_mb.model` (model file, URDF,
+Pinocchio model and closures) -> :mod:`verne_mb.kinematics` (constrained forward
+kinematics, closed forms) -> :mod:`verne_mb.verdict` (every constraint of a pose)
+-> :mod:`verne_mb.workspace` (forward sampling, volumes, meshes, sweeps) ->
+:mod:`verne_mb.report` (comparison with the geometric method, viewer, the HTML
+report); :mod:`verne_mb.geometric` (the paper's method) stands beside them and
+reads the model file only. :mod:`verne_mb.cli` is the ``verne-mb`` command.
 """
 
 __version__ = "0.1.0"

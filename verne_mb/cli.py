@@ -169,19 +169,19 @@ def _emit(args, payload: dict, text: str) -> None:
 
 
 def _load_params(args):
-    from verne_mb import params
+    from verne_mb.model import params
 
     return params.load(getattr(args, "model", None))
 
 
 def _load_machine(args):
-    from verne_mb import closure
+    from verne_mb.kinematics import closure
 
     return closure.build(_load_params(args))
 
 
 def _cmd_fk(args) -> int:
-    from verne_mb import closure
+    from verne_mb.kinematics import closure
 
     machine = _load_machine(args)
     res = closure.solve(machine, (args.rho1, args.rho2, args.rho3), sigma=True)
@@ -203,7 +203,7 @@ def _cmd_fk(args) -> int:
 def _cmd_ik(args) -> int:
     import numpy as np
 
-    from verne_mb import analytic, closure
+    from verne_mb.kinematics import analytic, closure
 
     machine = _load_machine(args)
     p = machine.params
@@ -235,9 +235,9 @@ def _cmd_ik(args) -> int:
 
 
 def _cmd_check(args) -> int:
-    from verne_mb import closure
-    from verne_mb.limits import JOINTS
-    from verne_mb.verdict import Checker
+    from verne_mb.kinematics import closure
+    from verne_mb.verdict.checker import Checker
+    from verne_mb.verdict.limits import JOINTS
 
     if args.tool < 0:
         raise InputError(f"--tool: a tool length cannot be negative, got {args.tool:g} mm")
@@ -284,7 +284,7 @@ def _progress_bar(label: str):
 
 
 def _cmd_sample(args) -> int:
-    from verne_mb import sampling
+    from verne_mb.workspace import sampling
 
     p = _load_params(args)
     if args.workers is not None and args.workers < 1:
@@ -316,7 +316,7 @@ def _cmd_sample(args) -> int:
 
 
 def _cmd_geometric(args) -> int:
-    from verne_mb import geometric
+    from verne_mb.geometric import method as geometric
 
     p = _load_params(args)
     tools = tuple(args.tool) if args.tool else p.tool_lengths
@@ -346,8 +346,9 @@ def _read_rows(path: str, option: str):
 def _cmd_snapshot(args) -> int:
     import numpy as np
 
-    from verne_mb import closure, viewer
-    from verne_mb.verdict import Checker
+    from verne_mb.kinematics import closure
+    from verne_mb.report import viewer
+    from verne_mb.verdict.checker import Checker
 
     if args.tool < 0:
         raise InputError(f"--tool: a tool length cannot be negative, got {args.tool:g} mm")
@@ -378,7 +379,7 @@ def _cmd_snapshot(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from verne_mb import sampling, sweep
+    from verne_mb.workspace import sampling, sweep
 
     p = _load_params(args)
     swept = [sweep.parse_param(t) for t in args.param]
@@ -422,7 +423,9 @@ def _step_and_tools(args, p) -> tuple[float, ...]:
 def _cmd_compare(args) -> int:
     import json
 
-    from verne_mb import compare, geometric, sampling
+    from verne_mb.geometric import method as geometric
+    from verne_mb.report import compare
+    from verne_mb.workspace import sampling
 
     p = _load_params(args)
     tools = _step_and_tools(args, p)
@@ -447,7 +450,7 @@ def _cmd_compare(args) -> int:
 def _cmd_report(args) -> int:
     from tqdm import tqdm
 
-    from verne_mb import report
+    from verne_mb.report import page as report
 
     p = _load_params(args)
     tools = _step_and_tools(args, p)
@@ -473,7 +476,7 @@ def _cmd_report(args) -> int:
 
 
 def _cmd_build_model(args) -> int:
-    from verne_mb import urdf
+    from verne_mb.model import urdf
 
     p = _load_params(args)
     if args.check:

@@ -31,8 +31,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from verne_mb.params import RODS, Params
-from verne_mb.rotations import housing_rotation, rpy_from_matrix
+from verne_mb.kinematics.rotations import housing_rotation, rpy_from_matrix
+from verne_mb.model.params import RODS, Params
 
 #: Actuated joints, in the order rho1, rho2, rho3.
 ACTUATED_JOINTS = ("rho1", "rho2", "rho3")

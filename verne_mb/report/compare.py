@@ -23,8 +23,9 @@ import math
 
 import numpy as np
 
-from verne_mb import geometric, sampling
-from verne_mb.params import Params
+from verne_mb.geometric import method as geometric
+from verne_mb.model.params import Params
+from verne_mb.workspace import sampling
 
 #: The named causes of disagreement, with what they mean.
 CAUSES = {
@@ -126,7 +127,7 @@ def geometric_sample(gm, bounds_lo, bounds_hi, tool_mm: float, n: int, seed: int
 def multibody_inside(checker, P: np.ndarray, tool_mm: float, collisions: str, ignore=()):
     """The multibody verdict at task-space points P (N, 3): closed-form IK to
     rho, then :meth:`verdict.Checker.check_batch`. Returns (feasible, violations)."""
-    from verne_mb import analytic
+    from verne_mb.kinematics import analytic
 
     p = checker.machine.params
     rho, _, ok = analytic.ik(P[:, 0], P[:, 1], P[:, 2], p)
@@ -144,7 +145,7 @@ def multibody_inside(checker, P: np.ndarray, tool_mm: float, collisions: str, ig
 
 def _u_to_p(p, U, d_pu, iterations: int = 8):
     """P of tool-tip points U (Eq. 17 solved for P; alpha depends on P's x, y)."""
-    from verne_mb import analytic
+    from verne_mb.kinematics import analytic
 
     Py = U[:, 1].copy()
     for _ in range(iterations):
@@ -228,8 +229,8 @@ def compare_run(p: Params, run_dir, geo_summary: dict, collisions: str, *, n_geo
     import json
     from pathlib import Path
 
-    from verne_mb import closure
-    from verne_mb.verdict import Checker
+    from verne_mb.kinematics import closure
+    from verne_mb.verdict.checker import Checker
 
     run_dir = Path(run_dir)
     sig = json.loads((run_dir / "run.json").read_text())

@@ -23,10 +23,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from verne_mb import closure, collision
 from verne_mb.exceptions import InputError
-from verne_mb.limits import JOINTS, GLKLimit, angles_of_direction, joint_angles
-from verne_mb.machine import Machine
+from verne_mb.kinematics import closure
+from verne_mb.model.machine import Machine
+from verne_mb.verdict import collision
+from verne_mb.verdict.limits import JOINTS, GLKLimit, angles_of_direction, joint_angles
 
 COMMON = ("stroke", "assembly", "leg1_singularity", "glk_base", "glk_platform")
 INTERFERENCE = {"paper": ("slider_leg", "hood", "table"), "coal": ("collision",)}
@@ -50,7 +51,7 @@ class Verdict:
             :func:`constraint_names` (all of them, not the first).
         tool_tip_mm: U = P + R (0, 0, l_p1 + l_u) (paper Eq. 17), world frame.
         joints: (12, 3) delta, beta, margin per joint, in the order of
-            :data:`verne_mb.limits.JOINTS`.
+            :data:`verne_mb.verdict.limits.JOINTS`.
         collisions: colliding body pairs (coal model only).
         min_distance_mm: smallest distance over the collision pairs (coal).
         sigma_min: smallest singular value of the passive closure Jacobian
@@ -285,8 +286,8 @@ def solve_batch(checker: Checker, rho_mm, q0: np.ndarray | None = None, *,
     assemble, and the full fallback would dominate the run; a test checks
     that the full solve finds no assembly where the capped attempt fails.
     """
-    from verne_mb import analytic
-    from verne_mb.rotations import matrices_from_quaternions, rpy_from_matrices
+    from verne_mb.kinematics import analytic
+    from verne_mb.kinematics.rotations import matrices_from_quaternions, rpy_from_matrices
 
     m, p = checker.machine, checker.machine.params
     rho = np.asarray(rho_mm, dtype=float).reshape(-1, 3)

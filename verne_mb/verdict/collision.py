@@ -27,8 +27,8 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from verne_mb.machine import Machine
-from verne_mb.params import RODS
+from verne_mb.model.machine import Machine
+from verne_mb.model.params import RODS
 
 _MM = 1e-3
 

@@ -23,8 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from verne_mb import params, sampling
 from verne_mb.exceptions import InputError, ModelFileError
+from verne_mb.model import params
+from verne_mb.workspace import sampling
 
 
 def parse_param(text: str) -> tuple[str, list[float]]:
@@ -89,7 +90,7 @@ def _variant_dir(out: Path, values: dict) -> Path:
 
 def _home_check(raw: dict, source) -> str | None:
     """The model must assemble at its home pose (a multibody check, on the client)."""
-    from verne_mb import closure
+    from verne_mb.kinematics import closure
 
     try:
         closure.build(params.from_dict(raw, source=source))

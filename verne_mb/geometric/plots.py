@@ -15,7 +15,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from verne_mb.geometric import STUDIED, GeometricModel, Workspace  # noqa: E402
+from verne_mb.geometric.method import STUDIED, GeometricModel, Workspace  # noqa: E402
 
 _COLOURS = {"11": "tab:red", "12": "tab:orange", "21": "tab:blue", "31": "tab:green"}
 

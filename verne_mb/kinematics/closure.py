@@ -32,9 +32,9 @@ import numpy as np
 from scipy.linalg.lapack import dgesv as _dgesv
 
 from verne_mb.exceptions import ModelFileError
-from verne_mb.machine import Machine
-from verne_mb.params import RODS, Params
-from verne_mb.rotations import rpy_from_matrix
+from verne_mb.kinematics.rotations import rpy_from_matrix
+from verne_mb.model.machine import Machine
+from verne_mb.model.params import RODS, Params
 
 STATUSES = ("ok", "out_of_stroke", "unassemblable", "singular", "not_converged")
 #: Closure residual accepted as assembled (m).
@@ -467,13 +467,13 @@ def home_seed(machine: Machine) -> np.ndarray:
 
 def analytic_seed(machine: Machine, rho_mm) -> np.ndarray:
     """Starting configurations from the paper's reduced forward kinematics
-    (:func:`verne_mb.analytic.fk`, vectorised): the platform at the
+    (:func:`verne_mb.kinematics.analytic.fk`, vectorised): the platform at the
     closed-form pose, the rods aimed at it. ``rho_mm`` (..., 3) in mm gives q
     (..., nq); where the closed form fails, the home configuration with
     the sliders at ``rho_mm``.
     A predictor only: :func:`solve` still closes the loops on the multibody
     model and judges the result."""
-    from verne_mb import analytic
+    from verne_mb.kinematics import analytic
 
     rho_mm = np.asarray(rho_mm, dtype=float)
     X, ok = analytic.fk(rho_mm, machine.params)

@@ -26,7 +26,7 @@ import meshcat.transformations as mtf
 import numpy as np
 import umsgpack
 
-from verne_mb.params import RODS
+from verne_mb.model.params import RODS
 
 _MM = 1e-3
 #: Colours (0xRRGGBB) of the bodies, of the joints and of the binding constraints.
@@ -220,7 +220,7 @@ class Snapshot:
         coloured by the binding constraint, and the surfaces (STL) if present."""
         import json
 
-        from verne_mb import sampling
+        from verne_mb.workspace import sampling
 
         run_dir = Path(run_dir)
         summary = json.loads((run_dir / "summary.json").read_text())
@@ -263,7 +263,7 @@ class Snapshot:
         import pinocchio as pin
         from meshcat.animation import Animation
 
-        from verne_mb import closure
+        from verne_mb.kinematics import closure
 
         m, gm = self.machine, self.cm.geom_model
         gd = pin.GeometryData(gm)
@@ -329,7 +329,7 @@ def tip_path_to_rho(p, tips_mm, d_pu_mm: float, iterations: int = 8) -> np.ndarr
     """Slider triples (N, 3), mm, that put the tool tip at ``tips_mm`` (N, 3):
     Eq. 17 solved for P (alpha depends on P's x, y: a fixed point), then the
     closed-form inverse kinematics. NaN rows where unreachable."""
-    from verne_mb import analytic
+    from verne_mb.kinematics import analytic
 
     U = np.asarray(tips_mm, dtype=float).reshape(-1, 3)
     Py = U[:, 1].copy()
@@ -345,8 +345,8 @@ def snapshot(params_or_checker, rho_mm=None, tool_mm: float = 0.0, workspace_dir
     """The machine at ``rho_mm`` (default: the home pose), with the workspace
     of a sampling output and an animation if given; saved to ``out`` if given.
     The report reuses this."""
-    from verne_mb import closure
-    from verne_mb.verdict import Checker
+    from verne_mb.kinematics import closure
+    from verne_mb.verdict.checker import Checker
 
     checker = params_or_checker
     if not isinstance(checker, Checker):

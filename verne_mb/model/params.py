@@ -59,7 +59,7 @@ _SHAPE_INTERVALS = (
 )
 
 #: Location of the nominal model that ships with the package.
-NOMINAL_MODEL = Path(__file__).resolve().parent.parent / "models" / "verne.toml"
+NOMINAL_MODEL = Path(__file__).resolve().parents[2] / "models" / "verne.toml"
 
 
 @dataclass(frozen=True)

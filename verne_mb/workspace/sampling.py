@@ -33,10 +33,10 @@ from pathlib import Path
 
 import numpy as np
 
-from verne_mb.closure import STATUSES
 from verne_mb.exceptions import InputError
-from verne_mb.params import Params
-from verne_mb.verdict import constraint_names
+from verne_mb.kinematics.closure import STATUSES
+from verne_mb.model.params import Params
+from verne_mb.verdict.checker import constraint_names
 
 _MM = 1e-3
 #: Newton/LM steps given to the multibody model where the closed-form
@@ -118,8 +118,8 @@ def evaluate_chunk(checker, rho: np.ndarray, tools: tuple[float, ...], collision
     """Solve and judge one chunk of slider triples for every tool length.
 
     Returns the arrays stored in a chunk file (see :func:`load`)."""
-    from verne_mb import closure
-    from verne_mb.verdict import judge_batch, solve_batch
+    from verne_mb.kinematics import closure
+    from verne_mb.verdict.checker import judge_batch, solve_batch
 
     names = constraint_names(collisions)
     keep = np.array([n not in ignore for n in names])
@@ -157,8 +157,9 @@ _CHECKERS: dict = {}
 
 def _checker_for(source: str | None, raw: dict):
     """The Checker of a model, built once per worker process and model."""
-    from verne_mb import closure, params
-    from verne_mb.verdict import Checker
+    from verne_mb.kinematics import closure
+    from verne_mb.model import params
+    from verne_mb.verdict.checker import Checker
 
     key = hashlib.sha256(json.dumps(raw, sort_keys=True).encode()).hexdigest()
     if key not in _CHECKERS:
@@ -280,7 +281,7 @@ def finish(run: PreparedRun, elapsed: float, workers: int, voxel_mm: float = 8.0
     grids: dict = {}
     summary = summarize(p, plan, data, run.tools, run.collisions, run.ignore, voxel_mm, grids)
     if meshes:
-        from verne_mb import meshes as mesh_io
+        from verne_mb.workspace import meshes as mesh_io
 
         for (tool, point), occ in grids.items():
             mesh = mesh_io.surface(occ)
@@ -409,7 +410,7 @@ def points_of(data, point: str, d_pu_mm: float) -> np.ndarray:
     P = pose[:, :3]
     if point == "P":
         return P
-    from verne_mb.rotations import z_axes_from_rpy
+    from verne_mb.kinematics.rotations import z_axes_from_rpy
 
     a = np.radians(pose[:, 3:])
     return P + z_axes_from_rpy(a[:, 0], a[:, 1], a[:, 2]) * d_pu_mm
@@ -452,7 +453,7 @@ def occupancy(p: Params, plan: Plan, data, feasible: np.ndarray, point: str, d_p
     positions whose sample cell (grid) or nearest sample (random) is feasible.
     The grid spans the feasible points plus three voxels on every side; with
     ``z_face`` (mm) a voxel face lies on that plane."""
-    from verne_mb import analytic
+    from verne_mb.kinematics import analytic
 
     pts = points_of(data, point, d_pu_mm)[feasible]
     if len(pts) == 0:

@@ -36,8 +36,8 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon, box
 
-from verne_mb.params import Params
-from verne_mb.rotations import housing_rotation, rot_x
+from verne_mb.kinematics.rotations import housing_rotation, rot_x
+from verne_mb.model.params import Params
 
 #: The rods the method studies (paper section III-A).
 STUDIED = ("11", "12", "21", "31")
@@ -510,7 +510,7 @@ def run(p: Params, tools, out_dir, dz: float = 5.0, dalpha_deg: float = 0.1, dt_
         "results": results,
     }
     if figures:
-        from verne_mb import geometric_plots
+        from verne_mb.geometric import plots as geometric_plots
 
         summary["figures"] = [str(f.name) for f in geometric_plots.all_figures(gm, ws, out)]
     (out / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False))

@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from verne_mb.machine import Machine
-from verne_mb.params import BASE_JOINTS, PLATFORM_JOINTS, Params
+from verne_mb.model.machine import Machine
+from verne_mb.model.params import BASE_JOINTS, PLATFORM_JOINTS, Params
 
 #: The 12 joint names in the order of :func:`joint_angles`: A11 ... A32, B11 ... B32.
 JOINTS: tuple[str, ...] = BASE_JOINTS + PLATFORM_JOINTS

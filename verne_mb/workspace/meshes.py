@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from verne_mb.sampling import Occupancy
+from verne_mb.workspace.sampling import Occupancy
 
 #: Gaussian smoothing (in voxels) of the occupancy before marching cubes.
 #: Measured on the nominal workspace (8 mm voxels): unsmoothed, the binary

@@ -27,10 +27,10 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from verne_mb import urdf
 from verne_mb.exceptions import ModelBuildError
-from verne_mb.params import RODS, Params
-from verne_mb.rotations import quaternion_from_matrix
+from verne_mb.kinematics.rotations import quaternion_from_matrix
+from verne_mb.model import urdf
+from verne_mb.model.params import RODS, Params
 
 
 @dataclass(frozen=True)
@@ -139,7 +139,7 @@ class Machine:
 
     @classmethod
     def from_files(cls, params: Params, urdf_path: str | Path, closures_path: str | Path) -> Machine:
-        """Load a URDF and its closures file written by :func:`verne_mb.urdf.write`."""
+        """Load a URDF and its closures file written by :func:`verne_mb.model.urdf.write`."""
         return cls(params, Path(urdf_path).read_text(encoding="utf-8"),
                    Path(closures_path).read_text(encoding="utf-8"))
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from verne_mb.params import RODS, Params
+from verne_mb.model.params import RODS, Params
 
 
 def alpha_of_xy(x, y, p: Params, iterations: int = 45):
@@ -304,3 +304,34 @@ def tool_tip(x, y, z, alpha, d_pu):
     ``d_pu = l_p1 + l_u`` in mm: ``(x, y - d_pu sin a, z + d_pu cos a)``."""
     x, y, z, alpha = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (x, y, z, alpha)))
     return x.copy(), y - d_pu * np.sin(alpha), z + d_pu * np.cos(alpha)
+
+
+def platform_of_tool_tip(U_mm, d_pu_mm: float, p: Params, iterations: int = 8):
+    """The platform centre P of tool-tip points U: Eq. 17 solved for P.
+
+    alpha depends on P's x and y only (Eq. 5) and P_x = U_x, so
+    ``P_y = U_y + d_pu sin(alpha(P_x, P_y))`` is a fixed point in P_y (a
+    contraction: d_pu |d alpha / d y| is far below 1 on this machine), then
+    ``P_z = U_z - d_pu cos(alpha)``. This is the one place that maps a tool
+    tip back to P.
+
+    Args:
+        U_mm: tool-tip points (N, 3), mm, world frame.
+        d_pu_mm: distance P to tool tip along the platform z axis,
+            ``l_p1 + l_u``, mm.
+        p: the model.
+        iterations: fixed-point iterations.
+
+    Returns:
+        (P, alpha_deg, valid): P (N, 3) in mm, the tilt in degrees, and a mask
+        of the points where leg I closes (NaN elsewhere).
+    """
+    U = np.asarray(U_mm, dtype=float).reshape(-1, 3)
+    Py = U[:, 1].copy()
+    for _ in range(iterations):
+        alpha, _ = alpha_of_xy(U[:, 0], Py, p)
+        Py = U[:, 1] + d_pu_mm * np.sin(alpha)
+    alpha, valid = alpha_of_xy(U[:, 0], Py, p)
+    P = np.c_[U[:, 0], Py, U[:, 2] - d_pu_mm * np.cos(alpha)]
+    P[~valid] = np.nan
+    return P, np.where(valid, np.degrees(alpha), np.nan), valid

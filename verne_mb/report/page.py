@@ -19,8 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from verne_mb import compare, geometric, sampling, viewer
-from verne_mb.params import Params
+from verne_mb.geometric import method as geometric
+from verne_mb.model.params import Params
+from verne_mb.report import compare, viewer
+from verne_mb.workspace import sampling
 
 MODELS = ("paper", "coal")
 
@@ -147,7 +149,7 @@ def _singularity_figure(checker, data, feas, path: Path, n: int = 1500) -> tuple
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from verne_mb import closure
+    from verne_mb.kinematics import closure
 
     idx = np.flatnonzero(feas)
     rng = np.random.default_rng(0)
@@ -234,8 +236,8 @@ def build(p: Params, out_dir, *, step_mm: float = 20.0, tools=None, workers=None
         workers: sampling worker processes.
         progress: called with (stage label, done, total).
     """
-    from verne_mb import closure
-    from verne_mb.verdict import Checker
+    from verne_mb.kinematics import closure
+    from verne_mb.verdict.checker import Checker
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,197 @@
+"""Every file the project writes goes through here: atomically, never half written.
+
+A file is first written under a temporary name unique to this process and
+this call (``.<name>.<pid>.<random>.tmp``, in the same directory), then moved
+onto its final name with :func:`os.replace`, which is atomic on one file
+system. A reader (or a second run, or a resumed run after a kill) sees either
+the old file or the new one, never a truncated one; a killed writer leaves
+only a temporary file, which :func:`remove_stale_temporaries` deletes for its
+own process's names and for writers that no longer run.
+
+:class:`DirectoryLock` keeps a second live run out of a directory that a run
+is writing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import io
+import json
+import os
+import re
+import secrets
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from verne_mb.exceptions import InputError
+
+_TMP = re.compile(r"^\..+\.(\d+)\.[0-9a-f]{8}\.tmp$")
+
+
+def _temporary(path: Path) -> Path:
+    return path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+
+
+def write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (temporary file, then rename).
+
+    Args:
+        path: the final file name; its directory must exist.
+        data: the file's contents.
+
+    Returns:
+        The path written.
+    """
+    path = Path(path)
+    tmp = _temporary(path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    return path
+
+
+def write_text(path: str | Path, text: str) -> Path:
+    """Write UTF-8 ``text`` to ``path`` atomically."""
+    return write_bytes(path, text.encode("utf-8"))
+
+
+def write_json(path: str | Path, obj, *, indent: int | None = 1) -> Path:
+    """Write ``obj`` as strict JSON (no NaN or infinity) to ``path`` atomically.
+
+    Raises:
+        ValueError: ``obj`` holds a non-finite number (a bug to fix, never
+            a file to write).
+    """
+    return write_text(path, json.dumps(obj, indent=indent, allow_nan=False) + "\n")
+
+
+def write_npz(path: str | Path, arrays: dict[str, np.ndarray], *, compressed: bool = False) -> Path:
+    """Write numpy ``arrays`` as one ``.npz`` archive to ``path`` atomically."""
+    buffer = io.BytesIO()
+    (np.savez_compressed if compressed else np.savez)(buffer, **arrays)
+    return write_bytes(path, buffer.getvalue())
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_temporaries(directory: str | Path) -> int:
+    """Delete temporary files of writers that are no longer running.
+
+    A temporary file of a live process (another run writing here) is left
+    alone. Returns the number of files removed.
+    """
+    removed = 0
+    directory = Path(directory)
+    if not directory.is_dir():
+        return 0
+    for entry in directory.iterdir():
+        m = _TMP.match(entry.name)
+        if m and int(m.group(1)) != os.getpid() and not _pid_alive(int(m.group(1))):
+            with contextlib.suppress(OSError):
+                entry.unlink()
+                removed += 1
+    return removed
+
+
+class DirectoryLock:
+    """An exclusive lock on an output directory, held while a run writes it.
+
+    The lock is an ``flock`` on ``<directory>/.lock``: the operating system
+    releases it when the process ends, even on a kill, so a stale lock never
+    blocks a later run.
+
+    Args:
+        directory: the output directory (created if missing).
+        option: the command-line option that named it, for the message.
+    """
+
+    def __init__(self, directory: str | Path, option: str = "--out"):
+        self.directory = Path(directory)
+        self.option = option
+        self._fd: int | None = None
+
+    def acquire(self) -> DirectoryLock:
+        """Take the lock or raise :class:`InputError` naming the directory."""
+        path = self.directory / ".lock"
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            os.close(fd)
+            if exc.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+                raise InputError(
+                    f"{self.option}: {self.directory} is in use by another running verne-mb; "
+                    "wait for it to finish or choose another directory"
+                ) from None
+            raise
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        """Release the lock (idempotent)."""
+        if self._fd is not None:
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> DirectoryLock:
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+@contextlib.contextmanager
+def locked_directory(directory: str | Path, option: str = "--out") -> Iterator[Path]:
+    """Create ``directory`` if needed and hold its :class:`DirectoryLock`.
+
+    Raises:
+        InputError: the path is not a usable directory (a regular file, not
+            writable, empty) or another live run holds it; the message names
+            ``option``.
+    """
+    directory = prepare_directory(directory, option)
+    with DirectoryLock(directory, option):
+        yield directory
+
+
+def prepare_directory(directory: str | Path, option: str = "--out") -> Path:
+    """Check that ``directory`` can be an output directory and create it.
+
+    Raises:
+        InputError: empty name, an existing non-directory, or a place that
+            cannot be created or written; the message names ``option``.
+    """
+    if str(directory).strip() == "":
+        raise InputError(f"{option}: expected a directory name, got ''")
+    directory = Path(directory)
+    if directory.exists() and not directory.is_dir():
+        raise InputError(f"{option}: {directory} exists and is not a directory")
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{option}: cannot create {directory}: {exc.strerror or exc}") from None
+    if not os.access(directory, os.W_OK | os.X_OK):
+        raise InputError(f"{option}: {directory} is not writable")
+    return directory

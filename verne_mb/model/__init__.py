@@ -1,0 +1,3 @@
+"""The machine as data: the model file (``params``), the URDF and loop closures generated
+from it (``urdf``), and the Pinocchio model with its closure constraints (``machine``).
+"""
