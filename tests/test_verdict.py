@@ -108,6 +108,42 @@ def test_a_pose_violating_exactly_one_constraint_is_reported_by_that_name(checke
     assert not v.feasible and v.as_dict()["violations"] == [name]
 
 
+def test_every_margin_is_negative_exactly_where_its_constraint_fails(checker, nominal):
+    """A constraint's margin (its signed distance to the boundary) and its
+    verdict are two readings of one rule: the GLK margins are distances to
+    the limit polygon, the coal margin is coal's signed distance against
+    coal's collision test, the stroke margin is read off the sliders."""
+    samples = _task_space_samples(nominal, 400, seed=35)
+    seen = {}
+    for model in ("paper", "coal"):
+        for rho in samples[-1]:
+            v = checker.check(rho, TOOL, model)
+            assert v.computed
+            for name, (value, unit) in v.margins.items():
+                assert unit in ("mm", "deg")
+                if abs(value) > 1e-6:
+                    assert (value < 0) == (name in v.violations), (name, value, v.violations)
+                    seen.setdefault(name, set()).add(value < 0)
+    # every constraint with a margin was seen on both sides of its boundary (leg I's singularity lies
+    # beyond the working mode on the nominal machine: only its inside)
+    names_with_margin = {n for n, sides in seen.items() if sides == {True, False}}
+    assert {"stroke", "glk_base", "glk_platform", "slider_leg", "hood", "table", "collision"} <= names_with_margin
+    assert seen["leg1_singularity"] == {False}
+
+
+def test_the_registry_orders_every_report_and_each_name_is_defined_once():
+    from verne_mb.verdict import constraints
+
+    names = [c.name for c in constraints.REGISTRY]
+    assert len(names) == len(set(names))
+    assert constraints.constraint_names("paper") == (
+        "stroke", "assembly", "leg1_singularity", "glk_base", "glk_platform", "slider_leg", "hood", "table")
+    assert constraints.constraint_names("coal") == (
+        "stroke", "assembly", "leg1_singularity", "glk_base", "glk_platform", "collision")
+    for c in constraints.REGISTRY:
+        assert constraints.by_name(c.name) is c and c.meaning
+
+
 def test_assembly_alone(checker):
     v = checker.check((0.0, 1100.0, 1100.0), TOOL, "coal")
     assert v.violations == ["assembly"] and not v.computed and v.as_dict()["pose"] is None
@@ -157,6 +193,11 @@ def test_paper_and_coal_agree_on_hood_and_table_at_alpha_zero(checker, nominal, 
                 z - p.l_p2 - p.z_hood, abs=1e-6)
             assert cm.distance(machine, coal.fk.q, "tool", "table") == pytest.approx(
                 p.z_table - z - d_pu, abs=1e-6)
+            # the registry's margins of Eq. 9a/9b are these coal distances at alpha = 0
+            assert paper.margins["hood"] == (pytest.approx(cm.distance(machine, coal.fk.q, "platform", "hood"),
+                                                           abs=1e-6), "mm")
+            assert paper.margins["table"] == (pytest.approx(cm.distance(machine, coal.fk.q, "tool", "table"),
+                                                            abs=1e-6), "mm")
 
 
 def test_tilted_platform_corner_rises_into_the_hood_where_the_paper_sees_none(checker, nominal, machine):
@@ -214,7 +255,7 @@ def test_check_json_has_the_interface_fields(capsys):
     assert data["feasible"] is True and data["min_distance_mm"] > 0
     P = data["pose"]
     alpha = math.radians(P["alpha_deg"])
-    d_pu = 150.0 + 50.0
+    d_pu = params.load().l_p1 + 50.0
     assert data["tool_tip_mm"] == pytest.approx(
         [P["x_mm"], P["y_mm"] - d_pu * math.sin(alpha), P["z_mm"] + d_pu * math.cos(alpha)], abs=1e-9)
 
@@ -234,37 +275,37 @@ def test_batched_verdicts_equal_one_at_a_time(checker, model):
     rng = np.random.default_rng(44)
     rho = rng.uniform(-30, 1130, (300, 3))
     bv = checker.check_batch(rho, TOOL, model)
-    assert bv.closed.sum() > 100 and (~bv.closed).sum() > 20
+    assert bv.state.closed.sum() > 100 and (~bv.state.closed).sum() > 20
     for n, r in enumerate(rho):
         v = checker.check(r, TOOL, model, margins=False)
         assert bv.violations(n) == v.violations
-        assert bool(bv.closed[n]) == v.computed
+        assert bool(bv.state.closed[n]) == v.computed
         if v.computed:
             P = v.fk.pose
             pose = [P.x_mm, P.y_mm, P.z_mm, P.alpha_deg, P.rot_y_deg, P.rot_z_deg]
-            assert np.abs(bv.pose[n] - pose).max() <= 1e-6
-            assert np.abs(bv.joints[n] - v.joints[:, :2]).max() <= 1e-9
-            assert np.abs(bv.margins[n] - v.joints[:, 2]).max() <= 1e-9
+            assert np.abs(bv.state.pose[n] - pose).max() <= 1e-6
+            assert np.abs(bv.state.joints[n] - v.joints[:, :2]).max() <= 1e-9
+            assert np.abs(bv.state.margins[n] - v.joints[:, 2]).max() <= 1e-9
             assert np.abs(bv.tool_tip[n] - v.tool_tip_mm).max() <= 1e-6
-            assert bv.serial_margin[n] == pytest.approx(v.serial_margin_deg, abs=1e-9)
+            assert bv.state.serial_margin[n] == pytest.approx(v.serial_margin_deg, abs=1e-9)
 
 
-def test_batched_collisions_do_not_depend_on_the_order_of_the_batch(checker, machine, nominal):
+def test_batched_collisions_do_not_depend_on_the_order_of_the_batch(checker, machine):
     """A deep penetration (the spindle inside the table at rho = 745, 995,
-    965) among 2000 neighbours of a 10 mm grid: the batched coal verdicts,
-    forward and reversed, equal the one-at-a-time ones (coal's cached GJK
-    guess made them order-dependent)."""
-    from verne_mb.workspace import sampling
-
-    plan = sampling.Plan.make(nominal, step_mm=10.0)
-    _, rho = plan.chunk(221)
+    965) among 2000 neighbours, from free space into the table: the batched coal
+    verdicts, forward and reversed, equal the one-at-a-time ones (coal's
+    cached GJK guess made them order-dependent)."""
+    side, below = np.arange(-60.0, 70.0, 20.0), np.arange(-400.0, 70.0, 10.0)  # from free space into the table
+    rho = np.stack(np.meshgrid(745.0 + side, 995.0 + side, 965.0 + below, indexing="ij"), -1).reshape(-1, 3)
+    rho = rho[np.all(rho <= machine.params.rho_max, axis=1)][:2000]
     assert np.any(np.all(rho == [745.0, 995.0, 965.0], axis=1))
-    state = solve_batch(checker, rho[:2000], budget_iter=1)
+    state = solve_batch(checker, rho, budget_iter=1)
     Q = state.q[state.closed]
     cm = checker.collision_model(0.0)
     forward = cm.any_collision_batch(machine, Q)
     backward = cm.any_collision_batch(machine, Q[::-1])[::-1]
-    one_by_one = np.array([bool(cm.check(machine, q, distances=False)[0]) for q in Q])
+    one_by_one = np.array([bool(cm.colliding_pairs(machine, q)) for q in Q])
+    assert forward.any() and not forward.all()
     assert np.array_equal(forward, backward) and np.array_equal(forward, one_by_one)
 
 

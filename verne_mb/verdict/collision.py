@@ -27,6 +27,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from verne_mb.exceptions import InputError
 from verne_mb.model.machine import Machine
 from verne_mb.model.params import RODS
 
@@ -80,16 +81,28 @@ class CollisionModel:
     def check(self, machine: Machine, q: np.ndarray, distances: bool = True):
         """Colliding pairs (names) and the minimum distance (mm) over all pairs
         at ``q``. Signed: negative for penetration (coal's convention)."""
-        model, data = machine.model, machine.data
-        hits = []
-        if pin.computeCollisions(model, data, self.geom_model, self.geom_data, q, False):
-            results = self.geom_data.collisionResults
-            hits = [self.pairs[k] for k in range(len(self.pairs)) if results[k].isCollision()]
-        d_min = float("nan")
-        if distances:
-            pin.computeDistances(self.geom_model, self.geom_data)
-            d_min = min(r.min_distance for r in self.geom_data.distanceResults) / _MM
+        hits = self.colliding_pairs(machine, q)
+        d_min = self.closest_pair(machine, q)[0] if distances else float("nan")
         return hits, d_min
+
+    def colliding_pairs(self, machine: Machine, q: np.ndarray) -> list[tuple[str, str]]:
+        """The (body, body) names of the pairs that intersect at ``q``."""
+        model, data = machine.model, machine.data
+        if not pin.computeCollisions(model, data, self.geom_model, self.geom_data, q, False):
+            return []
+        results = self.geom_data.collisionResults
+        return [self.pairs[k] for k in range(len(self.pairs)) if results[k].isCollision()]
+
+    def closest_pair(self, machine: Machine, q: np.ndarray) -> tuple[float, tuple[str, str] | None]:
+        """The smallest signed distance (mm, negative for penetration) over
+        the pairs at ``q`` and the pair that has it (None without pairs)."""
+        if not self.pairs:
+            return float("nan"), None
+        pin.updateGeometryPlacements(machine.model, machine.data, self.geom_model, self.geom_data, q)
+        pin.computeDistances(self.geom_model, self.geom_data)
+        d = [r.min_distance for r in self.geom_data.distanceResults]
+        k = int(np.argmin(d))
+        return d[k] / _MM, self.pairs[k]
 
     def any_collision_batch(self, machine: Machine, Q: np.ndarray) -> np.ndarray:
         """For configurations ``Q`` (N, nq): True where some pair collides.
@@ -144,8 +157,6 @@ def build(machine: Machine, tool_mm: float, only_with: str | None = None) -> Col
 
     ``only_with``: keep only the pairs that involve this body (the others'
     objects stay in the model but are not checked)."""
-    from verne_mb.exceptions import InputError
-
     if not tool_mm >= 0.0:
         raise InputError(f"--tool: a tool length cannot be negative, got {tool_mm:g} mm")
     p, model = machine.params, machine.model

@@ -74,14 +74,42 @@ def angles_of_direction(u_housing: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return delta, beta
 
 
-def joint_angles(machine: Machine, q: np.ndarray, evaluated: bool = False) -> np.ndarray:
-    """(delta, beta) of the 12 joints (12, 2), degrees, read off the model.
+def joint_angles_of_frames(universal_rad: np.ndarray, R_housing: np.ndarray, R_rod: np.ndarray) -> np.ndarray:
+    """(delta, beta) of the 12 joints (N, 12, 2), degrees, for N solved configurations.
 
-    Base joints: their joint coordinates ``A{ij}_delta``, ``A{ij}_beta``.
-    Platform joints: the relative rotation of the rod frame (its z axis is
-    the rod, from A to B) and the platform housing frame ``B{ij}``; the
-    direction from B to A in housing coordinates is minus the third column
-    of ``R_housing^T R_rod``.
+    Base joints: their joint coordinates ``A{ij}_delta``, ``A{ij}_beta``
+    (wrapped to [-180, 180)). Platform joints: the relative rotation of the
+    rod frame (its z axis is the rod, from A to B) and the platform housing
+    frame ``B{ij}``; the direction from B to A in housing coordinates is
+    minus the third column of ``R_housing^T R_rod``.
+
+    Args:
+        universal_rad: (N, 6, 2) the universal-joint coordinates (delta,
+            beta) of rods 11 ... 32, radians.
+        R_housing: (N, 6, 3, 3) world rotation of each platform housing frame.
+        R_rod: (N, 6, 3, 3) world rotation of each rod's tip frame.
+    """
+    universal_rad = np.asarray(universal_rad, dtype=float)
+    N = len(universal_rad)
+    out = np.empty((N, 12, 2))
+    base = np.degrees(universal_rad.reshape(N, 6, 2))
+    out[:, :6] = (base + 180.0) % 360.0 - 180.0  # a revolute coordinate may wind past 180
+    w = -np.einsum("nkji,nkj->nki", R_housing, R_rod[..., :, 2])
+    out[:, 6:, 0], out[:, 6:, 1] = angles_of_direction(w)
+    return out
+
+
+def closure_frame_rotations(machine: Machine) -> tuple[np.ndarray, np.ndarray]:
+    """World rotations (6, 3, 3) of the rod tip frames and of the platform
+    housing frames, from the closure data of the last residual evaluation."""
+    cds = machine.constraint_datas
+    return np.array([cd.oMc1.rotation for cd in cds]), np.array([cd.oMc2.rotation for cd in cds])
+
+
+def joint_angles(machine: Machine, q: np.ndarray, evaluated: bool = False) -> np.ndarray:
+    """(delta, beta) of the 12 joints (12, 2), degrees, at one configuration.
+
+    The one-configuration case of :func:`joint_angles_of_frames`.
 
     Args:
         machine: the multibody model.
@@ -91,12 +119,6 @@ def joint_angles(machine: Machine, q: np.ndarray, evaluated: bool = False) -> np
     """
     if not evaluated:
         machine.ensure_evaluated(q)
-    out = np.empty((12, 2))
-    base = np.degrees(np.asarray(q)[machine.universal_q])
-    out[:6] = (base + 180.0) % 360.0 - 180.0  # a revolute coordinate may wind past 180
-    cds = machine.constraint_datas
-    R_housing = np.array([cd.oMc2.rotation for cd in cds])
-    rod_axis = np.array([cd.oMc1.rotation[:, 2] for cd in cds])
-    w = -np.einsum("kji,kj->ki", R_housing, rod_axis)
-    out[6:, 0], out[6:, 1] = angles_of_direction(w)
-    return out
+    R_rod, R_housing = closure_frame_rotations(machine)
+    universal = np.asarray(q)[machine.universal_q].reshape(1, 6, 2)
+    return joint_angles_of_frames(universal, R_housing[None], R_rod[None])[0]
