@@ -1,5 +1,4 @@
-"""verne_mb: workspace verification of the VERNE parallel module on a Pinocchio
-multibody model.
+"""verne_mb: workspace verification of the VERNE parallel module on a multibody model.
 
 Subpackages, in the order data flows: :mod:`verne_mb.model` (model file, URDF,
 Pinocchio model and closures) -> :mod:`verne_mb.kinematics` (constrained forward

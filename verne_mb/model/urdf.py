@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+from verne_mb import files
 from verne_mb.kinematics.rotations import housing_rotation, rpy_from_matrix
 from verne_mb.model.params import RODS, Params
 
@@ -151,10 +152,17 @@ def output_paths(model_path: str | Path, out_dir: str | Path | None = None) -> t
 
 
 def write(params: Params, out_dir: str | Path | None = None) -> tuple[Path, Path]:
-    """Write ``<stem>.urdf`` and ``<stem>.closures.toml`` beside the model file
-    (or into ``out_dir``); returns their paths."""
+    """Write ``<stem>.urdf`` and ``<stem>.closures.toml`` beside the model file.
+
+    Args:
+        params: the validated model.
+        out_dir: another directory for the two files (created if missing).
+
+    Returns:
+        The paths of the URDF and of the closure file.
+    """
     urdf_path, closures_path = output_paths(params.source or "verne.toml", out_dir)
-    urdf_path.parent.mkdir(parents=True, exist_ok=True)
-    urdf_path.write_text(urdf_text(params, urdf_path.stem), encoding="utf-8")
-    closures_path.write_text(closures_text(params, urdf_path.name), encoding="utf-8")
+    files.prepare_directory(urdf_path.parent, "--out")
+    files.write_text(urdf_path, urdf_text(params, urdf_path.stem))
+    files.write_text(closures_path, closures_text(params, urdf_path.name))
     return urdf_path, closures_path

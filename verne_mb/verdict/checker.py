@@ -365,7 +365,6 @@ def read_batch(checker: Checker, rho, Q, status, residual, R_rod, R_housing) -> 
             and the platform housing frames at Q (NaN where not solved).
     """
     m = checker.machine
-    N = len(rho)
     # rods: A -> tip = R_rod @ l_k (the rod vector in tip-frame coordinates)
     rod_vec = np.einsum("nkij,kj->nki", R_rod, np.array(m._rod_local))
     P_m = Q[:, m.platform_q : m.platform_q + 3]

@@ -35,7 +35,7 @@ _MM = 1e-3
 
 
 def _box(x, y, z):
-    """coal box and its centre (m) from [lo, hi] intervals in mm."""
+    """Coal box and its centre (m) from [lo, hi] intervals in mm."""
     lo = np.array([x[0], y[0], z[0]]) * _MM
     hi = np.array([x[1], y[1], z[1]]) * _MM
     return coal.Box(*(hi - lo)), (lo + hi) / 2
@@ -43,7 +43,8 @@ def _box(x, y, z):
 
 def slider_boxes(p, i: int, rho_mm: float | None = None):
     """x, y, z intervals (mm) of guideway i (world) and carriage i (z about
-    ``rho_mm``, or about 0 in the slider frame when None)."""
+    ``rho_mm``, or about 0 in the slider frame when None).
+    """
     s = p.shapes
     if i == 1:
         xj, ys = (p.d1, p.d1), (-p.r1, p.r1)
@@ -80,7 +81,8 @@ class CollisionModel:
 
     def check(self, machine: Machine, q: np.ndarray, distances: bool = True):
         """Colliding pairs (names) and the minimum distance (mm) over all pairs
-        at ``q``. Signed: negative for penetration (coal's convention)."""
+        at ``q``. Signed: negative for penetration (coal's convention).
+        """
         hits = self.colliding_pairs(machine, q)
         d_min = self.closest_pair(machine, q)[0] if distances else float("nan")
         return hits, d_min
@@ -95,7 +97,8 @@ class CollisionModel:
 
     def closest_pair(self, machine: Machine, q: np.ndarray) -> tuple[float, tuple[str, str] | None]:
         """The smallest signed distance (mm, negative for penetration) over
-        the pairs at ``q`` and the pair that has it (None without pairs)."""
+        the pairs at ``q`` and the pair that has it (None without pairs).
+        """
         if not self.pairs:
             return float("nan"), None
         pin.updateGeometryPlacements(machine.model, machine.data, self.geom_model, self.geom_data, q)
@@ -108,7 +111,8 @@ class CollisionModel:
         """For configurations ``Q`` (N, nq): True where some pair collides.
 
         One call into Pinocchio's batched collision check (a GeometryPool,
-        one thread: parallelism comes from the worker processes)."""
+        one thread: parallelism comes from the worker processes).
+        """
         if self._pool is None:
             self._pool = pin.GeometryPool(machine.model, self.geom_model, 1)
             for gd in self._pool.getGeometryDatas():
@@ -156,7 +160,8 @@ def build(machine: Machine, tool_mm: float, only_with: str | None = None) -> Col
     """The collision model of ``machine`` with a tool of length ``tool_mm`` (mm).
 
     ``only_with``: keep only the pairs that involve this body (the others'
-    objects stay in the model but are not checked)."""
+    objects stay in the model but are not checked).
+    """
     if not tool_mm >= 0.0:
         raise InputError(f"--tool: a tool length cannot be negative, got {tool_mm:g} mm")
     p, model = machine.params, machine.model

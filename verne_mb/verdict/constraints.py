@@ -120,6 +120,7 @@ class Stroke(Constraint):
         return ~np.all((s.state.rho >= p.rho_min) & (s.state.rho <= p.rho_max), axis=1)
 
     def margin(self, s):
+        """Distance (mm) of the nearest slider to the nearer end of its stroke."""
         p = s.params
         return np.minimum(s.state.rho - p.rho_min, p.rho_max - s.state.rho).min(axis=1)
 
@@ -149,6 +150,7 @@ class Leg1Singularity(Constraint):
         return ~(np.cos(s.alpha_rad) > s.params.r1 / s.params.R1)
 
     def margin(self, s):
+        """How far |alpha| is from the singular tilt arccos(r1 / R1), degrees."""
         return math.degrees(math.acos(s.params.r1 / s.params.R1)) - np.abs(s.state.pose[:, 3])
 
 
@@ -162,6 +164,7 @@ class _GLK(Constraint):
         return ~s.state.inside[:, self.joints].all(axis=1)
 
     def margin(self, s):
+        """The smallest GLK margin (deg) of the selected joints: distance to the limit curve."""
         return s.state.margins[:, self.joints].min(axis=1)
 
 
@@ -193,6 +196,7 @@ class SliderLeg(Constraint):
         return ~(self.margin(s) > 0.0)
 
     def margin(self, s):
+        """The smallest lean (mm) of a rod toward its allowed side: -dx for rods 11, 12, dx for the others."""
         dx = s.rod_dx_mm
         return np.minimum((-dx[:, :2]).min(axis=1), dx[:, 2:].min(axis=1))
 
@@ -209,6 +213,7 @@ class Hood(Constraint):
         return ~(s.z_mm > s.params.z_hood + s.params.l_p2 * np.cos(s.alpha_rad))
 
     def margin(self, s):
+        """Height (mm) of the platform's top centre below the hood: z_P - z_hood - l_p2 cos(alpha)."""
         return s.z_mm - s.params.z_hood - s.params.l_p2 * np.cos(s.alpha_rad)
 
 
@@ -224,6 +229,7 @@ class Table(Constraint):
         return ~(s.z_mm + s.d_pu_mm * np.cos(s.alpha_rad) < s.params.z_table)
 
     def margin(self, s):
+        """Height (mm) of the tool tip above the table: z_table - z_P - d_pu cos(alpha)."""
         return s.params.z_table - s.z_mm - s.d_pu_mm * np.cos(s.alpha_rad)
 
 
@@ -239,6 +245,7 @@ class Collision(Constraint):
         return s.checker.collision_hits(s.state, s.tool_mm)
 
     def margin(self, s):
+        """Smallest signed coal distance (mm) over the collision pairs; negative for penetration."""
         return s.checker.min_distances(s.state, s.tool_mm)
 
 

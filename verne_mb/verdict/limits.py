@@ -56,7 +56,8 @@ class GLKLimit:
 
     def margin(self, delta_deg, beta_deg):
         """Signed distance (degrees) of (delta, beta) to the limit boundary,
-        positive inside, negative outside; arrays broadcast."""
+        positive inside, negative outside; arrays broadcast.
+        """
         d_, b_ = np.broadcast_arrays(np.asarray(delta_deg, float), np.asarray(beta_deg, float))
         ax = d_[..., None] - self._a[:, 0]  # point minus edge start, per edge
         ay = b_[..., None] - self._a[:, 1]
@@ -101,7 +102,8 @@ def joint_angles_of_frames(universal_rad: np.ndarray, R_housing: np.ndarray, R_r
 
 def closure_frame_rotations(machine: Machine) -> tuple[np.ndarray, np.ndarray]:
     """World rotations (6, 3, 3) of the rod tip frames and of the platform
-    housing frames, from the closure data of the last residual evaluation."""
+    housing frames, from the closure data of the last residual evaluation.
+    """
     cds = machine.constraint_datas
     return np.array([cd.oMc1.rotation for cd in cds]), np.array([cd.oMc2.rotation for cd in cds])
 
