@@ -26,6 +26,7 @@ from verne_mb.workspace import sampling
 
 
 def main():
+    """Run the benchmark and print samples/s and a profile of one chunk."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=1_000_000)
     ap.add_argument("--workers", type=int, default=os.cpu_count())

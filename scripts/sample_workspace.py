@@ -1,7 +1,8 @@
-"""The paper's study (Figs. 16 and 17): the workspace of P and of the tool tip
-for tool lengths 0, 50, 100, 150, 200 mm, by forward sampling of the
-multibody model, in both interference models. Prints a table and saves it
-(``workspace_table.csv`` and ``workspace_table.json``) with the runs.
+"""The paper's study (Figs. 16 and 17): workspaces of P and the tool tip by forward sampling.
+
+Tool lengths 0, 50, 100, 150, 200 mm, on the multibody model, in both
+interference models. Prints a table and saves it (``workspace_table.csv``
+and ``workspace_table.json``) with the runs.
 
     python scripts/sample_workspace.py [--step 10] [--out out/workspace] [--workers N]
 
@@ -12,15 +13,17 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
+import io
 import sys
 from pathlib import Path
 
+from verne_mb import files
 from verne_mb.model import params
 from verne_mb.workspace import sampling
 
 
 def main():
+    """Run the study and write the table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", default=None)
     ap.add_argument("--step", type=float, default=10.0, help="grid step of the strokes, mm")
@@ -53,17 +56,17 @@ def main():
                         for v in (r["x_range_mm"], r["y_range_mm"], r["z_range_mm"]))
         print(f"{r['collisions']:<6} {r['tool_mm']:5g} {r['point']:>3} {r['volume_m3']:10.5f} "
               f"{r['volume_stderr_m3']:8.5f} {r['volume_voxel_m3']:8.5f}  {rng}")
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "workspace_table.json").write_text(json.dumps(rows, indent=1))
-    with open(out / "workspace_table.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["collisions", "tool_mm", "point", "volume_m3", "volume_stderr_m3", "volume_voxel_m3",
-                    "feasible_samples", "x_min_mm", "x_max_mm", "y_min_mm", "y_max_mm",
-                    "z_min_mm", "z_max_mm"])
-        for r in rows:
-            ranges = [v for a in "xyz" for v in (r[f"{a}_range_mm"] or [None, None])]
-            w.writerow([r["collisions"], r["tool_mm"], r["point"], r["volume_m3"], r["volume_stderr_m3"],
-                        r["volume_voxel_m3"], r["feasible_samples"], *ranges])
+    out = files.prepare_directory(out, "--out")
+    files.write_json(out / "workspace_table.json", rows)
+    table = io.StringIO(newline="")
+    w = csv.writer(table)
+    w.writerow(["collisions", "tool_mm", "point", "volume_m3", "volume_stderr_m3", "volume_voxel_m3",
+                "feasible_samples", "x_min_mm", "x_max_mm", "y_min_mm", "y_max_mm", "z_min_mm", "z_max_mm"])
+    for r in rows:
+        ranges = [v for a in "xyz" for v in (r[f"{a}_range_mm"] or [None, None])]
+        w.writerow([r["collisions"], r["tool_mm"], r["point"], r["volume_m3"], r["volume_stderr_m3"],
+                    r["volume_voxel_m3"], r["feasible_samples"], *ranges])
+    files.write_text(out / "workspace_table.csv", table.getvalue())
     print(f"\nsaved {out / 'workspace_table.csv'} and .json")
 
 

@@ -1,6 +1,7 @@
-"""A worked design study: how the workspace volume of P and of the tool tip
-depends on the leg-I rod length L1 and half spacing r1, for tools of 0 and
-200 mm, on a dask cluster (a LocalCluster unless --scheduler is given).
+"""A worked design study: workspace volumes against the leg-I rod length L1 and half spacing r1.
+
+Volumes of P and of the tool tip for tools of 0 and 200 mm, on a dask
+cluster (a LocalCluster unless --scheduler is given).
 
     python scripts/sweep_design.py [--samples 60000] [--out out/sweep_design] [--scheduler ADDR]
 
@@ -17,6 +18,7 @@ from verne_mb.workspace import sampling, sweep
 
 
 def main():
+    """Run the sweep and print the volumes and sensitivities."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=60000)
     ap.add_argument("--collisions", default="coal", choices=("coal", "paper"))

@@ -9,8 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
+from scipy.ndimage import gaussian_filter
+from skimage.measure import marching_cubes
 
-from verne_mb.workspace.sampling import Occupancy
+from verne_mb import files
+from verne_mb.workspace.volumes import Occupancy
 
 #: Gaussian smoothing (in voxels) of the occupancy before marching cubes.
 #: Measured on the nominal workspace (8 mm voxels): unsmoothed, the binary
@@ -24,10 +27,15 @@ def surface(occ: Occupancy, smoothing: float = SMOOTHING) -> trimesh.Trimesh:
 
     Marching cubes at level 0.5 over the occupancy grid padded by one empty
     voxel on every side (so every surface closes) and smoothed by a Gaussian
-    of ``smoothing`` voxels."""
-    from scipy.ndimage import gaussian_filter
-    from skimage.measure import marching_cubes
+    of ``smoothing`` voxels.
 
+    Args:
+        occ: the voxel occupancy (mm, machine frame).
+        smoothing: Gaussian width, voxels (0: none).
+
+    Returns:
+        The mesh, vertices in mm; empty if no voxel is occupied.
+    """
     if not occ.grid.any():
         return trimesh.Trimesh()
     padded = np.pad(occ.grid.astype(np.float32), 1)
@@ -41,10 +49,7 @@ def surface(occ: Occupancy, smoothing: float = SMOOTHING) -> trimesh.Trimesh:
 
 
 def write_stl(mesh: trimesh.Trimesh, path: str | Path) -> Path:
-    """Write a binary STL (mm) atomically; returns its path."""
+    """Write ``mesh`` as a binary STL (mm) atomically, creating its directory; returns its path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(mesh.export(file_type="stl"))
-    tmp.replace(path)
-    return path
+    return files.write_bytes(path, mesh.export(file_type="stl"))

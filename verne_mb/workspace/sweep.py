@@ -16,20 +16,36 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import io
 import itertools
 import json
+import math
 import time
 from pathlib import Path
 
 import numpy as np
 
+from verne_mb import files
 from verne_mb.exceptions import InputError, ModelFileError
+from verne_mb.kinematics import closure
 from verne_mb.model import params
 from verne_mb.workspace import sampling
 
+#: Most variants (combinations of swept values) in one sweep.
+MAX_VARIANTS = 1000
+
 
 def parse_param(text: str) -> tuple[str, list[float]]:
-    """``KEY=V1,V2,...`` -> (key, values); the key may be dotted (``housings.A11.psi``)."""
+    """Parse one ``--param``: ``KEY=V1,V2,...`` -> (key, values).
+
+    Args:
+        text: the option's value; the key may be dotted (``housings.A11.psi``),
+            the values are finite numbers (mm or deg, as in the model file),
+            each given once.
+
+    Raises:
+        InputError: malformed, non-numeric, non-finite or repeated values (names ``--param``).
+    """
     if "=" not in text:
         raise InputError(f"--param: expected KEY=V1,V2,..., got {text!r}")
     key, _, values = text.partition("=")
@@ -40,6 +56,10 @@ def parse_param(text: str) -> tuple[str, list[float]]:
         raise InputError(f"--param {key}: the values must be numbers, got {values!r}") from None
     if not key or not vals:
         raise InputError(f"--param: expected KEY=V1,V2,..., got {text!r}")
+    if not all(math.isfinite(v) for v in vals):
+        raise InputError(f"--param {key}: the values must be finite numbers, got {values!r}")
+    if len(set(vals)) != len(vals):
+        raise InputError(f"--param {key}: a value is given twice in {values!r}")
     return key, vals
 
 
@@ -63,7 +83,23 @@ def _get(raw: dict, key: str) -> float:
 
 
 def variants(base: params.Params, swept: list[tuple[str, list[float]]]) -> list[dict]:
-    """Every combination: ``{"params": {key: value}, "raw": ..., "error": ...}``."""
+    """Every combination of the swept values, each validated as a model file.
+
+    Args:
+        base: the model the variants start from.
+        swept: [(key, values)] from :func:`parse_param`.
+
+    Returns:
+        One ``{"params": {key: value}, "raw": model dict, "error": message or None}``
+        per combination.
+
+    Raises:
+        InputError: a key that is not a numeric key of the model file, or more
+            than :data:`MAX_VARIANTS` combinations (names ``--param``).
+    """
+    count = math.prod(len(vals) for _, vals in swept)
+    if count > MAX_VARIANTS:
+        raise InputError(f"--param: {count} combinations of values; at most {MAX_VARIANTS}")
     for key, _ in swept:
         _set(copy.deepcopy(base.raw), key, 0.0)  # the key exists and is numeric
     out = []
@@ -90,8 +126,6 @@ def _variant_dir(out: Path, values: dict) -> Path:
 
 def _home_check(raw: dict, source) -> str | None:
     """The model must assemble at its home pose (a multibody check, on the client)."""
-    from verne_mb.kinematics import closure
-
     try:
         closure.build(params.from_dict(raw, source=source))
     except ModelFileError as exc:
@@ -102,6 +136,9 @@ def _home_check(raw: dict, source) -> str | None:
 def run(base: params.Params, swept, plan: sampling.Plan, tools, collisions: str, out_dir, *,
         scheduler: str | None = None, n_workers: int | None = None, progress=None) -> dict:
     """Run the sweep; returns (and writes) ``sweep.json``.
+
+    The output directory is locked for the whole sweep (a second sweep on
+    it is refused while this one lives).
 
     Args:
         base: the model file the variants start from.
@@ -114,69 +151,88 @@ def run(base: params.Params, swept, plan: sampling.Plan, tools, collisions: str,
             LocalCluster of single-threaded worker processes.
         n_workers: the LocalCluster's size (default: the cores).
         progress: called with (finished chunks, total chunks).
+
+    Raises:
+        InputError: a bad option (``--param``, ``--workers``, ``--samples``,
+            ``--tool``, ``--out``), naming it.
     """
-    import os
-
-    from dask.distributed import Client, LocalCluster, as_completed
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
+    cluster_size = sampling.check_workers(n_workers)
     entries = variants(base, swept)
-    prepared = []
-    for e in entries:
-        if e["error"] is None:
-            e["error"] = _home_check(e["raw"], base.source)
-        if e["error"] is not None:
-            continue
-        p = params.from_dict(e["raw"], source=base.source)
-        e["dir"] = _variant_dir(out, e["params"])
-        prepared.append((e, sampling.prepare(p, plan, tools, collisions, e["dir"])))
-    jobs = [job for _, pr in prepared for job in pr.jobs]
-    total = sum(plan.n_chunks for _ in prepared)
-    done = total - len(jobs)
-    if progress:
-        progress(done, total)
-    cluster = None
-    if jobs:
-        if scheduler:
-            client = Client(scheduler)
-        else:
-            cluster = LocalCluster(n_workers=n_workers or os.cpu_count() or 1, threads_per_worker=1,
-                                   processes=True, dashboard_address=None)
-            client = Client(cluster)
-        try:
-            futures = client.map(sampling.compute_chunk, jobs, pure=False)
-            for _ in as_completed(futures):
-                done += 1
-                if progress:
-                    progress(done, total)
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
-    result = {"base_model": base.source, "swept": {k: v for k, v in swept}, "collisions": collisions,
-              "plan": plan.describe(), "tools_mm": [float(t) for t in tools], "variants": []}
-    for e in entries:
-        item = {"params": e["params"], "valid": e["error"] is None}
-        if e["error"] is not None:
-            item["error"] = e["error"]
-        else:
-            pr = next(pr for en, pr in prepared if en is e)
-            summary = sampling.finish(pr, time.perf_counter() - t0, n_workers or 0, meshes=False)
-            item["results"] = summary["results"]
-            item["dir"] = str(e["dir"].relative_to(out))
-        result["variants"].append(item)
-    result["sensitivity"] = sensitivity(base, swept, result["variants"])
-    result["elapsed_s"] = time.perf_counter() - t0
-    (out / "sweep.json").write_text(json.dumps(result, indent=1, allow_nan=False))
+    total_samples = len(entries) * plan.samples
+    if total_samples > sampling.MAX_SAMPLES:
+        raise InputError(f"--samples: {len(entries)} variants of {plan.samples} samples make {total_samples:.3g}; "
+                         f"at most {sampling.MAX_SAMPLES:.0e} in one sweep")
+    with files.locked_directory(out_dir, "--out") as out:
+        t0 = time.perf_counter()
+        runs: dict[int, sampling.PreparedRun] = {}  # entry number -> its prepared run
+        for i, e in enumerate(entries):
+            if e["error"] is None:
+                e["error"] = _home_check(e["raw"], base.source)
+            if e["error"] is not None:
+                continue
+            p = params.from_dict(e["raw"], source=base.source)
+            e["dir"] = _variant_dir(out, e["params"])
+            runs[i] = sampling.prepare(p, plan, tools, collisions, e["dir"])
+        jobs = [job for pr in runs.values() for job in pr.jobs]
+        total = plan.n_chunks * len(runs)
+        done = total - len(jobs)
+        if progress:
+            progress(done, total)
+        if jobs:
+            _compute_on_dask(jobs, scheduler, cluster_size, done, total, progress)
+        result = {"base_model": base.source, "swept": {k: v for k, v in swept}, "collisions": collisions,
+                  "plan": plan.describe(), "tools_mm": [float(t) for t in tools], "variants": []}
+        for i, e in enumerate(entries):
+            item = {"params": e["params"], "valid": e["error"] is None}
+            if e["error"] is not None:
+                item["error"] = e["error"]
+            else:
+                summary = sampling.finish(runs[i], time.perf_counter() - t0, n_workers or 0, meshes=False)
+                item["results"] = summary["results"]
+                item["dir"] = str(e["dir"].relative_to(out))
+            result["variants"].append(item)
+        result["sensitivity"] = sensitivity(base, swept, result["variants"])
+        result["elapsed_s"] = time.perf_counter() - t0
+        files.write_json(out / "sweep.json", result)
     return result
 
 
+def _compute_on_dask(jobs: list[sampling.ChunkJob], scheduler: str | None, n_workers: int, done: int,
+                     total: int, progress) -> None:
+    """Compute the chunk jobs on a dask cluster (the given scheduler or a LocalCluster)."""
+    # lazy: dask.distributed takes about a second to import and only a sweep needs it
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    if scheduler:
+        client = Client(scheduler)
+    else:
+        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        client = Client(cluster)
+    try:
+        futures = client.map(sampling.compute_chunk, jobs, pure=False)
+        for _ in as_completed(futures):
+            done += 1
+            if progress:
+                progress(done, total)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
 def sensitivity(base: params.Params, swept, items) -> dict:
-    """dV/dkey for each swept key and each (tool, point): the slope of the
-    least-squares line through the valid variants that share the base
-    values of every other key (the nominal value if swept, else the first)."""
+    """dV/dkey for each swept key and each (tool, point), m^3 per mm or per degree.
+
+    The slope of the least-squares line through the valid variants that
+    share the base values of every other key (the nominal value if swept,
+    else the first).
+
+    Args:
+        base: the base model.
+        swept: [(key, values)].
+        items: the sweep's ``variants`` entries.
+    """
     base_values = {}
     for key, vals in swept:
         nominal = _get(base.raw, key)
@@ -200,7 +256,16 @@ def sensitivity(base: params.Params, swept, items) -> dict:
 
 
 def plot_sensitivity(result: dict, path) -> Path:
-    """Bar chart of dV/dkey (tool 0 or the first tool, P and U) per swept key."""
+    """Bar chart of dV/dkey (the first tool, P and U) per swept key, as a PNG.
+
+    Args:
+        result: the sweep's result (``sweep.json``).
+        path: the PNG file to write (atomically).
+
+    Returns:
+        The path written.
+    """
+    # lazy: matplotlib is slow to import and only the plot needs it
     import matplotlib
 
     matplotlib.use("Agg")
@@ -221,7 +286,7 @@ def plot_sensitivity(result: dict, path) -> Path:
     ax.set_title(f"Workspace volume sensitivity, tool {tool:g} mm")
     ax.legend()
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=100)
+    image = io.BytesIO()
+    fig.savefig(image, format="png", dpi=100)
     plt.close(fig)
-    return path
+    return files.write_bytes(Path(path), image.getvalue())
