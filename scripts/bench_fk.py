@@ -28,6 +28,7 @@ def random_rho(p, n, seed=1):
 
 
 def timed(label, fn, items, n_solves=None):
+    """Run ``fn`` on every item; print and return the microseconds per solve."""
     t0 = time.perf_counter()
     results = [fn(x) for x in items]
     dt = time.perf_counter() - t0
@@ -39,6 +40,7 @@ def timed(label, fn, items, n_solves=None):
 
 
 def main():
+    """Run every case and print the timings."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=2000, help="samples per case")
     args = ap.parse_args()
@@ -80,10 +82,12 @@ def main():
     t0 = time.perf_counter()
     seeds = closure.analytic_seed(m, rho)  # vectorised over all samples
     seed_us = (time.perf_counter() - t0) / len(rho) * 1e6
-    seeded = timed("analytic seed, then multibody Newton", lambda rs: closure.solve(m, rs[0], rs[1]),
-                   list(zip(rho, seeds)))
-    print(f"{'  + the vectorised analytic seed itself':<48} {seed_us:9.1f} us/solve"
-          f"   (total {seeded + seed_us:.1f} us)")
+    seeded = timed(
+        "analytic seed, then multibody Newton", lambda rs: closure.solve(m, rs[0], rs[1]), list(zip(rho, seeds))
+    )
+    print(
+        f"{'  + the vectorised analytic seed itself':<48} {seed_us:9.1f} us/solve   (total {seeded + seed_us:.1f} us)"
+    )
 
     # naive baseline: scipy least_squares on the same residual, passive coordinates
     def lsq(r, q0):
@@ -99,15 +103,12 @@ def main():
             v[m.passive_v] = dv
             return m.residual_and_jacobian(m.integrate(q_start, v))[1][:, m.passive_v]
 
-        sol = least_squares(fun, np.zeros(len(m.passive_v)), jac=jac,
-                            xtol=1e-15, ftol=1e-15, gtol=1e-15)
+        sol = least_squares(fun, np.zeros(len(m.passive_v)), jac=jac, xtol=1e-15, ftol=1e-15, gtol=1e-15)
         return bool(np.linalg.norm(sol.fun.reshape(-1, 3), axis=1).max() <= 1e-10)
 
     sub = max(50, args.n // 10)
-    base_cold = timed("baseline: scipy least_squares, cold (from home)",
-                      lambda r: lsq(r, m.home_q), rho[:sub])
-    base_warm = timed("baseline: scipy least_squares, warm (10 mm away)",
-                      lambda rq: lsq(rq[0], rq[1]), pairs[:sub])
+    base_cold = timed("baseline: scipy least_squares, cold (from home)", lambda r: lsq(r, m.home_q), rho[:sub])
+    base_warm = timed("baseline: scipy least_squares, warm (10 mm away)", lambda rq: lsq(rq[0], rq[1]), pairs[:sub])
     print()
     print(f"ratio baseline / verne_mb, cold: {base_cold / cold:5.1f}x")
     print(f"ratio baseline / verne_mb, warm: {base_warm / warm:5.1f}x")

@@ -4,8 +4,9 @@ units (mm, degrees) and exit statuses 0 / 1 / 2."""
 from __future__ import annotations
 
 import json
-import math
+import time
 
+import numpy as np
 import pytest
 
 from verne_mb import cli
@@ -22,13 +23,18 @@ def test_fk_json_shape_and_units(capsys, nominal):
     code, out, err = run(capsys, "fk", "400", "420", "420", "--json")
     assert code == 0 and err == ""
     data = json.loads(out)
-    assert data["status"] == "ok" and data["iterations"] >= 0 and data["residual_m"] <= 1e-10
+    assert data["status"] == "ok" and data["residual_m"] <= 1e-10
     assert set(data["pose"]) == {"x_mm", "y_mm", "z_mm", "alpha_deg", "rot_y_deg", "rot_z_deg"}
     # the paper's closed form at the same sliders, in mm and degrees
     X, ok = analytic.fk([400.0, 420.0, 420.0], nominal)
     assert ok
-    assert abs(data["pose"]["z_mm"] - X[2]) <= 1e-6
-    assert abs(data["pose"]["alpha_deg"] - math.degrees(X[3])) <= 1e-7
+    pose = data["pose"]
+    assert abs(pose["x_mm"] - X[0]) <= 1e-6 and abs(pose["y_mm"] - X[1]) <= 1e-6
+    assert abs(pose["z_mm"] - X[2]) <= 1e-6
+    assert abs(pose["alpha_deg"] - X[3]) <= 1e-7
+    # and the closed-form IK of that point gives back the sliders asked for
+    rho, alpha_deg, ok = analytic.ik(pose["x_mm"], pose["y_mm"], pose["z_mm"], nominal)
+    assert ok and np.abs(rho - [400.0, 420.0, 420.0]).max() <= 1e-6 and abs(alpha_deg - pose["alpha_deg"]) <= 1e-7
 
 
 def test_global_options_before_the_command(capsys):
@@ -36,18 +42,22 @@ def test_global_options_before_the_command(capsys):
     assert code == 0 and json.loads(out)["status"] == "ok"
 
 
-@pytest.mark.parametrize("rho,status", [(("-10", "400", "400"), "out_of_stroke"),
-                                        (("0", "1100", "1100"), "unassemblable")])
+@pytest.mark.parametrize(
+    "rho,status", [(("-10", "400", "400"), "out_of_stroke"), (("0", "1100", "1100"), "unassemblable")]
+)
 def test_fk_that_cannot_be_computed_exits_1_with_the_status(capsys, rho, status):
     code, out, _ = run(capsys, "fk", *rho, "--json")
     data = json.loads(out)
     assert code == 1 and data["status"] == status and data["pose"] is None and data["message"]
 
 
-def test_ik_round_trip_through_fk(capsys):
+def test_ik_round_trip_through_fk(capsys, nominal):
     code, out, _ = run(capsys, "ik", "-50", "80", "1000", "--json")
     data = json.loads(out)
     assert code == 0 and data["status"] == "ok" and data["in_stroke"]
+    assert data["multibody_error_mm"] <= 1e-6
+    rho, alpha_deg, _ = analytic.ik(-50.0, 80.0, 1000.0, nominal)  # the closed form, in degrees
+    assert np.abs(np.array(data["rho_mm"]) - rho).max() <= 1e-9 and abs(data["alpha_deg"] - alpha_deg) <= 1e-9
     assert data["alpha_deg"] < 0  # y > 0 -> alpha < 0 (Eq. 15)
     code, out, _ = run(capsys, "fk", *map(str, data["rho_mm"]), "--json")
     pose = json.loads(out)["pose"]
@@ -60,13 +70,111 @@ def test_ik_unreachable_exits_1(capsys):
     assert code == 1 and json.loads(out)["status"] == "unreachable"
 
 
-@pytest.mark.parametrize("argv,name", [(("fk", "a", "1", "2"), "RHO1"),
-                                       (("fk", "1", "2"), "RHO3"),
-                                       (("ik", "1", "nan", "3"), "Y"),
-                                       (("fk", "1", "2", "3", "--model", "/no/such.toml"), "--model")])
+@pytest.mark.parametrize(
+    "argv,name",
+    [
+        (("fk", "a", "1", "2"), "RHO1"),
+        (("fk", "1", "2"), "RHO3"),
+        (("ik", "1", "nan", "3"), "Y"),
+        (("fk", "-inf", "2", "3"), "RHO1"),
+        (("ik", "0", "-Infinity", "3"), "Y"),
+        (("check", "400", "420", "420", "--tool", "1e308"), "--tool"),
+        (("check", "400", "420", "420", "--tool", "1e14"), "--tool"),
+        (("check", "400", "420", "420", "--tool", "-1"), "--tool"),
+        (("snapshot", "--tool", "2001", "--out", "x.html"), "--tool"),
+        (("compare", "--tool", "inf"), "--tool"),
+        (("fk", "1", "2", "3", "--model", "/no/such.toml"), "--model"),
+    ],
+)
 def test_bad_arguments_exit_2_naming_the_argument(capsys, argv, name):
     code, out, err = run_safely(capsys, argv)
     assert code == 2 and out == "" and name in err and len(err.strip().splitlines()) == 1
+    assert "Traceback" not in err
+
+
+def test_an_argument_error_names_the_argument_once(capsys):
+    code, _, err = run_safely(capsys, ["fk", "abc", "1", "2"])
+    assert code == 2
+    assert err.strip() == "verne-mb fk: error: argument RHO1: expected a number in mm, got 'abc'"
+
+
+@pytest.mark.parametrize("first", ["-1e308", "-5e3", "-.5"])
+def test_negative_numbers_are_values_not_options(capsys, first):
+    """argparse would take '-1e308' for an option; the sliders get it as a
+    number, outside the stroke."""
+    code, out, _ = run_safely(capsys, ["fk", first, "420", "420", "--json"])
+    assert code == 1 and json.loads(out)["status"] == "out_of_stroke"
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ("ik", "0", "0", "1e308"),
+        ("ik", "0", "0", "1e7"),
+        ("check", "1e20", "1e20", "1e20"),
+        ("check", "1e308", "1e308", "1e308"),
+        ("fk", "1e308", "1e308", "1e308"),
+        ("fk", "1e20", "400", "400"),
+    ],
+)
+def test_far_outside_the_stroke_answers_at_once(capsys, argv):
+    """No walk of 200 mm steps towards 1e308: out_of_stroke, exit 1, quickly."""
+    t0 = time.perf_counter()
+    code, out, err = run_safely(capsys, [*argv, "--json"])
+    assert time.perf_counter() - t0 < 5.0
+    assert code == 1 and err == "" and json.loads(out)["status"] == "out_of_stroke"
+
+
+def test_ik_needing_a_stroke_outside_the_limits_is_out_of_stroke(capsys, nominal):
+    """The contract: a pose exists (the closed form), but needs strokes
+    outside [rho_min, rho_max]: exit 1 with the strokes it would need."""
+    z = 1750.0  # far down: the sliders would have to go below rho_max
+    rho, _, ok = analytic.ik(0.0, 0.0, z, nominal)
+    assert ok and rho.max() > nominal.rho_max
+    code, out, _ = run(capsys, "ik", "0", "0", str(z), "--json")
+    data = json.loads(out)
+    assert code == 1 and data["status"] == "out_of_stroke" and not data["in_stroke"]
+    assert np.abs(np.array(data["rho_mm"]) - rho).max() <= 1e-9 and "rho" in data["message"]
+
+
+def test_ik_reports_a_multibody_mismatch_with_the_distance(capsys, monkeypatch, nominal):
+    """When the multibody model at the strokes found does not put P at the
+    point asked (simulated: a closed form off by 5 mm on rho1), ik says
+    multibody_mismatch, exit 1, with the distance, instead of ok."""
+    true_ik = analytic.ik
+
+    def off_by_5mm(x, y, z, p):
+        rho, alpha, ok = true_ik(x, y, z, p)
+        return rho + np.array([5.0, 0.0, 0.0]), alpha, ok
+
+    monkeypatch.setattr(analytic, "ik", off_by_5mm)
+    code, out, _ = run(capsys, "ik", "-50", "80", "1000", "--json")
+    data = json.loads(out)
+    assert code == 1 and data["status"] == "multibody_mismatch"
+    assert 0.5 < data["multibody_error_mm"] < 10.0 and "mm away" in data["message"]
+
+
+def test_json_output_never_carries_a_non_finite_number(capsys):
+    code, out, _ = run(capsys, "check", "-100", "1200", "1200", "--json")
+    assert code in (0, 1)
+    json.loads(out, parse_constant=lambda c: pytest.fail(f"non-finite {c} in JSON"))
+    assert cli._json_safe({"a": [float("nan"), 1.0, {"b": float("-inf")}]}) == {"a": [None, 1.0, {"b": None}]}
+
+
+@pytest.mark.parametrize("model,words", [("/tmp", "is a directory"), ("/dev/null", "empty")])
+def test_a_model_path_that_is_not_a_model_file_says_what_it_is(capsys, model, words):
+    code, out, err = run_safely(capsys, ["fk", "400", "420", "420", "--model", model])
+    assert code == 2 and out == "" and words in err and "no such file" not in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_compare_refuses_a_tool_that_fits_nowhere_before_any_work(capsys, tmp_path):
+    """With l_u = 999 mm the tool cannot fit between the hood and the table in
+    any working-mode pose; the refusal comes before the sampling starts."""
+    t0 = time.perf_counter()
+    code, _, err = run_safely(capsys, ["compare", "--tool", "999", "--out", str(tmp_path / "c")])
+    assert code == 2 and "--tool" in err and "999" in err and len(err.strip().splitlines()) == 1
+    assert time.perf_counter() - t0 < 5.0 and not (tmp_path / "c").exists()
 
 
 def run_safely(capsys, argv):

@@ -28,7 +28,7 @@ def test_multibody_fk_inverts_the_paper_ik(round_trip):
     pos = np.array([[r.pose.x_mm, r.pose.y_mm, r.pose.z_mm] for r in results])
     ang = np.radians([r.pose.alpha_deg for r in results])
     assert np.abs(pos - np.c_[x, y, z]).max() <= 1e-6  # mm
-    assert np.abs(ang - alpha).max() <= 1e-9  # rad
+    assert np.abs(ang - np.radians(alpha)).max() <= 1e-9  # rad
     assert max(r.residual_m for r in results) <= 1e-10
     assert all(r.working_mode for r in results)
 
@@ -68,7 +68,7 @@ def test_alpha_is_zero_where_y_is_zero(machine, nominal):
 def _pose_near_leg1_singularity(p, alpha, y_target=-150.0, z=1000.0):
     """A pose on the Eq. 6 half ellipse at tilt alpha (> 0, so y < 0) with y
     near y_target, x on the side of legs II and III."""
-    a, b = analytic.ellipse_axes(alpha, p)
+    a, b = analytic.ellipse_axes(math.degrees(alpha), p)
     t = math.pi - math.asin(min(1.0, abs(y_target) / b))
     return p.d1 - p.D1 + a * math.cos(t), -b * math.sin(t), z
 
@@ -79,7 +79,7 @@ def _leg1_closure_pose(machine, p, alpha, y_target, z=1000.0):
     (z - rho1 = -y k / (R1 sin a), k = R1 cos a - r1), rho2, rho3 from rods
     21, 31. Returns the pose X = (x, y, z, alpha), rho and the multibody
     configuration with every rod aimed at its platform joint."""
-    a, b = analytic.ellipse_axes(alpha, p)
+    a, b = analytic.ellipse_axes(math.degrees(alpha), p)
     t = math.pi - math.asin(min(1.0, abs(y_target) / b))
     x, y = p.d1 - p.D1 + a * math.cos(t), -b * math.sin(t)
     k = p.R1 * math.cos(alpha) - p.r1
@@ -89,13 +89,17 @@ def _leg1_closure_pose(machine, p, alpha, y_target, z=1000.0):
     return np.array([x, y, z, alpha]), rho, q
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "Measured: approaching R1 cos(alpha) = r1 along the leg-I closure at y = -150 mm, "
-    "sigma_min of the passive closure Jacobian stays near 4.6e-3 (8 deg away: 5.2e-3; "
-    "0.125 deg: 4.6e-3), and the paper's reduced 4x4 Jacobian stays regular too. Eq. 14 "
-    "is where Eq. 15 forces z = rho1, so one rod of leg I points up there (at fixed y), "
-    "not a parallel singularity of this model. See "
-    "test_multibody_and_closed_form_share_a_parallel_singularity for the one they do have."))
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "Measured: approaching R1 cos(alpha) = r1 along the leg-I closure at y = -150 mm, "
+        "sigma_min of the passive closure Jacobian stays near 4.6e-3 (8 deg away: 5.2e-3; "
+        "0.125 deg: 4.6e-3), and the paper's reduced 4x4 Jacobian stays regular too. Eq. 14 "
+        "is where Eq. 15 forces z = rho1, so one rod of leg I points up there (at fixed y), "
+        "not a parallel singularity of this model. See "
+        "test_multibody_and_closed_form_share_a_parallel_singularity for the one they do have."
+    ),
+)
 def test_sigma_min_vanishes_at_the_leg_I_singularity(machine, nominal):
     """Issue 2 asks: sigma_min -> 0 as cos(alpha) -> r1/R1 (paper Eq. 14)."""
     p = nominal
@@ -166,8 +170,7 @@ def test_jacobian_matches_finite_differences_of_the_residual(machine):
     for k in range(machine.model.nv):
         dv = np.zeros(machine.model.nv)
         dv[k] = h
-        fd[:, k] = (machine.residual(machine.integrate(q, dv)) - machine.residual(
-            machine.integrate(q, -dv))) / (2 * h)
+        fd[:, k] = (machine.residual(machine.integrate(q, dv)) - machine.residual(machine.integrate(q, -dv))) / (2 * h)
     assert np.abs(fd - J).max() <= 1e-6
 
 
@@ -216,3 +219,125 @@ def test_analytic_seed_closes_the_multibody_loops(machine, nominal):
         assert machine.closure_errors(machine.residual(q)).max() <= 1e-11
         single = closure.analytic_seed(machine, r)
         assert np.abs(machine.difference(single, q)).max() <= 1e-12
+
+
+def _other_closures(p, rho, seeds):
+    """Closures of the six rod-length equations |P + R b_ij - A_ij| = L_i at
+    the sliders ``rho`` (mm), solved by scipy from each (P, rotation vector)
+    seed, independently of the multibody model. Returns (P mm, R) pairs
+    whose rod lengths hold to 1e-9 mm."""
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    from verne_mb.model.params import RODS
+
+    A = analytic.base_joints(np.asarray(rho, dtype=float), p)
+    b = np.array([p.platform_joint(r) for r in RODS])
+    L = np.array([p.rod_length(r) for r in RODS])
+
+    def lengths(u):
+        return np.linalg.norm(u[:3] + b @ Rotation.from_rotvec(u[3:]).as_matrix().T - A, axis=1) - L
+
+    out = []
+    for seed in seeds:
+        sol = least_squares(lengths, seed, xtol=1e-15, ftol=1e-15, gtol=1e-15)
+        if np.abs(sol.fun).max() <= 1e-9:
+            out.append((sol.x[:3], Rotation.from_rotvec(sol.x[3:]).as_matrix()))
+    return out, A, b
+
+
+def test_closures_with_every_rod_down_but_the_platform_pitched_are_not_the_working_mode(machine, nominal):
+    """At the home sliders the rod lengths also close with the platform
+    pitched by about 53 deg about y, and turned over (180 deg about x), every
+    rod still pointing down. Those are other assembly modes: the working-mode
+    rule (platform within 30 deg of its home orientation) refuses them, and a
+    solve started there reports ``unassemblable``; the working mode at the
+    same sliders is accepted."""
+    p = nominal
+    rho = np.array([400.0, 420.0, 420.0])
+    pitched_seed = np.r_[0.0, 0.0, 1000.0, 0.0, -math.radians(60.0), 0.0]
+    flipped_seed = np.r_[0.0, 0.0, 1000.0, math.radians(140.0), 0.0, 0.0]
+    found, A, b = _other_closures(p, rho, [pitched_seed, flipped_seed])
+    assert len(found) == 2
+    angles = []
+    for P, R in found:
+        B = P + b @ R.T
+        assert np.all(B[:, 2] - A[:, 2] > 0.0)  # every rod points down
+        angle = float(closure.platform_rotation_deg(R))
+        angles.append(angle)
+        assert angle > closure.MAX_PLATFORM_ROTATION_DEG
+        assert not closure.working_mode((B - A)[None], R[None])[0]
+        # the same configuration closes the multibody loops too ...
+        q = machine.aim_rods(rho * 1e-3, P * 1e-3, R)
+        assert machine.closure_errors(machine.residual(q)).max() <= 1e-11
+        # ... and a solve from it does not take it for the working mode
+        res = closure.solve(machine, rho, q, retry_home=False)
+        assert res.status == "unassemblable" and not res.working_mode and "turned" in res.message
+        assert res.as_dict()["pose"] is None
+        # with the retry from home, the solve lands on the working mode instead
+        again = closure.solve(machine, rho, q)
+        assert again.ok and again.working_mode and abs(again.pose.rot_y_deg) <= 1e-9
+    assert angles[0] == pytest.approx(53.0, abs=1.0) and angles[1] == pytest.approx(180.0, abs=1e-6)
+    home = closure.solve(machine, rho)
+    assert home.ok and home.working_mode
+    P, R = machine.platform_placement(home.q)
+    assert float(closure.platform_rotation_deg(R)) < 1.0
+
+
+def test_working_mode_rule_on_constructed_rods_and_rotations():
+    """The rule by itself: all six rods down and a rotation under 30 deg,
+    about any axis; a rod level or up, or 30 deg or more, is refused."""
+    from verne_mb.kinematics.rotations import rot_x
+
+    down = np.tile([0.1, -0.2, 0.5], (6, 1))
+    up = down.copy()
+    up[3, 2] = -1e-9
+    level = down.copy()
+    level[5, 2] = 0.0
+    axis = np.array([1.0, 2.0, -2.0]) / 3.0
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+
+    def rot(deg):  # Rodrigues, about a skew axis
+        a = math.radians(deg)
+        return np.eye(3) + math.sin(a) * K + (1 - math.cos(a)) * K @ K
+
+    cases = [
+        (down, rot(29.9), True),
+        (down, rot(30.1), False),
+        (down, rot_x(math.radians(-29.0)), True),
+        (up, np.eye(3), False),
+        (level, np.eye(3), False),
+        (down, rot(180.0), False),
+    ]
+    rods = np.array([c[0] for c in cases])
+    R = np.array([c[1] for c in cases])
+    assert list(closure.working_mode(rods, R)) == [c[2] for c in cases]
+    assert closure.platform_rotation_deg(rot(29.9)) == pytest.approx(29.9, abs=1e-9)
+
+
+@pytest.mark.parametrize(
+    "rho",
+    [
+        (1e7, 400.0, 400.0),
+        (1e20, 1e20, 1e20),
+        (1e308, 1e308, 1e308),
+        (-1e308, 0.0, 0.0),
+        (400.0, 420.0, 1100.0 + 111.0),
+    ],
+)
+def test_far_outside_the_stroke_is_answered_without_solving(machine, rho):
+    """Beyond 10 % of the stroke outside it, even a solve asked to ignore the
+    stroke answers out_of_stroke at once (no walk of 200 mm steps to 1e308)."""
+    import time
+
+    t0 = time.perf_counter()
+    res = closure.solve(machine, rho, check_stroke=False)
+    assert res.status == "out_of_stroke" and res.iterations == 0 and res.q is None
+    assert time.perf_counter() - t0 < 0.05
+
+
+def test_just_outside_the_stroke_is_still_solved_when_asked(machine, nominal):
+    """Within the margin (here 50 mm below rho_min) the pose is solved, so
+    that a verdict can show it."""
+    res = closure.solve(machine, (nominal.rho_min - 50.0, 400.0, 400.0), check_stroke=False)
+    assert res.q is not None and res.iterations > 0

@@ -17,9 +17,26 @@ from verne_mb.model import params
 
 def test_nominal_values_match_the_spec(nominal):
     # the spec's table (shared/spec/verne-model.md), written out independently
-    expected = dict(d1=550, D1=250, r1=150, R1=200, L1=700, d2=-550, D2=-250, r4=400,
-                    R2=150, L2=700, L3=700, e=100, rho_min=0, rho_max=1100, z_hood=560,
-                    l_p2=100, l_p1=150, z_table=1500)
+    expected = dict(
+        d1=550,
+        D1=250,
+        r1=150,
+        R1=200,
+        L1=700,
+        d2=-550,
+        D2=-250,
+        r4=400,
+        R2=150,
+        L2=700,
+        L3=700,
+        e=100,
+        rho_min=0,
+        rho_max=1100,
+        z_hood=560,
+        l_p2=100,
+        l_p1=150,
+        z_table=1500,
+    )
     for key, value in expected.items():
         assert getattr(nominal, key) == value, key
     assert nominal.tool_lengths == (0, 50, 100, 150, 200)
@@ -66,6 +83,22 @@ BAD = [
     ("collision.pairs", [["rod11", "carriage1"]], "collision.pairs[0]", "joined"),
     ("tool_lengths", [0.0, -50.0], "tool_lengths[1]", "negative"),
     ("Lx", 3.0, "Lx", "unknown key"),
+    ("collision.pairs", [], "collision.pairs", "non-empty"),
+    ("tool_lengths", [], "tool_lengths", "at least one"),
+    ("tool_lengths", [0.0, 1e14], "tool_lengths[1]", "longer than any tool"),
+    ("tool_lengths", [50.0, 50.0], "tool_lengths[1]", "duplicate"),
+    ("L1", 1.0, "L1", "R1 - r1"),
+    ("L1", 1e308, "L1", "out of range"),
+    ("L1", float("nan"), "L1", "finite"),
+    ("z_table", float("-inf"), "z_table", "finite"),
+    ("r4", 2000.0, "L2", "r4 - R2"),
+    ("d1", 90000.0, "d1", "cannot reach one platform"),
+    ("housings.A11.psi", 1e300, "housings.A11.psi", "out of range"),
+    ("home.speed", 3.0, "home.speed", "unknown key"),
+    ("glk.colour", "red", "glk.colour", "unknown key"),
+    ("collision.margin", 1.0, "collision.margin", "unknown key"),
+    ("shapes.rod_radius", float("inf"), "shapes.rod_radius", "finite"),
+    ("provenance", _DELETE, "provenance", "missing"),
 ]
 
 
@@ -80,6 +113,7 @@ def test_invalid_model_is_refused_naming_the_key(dotted, value, key, words):
 
 def _write(tmp_path, raw):
     """Write a model file (a tiny TOML writer: enough for this file's shapes)."""
+
     def value(v):
         if isinstance(v, str):
             return '"' + v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", " ") + '"'
@@ -103,8 +137,11 @@ def _write(tmp_path, raw):
 
 def test_cli_exits_2_naming_the_key_without_traceback(tmp_path):
     path = _write(tmp_path, _set(_raw(), "R1", 100.0))  # now r1 >= R1
-    proc = subprocess.run([sys.executable, "-m", "verne_mb", "fk", "400", "420", "420",
-                           "--model", str(path)], capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "verne_mb", "fk", "400", "420", "420", "--model", str(path)],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 2
     assert "'r1'" in proc.stderr and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
@@ -122,4 +159,38 @@ def test_home_pose_that_does_not_assemble_is_refused(tmp_path, capsys):
 def test_written_model_round_trips(tmp_path, nominal):
     # the test's own writer reproduces the nominal model: guards the tests above
     assert params.load(_write(tmp_path, _raw())) == nominal.__class__(
-        **{**nominal.__dict__, "source": str(tmp_path / "m.toml")})
+        **{**nominal.__dict__, "source": str(tmp_path / "m.toml")}
+    )
+
+
+@pytest.mark.parametrize(
+    "content,words",
+    [
+        (b"", "empty"),
+        (b"  \n# only a comment\n", "empty"),
+        (b"d1 = 550.0 # \xff\xfe\n", "not UTF-8"),
+        (b"d1 = = 3\n", "not valid TOML"),
+    ],
+)
+def test_a_file_that_is_not_a_model_file_is_refused_saying_why(tmp_path, content, words):
+    path = tmp_path / "m.toml"
+    path.write_bytes(content)
+    with pytest.raises(ModelFileError) as err:
+        params.load(path)
+    assert words in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_directory_is_refused_as_a_directory(tmp_path):
+    with pytest.raises(ModelFileError) as err:
+        params.load(tmp_path)
+    assert "is a directory" in str(err.value)
+
+
+def test_a_geometry_that_misses_the_home_pose_blames_the_home_pose_and_lists_the_geometry(tmp_path, capsys):
+    """L1 = 60 mm passes the triangle inequalities (>= R1 - r1) but cannot
+    reach the platform at the home sliders: one line naming home.rho and the
+    geometry keys, and no numpy warning on stderr."""
+    path = _write(tmp_path, _set(_raw(), "L1", 60.0))
+    assert cli.main(["fk", "400", "420", "420", "--model", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "'home.rho'" in err and "L1" in err and len(err.strip().splitlines()) == 1

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 from pathlib import Path
 
@@ -19,23 +20,54 @@ from verne_mb.exceptions import InputError, VerneError
 EXIT_OK, EXIT_NOT_COMPUTED, EXIT_BAD_INPUT = 0, 1, 2
 
 
+#: What argparse must take for a negative number, not an option: -5, -.5,
+#: -1e308, -inf, -nan (the last two are then refused as not finite).
+_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*(e[+-]?\d+)?|\.\d+(e[+-]?\d+)?|inf(inity)?|nan)$", re.IGNORECASE)
+#: Largest distance (mm) between the point asked of ``ik`` and the multibody
+#: pose at the strokes found, for ``ik`` to answer ``ok``.
+IK_MATCH_TOL_MM = 1e-6
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse with a one-line error and exit status 2."""
+    """argparse with a one-line error, exit status 2, and negative numbers as values."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = _NEGATIVE_NUMBER
 
     def error(self, message: str):  # noqa: D401 - argparse API
+        """Print a one-line message naming the argument and exit with status 2."""
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
 
 
-def _finite(name: str):
+def _finite(name: str, unit: str = "mm"):
+    """An argparse type: a finite number (argparse names the argument itself).
+
+    A tool length (``name == "--tool"``) is also held to
+    [0, :data:`verne_mb.model.params.MAX_TOOL_LENGTH_MM`], so that every
+    command taking ``--tool`` refuses the same lengths.
+    """
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: expected a number in mm, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"expected a number in {unit}, got {text!r}") from None
         if not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"{name}: expected a finite number, got {text!r}")
+            raise argparse.ArgumentTypeError(f"expected a finite number in {unit}, got {text!r}")
+        if name == "--tool":
+            _check_tool_length(value)
         return value
     return parse
+
+
+def _check_tool_length(value: float) -> None:
+    from verne_mb.model.params import MAX_TOOL_LENGTH_MM
+
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"a tool length cannot be negative, got {value:g} mm")
+    if value > MAX_TOOL_LENGTH_MM:
+        raise argparse.ArgumentTypeError(f"{value:g} mm is longer than any tool the machine could hold "
+                                         f"(at most {MAX_TOOL_LENGTH_MM:g} mm)")
 
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -94,7 +126,7 @@ def _build_parser() -> argparse.ArgumentParser:
     geo.add_argument("--tool", metavar="MM", type=_finite("--tool"), action="append",
                      help="tool length l_u, mm; repeat for several (default: the model's tool_lengths)")
     geo.add_argument("--dz", metavar="MM", type=_finite("--dz"), default=5.0, help="z step, mm (default 5)")
-    geo.add_argument("--dalpha", metavar="DEG", type=_finite("--dalpha"), default=0.1,
+    geo.add_argument("--dalpha", metavar="DEG", type=_finite("--dalpha", "deg"), default=0.1,
                      help="alpha step, degrees (default 0.1)")
     geo.add_argument("--dt", metavar="MM", type=_finite("--dt"), default=0.5,
                      help="step along each half ellipse, mm (default 0.5)")
@@ -161,9 +193,20 @@ def _build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _json_safe(obj):
+    """``obj`` with every non-finite float replaced by None (JSON null)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    return obj
+
+
 def _emit(args, payload: dict, text: str) -> None:
     if getattr(args, "json", False):
-        sys.stdout.write(json.dumps(payload, allow_nan=False) + "\n")
+        sys.stdout.write(json.dumps(_json_safe(payload), allow_nan=False) + "\n")
     else:
         sys.stdout.write(text.rstrip() + "\n")
 
@@ -201,13 +244,20 @@ def _cmd_fk(args) -> int:
 
 
 def _cmd_ik(args) -> int:
+    """``verne-mb ik``: the closed form, then the multibody model at its strokes.
+
+    Statuses (interfaces.md): ``ok``; ``unreachable`` (no working-mode pose);
+    ``out_of_stroke`` (a pose, but strokes outside [rho_min, rho_max]);
+    ``multibody_mismatch`` (the multibody model at those strokes does not
+    put P at the point, or does not assemble in the working mode).
+    """
     import numpy as np
 
     from verne_mb.kinematics import analytic, closure
 
     machine = _load_machine(args)
     p = machine.params
-    rho, alpha, valid = analytic.ik(args.x, args.y, args.z, p)
+    rho, alpha_deg, valid = analytic.ik(args.x, args.y, args.z, p)
     if not bool(valid):
         payload = {"status": "unreachable", "rho_mm": None, "alpha_deg": None,
                    "message": "no working-mode solution (rods pointing down, cos(alpha) > r1/R1)"}
@@ -215,23 +265,35 @@ def _cmd_ik(args) -> int:
         return EXIT_NOT_COMPUTED
     rho = [float(r) for r in rho]
     in_stroke = all(p.rho_min <= r <= p.rho_max for r in rho)
+    payload = {"status": "ok", "rho_mm": rho, "alpha_deg": float(alpha_deg), "in_stroke": in_stroke}
     # the closed form is checked on the multibody model: assemble at rho
+    # (within the solver's margin of the stroke; beyond it, not solved)
     check = closure.solve(machine, rho, check_stroke=False)
-    payload = {"status": "ok", "rho_mm": rho, "alpha_deg": math.degrees(float(alpha)),
-               "in_stroke": in_stroke}
-    if check.pose is not None:
+    err = None
+    if check.pose is not None and check.residual_m <= closure.TOL and check.working_mode:
         err = float(np.linalg.norm(np.array([check.pose.x_mm - args.x, check.pose.y_mm - args.y,
                                              check.pose.z_mm - args.z])))
-        payload["multibody_status"] = check.status
-        payload["multibody_error_mm"] = err
-    text = [f"status     ok{'' if in_stroke else '  (outside the stroke)'}",
-            "rho        " + "   ".join(f"rho{i + 1} = {r:.6f} mm" for i, r in enumerate(rho)),
+    payload["multibody_status"] = check.status
+    payload["multibody_error_mm"] = err
+    if not in_stroke:
+        bad = [f"rho{i + 1} = {r:g}" for i, r in enumerate(rho) if not p.rho_min <= r <= p.rho_max]
+        payload["status"] = "out_of_stroke"
+        payload["message"] = (f"the pose needs {', '.join(bad)} mm, outside the stroke "
+                              f"[{p.rho_min:g}, {p.rho_max:g}] mm")
+    elif err is None or err > IK_MATCH_TOL_MM:
+        payload["status"] = "multibody_mismatch"
+        payload["message"] = ("the multibody model at these strokes puts P "
+                              + (f"{err:.3g} mm away" if err is not None else
+                                 f"nowhere in the working mode ({check.status}: {check.message})"))
+    status = payload["status"]
+    text = [f"status     {status}" + (f"  ({payload['message']})" if "message" in payload else ""),
+            "rho        " + "   ".join(f"rho{i + 1} = {r:.6f} mm" if abs(r) < 1e9 else f"rho{i + 1} = {r:.6g} mm"
+                                     for i, r in enumerate(rho)),
             f"alpha      {payload['alpha_deg']:.9f} deg"]
-    if "multibody_error_mm" in payload:
-        text.append(f"multibody  fk at these rho: {check.status}, P within "
-                    f"{payload['multibody_error_mm']:.2g} mm")
+    if err is not None:
+        text.append(f"multibody  fk at these rho: {check.status}, P within {err:.2g} mm")
     _emit(args, payload, "\n".join(text))
-    return EXIT_OK
+    return EXIT_OK if status == "ok" else EXIT_NOT_COMPUTED
 
 
 def _cmd_check(args) -> int:
@@ -239,8 +301,6 @@ def _cmd_check(args) -> int:
     from verne_mb.verdict.checker import Checker
     from verne_mb.verdict.limits import JOINTS
 
-    if args.tool < 0:
-        raise InputError(f"--tool: a tool length cannot be negative, got {args.tool:g} mm")
     checker = Checker(closure.build(_load_params(args)))
     v = checker.check((args.rho1, args.rho2, args.rho3), args.tool, args.collisions)
     lines = [f"status      {v.fk.status}" + (f"  ({v.fk.message})" if v.fk.message else ""),
@@ -265,7 +325,10 @@ def _cmd_check(args) -> int:
 
 
 def _progress_bar(label: str):
-    """A progress callback drawing a bar on stderr (tqdm)."""
+    """A progress callback ``(done, total)`` drawing a bar on stderr (tqdm).
+
+    The callback's ``close()`` removes the bar (for a run that stops early).
+    """
     from tqdm import tqdm
 
     bar = None
@@ -280,6 +343,11 @@ def _progress_bar(label: str):
         if done >= total:
             bar.close()
 
+    def close() -> None:
+        if bar is not None:
+            bar.close()
+
+    update.close = close
     return update
 
 
@@ -287,20 +355,17 @@ def _cmd_sample(args) -> int:
     from verne_mb.workspace import sampling
 
     p = _load_params(args)
-    if args.workers is not None and args.workers < 1:
-        raise InputError(f"--workers: expected at least 1, got {args.workers}")
-    if args.voxel <= 0:
-        raise InputError(f"--voxel: expected a positive size in mm, got {args.voxel:g}")
     tools = tuple(args.tool) if args.tool else p.tool_lengths
     step = args.step if args.step is not None or args.samples is not None else 10.0
     plan = sampling.Plan.make(p, step_mm=step, samples=args.samples, seed=args.seed,
                               chunk_size=args.chunk_size)
+    progress = _progress_bar("sampling")
     try:
         summary = sampling.run(p, plan, tools, args.collisions, args.out, workers=args.workers,
-                               ignore=tuple(args.ignore), voxel_mm=args.voxel,
-                               progress=_progress_bar("sampling"))
+                               ignore=tuple(args.ignore), voxel_mm=args.voxel, progress=progress)
     except KeyboardInterrupt:
-        sys.stderr.write(f"verne-mb: interrupted; finished chunks are kept in {args.out}: "
+        progress.close()
+        sys.stderr.write(f"verne-mb: interrupted; the finished chunks are kept in {args.out}: "
                          "rerun the same command to resume\n")
         return 130
     lines = [f"{summary['samples']} samples ({plan.mode}), {args.collisions} interference model, "
@@ -350,8 +415,6 @@ def _cmd_snapshot(args) -> int:
     from verne_mb.report import viewer
     from verne_mb.verdict.checker import Checker
 
-    if args.tool < 0:
-        raise InputError(f"--tool: a tool length cannot be negative, got {args.tool:g} mm")
     if args.workspace and not (Path(args.workspace) / "summary.json").is_file():
         raise InputError(f"--workspace: {args.workspace} holds no verne-mb sample output (summary.json)")
     p = _load_params(args)
@@ -385,8 +448,6 @@ def _cmd_sweep(args) -> int:
     swept = [sweep.parse_param(t) for t in args.param]
     if len({k for k, _ in swept}) != len(swept):
         raise InputError("--param: a key is given twice")
-    if args.workers is not None and args.workers < 1:
-        raise InputError(f"--workers: expected at least 1, got {args.workers}")
     tools = tuple(args.tool) if args.tool else p.tool_lengths
     samples = args.samples if args.samples is not None or args.step is not None else 100_000
     plan = sampling.Plan.make(p, step_mm=args.step, samples=samples, seed=args.seed, chunk_size=args.chunk_size)
@@ -415,14 +476,29 @@ def _step_and_tools(args, p) -> tuple[float, ...]:
         raise InputError(f"--step: expected a positive length in mm, got {args.step:g}")
     tools = tuple(args.tool) if args.tool else p.tool_lengths
     for t in tools:
-        if t < 0:
-            raise InputError(f"--tool: a tool length cannot be negative, got {t:g} mm")
+        _check_tool_fits(p, t)
     return tools
 
 
-def _cmd_compare(args) -> int:
-    import json
+def _check_tool_fits(p, tool_mm: float) -> None:
+    """Refuse a tool that fits between the hood and the table in no working-mode pose.
 
+    The paper's interference bounds (Eqs. 9a, 9b) need
+    ``(l_p2 + l_p1 + l_u) cos(alpha) < z_table - z_hood``, and the working mode
+    keeps ``|alpha|`` below ``closure.MAX_PLATFORM_ROTATION_DEG``: beyond that
+    the workspace is empty and there is nothing to compare or report.
+    """
+    from verne_mb.kinematics.closure import MAX_PLATFORM_ROTATION_DEG
+
+    gap = p.z_table - p.z_hood
+    longest = gap / math.cos(math.radians(MAX_PLATFORM_ROTATION_DEG)) - p.l_p2 - p.l_p1
+    if not tool_mm < longest:
+        raise InputError(f"--tool: {tool_mm:g} mm does not fit between the hood and the table in any "
+                         f"working-mode pose (the workspace is empty beyond {longest:.0f} mm)")
+
+
+def _cmd_compare(args) -> int:
+    from verne_mb import files
     from verne_mb.geometric import method as geometric
     from verne_mb.report import compare
     from verne_mb.workspace import sampling
@@ -431,11 +507,15 @@ def _cmd_compare(args) -> int:
     tools = _step_and_tools(args, p)
     out = Path(args.out)
     plan = sampling.Plan.make(p, step_mm=args.step)
-    sampling.run(p, plan, tools, args.collisions, out / "sample", workers=args.workers,
-                 progress=_progress_bar("sampling"))
+    sampled = sampling.run(p, plan, tools, args.collisions, out / "sample", workers=args.workers,
+                           progress=_progress_bar("sampling"))
+    empty = sorted({r["tool_mm"] for r in sampled["results"] if r["feasible_samples"] == 0})
+    if empty:
+        raise InputError(f"--tool: no feasible pose was sampled with l_u = {', '.join(f'{t:g}' for t in empty)} "
+                         f"mm ({args.collisions} model, step {args.step:g} mm); nothing to compare")
     geo = geometric.run(p, tools, out / "geometric")
     result, _ = compare.compare_run(p, out / "sample", geo, args.collisions, progress=_progress_bar("comparing"))
-    (out / "compare.json").write_text(json.dumps(result, indent=1, allow_nan=False))
+    files.write_json(out / "compare.json", result)
     lines = ["tool mm  point  sampled m3  geometric m3   IoU     Hausdorff mm  only sampled  only geometric"]
     for r in result["results"]:
         lines.append(f"{r['tool_mm']:7g}  {r['point']:>5}  {r['volume_sampled_m3']:.5f}     "
@@ -503,9 +583,16 @@ _COMMANDS = {"fk": _cmd_fk, "ik": _cmd_ik, "check": _cmd_check, "sample": _cmd_s
 def main(argv: list[str] | None = None) -> int:
     """Run ``verne-mb``; returns the exit status."""
     parser = _build_parser()
-    args = parser.parse_args(argv)
-    if getattr(args, "model", None) is not None and not Path(args.model).is_file():
-        sys.stderr.write(f"verne-mb: error: --model: no such file: {args.model}\n")
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # a bad argument (status 2) or --help (status 0): already printed
+        return exc.code if isinstance(exc.code, int) else EXIT_BAD_INPUT
+    model = getattr(args, "model", None)
+    if model is not None and not Path(model).exists():
+        sys.stderr.write(f"verne-mb: error: --model: no such file: {model}\n")
+        return EXIT_BAD_INPUT
+    if model is not None and Path(model).is_dir():
+        sys.stderr.write(f"verne-mb: error: --model: {model} is a directory, not a model file\n")
         return EXIT_BAD_INPUT
     try:
         return _COMMANDS[args.command](args)

@@ -1,9 +1,12 @@
 """The paper's closed forms, vectorised over numpy arrays.
 
 Ground truth for tests and a fast predictor; never a silent substitute for
-the multibody solve (:mod:`verne_mb.closure`). Lengths in mm, angles in
-radians, the paper's fixed frame (z down). The platform rotation is
-``Rx(alpha)`` (legs II and III block the others).
+the multibody solve (:mod:`verne_mb.kinematics.closure`). Lengths in mm, the
+paper's fixed frame (z down). The platform rotation is ``Rx(alpha)`` (legs II
+and III block the others). Angles are in degrees, like the command line,
+except in the vectorised kernels used in inner loops, whose names say
+radians (:func:`alpha_rad_of_xy`, the ``alpha_rad`` arguments of
+:func:`rho_of_pose` and :func:`platform_joints`).
 
 Equations (Kanaan, Wenger, Chablat):
 
@@ -23,8 +26,8 @@ import numpy as np
 from verne_mb.model.params import RODS, Params
 
 
-def alpha_of_xy(x, y, p: Params, iterations: int = 45):
-    """Platform tilt alpha (rad) of a P position by the closure of leg I.
+def alpha_rad_of_xy(x, y, p: Params, iterations: int = 45):
+    """Platform tilt alpha, in radians, of a P position by the closure of leg I.
 
     Solves rods 11 and 12 for a common rho1 in the working mode (Eqs. 2a,
     2b; equivalently Eq. 5 with the sign rule of Eq. 15): the root of
@@ -39,6 +42,11 @@ def alpha_of_xy(x, y, p: Params, iterations: int = 45):
         (alpha, valid): alpha in rad (exactly 0 where y = 0) and a mask of
         the positions where such a root exists.
     """
+    with np.errstate(over="ignore", invalid="ignore"):  # huge x, y: no root, not a warning
+        return _alpha_rad_of_xy(x, y, p, iterations)
+
+
+def _alpha_rad_of_xy(x, y, p: Params, iterations: int):
     x, y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
     X = x + p.D1 - p.d1
     Q = p.L1**2 - X**2
@@ -99,9 +107,12 @@ def alpha_of_xy(x, y, p: Params, iterations: int = 45):
     return alpha, valid
 
 
-def platform_joints(x, y, z, alpha, p: Params):
-    """Platform joint centres B_ij (..., 6, 3), mm, world frame: ``P + Rx(alpha) b_ij``."""
-    x, y, z, alpha = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (x, y, z, alpha)))
+def platform_joints(x, y, z, alpha_rad, p: Params):
+    """Platform joint centres B_ij (..., 6, 3), mm, world frame: ``P + Rx(alpha) b_ij``.
+
+    P = (x, y, z) in mm, the tilt ``alpha_rad`` in radians.
+    """
+    x, y, z, alpha = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (x, y, z, alpha_rad)))
     c, s = np.cos(alpha), np.sin(alpha)
     out = np.empty(x.shape + (6, 3))
     for n, rod in enumerate(RODS):
@@ -124,17 +135,19 @@ def base_joints(rho, p: Params):
     return out
 
 
-def rho_of_pose(x, y, z, alpha, p: Params):
-    """Slider positions (..., 3), mm, that put the platform at P = (x, y, z)
-    (mm) with tilt alpha (rad), from rods 11, 21, 31 in the working mode
-    (``rho_i = z_B - sqrt(L^2 - horizontal^2)``); NaN where a rod cannot
-    reach. Rods 12, 22, 32 agree only on the closure of leg I (Eq. 5)."""
-    B = platform_joints(x, y, z, alpha, p)
+def rho_of_pose(x, y, z, alpha_rad, p: Params):
+    """Slider positions (..., 3), mm, of the platform at P with tilt ``alpha_rad``.
+
+    P = (x, y, z) in mm, ``alpha_rad`` in radians; from rods 11, 21, 31 in the
+    working mode (``rho_i = z_B - sqrt(L^2 - horizontal^2)``); NaN where a rod
+    cannot reach. Rods 12, 22, 32 agree only on the closure of leg I (Eq. 5).
+    """
+    B = platform_joints(x, y, z, alpha_rad, p)
     rho = np.empty(B.shape[:-2] + (3,))
-    for i, n in ((0, 0), (1, 2), (2, 4)):
-        ax, ay = p.base_joint_xy(RODS[n])
-        vert2 = p.rod_length(RODS[n]) ** 2 - (B[..., n, 0] - ax) ** 2 - (B[..., n, 1] - ay) ** 2
-        with np.errstate(invalid="ignore"):
+    with np.errstate(over="ignore", invalid="ignore"):  # huge P: out of reach, not a warning
+        for i, n in ((0, 0), (1, 2), (2, 4)):
+            ax, ay = p.base_joint_xy(RODS[n])
+            vert2 = p.rod_length(RODS[n]) ** 2 - (B[..., n, 0] - ax) ** 2 - (B[..., n, 1] - ay) ** 2
             rho[..., i] = np.where(vert2 > 0.0, B[..., n, 2] - np.sqrt(vert2), np.nan)
     return rho
 
@@ -149,25 +162,27 @@ def ik(x, y, z, p: Params):
         p: the model.
 
     Returns:
-        (rho, alpha, valid): rho (..., 3) in mm, alpha in rad, and a mask of
-        the positions reachable in the working mode with cos(alpha) > r1/R1
-        (rods pointing down: ``z_B - rho_i > 0`` for every rod). The stroke
-        is not checked here.
+        (rho, alpha_deg, valid): rho (..., 3) in mm, alpha in degrees, and a
+        mask of the positions reachable in the working mode with
+        cos(alpha) > r1/R1 (rods pointing down: ``z_B - rho_i > 0`` for every
+        rod). The stroke is not checked here.
     """
     x, y, z = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (x, y, z)))
-    alpha, valid = alpha_of_xy(x, y, p)
+    alpha, valid = alpha_rad_of_xy(x, y, p)
     rho = rho_of_pose(x, y, z, alpha, p)
     valid &= np.all(np.isfinite(rho), axis=-1)
     rho = np.where(valid[..., None], rho, np.nan)
-    alpha = np.where(valid, alpha, np.nan)
+    alpha = np.where(valid, np.degrees(alpha), np.nan)
     return rho, alpha, valid
 
 
 def random_poses(p: Params, n: int, seed: int, lo, hi, cos_margin: float = 0.0):
-    """``n`` random P positions drawn uniformly in the box [lo, hi] (mm) whose
-    working-mode sliders lie within the stroke and with
-    cos(alpha) > r1/R1 + ``cos_margin``. Returns x, y, z (mm), alpha (rad)
-    and rho (n, 3) in mm, from :func:`ik`."""
+    """``n`` random working-mode P positions, uniform in the box [lo, hi] (mm).
+
+    Kept are the positions whose sliders lie within the stroke and with
+    cos(alpha) > r1/R1 + ``cos_margin``. Returns x, y, z (mm), alpha (deg)
+    and rho (n, 3) in mm, from :func:`ik`.
+    """
     rng = np.random.default_rng(seed)
     out = []
     while sum(len(o[0]) for o in out) < n:
@@ -177,13 +192,13 @@ def random_poses(p: Params, n: int, seed: int, lo, hi, cos_margin: float = 0.0):
         rho, alpha, ok = ik(x, y, z, p)
         with np.errstate(invalid="ignore"):
             ok &= np.all((rho >= p.rho_min) & (rho <= p.rho_max), axis=1)
-            ok &= np.cos(alpha) > p.r1 / p.R1 + cos_margin
+            ok &= np.cos(np.radians(alpha)) > p.r1 / p.R1 + cos_margin
         out.append((x[ok], y[ok], z[ok], alpha[ok], rho[ok]))
     return tuple(np.concatenate([o[i] for o in out])[:n] for i in range(5))
 
 
-def closure_equations(X, rho, p: Params):
-    """Residuals of Eqs. 2a, 2b, 3, 4 (mm^2) for X = (x, y, z, alpha) (..., 4)."""
+def _closure_equations(X, rho, p: Params):
+    """Residuals of Eqs. 2a, 2b, 3, 4 (mm^2) for X = (x, y, z, alpha) (..., 4), mm and rad."""
     x, y, z, a = (X[..., i] for i in range(4))
     c, s = np.cos(a), np.sin(a)
     r1, r2, r3 = rho[..., 0], rho[..., 1], rho[..., 2]
@@ -223,21 +238,30 @@ def fk(rho, p: Params, X0=None, iterations: int = 30, tol: float = 1e-9):
         iterations: Newton steps at most; a sample stops once its step is
             below 1e-13 of its size, or once it is clearly lost (its
             residual grows past the rods' length squared).
-        X0: starting (x, y, z, alpha) (..., 4), mm and rad; default
+        X0: starting (x, y, z, alpha) (..., 4), mm and degrees; default
             x = y = alpha = 0, z = max(rho) + 0.85 L.
         tol: accepted residual of the rod-length equations, expressed as a
             length error in mm.
 
     Returns:
-        (X, ok): (x, y, z, alpha) (..., 4) in mm and rad, and a mask of the
-        solutions that converged in the working mode (every ``z_B > rho_i``).
+        (X, ok): (x, y, z, alpha) (..., 4) in mm and degrees, and a mask of
+        the solutions that converged in the working mode (every ``z_B > rho_i``,
+        cos(alpha) > r1/R1).
     """
+    with np.errstate(over="ignore", invalid="ignore"):  # huge rho: not ok, not a warning
+        X, ok = _fk_rad(rho, p, X0, iterations, tol)
+    X[..., 3] = np.degrees(X[..., 3])
+    return X, ok
+
+
+def _fk_rad(rho, p: Params, X0, iterations: int, tol: float):
     rho = np.asarray(rho, dtype=float)
     if X0 is None:
         X = np.zeros(rho.shape[:-1] + (4,))
         X[..., 2] = rho.max(axis=-1) + 0.85 * min(p.L1, p.L2, p.L3)
     else:
         X = np.array(np.broadcast_to(X0, rho.shape[:-1] + (4,)), dtype=float)
+        X[..., 3] = np.radians(X[..., 3])
     shape = X.shape
     X, rho = X.reshape(-1, 4), np.broadcast_to(rho, shape[:-1] + (3,)).reshape(-1, 3)
     active = np.arange(len(X))  # samples still iterating
@@ -246,7 +270,7 @@ def fk(rho, p: Params, X0=None, iterations: int = 30, tol: float = 1e-9):
         if len(active) == 0:
             break
         Xa, ra = X[active], rho[active]
-        f = closure_equations(Xa, ra, p)
+        f = _closure_equations(Xa, ra, p)
         J = _closure_jacobian(Xa, ra, p)
         # a singular system takes no step (and ends up not ok)
         singular = ~(np.abs(np.linalg.det(J)) > 1e-300)
@@ -260,7 +284,7 @@ def fk(rho, p: Params, X0=None, iterations: int = 30, tol: float = 1e-9):
         going &= np.abs(f).max(axis=1) < lost
         active = active[going]
     X, rho = X.reshape(shape), rho.reshape(shape[:-1] + (3,))
-    f = closure_equations(X, rho, p)
+    f = _closure_equations(X, rho, p)
     # |B-A|^2 - L^2 = f  ->  length error ~ f / (2 L)
     ok = np.all(np.abs(f) / (2 * p.L1) <= tol, axis=-1)
     B = platform_joints(X[..., 0], X[..., 1], X[..., 2], X[..., 3], p)
@@ -270,13 +294,13 @@ def fk(rho, p: Params, X0=None, iterations: int = 30, tol: float = 1e-9):
     return X, ok
 
 
-def ellipse_axes(alpha, p: Params):
-    """Semi-axes (a, b), mm, of the leg-I ellipse of Eq. 6 at tilt alpha (rad).
+def ellipse_axes(alpha_deg, p: Params):
+    """Semi-axes (a, b), mm, of the leg-I ellipse of Eq. 6 at tilt ``alpha_deg`` (degrees).
 
     The ellipse is centred at ``(d1 - D1, 0)``; ``a`` along x, ``b`` along y.
     NaN where ``a^2 <= 0`` (leg I too short).
     """
-    alpha = np.asarray(alpha, dtype=float)
+    alpha = np.radians(np.asarray(alpha_deg, dtype=float))
     m = p.R1**2 + p.r1**2 - 2 * p.R1 * p.r1 * np.cos(alpha)
     a2 = p.L1**2 - m
     with np.errstate(invalid="ignore"):
@@ -285,28 +309,36 @@ def ellipse_axes(alpha, p: Params):
     return a, b
 
 
-def half_ellipse(alpha: float, p: Params, n: int = 721):
-    """Points (x, y), mm, of the working half of the Eq. 6 ellipse at tilt
-    ``alpha`` (rad): the half with ``sign(y) = -sign(alpha)`` (Eq. 15); at
-    alpha = 0 the segment ``y = 0``, ``|x + D1 - d1| <= a``.
+def half_ellipse(alpha_deg: float, p: Params, n: int = 721):
+    """Points (x, y), mm, of the working half of the Eq. 6 ellipse at tilt ``alpha_deg`` (degrees).
+
+    The half with ``sign(y) = -sign(alpha)`` (Eq. 15); at alpha = 0 the
+    segment ``y = 0``, ``|x + D1 - d1| <= a``.
 
     Returns arrays x, y of ``n`` points from one end of the half to the other.
     """
-    a, b = ellipse_axes(alpha, p)
+    a, b = ellipse_axes(alpha_deg, p)
     t = np.linspace(0.0, np.pi, n)
     x = p.d1 - p.D1 + a * np.cos(t)
-    y = -np.sign(alpha) * b * np.sin(t)
+    y = -np.sign(alpha_deg) * b * np.sin(t)
     return x, y
 
 
-def tool_tip(x, y, z, alpha, d_pu):
-    """Paper Eq. 17: tool tip U (mm) of P = (x, y, z) at tilt alpha (rad),
-    ``d_pu = l_p1 + l_u`` in mm: ``(x, y - d_pu sin a, z + d_pu cos a)``."""
-    x, y, z, alpha = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (x, y, z, alpha)))
+def tool_tip(x, y, z, alpha_deg, d_pu):
+    """Paper Eq. 17: tool tip U (mm) of P = (x, y, z) (mm) at tilt ``alpha_deg`` (degrees).
+
+    ``d_pu = l_p1 + l_u`` in mm: ``U = (x, y - d_pu sin a, z + d_pu cos a)``.
+    """
+    x, y, z, alpha = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (x, y, z, alpha_deg)))
+    alpha = np.radians(alpha)
     return x.copy(), y - d_pu * np.sin(alpha), z + d_pu * np.cos(alpha)
 
 
-def platform_of_tool_tip(U_mm, d_pu_mm: float, p: Params, iterations: int = 8):
+#: Convergence of the tool-tip fixed point of :func:`platform_of_tool_tip`, mm.
+FIXED_POINT_TOL_MM = 1e-10
+
+
+def platform_of_tool_tip(U_mm, d_pu_mm: float, p: Params, iterations: int = 60):
     """The platform centre P of tool-tip points U: Eq. 17 solved for P.
 
     alpha depends on P's x and y only (Eq. 5) and P_x = U_x, so
@@ -320,7 +352,8 @@ def platform_of_tool_tip(U_mm, d_pu_mm: float, p: Params, iterations: int = 8):
         d_pu_mm: distance P to tool tip along the platform z axis,
             ``l_p1 + l_u``, mm.
         p: the model.
-        iterations: fixed-point iterations.
+        iterations: fixed-point iterations at most; they stop once no P_y
+            moves by more than :data:`FIXED_POINT_TOL_MM`.
 
     Returns:
         (P, alpha_deg, valid): P (N, 3) in mm, the tilt in degrees, and a mask
@@ -329,9 +362,16 @@ def platform_of_tool_tip(U_mm, d_pu_mm: float, p: Params, iterations: int = 8):
     U = np.asarray(U_mm, dtype=float).reshape(-1, 3)
     Py = U[:, 1].copy()
     for _ in range(iterations):
-        alpha, _ = alpha_of_xy(U[:, 0], Py, p)
-        Py = U[:, 1] + d_pu_mm * np.sin(alpha)
-    alpha, valid = alpha_of_xy(U[:, 0], Py, p)
+        alpha, _ = alpha_rad_of_xy(U[:, 0], Py, p)
+        Py, before = U[:, 1] + d_pu_mm * np.sin(alpha), Py
+        if not np.any(np.abs(Py - before) > FIXED_POINT_TOL_MM):  # converged (NaN rows aside)
+            break
+    alpha, valid = alpha_rad_of_xy(U[:, 0], Py, p)
     P = np.c_[U[:, 0], Py, U[:, 2] - d_pu_mm * np.cos(alpha)]
     P[~valid] = np.nan
     return P, np.where(valid, np.degrees(alpha), np.nan), valid
+
+
+#: Transitional alias: callers in workspace/sampling.py, report/compare.py and
+#: report/viewer.py switch to :func:`alpha_rad_of_xy`, then this line goes.
+alpha_of_xy = alpha_rad_of_xy

@@ -13,12 +13,17 @@ rotation ``R = Rz(rot_z) Ry(rot_y) Rx(alpha)``.
 
 Statuses:
 
-* ``ok``: residual <= ``tol`` (1e-10 m) in the working mode (every rod points
-  down from its slider, ``z_B - z_A > 0``), Jacobian regular;
-* ``out_of_stroke``: some rho_i outside [rho_min, rho_max] (not solved);
+* ``ok``: residual <= ``tol`` (1e-10 m) in the working mode (:func:`working_mode`:
+  every rod points down from its slider, ``z_B - z_A > 0``, and the platform
+  is turned by less than :data:`MAX_PLATFORM_ROTATION_DEG` from its home
+  orientation), Jacobian regular;
+* ``out_of_stroke``: some rho_i outside [rho_min, rho_max] (not solved), or
+  further than :data:`STROKE_MARGIN` of the stroke outside it even when the
+  caller asks to solve outside the stroke;
 * ``unassemblable``: no closure in the working mode: either the solver
-  stalls at a non-zero least-squares minimum, or it assembles only with some
-  rod pointing up (``working_mode`` is then False and ``message`` names the rods);
+  stalls at a non-zero least-squares minimum, or it assembles only outside
+  the working mode (``working_mode`` is then False and ``message`` says why:
+  the rods pointing up, or the platform's rotation);
 * ``singular``: the passive closure Jacobian is (nearly) singular there;
 * ``not_converged``: none of the above within ``max_iter`` steps.
 """
@@ -45,7 +50,52 @@ TOL_STOP = 1e-12
 #: Smallest singular value of the passive closure Jacobian (m per unit step)
 #: below which a configuration is reported ``singular``.
 SIGMA_TOL = 1e-6
+#: Largest rotation of the platform from its home orientation (the angle of
+#: R about whatever axis), degrees, in the working mode. Other closures with
+#: every rod down exist with the platform pitched by 45 deg or more or turned
+#: over; the machine is never meant to reach them.
+MAX_PLATFORM_ROTATION_DEG = 30.0
+#: How far outside the stroke, as a fraction of rho_max - rho_min, a solve
+#: with ``check_stroke=False`` still runs (to show the pose a verdict judges);
+#: beyond it the answer is ``out_of_stroke`` without solving.
+STROKE_MARGIN = 0.1
+#: Largest slider move (mm) of one sub-step of a cold solve from home.
+WALK_STEP_MM = 200.0
+#: Most sub-steps of one walk from home (the margin keeps far fewer needed).
+MAX_WALK_STEPS = 20
 _MM = 1e-3
+_COS_MAX_ROTATION = math.cos(math.radians(MAX_PLATFORM_ROTATION_DEG))
+
+
+def platform_rotation_deg(R) -> np.ndarray:
+    """Angle, degrees, of the platform rotation R (..., 3, 3) from its home orientation.
+
+    The home orientation is the identity; the angle is that of R about
+    whatever axis, ``arccos((trace R - 1) / 2)``.
+    """
+    c = (np.trace(np.asarray(R, dtype=float), axis1=-2, axis2=-1) - 1.0) / 2.0
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def working_mode(rod_vectors, R) -> np.ndarray:
+    """The working-mode rule of the machine, for N configurations at once.
+
+    A configuration is in the working mode when every rod points down from
+    its slider (``z_B - z_A > 0``, z down: no serial singularity, the
+    paper's inverse-kinematic choice) and the platform is turned by less than
+    :data:`MAX_PLATFORM_ROTATION_DEG` from its home orientation.
+
+    Args:
+        rod_vectors: A_ij -> B_ij (N, 6, 3), any length unit, world frame.
+        R: platform rotations (N, 3, 3), platform to world.
+
+    Returns:
+        (N,) bool.
+    """
+    rod_vectors, R = np.asarray(rod_vectors, dtype=float), np.asarray(R, dtype=float)
+    down = np.all(rod_vectors[..., 2] > 0.0, axis=-1)
+    cos_angle = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
+    return down & (cos_angle > _COS_MAX_ROTATION)
 
 
 @dataclass(frozen=True)
@@ -61,8 +111,7 @@ class Pose:
 
     def as_dict(self) -> dict[str, float]:
         """The pose as the JSON object of ``interfaces.md``."""
-        return {k: float(getattr(self, k)) for k in
-                ("x_mm", "y_mm", "z_mm", "alpha_deg", "rot_y_deg", "rot_z_deg")}
+        return {k: float(getattr(self, k)) for k in ("x_mm", "y_mm", "z_mm", "alpha_deg", "rot_y_deg", "rot_z_deg")}
 
 
 @dataclass
@@ -96,6 +145,7 @@ class FKResult:
 
     @property
     def ok(self) -> bool:
+        """The status is ``ok``."""
         return self.status == "ok"
 
     def as_dict(self) -> dict:
@@ -122,8 +172,7 @@ def pose_of(machine: Machine, q: np.ndarray) -> Pose:
     """Platform pose (mm, degrees) of configuration ``q``."""
     P, R = machine.platform_placement(q)
     alpha, rot_y, rot_z = rpy_from_matrix(R)
-    return Pose(P[0] / _MM, P[1] / _MM, P[2] / _MM,
-                math.degrees(alpha), math.degrees(rot_y), math.degrees(rot_z))
+    return Pose(P[0] / _MM, P[1] / _MM, P[2] / _MM, math.degrees(alpha), math.degrees(rot_y), math.degrees(rot_z))
 
 
 def passive_sigma_min(machine: Machine, J: np.ndarray) -> float:
@@ -131,18 +180,17 @@ def passive_sigma_min(machine: Machine, J: np.ndarray) -> float:
     return float(np.linalg.svd(J[:, machine.passive_v], compute_uv=False)[-1])
 
 
-def rods_pointing_up(machine: Machine, q: np.ndarray) -> list[str]:
-    """Rods ij whose tip is not below their base joint (z down) at ``q``.
-
-    Valid after a residual evaluation at ``q`` (the solver's last one).
-    """
-    drop = machine.rod_drops()
-    return [rod for rod, dz in zip(RODS, drop) if not dz > 0.0]
-
-
-def solve(machine: Machine, rho_mm, q0: np.ndarray | None = None, *,
-          tol: float = TOL, max_iter: int = 50, check_stroke: bool = True,
-          sigma: bool | None = None, retry_home: bool = True) -> FKResult:
+def solve(
+    machine: Machine,
+    rho_mm,
+    q0: np.ndarray | None = None,
+    *,
+    tol: float = TOL,
+    max_iter: int = 50,
+    check_stroke: bool = True,
+    sigma: bool | None = None,
+    retry_home: bool = True,
+) -> FKResult:
     """Solve the closures with the sliders at ``rho_mm`` (mm).
 
     Args:
@@ -155,8 +203,9 @@ def solve(machine: Machine, rho_mm, q0: np.ndarray | None = None, *,
         tol: closure residual accepted, m.
         max_iter: Newton / LM steps allowed.
         check_stroke: report ``out_of_stroke`` without solving when some
-            rho_i is outside the stroke (False: solve anyway; the verdict
-            reports the ``stroke`` constraint itself).
+            rho_i is outside the stroke (False: solve anyway within
+            :data:`STROKE_MARGIN` of the stroke, so that the verdict can show
+            the pose and report the ``stroke`` constraint itself).
         sigma: compute the smallest singular value of the passive Jacobian
             at the end (an 18x18 SVD). ``None``: only when convergence was
             slow, which is what a singular Jacobian causes; a status
@@ -170,11 +219,9 @@ def solve(machine: Machine, rho_mm, q0: np.ndarray | None = None, *,
         never an exception.
     """
     rho_mm = tuple(float(r) for r in rho_mm)
-    p = machine.params
-    if check_stroke and not all(p.rho_min <= r <= p.rho_max for r in rho_mm):
-        bad = [f"rho{i + 1} = {r:g}" for i, r in enumerate(rho_mm) if not p.rho_min <= r <= p.rho_max]
-        return FKResult("out_of_stroke", rho_mm, message=(
-            f"{', '.join(bad)} mm outside the stroke [{p.rho_min:g}, {p.rho_max:g}] mm"))
+    refused = _outside_stroke(machine.params, rho_mm, check_stroke)
+    if refused is not None:
+        return refused
     home = machine.home_q if machine.home_q is not None else machine.neutral()
     if q0 is None:
         # Cold: walk the sliders from the home pose in sub-steps, so that the
@@ -190,14 +237,25 @@ def solve(machine: Machine, rho_mm, q0: np.ndarray | None = None, *,
     return result
 
 
-#: Largest slider move (mm) of one sub-step of a cold solve from home.
-WALK_STEP_MM = 200.0
+def _outside_stroke(p: Params, rho_mm: tuple[float, float, float], check_stroke: bool) -> FKResult | None:
+    """The ``out_of_stroke`` answer for sliders not to be solved, else None."""
+    margin = 0.0 if check_stroke else STROKE_MARGIN * (p.rho_max - p.rho_min)
+    lo, hi = p.rho_min - margin, p.rho_max + margin
+    if all(lo <= r <= hi for r in rho_mm):  # False for NaN too
+        return None
+    bad = [f"rho{i + 1} = {r:g}" for i, r in enumerate(rho_mm) if not p.rho_min <= r <= p.rho_max]
+    beyond = f" (solved only within {margin:g} mm of it)" if margin else ""
+    return FKResult(
+        "out_of_stroke",
+        rho_mm,
+        message=(f"{', '.join(bad)} mm outside the stroke [{p.rho_min:g}, {p.rho_max:g}] mm{beyond}"),
+    )
 
 
 def _walk_from_home(machine: Machine, rho_mm, home, tol, max_iter, sigma):
     rho_home = machine.rho(home) / _MM
     target = np.asarray(rho_mm, dtype=float)
-    substeps = max(1, math.ceil(np.abs(target - rho_home).max() / WALK_STEP_MM))
+    substeps = min(MAX_WALK_STEPS, max(1, math.ceil(np.abs(target - rho_home).max() / WALK_STEP_MM)))
     q, steps = home, 0
     for k in range(1, substeps + 1):
         rho_k = target if k == substeps else rho_home + (target - rho_home) * (k / substeps)
@@ -213,8 +271,10 @@ def _walk_from_home(machine: Machine, rho_mm, home, tol, max_iter, sigma):
         res = _newton(machine, tuple(target), q, tol, max_iter, sigma)
         steps += res.iterations
         if not res.ok:
-            res.message += (f" (walking the sliders from home, the assembly was lost near rho = "
-                            f"{', '.join(f'{r:.1f}' for r in stop)} mm)")
+            res.message += (
+                f" (walking the sliders from home, the assembly was lost near rho = "
+                f"{', '.join(f'{r:.1f}' for r in stop)} mm)"
+            )
     res.iterations = steps
     return res
 
@@ -270,29 +330,43 @@ def _newton(machine: Machine, rho_mm, q0, tol, max_iter, sigma) -> FKResult:
     return _finish(machine, rho_mm, q, r, J, steps, tol, sigma, stalled)
 
 
+def _outside_mode(rod_vec: np.ndarray, R: np.ndarray) -> str:
+    """Why a closed configuration is not in the working mode, for the user."""
+    up = [rod for rod, dz in zip(RODS, rod_vec[:, 2]) if not dz > 0.0]
+    why = []
+    if up:
+        why.append("rod(s) " + ", ".join(up) + " point up from the slider")
+    turned = float(platform_rotation_deg(R))
+    if not turned < MAX_PLATFORM_ROTATION_DEG:
+        why.append(
+            f"the platform is turned by {turned:.1f} deg from its home orientation "
+            f"(at most {MAX_PLATFORM_ROTATION_DEG:g} deg)"
+        )
+    return "; ".join(why)
+
+
 def _finish(machine: Machine, rho_mm, q, r, J, steps, tol, sigma, stalled=False) -> FKResult:
     """Classify the end point of a solve (the Machine's data must be at ``q``)."""
     err = float(machine.closure_errors(r).max())
-    up = rods_pointing_up(machine, q)
+    rod_vec = machine.rod_vectors()
+    _, R = machine.platform_placement(q)
+    in_mode = bool(working_mode(rod_vec, R))
     converged = err <= tol
     want_sigma = sigma if sigma is not None else (not converged or steps > 8)
     if want_sigma and J is None:
         r, J = machine.residual_and_jacobian(q)
     smin = passive_sigma_min(machine, J) if want_sigma else math.nan
-    result = FKResult("ok", tuple(rho_mm), pose_of(machine, q), err, steps, q,
-                      not up, smin, "", J)
+    result = FKResult("ok", tuple(rho_mm), pose_of(machine, q), err, steps, q, in_mode, smin, "", J)
     if converged:
         if smin < SIGMA_TOL:
             result.status = "singular"
             result.message = f"passive closure Jacobian singular (sigma_min = {smin:.3g})"
-        elif up:
+        elif not in_mode:
             result.status = "unassemblable"
-            result.message = ("assembles only outside the working mode: rod(s) "
-                              + ", ".join(up) + " point up from the slider")
+            result.message = "assembles only outside the working mode: " + _outside_mode(rod_vec, R)
         return result
     Jp = J[:, machine.passive_v]
-    gradient_cos = float(np.linalg.norm(Jp.T @ r)
-                         / max(np.linalg.norm(Jp) * np.linalg.norm(r), 1e-300))
+    gradient_cos = float(np.linalg.norm(Jp.T @ r) / max(np.linalg.norm(Jp) * np.linalg.norm(r), 1e-300))
     if err > 1e-6 and (stalled or gradient_cos < 1e-6):
         result.status = "unassemblable"
         result.message = f"the closures cannot be met: least-squares residual {err * 1e3:.3g} mm"
@@ -332,8 +406,7 @@ def linearize(machine: Machine, result: FKResult) -> Linearization:
     """Factor the closure Jacobian of a solved ``result``."""
     J = _jacobian(machine, result)
     Jp_inv = np.linalg.inv(J[:, machine.passive_v])
-    return Linearization(result.q, machine.rho(result.q).copy(), Jp_inv,
-                         -Jp_inv @ J[:, machine.rho_v])
+    return Linearization(result.q, machine.rho(result.q).copy(), Jp_inv, -Jp_inv @ J[:, machine.rho_v])
 
 
 class Continuation:
@@ -349,8 +422,7 @@ class Continuation:
     :func:`solve`.
     """
 
-    def __init__(self, machine: Machine, start: FKResult, *, refresh_after: int = 3,
-                 max_chord: int = 8):
+    def __init__(self, machine: Machine, start: FKResult, *, refresh_after: int = 3, max_chord: int = 8):
         if start.q is None or not start.ok:
             raise ValueError(f"a continuation starts from a solved pose, not {start.status}")
         self.machine = machine
@@ -359,28 +431,30 @@ class Continuation:
         self.rho_m = machine.rho(start.q).copy()
         self.refresh_after = refresh_after
         self.max_chord = max_chord
-        self.refreshes = 0
         # the last steps (tangent vectors between successive solutions) and
         # their slider increments, for second-order extrapolation
         self._last_step: tuple[np.ndarray, np.ndarray] | None = None
         self._step_before: tuple[np.ndarray, np.ndarray] | None = None
 
-    def solve(self, rho_mm, *, tol: float = TOL, check_stroke: bool = True,
-              sigma: bool | None = None) -> FKResult:
+    def solve(self, rho_mm, *, tol: float = TOL, check_stroke: bool = True, sigma: bool | None = None) -> FKResult:
         """Solve at ``rho_mm`` (mm) starting from the previous solution."""
         machine = self.machine
         rho_mm = tuple(float(r) for r in rho_mm)
-        p = machine.params
-        if check_stroke and not all(p.rho_min <= r <= p.rho_max for r in rho_mm):
-            return solve(machine, rho_mm, check_stroke=True)
+        refused = _outside_stroke(machine.params, rho_mm, check_stroke)
+        if refused is not None:
+            return refused
         rho_m = np.asarray(rho_mm) * _MM
         nv = machine.model.nv
         passive = machine.passive_v
         lin = self.lin
         drho = rho_m - self.rho_m
         last, before = self._last_step, self._step_before
-        if (last is not None and before is not None and np.array_equal(drho, last[0])
-                and np.array_equal(drho, before[0])):
+        if (
+            last is not None
+            and before is not None
+            and np.array_equal(drho, last[0])
+            and np.array_equal(drho, before[0])
+        ):
             # equal steps along a line: quadratic extrapolation of q
             v = 2.0 * last[1] - before[1]
         else:
@@ -408,7 +482,6 @@ class Continuation:
         if result.ok:
             if result.iterations > self.refresh_after or result.jacobian is not None:
                 self.lin = linearize(machine, result)
-                self.refreshes += 1
             self._step_before = self._last_step
             self._last_step = (drho, machine.difference(self.q, result.q))
             self.q, self.rho_m = result.q, rho_m
@@ -418,13 +491,15 @@ class Continuation:
 
 
 def capped_attempt(machine: Machine, rho_mm, q0: np.ndarray, steps: int = 1) -> tuple[str, np.ndarray]:
-    """A short multibody attempt where no good start is known: at most
-    ``steps`` plain Newton steps from ``q0`` with the sliders at ``rho_mm``.
+    """A short multibody attempt where no good start is known.
+
+    At most ``steps`` plain Newton steps from ``q0`` with the sliders at ``rho_mm`` (mm).
 
     Returns (status, q): ``ok`` when the closures then hold to ``TOL`` in the
     working mode, ``unassemblable`` when they hold in another mode,
     ``not_converged`` otherwise (no claim that no assembly exists). Leaves
-    the Machine's data at the returned q."""
+    the Machine's data at the returned q.
+    """
     q = machine.with_rho(q0, np.asarray(rho_mm, dtype=float) * _MM)
     for _ in range(steps):
         r, J = machine.residual_and_jacobian(q)
@@ -438,14 +513,17 @@ def capped_attempt(machine: Machine, rho_mm, q0: np.ndarray, steps: int = 1) -> 
     r = machine.residual(q)
     if machine.closure_errors(r).max() > TOL:
         return "not_converged", q
-    return ("ok" if (machine.rod_drops() > 0.0).all() else "unassemblable"), q
+    in_mode = working_mode(machine.rod_vectors(), machine.platform_placement(q)[1])
+    return ("ok" if in_mode else "unassemblable"), q
 
 
 def platform_tangent(machine: Machine, q: np.ndarray) -> np.ndarray:
-    """d(v, omega)/d rho (6, 3) of the platform at a solved ``q``: its linear
-    and angular velocity, in the platform frame, per unit slider velocity
-    (m/m and rad/m), by the implicit-function theorem on the closures,
-    ``d q_passive / d rho = -J_p^-1 J_a``."""
+    """d(v, omega)/d rho (6, 3) of the platform at a solved ``q``.
+
+    Its linear and angular velocity, in the platform frame, per unit slider
+    velocity (m/m and rad/m), by the implicit-function theorem on the
+    closures, ``d q_passive / d rho = -J_p^-1 J_a``.
+    """
     _, J = machine.residual_and_jacobian(q)
     _, _, T, info = _dgesv(J[:, machine.passive_v], -J[:, machine.rho_v])
     if info != 0:
@@ -454,10 +532,12 @@ def platform_tangent(machine: Machine, q: np.ndarray) -> np.ndarray:
 
 
 def home_seed(machine: Machine) -> np.ndarray:
-    """A starting configuration built from the model alone (no closed form):
-    sliders at the home rho, the platform unrotated at the mean of
+    """A starting configuration built from the model alone (no closed form).
+
+    Sliders at the home rho, the platform unrotated at the mean of
     (rod tip - b_ij) with every universal joint at zero (rods along their
-    base housings), then the rods aimed at their platform joints."""
+    base housings), then the rods aimed at their platform joints.
+    """
     rho_m = np.asarray(machine.params.home_rho) * _MM
     q = machine.with_rho(machine.neutral(), rho_m)
     tips = machine.frame_positions(q, machine.tip_frames)
@@ -466,18 +546,20 @@ def home_seed(machine: Machine) -> np.ndarray:
 
 
 def analytic_seed(machine: Machine, rho_mm) -> np.ndarray:
-    """Starting configurations from the paper's reduced forward kinematics
-    (:func:`verne_mb.kinematics.analytic.fk`, vectorised): the platform at the
+    """Starting configurations from the paper's reduced forward kinematics.
+
+    By :func:`verne_mb.kinematics.analytic.fk`, vectorised: the platform at the
     closed-form pose, the rods aimed at it. ``rho_mm`` (..., 3) in mm gives q
     (..., nq); where the closed form fails, the home configuration with
     the sliders at ``rho_mm``.
     A predictor only: :func:`solve` still closes the loops on the multibody
-    model and judges the result."""
+    model and judges the result.
+    """
     from verne_mb.kinematics import analytic
 
     rho_mm = np.asarray(rho_mm, dtype=float)
     X, ok = analytic.fk(rho_mm, machine.params)
-    alpha = X[..., 3]
+    alpha = np.radians(X[..., 3])
     c, s = np.cos(alpha), np.sin(alpha)
     R = np.zeros(alpha.shape + (3, 3))
     R[..., 0, 0] = 1.0
@@ -489,6 +571,10 @@ def analytic_seed(machine: Machine, rho_mm) -> np.ndarray:
     return q
 
 
+#: The model-file keys that place the joints and size the rods.
+_GEOMETRY_KEYS = ("d1", "D1", "r1", "R1", "L1", "d2", "D2", "r4", "R2", "L2", "L3", "e")
+
+
 def build(params: Params) -> Machine:
     """The machine of a model file, assembled at its home pose.
 
@@ -497,11 +583,15 @@ def build(params: Params) -> Machine:
             in the working mode.
     """
     machine = Machine.from_params(params)
-    res = solve(machine, params.home_rho, home_seed(machine), max_iter=100, sigma=True,
-                retry_home=False)
+    res = solve(machine, params.home_rho, home_seed(machine), max_iter=100, sigma=True, retry_home=False)
     if not res.ok:
-        raise ModelFileError("home.rho", f"the model does not assemble at the home pose "
-                                         f"{list(params.home_rho)} mm: {res.status} ({res.message})",
-                             params.source)
+        raise ModelFileError(
+            "home.rho",
+            f"the model does not assemble at the home pose "
+            f"{list(params.home_rho)} mm: {res.status} ({res.message}); "
+            f"move the home pose or check the geometry keys "
+            f"{', '.join(_GEOMETRY_KEYS)}",
+            params.source,
+        )
     machine.home_q = res.q
     return machine

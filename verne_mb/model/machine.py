@@ -52,8 +52,7 @@ def parse_closures(text: str) -> tuple[tuple[str, ...], tuple[Closure, ...]]:
     try:
         actuated = tuple(str(j) for j in data["actuated_joints"])
         closures = tuple(
-            Closure(str(c["name"]), str(c["type"]), str(c["frame1"]), str(c["frame2"]))
-            for c in data["closures"]
+            Closure(str(c["name"]), str(c["type"]), str(c["frame1"]), str(c["frame2"])) for c in data["closures"]
         )
     except (KeyError, TypeError) as exc:
         raise ModelBuildError(f"closures file lacks {exc}") from None
@@ -91,26 +90,25 @@ class Machine:
         self.platform_joint = self._joint("platform")
         self.platform_q = model.idx_qs[self.platform_joint]
         #: rows of the platform's 6 coordinates (v, omega, platform frame) among the passive ones
-        self.platform_rows = np.searchsorted(self.passive_v,
-                                             model.idx_vs[self.platform_joint] + np.arange(6))
+        self.platform_rows = np.searchsorted(self.passive_v, model.idx_vs[self.platform_joint] + np.arange(6))
         self.closures = closures
         self.constraints = []
         for c in closures:
             if c.type != "3D":
                 raise ModelBuildError(f"closure {c.name}: type {c.type!r} is not supported (3D only)")
             f1, f2 = self.model.frames[self._frame(c.frame1)], self.model.frames[self._frame(c.frame2)]
-            self.constraints.append(pin.PointAnchorConstraintModel(
-                model, f1.parentJoint, f1.placement, f2.parentJoint, f2.placement))
+            self.constraints.append(
+                pin.PointAnchorConstraintModel(model, f1.parentJoint, f1.placement, f2.parentJoint, f2.placement)
+            )
         self.constraint_datas = [c.createData() for c in self.constraints]
         self._pairs = list(zip(self.constraints, self.constraint_datas))
         # Base-joint origins A_ij: the joint placement of A{ij}_beta (same point as A{ij}_delta).
         self.base_joint_ids = [self._joint(f"A{rod}_beta") for rod in RODS]
         self.universal_q = np.array(
-            [[model.idx_qs[self._joint(f"A{rod}_delta")], model.idx_qs[self._joint(f"A{rod}_beta")]]
-             for rod in RODS])
+            [[model.idx_qs[self._joint(f"A{rod}_delta")], model.idx_qs[self._joint(f"A{rod}_beta")]] for rod in RODS]
+        )
         # rod vector A -> tip in the tip frame (c1), to read z_B - z_A off oMc1
-        self._rod_local = [c.joint1_placement.rotation.T @ c.joint1_placement.translation
-                           for c in self.constraints]
+        self._rod_local = [c.joint1_placement.rotation.T @ c.joint1_placement.translation for c in self.constraints]
         self.tip_frames = [self._frame(f"rod{rod}_tip") for rod in RODS]
         self.platform_frames = [self._frame(f"B{rod}") for rod in RODS]
         self.home_q: np.ndarray | None = None  # set by closure.build
@@ -125,11 +123,9 @@ class Machine:
         delta_ids = [self._joint(f"A{rod}_delta") for rod in RODS]
         self.base_housing = np.array([self.data.oMi[j].rotation for j in delta_ids])
         self.base_offset = np.array([self.data.oMi[j].translation for j in delta_ids])
-        self.slider_of_rod = np.array([list(self.rho_q).index(model.idx_qs[model.parents[j]])
-                                       for j in delta_ids])
+        self.slider_of_rod = np.array([list(self.rho_q).index(model.idx_qs[model.parents[j]]) for j in delta_ids])
         self.b_local = np.array([model.frames[f].placement.translation for f in self.platform_frames])
-        self.platform_housing = np.array([model.frames[f].placement.rotation
-                                          for f in self.platform_frames])
+        self.platform_housing = np.array([model.frames[f].placement.rotation for f in self.platform_frames])
 
     # -- construction ------------------------------------------------------
     @classmethod
@@ -140,8 +136,7 @@ class Machine:
     @classmethod
     def from_files(cls, params: Params, urdf_path: str | Path, closures_path: str | Path) -> Machine:
         """Load a URDF and its closures file written by :func:`verne_mb.model.urdf.write`."""
-        return cls(params, Path(urdf_path).read_text(encoding="utf-8"),
-                   Path(closures_path).read_text(encoding="utf-8"))
+        return cls(params, Path(urdf_path).read_text(encoding="utf-8"), Path(closures_path).read_text(encoding="utf-8"))
 
     def _joint(self, name: str) -> int:
         jid = self.model.getJointId(name)
@@ -168,16 +163,9 @@ class Machine:
 
     def platform_placement(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Platform origin P (m, world) and rotation matrix R (platform to world)."""
-        x = np.asarray(q)[self.platform_q:self.platform_q + 7]
+        x = np.asarray(q)[self.platform_q : self.platform_q + 7]
         R = pin.Quaternion(x[6], x[3], x[4], x[5]).normalized().toRotationMatrix()
         return x[:3].copy(), R
-
-    def set_platform(self, q: np.ndarray, P_m: np.ndarray, R: np.ndarray) -> np.ndarray:
-        """Copy of ``q`` with the platform at origin ``P_m`` (m) and rotation ``R``."""
-        q = np.array(q, dtype=float)
-        quat = pin.Quaternion(np.asarray(R, dtype=float))
-        q[self.platform_q:self.platform_q + 7] = np.concatenate([P_m, quat.coeffs()])
-        return q
 
     def integrate(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """``pin.integrate``: q moved by tangent step ``v`` (size nv)."""
@@ -192,7 +180,9 @@ class Machine:
         return pin.neutral(self.model)
 
     def aim_rods(self, rho_m: np.ndarray, P_m: np.ndarray, R: np.ndarray) -> np.ndarray:
-        """Configurations with the sliders at ``rho_m`` (..., 3), the platform at
+        """Configurations q (..., nq) with the sliders, the platform and the rods placed.
+
+        The sliders at ``rho_m`` (..., 3), the platform at
         origin ``P_m`` (..., 3) with rotation ``R`` (..., 3, 3), and every rod's
         universal joint aimed at its platform joint B_ij (rod tips then lie on
         the line A_ij B_ij; the closures hold exactly when every |B_ij - A_ij|
@@ -206,8 +196,8 @@ class Machine:
         batch = rho_m.shape[:-1]
         q = np.broadcast_to(self.neutral(), batch + (self.model.nq,)).copy()
         q[..., self.rho_q] = rho_m
-        q[..., self.platform_q:self.platform_q + 3] = P_m
-        q[..., self.platform_q + 3:self.platform_q + 7] = quaternion_from_matrix(R)
+        q[..., self.platform_q : self.platform_q + 3] = P_m
+        q[..., self.platform_q + 3 : self.platform_q + 7] = quaternion_from_matrix(R)
         A = self.base_offset + np.zeros(batch + (1, 1))
         A[..., 2] += rho_m[..., self.slider_of_rod]
         B = P_m[..., None, :] + np.einsum("...ij,kj->...ki", R, self.b_local)
@@ -257,11 +247,19 @@ class Machine:
         if self.evaluated_q is not q:
             self.residual(q)
 
+    def rod_vectors(self) -> np.ndarray:
+        """Rod vectors A_ij -> rod tip (6, 3), m, world frame, at the last evaluated configuration.
+
+        The tip is B_ij once the closures hold.
+        """
+        return np.array([cd.oMc1.rotation @ l for cd, l in zip(self.constraint_datas, self._rod_local)])
+
     def rod_drops(self) -> np.ndarray:
-        """z_B - z_A (6,), m, of every rod at the last evaluated configuration
-        (positive: the rod points down from its slider, z being down)."""
-        return np.array([cd.oMc1.rotation[2] @ l
-                         for cd, l in zip(self.constraint_datas, self._rod_local)])
+        """z_B - z_A (6,), m, of every rod at the last evaluated configuration.
+
+        Positive: the rod points down from its slider, z being down.
+        """
+        return np.array([cd.oMc1.rotation[2] @ l for cd, l in zip(self.constraint_datas, self._rod_local)])
 
     def frame_positions(self, q: np.ndarray, frames: list[int]) -> np.ndarray:
         """World positions (len(frames), 3), m, of the given frame ids at ``q``."""

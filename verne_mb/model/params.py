@@ -23,7 +23,7 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -46,16 +46,26 @@ BODIES: tuple[str, ...] = (
 _POSITIVE = ("r1", "R1", "L1", "r4", "R2", "L2", "L3", "e", "l_p1", "l_p2")
 _SIGNED = ("d1", "D1", "d2", "D2", "rho_min", "rho_max", "z_hood", "z_table")
 _SCALARS = _POSITIVE + _SIGNED
-_TOP_KEYS = set(_SCALARS) | {
-    "provenance", "tool_lengths", "home", "housings", "glk", "shapes", "collision",
-}
+_TOP_KEYS = _SCALARS + ("provenance", "tool_lengths", "home", "housings", "glk", "shapes", "collision")
 _SHAPE_POSITIVE = (
-    "rod_radius", "spindle_radius", "tool_radius", "hood_thickness",
-    "table_thickness", "guideway_gap", "guideway_depth", "guideway_margin_y",
+    "rod_radius",
+    "spindle_radius",
+    "tool_radius",
+    "hood_thickness",
+    "table_thickness",
+    "guideway_gap",
+    "guideway_depth",
+    "guideway_margin_y",
     "carriage_height",
 )
 _SHAPE_INTERVALS = (
-    "platform_x", "platform_y", "hood_x", "hood_y", "table_x", "table_y", "guideway_z",
+    "platform_x",
+    "platform_y",
+    "hood_x",
+    "hood_y",
+    "table_x",
+    "table_y",
+    "guideway_z",
 )
 
 #: Location of the nominal model that ships with the package.
@@ -120,201 +130,310 @@ class Params:
 
     def platform_joint(self, rod: str) -> np.ndarray:
         """b_ij, the platform joint B_ij in the platform frame, mm (3-vector)."""
-        return np.array({
-            "11": (self.D1, self.R1, 0.0),
-            "12": (self.D1, -self.R1, 0.0),
-            "21": (self.D2, -self.R2, 0.0),
-            "22": (self.D2 + self.e, -self.R2, 0.0),
-            "31": (self.D2, self.R2, 0.0),
-            "32": (self.D2 + self.e, self.R2, 0.0),
-        }[rod])
+        return np.array(
+            {
+                "11": (self.D1, self.R1, 0.0),
+                "12": (self.D1, -self.R1, 0.0),
+                "21": (self.D2, -self.R2, 0.0),
+                "22": (self.D2 + self.e, -self.R2, 0.0),
+                "31": (self.D2, self.R2, 0.0),
+                "32": (self.D2 + self.e, self.R2, 0.0),
+            }[rod]
+        )
 
-    @property
-    def alpha1_deg(self) -> float:
-        """Paper Eq. 16: alpha_1 = arccos(r1 / R1), the leg-I singularity, degrees."""
-        return math.degrees(math.acos(self.r1 / self.R1))
 
-    def with_values(self, **values: Any) -> Params:
-        """A validated copy with some top-level keys replaced (same units)."""
-        raw = copy.deepcopy(self.raw)
-        raw.update(values)
-        return from_dict(raw, source=self.source)
+#: Largest magnitude of any length or height in a model file, mm (100 m: far
+#: beyond any machine tool; keeps every square and product finite).
+MAX_LENGTH_MM = 1e5
+#: Longest tool the machine could hold, mm: a tool longer than the whole
+#: stroke and the table gap together cannot be mounted on the spindle.
+MAX_TOOL_LENGTH_MM = 2000.0
+#: Largest magnitude of a housing mounting angle, degrees.
+MAX_ANGLE_DEG = 360.0
 
 
 def load(path: str | Path | None = None) -> Params:
     """Load and validate a model file; ``None`` means the nominal model.
 
     Raises:
-        ModelFileError: naming the offending key, for any invalid content.
+        ModelFileError: naming the offending key (``<file>`` for a file that
+            cannot be read as TOML text), for any invalid content.
     """
     path = Path(path) if path is not None else NOMINAL_MODEL
+    if path.is_dir():
+        raise ModelFileError("<file>", "is a directory, not a model file", str(path))
     try:
-        text = path.read_text(encoding="utf-8")
+        data = path.read_bytes()
     except OSError as exc:
         raise ModelFileError("<file>", f"cannot read: {exc.strerror}", str(path)) from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ModelFileError(
+            "<file>", f"is not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start})", str(path)
+        ) from None
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ModelFileError("<file>", f"not valid TOML: {exc}", str(path)) from None
+    if not raw:
+        raise ModelFileError("<file>", "is not a model file (empty)", str(path))
     return from_dict(raw, source=str(path))
 
 
-def from_dict(raw: dict, source: str | None = None) -> Params:
-    """Validate a parsed model file (see :func:`load`)."""
+class _Reader:
+    """Reads the values of one model file; every failure names its dotted key."""
 
-    def fail(key: str, message: str) -> None:
-        raise ModelFileError(key, message, source)
+    def __init__(self, source: str | None):
+        self.source = source
 
-    def number(value: Any, key: str) -> float:
+    def fail(self, key: str, message: str) -> NoReturn:
+        raise ModelFileError(key, message, self.source)
+
+    def number(self, value: Any, key: str, limit: float = MAX_LENGTH_MM, unit: str = "mm") -> float:
+        """A finite number of magnitude at most ``limit``."""
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            fail(key, f"expected a number, got {type(value).__name__} {value!r}")
+            self.fail(key, f"expected a number, got {type(value).__name__} {value!r}")
         if not math.isfinite(value):
-            fail(key, f"expected a finite number, got {value!r}")
+            self.fail(key, f"expected a finite number, got {value!r}")
+        if abs(value) > limit:
+            self.fail(key, f"{value:g} {unit} is out of range (at most {limit:g} {unit} in magnitude)")
         return float(value)
 
-    def table(parent: dict, key: str, path: str) -> dict:
+    def positive(self, value: Any, key: str, what: str = "length") -> float:
+        x = self.number(value, key)
+        if x <= 0.0:
+            self.fail(key, f"must be a positive {what} in mm, got {x:g}")
+        return x
+
+    def table(self, parent: dict, key: str, path: str, allowed: tuple[str, ...] | None = None) -> dict:
+        """``parent[key]`` as a table; with ``allowed``, refuse any other key in it."""
         if key not in parent:
-            fail(path, "missing")
-        if not isinstance(parent[key], dict):
-            fail(path, f"expected a table, got {type(parent[key]).__name__}")
-        return parent[key]
+            self.fail(path, "missing")
+        value = parent[key]
+        if not isinstance(value, dict):
+            self.fail(path, f"expected a table, got {type(value).__name__}")
+        if allowed is not None:
+            self.only(value, allowed, path)
+        return value
 
-    def numbers(value: Any, key: str, length: int | None = None) -> tuple[float, ...]:
+    def only(self, table: dict, allowed, path: str) -> None:
+        for k in table:
+            if k not in allowed:
+                self.fail(
+                    f"{path}.{k}" if path else k,
+                    f"unknown key (expected {', '.join(allowed)})" if len(allowed) <= 8 else "unknown key",
+                )
+
+    def require(self, table: dict, key: str, path: str) -> Any:
+        if key not in table:
+            self.fail(path, "missing")
+        return table[key]
+
+    def numbers(self, value: Any, key: str, length: int | None = None, **limits) -> tuple[float, ...]:
         if not isinstance(value, list):
-            fail(key, f"expected a list of numbers, got {type(value).__name__} {value!r}")
+            self.fail(key, f"expected a list of numbers, got {type(value).__name__} {value!r}")
         if length is not None and len(value) != length:
-            fail(key, f"expected {length} numbers, got {len(value)}")
-        return tuple(number(v, f"{key}[{i}]") for i, v in enumerate(value))
+            self.fail(key, f"expected {length} numbers, got {len(value)}")
+        return tuple(self.number(v, f"{key}[{i}]", **limits) for i, v in enumerate(value))
 
-    def interval(value: Any, key: str) -> tuple[float, float]:
-        lo, hi = numbers(value, key, 2)
+    def interval(self, value: Any, key: str) -> tuple[float, float]:
+        lo, hi = self.numbers(value, key, 2)
         if not lo < hi:
-            fail(key, f"expected [low, high] with low < high, got [{lo:g}, {hi:g}]")
+            self.fail(key, f"expected [low, high] with low < high, got [{lo:g}, {hi:g}]")
         return lo, hi
 
-    if not isinstance(raw, dict):
-        fail("<file>", "expected a table at the top level")
-    for key in raw:
-        if key not in _TOP_KEYS:
-            fail(key, "unknown key")
-    scalars: dict[str, float] = {}
-    for key in _SCALARS:
-        if key not in raw:
-            fail(key, "missing")
-        scalars[key] = number(raw[key], key)
-    for key in _POSITIVE:
-        if scalars[key] <= 0.0:
-            fail(key, f"must be a positive length in mm, got {scalars[key]:g}")
-    if scalars["r1"] >= scalars["R1"]:
-        fail("r1", f"must be smaller than R1 (leg I is a trapezoid with R1 > r1), "
-                   f"got r1 = {scalars['r1']:g}, R1 = {scalars['R1']:g}")
-    if scalars["rho_min"] >= scalars["rho_max"]:
-        fail("rho_min", f"must be smaller than rho_max, got rho_min = "
-                        f"{scalars['rho_min']:g}, rho_max = {scalars['rho_max']:g}")
-    if scalars["z_table"] <= scalars["z_hood"]:
-        fail("z_table", f"must lie below the hood (z down): z_table = "
-                        f"{scalars['z_table']:g} <= z_hood = {scalars['z_hood']:g}")
 
-    provenance = raw.get("provenance", "")
+def _read_scalars(rd: _Reader, raw: dict) -> dict[str, float]:
+    """The top-level lengths and heights (mm), each finite and bounded."""
+    scalars = {k: rd.number(rd.require(raw, k, k), k) for k in _SCALARS}
+    for k in _POSITIVE:
+        rd.positive(scalars[k], k)
+    return scalars
+
+
+def _check_geometry(rd: _Reader, s: dict[str, float]) -> None:
+    """The inequalities every VERNE geometry must satisfy, each blamed on a key.
+
+    Beyond the paper's ``R1 > r1``, the rods must be able to span their joints
+    at all: by the triangle inequality around the loops A11 A12 B12 B11 and
+    A21 A31 B31 B21 (platform rigid, base joints of legs II, III at least
+    2 r4 apart), and between leg I and leg II (horizontal distance of A11 to
+    A21 against L1 + |b11 - b21| + L2). A geometry that fails these cannot
+    assemble anywhere; one that passes them may still miss the home pose,
+    which :func:`verne_mb.kinematics.closure.build` reports.
+    """
+    if s["r1"] >= s["R1"]:
+        rd.fail(
+            "r1", f"must be smaller than R1 (leg I is a trapezoid with R1 > r1), got r1 = {s['r1']:g}, R1 = {s['R1']:g}"
+        )
+    if s["rho_min"] >= s["rho_max"]:
+        rd.fail("rho_min", f"must be smaller than rho_max, got rho_min = {s['rho_min']:g}, rho_max = {s['rho_max']:g}")
+    if s["z_table"] <= s["z_hood"]:
+        rd.fail("z_table", f"must lie below the hood (z down): z_table = {s['z_table']:g} <= z_hood = {s['z_hood']:g}")
+    if s["L1"] < s["R1"] - s["r1"]:
+        rd.fail(
+            "L1",
+            f"rods 11, 12 of {s['L1']:g} mm cannot join base joints 2 r1 = {2 * s['r1']:g} mm "
+            f"apart to platform joints 2 R1 = {2 * s['R1']:g} mm apart (need L1 >= R1 - r1)",
+        )
+    if s["L2"] + s["L3"] < 2.0 * (s["r4"] - s["R2"]):
+        key = "L2" if s["L2"] <= s["L3"] else "L3"
+        rd.fail(
+            key,
+            f"rods 21 and 31 (L2 + L3 = {s['L2'] + s['L3']:g} mm) cannot join base joints "
+            f"2 r4 = {2 * s['r4']:g} mm apart to platform joints 2 R2 = {2 * s['R2']:g} mm apart "
+            f"(need L2 + L3 >= 2 (r4 - R2))",
+        )
+    base = math.hypot(s["d1"] - s["d2"], s["r1"] + s["r4"])
+    platform = math.hypot(s["D1"] - s["D2"], s["R1"] + s["R2"])
+    if base > s["L1"] + platform + s["L2"]:
+        rd.fail(
+            "d1",
+            f"leg I and leg II cannot reach one platform: their base joints A11, A21 lie "
+            f"{base:g} mm apart, more than L1 + |b11 - b21| + L2 = "
+            f"{s['L1'] + platform + s['L2']:g} mm (keys d1, d2, r1, r4, D1, D2, R1, R2, L1, L2)",
+        )
+
+
+def _read_provenance(rd: _Reader, raw: dict) -> str:
+    provenance = rd.require(raw, "provenance", "provenance")
     if not isinstance(provenance, str) or not provenance.strip():
-        fail("provenance", "expected a non-empty string saying where the numbers come from")
+        rd.fail("provenance", "expected a non-empty string saying where the numbers come from")
+    return provenance.strip()
 
-    if "tool_lengths" not in raw:
-        fail("tool_lengths", "missing")
-    tools = numbers(raw["tool_lengths"], "tool_lengths")
+
+def _read_tool_lengths(rd: _Reader, raw: dict) -> tuple[float, ...]:
+    tools = rd.numbers(rd.require(raw, "tool_lengths", "tool_lengths"), "tool_lengths", limit=math.inf)
+    if not tools:
+        rd.fail("tool_lengths", "expected at least one tool length l_u in mm")
     for i, t in enumerate(tools):
         if t < 0:
-            fail(f"tool_lengths[{i}]", f"a tool length cannot be negative, got {t:g}")
+            rd.fail(f"tool_lengths[{i}]", f"a tool length cannot be negative, got {t:g}")
+        if t > MAX_TOOL_LENGTH_MM:
+            rd.fail(
+                f"tool_lengths[{i}]",
+                f"{t:g} mm is longer than any tool the machine could hold (at most {MAX_TOOL_LENGTH_MM:g} mm)",
+            )
+        if t in tools[:i]:
+            rd.fail(f"tool_lengths[{i}]", f"duplicate tool length {t:g}")
+    return tools
 
-    home = table(raw, "home", "home")
-    if "rho" not in home:
-        fail("home.rho", "missing")
-    home_rho = numbers(home["rho"], "home.rho", 3)
+
+def _read_home(rd: _Reader, raw: dict, s: dict[str, float]) -> tuple[float, float, float]:
+    home = rd.table(raw, "home", "home", allowed=("rho",))
+    home_rho = rd.numbers(rd.require(home, "rho", "home.rho"), "home.rho", 3)
     for i, rho in enumerate(home_rho):
-        if not scalars["rho_min"] <= rho <= scalars["rho_max"]:
-            fail(f"home.rho[{i}]", f"{rho:g} is outside the stroke "
-                                   f"[{scalars['rho_min']:g}, {scalars['rho_max']:g}]")
+        if not s["rho_min"] <= rho <= s["rho_max"]:
+            rd.fail(f"home.rho[{i}]", f"{rho:g} is outside the stroke [{s['rho_min']:g}, {s['rho_max']:g}]")
+    return home_rho  # type: ignore[return-value]
 
-    housings_raw = table(raw, "housings", "housings")
-    housings: dict[str, tuple[float, float, float]] = {}
-    for name in BASE_JOINTS + PLATFORM_JOINTS:
-        h = table(housings_raw, name, f"housings.{name}")
-        for k in h:
-            if k not in ("psi", "theta", "phi"):
-                fail(f"housings.{name}.{k}", "unknown key (expected psi, theta, phi)")
-        angles = []
-        for k in ("psi", "theta", "phi"):
-            if k not in h:
-                fail(f"housings.{name}.{k}", "missing")
-            angles.append(number(h[k], f"housings.{name}.{k}"))
-        housings[name] = tuple(angles)
+
+def _read_housings(rd: _Reader, raw: dict) -> dict[str, tuple[float, float, float]]:
+    names = BASE_JOINTS + PLATFORM_JOINTS
+    housings_raw = rd.table(raw, "housings", "housings")
     for name in housings_raw:
-        if name not in housings:
-            fail(f"housings.{name}", "unknown joint (expected A11 ... A32, B11 ... B32)")
+        if name not in names:
+            rd.fail(f"housings.{name}", "unknown joint (expected A11 ... A32, B11 ... B32)")
+    housings: dict[str, tuple[float, float, float]] = {}
+    for name in names:
+        h = rd.table(housings_raw, name, f"housings.{name}", allowed=("psi", "theta", "phi"))
+        housings[name] = tuple(  # type: ignore[assignment]
+            rd.number(rd.require(h, k, f"housings.{name}.{k}"), f"housings.{name}.{k}", limit=MAX_ANGLE_DEG, unit="deg")
+            for k in ("psi", "theta", "phi")
+        )
+    return housings
 
-    glk = table(raw, "glk", "glk")
-    for k in ("delta_deg", "beta_max_deg"):
-        if k not in glk:
-            fail(f"glk.{k}", "missing")
-    delta = numbers(glk["delta_deg"], "glk.delta_deg")
-    beta = numbers(glk["beta_max_deg"], "glk.beta_max_deg", len(delta))
+
+def _read_glk(rd: _Reader, raw: dict) -> tuple[str, tuple[float, ...], tuple[float, ...]]:
+    glk = rd.table(raw, "glk", "glk", allowed=("name", "delta_deg", "beta_max_deg"))
+    delta = rd.numbers(rd.require(glk, "delta_deg", "glk.delta_deg"), "glk.delta_deg", limit=MAX_ANGLE_DEG, unit="deg")
+    beta = rd.numbers(
+        rd.require(glk, "beta_max_deg", "glk.beta_max_deg"),
+        "glk.beta_max_deg",
+        len(delta),
+        limit=MAX_ANGLE_DEG,
+        unit="deg",
+    )
     if len(delta) < 2 or delta[0] != 0.0:
-        fail("glk.delta_deg", "expected at least two points, starting at 0")
+        rd.fail("glk.delta_deg", "expected at least two points, starting at 0")
     if any(b <= a for a, b in zip(delta, delta[1:])) or delta[-1] >= 90.0:
-        fail("glk.delta_deg", "must increase strictly and stay below 90")
+        rd.fail("glk.delta_deg", "must increase strictly and stay below 90")
     if any(b < 0.0 or b >= 90.0 for b in beta):
-        fail("glk.beta_max_deg", "every beta_max must lie in [0, 90)")
-    glk_name = glk.get("name", "INA GLK 3")
-    if not isinstance(glk_name, str):
-        fail("glk.name", "expected a string")
+        rd.fail("glk.beta_max_deg", "every beta_max must lie in [0, 90)")
+    name = glk.get("name", "INA GLK 3")
+    if not isinstance(name, str):
+        rd.fail("glk.name", "expected a string")
+    return name, delta, beta
 
-    shapes_raw = table(raw, "shapes", "shapes")
+
+def _read_shapes(rd: _Reader, raw: dict) -> dict[str, Any]:
+    shapes_raw = rd.table(raw, "shapes", "shapes")
+    rd.only(shapes_raw, _SHAPE_POSITIVE + _SHAPE_INTERVALS, "shapes")
     shapes: dict[str, Any] = {}
     for k in _SHAPE_POSITIVE:
-        if k not in shapes_raw:
-            fail(f"shapes.{k}", "missing")
-        shapes[k] = number(shapes_raw[k], f"shapes.{k}")
-        if shapes[k] <= 0:
-            fail(f"shapes.{k}", f"must be a positive size in mm, got {shapes[k]:g}")
+        shapes[k] = rd.positive(rd.require(shapes_raw, k, f"shapes.{k}"), f"shapes.{k}", "size")
     for k in _SHAPE_INTERVALS:
-        if k not in shapes_raw:
-            fail(f"shapes.{k}", "missing")
-        shapes[k] = interval(shapes_raw[k], f"shapes.{k}")
-    for k in shapes_raw:
-        if k not in shapes:
-            fail(f"shapes.{k}", "unknown key")
+        shapes[k] = rd.interval(rd.require(shapes_raw, k, f"shapes.{k}"), f"shapes.{k}")
+    return shapes
 
-    collision = table(raw, "collision", "collision")
-    if "pairs" not in collision or not isinstance(collision["pairs"], list):
-        fail("collision.pairs", "expected a list of [body, body] pairs")
+
+def _read_collision(rd: _Reader, raw: dict) -> tuple[tuple[str, str], ...]:
+    collision = rd.table(raw, "collision", "collision", allowed=("pairs",))
+    listed = collision.get("pairs")
+    if not isinstance(listed, list) or not listed:
+        rd.fail("collision.pairs", "expected a non-empty list of [body, body] pairs")
     pairs: list[tuple[str, str]] = []
-    for i, pair in enumerate(collision["pairs"]):
+    seen: set[tuple[str, ...]] = set()
+    for i, pair in enumerate(listed):
         key = f"collision.pairs[{i}]"
-        if not (isinstance(pair, list) and len(pair) == 2 and all(isinstance(p, str) for p in pair)):
-            fail(key, f"expected [body, body], got {pair!r}")
+        if not (isinstance(pair, list) and len(pair) == 2 and all(isinstance(b, str) for b in pair)):
+            rd.fail(key, f"expected [body, body], got {pair!r}")
         for name in pair:
             if name not in BODIES:
-                fail(key, f"unknown body '{name}' (known: {', '.join(BODIES)})")
+                rd.fail(key, f"unknown body '{name}' (known: {', '.join(BODIES)})")
         if pair[0] == pair[1]:
-            fail(key, f"a body cannot collide with itself: {pair!r}")
+            rd.fail(key, f"a body cannot collide with itself: {pair!r}")
         if _joined(*pair):
-            fail(key, f"{pair[0]} and {pair[1]} are joined directly; such a pair always touches")
+            rd.fail(key, f"{pair[0]} and {pair[1]} are joined directly; such a pair always touches")
         canon = tuple(sorted(pair))
-        if canon in {tuple(sorted(p)) for p in pairs}:
-            fail(key, f"duplicate pair {pair!r}")
+        if canon in seen:
+            rd.fail(key, f"duplicate pair {pair!r}")
+        seen.add(canon)
         pairs.append((pair[0], pair[1]))
+    return tuple(pairs)
 
+
+def from_dict(raw: dict, source: str | None = None) -> Params:
+    """Validate a parsed model file (see :func:`load`), one table at a time.
+
+    Raises:
+        ModelFileError: naming the first offending key.
+    """
+    rd = _Reader(source)
+    if not isinstance(raw, dict):
+        rd.fail("<file>", "expected a table at the top level")
+    rd.only(raw, _TOP_KEYS, "")
+    scalars = _read_scalars(rd, raw)
+    _check_geometry(rd, scalars)
+    provenance = _read_provenance(rd, raw)
+    tools = _read_tool_lengths(rd, raw)
+    home_rho = _read_home(rd, raw, scalars)
+    housings = _read_housings(rd, raw)
+    glk_name, delta, beta = _read_glk(rd, raw)
+    shapes = _read_shapes(rd, raw)
+    pairs = _read_collision(rd, raw)
     return Params(
         **scalars,
         tool_lengths=tools,
-        home_rho=home_rho,  # type: ignore[arg-type]
+        home_rho=home_rho,
         housings=housings,
         glk_name=glk_name,
         glk_delta_deg=delta,
         glk_beta_max_deg=beta,
         shapes=shapes,
-        collision_pairs=tuple(pairs),
-        provenance=provenance.strip(),
+        collision_pairs=pairs,
+        provenance=provenance,
         source=source,
         raw=copy.deepcopy(raw),
     )
