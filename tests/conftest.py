@@ -21,6 +21,6 @@ def machine(nominal):
 def random_working_poses(p: params.Params, n: int, seed: int):
     """``n`` random P positions (mm) of the working mode whose sliders lie
     within the stroke, drawn in the box that holds the nominal workspace;
-    returns x, y, z, alpha (rad) and rho (mm) from the analytic IK. Kept
+    returns x, y, z (mm), alpha (deg) and rho (mm) from the analytic IK. Kept
     away from the leg-I singularity, where the pose is ill-conditioned."""
     return analytic.random_poses(p, n, seed, (-320, -300, 650), (280, 300, 1400), cos_margin=0.05)

@@ -33,7 +33,8 @@ def _housing(angles_deg):
 
 def test_joint_angles_match_eq_10_to_13(machine, nominal):
     p = nominal
-    x, y, z, alpha, rho = random_working_poses(p, 300, seed=21)
+    x, y, z, alpha_deg, rho = random_working_poses(p, 300, seed=21)
+    alpha = np.radians(alpha_deg)
     worst = 0.0
     for xi, yi, zi, ai, ri in zip(x, y, z, alpha, rho):
         res = closure.solve(machine, ri)
@@ -52,7 +53,7 @@ def test_joint_angles_match_eq_10_to_13(machine, nominal):
     assert worst <= 1e-9
 
 
-def test_housings_point_along_the_rods_as_the_spec_says(machine, nominal):
+def test_housings_point_along_the_rods_as_docs_model_says(machine, nominal):
     # base housings along the rods at P = (0, 0, z), platform ones at P = (-100, 0, z)
     for x_p, joints in ((0.0, slice(0, 6)), (-100.0, slice(6, 12))):
         rho, _, ok = analytic.ik(x_p, 0.0, 1000.0, nominal)
@@ -67,7 +68,7 @@ def glk(nominal):
 
 
 def _boundary(glk, n=200_001):
-    """The limit boundary sampled densely, written from the spec's definition."""
+    """The limit boundary sampled densely, written from the definition in docs/model.md."""
     d = np.linspace(-40.0, 40.0, n)
     b = np.interp(np.abs(d), [0, 10, 20, 30, 35, 40], [30.0, 29.0, 26.0, 19.8, 14.5, 0.0])
     return np.r_[np.c_[d, b], np.c_[d, -b]]

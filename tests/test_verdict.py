@@ -23,13 +23,19 @@ def checker(machine):
     return Checker(machine)
 
 
-def _task_space_samples(p, n, seed):
+def _task_space_samples(p, n, seed, solvable_only=True):
     """Slider triples of random P positions over a box larger than the
-    workspace (every constraint fails somewhere in it), with their pose."""
+    workspace (every constraint fails somewhere in it), with their pose
+    (alpha in radians). ``solvable_only``: keep the triples within the band
+    outside the stroke where the verdict still solves and shows the pose."""
     rng = np.random.default_rng(seed)
     x, y, z = rng.uniform(-380, 380, n), rng.uniform(-380, 380, n), rng.uniform(450, 1600, n)
-    rho, alpha, ok = analytic.ik(x, y, z, p)
-    return x[ok], y[ok], z[ok], alpha[ok], rho[ok]
+    rho, alpha_deg, ok = analytic.ik(x, y, z, p)
+    if solvable_only:
+        band = closure.STROKE_MARGIN * (p.rho_max - p.rho_min)
+        with np.errstate(invalid="ignore"):
+            ok &= np.all((rho >= p.rho_min - band) & (rho <= p.rho_max + band), axis=1)
+    return x[ok], y[ok], z[ok], np.radians(alpha_deg[ok]), rho[ok]
 
 
 def _GLK(delta, beta):
@@ -45,7 +51,7 @@ def _Rot(axis, a):
 
 
 def _expected_paper_violations(p, x, y, z, alpha, rho, tool):
-    """The spec's constraints written out from the closed-form pose."""
+    """The constraints of docs/constraints.md written out from the closed-form pose."""
     out = []
     if not np.all((rho >= p.rho_min) & (rho <= p.rho_max)):
         out.append("stroke")
@@ -75,11 +81,18 @@ def _expected_paper_violations(p, x, y, z, alpha, rho, tool):
     return out
 
 
-def test_paper_verdict_equals_the_spec_formulas_pose_by_pose(checker, nominal):
-    samples = _task_space_samples(nominal, 1500, seed=31)
+def test_paper_verdict_equals_the_written_out_formulas_pose_by_pose(checker, nominal):
+    samples = _task_space_samples(nominal, 1500, seed=31, solvable_only=False)
     seen = set()
+    margin = closure.STROKE_MARGIN * (nominal.rho_max - nominal.rho_min)
+    solvable = (nominal.rho_min - margin, nominal.rho_max + margin)  # judged, with its pose shown
+    beyond = 0
     for x, y, z, alpha, rho in zip(*samples):
         v = checker.check(rho, TOOL, "paper", margins=False)
+        if not np.all((rho >= solvable[0]) & (rho <= solvable[1])):  # far outside: refused unsolved
+            assert v.fk.status == "out_of_stroke" and not v.computed and "stroke" in v.violations
+            beyond += 1
+            continue
         assert v.computed, (rho, v.fk.status)
         expected = _expected_paper_violations(nominal, x, y, z, alpha, rho, TOOL)
         assert v.violations == expected, (x, y, z)
@@ -87,6 +100,7 @@ def test_paper_verdict_equals_the_spec_formulas_pose_by_pose(checker, nominal):
         if not v.violations:
             assert v.feasible
     # the sample box is wide enough that these constraints all show up
+    assert beyond > 0
     assert {"stroke", "glk_base", "glk_platform", "slider_leg", "hood", "table"} <= seen
 
 
@@ -100,9 +114,11 @@ def _first_with_only(checker, samples, name, model):
 
 @pytest.mark.parametrize("name,model", [("stroke", "paper"), ("glk_base", "paper"),
                                         ("glk_platform", "paper"), ("slider_leg", "paper"),
-                                        ("hood", "paper"), ("table", "paper"), ("stroke", "coal"),
+                                        ("hood", "paper"), ("table", "paper"),
                                         ("glk_base", "coal"), ("collision", "coal")])
 def test_a_pose_violating_exactly_one_constraint_is_reported_by_that_name(checker, nominal, name, model):
+    # (no coal pose within 10% of the stroke outside it violates the stroke alone: there the
+    # real shapes always collide or a joint leaves its limit; 3000 random triples found none)
     v = _first_with_only(checker, _task_space_samples(nominal, 4000, seed=32), name, model)
     assert v is not None, f"no pose with only {name} in the sample"
     assert not v.feasible and v.as_dict()["violations"] == [name]
@@ -151,26 +167,32 @@ def test_assembly_alone(checker):
 
 def test_leg1_singularity_alone_in_a_relaxed_variant(nominal):
     """Beyond Eq. 14 (k = R1 cos a - r1 < 0) the working mode needs
-    |y| |k| > R1^2 sin^2 a (from Eq. 15): out of reach on the nominal machine.
-    A variant with a narrow leg I (R1 = 20, r1 = 15, alpha1 = 41.4 deg), d1
-    moved out, joint limits and hood/table relaxed reaches alpha = 60 deg with
-    every rod down; leg1_singularity is then the one name reported."""
+    |y| |k| > R1^2 sin^2 a (from Eq. 15): out of reach on the nominal machine,
+    whose singular tilt arccos(r1 / R1) = 41.4 deg also lies beyond the
+    working mode's 30 deg bound on the platform's rotation. A variant with a
+    narrow leg I (R1 = 20, r1 = 18.5: singular at 22.3 deg), d1 moved out,
+    joint limits and hood/table relaxed reaches alpha = 26 deg with every rod
+    down; leg1_singularity is then the one name reported, its margin the
+    distance to the singular tilt."""
     raw = copy.deepcopy(nominal.raw)
     raw["glk"] = {"name": "wide", "delta_deg": [0.0, 89.0], "beta_max_deg": [89.0, 89.0]}
-    raw.update(z_hood=-5000.0, z_table=50000.0, R1=20.0, r1=15.0, d1=932.0)
+    raw.update(z_hood=-5000.0, z_table=50000.0, R1=20.0, r1=18.5, d1=932.0)
     p = params.from_dict(raw)
     machine = closure.build(p)
-    alpha, y, z = math.radians(60.0), 150.0, 1000.0
+    alpha, y, z = math.radians(26.0), 200.0, 1000.0
     k = p.R1 * math.cos(alpha) - p.r1
     m = p.R1**2 + p.r1**2 - 2 * p.R1 * p.r1 * math.cos(alpha)
     w = -y * k / (p.R1 * math.sin(alpha))  # z - rho1, Eq. 15
+    assert k < 0 and abs(y) * abs(k) > p.R1**2 * math.sin(alpha) ** 2 and w > 0
     x = p.d1 - p.D1 - math.sqrt(p.L1**2 - m - y**2 - w**2)  # the closure of leg I
     rho = analytic.rho_of_pose(x, y, z, alpha, p)
     assert rho[0] == pytest.approx(z - w)
     seed = machine.aim_rods(rho * 1e-3, np.array([x, y, z]) * 1e-3, _Rot("x", alpha))
     v = Checker(machine).check(rho, 0.0, "paper", q0=seed)
-    assert v.computed and v.fk.working_mode and v.fk.pose.alpha_deg == pytest.approx(60.0)
+    assert v.computed and v.fk.working_mode and v.fk.pose.alpha_deg == pytest.approx(26.0)
     assert v.violations == ["leg1_singularity"]
+    singular_tilt = math.degrees(math.acos(p.r1 / p.R1))
+    assert v.margins["leg1_singularity"] == (pytest.approx(singular_tilt - 26.0, abs=1e-9), "deg")
 
 
 def test_paper_and_coal_agree_on_hood_and_table_at_alpha_zero(checker, nominal, machine):
@@ -182,8 +204,8 @@ def test_paper_and_coal_agree_on_hood_and_table_at_alpha_zero(checker, nominal, 
     d_pu = p.l_p1 + TOOL
     for x in (-120.0, -30.0, 80.0):
         for z in (p.z_hood + p.l_p2 + 5.0, 900.0, p.z_table - d_pu - 5.0):
-            rho, alpha, ok = analytic.ik(x, 0.0, z, p)
-            assert ok and alpha == 0.0
+            rho, alpha_deg, ok = analytic.ik(x, 0.0, z, p)
+            assert ok and alpha_deg == 0.0
             paper = checker.check(rho, TOOL, "paper")
             coal = checker.check(rho, TOOL, "coal")
             assert "hood" not in paper.violations and "table" not in paper.violations
@@ -210,12 +232,13 @@ def test_tilted_platform_corner_rises_into_the_hood_where_the_paper_sees_none(ch
     cm = checker.collision_model(TOOL)
     found = 0
     for y in (60.0, 90.0, 120.0):  # the raised corner stays under the hood (|y| + 120 <= 250)
-        _, alpha, _ = analytic.ik(0.0, y, 900.0, p)  # alpha depends on (x, y) only
+        _, alpha_deg, _ = analytic.ik(0.0, y, 900.0, p)  # alpha depends on (x, y) only
+        alpha = math.radians(alpha_deg)
         rise = half_y * abs(math.sin(alpha))
         for margin in (0.25 * rise, 0.5 * rise, 0.9 * rise):
             z = p.z_hood + p.l_p2 * math.cos(alpha) + margin  # the paper's bound, plus a margin
             rho, alpha_z, ok = analytic.ik(0.0, y, z, p)
-            assert ok and alpha_z == pytest.approx(alpha)
+            assert ok and alpha_z == pytest.approx(alpha_deg)
             paper = checker.check(rho, TOOL, "paper")
             coal = checker.check(rho, TOOL, "coal")
             assert "hood" not in paper.violations

@@ -370,8 +370,3 @@ def platform_of_tool_tip(U_mm, d_pu_mm: float, p: Params, iterations: int = 60):
     P = np.c_[U[:, 0], Py, U[:, 2] - d_pu_mm * np.cos(alpha)]
     P[~valid] = np.nan
     return P, np.where(valid, np.degrees(alpha), np.nan), valid
-
-
-#: Transitional alias: callers in workspace/sampling.py, report/compare.py and
-#: report/viewer.py switch to :func:`alpha_rad_of_xy`, then this line goes.
-alpha_of_xy = alpha_rad_of_xy

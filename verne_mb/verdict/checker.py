@@ -314,6 +314,8 @@ def solve_batch(
     predictor itself found no working-mode pose, ``budget_iter`` (if given)
     caps the multibody attempt instead (:func:`closure.capped_attempt`, that
     many Newton steps, no walk; status ``not_converged`` when it fails).
+    Triples further outside the stroke than ``closure.STROKE_MARGIN`` of it
+    are ``out_of_stroke`` and not solved, as in the one-pose check.
     """
     m, p = checker.machine, checker.machine.params
     rho = np.asarray(rho_mm, dtype=float).reshape(-1, 3)
@@ -330,7 +332,12 @@ def solve_batch(
     R_rod = np.full((N, 6, 3, 3), np.nan)
     R_housing = np.full((N, 6, 3, 3), np.nan)
     stop2 = closure.TOL_STOP**2
+    band = closure.STROKE_MARGIN * (p.rho_max - p.rho_min)  # beyond it, not solved (as closure.solve)
+    far = ~np.all((rho >= p.rho_min - band) & (rho <= p.rho_max + band), axis=1)
+    status[far] = "out_of_stroke"
     for n in range(N):
+        if far[n]:
+            continue
         q = Q[n]
         capped = budget_iter is not None and not predicted[n]
         r = None if capped else m.residual(q)

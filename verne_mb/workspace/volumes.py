@@ -179,11 +179,11 @@ def occupancy(p: Params, plan: Plan, data, feasible: np.ndarray, point: str, d_p
     # alpha depends on (x, y) of P only (Eq. 5); for U, P_y = U_y + d_pu sin(alpha)
     # is a fixed point in the same column, so each column is inverted once
     Py = Y.copy()
-    alpha, ok_col = analytic.alpha_of_xy(X, Py, p)
+    alpha, ok_col = analytic.alpha_rad_of_xy(X, Py, p)
     if point == "U":
         for _ in range(8):
             Py = Y + d_pu_mm * np.sin(alpha)
-            alpha, ok_col = analytic.alpha_of_xy(X, Py, p)
+            alpha, ok_col = analytic.alpha_rad_of_xy(X, Py, p)
     lift = d_pu_mm * np.cos(alpha) if point == "U" else 0.0
     for iz, z in enumerate(axes[2]):
         rho = analytic.rho_of_pose(X, Py, z - lift, alpha, p)
