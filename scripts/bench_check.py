@@ -1,6 +1,7 @@
-"""Benchmark: microseconds per fully checked sample (closure solve, the 12
-joint readings against the GLK limit, interference) on warm starts, next to
-the solve alone.
+"""Benchmark: microseconds per fully checked sample.
+
+Microseconds per fully checked sample (closure solve, the 12 joint readings against the GLK limit, interference) on warm
+starts, next to the solve alone.
 
 Warm start: the vectorised closed-form predictor (closure.analytic_seed),
 then the multibody solve. "verdict" is Checker.check, one sample at a time,
@@ -30,6 +31,7 @@ def samples(p, n, seed=3):
 
 
 def main():
+    """Run the benchmark and print its figures."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=2000)
     ap.add_argument("--tool", type=float, default=100.0)
@@ -55,17 +57,17 @@ def main():
     solves = run("solve alone", lambda r, q: closure.solve(m, r, q))
     assert all(s.ok for s in solves)
     for model in ("paper", "coal"):
-        run(f"verdict, {model} model",
-            lambda r, q, model=model: checker.check(r, args.tool, model, q, margins=False))
+        run(f"verdict, {model} model", lambda r, q, model=model: checker.check(r, args.tool, model, q, margins=False))
     for model in ("paper", "coal"):
-        run(f"verdict with margins, {model} model",
-            lambda r, q, model=model: checker.check(r, args.tool, model, q))
+        run(f"verdict with margins, {model} model", lambda r, q, model=model: checker.check(r, args.tool, model, q))
     for model in ("paper", "coal"):
         t = time.perf_counter()
         bv = checker.check_batch(rho, args.tool, model)  # seeds included
         us = (time.perf_counter() - t) / len(rho) * 1e6
-        print(f"{'batched verdict, ' + model + ' model':<44} {us:8.1f} us/sample"
-              f"  (seed included; {int(bv.feasible.sum())} feasible)")
+        print(
+            f"{'batched verdict, ' + model + ' model':<44} {us:8.1f} us/sample"
+            f"  (seed included; {int(bv.feasible.sum())} feasible)"
+        )
     print("\ntarget: 60 us or less per fully checked sample")
     if args.profile:
         prof = cProfile.Profile()

@@ -35,8 +35,9 @@ def main():
     p = params.load()
     base = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_sampling_"))
     plan = sampling.Plan.make(p, samples=args.samples, seed=1)
-    print(f"{args.samples} random samples over the stroke box, tools {list(p.tool_lengths)} mm, "
-          f"{args.workers} workers\n")
+    print(
+        f"{args.samples} random samples over the stroke box, tools {list(p.tool_lengths)} mm, {args.workers} workers\n"
+    )
     for model in ("paper", "coal"):
         out = base / model
         shutil.rmtree(out, ignore_errors=True)
@@ -44,12 +45,16 @@ def main():
         s = sampling.run(p, plan, p.tool_lengths, model, out, workers=args.workers)
         wall = time.perf_counter() - t
         st = s["status_counts"]
-        print(f"{model:>5}: {s['samples_per_s']:8.0f} samples/s  (sampling {s['elapsed_s']:.1f} s, "
-              f"with summary {wall:.1f} s; statuses {st})")
+        print(
+            f"{model:>5}: {s['samples_per_s']:8.0f} samples/s  (sampling {s['elapsed_s']:.1f} s, "
+            f"with summary {wall:.1f} s; statuses {st})"
+        )
         for r in s["results"]:
             if r["tool_mm"] in (0.0, 200.0):
-                print(f"        tool {r['tool_mm']:5g} {r['point']}: {r['volume_m3']:.5f} m3 "
-                      f"(+- {r['volume_stderr_m3']:.5f}, voxels {r['volume_voxel_m3']:.5f})")
+                print(
+                    f"        tool {r['tool_mm']:5g} {r['point']}: {r['volume_m3']:.5f} m3 "
+                    f"(+- {r['volume_stderr_m3']:.5f}, voxels {r['volume_voxel_m3']:.5f})"
+                )
     if not args.out:
         shutil.rmtree(base, ignore_errors=True)
     print("\ntarget: 30000 fully checked samples per second or more\n")

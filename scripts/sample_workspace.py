@@ -36,6 +36,7 @@ def main():
     out = Path(args.out)
     rows = []
     for model in ("paper", "coal"):
+
         def progress(done, total, model=model):
             sys.stderr.write(f"\r{model}: {done}/{total} chunks")
             sys.stderr.flush()
@@ -43,29 +44,67 @@ def main():
         s = sampling.run(p, plan, tools, model, out / model, workers=args.workers, progress=progress)
         sys.stderr.write("\n")
         for r in s["results"]:
-            rows.append({"collisions": model, "tool_mm": r["tool_mm"], "point": r["point"],
-                         "volume_m3": r["volume_m3"], "volume_stderr_m3": r["volume_stderr_m3"],
-                         "volume_voxel_m3": r["volume_voxel_m3"], "feasible_samples": r["feasible_samples"],
-                         **{f"{a}_range_mm": r.get("bounds_mm", {}).get(a) for a in "xyz"},
-                         "alpha_range_deg": r.get("alpha_deg")})
+            rows.append(
+                {
+                    "collisions": model,
+                    "tool_mm": r["tool_mm"],
+                    "point": r["point"],
+                    "volume_m3": r["volume_m3"],
+                    "volume_stderr_m3": r["volume_stderr_m3"],
+                    "volume_voxel_m3": r["volume_voxel_m3"],
+                    "feasible_samples": r["feasible_samples"],
+                    **{f"{a}_range_mm": r.get("bounds_mm", {}).get(a) for a in "xyz"},
+                    "alpha_range_deg": r.get("alpha_deg"),
+                }
+            )
     print(f"{plan.samples} samples per model (grid step {plan.step_mm:.3f} mm)\n")
-    print(f"{'model':<6} {'tool':>5} {'pt':>3} {'volume m3':>10} {'stderr':>8} {'voxels':>8}  "
-          f"{'x range mm':>18} {'y range mm':>18} {'z range mm':>18}")
+    print(
+        f"{'model':<6} {'tool':>5} {'pt':>3} {'volume m3':>10} {'stderr':>8} {'voxels':>8}  "
+        f"{'x range mm':>18} {'y range mm':>18} {'z range mm':>18}"
+    )
     for r in rows:
-        rng = "  ".join(f"[{v[0]:7.1f},{v[1]:7.1f}]" if v else " " * 17
-                        for v in (r["x_range_mm"], r["y_range_mm"], r["z_range_mm"]))
-        print(f"{r['collisions']:<6} {r['tool_mm']:5g} {r['point']:>3} {r['volume_m3']:10.5f} "
-              f"{r['volume_stderr_m3']:8.5f} {r['volume_voxel_m3']:8.5f}  {rng}")
+        rng = "  ".join(
+            f"[{v[0]:7.1f},{v[1]:7.1f}]" if v else " " * 17 for v in (r["x_range_mm"], r["y_range_mm"], r["z_range_mm"])
+        )
+        print(
+            f"{r['collisions']:<6} {r['tool_mm']:5g} {r['point']:>3} {r['volume_m3']:10.5f} "
+            f"{r['volume_stderr_m3']:8.5f} {r['volume_voxel_m3']:8.5f}  {rng}"
+        )
     out = files.prepare_directory(out, "--out")
     files.write_json(out / "workspace_table.json", rows)
     table = io.StringIO(newline="")
     w = csv.writer(table)
-    w.writerow(["collisions", "tool_mm", "point", "volume_m3", "volume_stderr_m3", "volume_voxel_m3",
-                "feasible_samples", "x_min_mm", "x_max_mm", "y_min_mm", "y_max_mm", "z_min_mm", "z_max_mm"])
+    w.writerow(
+        [
+            "collisions",
+            "tool_mm",
+            "point",
+            "volume_m3",
+            "volume_stderr_m3",
+            "volume_voxel_m3",
+            "feasible_samples",
+            "x_min_mm",
+            "x_max_mm",
+            "y_min_mm",
+            "y_max_mm",
+            "z_min_mm",
+            "z_max_mm",
+        ]
+    )
     for r in rows:
         ranges = [v for a in "xyz" for v in (r[f"{a}_range_mm"] or [None, None])]
-        w.writerow([r["collisions"], r["tool_mm"], r["point"], r["volume_m3"], r["volume_stderr_m3"],
-                    r["volume_voxel_m3"], r["feasible_samples"], *ranges])
+        w.writerow(
+            [
+                r["collisions"],
+                r["tool_mm"],
+                r["point"],
+                r["volume_m3"],
+                r["volume_stderr_m3"],
+                r["volume_voxel_m3"],
+                r["feasible_samples"],
+                *ranges,
+            ]
+        )
     files.write_text(out / "workspace_table.csv", table.getvalue())
     print(f"\nsaved {out / 'workspace_table.csv'} and .json")
 

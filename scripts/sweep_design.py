@@ -32,8 +32,9 @@ def main():
     def progress(done, total):
         sys.stderr.write(f"\r{done}/{total} chunks")
 
-    result = sweep.run(p, swept, plan, (0.0, 200.0), args.collisions, args.out, scheduler=args.scheduler,
-                       progress=progress)
+    result = sweep.run(
+        p, swept, plan, (0.0, 200.0), args.collisions, args.out, scheduler=args.scheduler, progress=progress
+    )
     sys.stderr.write("\n")
     print(f"{'L1':>6} {'r1':>6}  " + "  ".join(f"{pt}@{t:g}mm m3" for t in (0, 200) for pt in ("P", "U")))
     for v in result["variants"]:
@@ -41,11 +42,15 @@ def main():
             print(f"{v['params']['L1']:6g} {v['params']['r1']:6g}  invalid: {v['error']}")
             continue
         vols = {(r["tool_mm"], r["point"]): r["volume_m3"] for r in v["results"]}
-        print(f"{v['params']['L1']:6g} {v['params']['r1']:6g}  "
-              + "  ".join(f"{vols[(t, pt)]:10.5f}" for t in (0.0, 200.0) for pt in ("P", "U")))
+        print(
+            f"{v['params']['L1']:6g} {v['params']['r1']:6g}  "
+            + "  ".join(f"{vols[(t, pt)]:10.5f}" for t in (0.0, 200.0) for pt in ("P", "U"))
+        )
     for key, s in result["sensitivity"].items():
-        print(f"dV/d{key} at {s['at']}: "
-              + ", ".join(f"{x['point']}@{x['tool_mm']:g} {x['dV_dkey_m3_per_unit']:+.3e} m3/mm" for x in s["slopes"]))
+        print(
+            f"dV/d{key} at {s['at']}: "
+            + ", ".join(f"{x['point']}@{x['tool_mm']:g} {x['dV_dkey_m3_per_unit']:+.3e} m3/mm" for x in s["slopes"])
+        )
     print(f"plot: {sweep.plot_sensitivity(result, f'{args.out}/sensitivity.png')}")
 
 

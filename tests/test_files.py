@@ -66,9 +66,11 @@ def test_stale_temporaries_of_dead_writers_go_those_of_live_ones_stay(tmp_path):
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
     try:
-        keep = [tmp_path / f".chunk_000001.npz.{live.pid}.00000000.tmp",
-                tmp_path / f".summary.json.{os.getpid()}.11111111.tmp",
-                tmp_path / "chunk_000001.npz"]
+        keep = [
+            tmp_path / f".chunk_000001.npz.{live.pid}.00000000.tmp",
+            tmp_path / f".summary.json.{os.getpid()}.11111111.tmp",
+            tmp_path / "chunk_000001.npz",
+        ]
         gone = tmp_path / f".chunk_000002.npz.{dead.pid}.22222222.tmp"
         for p in [*keep, gone]:
             p.write_bytes(b"partial")
@@ -84,13 +86,21 @@ def test_a_directory_lock_keeps_a_second_process_out_and_dies_with_its_holder(tm
     naming --out; once that process is killed (no chance to clean up), the
     lock is free again."""
     out = tmp_path / "out"
-    holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            textwrap.dedent(f"""
         import sys, time
         from verne_mb import files
         with files.locked_directory({str(out)!r}):
             print("locked", flush=True)
             time.sleep(60)
-        """)], stdout=subprocess.PIPE, text=True)
+        """),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert holder.stdout.readline().strip() == "locked"
         with pytest.raises(InputError, match="--out"), files.locked_directory(out):
@@ -117,8 +127,18 @@ def test_an_unusable_output_directory_is_refused_naming_the_option(tmp_path, mon
     assert [p.name for p in tmp_path.iterdir()] == ["FILE"]
 
 
-_WRITERS = {"write_text", "write_bytes", "save", "savez", "savez_compressed", "savetxt", "tofile", "dump",
-            "mkstemp", "NamedTemporaryFile"}
+_WRITERS = {
+    "write_text",
+    "write_bytes",
+    "save",
+    "savez",
+    "savez_compressed",
+    "savetxt",
+    "tofile",
+    "dump",
+    "mkstemp",
+    "NamedTemporaryFile",
+}
 
 
 def test_the_workspace_modules_write_files_only_through_verne_mb_files():
@@ -133,10 +153,17 @@ def test_the_workspace_modules_write_files_only_through_verne_mb_files():
             f = node.func
             if isinstance(f, ast.Name) and f.id == "open":
                 offences.append(f"{path.name}:{node.lineno} open()")
-            elif (isinstance(f, ast.Attribute) and f.attr in _WRITERS
-                  and not (isinstance(f.value, ast.Name) and f.value.id == "files")):
+            elif (
+                isinstance(f, ast.Attribute)
+                and f.attr in _WRITERS
+                and not (isinstance(f.value, ast.Name) and f.value.id == "files")
+            ):
                 offences.append(f"{path.name}:{node.lineno} .{f.attr}()")
-            elif (isinstance(f, ast.Attribute) and f.attr in ("replace", "rename")
-                  and isinstance(f.value, ast.Name) and f.value.id == "os"):
+            elif (
+                isinstance(f, ast.Attribute)
+                and f.attr in ("replace", "rename")
+                and isinstance(f.value, ast.Name)
+                and f.value.id == "os"
+            ):
                 offences.append(f"{path.name}:{node.lineno} os.{f.attr}()")
     assert not offences, offences

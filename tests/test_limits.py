@@ -92,8 +92,9 @@ def test_margin_is_the_distance_to_the_boundary(glk):
     pts = np.c_[rng.uniform(-50, 50, 400), rng.uniform(-40, 40, 400)]
     bnd = _boundary(glk)
     brute = np.array([np.sqrt(((bnd - q) ** 2).sum(axis=1)).min() for q in pts])
-    inside = (np.abs(pts[:, 0]) <= 40) & (np.abs(pts[:, 1]) <= np.interp(
-        np.abs(pts[:, 0]), [0, 10, 20, 30, 35, 40], [30.0, 29.0, 26.0, 19.8, 14.5, 0.0]))
+    inside = (np.abs(pts[:, 0]) <= 40) & (
+        np.abs(pts[:, 1]) <= np.interp(np.abs(pts[:, 0]), [0, 10, 20, 30, 35, 40], [30.0, 29.0, 26.0, 19.8, 14.5, 0.0])
+    )
     m = glk.margin(pts[:, 0], pts[:, 1])
     assert np.all((m >= 0) == inside)
     assert np.abs(np.abs(m) - brute).max() <= 1e-3  # the dense sampling's resolution

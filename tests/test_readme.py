@@ -30,6 +30,9 @@ def test_readme_has_two_commands_and_ci_runs_the_test_one():
 
 def test_ruff_passes():
     ruff = shutil.which("ruff") or str(Path(sys.executable).parent / "ruff")
-    proc = subprocess.run([ruff, "check", str(ROOT / "verne_mb"), str(ROOT / "tests"),
-                           str(ROOT / "scripts")], capture_output=True, text=True)
+    proc = subprocess.run(
+        [ruff, "check", str(ROOT / "verne_mb"), str(ROOT / "tests"), str(ROOT / "scripts")],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr

@@ -157,6 +157,7 @@ def test_a_sample_depends_on_its_index_not_on_the_chunk_size(nominal, mode):
 def test_seeds_reproduce_and_differ(nominal):
     """A seed gives the same random samples every time; another seed other
     samples; every sample lies in the stroke box."""
+
     def samples(seed):
         return _all_samples(sampling.Plan.make(nominal, samples=5000, seed=seed, chunk_size=1000))
 
@@ -168,12 +169,31 @@ def test_seeds_reproduce_and_differ(nominal):
 
 
 def test_a_killed_run_resumes_to_identical_results(nominal, tmp_path):
-    args = [sys.executable, "-m", "verne_mb", "sample", "--samples", "24000", "--seed", "5",
-            "--chunk-size", "1000", "--tool", "0", "--tool", "100", "--collisions", "paper",
-            "--workers", "2", "--json"]
+    args = [
+        sys.executable,
+        "-m",
+        "verne_mb",
+        "sample",
+        "--samples",
+        "24000",
+        "--seed",
+        "5",
+        "--chunk-size",
+        "1000",
+        "--tool",
+        "0",
+        "--tool",
+        "100",
+        "--collisions",
+        "paper",
+        "--workers",
+        "2",
+        "--json",
+    ]
     killed = tmp_path / "killed"
-    proc = subprocess.Popen(args + ["--out", str(killed)], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)
+    proc = subprocess.Popen(
+        args + ["--out", str(killed)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
     chunks = killed / "chunks"
     deadline = time.time() + 120
     while time.time() < deadline and len(list(chunks.glob("chunk_*.npz"))) < 4:
@@ -186,8 +206,7 @@ def test_a_killed_run_resumes_to_identical_results(nominal, tmp_path):
         with np.load(f) as z:
             assert z["bits"].shape[1] == len(z["index"])
     resumed = subprocess.run(args + ["--out", str(killed)], capture_output=True, text=True, check=True)
-    fresh = subprocess.run(args + ["--out", str(tmp_path / "fresh")], capture_output=True, text=True,
-                           check=True)
+    fresh = subprocess.run(args + ["--out", str(tmp_path / "fresh")], capture_output=True, text=True, check=True)
     a, b = json.loads(resumed.stdout), json.loads(fresh.stdout)
     assert a["reused_chunks"] >= 4 and b["reused_chunks"] == 0
     assert a["results"] == b["results"]
@@ -201,9 +220,16 @@ def test_rerun_with_other_arguments_is_refused(nominal, tmp_path, capsys):
     assert "--out" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("argv,name", [(["--tool", "-1"], "--tool"), (["--step", "0"], "--step"),
-                                       (["--samples", "0"], "--samples"), (["--workers", "0"], "--workers"),
-                                       (["--ignore", "bogus"], "--ignore")])
+@pytest.mark.parametrize(
+    "argv,name",
+    [
+        (["--tool", "-1"], "--tool"),
+        (["--step", "0"], "--step"),
+        (["--samples", "0"], "--samples"),
+        (["--workers", "0"], "--workers"),
+        (["--ignore", "bogus"], "--ignore"),
+    ],
+)
 def test_bad_sample_arguments_exit_2(tmp_path, capsys, argv, name):
     assert _cli(["sample", "--out", str(tmp_path / "x"), *argv]) == 2
     assert name in capsys.readouterr().err
@@ -224,13 +250,27 @@ def test_forward_sampling_and_the_geometric_method_agree_on_the_volumes(paper_ru
 
 # -- damaged files, concurrent runs, Ctrl-C, hostile options -------------------
 
-_SMALL = ["--samples", "3000", "--seed", "2", "--chunk-size", "500", "--tool", "0", "--collisions", "paper",
-          "--workers", "1", "--json"]
+_SMALL = [
+    "--samples",
+    "3000",
+    "--seed",
+    "2",
+    "--chunk-size",
+    "500",
+    "--tool",
+    "0",
+    "--collisions",
+    "paper",
+    "--workers",
+    "1",
+    "--json",
+]
 
 
 def _sample(*argv, **kw):
-    return subprocess.run([sys.executable, "-m", "verne_mb", "sample", *argv], capture_output=True, text=True,
-                          timeout=300, **kw)
+    return subprocess.run(
+        [sys.executable, "-m", "verne_mb", "sample", *argv], capture_output=True, text=True, timeout=300, **kw
+    )
 
 
 def test_damaged_chunks_are_recomputed_on_resume(tmp_path):
@@ -245,7 +285,7 @@ def test_damaged_chunks_are_recomputed_on_resume(tmp_path):
     data = chunks[1].read_bytes()
     chunks[1].write_bytes(data[: len(data) // 2])
     data = bytearray(chunks[3].read_bytes())
-    data[len(data) // 2: len(data) // 2 + 64] = bytes(64)
+    data[len(data) // 2 : len(data) // 2 + 64] = bytes(64)
     chunks[3].write_bytes(bytes(data))
     chunks[4].write_bytes(b"")
     resumed = _sample(*_SMALL, "--out", str(out))
@@ -270,8 +310,12 @@ def test_a_second_run_on_the_same_directory_is_refused_while_the_first_lives(tmp
     """Two ``sample`` processes on one --out: the second is refused with one
     line naming --out; the first is not disturbed and completes."""
     out = tmp_path / "shared"
-    first = subprocess.Popen([sys.executable, "-m", "verne_mb", "sample", *_SMALL[:1], "12000", *_SMALL[2:],
-                              "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    first = subprocess.Popen(
+        [sys.executable, "-m", "verne_mb", "sample", *_SMALL[:1], "12000", *_SMALL[2:], "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.time() + 120
     while time.time() < deadline and not list((out / "chunks").glob("chunk_*.npz")):
         time.sleep(0.05)
@@ -310,8 +354,26 @@ def test_ctrl_c_stops_the_workers_quietly_and_the_run_resumes(tmp_path):
     mid-run: exit 130 with one line on stderr and no worker traceback; a
     rerun reuses the finished chunks and completes."""
     out = tmp_path / "run"
-    args = [sys.executable, "-m", "verne_mb", "sample", "--samples", "24000", "--seed", "5", "--chunk-size", "500",
-            "--tool", "0", "--collisions", "paper", "--workers", "2", "--out", str(out)]
+    args = [
+        sys.executable,
+        "-m",
+        "verne_mb",
+        "sample",
+        "--samples",
+        "24000",
+        "--seed",
+        "5",
+        "--chunk-size",
+        "500",
+        "--tool",
+        "0",
+        "--collisions",
+        "paper",
+        "--workers",
+        "2",
+        "--out",
+        str(out),
+    ]
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.time() + 120
     while time.time() < deadline and len(list((out / "chunks").glob("chunk_*.npz"))) < 3:
@@ -328,12 +390,23 @@ def test_ctrl_c_stops_the_workers_quietly_and_the_run_resumes(tmp_path):
     assert json.loads(resumed.stdout)["reused_chunks"] >= finished
 
 
-@pytest.mark.parametrize("argv,name", [
-    (["--step", "1e-320"], "--step"), (["--step", "0.5"], "--step"), (["--samples", "1000000000"], "--samples"),
-    (["--samples", "-3"], "--samples"), (["--samples", "1"], "--samples"), (["--chunk-size", "0"], "--chunk-size"),
-    (["--workers", "100000"], "--workers"),
-    (["--voxel", "0"], "--voxel"), (["--voxel", "1e-300"], "--voxel"), (["--voxel", "1e300"], "--voxel"),
-    (["--seed", "-1", "--samples", "100"], "--seed"), (["--seed", "-1"], "--seed")])
+@pytest.mark.parametrize(
+    "argv,name",
+    [
+        (["--step", "1e-320"], "--step"),
+        (["--step", "0.5"], "--step"),
+        (["--samples", "1000000000"], "--samples"),
+        (["--samples", "-3"], "--samples"),
+        (["--samples", "1"], "--samples"),
+        (["--chunk-size", "0"], "--chunk-size"),
+        (["--workers", "100000"], "--workers"),
+        (["--voxel", "0"], "--voxel"),
+        (["--voxel", "1e-300"], "--voxel"),
+        (["--voxel", "1e300"], "--voxel"),
+        (["--seed", "-1", "--samples", "100"], "--seed"),
+        (["--seed", "-1"], "--seed"),
+    ],
+)
 def test_absurd_sample_options_are_refused_up_front(tmp_path, capsys, argv, name):
     """Options that would make an absurd run (too many samples, processes or
     voxels, a non-finite volume) are refused naming the option, before the

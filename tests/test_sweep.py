@@ -48,8 +48,9 @@ def _plan(p):
 
 def test_sweep_on_a_two_worker_cluster(cluster, nominal, tmp_path):
     swept = [sweep.parse_param("L1=690,700"), sweep.parse_param("r1=150,250")]
-    result = sweep.run(nominal, swept, _plan(nominal), [0.0, 100.0], "paper", tmp_path / "sw",
-                       scheduler=cluster.scheduler_address)
+    result = sweep.run(
+        nominal, swept, _plan(nominal), [0.0, 100.0], "paper", tmp_path / "sw", scheduler=cluster.scheduler_address
+    )
     by = {(v["params"]["L1"], v["params"]["r1"]): v for v in result["variants"]}
     assert len(by) == 4
     # r1 >= R1 is refused, naming the key, and the others complete
@@ -77,8 +78,9 @@ def test_sensitivity_to_the_rod_length_agrees_with_the_geometric_method(cluster,
     L1s = (660.0, 700.0, 740.0)
     plan = sampling.Plan.make(nominal, samples=12_000, seed=4, chunk_size=2000)
     out = tmp_path / "sens"
-    result = sweep.run(nominal, [("L1", list(L1s))], plan, [0.0, 100.0], "paper", out,
-                       scheduler=cluster.scheduler_address)
+    result = sweep.run(
+        nominal, [("L1", list(L1s))], plan, [0.0, 100.0], "paper", out, scheduler=cluster.scheduler_address
+    )
     x = np.array(L1s)
     c = (x - x.mean()) / ((x - x.mean()) ** 2).sum()  # the least-squares slope is sum_k c_k V_k
     for tool in (0.0, 100.0):
@@ -89,8 +91,11 @@ def test_sensitivity_to_the_rod_length_agrees_with_the_geometric_method(cluster,
             gm = geometric.GeometricModel(params.from_dict(raw, source=nominal.source))
             geo.append(geometric.scan(gm, (tool,), dz=10.0, dalpha_deg=0.25, dt_mm=1.0).volume)
         for point in ("P", "U"):
-            slope = next(s["dV_dkey_m3_per_unit"] for s in result["sensitivity"]["L1"]["slopes"]
-                         if s["tool_mm"] == tool and s["point"] == point)
+            slope = next(
+                s["dV_dkey_m3_per_unit"]
+                for s in result["sensitivity"]["L1"]["slopes"]
+                if s["tool_mm"] == tool and s["point"] == point
+            )
             geo_slope = float(np.polyfit(x, [g[(tool, point)] for g in geo], 1)[0])
             # per-sample terms of the sampled slope (common random numbers) give its standard error
             terms = np.zeros(plan.samples)
@@ -114,33 +119,60 @@ def test_bad_sweep_keys_exit_2(capsys, tmp_path):
 
 
 def test_a_killed_sweep_resumes(tmp_path):
-    args = [sys.executable, "-m", "verne_mb", "sweep", "--param", "L1=690,700,710", "--samples", "12000",
-            "--chunk-size", "1000", "--tool", "0", "--collisions", "paper", "--workers", "2", "--json"]
+    args = [
+        sys.executable,
+        "-m",
+        "verne_mb",
+        "sweep",
+        "--param",
+        "L1=690,700,710",
+        "--samples",
+        "12000",
+        "--chunk-size",
+        "1000",
+        "--tool",
+        "0",
+        "--collisions",
+        "paper",
+        "--workers",
+        "2",
+        "--json",
+    ]
     out = tmp_path / "killed"
-    proc = subprocess.Popen(args + ["--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+    proc = subprocess.Popen(
+        args + ["--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
     deadline = time.time() + 180
     while time.time() < deadline and len(list(out.glob("variants/*/chunks/chunk_*.npz"))) < 6:
         time.sleep(0.1)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     assert 6 <= len(list(out.glob("variants/*/chunks/chunk_*.npz"))) < 36
-    resumed = json.loads(subprocess.run(args + ["--out", str(out)], capture_output=True, text=True,
-                                        check=True).stdout)
-    fresh = json.loads(subprocess.run(args + ["--out", str(tmp_path / "fresh")], capture_output=True, text=True,
-                                      check=True).stdout)
+    resumed = json.loads(subprocess.run(args + ["--out", str(out)], capture_output=True, text=True, check=True).stdout)
+    fresh = json.loads(
+        subprocess.run(args + ["--out", str(tmp_path / "fresh")], capture_output=True, text=True, check=True).stdout
+    )
     assert [v["results"] for v in resumed["variants"]] == [v["results"] for v in fresh["variants"]]
 
 
 _MANY = ",".join(str(600 + i) for i in range(40))
 
 
-@pytest.mark.parametrize("argv,name", [
-    (["--param", "L1=nan,700"], "--param"), (["--param", "L1=700,700"], "--param"),
-    (["--param", f"L1={_MANY}", "--param", f"housings.A11.psi={_MANY}"], "--param"),
-    (["--workers", "0"], "--workers"), (["--workers", "100000"], "--workers"),
-    (["--samples", "0"], "--samples"), (["--samples", "90000000"], "--samples"),
-    (["--step", "1e-320"], "--step"), (["--chunk-size", "0"], "--chunk-size"), (["--seed", "-1"], "--seed")])
+@pytest.mark.parametrize(
+    "argv,name",
+    [
+        (["--param", "L1=nan,700"], "--param"),
+        (["--param", "L1=700,700"], "--param"),
+        (["--param", f"L1={_MANY}", "--param", f"housings.A11.psi={_MANY}"], "--param"),
+        (["--workers", "0"], "--workers"),
+        (["--workers", "100000"], "--workers"),
+        (["--samples", "0"], "--samples"),
+        (["--samples", "90000000"], "--samples"),
+        (["--step", "1e-320"], "--step"),
+        (["--chunk-size", "0"], "--chunk-size"),
+        (["--seed", "-1"], "--seed"),
+    ],
+)
 def test_absurd_sweep_options_are_refused(tmp_path, capsys, argv, name):
     """Non-finite or repeated values, too many variants, samples or
     processes: refused naming the option, nothing written."""

@@ -23,8 +23,7 @@ def test_committed_files_equal_the_generator_output(nominal):
 def test_closures_file_declares_six_ball_joints_and_three_sliders():
     actuated, closures = parse_closures((MODELS / "verne.closures.toml").read_text())
     assert actuated == ("rho1", "rho2", "rho3")
-    assert [(c.frame1, c.frame2, c.type) for c in closures] == [
-        (f"rod{r}_tip", f"B{r}", "3D") for r in params.RODS]
+    assert [(c.frame1, c.frame2, c.type) for c in closures] == [(f"rod{r}_tip", f"B{r}", "3D") for r in params.RODS]
 
 
 def test_loading_the_files_gives_the_same_model_as_generating(nominal):
@@ -50,8 +49,7 @@ def test_open_chain_frames_agree_with_pinocchio(yourdf, nominal):
     names = [n for n in yourdf.actuated_joint_names if n != "platform"]  # floating: not in update_cfg
     worst = 0.0
     for _ in range(50):
-        cfg = {n: rng.uniform(0.0, 1.1) if n.startswith("rho") else rng.uniform(-0.8, 0.8)
-               for n in names}
+        cfg = {n: rng.uniform(0.0, 1.1) if n.startswith("rho") else rng.uniform(-0.8, 0.8) for n in names}
         yourdf.update_cfg(cfg)
         q = pin.neutral(m.model)
         for n, v in cfg.items():
@@ -61,8 +59,7 @@ def test_open_chain_frames_agree_with_pinocchio(yourdf, nominal):
             for frame in (f"rod{rod}", f"rod{rod}_tip", f"A{rod}_cross"):
                 T = yourdf.get_transform(frame, "world")
                 oMf = m.data.oMf[m.model.getFrameId(frame)]
-                worst = max(worst, np.abs(T[:3, 3] - oMf.translation).max(),
-                            np.abs(T[:3, :3] - oMf.rotation).max())
+                worst = max(worst, np.abs(T[:3, 3] - oMf.translation).max(), np.abs(T[:3, :3] - oMf.rotation).max())
     assert worst <= 1e-9
     # platform attachment frames relative to the platform (the floating joint left out)
     for rod in params.RODS:

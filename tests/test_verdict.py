@@ -45,9 +45,11 @@ def _GLK(delta, beta):
 
 def _Rot(axis, a):
     c, s = math.cos(a), math.sin(a)
-    return {"x": np.array([[1, 0, 0], [0, c, -s], [0, s, c]]),
-            "y": np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]),
-            "z": np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])}[axis]
+    return {
+        "x": np.array([[1, 0, 0], [0, c, -s], [0, s, c]]),
+        "y": np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]),
+        "z": np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]),
+    }[axis]
 
 
 def _expected_paper_violations(p, x, y, z, alpha, rho, tool):
@@ -112,10 +114,19 @@ def _first_with_only(checker, samples, name, model):
     return None
 
 
-@pytest.mark.parametrize("name,model", [("stroke", "paper"), ("glk_base", "paper"),
-                                        ("glk_platform", "paper"), ("slider_leg", "paper"),
-                                        ("hood", "paper"), ("table", "paper"),
-                                        ("glk_base", "coal"), ("collision", "coal")])
+@pytest.mark.parametrize(
+    "name,model",
+    [
+        ("stroke", "paper"),
+        ("glk_base", "paper"),
+        ("glk_platform", "paper"),
+        ("slider_leg", "paper"),
+        ("hood", "paper"),
+        ("table", "paper"),
+        ("glk_base", "coal"),
+        ("collision", "coal"),
+    ],
+)
 def test_a_pose_violating_exactly_one_constraint_is_reported_by_that_name(checker, nominal, name, model):
     # (no coal pose within 10% of the stroke outside it violates the stroke alone: there the
     # real shapes always collide or a joint leaves its limit; 3000 random triples found none)
@@ -153,9 +164,23 @@ def test_the_registry_orders_every_report_and_each_name_is_defined_once():
     names = [c.name for c in constraints.REGISTRY]
     assert len(names) == len(set(names))
     assert constraints.constraint_names("paper") == (
-        "stroke", "assembly", "leg1_singularity", "glk_base", "glk_platform", "slider_leg", "hood", "table")
+        "stroke",
+        "assembly",
+        "leg1_singularity",
+        "glk_base",
+        "glk_platform",
+        "slider_leg",
+        "hood",
+        "table",
+    )
     assert constraints.constraint_names("coal") == (
-        "stroke", "assembly", "leg1_singularity", "glk_base", "glk_platform", "collision")
+        "stroke",
+        "assembly",
+        "leg1_singularity",
+        "glk_base",
+        "glk_platform",
+        "collision",
+    )
     for c in constraints.REGISTRY:
         assert constraints.by_name(c.name) is c and c.meaning
 
@@ -211,15 +236,17 @@ def test_paper_and_coal_agree_on_hood_and_table_at_alpha_zero(checker, nominal, 
             assert "hood" not in paper.violations and "table" not in paper.violations
             touching = {pair for pair in coal.collisions if {"hood", "table"} & set(pair)}
             assert not {pr for pr in touching if {"platform", "spindle", "tool"} & set(pr)}
-            assert cm.distance(machine, coal.fk.q, "platform", "hood") == pytest.approx(
-                z - p.l_p2 - p.z_hood, abs=1e-6)
-            assert cm.distance(machine, coal.fk.q, "tool", "table") == pytest.approx(
-                p.z_table - z - d_pu, abs=1e-6)
+            assert cm.distance(machine, coal.fk.q, "platform", "hood") == pytest.approx(z - p.l_p2 - p.z_hood, abs=1e-6)
+            assert cm.distance(machine, coal.fk.q, "tool", "table") == pytest.approx(p.z_table - z - d_pu, abs=1e-6)
             # the registry's margins of Eq. 9a/9b are these coal distances at alpha = 0
-            assert paper.margins["hood"] == (pytest.approx(cm.distance(machine, coal.fk.q, "platform", "hood"),
-                                                           abs=1e-6), "mm")
-            assert paper.margins["table"] == (pytest.approx(cm.distance(machine, coal.fk.q, "tool", "table"),
-                                                            abs=1e-6), "mm")
+            assert paper.margins["hood"] == (
+                pytest.approx(cm.distance(machine, coal.fk.q, "platform", "hood"), abs=1e-6),
+                "mm",
+            )
+            assert paper.margins["table"] == (
+                pytest.approx(cm.distance(machine, coal.fk.q, "tool", "table"), abs=1e-6),
+                "mm",
+            )
 
 
 def test_tilted_platform_corner_rises_into_the_hood_where_the_paper_sees_none(checker, nominal, machine):
@@ -243,14 +270,18 @@ def test_tilted_platform_corner_rises_into_the_hood_where_the_paper_sees_none(ch
             coal = checker.check(rho, TOOL, "coal")
             assert "hood" not in paper.violations
             assert ("platform", "hood") in coal.collisions
-            assert cm.distance(machine, coal.fk.q, "platform", "hood") == pytest.approx(
-                margin - rise, abs=1e-6)
+            assert cm.distance(machine, coal.fk.q, "platform", "hood") == pytest.approx(margin - rise, abs=1e-6)
             found += 1
     assert found == 9
 
 
-@pytest.mark.parametrize("edit,key", [(("shapes", "rod_radius", -12.0), "shapes.rod_radius"),
-                                      (("collision", "pairs", [["rod11", "bogus"]]), "collision.pairs[0]")])
+@pytest.mark.parametrize(
+    "edit,key",
+    [
+        (("shapes", "rod_radius", -12.0), "shapes.rod_radius"),
+        (("collision", "pairs", [["rod11", "bogus"]]), "collision.pairs[0]"),
+    ],
+)
 def test_bad_shapes_and_pairs_exit_2_naming_the_key(tmp_path, capsys, nominal, edit, key):
     from .test_params import _write
 
@@ -272,15 +303,24 @@ def test_negative_tool_exits_2(capsys):
 def test_check_json_has_the_interface_fields(capsys):
     assert cli.main(["check", "400", "420", "420", "--tool", "50", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
-    assert {"status", "feasible", "violations", "pose", "tool_tip_mm", "joints", "collisions",
-            "min_distance_mm"} <= set(data)
+    assert {
+        "status",
+        "feasible",
+        "violations",
+        "pose",
+        "tool_tip_mm",
+        "joints",
+        "collisions",
+        "min_distance_mm",
+    } <= set(data)
     assert set(data["joints"]) == {f"{s}{r}" for s in "AB" for r in params.RODS}
     assert data["feasible"] is True and data["min_distance_mm"] > 0
     P = data["pose"]
     alpha = math.radians(P["alpha_deg"])
     d_pu = params.load().l_p1 + 50.0
     assert data["tool_tip_mm"] == pytest.approx(
-        [P["x_mm"], P["y_mm"] - d_pu * math.sin(alpha), P["z_mm"] + d_pu * math.cos(alpha)], abs=1e-9)
+        [P["x_mm"], P["y_mm"] - d_pu * math.sin(alpha), P["z_mm"] + d_pu * math.cos(alpha)], abs=1e-9
+    )
 
 
 def test_check_that_cannot_assemble_exits_1(capsys):

@@ -47,6 +47,7 @@ def _finite(name: str, unit: str = "mm"):
     [0, :data:`verne_mb.model.params.MAX_TOOL_LENGTH_MM`], so that every
     command taking ``--tool`` refuses the same lengths.
     """
+
     def parse(text: str) -> float:
         try:
             value = float(text)
@@ -57,6 +58,7 @@ def _finite(name: str, unit: str = "mm"):
         if name == "--tool":
             _check_tool_length(value)
         return value
+
     return parse
 
 
@@ -66,19 +68,27 @@ def _check_tool_length(value: float) -> None:
     if value < 0:
         raise argparse.ArgumentTypeError(f"a tool length cannot be negative, got {value:g} mm")
     if value > MAX_TOOL_LENGTH_MM:
-        raise argparse.ArgumentTypeError(f"{value:g} mm is longer than any tool the machine could hold "
-                                         f"(at most {MAX_TOOL_LENGTH_MM:g} mm)")
+        raise argparse.ArgumentTypeError(
+            f"{value:g} mm is longer than any tool the machine could hold (at most {MAX_TOOL_LENGTH_MM:g} mm)"
+        )
 
 
 def _build_parser() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--model", metavar="PATH", default=argparse.SUPPRESS,
-                        help="model file (default: the nominal VERNE model shipped with verne_mb)")
-    common.add_argument("--json", action="store_true", default=argparse.SUPPRESS,
-                        help="print one JSON object on stdout")
-    parser = _Parser(prog="verne-mb", parents=[common],
-                     description="Workspace verification of the VERNE parallel module "
-                                 "on a Pinocchio multibody model (mm, degrees).")
+    common.add_argument(
+        "--model",
+        metavar="PATH",
+        default=argparse.SUPPRESS,
+        help="model file (default: the nominal VERNE model shipped with verne_mb)",
+    )
+    common.add_argument(
+        "--json", action="store_true", default=argparse.SUPPRESS, help="print one JSON object on stdout"
+    )
+    parser = _Parser(
+        prog="verne-mb",
+        parents=[common],
+        description="Workspace verification of the VERNE parallel module on a Pinocchio multibody model (mm, degrees).",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
 
@@ -90,69 +100,131 @@ def _build_parser() -> argparse.ArgumentParser:
     for name in ("X", "Y", "Z"):
         ik.add_argument(name.lower(), metavar=name, type=_finite(name), help=f"P {name.lower()}, mm")
 
-    check = sub.add_parser("check", parents=[common],
-                           help="every constraint for one slider triple: stroke, assembly, "
-                                "joints, interference")
+    check = sub.add_parser(
+        "check", parents=[common], help="every constraint for one slider triple: stroke, assembly, joints, interference"
+    )
     for i in (1, 2, 3):
         check.add_argument(f"rho{i}", metavar=f"RHO{i}", type=_finite(f"RHO{i}"), help=f"slider {i}, mm")
-    check.add_argument("--tool", metavar="MM", type=_finite("--tool"), default=0.0,
-                       help="tool length l_u, mm (default 0)")
-    check.add_argument("--collisions", choices=("coal", "paper"), default="coal",
-                       help="interference model: coal shapes (default) or the paper's inequalities")
+    check.add_argument(
+        "--tool", metavar="MM", type=_finite("--tool"), default=0.0, help="tool length l_u, mm (default 0)"
+    )
+    check.add_argument(
+        "--collisions",
+        choices=("coal", "paper"),
+        default="coal",
+        help="interference model: coal shapes (default) or the paper's inequalities",
+    )
 
-    sample = sub.add_parser("sample", parents=[common],
-                            help="forward sampling of the strokes: reachable set of P and the tool tip")
-    sample.add_argument("--tool", metavar="MM", type=_finite("--tool"), action="append",
-                        help="tool length l_u, mm; repeat for several (default: the model's tool_lengths)")
+    sample = sub.add_parser(
+        "sample", parents=[common], help="forward sampling of the strokes: reachable set of P and the tool tip"
+    )
+    sample.add_argument(
+        "--tool",
+        metavar="MM",
+        type=_finite("--tool"),
+        action="append",
+        help="tool length l_u, mm; repeat for several (default: the model's tool_lengths)",
+    )
     grid = sample.add_mutually_exclusive_group()
-    grid.add_argument("--step", metavar="MM", type=_finite("--step"),
-                      help="regular grid of cell centres, cell size in mm (default 10)")
+    grid.add_argument(
+        "--step",
+        metavar="MM",
+        type=_finite("--step"),
+        help="regular grid of cell centres, cell size in mm (default 10)",
+    )
     grid.add_argument("--samples", metavar="N", type=int, help="seeded uniform random samples")
     sample.add_argument("--seed", metavar="S", type=int, default=0, help="random seed (default 0)")
-    sample.add_argument("--collisions", choices=("coal", "paper"), default="coal",
-                        help="interference model (default coal)")
-    sample.add_argument("--workers", metavar="N", type=int, default=None,
-                        help="worker processes (default: the number of cores)")
-    sample.add_argument("--out", metavar="DIR", default="out/sample",
-                        help="output directory; rerunning on it resumes (default out/sample)")
-    sample.add_argument("--ignore", metavar="NAME", action="append", default=[],
-                        help="leave a constraint out of feasibility (still counted); repeatable")
+    sample.add_argument(
+        "--collisions", choices=("coal", "paper"), default="coal", help="interference model (default coal)"
+    )
+    sample.add_argument(
+        "--workers", metavar="N", type=int, default=None, help="worker processes (default: the number of cores)"
+    )
+    sample.add_argument(
+        "--out",
+        metavar="DIR",
+        default="out/sample",
+        help="output directory; rerunning on it resumes (default out/sample)",
+    )
+    sample.add_argument(
+        "--ignore",
+        metavar="NAME",
+        action="append",
+        default=[],
+        help="leave a constraint out of feasibility (still counted); repeatable",
+    )
     sample.add_argument("--chunk-size", metavar="N", type=int, default=4096, help="samples per chunk")
-    sample.add_argument("--voxel", metavar="MM", type=_finite("--voxel"), default=8.0,
-                        help="voxel size of the check volume estimate (default 8)")
+    sample.add_argument(
+        "--voxel",
+        metavar="MM",
+        type=_finite("--voxel"),
+        default=8.0,
+        help="voxel size of the check volume estimate (default 8)",
+    )
 
-    geo = sub.add_parser("geometric", parents=[common],
-                         help="the paper's geometric method (Steps 1-15): workspace volumes, f1/f2 files")
-    geo.add_argument("--tool", metavar="MM", type=_finite("--tool"), action="append",
-                     help="tool length l_u, mm; repeat for several (default: the model's tool_lengths)")
+    geo = sub.add_parser(
+        "geometric", parents=[common], help="the paper's geometric method (Steps 1-15): workspace volumes, f1/f2 files"
+    )
+    geo.add_argument(
+        "--tool",
+        metavar="MM",
+        type=_finite("--tool"),
+        action="append",
+        help="tool length l_u, mm; repeat for several (default: the model's tool_lengths)",
+    )
     geo.add_argument("--dz", metavar="MM", type=_finite("--dz"), default=5.0, help="z step, mm (default 5)")
-    geo.add_argument("--dalpha", metavar="DEG", type=_finite("--dalpha", "deg"), default=0.1,
-                     help="alpha step, degrees (default 0.1)")
-    geo.add_argument("--dt", metavar="MM", type=_finite("--dt"), default=0.5,
-                     help="step along each half ellipse, mm (default 0.5)")
-    geo.add_argument("--f2-step", metavar="MM", type=_finite("--f2-step"), default=10.0,
-                     help="x step of the f2 points, mm (default 10)")
+    geo.add_argument(
+        "--dalpha",
+        metavar="DEG",
+        type=_finite("--dalpha", "deg"),
+        default=0.1,
+        help="alpha step, degrees (default 0.1)",
+    )
+    geo.add_argument(
+        "--dt", metavar="MM", type=_finite("--dt"), default=0.5, help="step along each half ellipse, mm (default 0.5)"
+    )
+    geo.add_argument(
+        "--f2-step",
+        metavar="MM",
+        type=_finite("--f2-step"),
+        default=10.0,
+        help="x step of the f2 points, mm (default 10)",
+    )
     geo.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     geo.add_argument("--out", metavar="DIR", default="out/geometric", help="output directory")
 
-    snap = sub.add_parser("snapshot", parents=[common],
-                          help="a meshcat scene of the machine (and workspace) saved as one HTML file")
-    snap.add_argument("--rho", metavar=("R1", "R2", "R3"), nargs=3, type=_finite("--rho"),
-                      help="slider positions, mm (default: the home pose)")
+    snap = sub.add_parser(
+        "snapshot", parents=[common], help="a meshcat scene of the machine (and workspace) saved as one HTML file"
+    )
+    snap.add_argument(
+        "--rho",
+        metavar=("R1", "R2", "R3"),
+        nargs=3,
+        type=_finite("--rho"),
+        help="slider positions, mm (default: the home pose)",
+    )
     snap.add_argument("--tool", metavar="MM", type=_finite("--tool"), default=0.0, help="tool length, mm")
     snap.add_argument("--workspace", metavar="DIR", help="a verne-mb sample output to show")
     snap.add_argument("--infeasible", action="store_true", help="also show infeasible sampled poses")
     snap.add_argument("--path", metavar="FILE", help="animate a path: rows of RHO1 RHO2 RHO3 (mm)")
-    snap.add_argument("--tip-path", metavar="FILE",
-                      help="animate a path of tool-tip points: rows of X Y Z (mm)")
+    snap.add_argument("--tip-path", metavar="FILE", help="animate a path of tool-tip points: rows of X Y Z (mm)")
     snap.add_argument("--out", metavar="FILE.html", required=True, help="the HTML file to write")
 
-    sw = sub.add_parser("sweep", parents=[common],
-                        help="design and tool-length sweeps on dask.distributed")
-    sw.add_argument("--param", metavar="KEY=V1,V2,...", action="append", required=True,
-                    help="a model-file key and its values (mm, deg); repeat for a cartesian product")
-    sw.add_argument("--tool", metavar="MM", type=_finite("--tool"), action="append",
-                    help="tool length, mm; repeat (default: the model's tool_lengths)")
+    sw = sub.add_parser("sweep", parents=[common], help="design and tool-length sweeps on dask.distributed")
+    sw.add_argument(
+        "--param",
+        metavar="KEY=V1,V2,...",
+        action="append",
+        required=True,
+        help="a model-file key and its values (mm, deg); repeat for a cartesian product",
+    )
+    sw.add_argument(
+        "--tool",
+        metavar="MM",
+        type=_finite("--tool"),
+        action="append",
+        help="tool length, mm; repeat (default: the model's tool_lengths)",
+    )
     sw_grid = sw.add_mutually_exclusive_group()
     sw_grid.add_argument("--step", metavar="MM", type=_finite("--step"), help="grid of cell centres, mm")
     sw_grid.add_argument("--samples", metavar="N", type=int, help="seeded random samples (default 100000)")
@@ -163,33 +235,66 @@ def _build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--chunk-size", metavar="N", type=int, default=4096)
     sw.add_argument("--out", metavar="DIR", required=True, help="output directory (resumable)")
 
-    cmp_ = sub.add_parser("compare", parents=[common],
-                          help="forward sampling against the geometric method: counts, IoU, causes")
-    cmp_.add_argument("--tool", metavar="MM", type=_finite("--tool"), action="append",
-                      help="tool length, mm; repeat (default: the model's tool_lengths)")
-    cmp_.add_argument("--collisions", choices=("coal", "paper"), default="coal",
-                      help="interference model of the forward sampling (default coal)")
-    cmp_.add_argument("--step", metavar="MM", type=_finite("--step"), default=20.0,
-                      help="grid step of the forward sampling, mm (default 20)")
+    cmp_ = sub.add_parser(
+        "compare", parents=[common], help="forward sampling against the geometric method: counts, IoU, causes"
+    )
+    cmp_.add_argument(
+        "--tool",
+        metavar="MM",
+        type=_finite("--tool"),
+        action="append",
+        help="tool length, mm; repeat (default: the model's tool_lengths)",
+    )
+    cmp_.add_argument(
+        "--collisions",
+        choices=("coal", "paper"),
+        default="coal",
+        help="interference model of the forward sampling (default coal)",
+    )
+    cmp_.add_argument(
+        "--step",
+        metavar="MM",
+        type=_finite("--step"),
+        default=20.0,
+        help="grid step of the forward sampling, mm (default 20)",
+    )
     cmp_.add_argument("--workers", metavar="N", type=int, default=None, help="sampling worker processes")
     cmp_.add_argument("--out", metavar="DIR", default="out/compare", help="output directory")
 
-    rep = sub.add_parser("report", parents=[common],
-                         help="the main job: sampling, geometric method, comparison, one HTML report")
+    rep = sub.add_parser(
+        "report", parents=[common], help="the main job: sampling, geometric method, comparison, one HTML report"
+    )
     rep.add_argument("--out", metavar="DIR", default="out/report", help="report directory (default out/report)")
-    rep.add_argument("--step", metavar="MM", type=_finite("--step"), default=20.0,
-                     help="grid step of the forward sampling, mm (default 20; finer is slower)")
-    rep.add_argument("--tool", metavar="MM", type=_finite("--tool"), action="append",
-                     help="tool length, mm; repeat (default: the model's tool_lengths)")
+    rep.add_argument(
+        "--step",
+        metavar="MM",
+        type=_finite("--step"),
+        default=20.0,
+        help="grid step of the forward sampling, mm (default 20; finer is slower)",
+    )
+    rep.add_argument(
+        "--tool",
+        metavar="MM",
+        type=_finite("--tool"),
+        action="append",
+        help="tool length, mm; repeat (default: the model's tool_lengths)",
+    )
     rep.add_argument("--workers", metavar="N", type=int, default=None, help="sampling worker processes")
 
-    build = sub.add_parser("build-model", parents=[common],
-                           help="generate the URDF and loop-closure file from the model file")
-    build.add_argument("--out", metavar="DIR", default=None,
-                       help="directory for <model>.urdf and <model>.closures.toml "
-                            "(default: beside the model file)")
-    build.add_argument("--check", action="store_true",
-                       help="only compare the files on disk with what would be generated (exit 1 if stale)")
+    build = sub.add_parser(
+        "build-model", parents=[common], help="generate the URDF and loop-closure file from the model file"
+    )
+    build.add_argument(
+        "--out",
+        metavar="DIR",
+        default=None,
+        help="directory for <model>.urdf and <model>.closures.toml (default: beside the model file)",
+    )
+    build.add_argument(
+        "--check",
+        action="store_true",
+        help="only compare the files on disk with what would be generated (exit 1 if stale)",
+    )
     return parser
 
 
@@ -235,8 +340,7 @@ def _cmd_fk(args) -> int:
         label = "P" if res.working_mode else "P (other mode)"
         lines += [
             f"{label:<10} x = {P.x_mm:.6f} mm   y = {P.y_mm:.6f} mm   z = {P.z_mm:.6f} mm",
-            f"rotation   alpha = {P.alpha_deg:.9f} deg   rot_y = {P.rot_y_deg:.3g} deg   "
-            f"rot_z = {P.rot_z_deg:.3g} deg",
+            f"rotation   alpha = {P.alpha_deg:.9f} deg   rot_y = {P.rot_y_deg:.3g} deg   rot_z = {P.rot_z_deg:.3g} deg",
             f"residual   {res.residual_m:.3g} m after {res.iterations} iterations",
         ]
     _emit(args, payload, "\n".join(lines))
@@ -259,8 +363,12 @@ def _cmd_ik(args) -> int:
     p = machine.params
     rho, alpha_deg, valid = analytic.ik(args.x, args.y, args.z, p)
     if not bool(valid):
-        payload = {"status": "unreachable", "rho_mm": None, "alpha_deg": None,
-                   "message": "no working-mode solution (rods pointing down, cos(alpha) > r1/R1)"}
+        payload = {
+            "status": "unreachable",
+            "rho_mm": None,
+            "alpha_deg": None,
+            "message": "no working-mode solution (rods pointing down, cos(alpha) > r1/R1)",
+        }
         _emit(args, payload, f"status     unreachable  ({payload['message']})")
         return EXIT_NOT_COMPUTED
     rho = [float(r) for r in rho]
@@ -271,25 +379,31 @@ def _cmd_ik(args) -> int:
     check = closure.solve(machine, rho, check_stroke=False)
     err = None
     if check.pose is not None and check.residual_m <= closure.TOL and check.working_mode:
-        err = float(np.linalg.norm(np.array([check.pose.x_mm - args.x, check.pose.y_mm - args.y,
-                                             check.pose.z_mm - args.z])))
+        err = float(
+            np.linalg.norm(np.array([check.pose.x_mm - args.x, check.pose.y_mm - args.y, check.pose.z_mm - args.z]))
+        )
     payload["multibody_status"] = check.status
     payload["multibody_error_mm"] = err
     if not in_stroke:
         bad = [f"rho{i + 1} = {r:g}" for i, r in enumerate(rho) if not p.rho_min <= r <= p.rho_max]
         payload["status"] = "out_of_stroke"
-        payload["message"] = (f"the pose needs {', '.join(bad)} mm, outside the stroke "
-                              f"[{p.rho_min:g}, {p.rho_max:g}] mm")
+        payload["message"] = f"the pose needs {', '.join(bad)} mm, outside the stroke [{p.rho_min:g}, {p.rho_max:g}] mm"
     elif err is None or err > IK_MATCH_TOL_MM:
         payload["status"] = "multibody_mismatch"
-        payload["message"] = ("the multibody model at these strokes puts P "
-                              + (f"{err:.3g} mm away" if err is not None else
-                                 f"nowhere in the working mode ({check.status}: {check.message})"))
+        payload["message"] = "the multibody model at these strokes puts P " + (
+            f"{err:.3g} mm away"
+            if err is not None
+            else f"nowhere in the working mode ({check.status}: {check.message})"
+        )
     status = payload["status"]
-    text = [f"status     {status}" + (f"  ({payload['message']})" if "message" in payload else ""),
-            "rho        " + "   ".join(f"rho{i + 1} = {r:.6f} mm" if abs(r) < 1e9 else f"rho{i + 1} = {r:.6g} mm"
-                                     for i, r in enumerate(rho)),
-            f"alpha      {payload['alpha_deg']:.9f} deg"]
+    text = [
+        f"status     {status}" + (f"  ({payload['message']})" if "message" in payload else ""),
+        "rho        "
+        + "   ".join(
+            f"rho{i + 1} = {r:.6f} mm" if abs(r) < 1e9 else f"rho{i + 1} = {r:.6g} mm" for i, r in enumerate(rho)
+        ),
+        f"alpha      {payload['alpha_deg']:.9f} deg",
+    ]
     if err is not None:
         text.append(f"multibody  fk at these rho: {check.status}, P within {err:.2g} mm")
     _emit(args, payload, "\n".join(text))
@@ -303,22 +417,26 @@ def _cmd_check(args) -> int:
 
     checker = Checker(closure.build(_load_params(args)))
     v = checker.check((args.rho1, args.rho2, args.rho3), args.tool, args.collisions)
-    lines = [f"status      {v.fk.status}" + (f"  ({v.fk.message})" if v.fk.message else ""),
-             f"feasible    {'yes' if v.feasible else 'no'}"
-             + (f"   violations: {', '.join(v.violations)}" if v.violations else "")]
+    lines = [
+        f"status      {v.fk.status}" + (f"  ({v.fk.message})" if v.fk.message else ""),
+        f"feasible    {'yes' if v.feasible else 'no'}"
+        + (f"   violations: {', '.join(v.violations)}" if v.violations else ""),
+    ]
     if v.computed:
         P = v.fk.pose
         U = v.tool_tip_mm
         lines += [
-            f"P           x = {P.x_mm:.3f}  y = {P.y_mm:.3f}  z = {P.z_mm:.3f} mm   "
-            f"alpha = {P.alpha_deg:.4f} deg",
+            f"P           x = {P.x_mm:.3f}  y = {P.y_mm:.3f}  z = {P.z_mm:.3f} mm   alpha = {P.alpha_deg:.4f} deg",
             f"tool tip    x = {U[0]:.3f}  y = {U[1]:.3f}  z = {U[2]:.3f} mm   (l_u = {args.tool:g} mm)",
             "joint       delta deg   beta deg   margin deg",
         ]
         lines += [f"{n:<10} {d:10.3f} {b:10.3f} {mg:12.3f}" for n, (d, b, mg) in zip(JOINTS, v.joints)]
         if args.collisions == "coal":
-            lines.append("collisions  " + (", ".join(f"{a}-{b}" for a, b in v.collisions) or "none")
-                         + f"   (min distance {v.min_distance_mm:.2f} mm)")
+            lines.append(
+                "collisions  "
+                + (", ".join(f"{a}-{b}" for a, b in v.collisions) or "none")
+                + f"   (min distance {v.min_distance_mm:.2f} mm)"
+            )
         lines.append(f"margins     sigma_min = {v.sigma_min:.3g}   serial = {v.serial_margin_deg:.2f} deg")
     _emit(args, v.as_dict(), "\n".join(lines))
     return EXIT_OK if v.computed else EXIT_NOT_COMPUTED
@@ -336,8 +454,7 @@ def _progress_bar(label: str):
     def update(done: int, total: int) -> None:
         nonlocal bar
         if bar is None:
-            bar = tqdm(total=total, initial=done, unit="chunk", desc=label, file=sys.stderr,
-                       disable=None, leave=False)
+            bar = tqdm(total=total, initial=done, unit="chunk", desc=label, file=sys.stderr, disable=None, leave=False)
         else:
             bar.update(done - bar.n)
         if done >= total:
@@ -357,24 +474,37 @@ def _cmd_sample(args) -> int:
     p = _load_params(args)
     tools = tuple(args.tool) if args.tool else p.tool_lengths
     step = args.step if args.step is not None or args.samples is not None else 10.0
-    plan = sampling.Plan.make(p, step_mm=step, samples=args.samples, seed=args.seed,
-                              chunk_size=args.chunk_size)
+    plan = sampling.Plan.make(p, step_mm=step, samples=args.samples, seed=args.seed, chunk_size=args.chunk_size)
     progress = _progress_bar("sampling")
     try:
-        summary = sampling.run(p, plan, tools, args.collisions, args.out, workers=args.workers,
-                               ignore=tuple(args.ignore), voxel_mm=args.voxel, progress=progress)
+        summary = sampling.run(
+            p,
+            plan,
+            tools,
+            args.collisions,
+            args.out,
+            workers=args.workers,
+            ignore=tuple(args.ignore),
+            voxel_mm=args.voxel,
+            progress=progress,
+        )
     except KeyboardInterrupt:
         progress.close()
-        sys.stderr.write(f"verne-mb: interrupted; the finished chunks are kept in {args.out}: "
-                         "rerun the same command to resume\n")
+        sys.stderr.write(
+            f"verne-mb: interrupted; the finished chunks are kept in {args.out}: rerun the same command to resume\n"
+        )
         return 130
-    lines = [f"{summary['samples']} samples ({plan.mode}), {args.collisions} interference model, "
-             f"{summary['elapsed_s']:.1f} s"
-             + (f", {summary['samples_per_s']:.0f} samples/s" if summary["samples_per_s"] else ""),
-             "tool mm  point  volume m3   stderr m3   voxel m3   feasible",]
+    lines = [
+        f"{summary['samples']} samples ({plan.mode}), {args.collisions} interference model, "
+        f"{summary['elapsed_s']:.1f} s"
+        + (f", {summary['samples_per_s']:.0f} samples/s" if summary["samples_per_s"] else ""),
+        "tool mm  point  volume m3   stderr m3   voxel m3   feasible",
+    ]
     for r in summary["results"]:
-        lines.append(f"{r['tool_mm']:7g}  {r['point']:>5}  {r['volume_m3']:.5f}   {r['volume_stderr_m3']:.5f}"
-                     f"     {r['volume_voxel_m3']:.5f}    {r['feasible_samples']}")
+        lines.append(
+            f"{r['tool_mm']:7g}  {r['point']:>5}  {r['volume_m3']:.5f}   {r['volume_stderr_m3']:.5f}"
+            f"     {r['volume_voxel_m3']:.5f}    {r['feasible_samples']}"
+        )
     lines.append(f"written to {args.out}/summary.json")
     _emit(args, summary, "\n".join(lines))
     return EXIT_OK
@@ -385,11 +515,21 @@ def _cmd_geometric(args) -> int:
 
     p = _load_params(args)
     tools = tuple(args.tool) if args.tool else p.tool_lengths
-    summary = geometric.run(p, tools, args.out, dz=args.dz, dalpha_deg=args.dalpha, dt_mm=args.dt,
-                            f2_dx_mm=args.f2_step, figures=not args.no_figures)
-    lines = [f"geometric method: dz = {summary['steps']['dz_mm']:.3f} mm, "
-             f"dalpha = {summary['steps']['dalpha_deg']:.4f} deg, {summary['elapsed_s']:.1f} s",
-             "tool mm  point  volume m3"]
+    summary = geometric.run(
+        p,
+        tools,
+        args.out,
+        dz=args.dz,
+        dalpha_deg=args.dalpha,
+        dt_mm=args.dt,
+        f2_dx_mm=args.f2_step,
+        figures=not args.no_figures,
+    )
+    lines = [
+        f"geometric method: dz = {summary['steps']['dz_mm']:.3f} mm, "
+        f"dalpha = {summary['steps']['dalpha_deg']:.4f} deg, {summary['elapsed_s']:.1f} s",
+        "tool mm  point  volume m3",
+    ]
     lines += [f"{r['tool_mm']:7g}  {r['point']:>5}  {r['volume_m3']:.5f}" for r in summary["results"]]
     lines.append(f"written to {args.out}/summary.json (f1, f2 files and figures beside it)")
     _emit(args, summary, "\n".join(lines))
@@ -428,16 +568,24 @@ def _cmd_snapshot(args) -> int:
             bad = int(np.flatnonzero(np.isnan(path).any(axis=1))[0])
             raise InputError(f"--tip-path: row {bad + 1} is out of reach")
     try:
-        snap = viewer.snapshot(checker, args.rho, args.tool, args.workspace, path, args.out,
-                               infeasible=args.infeasible)
+        snap = viewer.snapshot(checker, args.rho, args.tool, args.workspace, path, args.out, infeasible=args.infeasible)
     except ValueError as exc:
         sys.stderr.write(f"verne-mb: {exc}\n")
         return EXIT_NOT_COMPUTED
     v = snap.verdict
-    payload = {"status": v.fk.status, "out": args.out, "feasible": v.feasible, "violations": v.violations,
-               "collisions": [list(c) for c in v.collisions]}
-    _emit(args, payload, f"wrote {args.out}  (pose {v.fk.status}, "
-                         f"{'feasible' if v.feasible else 'violations: ' + ', '.join(v.violations)})")
+    payload = {
+        "status": v.fk.status,
+        "out": args.out,
+        "feasible": v.feasible,
+        "violations": v.violations,
+        "collisions": [list(c) for c in v.collisions],
+    }
+    _emit(
+        args,
+        payload,
+        f"wrote {args.out}  (pose {v.fk.status}, "
+        f"{'feasible' if v.feasible else 'violations: ' + ', '.join(v.violations)})",
+    )
     return EXIT_OK
 
 
@@ -451,8 +599,17 @@ def _cmd_sweep(args) -> int:
     tools = tuple(args.tool) if args.tool else p.tool_lengths
     samples = args.samples if args.samples is not None or args.step is not None else 100_000
     plan = sampling.Plan.make(p, step_mm=args.step, samples=samples, seed=args.seed, chunk_size=args.chunk_size)
-    result = sweep.run(p, swept, plan, tools, args.collisions, args.out, scheduler=args.scheduler,
-                       n_workers=args.workers, progress=_progress_bar("sweep"))
+    result = sweep.run(
+        p,
+        swept,
+        plan,
+        tools,
+        args.collisions,
+        args.out,
+        scheduler=args.scheduler,
+        n_workers=args.workers,
+        progress=_progress_bar("sweep"),
+    )
     plot = sweep.plot_sensitivity(result, Path(args.out) / "sensitivity.png") if result["sensitivity"] else None
     lines = []
     for v in result["variants"]:
@@ -463,8 +620,10 @@ def _cmd_sweep(args) -> int:
         vols = "  ".join(f"{r['point']}@{r['tool_mm']:g}: {r['volume_m3']:.5f}" for r in v["results"])
         lines.append(f"{tag}: {vols}")
     for k, s in result["sensitivity"].items():
-        lines.append(f"d V / d {k}: " + "  ".join(f"{x['point']}@{x['tool_mm']:g}: {x['dV_dkey_m3_per_unit']:.3e}"
-                                                 for x in s["slopes"]))
+        lines.append(
+            f"d V / d {k}: "
+            + "  ".join(f"{x['point']}@{x['tool_mm']:g}: {x['dV_dkey_m3_per_unit']:.3e}" for x in s["slopes"])
+        )
     lines.append(f"written to {Path(args.out) / 'sweep.json'}" + (f" and {plot}" if plot else ""))
     _emit(args, result, "\n".join(lines))
     return EXIT_OK
@@ -493,8 +652,10 @@ def _check_tool_fits(p, tool_mm: float) -> None:
     gap = p.z_table - p.z_hood
     longest = gap / math.cos(math.radians(MAX_PLATFORM_ROTATION_DEG)) - p.l_p2 - p.l_p1
     if not tool_mm < longest:
-        raise InputError(f"--tool: {tool_mm:g} mm does not fit between the hood and the table in any "
-                         f"working-mode pose (the workspace is empty beyond {longest:.0f} mm)")
+        raise InputError(
+            f"--tool: {tool_mm:g} mm does not fit between the hood and the table in any "
+            f"working-mode pose (the workspace is empty beyond {longest:.0f} mm)"
+        )
 
 
 def _cmd_compare(args) -> int:
@@ -507,21 +668,26 @@ def _cmd_compare(args) -> int:
     tools = _step_and_tools(args, p)
     out = Path(args.out)
     plan = sampling.Plan.make(p, step_mm=args.step)
-    sampled = sampling.run(p, plan, tools, args.collisions, out / "sample", workers=args.workers,
-                           progress=_progress_bar("sampling"))
+    sampled = sampling.run(
+        p, plan, tools, args.collisions, out / "sample", workers=args.workers, progress=_progress_bar("sampling")
+    )
     empty = sorted({r["tool_mm"] for r in sampled["results"] if r["feasible_samples"] == 0})
     if empty:
-        raise InputError(f"--tool: no feasible pose was sampled with l_u = {', '.join(f'{t:g}' for t in empty)} "
-                         f"mm ({args.collisions} model, step {args.step:g} mm); nothing to compare")
+        raise InputError(
+            f"--tool: no feasible pose was sampled with l_u = {', '.join(f'{t:g}' for t in empty)} "
+            f"mm ({args.collisions} model, step {args.step:g} mm); nothing to compare"
+        )
     geo = geometric.run(p, tools, out / "geometric")
     result, _ = compare.compare_run(p, out / "sample", geo, args.collisions, progress=_progress_bar("comparing"))
     files.write_json(out / "compare.json", result)
     lines = ["tool mm  point  sampled m3  geometric m3   IoU     Hausdorff mm  only sampled  only geometric"]
     for r in result["results"]:
-        lines.append(f"{r['tool_mm']:7g}  {r['point']:>5}  {r['volume_sampled_m3']:.5f}     "
-                     f"{r['volume_geometric_m3']:.5f}      {r['iou']:.4f}  {r['hausdorff_mm']:8.1f}      "
-                     f"{r['only_sampled']:8d}      "
-                     f"{r['only_geometric']:8d}   {r['causes']}")
+        lines.append(
+            f"{r['tool_mm']:7g}  {r['point']:>5}  {r['volume_sampled_m3']:.5f}     "
+            f"{r['volume_geometric_m3']:.5f}      {r['iou']:.4f}  {r['hausdorff_mm']:8.1f}      "
+            f"{r['only_sampled']:8d}      "
+            f"{r['only_geometric']:8d}   {r['causes']}"
+        )
     lines.append(f"written to {out / 'compare.json'}")
     _emit(args, result, "\n".join(lines))
     return EXIT_OK
@@ -542,16 +708,22 @@ def _cmd_report(args) -> int:
         bar.update(done - bar.n)
 
     try:
-        rep = report.build(p, args.out, step_mm=args.step, tools=tools, workers=args.workers,
-                           progress=progress)
+        rep = report.build(p, args.out, step_mm=args.step, tools=tools, workers=args.workers, progress=progress)
     except KeyboardInterrupt:
         sys.stderr.write(f"verne-mb: interrupted; rerun the same command to resume the sampling in {args.out}\n")
         return 130
     finally:
         bar.close()
-    _emit(args, {"status": "ok", "index": str(Path(args.out) / "index.html"), "findings": rep["findings"],
-                 "elapsed_s": rep["elapsed_s"]},
-          f"{rep['findings']}\n\nwrote {Path(args.out) / 'index.html'} ({rep['elapsed_s']:.0f} s)")
+    _emit(
+        args,
+        {
+            "status": "ok",
+            "index": str(Path(args.out) / "index.html"),
+            "findings": rep["findings"],
+            "elapsed_s": rep["elapsed_s"],
+        },
+        f"{rep['findings']}\n\nwrote {Path(args.out) / 'index.html'} ({rep['elapsed_s']:.0f} s)",
+    )
     return EXIT_OK
 
 
@@ -561,10 +733,14 @@ def _cmd_build_model(args) -> int:
     p = _load_params(args)
     if args.check:
         urdf_path, closures_path = urdf.output_paths(p.source, args.out)
-        stale = [str(path) for path, text in
-                 ((urdf_path, urdf.urdf_text(p, urdf_path.stem)),
-                  (closures_path, urdf.closures_text(p, urdf_path.name)))
-                 if not path.exists() or path.read_text(encoding="utf-8") != text]
+        stale = [
+            str(path)
+            for path, text in (
+                (urdf_path, urdf.urdf_text(p, urdf_path.stem)),
+                (closures_path, urdf.closures_text(p, urdf_path.name)),
+            )
+            if not path.exists() or path.read_text(encoding="utf-8") != text
+        ]
         payload = {"status": "stale" if stale else "ok", "stale": stale}
         _emit(args, payload, "up to date" if not stale else "stale: " + ", ".join(stale))
         return EXIT_NOT_COMPUTED if stale else EXIT_OK
@@ -574,10 +750,18 @@ def _cmd_build_model(args) -> int:
     return EXIT_OK
 
 
-_COMMANDS = {"fk": _cmd_fk, "ik": _cmd_ik, "check": _cmd_check, "sample": _cmd_sample,
-             "geometric": _cmd_geometric, "snapshot": _cmd_snapshot, "compare": _cmd_compare, "sweep": _cmd_sweep,
-             "report": _cmd_report,
-             "build-model": _cmd_build_model}
+_COMMANDS = {
+    "fk": _cmd_fk,
+    "ik": _cmd_ik,
+    "check": _cmd_check,
+    "sample": _cmd_sample,
+    "geometric": _cmd_geometric,
+    "snapshot": _cmd_snapshot,
+    "compare": _cmd_compare,
+    "sweep": _cmd_sweep,
+    "report": _cmd_report,
+    "build-model": _cmd_build_model,
+}
 
 
 def main(argv: list[str] | None = None) -> int:

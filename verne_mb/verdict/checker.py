@@ -36,8 +36,9 @@ def _check_tool(tool_mm: float) -> None:
 
 @dataclass
 class BatchState:
-    """Many slider triples solved on the multibody model, with what every
-    verdict reads off them (tool independent). Arrays over N samples.
+    """Many slider triples solved on the multibody model, with what every verdict reads off them (tool independent).
+
+    Arrays over N samples.
 
     Attributes:
         rho: (N, 3) sliders, mm. q: (N, nq) configurations (seeds where not closed).
@@ -364,12 +365,13 @@ def read_batch(checker: Checker, rho, Q, status, residual, R_rod, R_housing) -> 
 
     Args:
         checker: the checker (machine and GLK limit).
-        rho: (N, 3) sliders, mm. Q: (N, nq) configurations.
+        rho: (N, 3) sliders, mm.
+        Q: (N, nq) configurations.
         status: (N,) solver statuses; ``ok`` rows that turn out not to be in
             the working mode become ``unassemblable``.
         residual: (N,) largest closure distance, m (inf where not solved).
-        R_rod, R_housing: (N, 6, 3, 3) world rotations of the rod tip frames
-            and the platform housing frames at Q (NaN where not solved).
+        R_rod: (N, 6, 3, 3) world rotations of the rod tip frames at Q (NaN where not solved).
+        R_housing: (N, 6, 3, 3) world rotations of the platform housing frames at Q.
     """
     m = checker.machine
     # rods: A -> tip = R_rod @ l_k (the rod vector in tip-frame coordinates)

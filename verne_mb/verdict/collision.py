@@ -42,8 +42,10 @@ def _box(x, y, z):
 
 
 def slider_boxes(p, i: int, rho_mm: float | None = None):
-    """x, y, z intervals (mm) of guideway i (world) and carriage i (z about
-    ``rho_mm``, or about 0 in the slider frame when None).
+    """The x, y, z intervals (mm) of guideway i (world) and of carriage i.
+
+    The carriage's z interval is about ``rho_mm``, or about 0 in the slider
+    frame when ``rho_mm`` is None.
     """
     s = p.shapes
     if i == 1:
@@ -80,8 +82,9 @@ class CollisionModel:
     _pool: object = None
 
     def check(self, machine: Machine, q: np.ndarray, distances: bool = True):
-        """Colliding pairs (names) and the minimum distance (mm) over all pairs
-        at ``q``. Signed: negative for penetration (coal's convention).
+        """Colliding pairs (names) and the minimum distance (mm) over all pairs at ``q``.
+
+        Signed: negative for penetration (coal's convention).
         """
         hits = self.colliding_pairs(machine, q)
         d_min = self.closest_pair(machine, q)[0] if distances else float("nan")
@@ -96,8 +99,9 @@ class CollisionModel:
         return [self.pairs[k] for k in range(len(self.pairs)) if results[k].isCollision()]
 
     def closest_pair(self, machine: Machine, q: np.ndarray) -> tuple[float, tuple[str, str] | None]:
-        """The smallest signed distance (mm, negative for penetration) over
-        the pairs at ``q`` and the pair that has it (None without pairs).
+        """The smallest signed distance over the pairs at ``q`` and the pair that has it.
+
+        Distance in mm, negative for penetration; (NaN, None) without pairs.
         """
         if not self.pairs:
             return float("nan"), None
@@ -119,8 +123,10 @@ class CollisionModel:
                 _robust_requests(gd)
         if len(Q) == 0:
             return np.zeros(0, dtype=bool)
-        return np.asarray(pin.computeCollisionsInParallel(
-            1, self._pool, np.ascontiguousarray(np.asarray(Q, dtype=float).T), False), dtype=bool)
+        return np.asarray(
+            pin.computeCollisionsInParallel(1, self._pool, np.ascontiguousarray(np.asarray(Q, dtype=float).T), False),
+            dtype=bool,
+        )
 
     def distance(self, machine: Machine, q: np.ndarray, a: str, b: str) -> float:
         """Distance (mm) between two named bodies at ``q`` (they need not be a pair)."""
@@ -128,9 +134,14 @@ class CollisionModel:
         ga = self.geom_model.geometryObjects[self.geom_model.getGeometryId(a)]
         gb = self.geom_model.geometryObjects[self.geom_model.getGeometryId(b)]
         req, res = coal.DistanceRequest(), coal.DistanceResult()
-        coal.distance(ga.geometry, coal.Transform3s(self.geom_data.oMg[self.geom_model.getGeometryId(a)]),
-                      gb.geometry, coal.Transform3s(self.geom_data.oMg[self.geom_model.getGeometryId(b)]),
-                      req, res)
+        coal.distance(
+            ga.geometry,
+            coal.Transform3s(self.geom_data.oMg[self.geom_model.getGeometryId(a)]),
+            gb.geometry,
+            coal.Transform3s(self.geom_data.oMg[self.geom_model.getGeometryId(b)]),
+            req,
+            res,
+        )
         return res.min_distance / _MM
 
 
@@ -174,16 +185,18 @@ def build(machine: Machine, tool_mm: float, only_with: str | None = None) -> Col
 
     for rod in RODS:
         L = p.rod_length(rod) * _MM
-        add(f"rod{rod}", model.getJointId(f"A{rod}_beta"), coal.Capsule(s["rod_radius"] * _MM, L),
-            (0.0, 0.0, L / 2))
+        add(f"rod{rod}", model.getJointId(f"A{rod}_beta"), coal.Capsule(s["rod_radius"] * _MM, L), (0.0, 0.0, L / 2))
     platform = machine.platform_joint
     box, centre = _box(s["platform_x"], s["platform_y"], (-p.l_p2, 0.0))
     add("platform", platform, box, centre)
-    add("spindle", platform, coal.Cylinder(s["spindle_radius"] * _MM, p.l_p1 * _MM),
-        (0.0, 0.0, p.l_p1 * _MM / 2))
+    add("spindle", platform, coal.Cylinder(s["spindle_radius"] * _MM, p.l_p1 * _MM), (0.0, 0.0, p.l_p1 * _MM / 2))
     if tool_mm > 0.0:
-        add("tool", platform, coal.Cylinder(s["tool_radius"] * _MM, tool_mm * _MM),
-            (0.0, 0.0, (p.l_p1 + tool_mm / 2) * _MM))
+        add(
+            "tool",
+            platform,
+            coal.Cylinder(s["tool_radius"] * _MM, tool_mm * _MM),
+            (0.0, 0.0, (p.l_p1 + tool_mm / 2) * _MM),
+        )
     box, centre = _box(s["hood_x"], s["hood_y"], (p.z_hood - s["hood_thickness"], p.z_hood))
     add("hood", 0, box, centre)
     box, centre = _box(s["table_x"], s["table_y"], (p.z_table, p.z_table + s["table_thickness"]))

@@ -42,6 +42,7 @@ class GLKLimit:
 
     @classmethod
     def from_params(cls, p: Params) -> GLKLimit:
+        """The limit curve of the model file's ``[glk]`` table."""
         return cls(p.glk_delta_deg, p.glk_beta_max_deg)
 
     def beta_limit(self, delta_deg):
@@ -55,8 +56,9 @@ class GLKLimit:
         return (np.abs(delta_deg) <= self.delta[-1]) & (np.abs(beta_deg) <= self.beta_limit(delta_deg))
 
     def margin(self, delta_deg, beta_deg):
-        """Signed distance (degrees) of (delta, beta) to the limit boundary,
-        positive inside, negative outside; arrays broadcast.
+        """Signed distance (degrees) of (delta, beta) to the limit boundary.
+
+        Positive inside, negative outside; arrays broadcast.
         """
         d_, b_ = np.broadcast_arrays(np.asarray(delta_deg, float), np.asarray(beta_deg, float))
         ax = d_[..., None] - self._a[:, 0]  # point minus edge start, per edge
@@ -101,8 +103,9 @@ def joint_angles_of_frames(universal_rad: np.ndarray, R_housing: np.ndarray, R_r
 
 
 def closure_frame_rotations(machine: Machine) -> tuple[np.ndarray, np.ndarray]:
-    """World rotations (6, 3, 3) of the rod tip frames and of the platform
-    housing frames, from the closure data of the last residual evaluation.
+    """World rotations (6, 3, 3) of the rod tip frames and of the platform housing frames.
+
+    Read from the closure data of the last residual evaluation.
     """
     cds = machine.constraint_datas
     return np.array([cd.oMc1.rotation for cd in cds]), np.array([cd.oMc2.rotation for cd in cds])

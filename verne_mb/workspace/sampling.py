@@ -70,8 +70,20 @@ MAX_WORKERS = 256
 RANDOM_BLOCK = 4096
 
 #: Arrays of a chunk file (see :func:`load`).
-CHUNK_KEYS = ("rho_mm", "status", "closed", "pose", "joints_deg", "margins_deg", "serial_margin_deg",
-              "residual_m", "bits", "tangent", "index", "compute_s")
+CHUNK_KEYS = (
+    "rho_mm",
+    "status",
+    "closed",
+    "pose",
+    "joints_deg",
+    "margins_deg",
+    "serial_margin_deg",
+    "residual_m",
+    "bits",
+    "tangent",
+    "index",
+    "compute_s",
+)
 
 
 @dataclass(frozen=True)
@@ -99,8 +111,9 @@ class Plan:
     rho_max: float
 
     @classmethod
-    def make(cls, p: Params, step_mm: float | None = None, samples: int | None = None,
-             seed: int = 0, chunk_size: int = 4096) -> Plan:
+    def make(
+        cls, p: Params, step_mm: float | None = None, samples: int | None = None, seed: int = 0, chunk_size: int = 4096
+    ) -> Plan:
         """A grid plan or a random one; exactly one of ``step_mm`` and ``samples``.
 
         Args:
@@ -128,9 +141,11 @@ class Plan:
                 raise InputError(f"--step: expected a positive length in mm, got {step_mm:g}")
             per_axis = span / step_mm
             if not per_axis - 1e-9 <= MAX_PER_AXIS:
-                raise InputError(f"--step: {step_mm:g} mm is too fine: at most {MAX_PER_AXIS} cells per slider "
-                                 f"({MAX_PER_AXIS ** 3:.3g} samples), a step of at least "
-                                 f"{span / MAX_PER_AXIS:.3f} mm")
+                raise InputError(
+                    f"--step: {step_mm:g} mm is too fine: at most {MAX_PER_AXIS} cells per slider "
+                    f"({MAX_PER_AXIS**3:.3g} samples), a step of at least "
+                    f"{span / MAX_PER_AXIS:.3f} mm"
+                )
             n = max(1, math.ceil(per_axis - 1e-9))
             return cls("grid", n**3, n, span / n, 0, int(chunk_size), p.rho_min, p.rho_max)
         if not 2 <= samples <= MAX_SAMPLES:  # two at least, for the volume's standard error
@@ -186,8 +201,9 @@ class Plan:
         return d
 
 
-def evaluate_chunk(checker: Checker, rho: np.ndarray, tools: tuple[float, ...], collisions: str,
-                   ignore: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+def evaluate_chunk(
+    checker: Checker, rho: np.ndarray, tools: tuple[float, ...], collisions: str, ignore: tuple[str, ...] = ()
+) -> dict[str, np.ndarray]:
     """Solve and judge one chunk of slider triples for every tool length.
 
     Args:
@@ -231,6 +247,7 @@ def evaluate_chunk(checker: Checker, rho: np.ndarray, tools: tuple[float, ...], 
 
 
 # -- running -----------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class ChunkJob:
@@ -314,15 +331,24 @@ def _chunk_ok(path: Path, plan: Plan, c: int, n_tools: int) -> bool:
         return False
     idx = plan.chunk_indices(c)
     n = len(idx)
-    return (np.array_equal(arrays["index"], idx) and arrays["bits"].shape == (n_tools, n)
-            and all(len(arrays[k]) == n for k in CHUNK_KEYS if k not in ("bits", "compute_s")))
+    return (
+        np.array_equal(arrays["index"], idx)
+        and arrays["bits"].shape == (n_tools, n)
+        and all(len(arrays[k]) == n for k in CHUNK_KEYS if k not in ("bits", "compute_s"))
+    )
 
 
 def run_signature(p: Params, plan: Plan, tools, collisions, ignore) -> dict:
     """What identifies a run: reusing chunks is allowed only when it matches."""
     model = hashlib.sha256(json.dumps(p.raw, sort_keys=True).encode()).hexdigest()
-    signature = {"format": FORMAT, "model_sha256": model, "plan": plan.describe(),
-                 "tools_mm": [float(t) for t in tools], "collisions": collisions, "ignore": sorted(ignore)}
+    signature = {
+        "format": FORMAT,
+        "model_sha256": model,
+        "plan": plan.describe(),
+        "tools_mm": [float(t) for t in tools],
+        "collisions": collisions,
+        "ignore": sorted(ignore),
+    }
     if plan.mode == "random":  # random streams per block (older random runs drew one per chunk)
         signature["random_block"] = RANDOM_BLOCK
     return signature
@@ -390,8 +416,9 @@ def prepare(p: Params, plan: Plan, tools, collisions: str, out_dir, ignore=()) -
         except (OSError, UnicodeDecodeError, json.JSONDecodeError):
             old = None
         if old != signature:
-            raise InputError(f"--out: {out} holds a run with other arguments or another model; "
-                             "use another --out (or delete it)")
+            raise InputError(
+                f"--out: {out} holds a run with other arguments or another model; use another --out (or delete it)"
+            )
     else:
         files.write_json(sig_path, signature)
     for directory in (out, chunk_dir, out / "meshes"):
@@ -401,8 +428,7 @@ def prepare(p: Params, plan: Plan, tools, collisions: str, out_dir, ignore=()) -
     return PreparedRun(p, plan, tools, collisions, ignore, out, jobs, plan.n_chunks - len(todo))
 
 
-def finish(run: PreparedRun, elapsed: float, workers: int, voxel_mm: float = 8.0,
-           meshes: bool = True) -> dict:
+def finish(run: PreparedRun, elapsed: float, workers: int, voxel_mm: float = 8.0, meshes: bool = True) -> dict:
     """Summarize a run whose chunks are all on disk.
 
     Writes ``summary.json``, the feasible files and (``meshes``) the STL
@@ -427,17 +453,22 @@ def finish(run: PreparedRun, elapsed: float, workers: int, voxel_mm: float = 8.0
             mesh = mesh_io.surface(occ)
             path = mesh_io.write_stl(mesh, out / "meshes" / f"{point}_tool{tool:g}mm.stl")
             res = next(r for r in summary["results"] if r["tool_mm"] == tool and r["point"] == point)
-            res["mesh"] = {"stl": str(path.relative_to(out)), "volume_m3": float(abs(mesh.volume)) * 1e-9,
-                           "watertight": bool(mesh.is_watertight)}
+            res["mesh"] = {
+                "stl": str(path.relative_to(out)),
+                "volume_m3": float(abs(mesh.volume)) * 1e-9,
+                "watertight": bool(mesh.is_watertight),
+            }
     computed = run.computed_samples
-    summary.update({
-        "elapsed_s": elapsed,
-        "samples_per_s": computed / elapsed if computed and elapsed > 0 else None,
-        "computed_samples": computed,
-        "reused_chunks": run.reused,
-        "workers": workers,
-        "compute_s": float(data["compute_s"].sum()),
-    })
+    summary.update(
+        {
+            "elapsed_s": elapsed,
+            "samples_per_s": computed / elapsed if computed and elapsed > 0 else None,
+            "computed_samples": computed,
+            "reused_chunks": run.reused,
+            "workers": workers,
+            "compute_s": float(data["compute_s"].sum()),
+        }
+    )
     write_feasible(out, p, data, run.tools, run.collisions, run.ignore, plan)
     files.write_json(out / "summary.json", summary)
     return summary
@@ -492,9 +523,19 @@ def _compute_in_pool(jobs: list[ChunkJob], workers: int, chunk_dir: Path, on_don
         files.remove_stale_temporaries(chunk_dir)  # of workers stopped mid-write
 
 
-def run(p: Params, plan: Plan, tools, collisions: str, out_dir: str | Path, *,
-        workers: int | None = None, ignore=(), voxel_mm: float = 8.0, meshes: bool = True,
-        progress: Callable[[int, int], None] | None = None) -> dict:
+def run(
+    p: Params,
+    plan: Plan,
+    tools,
+    collisions: str,
+    out_dir: str | Path,
+    *,
+    workers: int | None = None,
+    ignore=(),
+    voxel_mm: float = 8.0,
+    meshes: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict:
     """Sample, judge, write ``out_dir``; returns the summary (also ``summary.json``).
 
     The output directory is locked for the whole run: a second run on it
@@ -562,8 +603,9 @@ def load(out_dir: str | Path) -> dict[str, np.ndarray]:
         try:
             arrays = _read_chunk(f)
         except Exception:  # noqa: BLE001 - any unreadable file is reported the same way
-            raise InputError(f"{f}: a damaged chunk file; rerun the sample command on {out_dir} "
-                             "to recompute it") from None
+            raise InputError(
+                f"{f}: a damaged chunk file; rerun the sample command on {out_dir} to recompute it"
+            ) from None
         for k, v in arrays.items():
             parts.setdefault(k, []).append(v)
     if not parts:
@@ -587,8 +629,8 @@ def load(out_dir: str | Path) -> dict[str, np.ndarray]:
 
 # -- results -----------------------------------------------------------------
 
-def summarize(p: Params, plan: Plan, data, tools, collisions, ignore, voxel_mm,
-              grids: dict | None = None) -> dict:
+
+def summarize(p: Params, plan: Plan, data, tools, collisions, ignore, voxel_mm, grids: dict | None = None) -> dict:
     """The ``summary.json`` of a run, from its loaded chunks.
 
     Per tool length (mm) and point (P, U): both volume estimates (m^3, see
@@ -620,8 +662,7 @@ def summarize(p: Params, plan: Plan, data, tools, collisions, ignore, voxel_mm,
                 "violations": counts,
             }
             if len(pts):
-                res["bounds_mm"] = {ax: [float(pts[:, i].min()), float(pts[:, i].max())]
-                                    for i, ax in enumerate("xyz")}
+                res["bounds_mm"] = {ax: [float(pts[:, i].min()), float(pts[:, i].max())] for i, ax in enumerate("xyz")}
                 a = data["pose"][feas, 3]
                 res["alpha_deg"] = [float(a.min()), float(a.max())]
             results.append(res)
@@ -648,16 +689,19 @@ def write_feasible(out: Path, p: Params, data, tools, collisions, ignore, plan: 
         feas = volumes.feasible_mask(data, t, names, ignore)
         d_pu = p.l_p1 + tool
         tan = data["tangent"][feas]
-        files.write_npz(out / f"feasible_tool{tool:g}mm.npz", {
-            "constraint_names": np.array(names),
-            "rho_mm": data["rho_mm"][feas],
-            "pose": data["pose"][feas],
-            "pose_columns": np.array(["x_mm", "y_mm", "z_mm", "alpha_deg", "rot_y_deg", "rot_z_deg"]),
-            "tool_tip_mm": volumes.points_of(data, "U", d_pu)[feas],
-            "violation_bits": data["bits"][t][feas],
-            "joint_margins_deg": data["margins_deg"][feas],
-            "serial_margin_deg": data["serial_margin_deg"][feas],
-            "jac_det_P": volumes.jacobian_det(tan, "P", d_pu),
-            "jac_det_U": volumes.jacobian_det(tan, "U", d_pu),
-            "weight_m3": np.full(int(feas.sum()), plan.weight_m3),
-        })
+        files.write_npz(
+            out / f"feasible_tool{tool:g}mm.npz",
+            {
+                "constraint_names": np.array(names),
+                "rho_mm": data["rho_mm"][feas],
+                "pose": data["pose"][feas],
+                "pose_columns": np.array(["x_mm", "y_mm", "z_mm", "alpha_deg", "rot_y_deg", "rot_z_deg"]),
+                "tool_tip_mm": volumes.points_of(data, "U", d_pu)[feas],
+                "violation_bits": data["bits"][t][feas],
+                "joint_margins_deg": data["margins_deg"][feas],
+                "serial_margin_deg": data["serial_margin_deg"][feas],
+                "jac_det_P": volumes.jacobian_det(tan, "P", d_pu),
+                "jac_det_U": volumes.jacobian_det(tan, "U", d_pu),
+                "weight_m3": np.full(int(feas.sum()), plan.weight_m3),
+            },
+        )

@@ -133,8 +133,18 @@ def _home_check(raw: dict, source) -> str | None:
     return None
 
 
-def run(base: params.Params, swept, plan: sampling.Plan, tools, collisions: str, out_dir, *,
-        scheduler: str | None = None, n_workers: int | None = None, progress=None) -> dict:
+def run(
+    base: params.Params,
+    swept,
+    plan: sampling.Plan,
+    tools,
+    collisions: str,
+    out_dir,
+    *,
+    scheduler: str | None = None,
+    n_workers: int | None = None,
+    progress=None,
+) -> dict:
     """Run the sweep; returns (and writes) ``sweep.json``.
 
     The output directory is locked for the whole sweep (a second sweep on
@@ -160,8 +170,10 @@ def run(base: params.Params, swept, plan: sampling.Plan, tools, collisions: str,
     entries = variants(base, swept)
     total_samples = len(entries) * plan.samples
     if total_samples > sampling.MAX_SAMPLES:
-        raise InputError(f"--samples: {len(entries)} variants of {plan.samples} samples make {total_samples:.3g}; "
-                         f"at most {sampling.MAX_SAMPLES:.0e} in one sweep")
+        raise InputError(
+            f"--samples: {len(entries)} variants of {plan.samples} samples make {total_samples:.3g}; "
+            f"at most {sampling.MAX_SAMPLES:.0e} in one sweep"
+        )
     with files.locked_directory(out_dir, "--out") as out:
         t0 = time.perf_counter()
         runs: dict[int, sampling.PreparedRun] = {}  # entry number -> its prepared run
@@ -180,8 +192,14 @@ def run(base: params.Params, swept, plan: sampling.Plan, tools, collisions: str,
             progress(done, total)
         if jobs:
             _compute_on_dask(jobs, scheduler, cluster_size, done, total, progress)
-        result = {"base_model": base.source, "swept": {k: v for k, v in swept}, "collisions": collisions,
-                  "plan": plan.describe(), "tools_mm": [float(t) for t in tools], "variants": []}
+        result = {
+            "base_model": base.source,
+            "swept": {k: v for k, v in swept},
+            "collisions": collisions,
+            "plan": plan.describe(),
+            "tools_mm": [float(t) for t in tools],
+            "variants": [],
+        }
         for i, e in enumerate(entries):
             item = {"params": e["params"], "valid": e["error"] is None}
             if e["error"] is not None:
@@ -197,8 +215,9 @@ def run(base: params.Params, swept, plan: sampling.Plan, tools, collisions: str,
     return result
 
 
-def _compute_on_dask(jobs: list[sampling.ChunkJob], scheduler: str | None, n_workers: int, done: int,
-                     total: int, progress) -> None:
+def _compute_on_dask(
+    jobs: list[sampling.ChunkJob], scheduler: str | None, n_workers: int, done: int, total: int, progress
+) -> None:
     """Compute the chunk jobs on a dask cluster (the given scheduler or a LocalCluster)."""
     # lazy: dask.distributed takes about a second to import and only a sweep needs it
     from dask.distributed import Client, LocalCluster, as_completed
@@ -239,19 +258,27 @@ def sensitivity(base: params.Params, swept, items) -> dict:
         base_values[key] = nominal if nominal in vals else vals[0]
     out = {}
     for key, _ in swept:
-        line = [it for it in items if it["valid"]
-                and all(it["params"][k] == v for k, v in base_values.items() if k != key)]
+        line = [
+            it for it in items if it["valid"] and all(it["params"][k] == v for k, v in base_values.items() if k != key)
+        ]
         if len(line) < 2:
             continue
         xs = np.array([it["params"][key] for it in line])
         slopes = []
         for r0 in line[0]["results"]:
-            ys = np.array([next(r["volume_m3"] for r in it["results"]
-                                if r["tool_mm"] == r0["tool_mm"] and r["point"] == r0["point"]) for it in line])
+            ys = np.array(
+                [
+                    next(
+                        r["volume_m3"]
+                        for r in it["results"]
+                        if r["tool_mm"] == r0["tool_mm"] and r["point"] == r0["point"]
+                    )
+                    for it in line
+                ]
+            )
             slope = float(np.polyfit(xs, ys, 1)[0]) if np.ptp(xs) > 0 else float("nan")
             slopes.append({"tool_mm": r0["tool_mm"], "point": r0["point"], "dV_dkey_m3_per_unit": slope})
-        out[key] = {"at": {k: v for k, v in base_values.items() if k != key}, "values": xs.tolist(),
-                    "slopes": slopes}
+        out[key] = {"at": {k: v for k, v in base_values.items() if k != key}, "values": xs.tolist(), "slopes": slopes}
     return out
 
 
@@ -277,8 +304,13 @@ def plot_sensitivity(result: dict, path) -> Path:
     fig, ax = plt.subplots(figsize=(max(5, 1.6 * len(keys) + 2), 4))
     w = 0.38
     for i, point in enumerate(("P", "U")):
-        vals = [next((s["dV_dkey_m3_per_unit"] for s in sens[k]["slopes"]
-                      if s["tool_mm"] == tool and s["point"] == point), np.nan) for k in keys]
+        vals = [
+            next(
+                (s["dV_dkey_m3_per_unit"] for s in sens[k]["slopes"] if s["tool_mm"] == tool and s["point"] == point),
+                np.nan,
+            )
+            for k in keys
+        ]
         ax.bar(np.arange(len(keys)) + (i - 0.5) * w, vals, w, label=point)
     ax.set_xticks(np.arange(len(keys)), keys)
     ax.axhline(0, color="k", lw=0.5)

@@ -48,8 +48,9 @@ def check_voxel(voxel_mm: float) -> float:
         InputError: not within [MIN_VOXEL_MM, MAX_VOXEL_MM] (the message names ``--voxel``).
     """
     if not MIN_VOXEL_MM <= voxel_mm <= MAX_VOXEL_MM:
-        raise InputError(f"--voxel: expected a voxel size from {MIN_VOXEL_MM:g} to {MAX_VOXEL_MM:g} mm, "
-                         f"got {voxel_mm:g}")
+        raise InputError(
+            f"--voxel: expected a voxel size from {MIN_VOXEL_MM:g} to {MAX_VOXEL_MM:g} mm, got {voxel_mm:g}"
+        )
     return float(voxel_mm)
 
 
@@ -69,8 +70,8 @@ def jacobian_det(tangent: np.ndarray, point: str, d_pu_mm: float) -> np.ndarray:
     if point == "U":
         d = d_pu_mm * _MM
         lin = lin.copy()
-        lin[:, 0, :] += d * ang[:, 1, :]   # (omega x e_z)_x = omega_y
-        lin[:, 1, :] -= d * ang[:, 0, :]   # (omega x e_z)_y = -omega_x
+        lin[:, 0, :] += d * ang[:, 1, :]  # (omega x e_z)_x = omega_y
+        lin[:, 1, :] -= d * ang[:, 0, :]  # (omega x e_z)_y = -omega_x
     return np.abs(np.linalg.det(lin))
 
 
@@ -143,8 +144,16 @@ class Occupancy:
         return float(self.grid.sum()) * (self.voxel_mm * _MM) ** 3
 
 
-def occupancy(p: Params, plan: Plan, data, feasible: np.ndarray, point: str, d_pu_mm: float,
-              voxel_mm: float, z_face: float | None = None) -> Occupancy:
+def occupancy(
+    p: Params,
+    plan: Plan,
+    data,
+    feasible: np.ndarray,
+    point: str,
+    d_pu_mm: float,
+    voxel_mm: float,
+    z_face: float | None = None,
+) -> Occupancy:
     """Task-space voxels whose centre is reachable by a feasible sample.
 
     A voxel of ``voxel_mm`` counts when its centre maps, by the closed-form
@@ -203,8 +212,9 @@ def occupancy(p: Params, plan: Plan, data, feasible: np.ndarray, point: str, d_p
     return Occupancy(np.array([a[0] for a in axes]), voxel_mm, grid)
 
 
-def estimate(p: Params, plan: Plan, data, feasible: np.ndarray, point: str, d_pu_mm: float,
-             voxel_mm: float) -> tuple[dict, Occupancy]:
+def estimate(
+    p: Params, plan: Plan, data, feasible: np.ndarray, point: str, d_pu_mm: float, voxel_mm: float
+) -> tuple[dict, Occupancy]:
     """Both volume estimates of one point for one tool length.
 
     Args:
