@@ -1,6 +1,7 @@
-"""Benchmark: seconds for the complete workspace by the paper's geometric
-method at the default steps (dz 5 mm, dalpha 0.1 deg, 0.5 mm along the
-arcs), for the four tool lengths of the paper's Fig. 17 (and with l_u = 0).
+"""Benchmark: seconds for the complete workspace by the paper's geometric method.
+
+At the default steps (dz 5 mm, dalpha 0.1 deg, 0.5 mm along the arcs), for
+the four tool lengths of the paper's Fig. 17 (and with l_u = 0).
 
     python scripts/bench_geometric.py
 """
@@ -14,6 +15,7 @@ from verne_mb.model import params
 
 
 def main():
+    """Time the scan and print the seconds and volumes (m^3) per tool length (mm)."""
     p = params.load()
     for tools in ((50.0, 100.0, 150.0, 200.0), (0.0, 50.0, 100.0, 150.0, 200.0)):
         t0 = time.perf_counter()

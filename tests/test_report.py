@@ -1,26 +1,55 @@
 """The comparison and the report: the paper-model agreement bound, causes
-that account for every disagreement, a report whose JSON holds every table
-of its page, and a page that a headless browser opens offline."""
+of disagreement that hold at their points when checked again from the
+spec's formulas and the multibody verdict, a report whose JSON holds every
+table of its page, a symbol table that explains every number of the model
+file, and a page that a headless browser opens offline."""
 
 from __future__ import annotations
 
 import html
 import json
+import math
 import re
+import tomllib
 
+import numpy as np
 import pytest
 
 from verne_mb import cli
+from verne_mb.kinematics import analytic
+from verne_mb.model import params, symbols
+from verne_mb.report import compare
+from verne_mb.verdict.checker import Checker
 
+from .test_geometric import _alpha_eq5, _pointwise
 from .test_viewer import BROWSER, _screenshot
 
 
 @pytest.fixture(scope="module")
-def report_dir(tmp_path_factory):
+def report_run(tmp_path_factory):
+    """The report at the default resolution (20 mm), two tool lengths; the
+    disagreeing points of each comparison are kept for the cause checks."""
     out = tmp_path_factory.mktemp("report")
-    # the default resolution (20 mm), two tool lengths
-    assert cli.main(["report", "--tool", "0", "--tool", "200", "--out", str(out)]) == 0
-    return out
+    points = {}
+    real = compare.compare_run
+
+    def recording(p, run_dir, geo, collisions, **kw):
+        result, disagreements = real(p, run_dir, geo, collisions, **kw)
+        points[collisions] = disagreements
+        return result, disagreements
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(compare, "compare_run", recording)
+    try:
+        assert cli.main(["report", "--tool", "0", "--tool", "200", "--out", str(out)]) == 0
+    finally:
+        mp.undo()
+    return out, points
+
+
+@pytest.fixture(scope="module")
+def report_dir(report_run):
+    return report_run[0]
 
 
 def test_paper_model_agrees_with_the_geometric_method(report_dir):
@@ -31,13 +60,82 @@ def test_paper_model_agrees_with_the_geometric_method(report_dir):
 
 
 @pytest.mark.parametrize("model", ["paper", "coal"])
-def test_every_disagreement_has_a_counted_cause(report_dir, model):
+def test_every_disagreement_has_a_named_cause(report_dir, model):
     c = json.loads((report_dir / f"compare_{model}.json").read_text())
     for r in c["results"]:
-        assert sum(r["causes"].values()) == r["only_sampled"] + r["only_geometric"], r
-        named = {k for k in r["causes"] if not k.startswith("unexplained")}
-        assert named <= set(c["cause_meanings"])
         assert not [k for k in r["causes"] if k.startswith("unexplained")], r["causes"]
+        assert set(r["causes"]) <= set(c["cause_meanings"])
+
+
+def _rho(p, P):
+    rho, _, ok = analytic.ik(P[0], P[1], P[2], p)
+    assert ok, P
+    return rho
+
+
+def _multibody_feasible_nearby(checker, p, P, tool, model, tol):
+    """Some move of ``tol`` mm along an axis makes the multibody verdict feasible."""
+    for d in np.vstack([np.eye(3), -np.eye(3)]) * tol:
+        rho, _, ok = analytic.ik(*(P + d), p)
+        if ok and checker.check(rho, tool, model).feasible:
+            return True
+    return False
+
+
+def _cause_holds(cause, side, P, tool, p, checker, model, tol) -> bool:
+    """Check a cause at one point again, from the spec's inequalities and the multibody verdict."""
+    x, y, z = P
+    d_pu = p.l_p1 + tool
+    a = float(_alpha_eq5(p, np.array([x]), np.array([y]))[0])
+    if side == "only_sampled":  # a feasible forward sample the geometric method leaves out
+        assert checker.check(_rho(p, P), tool, model).feasible, (cause, P)
+        if cause == "hood_alpha0_form":  # Eq. 9b at alpha = 0 fails, its pointwise form holds
+            return z <= p.z_hood + p.l_p2 and z > p.z_hood + p.l_p2 * math.cos(a)
+        if cause == "table_alpha0_form":  # Eq. 9a at alpha = 0 fails, its pointwise form holds
+            return z >= p.z_table - d_pu and z + d_pu * math.cos(a) < p.z_table
+        if cause == "box_y_eq8":
+            return not p.r4 - p.R2 - p.L3 < y < p.L2 + p.R2 - p.r4
+        if cause == "coal_allows":  # the paper's interference inequalities fail, coal finds no contact
+            paper = checker.check(_rho(p, P), tool, "paper").violations
+            return model == "coal" and bool({"slider_leg", "hood", "table"} & set(paper))
+        if cause == "discretisation":  # the spec's pointwise verdict flips within tol
+            d = np.vstack([np.zeros(3), np.eye(3), -np.eye(3)]) * tol
+            v = _pointwise(p, x + d[:, 0], y + d[:, 1], z + d[:, 2], tool)
+            return bool(v.any() and not v.all())
+    else:  # a point of the geometric workspace the multibody verdict rejects
+        rho, _, ok = analytic.ik(x, y, z, p)
+        v = checker.check(rho, tool, model) if ok else None
+        assert v is None or not v.feasible, (cause, P)
+        if cause == "collision":
+            return model == "coal" and v is not None and bool(v.collisions)
+        if cause == "discretisation":
+            return _multibody_feasible_nearby(checker, p, np.asarray(P), tool, model, tol)
+    return False
+
+
+@pytest.mark.parametrize("model", ["paper", "coal"])
+def test_each_cause_holds_at_its_points(report_run, nominal, machine, model):
+    """Up to 8 points per cause, tool and side: the cause is true there when checked again
+    directly, and the points of each side are in the set that side claims and out of the other."""
+    out, points = report_run
+    tol = json.loads((out / f"compare_{model}.json").read_text())["tolerance_mm"]
+    checker = Checker(machine)
+    rng = np.random.default_rng(5)
+    seen = set()
+    for tool, dis in points[model].items():
+        for side in ("only_sampled", "only_geometric"):
+            pts, causes = dis[side], dis[side + "_causes"]
+            for cause in np.unique(causes):
+                idx = np.flatnonzero(causes == cause)
+                for i in rng.choice(idx, size=min(8, len(idx)), replace=False):
+                    assert _cause_holds(str(cause), side, pts[i], tool, nominal, checker, model, tol), (
+                        side,
+                        str(cause),
+                        tool,
+                        pts[i],
+                    )
+                seen.add(str(cause))
+    assert seen >= ({"collision"} if model == "coal" else {"table_alpha0_form"})
 
 
 def test_coal_model_finds_the_real_shapes_cost_workspace(report_dir):
@@ -55,13 +153,29 @@ def test_report_json_holds_every_table_of_the_page(report_dir):
     assert len(rep["volumes"]) == 2 * 2 * 2  # models x tools x points
     for row in rep["volumes"]:  # every row of the volume table is on the page
         assert f"{row['volume_sampled_m3']:.5f}" in page and f"{row['iou']:.4f}" in page
-    for k in rep["model"]["parameters_mm_deg"]:
-        if k != "provenance":
-            assert f"<td>{k}</td>" in page
+    for k, v in rep["model"]["parameters_mm_deg"].items():
+        if k != "provenance":  # symbol, value, unit and meaning on one row
+            sym = symbols.describe(k)
+            shown = ", ".join(f"{x:g}" for x in v) if isinstance(v, list) else f"{v:g}"
+            assert (
+                f"<td>{k}</td><td>{shown}</td><td>{html.escape(sym.unit)}</td>"
+                f'<td class="text">{html.escape(sym.meaning)}</td>'
+            ) in page, k
     assert html.escape(rep["findings"][:60]) in page
     for f in rep["figures"]:
         assert (report_dir / f).is_file()
     assert rep["meshes"] and all((report_dir / m).is_file() for m in rep["meshes"])
+
+
+def test_every_number_of_the_model_file_has_a_meaning_and_a_unit():
+    """Every top-level number (or list of numbers) of the nominal model file is in the symbol table,
+    as a length or an angle (the file is in mm and degrees)."""
+    raw = tomllib.loads(params.NOMINAL_MODEL.read_text(encoding="utf-8"))
+    scalars = [k for k, v in raw.items() if isinstance(v, int | float | list)]
+    assert {"d1", "L1", "rho_max", "z_table", "tool_lengths"} <= set(scalars)
+    for k in scalars:
+        sym = symbols.describe(k)
+        assert sym.unit in ("mm", "deg") and sym.meaning, k
 
 
 def test_page_is_self_contained(report_dir):
@@ -81,11 +195,23 @@ def test_page_opens_in_a_headless_browser_offline(report_dir, tmp_path):
 
 def test_compare_command_writes_compare_json(tmp_path, capsys):
     out = tmp_path / "cmp"
-    assert cli.main(["compare", "--tool", "100", "--collisions", "paper", "--step", "50",
-                     "--out", str(out), "--json"]) == 0
+    assert (
+        cli.main(["compare", "--tool", "100", "--collisions", "paper", "--step", "50", "--out", str(out), "--json"])
+        == 0
+    )
     c = json.loads(capsys.readouterr().out)
     assert c == json.loads((out / "compare.json").read_text())
     assert c["collisions"] == "paper"
-    keys = {"tool_mm", "point", "volume_sampled_m3", "volume_geometric_m3", "iou", "hausdorff_mm", "agree",
-            "only_sampled", "only_geometric", "causes"}
+    keys = {
+        "tool_mm",
+        "point",
+        "volume_sampled_m3",
+        "volume_geometric_m3",
+        "iou",
+        "hausdorff_mm",
+        "agree",
+        "only_sampled",
+        "only_geometric",
+        "causes",
+    }
     assert [r["point"] for r in c["results"]] == ["P", "U"] and all(keys <= set(r) for r in c["results"])

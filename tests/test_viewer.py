@@ -1,8 +1,11 @@
-"""Meshcat snapshots: one self-contained HTML file, rendered by a real
-headless browser with no network; the workspace meshes as closed STL."""
+"""Meshcat snapshots: one self-contained HTML file whose scene is the
+machine at its solved pose, rendered by a real headless browser with no
+network; the workspace meshes as closed STL; the binding constraint of a
+sample is the one it is nearest to failing."""
 
 from __future__ import annotations
 
+import base64
 import re
 import shutil
 import subprocess
@@ -11,11 +14,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+import umsgpack
 
 from verne_mb import cli
-from verne_mb.report import viewer
+from verne_mb.kinematics import analytic
+from verne_mb.model.params import BODIES, RODS
+from verne_mb.report import analysis, viewer
 from verne_mb.verdict.checker import Checker
-from verne_mb.workspace import sampling
+from verne_mb.verdict.limits import JOINTS
+from verne_mb.workspace import sampling, volumes
+
+#: The slider triple (mm) the snapshot fixture draws.
+RHO = (400.0, 420.0, 420.0)
 
 BROWSER = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
 
@@ -38,7 +48,7 @@ def page(machine, run_dir, tmp_path_factory, monkeypatch_module):
     monkeypatch_module.setattr(zmqserver, "start_zmq_server_as_subprocess", no_server)
     out = tmp_path_factory.mktemp("snap") / "scene.html"
     path = np.array([[380.0, 420.0, 420.0], [420.0, 440.0, 430.0], [460.0, 460.0, 440.0]])
-    snap = viewer.snapshot(Checker(machine), (400.0, 420.0, 420.0), 100.0, run_dir[0], path, out)
+    snap = viewer.snapshot(Checker(machine), RHO, 100.0, run_dir[0], path, out)
     return out, snap
 
 
@@ -55,7 +65,41 @@ def test_the_page_references_nothing_outside(page):
     assert not re.search(r"<link[^>]+href=", html, re.I)
     outside = set(re.findall(r"https?://[^\s\"'<>)]+", html))
     assert outside <= {"http://www.w3.org/1999/xhtml"}, outside
-    assert "MeshCat.Viewer" in html and len(html) > 850_000  # meshcat's script is inlined
+    assert "MeshCat.Viewer" in html
+
+
+def _page_commands(html: str) -> list[dict]:
+    """The drawing commands the page replays, decoded as the page's script does."""
+    block = re.search(r"var verne_commands = \[(.*?)\];", html, re.S).group(1)
+    return [umsgpack.unpackb(base64.b64decode(b)) for b in re.findall(r'"([A-Za-z0-9+/=]+)"', block)]
+
+
+def test_the_page_holds_every_body_joint_and_workspace_layer(page):
+    """The scene written into the file names every body of the model, the 12 joints and the layers."""
+    commands = _page_commands(page[0].read_text())
+    drawn = {c["path"] for c in commands if c["type"] == "set_object"}
+    for body in BODIES:  # the collision bodies of the model file, each drawn
+        assert any(path.startswith(f"/meshcat/verne/machine/{body}/") for path in drawn), body
+    assert {f"/meshcat/verne/joints/{j}" for j in JOINTS} <= drawn
+    assert {
+        f"/meshcat/verne/workspace/{layer}" for layer in ("P_points", "U_points", "P_surface", "U_surface")
+    } <= drawn
+    assert any(c["type"] == "set_animation" for c in commands)
+
+
+def test_the_drawn_rods_join_joint_centres_at_the_rod_length(page, nominal):
+    """In the file's scene, A_ij sits on slider i at (x, y) of the model, and |B_ij - A_ij| = L_i."""
+    where = {
+        c["path"]: np.array(c["matrix"]).reshape(4, 4).T[:3, 3]  # column-major 4x4
+        for c in _page_commands(page[0].read_text())
+        if c["type"] == "set_transform"
+    }
+    for rod in RODS:
+        A = where[f"/meshcat/verne/joints/A{rod}"] * 1e3
+        B = where[f"/meshcat/verne/joints/B{rod}"] * 1e3
+        i = int(rod[0]) - 1
+        assert A == pytest.approx([*nominal.base_joint_xy(rod), RHO[i]], abs=1e-6)
+        assert np.linalg.norm(B - A) == pytest.approx(nominal.rod_length(rod), abs=1e-6)
 
 
 def test_the_scene_holds_machine_workspace_and_animation(page):
@@ -69,12 +113,27 @@ def test_the_scene_holds_machine_workspace_and_animation(page):
 
 
 def _screenshot(html: Path, png: Path, tmp: Path):
-    cmd = [BROWSER, "--headless", "--no-sandbox", "--disable-gpu", "--use-gl=swiftshader",
-           "--enable-unsafe-swiftshader", "--disable-quic", "--no-first-run",
-           "--disable-background-networking", "--disable-component-update", "--disable-sync",
-           f"--user-data-dir={tmp}", "--host-resolver-rules=MAP * ~NOTFOUND",
-           "--enable-logging=stderr", "--log-level=0", "--window-size=1000,700",
-           "--virtual-time-budget=8000", f"--screenshot={png}", html.resolve().as_uri()]
+    cmd = [
+        BROWSER,
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--use-gl=swiftshader",
+        "--enable-unsafe-swiftshader",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        f"--user-data-dir={tmp}",
+        "--host-resolver-rules=MAP * ~NOTFOUND",
+        "--enable-logging=stderr",
+        "--log-level=0",
+        "--window-size=1000,700",
+        "--virtual-time-budget=8000",
+        f"--screenshot={png}",
+        html.resolve().as_uri(),
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
     console = [line for line in proc.stderr.splitlines() if "CONSOLE" in line]
     return console
@@ -105,20 +164,53 @@ def test_workspace_meshes_are_closed_and_hold_the_sampled_volume(run_dir):
         assert r["mesh"]["watertight"]
 
 
-def test_binding_constraints_name_real_constraints(run_dir):
+def test_a_sample_is_bound_by_the_constraint_it_is_nearest_to_failing(run_dir, nominal):
+    """Samples labelled glk_base (glk_platform, stroke) have a smaller base-joint (platform-joint,
+    stroke-end) margin, in median, than the other feasible samples: the label names the nearest limit."""
     out, summary = run_dir
     data = sampling.load(out)
     names = summary["constraints"]
-    feas = sampling.feasible_mask(data, 0, names, ())
-    b = viewer.binding_constraints(data, 0, feas, names, (0.0, 1100.0))
-    assert len(b) == feas.sum() and set(b) <= set(names)
+    feas = volumes.feasible_mask(data, 0, names, ())
+    b = analysis.binding_constraints(data, 0, feas, names, (nominal.rho_min, nominal.rho_max))
+    assert set(b) <= set(names)
     assert {"glk_base", "collision", "stroke"} <= set(b)
+    margins = data["margins_deg"][feas]
+    rho = data["rho_mm"][feas]
+    base = [k for k, j in enumerate(JOINTS) if j.startswith("A")]
+    plat = [k for k, j in enumerate(JOINTS) if j.startswith("B")]
+    margin = {
+        "glk_base": margins[:, base].min(axis=1),
+        "glk_platform": margins[:, plat].min(axis=1),
+        "stroke": np.minimum(rho - nominal.rho_min, nominal.rho_max - rho).min(axis=1),
+    }
+    for name, m in margin.items():
+        if (b == name).sum() >= 10:
+            assert np.median(m[b == name]) < np.median(m[b != name]), name
 
 
-def test_snapshot_command(tmp_path, capsys):
+def test_strokes_of_tool_tips_put_the_tool_tip_there(nominal):
+    """Sliders from tool-tip points: the forward kinematics of those sliders puts U back on the points."""
+    x, y, z, alpha_deg, _ = analytic.random_poses(nominal, 50, 3, (-250, -250, 700), (250, 250, 1300))
+    d_pu = nominal.l_p1 + 100.0
+    U = np.stack(analytic.tool_tip(x, y, z, alpha_deg, d_pu), axis=1)
+    rho = analysis.strokes_of_tool_tips(nominal, U, d_pu)
+    assert np.isfinite(rho).all()
+    X, ok = analytic.fk(rho, nominal, X0=np.c_[x, y, z, alpha_deg])
+    assert ok.all()
+    back = np.stack(analytic.tool_tip(X[:, 0], X[:, 1], X[:, 2], X[:, 3], d_pu), axis=1)
+    assert np.abs(back - U).max() < 1e-6
+    far = analysis.strokes_of_tool_tips(nominal, [[0.0, 5 * nominal.L1, 1000.0]], d_pu)
+    assert np.isnan(far).all()  # out of reach: a NaN row, never a number
+
+
+def test_snapshot_command(tmp_path, capsys, nominal):
     out = tmp_path / "s.html"
     assert cli.main(["snapshot", "--rho", "400", "420", "420", "--out", str(out)]) == 0
     assert out.read_text().startswith("<!DOCTYPE html>")
-    assert cli.main(["snapshot", "--rho", "0", "1100", "1100", "--out", str(tmp_path / "x.html")]) == 1
+    rho_min, rho_max = nominal.rho_min, nominal.rho_max  # stroke ends where it does not assemble
+    assert (
+        cli.main(["snapshot", "--rho", f"{rho_min}", f"{rho_max}", f"{rho_max}", "--out", str(tmp_path / "x.html")])
+        == 1
+    )
     assert cli.main(["snapshot", "--workspace", str(tmp_path), "--out", str(tmp_path / "y.html")]) == 2
     assert "--workspace" in capsys.readouterr().err

@@ -6,7 +6,7 @@ radians unless a name ends in ``_deg``; the paper's frame (z down).
 
 Per platform tilt alpha, leg I virtually cut (Step 1), each studied rod
 (11, 12, 21, 31: rods 22 and 32 translate 21 and 31) bounds the horizontal
-position of P (``shared/spec/geometric-method.md``):
+position of P:
 
 * leg length and stroke (2V): in the plane z = z_P, the annulus
   ``r_in <= |h| <= r_out`` about the imaginary base centre ``A' = A - b(alpha)``
@@ -29,13 +29,17 @@ Jacobian of (x, alpha, z_P) -> U, ``|dy/dalpha - d_pu cos alpha| dx``.
 
 from __future__ import annotations
 
+import io
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
 from shapely.geometry import Polygon, box
 
+from verne_mb import files
+from verne_mb.exceptions import InputError
 from verne_mb.kinematics.rotations import housing_rotation, rot_x
 from verne_mb.model.params import Params
 
@@ -54,11 +58,13 @@ def _circle(radius: float, centre=(0.0, 0.0)) -> Polygon:
 
 
 def glk_boundary(p: Params, step_deg: float = 0.25) -> np.ndarray:
-    """The INA GLK 3 limit boundary (K, 2) in the (delta, beta) plane, radians:
-    upper branch beta = +beta_max(delta) from -delta_max to +delta_max, then
-    the lower branch back (every tabulated point included). With 0.25 deg
-    steps in delta a rod direction turns by under 0.75 deg between points:
-    a chord error below 0.015 mm on a 700 mm rod."""
+    """The INA GLK 3 limit boundary (K, 2) in the (delta, beta) plane, radians.
+
+    The upper branch beta = +beta_max(delta) from -delta_max to +delta_max,
+    then the lower branch back (every tabulated point included). With 0.25
+    deg steps in delta a rod direction turns by under 0.75 deg between
+    points: a chord error below 0.015 mm on a 700 mm rod.
+    """
     d_tab, b_tab = np.asarray(p.glk_delta_deg), np.asarray(p.glk_beta_max_deg)
     dmax = d_tab[-1]
     d = np.union1d(np.arange(-dmax, dmax + 1e-9, step_deg), np.r_[-d_tab, d_tab])
@@ -118,12 +124,13 @@ class GeometricModel:
         return rot_x(alpha) @ self.p.platform_joint(rod)
 
     def centre(self, rod: str, alpha):
-        """The imaginary base centre A'_ij (x, y) at tilt alpha (arrays
-        broadcast), mm: A_xy minus the (x, y) of Rx(alpha) b_ij."""
+        """The imaginary base centre A'_ij (x, y), mm, at tilt alpha (rad; arrays broadcast).
+
+        It is A_xy minus the (x, y) of Rx(alpha) b_ij.
+        """
         ax, ay = self.p.base_joint_xy(rod)
         bx, by, _ = self.p.platform_joint(rod)  # b_z = 0 for every joint
-        return np.stack(np.broadcast_arrays(ax - bx + 0.0 * np.asarray(alpha),
-                                            ay - by * np.cos(alpha)), axis=-1)
+        return np.stack(np.broadcast_arrays(ax - bx + 0.0 * np.asarray(alpha), ay - by * np.cos(alpha)), axis=-1)
 
     def platform_shape(self, rod: str, alpha: float) -> Polygon:
         """The platform joint region (4V) relative to A', at tilt alpha (prepared, cached)."""
@@ -139,10 +146,13 @@ class GeometricModel:
         return self._platform_cache[key]
 
     def in_S1(self, alpha: float, x, y) -> np.ndarray:
-        """Membership of points (x, y) in S1(alpha): in the box and, for every
-        studied rod, in its disk and both joint regions (tested in each rod's
-        own frame about A'). The same set as the polygon :meth:`S1`, without
-        building the intersection."""
+        """Membership of points (x, y), mm, in S1(alpha), alpha in rad.
+
+        A point is in S1 when it is in the box and, for every studied rod,
+        in its disk and both joint regions (tested in each rod's own frame
+        about A'). The same set as the polygon :meth:`S1`, without building
+        the intersection.
+        """
         x = np.asarray(x, float)
         return _in_S1_points(self, x, np.asarray(y, float), np.full(x.shape, float(alpha)), None)
 
@@ -161,8 +171,11 @@ class GeometricModel:
         c = self.centre(rod, alpha)
         L = self.p.rod_length(rod)
         move = lambda g: shapely.transform(g, lambda xy: xy + c)  # noqa: E731
-        return {"disk": _circle(L, c), "base": move(self.base_shapes[rod]),
-                "platform": move(self.platform_shape(rod, alpha))}
+        return {
+            "disk": _circle(L, c),
+            "base": move(self.base_shapes[rod]),
+            "platform": move(self.platform_shape(rod, alpha)),
+        }
 
     def S1(self, alpha: float) -> Polygon:
         """Step 3: box, leg lengths (projected) and joint limits intersected."""
@@ -179,8 +192,10 @@ class GeometricModel:
         return self._s1_cache[key]
 
     def annulus_radii(self, rod: str, alpha, z):
-        """(r_in, r_out) of the stroke annulus of a rod in the plane z (mm);
-        arrays broadcast; r_in > r_out where the annulus is empty."""
+        """(r_in, r_out), mm, of the stroke annulus of a rod in the plane z (mm).
+
+        Arrays broadcast; r_in > r_out where the annulus is empty.
+        """
         p = self.p
         L = p.rod_length(rod)
         b_z = np.sin(alpha) * p.platform_joint(rod)[1]  # z of Rx(alpha) b_ij
@@ -206,21 +221,26 @@ class GeometricModel:
         return region
 
     def I2(self, alpha: float) -> tuple[float, float]:
-        """The z interval where every annulus is the full disk (r_in = 0,
-        r_out = L): S2 = S1 there (the paper's I2, with the b_z shifts)."""
+        """The z interval (mm) where every annulus is the full disk (r_in = 0, r_out = L).
+
+        S2 = S1 there (the paper's I2, with the b_z shifts).
+        """
         lo, hi = -math.inf, math.inf
         for rod in STUDIED:
             L = self.p.rod_length(rod)
             b_z = self.offset(rod, alpha)[2]
-            lo = max(lo, self.p.rho_min + L - b_z)   # zeta_hi >= L
-            hi = min(hi, self.p.rho_max - b_z)       # zeta_lo <= 0
+            lo = max(lo, self.p.rho_min + L - b_z)  # zeta_hi >= L
+            hi = min(hi, self.p.rho_max - b_z)  # zeta_lo <= 0
         return lo, hi
 
     # -- leg I closure ------------------------------------------------------------
     def ellipse(self, alpha):
-        """Eq. 6 at tilt alpha: centre x, semi-axis a (along x) and the signed
-        y coefficient beta: y = beta * sin(t), x = c + a cos(t), t in [0, pi];
-        beta = -R1 sin(alpha) a / sqrt(m), so sign(y) = -sign(alpha) (Eq. 15)."""
+        """Eq. 6 at tilt alpha (rad): centre x, semi-axis a (along x), signed y coefficient beta, mm.
+
+        The half ellipse is y = beta * sin(t), x = c + a cos(t), t in
+        [0, pi]; beta = -R1 sin(alpha) a / sqrt(m), so sign(y) =
+        -sign(alpha) (Eq. 15).
+        """
         p = self.p
         m = p.R1**2 + p.r1**2 - 2 * p.R1 * p.r1 * np.cos(alpha)
         a = np.sqrt(np.maximum(p.L1**2 - m, 0.0))
@@ -228,10 +248,12 @@ class GeometricModel:
         return p.d1 - p.D1, a, beta
 
     def alpha_of(self, x, y, iterations: int = 60):
-        """Tilt alpha of P = (x, y) by Eq. 5 with the sign rule of Eq. 15:
-        the root of (x - c)^2 / a^2 + y^2 / b^2 = 1 in (0, alpha1) with
-        sign(alpha) = -sign(y), by bisection (|y| grows with |alpha| at fixed x).
-        NaN where there is none."""
+        """Tilt alpha (rad) of P = (x, y), mm, by Eq. 5 with the sign rule of Eq. 15.
+
+        The root of (x - c)^2 / a^2 + y^2 / b^2 = 1 in (0, alpha1) with
+        sign(alpha) = -sign(y), by bisection (|y| grows with |alpha| at
+        fixed x). NaN where there is none.
+        """
         x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
         c, _, _ = self.ellipse(0.0)
 
@@ -273,11 +295,16 @@ class Workspace:
     volume: dict
     area_P: dict
     f1: dict
-    arcs: list = field(repr=False, default_factory=list)
 
 
-def scan(gm: GeometricModel, tools=(0.0, 50.0, 100.0, 150.0, 200.0), dz: float = 5.0,
-         dalpha_deg: float = 0.1, dt_mm: float = 0.5, shortcut: bool = True) -> Workspace:
+def scan(
+    gm: GeometricModel,
+    tools=(0.0, 50.0, 100.0, 150.0, 200.0),
+    dz: float = 5.0,
+    dalpha_deg: float = 0.1,
+    dt_mm: float = 0.5,
+    shortcut: bool = True,
+) -> Workspace:
     """The complete workspace (Steps 5-15) of P and of the tool tip.
 
     Args:
@@ -303,7 +330,6 @@ def scan(gm: GeometricModel, tools=(0.0, 50.0, 100.0, 150.0, 200.0), dz: float =
     vol = {(t, pt): 0.0 for t in tools for pt in ("P", "U")}
     area = {t: np.zeros(nz) for t in tools}
     f1 = {t: [] for t in tools}
-    arcs = []
     h = 1e-6
     for a in alpha:
         c, a_x, beta = gm.ellipse(a)
@@ -354,10 +380,10 @@ def scan(gm: GeometricModel, tools=(0.0, 50.0, 100.0, 150.0, 200.0), dz: float =
                 full[idx1[kz[iz]]] = True
                 for s, e in _runs(full):  # runs along the whole arc, gaps included
                     f1[tool].append((z[iz], math.degrees(a), x_all[s], y_all[s], x_all[e], y_all[e]))
-        arcs.append((a, t, keep))
     volume = {k: v * 1e-9 for k, v in vol.items()}
-    return Workspace(tools, z, alpha, dz, dal, volume, area,
-                     {t: np.array(rows).reshape(-1, 6) for t, rows in f1.items()}, arcs)
+    return Workspace(
+        tools, z, alpha, dz, dal, volume, area, {t: np.array(rows).reshape(-1, 6) for t, rows in f1.items()}
+    )
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -369,8 +395,10 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 
 
 def f2_points(gm: GeometricModel, f1_rows: np.ndarray, dx_mm: float = 10.0) -> np.ndarray:
-    """Step 10: points (x, y, z, alpha_deg) along the kept arcs of ``f1``,
-    x stepped by ``dx_mm`` and y from Eq. 6 on the arc's half."""
+    """Step 10: points (x, y, z, alpha_deg), mm and deg, along the kept arcs of ``f1``.
+
+    x is stepped by ``dx_mm`` and y follows from Eq. 6 on the arc's half.
+    """
     out = []
     for z, a_deg, x0, _y0, x1, _y1 in f1_rows:
         a = math.radians(a_deg)
@@ -386,10 +414,12 @@ def f2_points(gm: GeometricModel, f1_rows: np.ndarray, dx_mm: float = 10.0) -> n
 
 
 def _in_S1_points(gm: GeometricModel, x, y, alpha, alpha_bin_deg: float | None) -> np.ndarray:
-    """Membership of points in S1 at their own alpha: the box, the disks
-    about A'(alpha) exactly, the base joint regions (fixed shapes about A'),
-    the platform joint regions from polygons built per alpha bin (per
-    distinct alpha when ``alpha_bin_deg`` is None)."""
+    """Membership of points in S1 at their own alpha.
+
+    The box, the disks about A'(alpha) exactly, the base joint regions
+    (fixed shapes about A'), the platform joint regions from polygons built
+    per alpha bin (per distinct alpha when ``alpha_bin_deg`` is None).
+    """
     p = gm.p
     if alpha_bin_deg is None:
         levels, bins = np.unique(alpha, return_inverse=True)
@@ -423,14 +453,19 @@ def _in_annuli(gm: GeometricModel, x, y, z, alpha) -> np.ndarray:
 
 
 def classify(gm: GeometricModel, x, y, z, tool_mm: float = 0.0, alpha_bin_deg: float = 0.005):
-    """Is P = (x, y, z) in the workspace by the same regions? (section G)
+    """Whether P = (x, y, z), mm, is in the workspace by the same regions (section G).
 
     alpha from Eq. 5 with the sign rule, then (x, y) against S2(alpha, z):
     the box, the disks and annuli exactly about A'(alpha), the base joint
     regions (fixed shapes about A'), the platform joint regions from their
     polygons built per alpha bin of ``alpha_bin_deg`` (a region turns with
     alpha: within a bin its boundary moves by under 0.03 mm), the box's z
-    range and z_U <= z_table. Returns (inside, alpha)."""
+    range and z_U <= z_table.
+
+    Returns:
+        (inside, alpha): a mask, and the tilt in rad (NaN where leg I does
+        not close).
+    """
     x, y, z = np.broadcast_arrays(*(np.asarray(v, float) for v in (x, y, z)))
     x, y, z = x.ravel(), y.ravel(), z.ravel()
     p = gm.p
@@ -444,11 +479,14 @@ def classify(gm: GeometricModel, x, y, z, tool_mm: float = 0.0, alpha_bin_deg: f
     return inside, alpha
 
 
-def classify_columns(gm: GeometricModel, x, y, z_of_column, tool_mm: float = 0.0,
-                     alpha_bin_deg: float = 0.005) -> np.ndarray:
-    """:func:`classify` for vertical columns: points (x[i], y[i], z) for every z
-    of ``z_of_column`` (i, k) (mm). alpha and S1 depend on (x, y) alone, so
-    they are found once per column. Returns (len(x), K) bool."""
+def classify_columns(
+    gm: GeometricModel, x, y, z_of_column, tool_mm: float = 0.0, alpha_bin_deg: float = 0.005
+) -> np.ndarray:
+    """:func:`classify` for vertical columns: points (x[i], y[i], z) for every z of ``z_of_column`` (i, k).
+
+    Lengths in mm. alpha and S1 depend on (x, y) alone, so they are found
+    once per column. Returns (len(x), K) bool.
+    """
     x, y = np.asarray(x, float), np.asarray(y, float)
     Z = np.asarray(z_of_column, float)
     p = gm.p
@@ -466,18 +504,28 @@ def classify_columns(gm: GeometricModel, x, y, z_of_column, tool_mm: float = 0.0
 
 # -- files and the command -----------------------------------------------------
 
-def run(p: Params, tools, out_dir, dz: float = 5.0, dalpha_deg: float = 0.1, dt_mm: float = 0.5,
-        f2_dx_mm: float = 10.0, figures: bool = True) -> dict:
-    """The geometric method for ``tools`` (mm), written to ``out_dir``:
-    ``summary.json`` (the ``results`` shape of ``verne-mb sample``),
-    ``f1_tool<L>mm.csv`` (kept arc bounds per z and alpha), ``f2_tool<L>mm.npz``
-    (points along them, Step 10) and, if ``figures``, the PNG figures."""
-    import json
-    import time
-    from pathlib import Path
 
-    from verne_mb.exceptions import InputError
+def run(
+    p: Params,
+    tools,
+    out_dir,
+    dz: float = 5.0,
+    dalpha_deg: float = 0.1,
+    dt_mm: float = 0.5,
+    f2_dx_mm: float = 10.0,
+    figures: bool = True,
+) -> dict:
+    """The geometric method for ``tools`` (mm), written to ``out_dir``.
 
+    The files: ``summary.json`` (the ``results`` shape of ``verne-mb
+    sample``), ``f1_tool<L>mm.csv`` (kept arc bounds per z and alpha),
+    ``f2_tool<L>mm.npz`` (points along them, Step 10) and, if ``figures``,
+    the PNG figures; every one written atomically.
+
+    Raises:
+        InputError: a step that is not positive or a negative tool length,
+            naming the option.
+    """
     for name, v in (("--dz", dz), ("--dalpha", dalpha_deg), ("--dt", dt_mm), ("--f2-step", f2_dx_mm)):
         if not v > 0:
             raise InputError(f"{name}: expected a positive step, got {v:g}")
@@ -485,8 +533,7 @@ def run(p: Params, tools, out_dir, dz: float = 5.0, dalpha_deg: float = 0.1, dt_
     for t in tools:
         if not t >= 0:
             raise InputError(f"--tool: a tool length cannot be negative, got {t:g} mm")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = files.prepare_directory(out_dir, "--out")
     t0 = time.perf_counter()
     gm = GeometricModel(p)
     ws = scan(gm, tools, dz, dalpha_deg, dt_mm)
@@ -494,24 +541,34 @@ def run(p: Params, tools, out_dir, dz: float = 5.0, dalpha_deg: float = 0.1, dt_
     results = []
     header = "z_mm,alpha_deg,x_start_mm,y_start_mm,x_end_mm,y_end_mm"
     for tool in tools:
-        np.savetxt(out / f"f1_tool{tool:g}mm.csv", ws.f1[tool], delimiter=",", header=header,
-                   comments="", fmt="%.6f")
+        csv = io.StringIO()
+        np.savetxt(csv, ws.f1[tool], delimiter=",", header=header, comments="", fmt="%.6f")
+        files.write_text(out / f"f1_tool{tool:g}mm.csv", csv.getvalue())
         pts = f2_points(gm, ws.f1[tool], f2_dx_mm)
-        np.savez_compressed(out / f"f2_tool{tool:g}mm.npz", points=pts.astype(np.float32),
-                            columns=np.array(["x_mm", "y_mm", "z_mm", "alpha_deg"]))
+        files.write_npz(
+            out / f"f2_tool{tool:g}mm.npz",
+            {"points": pts.astype(np.float32), "columns": np.array(["x_mm", "y_mm", "z_mm", "alpha_deg"])},
+            compressed=True,
+        )
         for point in ("P", "U"):
             results.append({"tool_mm": tool, "point": point, "volume_m3": ws.volume[(tool, point)]})
     summary = {
         "method": "geometric (paper section III, Steps 1-15)",
-        "steps": {"dz_mm": ws.dz, "dalpha_deg": math.degrees(ws.dalpha), "dt_mm": dt_mm,
-                  "f2_dx_mm": f2_dx_mm, "chord_mm": CHORD_MM},
+        "steps": {
+            "dz_mm": ws.dz,
+            "dalpha_deg": math.degrees(ws.dalpha),
+            "dt_mm": dt_mm,
+            "f2_dx_mm": f2_dx_mm,
+            "chord_mm": CHORD_MM,
+        },
         "alpha1_deg": math.degrees(gm.alpha1),
         "elapsed_s": elapsed,
         "results": results,
     }
     if figures:
+        # the plots import matplotlib, heavy: only when figures are asked for
         from verne_mb.geometric import plots as geometric_plots
 
         summary["figures"] = [str(f.name) for f in geometric_plots.all_figures(gm, ws, out)]
-    (out / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
+    files.write_json(out / "summary.json", summary)
     return summary

@@ -1,11 +1,13 @@
 """Figures of the geometric method, in the spirit of the paper's Figs. 12-15 (PNG).
 
 Lengths in mm, the paper's frame (x, y horizontal); matplotlib's Agg
-backend, so no screen is needed.
+backend, so no screen is needed. Every figure is rendered to memory and
+written with :func:`verne_mb.files.write_bytes` (atomically).
 """
 
 from __future__ import annotations
 
+import io
 import math
 from pathlib import Path
 
@@ -15,6 +17,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from verne_mb import files  # noqa: E402
 from verne_mb.geometric.method import STUDIED, GeometricModel, Workspace  # noqa: E402
 
 _COLOURS = {"11": "tab:red", "12": "tab:orange", "21": "tab:blue", "31": "tab:green"}
@@ -30,9 +33,20 @@ def _outline(ax, geom, **kw):
         kw.pop("label", None)
 
 
+def _save(fig, path: Path, dpi: int = 110) -> Path:
+    """Render ``fig`` to PNG, close it and write ``path`` atomically."""
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=dpi)
+    plt.close(fig)
+    return files.write_bytes(path, buffer.getvalue())
+
+
 def regions_figure(gm: GeometricModel, alpha: float, path: Path) -> Path:
-    """Fig. 13: the regions of P for one alpha: (a) base joint limits,
-    (b) platform joint limits, (c) all passive joint constraints."""
+    """Fig. 13: the regions of P for one alpha (rad).
+
+    Three panels: (a) base joint limits, (b) platform joint limits, (c) all
+    passive joint constraints.
+    """
     fig, axes = plt.subplots(1, 3, figsize=(15, 5), sharex=True, sharey=True)
     joint = None
     for rod in STUDIED:
@@ -52,18 +66,21 @@ def regions_figure(gm: GeometricModel, alpha: float, path: Path) -> Path:
     axes[0].set_ylabel("y (mm)")
     fig.suptitle(f"Locations allowed for P in a horizontal plane, alpha = {math.degrees(alpha):.1f} deg")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def s1_figure(gm: GeometricModel, alpha: float, path: Path) -> Path:
-    """Fig. 14: the curves of S1(alpha) before and after intersection."""
+    """Fig. 14: the curves of S1(alpha), alpha in rad, before and after intersection."""
     fig, axes = plt.subplots(1, 2, figsize=(11, 5.5), sharex=True, sharey=True)
     for rod in STUDIED:
         for name, g in gm.rod_regions(rod, alpha).items():
-            _outline(axes[0], g, color=_COLOURS[rod], ls={"disk": ":", "base": "-", "platform": "--"}[name],
-                     label=f"{rod} {name}")
+            _outline(
+                axes[0],
+                g,
+                color=_COLOURS[rod],
+                ls={"disk": ":", "base": "-", "platform": "--"}[name],
+                label=f"{rod} {name}",
+            )
     _outline(axes[0], gm.box_xy(), color="k", ls="-.", label="box (1V)")
     _outline(axes[1], gm.S1(alpha), color="k", lw=2, label="S1")
     c, a, beta = gm.ellipse(alpha)
@@ -80,13 +97,11 @@ def s1_figure(gm: GeometricModel, alpha: float, path: Path) -> Path:
     axes[1].set_title("after intersection: S1")
     fig.suptitle(f"Zone S1(alpha), alpha = {math.degrees(alpha):.1f} deg")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def arcs_figure(gm: GeometricModel, ws: Workspace, z_values, path: Path, tool: float = 0.0) -> Path:
-    """Fig. 15: the kept arcs of the half ellipses for given heights."""
+    """Fig. 15: the kept arcs of the half ellipses for given heights z (mm), tool length ``tool`` (mm)."""
     fig, axes = plt.subplots(1, len(z_values), figsize=(6 * len(z_values), 5.5), sharex=True, sharey=True)
     axes = np.atleast_1d(axes)
     rows = ws.f1[tool]
@@ -108,9 +123,7 @@ def arcs_figure(gm: GeometricModel, ws: Workspace, z_values, path: Path, tool: f
     axes[0].set_ylabel("y (mm)")
     fig.suptitle("Places of P for one height: kept arcs of the half ellipses, coloured by alpha")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def all_figures(gm: GeometricModel, ws: Workspace, out: Path) -> list[Path]:
@@ -119,6 +132,8 @@ def all_figures(gm: GeometricModel, ws: Workspace, out: Path) -> list[Path]:
     lo, hi = gm.I2(0.0)
     z_in = 0.5 * (lo + hi)
     z_out = max(ws.z.min(), lo - 20.0)
-    return [regions_figure(gm, alpha, out / "fig13_regions.png"),
-            s1_figure(gm, alpha, out / "fig14_s1.png"),
-            arcs_figure(gm, ws, (z_in, z_out), out / "fig15_arcs.png", ws.tools[0])]
+    return [
+        regions_figure(gm, alpha, out / "fig13_regions.png"),
+        s1_figure(gm, alpha, out / "fig14_s1.png"),
+        arcs_figure(gm, ws, (z_in, z_out), out / "fig15_arcs.png", ws.tools[0]),
+    ]

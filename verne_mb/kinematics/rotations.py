@@ -31,8 +31,7 @@ def rot_z(a: float) -> np.ndarray:
 
 def housing_rotation(psi_deg: float, theta_deg: float, phi_deg: float) -> np.ndarray:
     """Paper Eq. 12: ``Ry(psi) Rx(theta) Rz(phi)``, angles in degrees."""
-    return (rot_y(math.radians(psi_deg)) @ rot_x(math.radians(theta_deg))
-            @ rot_z(math.radians(phi_deg)))
+    return rot_y(math.radians(psi_deg)) @ rot_x(math.radians(theta_deg)) @ rot_z(math.radians(phi_deg))
 
 
 def rpy_from_matrix(R: np.ndarray) -> tuple[float, float, float]:
@@ -48,18 +47,14 @@ def rpy_from_matrix(R: np.ndarray) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
-def matrix_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """Inverse of :func:`rpy_from_matrix`: ``Rz(yaw) Ry(pitch) Rx(roll)``."""
-    return rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)
-
-
 def quaternion_from_matrix(R: np.ndarray) -> np.ndarray:
-    """Unit quaternions ``(x, y, z, w)`` (..., 4) of rotation matrices (..., 3, 3),
-    with w >= 0 (Shepperd's method, vectorised)."""
+    """Unit quaternions ``(x, y, z, w)`` (..., 4) of rotation matrices (..., 3, 3), with w >= 0.
+
+    Shepperd's method, vectorised.
+    """
     R = np.asarray(R, dtype=float)
     m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
-    cands = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22,
-                      1 - m00 + m11 - m22, 1 - m00 - m11 + m22], axis=-1)
+    cands = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], axis=-1)
     k = np.argmax(cands, axis=-1)
     t = np.sqrt(np.take_along_axis(cands, k[..., None], axis=-1)[..., 0]) * 2.0  # 4 |q_k|
     q = np.empty(R.shape[:-2] + (4,))

@@ -19,20 +19,27 @@ Lengths in mm, volumes in m^3.
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import numpy as np
+import shapely
+from scipy.ndimage import binary_dilation
+from scipy.spatial import cKDTree
 
 from verne_mb.geometric import method as geometric
+from verne_mb.kinematics import analytic, closure
 from verne_mb.model.params import Params
-from verne_mb.workspace import sampling
+from verne_mb.verdict.checker import Checker
+from verne_mb.workspace import sampling, volumes
 
 #: The named causes of disagreement, with what they mean.
 CAUSES = {
     "hood_alpha0_form": "the geometric method's box uses Eq. 9b at alpha = 0 (z_P > z_hood + l_p2); "
-                        "the multibody verdict, the pointwise z_P > z_hood + l_p2 cos(alpha)",
+    "the multibody verdict, the pointwise z_P > z_hood + l_p2 cos(alpha)",
     "table_alpha0_form": "the geometric method's box uses Eq. 9a at alpha = 0 (z_P < z_table - d_pu); "
-                         "the multibody verdict, the pointwise z_P + d_pu cos(alpha) < z_table",
+    "the multibody verdict, the pointwise z_P + d_pu cos(alpha) < z_table",
     "box_y_eq8": "the geometric box's y interval (Eq. 8 at alpha = 0), which the multibody model has not",
     "collision": "coal's real shapes collide where the paper's inequalities (7, 9) hold",
     "coal_allows": "the paper's inequalities (7, 9) fail where coal's real shapes do not touch",
@@ -41,13 +48,13 @@ CAUSES = {
 
 
 def explain_geometric(gm: geometric.GeometricModel, x, y, z, tool_mm: float) -> list[list[str]]:
-    """Which geometric-method components reject each point (all of them):
-    ``alpha`` (no half ellipse through it), ``box_x``, ``box_y``,
-    ``z_hood``, ``z_table`` (the box's z range, alpha = 0), ``z_tip``,
-    ``rod<ij>_length`` (disk), ``rod<ij>_stroke`` (annulus), ``rod<ij>_base``,
-    ``rod<ij>_platform`` (joint-limit regions)."""
-    import shapely
+    """Every geometric-method component that rejects each point P = (x, y, z), mm.
 
+    The components: ``alpha`` (no half ellipse through it), ``box_x``,
+    ``box_y``, ``z_hood``, ``z_table`` (the box's z range, alpha = 0),
+    ``z_tip``, ``rod<ij>_length`` (disk), ``rod<ij>_stroke`` (annulus),
+    ``rod<ij>_base``, ``rod<ij>_platform`` (joint-limit regions).
+    """
     p = gm.p
     x, y, z = (np.atleast_1d(np.asarray(v, float)) for v in (x, y, z))
     alpha = gm.alpha_of(x, y)
@@ -74,8 +81,9 @@ def explain_geometric(gm: geometric.GeometricModel, x, y, z, tool_mm: float) -> 
         d2 = hx * hx + hy * hy
         mark(~((d2 >= r_in**2) & (d2 <= r_out**2)), f"rod{rod}_stroke")
         mark(~shapely.contains_xy(gm.base_shapes[rod], hx, hy), f"rod{rod}_base")
-        plat = np.array([bool(shapely.contains_xy(gm.platform_shape(rod, ai), hxi, hyi))
-                         for ai, hxi, hyi in zip(a, hx, hy)])
+        plat = np.array(
+            [bool(shapely.contains_xy(gm.platform_shape(rod, ai), hxi, hyi)) for ai, hxi, hyi in zip(a, hx, hy)]
+        )
         mark(~plat, f"rod{rod}_platform")
     return fails
 
@@ -117,7 +125,7 @@ def _cause_only_geometric(violations: list[str], near: bool, collisions: str) ->
 
 
 def geometric_sample(gm, bounds_lo, bounds_hi, tool_mm: float, n: int, seed: int = 0):
-    """Points uniform in the geometric workspace of P (rejection from a box)."""
+    """Points uniform in the geometric workspace of P (rejection from the box [lo, hi], mm)."""
     rng = np.random.default_rng(seed)
     pts = rng.uniform(bounds_lo, bounds_hi, (n, 3))
     inside, _ = geometric.classify(gm, pts[:, 0], pts[:, 1], pts[:, 2], tool_mm)
@@ -125,10 +133,13 @@ def geometric_sample(gm, bounds_lo, bounds_hi, tool_mm: float, n: int, seed: int
 
 
 def multibody_inside(checker, P: np.ndarray, tool_mm: float, collisions: str, ignore=()):
-    """The multibody verdict at task-space points P (N, 3): closed-form IK to
-    rho, then :meth:`verdict.Checker.check_batch`. Returns (feasible, violations)."""
-    from verne_mb.kinematics import analytic
+    """The multibody verdict at task-space points P (N, 3), mm.
 
+    Closed-form inverse kinematics to rho, then
+    :meth:`verne_mb.verdict.checker.Checker.check_batch`. Returns
+    (feasible, violations); a point with no working-mode sliders is
+    ``unreachable``.
+    """
     p = checker.machine.params
     rho, _, ok = analytic.ik(P[:, 0], P[:, 1], P[:, 2], p)
     feasible = np.zeros(len(P), dtype=bool)
@@ -143,19 +154,7 @@ def multibody_inside(checker, P: np.ndarray, tool_mm: float, collisions: str, ig
     return feasible, violations
 
 
-def _u_to_p(p, U, d_pu, iterations: int = 8):
-    """P of tool-tip points U (Eq. 17 solved for P; alpha depends on P's x, y)."""
-    from verne_mb.kinematics import analytic
-
-    Py = U[:, 1].copy()
-    for _ in range(iterations):
-        a, _ = analytic.alpha_of_xy(U[:, 0], Py, p)
-        Py = U[:, 1] + d_pu * np.sin(a)
-    a, _ = analytic.alpha_of_xy(U[:, 0], Py, p)
-    return np.c_[U[:, 0], Py, U[:, 2] - d_pu * np.cos(a)]
-
-
-def _boundary_points(occ: sampling.Occupancy) -> np.ndarray:
+def _boundary_points(occ: volumes.Occupancy) -> np.ndarray:
     g = np.pad(occ.grid, 1)
     inner = g[1:-1, 1:-1, 1:-1]
     neighbours_all = np.ones_like(inner)
@@ -166,19 +165,20 @@ def _boundary_points(occ: sampling.Occupancy) -> np.ndarray:
     return occ.origin_mm + np.argwhere(edge) * occ.voxel_mm
 
 
-def hausdorff_mm(a: sampling.Occupancy, b: sampling.Occupancy) -> float:
-    """Hausdorff distance (mm) between the boundary voxels of two occupancies."""
-    from scipy.spatial import cKDTree
-
+def hausdorff_mm(a: volumes.Occupancy, b: volumes.Occupancy) -> float:
+    """Hausdorff distance (mm) between the boundary voxels of two occupancies (inf if one is empty)."""
     pa, pb = _boundary_points(a), _boundary_points(b)
     if len(pa) == 0 or len(pb) == 0:
         return math.inf
     return float(max(cKDTree(pb).query(pa)[0].max(), cKDTree(pa).query(pb)[0].max()))
 
 
-def geometric_occupancy(gm, like: sampling.Occupancy, point: str, tool_mm: float) -> sampling.Occupancy:
-    """The geometric workspace on the voxel grid of ``like`` (voxel centres
-    classified, column by column: for U the column's P follows from Eq. 17)."""
+def geometric_occupancy(gm, like: volumes.Occupancy, point: str, tool_mm: float) -> volumes.Occupancy:
+    """The geometric workspace on the voxel grid of ``like``.
+
+    Voxel centres are classified column by column; for U the column's P
+    follows from Eq. 17 (:func:`verne_mb.kinematics.analytic.platform_of_tool_tip`).
+    """
     nx, ny, nz = like.grid.shape
     ax = [like.origin_mm[i] + np.arange(n) * like.voxel_mm for i, n in enumerate((nx, ny, nz))]
     X, Y = np.meshgrid(ax[0], ax[1], indexing="ij")
@@ -186,25 +186,26 @@ def geometric_occupancy(gm, like: sampling.Occupancy, point: str, tool_mm: float
     Z = np.broadcast_to(ax[2], (len(x), nz))
     if point == "U":  # alpha, and so P_y, depend on the column only
         d_pu = gm.p.l_p1 + tool_mm
-        P = _u_to_p(gm.p, np.c_[x, y, np.zeros_like(x)], d_pu)
+        P, _, _ = analytic.platform_of_tool_tip(np.c_[x, y, np.zeros_like(x)], d_pu, gm.p)
         y_p = P[:, 1]
         lift = -P[:, 2]  # = d_pu cos(alpha) of the column
         Z = ax[2][None, :] - lift[:, None]
         bad = ~np.isfinite(y_p)
         y = np.where(bad, 1e9, y_p)  # far outside: classified out
     inside = geometric.classify_columns(gm, x, y, Z, tool_mm)
-    return sampling.Occupancy(like.origin_mm, like.voxel_mm, inside.reshape(nx, ny, nz))
+    return volumes.Occupancy(like.origin_mm, like.voxel_mm, inside.reshape(nx, ny, nz))
 
 
-def refine_occupancy(checker, occ: sampling.Occupancy, point: str, tool_mm: float, collisions: str,
-                     ignore=(), width: int = 1) -> sampling.Occupancy:
-    """The forward set on the voxel grid, exact where it matters: voxels
-    within ``width`` voxels of its boundary (where the nearest forward
-    sample's verdict may be up to a sample cell off) are classified by the
-    multibody verdict at their centre; the others keep the nearest forward
-    sample's verdict."""
-    from scipy.ndimage import binary_dilation
+def refine_occupancy(
+    checker, occ: volumes.Occupancy, point: str, tool_mm: float, collisions: str, ignore=(), width: int = 1
+) -> volumes.Occupancy:
+    """The forward set on the voxel grid, exact where it matters.
 
+    Voxels within ``width`` voxels of its boundary (where the nearest
+    forward sample's verdict may be up to a sample cell off) are classified
+    by the multibody verdict at their centre; the others keep the nearest
+    forward sample's verdict.
+    """
     edge = np.zeros(occ.grid.shape, dtype=bool)
     for axis in range(3):
         for s in (1, -1):
@@ -213,25 +214,34 @@ def refine_occupancy(checker, occ: sampling.Occupancy, point: str, tool_mm: floa
     idx = np.argwhere(band)
     pts = occ.origin_mm + idx * occ.voxel_mm
     if point == "U":
-        pts = _u_to_p(checker.machine.params, pts, checker.machine.params.l_p1 + tool_mm)
+        p = checker.machine.params
+        pts, _, _ = analytic.platform_of_tool_tip(pts, p.l_p1 + tool_mm, p)
     inside, _ = multibody_inside(checker, pts, tool_mm, collisions, ignore)
     grid = occ.grid.copy()
     grid[tuple(idx.T)] = inside
-    return sampling.Occupancy(occ.origin_mm, occ.voxel_mm, grid)
+    return volumes.Occupancy(occ.origin_mm, occ.voxel_mm, grid)
 
 
-def compare_run(p: Params, run_dir, geo_summary: dict, collisions: str, *, n_geometric: int = 20000,
-                tol_mm: float = 0.5, progress=None) -> dict:
+def _finite_or_none(v: float) -> float | None:
+    return v if math.isfinite(v) else None
+
+
+def compare_run(
+    p: Params,
+    run_dir,
+    geo_summary: dict,
+    collisions: str,
+    *,
+    n_geometric: int = 20000,
+    tol_mm: float = 0.5,
+    progress=None,
+) -> dict:
     """Compare a ``verne-mb sample`` output with the geometric method.
 
     Returns the ``compare.json`` object (interfaces.md) with, per result,
-    the counts, volumes, IoU, Hausdorff distance and causes."""
-    import json
-    from pathlib import Path
-
-    from verne_mb.kinematics import closure
-    from verne_mb.verdict.checker import Checker
-
+    the counts, volumes, IoU, Hausdorff distance (``None`` when a set is
+    empty) and causes.
+    """
     run_dir = Path(run_dir)
     sig = json.loads((run_dir / "run.json").read_text())
     summary = json.loads((run_dir / "summary.json").read_text())
@@ -244,7 +254,7 @@ def compare_run(p: Params, run_dir, geo_summary: dict, collisions: str, *, n_geo
     results = []
     disagreements: dict = {}
     for t, tool in enumerate(tools):
-        feas = sampling.feasible_mask(data, t, names, ignore)
+        feas = volumes.feasible_mask(data, t, names, ignore)
         P = data["pose"][feas, :3]
         # (a) every feasible forward sample, classified by the geometric method
         g_in, _ = geometric.classify(gm, P[:, 0], P[:, 1], P[:, 2], tool)
@@ -266,8 +276,12 @@ def compare_run(p: Params, run_dir, geo_summary: dict, collisions: str, *, n_geo
         causes: dict[str, int] = {}
         for c in causes_s + causes_g:
             causes[c] = causes.get(c, 0) + 1
-        disagreements[tool] = {"only_sampled": P[only_s], "only_sampled_causes": np.array(causes_s),
-                               "only_geometric": G[only_g], "only_geometric_causes": np.array(causes_g)}
+        disagreements[tool] = {
+            "only_sampled": P[only_s],
+            "only_sampled_causes": np.array(causes_s),
+            "only_geometric": G[only_g],
+            "only_geometric_causes": np.array(causes_g),
+        }
         grids: dict = {}
         for point in ("P", "U"):
             d_pu = p.l_p1 + tool
@@ -275,7 +289,7 @@ def compare_run(p: Params, run_dir, geo_summary: dict, collisions: str, *, n_geo
             # bound the set with (z_P = z_table - d_pu at alpha = 0; z_U = z_table),
             # so that no voxel straddles it
             z_face = p.z_table - (d_pu if point == "P" else 0.0)
-            occ_s = sampling.occupancy(p, plan, data, feas, point, d_pu, 8.0, z_face)
+            occ_s = volumes.occupancy(p, plan, data, feas, point, d_pu, 8.0, z_face)
             occ_g = geometric_occupancy(gm, occ_s, point, tool)
             # a sample cell (plan step) maps to about as much task space: cover it
             width = max(1, math.ceil(0.6 * (plan.step_mm if plan.mode == "grid" else 10.0) / 8.0))
@@ -284,20 +298,29 @@ def compare_run(p: Params, run_dir, geo_summary: dict, collisions: str, *, n_geo
             inter = (occ_s.grid & occ_g.grid).sum()
             union = (occ_s.grid | occ_g.grid).sum()
             res_s = next(r for r in summary["results"] if r["tool_mm"] == tool and r["point"] == point)
-            results.append({
-                "tool_mm": tool, "point": point,
-                "volume_sampled_m3": res_s["volume_m3"],
-                "volume_geometric_m3": geo_vol.get((tool, point)),
-                "iou": float(inter / union) if union else 1.0,
-                "hausdorff_mm": hausdorff_mm(occ_s, occ_g),
-                "agree": int(g_in.sum()) + int(m_in.sum()),
-                "agree_sampled": int(g_in.sum()), "agree_geometric": int(m_in.sum()),
-                "only_sampled": int(len(only_s)), "only_geometric": int(len(only_g)),
-                "causes": dict(causes),
-                "voxel_mm": 8.0,
-            })
+            results.append(
+                {
+                    "tool_mm": tool,
+                    "point": point,
+                    "volume_sampled_m3": res_s["volume_m3"],
+                    "volume_geometric_m3": geo_vol.get((tool, point)),
+                    "iou": float(inter / union) if union else 1.0,
+                    "hausdorff_mm": _finite_or_none(hausdorff_mm(occ_s, occ_g)),
+                    "agree": int(g_in.sum()) + int(m_in.sum()),
+                    "agree_sampled": int(g_in.sum()),
+                    "agree_geometric": int(m_in.sum()),
+                    "only_sampled": int(len(only_s)),
+                    "only_geometric": int(len(only_g)),
+                    "causes": dict(causes),
+                    "voxel_mm": 8.0,
+                }
+            )
         disagreements[tool]["grids"] = grids
         if progress:
             progress(t + 1, len(tools))
-    return {"collisions": collisions, "tolerance_mm": tol_mm, "cause_meanings": CAUSES,
-            "results": results}, disagreements
+    return {
+        "collisions": collisions,
+        "tolerance_mm": tol_mm,
+        "cause_meanings": CAUSES,
+        "results": results,
+    }, disagreements

@@ -17,28 +17,44 @@ network. Lengths in the scene: metres (three.js units).
 from __future__ import annotations
 
 import base64
+import json
 import math
 from pathlib import Path
 
+import coal
 import meshcat
 import meshcat.geometry as mg
 import meshcat.transformations as mtf
 import numpy as np
+import pinocchio as pin
+import trimesh
 import umsgpack
+from meshcat.animation import Animation
+from meshcat.servers.tree import SceneTree, find_node, walk
 
+from verne_mb import files
+from verne_mb.kinematics import closure
 from verne_mb.model.params import RODS
+from verne_mb.report import analysis
+from verne_mb.report.figures import BINDING_COLOURS
+from verne_mb.verdict.checker import Checker
+from verne_mb.workspace import sampling, volumes
 
 _MM = 1e-3
-#: Colours (0xRRGGBB) of the bodies, of the joints and of the binding constraints.
+#: Colours (0xRRGGBB) of the bodies and of the joints (the binding constraints'
+#: colours are :data:`verne_mb.report.figures.BINDING_COLOURS`).
 COLOURS = {
-    "rod": 0xB0B0B0, "platform": 0x4C72B0, "spindle": 0x55A868, "tool": 0xDD8452,
-    "hood": 0x8172B3, "table": 0x937860, "guideway": 0x606060, "carriage": 0xC4AD66,
-    "collision": 0xE02020, "joint_ok": 0x30B030, "joint_bad": 0xE02020,
-}
-BINDING_COLOURS = {
-    "stroke": (0.12, 0.47, 0.71), "assembly": (0.5, 0.5, 0.5), "leg1_singularity": (0.58, 0.4, 0.74),
-    "glk_base": (1.0, 0.5, 0.05), "glk_platform": (0.84, 0.15, 0.16), "slider_leg": (0.55, 0.34, 0.29),
-    "hood": (0.09, 0.75, 0.81), "table": (0.74, 0.74, 0.13), "collision": (0.17, 0.63, 0.17),
+    "rod": 0xB0B0B0,
+    "platform": 0x4C72B0,
+    "spindle": 0x55A868,
+    "tool": 0xDD8452,
+    "hood": 0x8172B3,
+    "table": 0x937860,
+    "guideway": 0x606060,
+    "carriage": 0xC4AD66,
+    "collision": 0xE02020,
+    "joint_ok": 0x30B030,
+    "joint_bad": 0xE02020,
 }
 
 
@@ -47,16 +63,14 @@ class SceneRecorder:
 
     Pass it as ``meshcat.Visualizer(window=SceneRecorder())``; nothing is
     sent anywhere. ``html()`` replays the tree the way meshcat's server
-    does for its static page."""
+    does for its static page.
+    """
 
     def __init__(self):
-        from meshcat.servers.tree import SceneTree
-
         self.tree = SceneTree()
 
     def send(self, command) -> None:
-        from meshcat.servers.tree import find_node
-
+        """Record one meshcat command (what a server would forward to its viewers)."""
         data = command.lower()
         kind = data["type"]
         path = [part for part in data["path"].split("/") if part]
@@ -79,8 +93,6 @@ class SceneRecorder:
 
     def commands(self) -> list[bytes]:
         """The recorded commands, in the order a viewer must receive them."""
-        from meshcat.servers.tree import walk
-
         out = []
         for node in walk(self.tree):
             if node.object is not None:
@@ -93,8 +105,11 @@ class SceneRecorder:
         return out
 
     def html(self, title: str = "verne_mb") -> str:
-        """A self-contained page: meshcat's viewer script inlined, then the
-        commands as base64 strings decoded in the page (no fetch, no network)."""
+        """A self-contained page: meshcat's script inlined, then the commands.
+
+        The commands are base64 strings decoded in the page: no fetch, no
+        network.
+        """
         js = (Path(meshcat.__file__).parent / "viewer" / "dist" / "main.min.js").read_text(encoding="utf-8")
         if "</script" in js.lower():
             raise RuntimeError("meshcat's script contains '</script': it cannot be inlined as is")
@@ -131,9 +146,7 @@ def _material(colour: int, opacity: float = 1.0):
 
 
 def _shape_nodes(shape) -> list[tuple[object, np.ndarray]]:
-    """meshcat geometries (and their local transforms) for a coal shape."""
-    import coal
-
+    """Meshcat geometries (and their local transforms) for a coal shape."""
     if isinstance(shape, coal.Box):
         return [(mg.Box(2.0 * np.asarray(shape.halfSide)), np.eye(4))]
     # meshcat cylinders run along y: turn them onto z
@@ -142,9 +155,11 @@ def _shape_nodes(shape) -> list[tuple[object, np.ndarray]]:
         return [(mg.Cylinder(2.0 * shape.halfLength, shape.radius), to_z)]
     if isinstance(shape, coal.Capsule):
         h = shape.halfLength
-        return [(mg.Cylinder(2.0 * h, shape.radius), to_z),
-                (mg.Sphere(shape.radius), mtf.translation_matrix([0, 0, h])),
-                (mg.Sphere(shape.radius), mtf.translation_matrix([0, 0, -h]))]
+        return [
+            (mg.Cylinder(2.0 * h, shape.radius), to_z),
+            (mg.Sphere(shape.radius), mtf.translation_matrix([0, 0, h])),
+            (mg.Sphere(shape.radius), mtf.translation_matrix([0, 0, -h])),
+        ]
     raise TypeError(f"no drawing for {type(shape).__name__}")
 
 
@@ -162,8 +177,10 @@ def _se3(M) -> np.ndarray:
 
 
 class Snapshot:
-    """Builds one scene: the machine at a pose, optional workspace layers and
-    animation; :meth:`save` writes the HTML."""
+    """One scene: the machine at a pose, optional workspace layers and animation.
+
+    :meth:`save` writes the HTML.
+    """
 
     def __init__(self, checker, tool_mm: float = 0.0):
         self.checker = checker
@@ -187,8 +204,6 @@ class Snapshot:
     # -- the machine ------------------------------------------------------------
     def machine_at(self, rho_mm) -> Snapshot:
         """Draw the machine at sliders ``rho_mm`` (mm), judged by the coal verdict."""
-        import pinocchio as pin
-
         v = self.checker.check(rho_mm, self.tool_mm, "coal")
         self.verdict = v
         if not v.computed:
@@ -215,13 +230,12 @@ class Snapshot:
 
     # -- the workspace ------------------------------------------------------------
     def workspace(self, run_dir, max_points: int = 60_000, infeasible: bool = False) -> Snapshot:
-        """Add the sampled workspace of ``run_dir`` (a ``verne-mb sample`` output)
-        for the tool length nearest this snapshot's: point clouds of P and U
-        coloured by the binding constraint, and the surfaces (STL) if present."""
-        import json
+        """Add the sampled workspace of ``run_dir`` (a ``verne-mb sample`` output).
 
-        from verne_mb.workspace import sampling
-
+        The tool length nearest this snapshot's is shown: point clouds of P
+        and U coloured by the binding constraint, and the surfaces (STL) if
+        present.
+        """
         run_dir = Path(run_dir)
         summary = json.loads((run_dir / "summary.json").read_text())
         sig = json.loads((run_dir / "run.json").read_text())
@@ -230,41 +244,34 @@ class Snapshot:
         tool = tools[t]
         names = summary["constraints"]
         data = sampling.load(run_dir)
-        feas = sampling.feasible_mask(data, t, names, tuple(sig["ignore"]))
+        feas = volumes.feasible_mask(data, t, names, tuple(sig["ignore"]))
         p = self.machine.params
-        binding = binding_constraints(data, t, feas, names, (p.rho_min, p.rho_max))
+        binding = analysis.binding_constraints(data, t, feas, names, (p.rho_min, p.rho_max))
         rng = np.random.default_rng(0)
         d_pu = self.machine.params.l_p1 + tool
         ws = self.root["workspace"]
         for point in ("P", "U"):
-            pts = sampling.points_of(data, point, d_pu)[feas]
+            pts = volumes.points_of(data, point, d_pu)[feas]
             keep = rng.permutation(len(pts))[:max_points]
             colours = np.array([BINDING_COLOURS.get(b, (0.3, 0.3, 0.3)) for b in binding[keep]])
             ws[f"{point}_points"].set_object(mg.PointCloud((pts[keep] * _MM).T, colours.T, size=0.006))
             stl = run_dir / "meshes" / f"{point}_tool{tool:g}mm.stl"
             if stl.exists():
-                import trimesh
-
                 mesh = trimesh.load(stl)
                 ws[f"{point}_surface"].set_object(
                     mg.TriangularMeshGeometry(np.asarray(mesh.vertices) * _MM, np.asarray(mesh.faces)),
-                    _material(0x4C72B0 if point == "P" else 0xDD8452, 0.25))
+                    _material(0x4C72B0 if point == "P" else 0xDD8452, 0.25),
+                )
         if infeasible:
             bad = ~feas & data["closed"]
             pts = data["pose"][bad, :3]
             keep = rng.permutation(len(pts))[:max_points]
-            ws["infeasible_P"].set_object(mg.PointCloud((pts[keep] * _MM).T, np.full((3, len(keep)), 0.6),
-                                                        size=0.004))
+            ws["infeasible_P"].set_object(mg.PointCloud((pts[keep] * _MM).T, np.full((3, len(keep)), 0.6), size=0.004))
         return self
 
     # -- animation --------------------------------------------------------------------
     def animate(self, rho_path, fps: int = 10) -> Snapshot:
         """Play a path of slider triples (N, 3), mm, as a meshcat animation."""
-        import pinocchio as pin
-        from meshcat.animation import Animation
-
-        from verne_mb.kinematics import closure
-
         m, gm = self.machine, self.cm.geom_model
         gd = pin.GeometryData(gm)
         anim = Animation(default_framerate=fps)
@@ -286,68 +293,41 @@ class Snapshot:
         return self
 
     def html(self) -> str:
+        """The scene as one self-contained HTML page."""
         return self.recorder.html("verne_mb: VERNE parallel module")
 
     def save(self, path) -> Path:
         """Write the page (one file, no outside reference) atomically."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp")
-        tmp.write_text(self.html(), encoding="utf-8")
-        tmp.replace(path)
-        return path
+        return files.write_text(path, self.html())
 
 
-def binding_constraints(data, t: int, feasible: np.ndarray, names, stroke=None) -> np.ndarray:
-    """For every feasible sample, the constraint that binds it nearest: the
-    first constraint failed by its nearest infeasible sample in slider space,
-    or ``stroke`` when the stroke box's face is nearer (the samples all lie
-    inside the stroke, so no sample fails it). ``stroke``: (rho_min, rho_max),
-    mm; default the extent of the samples."""
-    from scipy.spatial import cKDTree
-
-    rho = data["rho_mm"]
-    bits = data["bits"][t]
-    bad = np.flatnonzero(~feasible)
-    out = np.full(int(feasible.sum()), "none", dtype="<U20")
-    if not feasible.any():
-        return out
-    lo, hi = stroke if stroke is not None else (rho.min(), rho.max())
-    r = rho[feasible]
-    to_face = np.minimum(r - lo, hi - r).min(axis=1)
-    dist = np.full(len(r), np.inf)
-    if len(bad):
-        dist, nearest = cKDTree(rho[bad]).query(r)
-        nb = bits[bad][nearest]
-        for k in reversed(range(len(names))):  # the first failed constraint wins
-            out[(nb >> k) & 1 == 1] = names[k]
-    out[to_face < dist] = "stroke"
-    return out
+#: Kept for ``verne-mb snapshot --tip-path`` until the command line calls
+#: :func:`verne_mb.report.analysis.strokes_of_tool_tips` itself.
+tip_path_to_rho = analysis.strokes_of_tool_tips
 
 
-def tip_path_to_rho(p, tips_mm, d_pu_mm: float, iterations: int = 8) -> np.ndarray:
-    """Slider triples (N, 3), mm, that put the tool tip at ``tips_mm`` (N, 3):
-    Eq. 17 solved for P (alpha depends on P's x, y: a fixed point), then the
-    closed-form inverse kinematics. NaN rows where unreachable."""
-    from verne_mb.kinematics import analytic
+def snapshot(
+    params_or_checker,
+    rho_mm=None,
+    tool_mm: float = 0.0,
+    workspace_dir=None,
+    animation_rho=None,
+    out=None,
+    infeasible: bool = False,
+) -> Snapshot:
+    """The machine at ``rho_mm`` (mm; default: the home pose), as a scene.
 
-    U = np.asarray(tips_mm, dtype=float).reshape(-1, 3)
-    Py = U[:, 1].copy()
-    for _ in range(iterations):
-        alpha, _ = analytic.alpha_of_xy(U[:, 0], Py, p)
-        Py = U[:, 1] + d_pu_mm * np.sin(alpha)
-    rho, _, ok = analytic.ik(U[:, 0], Py, U[:, 2] - d_pu_mm * np.cos(alpha), p)
-    return np.where(ok[:, None], rho, np.nan)
-
-
-def snapshot(params_or_checker, rho_mm=None, tool_mm: float = 0.0, workspace_dir=None,
-             animation_rho=None, out=None, infeasible: bool = False) -> Snapshot:
-    """The machine at ``rho_mm`` (default: the home pose), with the workspace
-    of a sampling output and an animation if given; saved to ``out`` if given.
-    The report reuses this."""
-    from verne_mb.kinematics import closure
-    from verne_mb.verdict.checker import Checker
-
+    Args:
+        params_or_checker: the model, or a :class:`verne_mb.verdict.checker.Checker` to reuse.
+        rho_mm: slider triple, mm.
+        tool_mm: tool length l_u, mm.
+        workspace_dir: a ``verne-mb sample`` output whose workspace is added.
+        animation_rho: slider triples (N, 3), mm, played as an animation.
+        out: the HTML file to write, if given.
+        infeasible: also draw the infeasible samples of P.
+    """
     checker = params_or_checker
     if not isinstance(checker, Checker):
         checker = Checker(closure.build(params_or_checker))

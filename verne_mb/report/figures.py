@@ -1,0 +1,231 @@
+"""The report's figures (PNG), drawn from numbers computed elsewhere.
+
+Each function draws one figure with matplotlib's Agg backend (no screen)
+and writes it through :func:`verne_mb.files.write_bytes`, so a figure is
+never half written. Lengths in mm, angles in degrees, the paper's frame
+(z down: the vertical axes of x-z plots point down).
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from pathlib import Path
+
+import numpy as np
+
+from verne_mb import files
+
+#: Colours (r, g, b in [0, 1]) of the binding constraints, in the figures and the 3-D viewer.
+BINDING_COLOURS = {
+    "stroke": (0.12, 0.47, 0.71),
+    "assembly": (0.5, 0.5, 0.5),
+    "leg1_singularity": (0.58, 0.4, 0.74),
+    "glk_base": (1.0, 0.5, 0.05),
+    "glk_platform": (0.84, 0.15, 0.16),
+    "slider_leg": (0.55, 0.34, 0.29),
+    "hood": (0.09, 0.75, 0.81),
+    "table": (0.74, 0.74, 0.13),
+    "collision": (0.17, 0.63, 0.17),
+}
+#: Colours of the causes of disagreement (:data:`verne_mb.report.compare.CAUSES`).
+CAUSE_COLOURS = {
+    "collision": "tab:red",
+    "coal_allows": "tab:green",
+    "hood_alpha0_form": "tab:cyan",
+    "table_alpha0_form": "tab:olive",
+    "box_y_eq8": "tab:brown",
+    "discretisation": "tab:gray",
+}
+
+
+def _pyplot():
+    # matplotlib is heavy to import: only the figure functions need it
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path, dpi: int) -> Path:
+    """Render ``fig`` to PNG bytes, close it and write the file atomically."""
+    plt = _pyplot()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=dpi)
+    plt.close(fig)
+    return files.write_bytes(path, buffer.getvalue())
+
+
+def volume_figure(tables, path: Path) -> Path:
+    """Workspace volume (m^3) against the tool length l_u (mm), for P and the tool tip U.
+
+    One curve per interference model of the forward sampling, and the
+    geometric method's.
+
+    Args:
+        tables: the rows of the report's volume table (``report.json``'s
+            ``volumes``).
+        path: the PNG to write.
+    """
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
+    for ax, point in zip(axes, ("P", "U")):
+        rows = [r for r in tables if r["point"] == point]
+        tools = sorted({r["tool_mm"] for r in rows})
+        for model, style in (("paper", "o-"), ("coal", "s-")):
+            ax.plot(
+                tools,
+                [
+                    next(r["volume_sampled_m3"] for r in rows if r["tool_mm"] == t and r["model"] == model)
+                    for t in tools
+                ],
+                style,
+                label=f"forward sampling, {model} model",
+            )
+        ax.plot(
+            tools,
+            [next(r["volume_geometric_m3"] for r in rows if r["tool_mm"] == t) for t in tools],
+            "k--",
+            label="geometric method (paper)",
+        )
+        ax.set_title("platform centre P" if point == "P" else "tool tip U")
+        ax.set_xlabel("tool length l_u (mm)")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("workspace volume (m^3)")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path, 100)
+
+
+def slice_figure(gm, ws, runs, disagreements, tool, heights, step_mm, path: Path, models) -> Path:
+    """Horizontal slices z = const of the workspace of P, one row per interference model.
+
+    Each slice shows the feasible forward samples, the geometric method's
+    kept arcs (grey) and the disagreeing points coloured by cause.
+
+    Args:
+        gm: the geometric model (:class:`verne_mb.geometric.method.GeometricModel`).
+        ws: a scan of it holding ``tool`` (:func:`verne_mb.geometric.method.scan`).
+        runs: per model, (loaded sampling output, feasible mask).
+        disagreements: per model and tool, the points in one set only and
+            their causes (from :func:`verne_mb.report.compare.compare_run`).
+        tool: tool length l_u, mm.
+        heights: z of the slices, mm (the nearest scan height is drawn).
+        step_mm: sampling step, mm: samples within half of it of a slice are drawn.
+        path: the PNG to write.
+        models: the interference models, one row each.
+    """
+    plt = _pyplot()
+    fig, axes = plt.subplots(
+        len(models),
+        len(heights),
+        figsize=(5 * len(heights), 4.6 * len(models)),
+        sharex=True,
+        sharey=True,
+        squeeze=False,
+    )
+    rows = ws.f1[tool]
+    for i, model in enumerate(models):
+        data, feas = runs[model]
+        dis = disagreements[model][tool]
+        for j, z0 in enumerate(heights):
+            ax = axes[i, j]
+            zs = ws.z[int(np.argmin(np.abs(ws.z - z0)))]
+            for _, a_deg, x0, _, x1, _ in rows[np.isclose(rows[:, 0], zs)][::2]:
+                c, a, beta = gm.ellipse(math.radians(a_deg))
+                x = np.linspace(min(x0, x1), max(x0, x1), 20)
+                ax.plot(x, beta * np.sqrt(np.clip(1 - ((x - c) / a) ** 2, 0, 1)), color="0.75", lw=0.5)
+            P = data["pose"][feas, :3]
+            near = np.abs(P[:, 2] - zs) <= step_mm / 2
+            ax.scatter(P[near, 0], P[near, 1], s=3, color="tab:blue", label="forward samples")
+            for key, label in (("only_sampled", "only sampled"), ("only_geometric", "only geometric")):
+                pts, causes = dis[key], dis[key + "_causes"]
+                sel = np.abs(pts[:, 2] - zs) <= step_mm / 2 if len(pts) else np.zeros(0, bool)
+                for cause in np.unique(causes[sel]) if len(pts) else []:
+                    m = sel & (causes == cause)
+                    ax.scatter(
+                        pts[m, 0],
+                        pts[m, 1],
+                        s=9,
+                        marker="x" if key == "only_geometric" else "+",
+                        color=CAUSE_COLOURS.get(cause, "k"),
+                        label=f"{label}: {cause}",
+                    )
+            ax.set_title(f"{model} model, z = {zs:.0f} mm")
+            ax.set_aspect("equal")
+            ax.grid(alpha=0.3)
+            if j == 0:
+                ax.set_ylabel("y (mm)")
+            if i == len(models) - 1:
+                ax.set_xlabel("x (mm)")
+            handles, labels = ax.get_legend_handles_labels()
+            uniq = dict(zip(labels, handles))
+            ax.legend(uniq.values(), uniq.keys(), fontsize=6, loc="upper right")
+    fig.suptitle(f"Slices of the workspace of P (tool {tool:g} mm): grey arcs = geometric method")
+    fig.tight_layout()
+    return _save(fig, path, 90)
+
+
+def binding_figure(data, feas, binding, path: Path, step_mm: float) -> Path:
+    """The feasible samples of P coloured by their binding constraint.
+
+    Two views: the middle horizontal slice and the section y = 0.
+
+    Args:
+        data: a loaded sampling output.
+        feas: its feasible mask.
+        binding: one constraint name per feasible sample
+            (:func:`verne_mb.report.analysis.binding_constraints`).
+        path: the PNG to write.
+        step_mm: sampling step, mm: the thickness of the slice and the section.
+    """
+    plt = _pyplot()
+    P = data["pose"][feas, :3]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5))
+    zmid = np.median(P[:, 2])
+    for ax, (sel, xi, yi, title) in zip(
+        axes,
+        (
+            (np.abs(P[:, 2] - zmid) <= step_mm / 2, 0, 1, f"slice z = {zmid:.0f} mm (x, y)"),
+            (np.abs(P[:, 1]) <= step_mm / 2, 0, 2, "section y = 0 (x, z)"),
+        ),
+    ):
+        for name in np.unique(binding[sel]):
+            m = sel & (binding == name)
+            ax.scatter(P[m, xi], P[m, yi], s=4, color=BINDING_COLOURS.get(name, (0.3, 0.3, 0.3)), label=name)
+        ax.set_title(title)
+        ax.set_xlabel("xyz"[xi] + " (mm)")
+        ax.set_ylabel("xyz"[yi] + " (mm)")
+        ax.set_aspect("equal")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, markerscale=3)
+    axes[1].invert_yaxis()  # z down
+    fig.suptitle("Binding constraint (coal model, tool 0): the constraint the nearest infeasible sample fails")
+    fig.tight_layout()
+    return _save(fig, path, 90)
+
+
+def singularity_figure(data, margins, path: Path) -> Path:
+    """The serial margin's histogram (deg) and the parallel margin (sigma_min) over x-z.
+
+    Args:
+        data: the loaded sampling output the margins were computed on.
+        margins: :func:`verne_mb.report.analysis.singularity_margins`.
+        path: the PNG to write.
+    """
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    axes[0].hist(margins.serial_deg, bins=60, color="tab:blue")
+    axes[0].set_xlabel("serial margin: smallest rod angle to the horizontal (deg)")
+    axes[0].set_ylabel("feasible samples")
+    P = data["pose"][margins.subset, :3]
+    sc = axes[1].scatter(P[:, 0], P[:, 2], c=margins.sigma_min, s=6, cmap="viridis")
+    axes[1].invert_yaxis()
+    axes[1].set_xlabel("x (mm)")
+    axes[1].set_ylabel("z (mm)")
+    fig.colorbar(sc, ax=axes[1], label="sigma_min of the passive closure Jacobian")
+    axes[1].set_title("parallel-singularity margin over the workspace (coal, tool 0)")
+    fig.tight_layout()
+    return _save(fig, path, 90)
