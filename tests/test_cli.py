@@ -1,4 +1,4 @@
-"""The command line keeps the contract of interfaces.md: JSON shapes,
+"""The command line keeps the contract of docs/cli.md: JSON shapes,
 units (mm, degrees) and exit statuses 0 / 1 / 2."""
 
 from __future__ import annotations

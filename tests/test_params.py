@@ -16,7 +16,7 @@ from verne_mb.model import params
 
 
 def test_nominal_values_match_the_spec(nominal):
-    # the spec's table (shared/spec/verne-model.md), written out independently
+    # the nominal table of docs/model.md, written out independently
     expected = dict(
         d1=550,
         D1=250,

@@ -1,4 +1,4 @@
-"""The ``verne-mb`` command line (contract: ``shared/spec/interfaces.md``).
+"""The ``verne-mb`` command line (its contract: ``docs/cli.md``).
 
 Millimetres and degrees at the command line and in every JSON output.
 Exit status: 0 when the command did what it was asked, 1 when the pose could
@@ -350,7 +350,7 @@ def _cmd_fk(args) -> int:
 def _cmd_ik(args) -> int:
     """``verne-mb ik``: the closed form, then the multibody model at its strokes.
 
-    Statuses (interfaces.md): ``ok``; ``unreachable`` (no working-mode pose);
+    Statuses (docs/cli.md): ``ok``; ``unreachable`` (no working-mode pose);
     ``out_of_stroke`` (a pose, but strokes outside [rho_min, rho_max]);
     ``multibody_mismatch`` (the multibody model at those strokes does not
     put P at the point, or does not assemble in the working mode).
@@ -552,7 +552,7 @@ def _cmd_snapshot(args) -> int:
     import numpy as np
 
     from verne_mb.kinematics import closure
-    from verne_mb.report import viewer
+    from verne_mb.report import analysis, viewer
     from verne_mb.verdict.checker import Checker
 
     if args.workspace and not (Path(args.workspace) / "summary.json").is_file():
@@ -563,7 +563,7 @@ def _cmd_snapshot(args) -> int:
     if args.path:
         path = _read_rows(args.path, "--path")
     elif args.tip_path:
-        path = viewer.tip_path_to_rho(p, _read_rows(args.tip_path, "--tip-path"), p.l_p1 + args.tool)
+        path = analysis.strokes_of_tool_tips(p, _read_rows(args.tip_path, "--tip-path"), p.l_p1 + args.tool)
         if np.isnan(path).any():
             bad = int(np.flatnonzero(np.isnan(path).any(axis=1))[0])
             raise InputError(f"--tip-path: row {bad + 1} is out of reach")

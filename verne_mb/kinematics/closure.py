@@ -110,7 +110,7 @@ class Pose:
     rot_z_deg: float
 
     def as_dict(self) -> dict[str, float]:
-        """The pose as the JSON object of ``interfaces.md``."""
+        """The pose as the JSON object of ``docs/cli.md``."""
         return {k: float(getattr(self, k)) for k in ("x_mm", "y_mm", "z_mm", "alpha_deg", "rot_y_deg", "rot_z_deg")}
 
 

@@ -5,8 +5,8 @@ fixed frame (origin O, z pointing down). Nothing here imports Pinocchio:
 both the multibody model and the geometric method start from
 :class:`Params`.
 
-The symbols are the paper's (Kanaan, Wenger, Chablat), made precise by
-``shared/spec/verne-model.md``:
+The symbols are the paper's (Kanaan, Wenger, Chablat), made precise in
+``docs/model.md``:
 
 * base joints (world frame): ``A11 = (d1, r1, rho1)``, ``A12 = (d1, -r1, rho1)``,
   ``A21 = (d2, -r4, rho2)``, ``A22 = (d2 + e, -r4, rho2)``,

@@ -1,3 +1,5 @@
-"""What a person reads: forward sampling against the geometric method (``compare``),
-meshcat scenes saved as HTML (``viewer``) and the report page (``page``).
+"""What a person reads.
+
+Forward sampling against the geometric method (``compare``), the sums behind the figures (``analysis``), the
+figures (``figures``), meshcat scenes saved as HTML (``viewer``) and the report page (``page``).
 """

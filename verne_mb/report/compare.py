@@ -238,7 +238,7 @@ def compare_run(
 ) -> dict:
     """Compare a ``verne-mb sample`` output with the geometric method.
 
-    Returns the ``compare.json`` object (interfaces.md) with, per result,
+    Returns the ``compare.json`` object (docs/cli.md) with, per result,
     the counts, volumes, IoU, Hausdorff distance (``None`` when a set is
     empty) and causes.
     """

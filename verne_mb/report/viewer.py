@@ -303,11 +303,6 @@ class Snapshot:
         return files.write_text(path, self.html())
 
 
-#: Kept for ``verne-mb snapshot --tip-path`` until the command line calls
-#: :func:`verne_mb.report.analysis.strokes_of_tool_tips` itself.
-tip_path_to_rho = analysis.strokes_of_tool_tips
-
-
 def snapshot(
     params_or_checker,
     rho_mm=None,
