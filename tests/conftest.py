@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+import math
+
 import pytest
 
 from verne_mb.kinematics import analytic, closure
@@ -24,3 +27,34 @@ def random_working_poses(p: params.Params, n: int, seed: int):
     returns x, y, z (mm), alpha (deg) and rho (mm) from the analytic IK. Kept
     away from the leg-I singularity, where the pose is ill-conditioned."""
     return analytic.random_poses(p, n, seed, (-320, -300, 650), (280, 300, 1400), cos_margin=0.05)
+
+
+def model_toml(raw: dict) -> str:
+    """A small TOML writer for the shapes of the model file (NaN and inf included)."""
+
+    def value(v):
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, float):
+            return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf") if math.isinf(v) else repr(v)
+        if isinstance(v, list):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        if isinstance(v, dict):
+            return "{ " + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + " }"
+        return repr(v)
+
+    lines = [f"{k} = {value(v)}" for k, v in raw.items() if not isinstance(v, dict)]
+    for k, v in raw.items():
+        if isinstance(v, dict):
+            lines.append(f"[{k}]")
+            lines += [f"{kk} = {value(vv)}" for kk, vv in v.items()]
+    return "\n".join(lines) + "\n"
+
+
+def write_model(tmp_path, raw: dict, name: str = "m.toml"):
+    """Write ``raw`` as a model file in ``tmp_path``; returns its path."""
+    path = tmp_path / name
+    path.write_text(model_toml(raw))
+    return path

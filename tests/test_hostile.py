@@ -25,6 +25,8 @@ from hypothesis import strategies as st
 from verne_mb import cli
 from verne_mb.model import params
 
+from .conftest import model_toml
+
 #: Longest any one hostile command may take, s (the slowest honest answer,
 #: a walk from home to the edge of the stroke, takes well under a second).
 TIME_LIMIT_S = 20.0
@@ -207,36 +209,12 @@ def _mutate(raw, path, mutation):
     return raw
 
 
-def _toml(raw) -> str:
-    """A small TOML writer for the shapes of the model file."""
-
-    def value(v):
-        if isinstance(v, str):
-            return json.dumps(v)
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, float):
-            return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf") if math.isinf(v) else repr(v)
-        if isinstance(v, list):
-            return "[" + ", ".join(value(x) for x in v) + "]"
-        if isinstance(v, dict):
-            return "{ " + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + " }"
-        return repr(v)
-
-    lines = [f"{k} = {value(v)}" for k, v in raw.items() if not isinstance(v, dict)]
-    for k, v in raw.items():
-        if isinstance(v, dict):
-            lines.append(f"[{k}]")
-            lines += [f"{kk} = {value(vv)}" for kk, vv in v.items()]
-    return "\n".join(lines) + "\n"
-
-
 _TMP = Path(tempfile.mkdtemp(prefix="verne_hostile_"))
 
 
 def _check_mutated_model(capsys, path, mutation, command):
     model = _TMP / "m.toml"
-    model.write_text(_toml(_mutate(NOMINAL_RAW, path, mutation)))
+    model.write_text(model_toml(_mutate(NOMINAL_RAW, path, mutation)))
     code, out, err = run_cli(capsys, [*command, "--model", str(model), "--json"])
     if code == 2:
         assert "key '" in err or "--model" in err, err
@@ -245,7 +223,7 @@ def _check_mutated_model(capsys, path, mutation, command):
 
 def test_the_test_writer_reproduces_the_nominal_model():
     model = _TMP / "nominal.toml"
-    model.write_text(_toml(NOMINAL_RAW))
+    model.write_text(model_toml(NOMINAL_RAW))
     assert tomllib.loads(model.read_text()) == NOMINAL_RAW
 
 

@@ -14,6 +14,8 @@ from verne_mb import cli
 from verne_mb.exceptions import ModelFileError
 from verne_mb.model import params
 
+from .conftest import write_model
+
 
 def test_nominal_values_match_the_spec(nominal):
     # the nominal table of docs/model.md, written out independently
@@ -112,27 +114,7 @@ def test_invalid_model_is_refused_naming_the_key(dotted, value, key, words):
 
 
 def _write(tmp_path, raw):
-    """Write a model file (a tiny TOML writer: enough for this file's shapes)."""
-
-    def value(v):
-        if isinstance(v, str):
-            return '"' + v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", " ") + '"'
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, list):
-            return "[" + ", ".join(value(x) for x in v) + "]"
-        if isinstance(v, dict):
-            return "{ " + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + " }"
-        return repr(v)
-
-    lines = [f"{k} = {value(v)}" for k, v in raw.items() if not isinstance(v, dict)]
-    for k, v in raw.items():
-        if isinstance(v, dict):
-            lines.append(f"[{k}]")
-            lines += [f"{kk} = {value(vv)}" for kk, vv in v.items()]
-    path = tmp_path / "m.toml"
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return write_model(tmp_path, raw)
 
 
 def test_cli_exits_2_naming_the_key_without_traceback(tmp_path):
