@@ -41,15 +41,6 @@ from verne_mb.model.params import Params
 from verne_mb.verdict.checker import Checker, constraint_names, judge_batch, solve_batch
 from verne_mb.workspace import volumes
 
-# re-export for callers being migrated (use verne_mb.workspace.volumes)
-from verne_mb.workspace.volumes import (  # noqa: F401
-    Occupancy,
-    feasible_mask,
-    jacobian_det,
-    occupancy,
-    points_of,
-)
-
 _MM = 1e-3
 #: Newton/LM steps given to the multibody model where the closed-form
 #: predictor found no working-mode pose (see verdict.solve_batch).
