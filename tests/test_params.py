@@ -4,6 +4,7 @@ exit status 2 and a message naming the offending key."""
 from __future__ import annotations
 
 import copy
+import math
 import subprocess
 import sys
 import tomllib
@@ -176,3 +177,26 @@ def test_a_geometry_that_misses_the_home_pose_blames_the_home_pose_and_lists_the
     assert cli.main(["fk", "400", "420", "420", "--model", str(path)]) == 2
     err = capsys.readouterr().err
     assert "'home.rho'" in err and "L1" in err and len(err.strip().splitlines()) == 1
+
+
+def test_the_nominal_model_is_the_ideal_machine_and_its_accessors_agree(nominal):
+    # without a [deviations] table the as-built accessors are the ideal geometry, exactly
+    assert not nominal.deviated and not nominal.deviations.declared and nominal.ideal() is nominal
+    for rod in params.RODS:
+        x, y = nominal.base_joint_xy(rod)
+        assert list(nominal.base_joint_built(rod, 250.0)) == [x, y, 250.0]
+        assert list(nominal.platform_joint_built(rod)) == list(nominal.platform_joint(rod))
+        assert nominal.rod_length_built(rod) == nominal.rod_length(rod)
+    for i in (1, 2, 3):
+        assert list(nominal.guideway_axis(i)) == [0.0, 0.0, 1.0]
+
+
+def test_a_guideway_tilt_turns_the_slider_axis_by_rx_then_ry(nominal):
+    raw = _raw()
+    raw["deviations"] = {"guideway2": [3.0, 4.0]}
+    p = params.from_dict(raw)
+    a, b = math.radians(3.0), math.radians(4.0)
+    # Rx(a) Ry(b) e_z written out by hand
+    assert p.guideway_axis(2) == pytest.approx([math.sin(b), -math.sin(a) * math.cos(b), math.cos(a) * math.cos(b)])
+    assert p.guideway_axis(1).tolist() == [0.0, 0.0, 1.0] and p.deviated
+    assert p.deviations.as_dict() == {"guideway2": [3.0, 4.0]}

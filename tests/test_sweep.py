@@ -118,6 +118,48 @@ def test_bad_sweep_keys_exit_2(capsys, tmp_path):
         assert words in capsys.readouterr().err
 
 
+def test_sweep_keys_reach_the_components_of_the_deviations(nominal):
+    # the nominal model has no [deviations] table: the keys create it, an absent value is zero
+    entries = sweep.variants(
+        nominal,
+        [
+            sweep.parse_param("deviations.L22=0,0.1"),
+            sweep.parse_param("deviations.A11.x=0.2"),
+            sweep.parse_param("deviations.guideway3.b=-0.05"),
+        ],
+    )
+    assert [e["raw"]["deviations"] for e in entries] == [
+        {"L22": 0.0, "A11": [0.2, 0.0, 0.0], "guideway3": [0.0, -0.05]},
+        {"L22": 0.1, "A11": [0.2, 0.0, 0.0], "guideway3": [0.0, -0.05]},
+    ]
+    assert all(e["error"] is None for e in entries)
+    p = params.from_dict(entries[1]["raw"])
+    assert p.rod_length_built("22") == nominal.L2 + 0.1
+    assert p.base_joint_built("11")[0] == nominal.d1 + 0.2
+    assert p.guideway_axis(3)[0] == pytest.approx(math.sin(math.radians(-0.05)), rel=1e-12)
+    # the base value of an absent deviation, for the sensitivity line, is zero
+    assert sweep._get(nominal.raw, "deviations.B12.z") == 0.0
+
+
+@pytest.mark.parametrize(
+    "arg,key,words",
+    [
+        ("deviations.A11.x=0,10.5", "deviations.A11.x", "implausible"),
+        ("deviations.L22=-12", "deviations.L22", "implausible"),
+        ("deviations.guideway1.a=0,6", "deviations.guideway1.a", "implausible"),
+        ("deviations.A11=0.1", "deviations.A11", "x, y, z"),
+        ("deviations.guideway2.x=0.1", "deviations.guideway2.x", "a, b"),
+        ("deviations.L22.x=0.1", "deviations.L22.x", "one number"),
+        ("deviations.A13.x=0.1", "deviations.A13.x", "not a deviation key"),
+    ],
+)
+def test_bad_deviation_sweep_keys_exit_2_naming_the_key(arg, key, words, capsys, tmp_path):
+    assert _cli(["sweep", "--param", arg, "--samples", "100", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "--param" in err and key in err and words in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "x").exists()
+
+
 def test_a_killed_sweep_resumes(tmp_path):
     args = [
         sys.executable,

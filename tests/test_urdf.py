@@ -13,11 +13,25 @@ from verne_mb.model import params, urdf
 from verne_mb.model.machine import Machine, parse_closures
 
 MODELS = params.NOMINAL_MODEL.parent
+#: Every committed model file with its generated URDF and closures: the
+#: nominal machine and a machine as built (a [deviations] table).
+COMMITTED = [params.NOMINAL_MODEL, MODELS / "examples" / "verne_as_built.toml"]
 
 
-def test_committed_files_equal_the_generator_output(nominal):
-    assert (MODELS / "verne.urdf").read_text() == urdf.urdf_text(nominal, "verne")
-    assert (MODELS / "verne.closures.toml").read_text() == urdf.closures_text(nominal, "verne.urdf")
+@pytest.mark.parametrize("model", COMMITTED, ids=lambda p: p.stem)
+def test_committed_files_equal_the_generator_output(model):
+    p = params.load(model)
+    urdf_path, closures_path = urdf.output_paths(model)
+    assert urdf_path.read_text() == urdf.urdf_text(p, urdf_path.stem)
+    assert closures_path.read_text() == urdf.closures_text(p, urdf_path.name)
+
+
+@pytest.mark.parametrize("model", COMMITTED, ids=lambda p: p.stem)
+def test_build_model_check_says_the_committed_files_are_up_to_date(model, capsys):
+    from verne_mb import cli
+
+    assert cli.main(["build-model", "--check", "--model", str(model)]) == 0
+    assert capsys.readouterr().out.strip() == "up to date"
 
 
 def test_closures_file_declares_six_ball_joints_and_three_sliders():
@@ -32,19 +46,21 @@ def test_loading_the_files_gives_the_same_model_as_generating(nominal):
     assert a.model == b.model
 
 
-@pytest.fixture(scope="module")
-def yourdf():
-    u = yourdfpy.URDF.load(str(MODELS / "verne.urdf"), load_meshes=False)
+@pytest.fixture(scope="module", params=COMMITTED, ids=lambda p: p.stem)
+def model_and_yourdf(request):
+    u = yourdfpy.URDF.load(str(urdf.output_paths(request.param)[0]), load_meshes=False)
     assert u.validate(), u.errors
-    return u
+    return params.load(request.param), u
 
 
-def test_yourdfpy_loads_and_validates(yourdf):
+def test_yourdfpy_loads_and_validates(model_and_yourdf):
+    _, yourdf = model_and_yourdf
     assert set(yourdf.actuated_joint_names) >= {"rho1", "A11_delta", "A32_beta", "platform"}
 
 
-def test_open_chain_frames_agree_with_pinocchio(yourdf, nominal):
-    m = Machine.from_params(nominal)
+def test_open_chain_frames_agree_with_pinocchio(model_and_yourdf):
+    model, yourdf = model_and_yourdf
+    m = Machine.from_params(model)
     rng = np.random.default_rng(7)
     names = [n for n in yourdf.actuated_joint_names if n != "platform"]  # floating: not in update_cfg
     worst = 0.0

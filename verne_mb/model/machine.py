@@ -115,15 +115,26 @@ class Machine:
         #: the configuration of the last residual evaluation (data and
         #: constraint datas hold its frames)
         self.evaluated_q: np.ndarray | None = None
-        # Constant geometry read off the model at the neutral configuration:
-        # base housing rotations (world), base joint offsets from their
-        # slider (world axes), platform joint positions b_ij (platform frame).
+        # Constant geometry read off the model at the neutral configuration
+        # (the machine as built, whatever the URDF holds): base housing
+        # rotations (world), base joint centres A_ij(0) at rho = 0 (world),
+        # the guideway axes u_i (world), platform joint positions b_ij and
+        # housing rotations (platform frame).
         q0 = pin.neutral(model)
         pin.framesForwardKinematics(model, self.data, q0)
         delta_ids = [self._joint(f"A{rod}_delta") for rod in RODS]
         self.base_housing = np.array([self.data.oMi[j].rotation for j in delta_ids])
         self.base_offset = np.array([self.data.oMi[j].translation for j in delta_ids])
         self.slider_of_rod = np.array([list(self.rho_q).index(model.idx_qs[model.parents[j]]) for j in delta_ids])
+        slider_ids = [self._joint(j) for j in actuated]
+        at_zero = np.array([self.data.oMi[j].translation for j in slider_ids])
+        q1 = q0.copy()
+        q1[self.rho_q] = 1.0  # every slider 1 m down its guideway
+        pin.forwardKinematics(model, self.data, q1)
+        #: unit axes u_i (3, 3) of the sliders in the world frame: A_ij(rho) = A_ij(0) + rho_i u_i
+        self.guideway_axes = np.array([self.data.oMi[j].translation for j in slider_ids]) - at_zero
+        self.guideway_axes /= np.linalg.norm(self.guideway_axes, axis=1)[:, None]
+        pin.framesForwardKinematics(model, self.data, q0)
         self.b_local = np.array([model.frames[f].placement.translation for f in self.platform_frames])
         self.platform_housing = np.array([model.frames[f].placement.rotation for f in self.platform_frames])
 
@@ -198,14 +209,22 @@ class Machine:
         q[..., self.rho_q] = rho_m
         q[..., self.platform_q : self.platform_q + 3] = P_m
         q[..., self.platform_q + 3 : self.platform_q + 7] = quaternion_from_matrix(R)
-        A = self.base_offset + np.zeros(batch + (1, 1))
-        A[..., 2] += rho_m[..., self.slider_of_rod]
+        A = self.base_joints(rho_m)
         B = P_m[..., None, :] + np.einsum("...ij,kj->...ki", R, self.b_local)
         u = np.einsum("kji,...kj->...ki", self.base_housing, B - A)
         u /= np.linalg.norm(u, axis=-1)[..., None]
         q[..., self.universal_q[:, 0]] = np.arctan2(u[..., 0], u[..., 2])
         q[..., self.universal_q[:, 1]] = -np.arcsin(np.clip(u[..., 1], -1.0, 1.0))
         return q
+
+    def base_joints(self, rho_m: np.ndarray) -> np.ndarray:
+        """Base joint centres A_ij (..., 6, 3), m, world frame, with the sliders at ``rho_m`` (..., 3), m.
+
+        ``A_ij(rho) = A_ij(0) + rho_i u_i`` (u_i: :attr:`guideway_axes`), read
+        off the model, so a tilted guideway is followed.
+        """
+        rho_m = np.asarray(rho_m, float)
+        return self.base_offset + rho_m[..., self.slider_of_rod, None] * self.guideway_axes[self.slider_of_rod]
 
     # -- closures ----------------------------------------------------------
     def residual(self, q: np.ndarray) -> np.ndarray:

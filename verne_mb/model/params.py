@@ -14,11 +14,21 @@ The symbols are the paper's (Kanaan, Wenger, Chablat), made precise in
 * platform joints (platform frame): ``b11 = (D1, R1, 0)``, ``b12 = (D1, -R1, 0)``,
   ``b21 = (D2, -R2, 0)``, ``b22 = (D2 + e, -R2, 0)``, ``b31 = (D2, R2, 0)``,
   ``b32 = (D2 + e, R2, 0)``.
+
+Those are the *ideal* (symmetric) positions, the ones the paper's closed
+forms and the geometric method use. A model file may add an optional
+``[deviations]`` table (the machine as built, see :class:`Deviations`):
+per-element offsets of the base joint centres, the platform joint centres,
+the rod lengths and the guideway directions. The as-built geometry is read
+through the ``*_built`` accessors and :meth:`Params.guideway_axis`::
+
+    A_ij(rho) = A_ij(0) + rho_i u_i,     B_ij = P + R b_ij,     |B_ij - A_ij| = L_ij.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -46,7 +56,7 @@ BODIES: tuple[str, ...] = (
 _POSITIVE = ("r1", "R1", "L1", "r4", "R2", "L2", "L3", "e", "l_p1", "l_p2")
 _SIGNED = ("d1", "D1", "d2", "D2", "rho_min", "rho_max", "z_hood", "z_table")
 _SCALARS = _POSITIVE + _SIGNED
-_TOP_KEYS = _SCALARS + ("provenance", "tool_lengths", "home", "housings", "glk", "shapes", "collision")
+_TOP_KEYS = _SCALARS + ("provenance", "tool_lengths", "home", "housings", "glk", "shapes", "collision", "deviations")
 _SHAPE_POSITIVE = (
     "rod_radius",
     "spindle_radius",
@@ -68,8 +78,91 @@ _SHAPE_INTERVALS = (
     "guideway_z",
 )
 
+#: Slider of each rod (1, 2, 3), in the order of :data:`RODS`.
+SLIDER_OF_ROD: tuple[int, ...] = tuple(int(r[0]) for r in RODS)
+#: Rod-length deviation keys of ``[deviations]``, in the order of :data:`RODS`.
+ROD_LENGTH_KEYS: tuple[str, ...] = tuple("L" + r for r in RODS)
+#: Guideway deviation keys of ``[deviations]``, sliders 1, 2, 3.
+GUIDEWAY_KEYS: tuple[str, ...] = ("guideway1", "guideway2", "guideway3")
+#: Every key a ``[deviations]`` table may hold.
+DEVIATION_KEYS: tuple[str, ...] = BASE_JOINTS + PLATFORM_JOINTS + ROD_LENGTH_KEYS + GUIDEWAY_KEYS
+#: Largest plausible magnitude of a joint-centre or rod-length deviation, mm
+#: (a machine off by more is another design, not a tolerance).
+MAX_DEVIATION_MM = 10.0
+#: Largest plausible magnitude of a guideway tilt angle, degrees.
+MAX_DEVIATION_DEG = 5.0
+
 #: Location of the nominal model that ships with the package.
 NOMINAL_MODEL = Path(__file__).resolve().parents[2] / "models" / "verne.toml"
+
+
+def deviation_bound(key: str) -> tuple[float, str, int]:
+    """The plausibility bound of a ``[deviations]`` key.
+
+    Args:
+        key: a key of :data:`DEVIATION_KEYS` (``A11``, ``B32``, ``L22``, ``guideway1`` ...).
+
+    Returns:
+        (bound, unit, components): the largest magnitude of each component
+        (:data:`MAX_DEVIATION_MM` in mm or :data:`MAX_DEVIATION_DEG` in deg),
+        its unit, and how many components the value has (3 for a joint
+        centre, 1 for a rod length, 2 for a guideway).
+
+    Raises:
+        KeyError: for a key that is not a deviation key.
+    """
+    if key in BASE_JOINTS or key in PLATFORM_JOINTS:
+        return MAX_DEVIATION_MM, "mm", 3
+    if key in ROD_LENGTH_KEYS:
+        return MAX_DEVIATION_MM, "mm", 1
+    if key in GUIDEWAY_KEYS:
+        return MAX_DEVIATION_DEG, "deg", 2
+    raise KeyError(key)
+
+
+@dataclass(frozen=True)
+class Deviations:
+    """The ``[deviations]`` table: offsets of the machine as built from the symmetric geometry.
+
+    Every entry is keyed like the model file; an absent key is zero.
+
+    Attributes:
+        base_joint: ``A11`` ... ``A32`` -> offset (dx, dy, dz) of the base
+            joint centre A_ij at rho_i = 0, mm, world frame.
+        platform_joint: ``B11`` ... ``B32`` -> offset (dx, dy, dz) of b_ij,
+            the platform joint centre in the platform frame, mm.
+        rod_length: ``L11`` ... ``L32`` -> rod length offset dL_ij, mm
+            (``L_ij = L_i + dL_ij``).
+        guideway: ``guideway1`` ... ``guideway3`` -> (a, b), degrees: the
+            slider axis is ``u_i = Rx(a) Ry(b) (0, 0, 1)``.
+        declared: the model file has a ``[deviations]`` table (perhaps empty
+            or all zero).
+    """
+
+    base_joint: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+    platform_joint: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+    rod_length: dict[str, float] = field(default_factory=dict)
+    guideway: dict[str, tuple[float, float]] = field(default_factory=dict)
+    declared: bool = False
+
+    @property
+    def is_zero(self) -> bool:
+        """No component differs from zero: the machine is the ideal one."""
+        values = [
+            *(c for v in self.base_joint.values() for c in v),
+            *(c for v in self.platform_joint.values() for c in v),
+            *self.rod_length.values(),
+            *(c for v in self.guideway.values() for c in v),
+        ]
+        return all(v == 0.0 for v in values)
+
+    def as_dict(self) -> dict[str, float | list[float]]:
+        """The non-zero entries, keyed and shaped as in the model file (mm, deg), for JSON."""
+        out: dict[str, float | list[float]] = {}
+        for table in (self.base_joint, self.platform_joint, self.guideway):
+            out.update({k: [float(c) for c in v] for k, v in table.items() if any(c != 0.0 for c in v)})
+        out.update({k: float(v) for k, v in self.rod_length.items() if v != 0.0})
+        return {k: out[k] for k in DEVIATION_KEYS if k in out}
 
 
 @dataclass(frozen=True)
@@ -80,7 +173,21 @@ class Params:
     (``A11`` ... ``B32``) to its mounting angles ``(psi, theta, phi)`` in
     degrees (paper Eq. 12); ``glk_delta_deg`` / ``glk_beta_max_deg`` are the
     INA GLK 3 limit curve; ``shapes`` the collision sizes;
-    ``collision_pairs`` the body pairs checked by coal.
+    ``collision_pairs`` the body pairs checked by coal; ``deviations`` the
+    ``[deviations]`` table (:class:`Deviations`, all zero when absent).
+
+    Two views of the geometry:
+
+    * the *ideal* machine, the paper's symmetric one: :meth:`rod_length`,
+      :meth:`base_joint_xy`, :meth:`platform_joint`. The closed forms
+      (:mod:`verne_mb.kinematics.analytic`) and the geometric method use
+      these, and they ignore the deviations;
+    * the machine *as built*, every element its own: :meth:`base_joint_built`,
+      :meth:`platform_joint_built`, :meth:`rod_length_built`,
+      :meth:`guideway_axis`. The URDF, hence the multibody model, the joint
+      readings and the collision shapes, is generated from these.
+
+    Without deviations the two coincide exactly.
     """
 
     d1: float
@@ -112,13 +219,15 @@ class Params:
     provenance: str
     source: str | None = None
     raw: dict = field(default_factory=dict, repr=False, compare=False)
+    deviations: Deviations = field(default_factory=Deviations)
 
+    # -- the ideal machine (the paper's closed forms, the geometric method) --
     def rod_length(self, rod: str) -> float:
-        """Length L_i of rod ``ij`` in mm."""
+        """Ideal length L_i of rod ``ij`` in mm (L1, L2 or L3; deviations ignored)."""
         return {"1": self.L1, "2": self.L2, "3": self.L3}[rod[0]]
 
     def base_joint_xy(self, rod: str) -> tuple[float, float]:
-        """(x, y) of the base joint A_ij in the world frame, mm (its z is rho_i)."""
+        """Ideal (x, y) of the base joint A_ij in the world frame, mm (its z is rho_i; deviations ignored)."""
         return {
             "11": (self.d1, self.r1),
             "12": (self.d1, -self.r1),
@@ -129,7 +238,7 @@ class Params:
         }[rod]
 
     def platform_joint(self, rod: str) -> np.ndarray:
-        """b_ij, the platform joint B_ij in the platform frame, mm (3-vector)."""
+        """Ideal b_ij, the platform joint B_ij in the platform frame, mm (3-vector; deviations ignored)."""
         return np.array(
             {
                 "11": (self.D1, self.R1, 0.0),
@@ -140,6 +249,52 @@ class Params:
                 "32": (self.D2 + self.e, self.R2, 0.0),
             }[rod]
         )
+
+    # -- the machine as built (the multibody model) ---------------------------
+    @property
+    def deviated(self) -> bool:
+        """Some deviation is non-zero: the machine as built differs from the ideal one."""
+        return not self.deviations.is_zero
+
+    def guideway_axis(self, slider: int) -> np.ndarray:
+        """Unit axis u_i of slider ``i`` (1, 2, 3), world frame: ``Rx(a) Ry(b) (0, 0, 1)``.
+
+        ``(a, b)`` (degrees) is ``deviations.guideway{i}``; ``(0, 0, 1)``
+        (z down: rho grows downward) without it, exactly.
+        """
+        a, b = (math.radians(v) for v in self.deviations.guideway.get(f"guideway{slider}", (0.0, 0.0)))
+        # Rx(a) Ry(b) e_z = Rx(a) (sin b, 0, cos b)
+        return np.array([math.sin(b), -math.sin(a) * math.cos(b), math.cos(a) * math.cos(b)])
+
+    def base_joint_built(self, rod: str, rho_mm: float = 0.0) -> np.ndarray:
+        """Base joint centre A_ij as built, world frame, mm (3-vector), with slider i at ``rho_mm``.
+
+        ``A_ij(rho) = A_ij(0) + rho u_i``, ``A_ij(0) = (x_ij, y_ij, 0) +
+        deviations.A{ij}``, (x_ij, y_ij) the ideal :meth:`base_joint_xy`, u_i
+        the :meth:`guideway_axis`.
+        """
+        x, y = self.base_joint_xy(rod)
+        A0 = np.array([x, y, 0.0]) + np.array(self.deviations.base_joint.get("A" + rod, (0.0, 0.0, 0.0)))
+        return A0 + float(rho_mm) * self.guideway_axis(int(rod[0]))
+
+    def platform_joint_built(self, rod: str) -> np.ndarray:
+        """b_ij as built: the platform joint centre in the platform frame, mm (3-vector).
+
+        The ideal :meth:`platform_joint` plus ``deviations.B{ij}``; in the
+        world frame ``B_ij = P + R b_ij``.
+        """
+        return self.platform_joint(rod) + np.array(self.deviations.platform_joint.get("B" + rod, (0.0, 0.0, 0.0)))
+
+    def rod_length_built(self, rod: str) -> float:
+        """L_ij, the length of rod ``ij`` as built, mm: the ideal L_i plus ``deviations.L{ij}``."""
+        return self.rod_length(rod) + self.deviations.rod_length.get("L" + rod, 0.0)
+
+    def ideal(self) -> Params:
+        """The same model without its ``[deviations]`` table: the ideal machine."""
+        if not self.deviations.declared:
+            return self
+        raw = {k: v for k, v in self.raw.items() if k != "deviations"}
+        return dataclasses.replace(self, deviations=Deviations(), raw=copy.deepcopy(raw))
 
 
 #: Largest magnitude of any length or height in a model file, mm (100 m: far
@@ -404,6 +559,44 @@ def _read_collision(rd: _Reader, raw: dict) -> tuple[tuple[str, str], ...]:
     return tuple(pairs)
 
 
+def _read_deviations(rd: _Reader, raw: dict, s: dict[str, float]) -> Deviations:
+    """The optional ``[deviations]`` table: each key known, each component finite and plausible."""
+    if "deviations" not in raw:
+        return Deviations()
+    table = rd.table(raw, "deviations", "deviations")
+    for key in table:
+        if key not in DEVIATION_KEYS:
+            rd.fail(
+                f"deviations.{key}", "unknown key (expected A11 ... A32, B11 ... B32, L11 ... L32, guideway1 ... 3)"
+            )
+    read: dict[str, tuple[float, ...]] = {}
+    for key in DEVIATION_KEYS:
+        if key not in table:
+            continue
+        bound, unit, n = deviation_bound(key)
+        path = f"deviations.{key}"
+        value = table[key]
+        if n == 1:
+            comps = ((rd.number(value, path, unit=unit), path),)
+        else:
+            comps = tuple(zip(rd.numbers(value, path, n, unit=unit), (f"{path}[{i}]" for i in range(n))))
+        for c, where in comps:
+            if abs(c) > bound:
+                rd.fail(where, f"{c:g} {unit} is implausible for a manufacturing error (at most {bound:g} {unit})")
+        read[key] = tuple(c for c, _ in comps)
+    for rod, key in zip(RODS, ROD_LENGTH_KEYS):
+        L = s["L" + rod[0]] + read.get(key, (0.0,))[0]
+        if L <= 0.0:
+            rd.fail(f"deviations.{key}", f"leaves rod {rod} with a length of {L:g} mm (must stay positive)")
+    return Deviations(
+        base_joint={k: read[k] for k in BASE_JOINTS if k in read},  # type: ignore[misc]
+        platform_joint={k: read[k] for k in PLATFORM_JOINTS if k in read},  # type: ignore[misc]
+        rod_length={k: read[k][0] for k in ROD_LENGTH_KEYS if k in read},
+        guideway={k: read[k] for k in GUIDEWAY_KEYS if k in read},  # type: ignore[misc]
+        declared=True,
+    )
+
+
 def from_dict(raw: dict, source: str | None = None) -> Params:
     """Validate a parsed model file (see :func:`load`), one table at a time.
 
@@ -423,6 +616,7 @@ def from_dict(raw: dict, source: str | None = None) -> Params:
     glk_name, delta, beta = _read_glk(rd, raw)
     shapes = _read_shapes(rd, raw)
     pairs = _read_collision(rd, raw)
+    deviations = _read_deviations(rd, raw, scalars)
     return Params(
         **scalars,
         tool_lengths=tools,
@@ -436,6 +630,7 @@ def from_dict(raw: dict, source: str | None = None) -> Params:
         provenance=provenance,
         source=source,
         raw=copy.deepcopy(raw),
+        deviations=deviations,
     )
 
 

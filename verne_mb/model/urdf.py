@@ -4,20 +4,30 @@ Units in the generated files: metres and radians, numbers written with 17
 significant digits (9 left a 4e-10 m closure error; 17 remove it). The frame
 is the paper's, z pointing down, kept as is.
 
+The geometry is the machine as built (:class:`~verne_mb.model.params.Params`'
+``*_built`` accessors and ``guideway_axis``): with a ``[deviations]`` table
+every joint centre, rod length and guideway axis is its own; without one (or
+with only zeros) the text is exactly that of the ideal machine.
+
 Kinematic tree (every name is stable; tests and the closure file use them)::
 
     world
-    +-- rho{i}            prismatic along world z, q = rho_i (limits = stroke)
-    |   slider{i}         carriage of slider i, origin (0, 0, rho_i)
-    |   +-- A{ij}_delta   revolute about the housing y axis, origin A_ij,
+    +-- rho{i}            prismatic along the guideway axis u_i (world frame;
+    |                     (0, 0, 1) on the ideal machine), q = rho_i (limits = stroke)
+    |   slider{i}         carriage of slider i, origin rho_i u_i, world axes
+    |   +-- A{ij}_delta   revolute about the housing y axis, origin A_ij(0)
+    |       |             (so the joint centre is A_ij(rho) = A_ij(0) + rho_i u_i),
     |       |             rotated by the base housing Ry(psi) Rx(theta) Rz(phi)
     |       A{ij}_cross
     |       +-- A{ij}_beta   revolute about the new x axis
     |           rod{ij}      the rod lies along its z axis
-    |           +-- rod{ij}_tip_fixed -> link rod{ij}_tip at (0, 0, L_i)
+    |           +-- rod{ij}_tip_fixed -> link rod{ij}_tip at (0, 0, L_ij)
     +-- platform          floating joint (Pinocchio: free flyer)
         platform          origin P, axes of the paper's platform frame
         +-- B{ij}_fixed  -> link B{ij} at b_ij, rotated by the platform housing
+
+The housings keep their orientation (base: world frame, platform: platform
+frame) whatever the deviations; only their centres move with the joints.
 
 Loop closures: the convention of this project is a TOML file beside the URDF
 (``<name>.closures.toml``), in the style of Gepetto's example-parallel-robots:
@@ -68,7 +78,7 @@ def urdf_text(params: Params, name: str = "verne") -> str:
         out += [
             f'  <joint name="rho{i}" type="prismatic">',
             f'    <parent link="world"/><child link="slider{i}"/>',
-            '    <origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/>',
+            f'    <origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="{_vec(*params.guideway_axis(i))}"/>',
             f'    <limit lower="{_num(params.rho_min * _MM)}" upper="{_num(params.rho_max * _MM)}"'
             f' effort="{_num(big)}" velocity="{_num(big)}"/>',
             "  </joint>",
@@ -76,13 +86,13 @@ def urdf_text(params: Params, name: str = "verne") -> str:
         ]
     half_pi = math.pi / 2
     for rod in RODS:
-        x, y = params.base_joint_xy(rod)
+        x, y, z = params.base_joint_built(rod)  # A_ij(0), world axes (the slider frame's)
         roll, pitch, yaw = _housing_rpy(params, "A" + rod)
         limit = f'<limit lower="{_num(-half_pi)}" upper="{_num(half_pi)}" effort="{_num(big)}" velocity="{_num(big)}"/>'
         out += [
             f'  <joint name="A{rod}_delta" type="revolute">',
             f'    <parent link="slider{rod[0]}"/><child link="A{rod}_cross"/>',
-            f'    <origin xyz="{_vec(x * _MM, y * _MM, 0.0)}" rpy="{_vec(roll, pitch, yaw)}"/>',
+            f'    <origin xyz="{_vec(x * _MM, y * _MM, z * _MM)}" rpy="{_vec(roll, pitch, yaw)}"/>',
             f'    <axis xyz="0 1 0"/>{limit}',
             "  </joint>",
             f'  <link name="A{rod}_cross"/>',
@@ -94,7 +104,7 @@ def urdf_text(params: Params, name: str = "verne") -> str:
             f'  <link name="rod{rod}"/>',
             f'  <joint name="rod{rod}_tip_fixed" type="fixed">',
             f'    <parent link="rod{rod}"/><child link="rod{rod}_tip"/>',
-            f'    <origin xyz="0 0 {_num(params.rod_length(rod) * _MM)}" rpy="0 0 0"/>',
+            f'    <origin xyz="0 0 {_num(params.rod_length_built(rod) * _MM)}" rpy="0 0 0"/>',
             "  </joint>",
             f'  <link name="rod{rod}_tip"/>',
         ]
@@ -106,7 +116,7 @@ def urdf_text(params: Params, name: str = "verne") -> str:
         '  <link name="platform"/>',
     ]
     for rod in RODS:
-        bx, by, bz = params.platform_joint(rod)
+        bx, by, bz = params.platform_joint_built(rod)
         roll, pitch, yaw = _housing_rpy(params, "B" + rod)
         out += [
             f'  <joint name="B{rod}_fixed" type="fixed">',

@@ -4,7 +4,7 @@ Shapes and pairs come from the model file (``[shapes]``, ``[collision]``),
 sizes in mm there, metres here. Bodies (names as in the model file):
 
 * ``rod{ij}``: capsule of radius ``rod_radius`` from A_ij to the rod tip,
-  on the rod joint;
+  on the rod joint (length L_ij as built: the rod follows the URDF);
 * ``platform``: box, platform frame x in ``platform_x``, y in ``platform_y``,
   z in [-l_p2, 0]; ``spindle``: cylinder of ``spindle_radius`` on the platform
   z axis, z in [0, l_p1]; ``tool``: cylinder of ``tool_radius``, z in
@@ -17,6 +17,14 @@ sizes in mm there, metres here. Bodies (names as in the model file):
   z in ``guideway_z``, y spanning the slider's joints +- ``guideway_margin_y``;
 * ``carriage{i}``: box on slider i carrying its joints: x from the guideway
   face across the joints, the same y span, z in rho_i +- carriage_height / 2.
+
+The guideway and carriage boxes are sized in the frame of their guideway
+(:func:`slider_boxes`, axis-aligned there). On a machine with tilted
+guideways (``[deviations] guideway{i}``) both boxes are turned by
+``Rx(a) Ry(b)``, the rotation that takes (0, 0, 1) to the slider axis u_i,
+about the guideway's base point (:func:`guideway_frame`), and the carriage
+slides along u_i with its slider joint. Ideal guideways: the rotation is the
+identity and the boxes are exactly the axis-aligned ones.
 """
 
 from __future__ import annotations
@@ -28,8 +36,9 @@ import numpy as np
 import pinocchio as pin
 
 from verne_mb.exceptions import InputError
+from verne_mb.kinematics.rotations import rot_x, rot_y
 from verne_mb.model.machine import Machine
-from verne_mb.model.params import RODS
+from verne_mb.model.params import RODS, Params
 
 _MM = 1e-3
 
@@ -63,6 +72,33 @@ def slider_boxes(p, i: int, rho_mm: float | None = None):
     zc = 0.0 if rho_mm is None else rho_mm
     h = s["carriage_height"] / 2
     return (guide_x, y, tuple(s["guideway_z"])), (carriage_x, y, (zc - h, zc + h))
+
+
+def guideway_frame(p: Params, i: int) -> tuple[np.ndarray, np.ndarray]:
+    """Orientation and base point of guideway ``i`` (1, 2, 3), the frame :func:`slider_boxes` sizes its boxes in.
+
+    Returns:
+        (R, c): ``R = Rx(a) Ry(b)`` (3, 3), world frame, with (a, b) the
+        ``deviations.guideway{i}`` angles, so that ``R (0, 0, 1) = u_i``
+        (:meth:`~verne_mb.model.params.Params.guideway_axis`); and ``c`` (3,),
+        mm, world frame, the point of the slider's ideal joint line at
+        rho = 0 (the middle of its ideal base joints in x and y, z = 0),
+        about which the boxes turn.
+    """
+    a, b = (np.radians(v) for v in p.deviations.guideway.get(f"guideway{i}", (0.0, 0.0)))
+    R = rot_x(a) @ rot_y(b)
+    rods = [r for r in RODS if r[0] == str(i)]
+    c = np.array([*np.mean([p.base_joint_xy(r) for r in rods], axis=0), 0.0])
+    return R, c
+
+
+def _turned_box(x, y, z, R: np.ndarray, c_mm: np.ndarray):
+    """A :func:`_box` turned by ``R`` about the point ``c_mm`` (mm): coal box and its placement (m)."""
+    box, centre = _box(x, y, z)
+    if np.array_equal(R, np.eye(3)):  # an ideal guideway: exactly the axis-aligned box
+        return box, pin.SE3(np.eye(3), centre)
+    c = np.asarray(c_mm, dtype=float) * _MM
+    return box, pin.SE3(R, c + R @ (centre - c))
 
 
 @dataclass
@@ -180,11 +216,11 @@ def build(machine: Machine, tool_mm: float, only_with: str | None = None) -> Col
     gm = pin.GeometryModel()
 
     def add(name, joint, shape, centre):
-        obj = pin.GeometryObject(name, int(joint), pin.SE3(np.eye(3), np.asarray(centre, float)), shape)
-        gm.addGeometryObject(obj)
+        placement = centre if isinstance(centre, pin.SE3) else pin.SE3(np.eye(3), np.asarray(centre, float))
+        gm.addGeometryObject(pin.GeometryObject(name, int(joint), placement, shape))
 
     for rod in RODS:
-        L = p.rod_length(rod) * _MM
+        L = p.rod_length_built(rod) * _MM
         add(f"rod{rod}", model.getJointId(f"A{rod}_beta"), coal.Capsule(s["rod_radius"] * _MM, L), (0.0, 0.0, L / 2))
     platform = machine.platform_joint
     box, centre = _box(s["platform_x"], s["platform_y"], (-p.l_p2, 0.0))
@@ -203,8 +239,11 @@ def build(machine: Machine, tool_mm: float, only_with: str | None = None) -> Col
     add("table", 0, box, centre)
     for i in (1, 2, 3):
         guide, carriage = slider_boxes(p, i)
-        add(f"guideway{i}", 0, *_box(*guide))
-        add(f"carriage{i}", model.getJointId(f"rho{i}"), *_box(*carriage))
+        R, c = guideway_frame(p, i)
+        add(f"guideway{i}", 0, *_turned_box(*guide, R, c))
+        # the slider joint's frame sits at rho_i u_i with world axes: the carriage turned
+        # about c at rho = 0, then carried along u_i
+        add(f"carriage{i}", model.getJointId(f"rho{i}"), *_turned_box(*carriage, R, c))
     names = [g.name for g in gm.geometryObjects]
     pairs = []
     for a, b in p.collision_pairs:

@@ -7,6 +7,13 @@ under ``<out>/variants``, its chunks spread over a dask cluster (a
 chunks and variants are reused on a rerun. Each variant is validated like a
 model file; an invalid one is reported and skipped.
 
+Keys are dotted paths into the model file (``L1``, ``housings.A11.psi``),
+and reach the components of the ``[deviations]`` table (present or not in
+the base model): ``deviations.L22`` (mm), ``deviations.A11.x`` (``.x .y .z``
+of a joint centre offset, mm), ``deviations.guideway1.a`` (``.a .b`` of a
+guideway tilt, deg). A deviation value beyond the plausibility bound of
+:func:`verne_mb.model.params.deviation_bound` is refused before anything runs.
+
 Sensitivity: for each swept key, the change of every volume per unit change
 of the key (m^3 per mm or per degree), by a least-squares line through the
 variants that differ from the base variant in that key only.
@@ -63,7 +70,73 @@ def parse_param(text: str) -> tuple[str, list[float]]:
     return key, vals
 
 
+#: Component names of the ``[deviations]`` values, by their number of components.
+_COMPONENTS = {3: ("x", "y", "z"), 2: ("a", "b")}
+
+
+def _deviation_path(key: str) -> tuple[str, int | None, float, str] | None:
+    """``deviations.NAME[.c]`` -> (NAME, component index or None, bound, unit); None for another key.
+
+    Raises:
+        InputError: an unknown deviation name or component (names ``--param``).
+    """
+    parts = key.split(".")
+    if parts[0] != "deviations":
+        return None
+    name = parts[1] if len(parts) > 1 else ""
+    try:
+        bound, unit, n = params.deviation_bound(name)
+    except KeyError:
+        raise InputError(
+            f"--param: {key!r} is not a deviation key (deviations.A11.x ... deviations.B32.z, "
+            f"deviations.L11 ... deviations.L32, deviations.guideway1.a ... deviations.guideway3.b)"
+        ) from None
+    if n == 1:
+        if len(parts) != 2:
+            raise InputError(f"--param: {key!r}: deviations.{name} is one number (no component)")
+        return name, None, bound, unit
+    names = _COMPONENTS[n]
+    if len(parts) != 3 or parts[2] not in names:
+        raise InputError(f"--param: {key!r}: give a component of deviations.{name}: {', '.join(names)}")
+    return name, names.index(parts[2]), bound, unit
+
+
+def _set_deviation(raw: dict, key: str, value: float) -> bool:
+    """Set a ``deviations.*`` key in ``raw`` (creating the table or the vector at zero); False for another key."""
+    path = _deviation_path(key)
+    if path is None:
+        return False
+    name, index, _, _ = path
+    table = raw.setdefault("deviations", {})
+    if not isinstance(table, dict):
+        raise InputError(f"--param: {key!r}: the model's deviations is not a table")
+    if index is None:
+        table[name] = value
+    else:
+        n = params.deviation_bound(name)[2]
+        current = table.get(name, [0.0] * n)
+        vector = list(current) if isinstance(current, list) and len(current) == n else [0.0] * n
+        vector[index] = value
+        table[name] = vector
+    return True
+
+
+def _check_deviation_values(key: str, values: list[float]) -> None:
+    """Refuse a swept deviation value beyond its plausibility bound (names ``--param KEY``)."""
+    path = _deviation_path(key)
+    if path is None:
+        return
+    _, _, bound, unit = path
+    for v in values:
+        if abs(v) > bound:
+            raise InputError(
+                f"--param {key}: {v:g} {unit} is implausible for a manufacturing error (at most {bound:g} {unit})"
+            )
+
+
 def _set(raw: dict, key: str, value: float) -> None:
+    if _set_deviation(raw, key, value):
+        return
     node = raw
     *head, last = key.split(".")
     for k in head:
@@ -76,6 +149,11 @@ def _set(raw: dict, key: str, value: float) -> None:
 
 
 def _get(raw: dict, key: str) -> float:
+    path = _deviation_path(key)
+    if path is not None:  # an absent deviation is zero
+        name, index, _, _ = path
+        value = raw.get("deviations", {}).get(name, 0.0 if index is None else [0.0, 0.0, 0.0])
+        return float(value if index is None else value[index])
     node = raw
     for k in key.split("."):
         node = node[k]
@@ -94,14 +172,16 @@ def variants(base: params.Params, swept: list[tuple[str, list[float]]]) -> list[
         per combination.
 
     Raises:
-        InputError: a key that is not a numeric key of the model file, or more
-            than :data:`MAX_VARIANTS` combinations (names ``--param``).
+        InputError: a key that is not a numeric key of the model file, a
+            deviation value beyond its plausibility bound, or more than
+            :data:`MAX_VARIANTS` combinations (names ``--param``).
     """
     count = math.prod(len(vals) for _, vals in swept)
     if count > MAX_VARIANTS:
         raise InputError(f"--param: {count} combinations of values; at most {MAX_VARIANTS}")
-    for key, _ in swept:
+    for key, vals in swept:
         _set(copy.deepcopy(base.raw), key, 0.0)  # the key exists and is numeric
+        _check_deviation_values(key, vals)
     out = []
     for combo in itertools.product(*(vals for _, vals in swept)):
         raw = copy.deepcopy(base.raw)

@@ -1,0 +1,395 @@
+"""The machine's own inverse kinematics: a point of the platform -> slider strokes.
+
+On the ideal machine the paper's closed form (:func:`verne_mb.kinematics.analytic.ik`)
+answers exactly. On a machine as built (a ``[deviations]`` table: every joint
+centre, rod length and guideway its own) no closed form holds: the platform
+also turns about y and z, and only the multibody model knows where it goes.
+This module solves the inverse problem on that model:
+
+* **seed**: the ideal closed form (vectorised), the platform placed at the
+  point with ``Rx(alpha)``, the sliders at the closed-form strokes and every
+  rod aimed at its platform joint (:meth:`verne_mb.model.machine.Machine.aim_rods`);
+* **Newton** on the multibody model with the point fixed. Unknowns: all 21
+  coordinates of a step ``v`` (the three strokes, the twelve universal-joint
+  angles, the platform's six: its orientation is free). Equations: the 18
+  closure residuals (m) and the 3 components of ``P + R (0, 0, d_pu) - U``
+  (m), U the point asked for and ``d_pu`` its distance below P along the
+  platform z axis (0 for P itself, ``l_p1 + l_u`` for the tool tip). The
+  Jacobian of the point rows is ``[R, -R [t]x]`` on the platform's
+  (linear, angular) velocity, ``t = (0, 0, d_pu)``; Levenberg-Marquardt
+  damping takes over when a full step does not reduce the residual;
+* where the closed form finds no pose (the deviated machine may reach a
+  little beyond the ideal one), the point is **walked** from the home pose in
+  sub-steps of at most :data:`WALK_STEP_MM`, solving at each, so the answer
+  lies on the home pose's assembly branch.
+
+Statuses (:data:`STATUSES`):
+
+* ``ok``: the closures hold to :data:`verne_mb.kinematics.closure.TOL`
+  (1e-10 m), the point is reached to :data:`POINT_TOL_MM` (1e-9 mm), in the
+  working mode (:func:`verne_mb.kinematics.closure.working_mode`), with every
+  stroke within [rho_min, rho_max];
+* ``out_of_stroke``: the same, but some stroke outside [rho_min, rho_max]
+  (the strokes it would need are given);
+* ``unreachable``: no working-mode assembly puts the point there: the solve
+  stalls at a non-zero least-squares minimum, or closes only outside the
+  working mode;
+* ``not_converged``: none of the above within the iteration budget.
+
+Cost (2-core machine of this project, as-built example model): one solve from
+the closed-form seed takes 3 to 5 Newton steps, about 0.3 ms; a walk costs a
+few solves more. Units: mm and degrees in and out; Pinocchio's m and rad inside.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg.lapack import dgesv as _dgesv
+
+from verne_mb.kinematics import analytic, closure
+from verne_mb.kinematics.closure import Pose
+from verne_mb.model.machine import Machine
+
+STATUSES = ("ok", "out_of_stroke", "unreachable", "not_converged")
+#: Largest distance between the point asked for and the point reached, mm,
+#: for a solve to count as converged.
+POINT_TOL_MM = 1e-9
+#: Residual (stacked closures and point, m) at which Newton stops iterating.
+STOP_M = 1e-13
+#: Largest move of the point (mm) in one sub-step of a walk from home.
+WALK_STEP_MM = 50.0
+#: Most sub-steps of one walk (halvings where a step fails included).
+MAX_WALK_STEPS = 64
+#: Newton steps allowed in one sub-step of a walk (a sub-step starts next to its solution).
+WALK_ITER = 12
+#: Smallest sub-step of a walk, mm: where even this fails, the home branch ends.
+MIN_WALK_STEP_MM = 0.01
+_MM = 1e-3
+
+
+@dataclass
+class IKResult:
+    """Outcome of one inverse-kinematics solve on the multibody model.
+
+    Attributes:
+        status: one of :data:`STATUSES`.
+        point_mm: the point asked for, mm, world frame.
+        d_pu_mm: its distance below P along the platform z axis, mm.
+        rho_mm: the strokes found, mm (None unless ``ok`` or ``out_of_stroke``).
+        pose: the platform pose there (mm, degrees; None likewise).
+        residual_m: largest closure distance at ``q``, m.
+        point_error_mm: distance from the point reached to the point asked for, mm.
+        iterations: Newton / LM steps taken (walk included).
+        q: Pinocchio configuration at the end.
+        seed: ``"closed_form"`` or ``"walk"``: where the solve started.
+        message: a sentence for the user when the status is not ``ok``.
+    """
+
+    status: str
+    point_mm: tuple[float, float, float]
+    d_pu_mm: float = 0.0
+    rho_mm: tuple[float, float, float] | None = None
+    pose: Pose | None = None
+    residual_m: float = math.nan
+    point_error_mm: float = math.nan
+    iterations: int = 0
+    q: np.ndarray | None = None
+    seed: str = "closed_form"
+    message: str = ""
+
+    @property
+    def ok(self) -> bool:
+        """The status is ``ok``."""
+        return self.status == "ok"
+
+    @property
+    def solved(self) -> bool:
+        """A working-mode assembly reaches the point (``ok`` or ``out_of_stroke``)."""
+        return self.status in ("ok", "out_of_stroke")
+
+
+def seeds(machine: Machine, points_mm, d_pu_mm: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Starting configurations from the ideal closed form, vectorised.
+
+    Args:
+        machine: the multibody model.
+        points_mm: points U (N, 3), mm, world frame.
+        d_pu_mm: distance of U below P along the platform z axis, mm (0: U is P).
+
+    Returns:
+        (q, valid): configurations (N, nq) with the platform at the ideal
+        machine's pose for U and the rods aimed at it; a mask of the points
+        where the closed form has a working-mode pose (elsewhere q is
+        meaningless).
+    """
+    p = machine.params
+    U = np.asarray(points_mm, dtype=float).reshape(-1, 3)
+    if d_pu_mm == 0.0:
+        P, valid = U.copy(), np.ones(len(U), dtype=bool)
+    else:
+        P, _, valid = analytic.platform_of_tool_tip(U, d_pu_mm, p)
+    rho, alpha_deg, ok = analytic.ik(P[:, 0], P[:, 1], P[:, 2], p)
+    valid &= ok
+    rho = np.where(valid[:, None], rho, 0.0)
+    P = np.where(valid[:, None], P, 0.0)
+    a = np.radians(np.where(valid, alpha_deg, 0.0))
+    R = np.zeros((len(U), 3, 3))
+    R[:, 0, 0] = 1.0
+    R[:, 1, 1], R[:, 1, 2], R[:, 2, 1], R[:, 2, 2] = np.cos(a), -np.sin(a), np.sin(a), np.cos(a)
+    return machine.aim_rods(rho * _MM, P * _MM, R), valid
+
+
+def solve(
+    machine: Machine,
+    point_mm,
+    *,
+    d_pu_mm: float = 0.0,
+    q0: np.ndarray | None = None,
+    max_iter: int = 50,
+    walk: bool = True,
+) -> IKResult:
+    """Strokes that put a point of the platform at ``point_mm``, on the multibody model.
+
+    Args:
+        machine: the multibody model (with its home configuration attached,
+            :func:`verne_mb.kinematics.closure.build`).
+        point_mm: the point U (x, y, z), mm, world frame.
+        d_pu_mm: distance of U below P along the platform z axis, mm: 0 for
+            the platform centre P, ``l_p1 + l_u`` for the tool tip.
+        q0: a starting configuration (default: the closed-form seed of
+            :func:`seeds`).
+        max_iter: Newton / LM steps allowed per solve.
+        walk: where the seed fails (or its solve does not end in the working
+            mode), walk the point from the home pose.
+
+    Returns:
+        an :class:`IKResult`; an unreachable point is a status, never an exception.
+    """
+    target = tuple(float(v) for v in point_mm)
+    if not all(math.isfinite(v) for v in target):
+        return IKResult("unreachable", target, d_pu_mm, message="the point is not finite")
+    if q0 is None:
+        q_seed, valid = seeds(machine, [target], d_pu_mm)
+        q0 = q_seed[0] if valid[0] else None
+    return _solve_from(machine, target, d_pu_mm, q0, max_iter, walk)
+
+
+def _solve_from(machine: Machine, target, d_pu_mm: float, q0, max_iter: int, walk: bool) -> IKResult:
+    """:func:`solve` from a start ``q0`` (None: the closed form has no pose, only a walk can start)."""
+    result = None
+    if q0 is not None:
+        raw = _newton(machine, np.asarray(target) * _MM, d_pu_mm, q0, max_iter)
+        result = _classify(machine, raw, target, d_pu_mm, "closed_form")
+        if result.solved or not walk:
+            return result
+    if not walk:
+        return IKResult(
+            "unreachable", target, d_pu_mm, message="the ideal closed form has no working-mode pose there (no walk)"
+        )
+    walked = _walk_from_home(machine, target, d_pu_mm, max_iter)
+    if result is not None:
+        walked.iterations += result.iterations
+        if not walked.solved and result.status == "not_converged":
+            return result
+    return walked
+
+
+def strokes_of_points(
+    machine: Machine, points_mm, *, d_pu_mm: float = 0.0, walk: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
+    """The model's own inverse kinematics of many points: strokes and a mask.
+
+    The seed is vectorised (:func:`seeds`), the Newton solves run one by one
+    (:func:`solve`), so this costs about 0.3 ms a point from a good seed (more
+    where a walk from home is needed; ``walk=False`` skips it and treats
+    the points the ideal closed form cannot reach as unreachable).
+
+    Args:
+        machine: the multibody model.
+        points_mm: points U (N, 3), mm, world frame.
+        d_pu_mm: distance of U below P along the platform z axis, mm (0 for P,
+            ``l_p1 + l_u`` for the tool tip).
+        walk: see :func:`solve`.
+
+    Returns:
+        (rho, ok): strokes (N, 3), mm, NaN where no working-mode assembly
+        reaches the point, and (N,) bool, True where the status is ``ok``
+        (reached, strokes within [rho_min, rho_max]). Rows that are reached
+        out of stroke keep their strokes with ``ok`` False.
+    """
+    U = np.asarray(points_mm, dtype=float).reshape(-1, 3)
+    q_seed, valid = seeds(machine, U, d_pu_mm)
+    rho = np.full((len(U), 3), np.nan)
+    ok = np.zeros(len(U), dtype=bool)
+    for n in range(len(U)):
+        if not np.all(np.isfinite(U[n])):
+            continue
+        target = tuple(float(v) for v in U[n])
+        res = _solve_from(machine, target, d_pu_mm, q_seed[n] if valid[n] else None, 50, walk)
+        if res.solved:
+            rho[n] = res.rho_mm
+            ok[n] = res.ok
+    return rho, ok
+
+
+@dataclass
+class _Raw:
+    """A Newton end point before classification."""
+
+    q: np.ndarray
+    closure_m: float
+    point_m: float
+    iterations: int
+    stalled: bool
+    gradient_cos: float
+
+
+def _point_rows(machine: Machine, q: np.ndarray, target_m: np.ndarray, d_pu_m: float):
+    """Point residual ``P + R t - U`` (3,), m, and its Jacobian (3, nv) at ``q``."""
+    P, R = machine.platform_placement(q)
+    t = np.array([0.0, 0.0, d_pu_m])
+    e = P + R @ t - target_m
+    Je = np.zeros((3, machine.model.nv))
+    i = machine.model.idx_vs[machine.platform_joint]
+    Je[:, i : i + 3] = R  # free flyer: linear velocity in the platform frame
+    # angular velocity w (platform frame): d(R t) = R (w x t) = -R [t]x w
+    tx = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+    Je[:, i + 3 : i + 6] = -R @ tx
+    return e, Je
+
+
+def _system(machine: Machine, q, target_m, d_pu_m):
+    r, J = machine.residual_and_jacobian(q)
+    e, Je = _point_rows(machine, q, target_m, d_pu_m)
+    return np.concatenate([r, e]), np.vstack([J, Je])
+
+
+def _newton(machine: Machine, target_m: np.ndarray, d_pu_mm: float, q0: np.ndarray, max_iter: int) -> _Raw:
+    """Damped Newton on closures + point: 21 equations, 21 unknowns (any start)."""
+    d_pu_m = d_pu_mm * _MM
+    q = np.array(q0, dtype=float)
+    F, JF = _system(machine, q, target_m, d_pu_m)
+    norm2 = float(F @ F)
+    lam, steps, stalled = 0.0, 0, False
+    n = JF.shape[1]
+    while steps < max_iter and norm2 > STOP_M**2:
+        dv = None
+        if lam == 0.0:
+            _, _, dv, info = _dgesv(JF, -F)
+            if info != 0:
+                dv, lam = None, 1e-9
+        if dv is None:
+            dv = np.linalg.solve(JF.T @ JF + lam * np.eye(n), -(JF.T @ F))
+        if norm2 > 1e-6:  # far from a solution: at most one radian / one metre a step
+            scale = np.abs(dv).max()
+            if scale > 1.0:
+                dv = dv / scale
+        q_new = machine.integrate(q, dv)
+        F_new, JF_new = _system(machine, q_new, target_m, d_pu_m)
+        steps += 1
+        n_new = float(F_new @ F_new)
+        if n_new < norm2:
+            q, F, JF, norm2 = q_new, F_new, JF_new, n_new
+            lam = 0.0 if lam < 1e-10 else lam * 0.1
+        else:
+            lam = max(lam * 10.0, 1e-9)
+            if lam > 1e6:
+                stalled = True
+                break
+    r, J = machine.residual_and_jacobian(q)  # the Machine's data back at q (rod vectors, pose)
+    e, Je = _point_rows(machine, q, target_m, d_pu_m)
+    F, JF = np.concatenate([r, e]), np.vstack([J, Je])
+    g = float(np.linalg.norm(JF.T @ F) / max(np.linalg.norm(JF) * np.linalg.norm(F), 1e-300))
+    return _Raw(q, float(machine.closure_errors(r).max()), float(np.linalg.norm(e)), steps, stalled, g)
+
+
+def _classify(machine: Machine, raw: _Raw, target, d_pu_mm: float, seed: str) -> IKResult:
+    """Status of a Newton end point (the Machine's data must be at ``raw.q``)."""
+    p = machine.params
+    res = IKResult(
+        "ok",
+        target,
+        d_pu_mm,
+        residual_m=raw.closure_m,
+        point_error_mm=raw.point_m / _MM,
+        iterations=raw.iterations,
+        q=raw.q,
+        seed=seed,
+    )
+    converged = raw.closure_m <= closure.TOL and res.point_error_mm <= POINT_TOL_MM
+    if converged:
+        _, R = machine.platform_placement(raw.q)
+        if not bool(closure.working_mode(machine.rod_vectors(), R)):
+            res.status = "unreachable"
+            res.message = "the point is reached only outside the working mode"
+            return res
+        res.rho_mm = tuple(float(r) for r in machine.rho(raw.q) / _MM)
+        res.pose = closure.pose_of(machine, raw.q)
+        bad = [f"rho{i + 1} = {r:g}" for i, r in enumerate(res.rho_mm) if not p.rho_min <= r <= p.rho_max]
+        if bad:
+            res.status = "out_of_stroke"
+            res.message = f"the point needs {', '.join(bad)} mm, outside the stroke [{p.rho_min:g}, {p.rho_max:g}] mm"
+        return res
+    worst = max(raw.closure_m, raw.point_m)
+    if worst > 1e-6 and (raw.stalled or raw.gradient_cos < 1e-6):
+        res.status = "unreachable"
+        res.message = f"no assembly reaches the point: least-squares residual {worst / _MM:.3g} mm"
+    else:
+        res.status = "not_converged"
+        res.message = (
+            f"closure residual {raw.closure_m:.3g} m, point {res.point_error_mm:.3g} mm off "
+            f"after {raw.iterations} steps"
+        )
+    return res
+
+
+def _walk_from_home(machine: Machine, target, d_pu_mm: float, max_iter: int) -> IKResult:
+    """Move the point from the home pose to ``target`` in sub-steps, solving at each.
+
+    A failed sub-step is halved; where a sub-step of :data:`MIN_WALK_STEP_MM`
+    still fails, the home pose's branch ends before the target
+    (``unreachable``). ``not_converged`` only when the budget of
+    :data:`MAX_WALK_STEPS` sub-steps runs out while the walk still advances.
+    """
+    home = machine.home_q if machine.home_q is not None else machine.neutral()
+    P, R = machine.platform_placement(home)
+    start = (P + R @ np.array([0.0, 0.0, d_pu_mm * _MM])) / _MM
+    goal = np.asarray(target, dtype=float)
+    distance = max(float(np.linalg.norm(goal - start)), 1e-300)
+    longest = min(1.0, WALK_STEP_MM / distance)
+    q, f, h, steps, spent = home, 0.0, longest, 0, 0
+    last, lost = None, False
+    while f < 1.0 and steps < MAX_WALK_STEPS:
+        f_next = min(1.0, f + h)
+        point = start + (goal - start) * f_next
+        raw = _newton(machine, point * _MM, d_pu_mm, q, min(max_iter, WALK_ITER))
+        spent += raw.iterations
+        steps += 1
+        last = _classify(machine, raw, tuple(float(v) for v in point), d_pu_mm, "walk")
+        if last.solved:
+            q, f, h = raw.q, f_next, min(2.0 * h, longest)
+        elif (f_next - f) * distance <= MIN_WALK_STEP_MM:
+            lost = True
+            break
+        else:
+            h = 0.5 * (f_next - f)
+    if f >= 1.0 and last is not None:
+        last.iterations = spent
+        return last
+    reached = start + (goal - start) * f
+    why = (
+        "no working-mode assembly reaches the point: walking it from the home pose, the assembly was lost"
+        if lost
+        else f"the walk from the home pose stopped after {steps} sub-steps"
+    )
+    return IKResult(
+        "unreachable" if lost else "not_converged",
+        tuple(float(v) for v in goal),
+        d_pu_mm,
+        iterations=spent,
+        seed="walk",
+        message=f"{why} near ({', '.join(f'{v:.1f}' for v in reached)}) mm",
+    )
