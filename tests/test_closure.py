@@ -341,3 +341,29 @@ def test_just_outside_the_stroke_is_still_solved_when_asked(machine, nominal):
     that a verdict can show it."""
     res = closure.solve(machine, (nominal.rho_min - 50.0, 400.0, 400.0), check_stroke=False)
     assert res.q is not None and res.iterations > 0
+
+
+def test_continuation_from_home_follows_the_branch_of_the_cold_solve(machine):
+    """closure.continue_to from the home configuration, step halving on
+    failure, ends where the cold solve (walking from home) ends: the same
+    pose to 1e-9 mm where it assembles, and for triples where the rods of
+    leg II or III would point up, unassemblable with the reason rods_up, as
+    the cold solve's message says."""
+    rng = np.random.default_rng(77)
+    home = machine.home_q
+    _, J = machine.residual_and_jacobian(home)
+    T = np.linalg.solve(J[:, machine.passive_v], -J[:, machine.rho_v])
+    seen = {"ok": 0, "rods_up": 0}
+    for r in rng.uniform(0.0, 1100.0, (60, 3)):
+        cold = closure.solve(machine, r)
+        end = closure.continue_to(machine, home, T, r)
+        if cold.ok:
+            assert end.status == "ok", (r, end.status, end.reason)
+            pose = closure.pose_of(machine, end.q)
+            assert abs(pose.x_mm - cold.pose.x_mm) + abs(pose.z_mm - cold.pose.z_mm) <= 1e-9
+            assert abs(pose.alpha_deg - cold.pose.alpha_deg) <= 1e-9
+            seen["ok"] += 1
+        elif "point up" in cold.message:
+            assert (end.status, end.reason) == ("unassemblable", "rods_up"), (r, end.status, end.reason)
+            seen["rods_up"] += 1
+    assert seen["ok"] > 20 and seen["rods_up"] > 5, seen

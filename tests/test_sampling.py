@@ -111,19 +111,176 @@ def test_jacobian_determinant_matches_finite_differences(machine):
         assert volumes.jacobian_det(T, point, d_pu)[0] == pytest.approx(fd, rel=1e-6)
 
 
-def test_the_capped_solve_misses_no_assembly(nominal, machine):
-    """Where the closed-form predictor finds no working-mode pose, sampling
-    gives the multibody model a capped Newton attempt: on such triples the
-    full solve (walking from home) finds no working-mode assembly either."""
-    rng = np.random.default_rng(12)
-    rho = rng.uniform(nominal.rho_min, nominal.rho_max, (600, 3))
-    _, ok = analytic.fk(rho, nominal)
-    failed = rho[~ok][:120]
-    assert len(failed) >= 100
-    state = solve_batch(Checker(machine), failed, budget_iter=sampling.BUDGET_ITER)
-    for r, closed in zip(failed, state.closed):
-        full = closure.solve(machine, r)
-        assert bool(closed) == full.ok, (r, full.status)
+# -- the multibody model decides: statuses against independent walks from home --
+
+#: Slider travel (mm) of one step of the independent walk, and the shortest
+#: step it halves down to before it calls the assembly lost.
+WALK_STEP_MM, WALK_MIN_STEP_MM = 5.0, 0.3
+#: Triples whose walk status may differ from sampling's: within this slider
+#: travel (mm) of where the walk leaves the working mode or loses the
+#: assembly, or (assembled) with a rod within SERIAL_BAND_DEG of horizontal
+#: or the platform within ROTATION_BAND_DEG of the 30 deg limit.
+BOUNDARY_BAND_MM, SERIAL_BAND_DEG, ROTATION_BAND_DEG = 60.0, 1.0, 0.5
+
+
+def _own_newton(machine, rho_mm, q, iters=12):
+    """Gauss-Newton on the closure residual alone (least squares on the passive
+    columns, no code of the project's solvers); returns (q, closed)."""
+    q = np.array(q, dtype=float)
+    q[machine.rho_q] = np.asarray(rho_mm) * 1e-3
+    for _ in range(iters):
+        r, J = machine.residual_and_jacobian(q)
+        if np.sqrt(r @ r) < 1e-12:
+            return q, True
+        step = np.linalg.lstsq(J[:, machine.passive_v], -r, rcond=None)[0]
+        if not np.isfinite(step).all() or np.abs(step).max() > 0.2:
+            return q, False
+        v = np.zeros(machine.model.nv)
+        v[machine.passive_v] = step
+        q = machine.integrate(q, v)
+    r = machine.residual(q)
+    return q, bool(np.sqrt(r @ r) < 1e-10)
+
+
+def _mode_of(machine, q):
+    """The working-mode rule read directly: every rod tip below its slider's
+    joint (z down) and the platform quaternion within 30 deg of home."""
+    machine.residual(q)
+    drops = machine.rod_drops()
+    w = abs(q[machine.platform_q + 6]) / np.linalg.norm(q[machine.platform_q + 3 : machine.platform_q + 7])
+    turned = 2.0 * math.degrees(math.acos(min(1.0, w)))
+    serial = math.degrees(math.asin(np.clip((drops / np.linalg.norm(machine.rod_vectors(), axis=1)).min(), -1, 1)))
+    return bool((drops > 0).all() and turned < 30.0), serial, turned
+
+
+def _walk_status(machine, rho_mm):
+    """The status of a triple by a careful walk from home: straight in slider
+    space, steps of WALK_STEP_MM halved down to WALK_MIN_STEP_MM where one
+    fails. Returns (status, travel left when lost in mm, in the band)."""
+    home = machine.home_q
+    start, target = machine.rho(home) * 1e3, np.asarray(rho_mm, dtype=float)
+    length = float(np.linalg.norm(target - start))
+    q, t, h = home, 0.0, WALK_STEP_MM / max(length, 1e-9)
+    while t < 1.0:
+        h = min(h, 1.0 - t)
+        q_new, closed = _own_newton(machine, start + (t + h) * (target - start), q)
+        in_mode = closed and _mode_of(machine, q_new)[0]
+        if not in_mode:
+            if h * length > WALK_MIN_STEP_MM:
+                h /= 2.0
+                continue
+            left = (1.0 - t) * length
+            return "unassemblable", left, left <= BOUNDARY_BAND_MM
+        q, t, h = q_new, t + h, min(2.0 * h, WALK_STEP_MM / max(length, 1e-9))
+    _, serial, turned = _mode_of(machine, q)
+    return "ok", 0.0, serial < SERIAL_BAND_DEG or turned > 30.0 - ROTATION_BAND_DEG
+
+
+def _compare_with_walks(machine, n, seed):
+    rng = np.random.default_rng(seed)
+    rho = rng.uniform(machine.params.rho_min, machine.params.rho_max, (n, 3))
+    checker = Checker(machine)
+    state = solve_batch(checker, rho, seeds=sampling.assembly_map(checker))
+    differ, band, outside_band = 0, 0, []
+    for r, status in zip(rho, state.status):
+        walk, _, in_band = _walk_status(machine, r)
+        band += in_band
+        if walk != status:
+            differ += 1
+            if not in_band:
+                outside_band.append((r.round(1).tolist(), status, walk))
+    return state, differ, band, outside_band
+
+
+@pytest.mark.parametrize("n", [pytest.param(300, id="300"), pytest.param(2000, id="2000", marks=pytest.mark.slow)])
+def test_sampling_statuses_equal_independent_walks_from_home(machine, n):
+    """The statuses of sampling (map, closed-form seeds, continuation) equal
+    those of independent walks from home in small steps; triples in the
+    stated band of the working mode's boundary may differ, and fewer than 1%
+    do. Every status of a triple in the stroke box is ok or unassemblable on
+    the nominal machine: no not_converged."""
+    state, differ, band, outside_band = _compare_with_walks(machine, n, seed=2024 + n)
+    assert not outside_band, outside_band[:5]
+    assert differ < 0.01 * n, (differ, band)
+    assert set(state.status) <= {"ok", "unassemblable"}
+    assert 0.5 * n < (state.status == "ok").sum() < 0.85 * n  # both sides are sampled
+
+
+def test_the_closed_form_decides_nothing(machine, monkeypatch):
+    """With the closed form made useless (it finds no pose anywhere), the
+    multibody model alone, by continuation from home, gives the same
+    statuses and poses: the closed form only seeds."""
+    from verne_mb.kinematics import analytic
+
+    rng = np.random.default_rng(31)
+    rho = rng.uniform(machine.params.rho_min, machine.params.rho_max, (400, 3))
+    checker = Checker(machine)
+    ref = solve_batch(checker, rho, seeds=sampling.assembly_map(checker))
+
+    def no_pose(r, p, *a, **k):
+        X, ok = analytic_fk(r, p, *a, **k)
+        return X, np.zeros_like(ok)
+
+    analytic_fk = analytic.fk
+    monkeypatch.setattr(analytic, "fk", no_pose)
+    blind = solve_batch(checker, rho, seeds=sampling.assembly_map(checker))
+    assert np.array_equal(ref.status, blind.status)
+    assert np.array_equal(ref.closed, blind.closed) and ref.closed.sum() > 200
+    assert np.abs(ref.pose[ref.closed] - blind.pose[ref.closed]).max() <= 1e-6
+
+
+@pytest.fixture(scope="module")
+def grid_runs(nominal, tmp_path_factory):
+    """A 40 mm grid sampled in one process, in two, and resumed after chunks were lost."""
+    base = tmp_path_factory.mktemp("grid")
+    plan = sampling.Plan.make(nominal, step_mm=40.0, chunk_size=3000)
+    one = sampling.run(nominal, plan, [0.0], "paper", base / "one", workers=1, meshes=False)
+    two = sampling.run(nominal, plan, [0.0], "paper", base / "two", workers=2, meshes=False)
+    for c in (1, 4, 6):
+        (base / "two" / "chunks" / f"chunk_{c:06d}.npz").unlink()
+    (base / "two" / sampling.MAP_FILE).unlink()
+    resumed = sampling.run(nominal, plan, [0.0], "paper", base / "two", workers=2, meshes=False)
+    return plan, base, one, two, resumed
+
+
+def test_grid_statuses_do_not_depend_on_workers_or_resume(grid_runs):
+    """One worker, two workers, and a resumed run (three chunks and the map
+    recomputed) give identical statuses, reasons, poses and summaries."""
+    plan, base, one, two, resumed = grid_runs
+    assert resumed["reused_chunks"] == plan.n_chunks - 3
+    for s in (two, resumed):
+        assert s["results"] == one["results"] and s["statuses"] == one["statuses"]
+    a, b = sampling.load(base / "one"), sampling.load(base / "two")
+    for k in ("status", "reason", "closed", "bits"):
+        assert np.array_equal(a[k], b[k]), k
+    assert np.array_equal(a["pose"], b["pose"], equal_nan=True)
+
+
+def test_the_assembled_grid_is_connected_to_home_and_its_outside_costs_no_solve(grid_runs, nominal):
+    """The assembled cells form one 6-connected set holding the cell of home;
+    deep in the unassemblable region (no assembled cell within two cells) the
+    status is unassemblable, never not_converged, and nothing was attempted
+    there (reason not_reached); every status is counted in summary.json."""
+    from scipy import ndimage
+
+    plan, base, one, _, _ = grid_runs
+    data = sampling.load(base / "one")
+    n = plan.n_per_axis
+    closed = data["closed"].reshape((n,) * 3)
+    labels, count = ndimage.label(closed)
+    home = np.floor((np.array(nominal.home_rho) - plan.rho_min) / plan.step_mm).astype(int)
+    assert count == 1 and labels[tuple(home)] == 1
+    near = ndimage.binary_dilation(closed, iterations=2).ravel()
+    deep = ~near
+    assert deep.sum() > 1000
+    reasons = np.array(closure.UNASSEMBLABLE_REASONS)[data["reason"]]
+    statuses = np.array(closure.STATUSES)[data["status"]]
+    assert set(statuses[deep]) == {"unassemblable"} and set(reasons[deep]) == {"not_reached"}
+    assert "not_converged" not in set(statuses)
+    counted = one["statuses"]
+    assert sum(v for k, v in counted.items() if k in closure.STATUSES) == plan.samples
+    assert sum(counted["unassemblable_by_reason"].values()) == counted["unassemblable"]
+    assert counted["unassemblable_by_reason"]["rods_up"] > 0  # the boundary is met by continuation
 
 
 def test_results_do_not_depend_on_the_workers_or_the_chunk_size(nominal, tmp_path):

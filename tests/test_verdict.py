@@ -362,7 +362,7 @@ def test_batched_collisions_do_not_depend_on_the_order_of_the_batch(checker, mac
     rho = np.stack(np.meshgrid(745.0 + side, 995.0 + side, 965.0 + below, indexing="ij"), -1).reshape(-1, 3)
     rho = rho[np.all(rho <= machine.params.rho_max, axis=1)][:2000]
     assert np.any(np.all(rho == [745.0, 995.0, 965.0], axis=1))
-    state = solve_batch(checker, rho, budget_iter=1)
+    state = solve_batch(checker, rho)
     Q = state.q[state.closed]
     cm = checker.collision_model(0.0)
     forward = cm.any_collision_batch(machine, Q)
@@ -380,7 +380,7 @@ def test_coal_collide_agrees_with_coal_distance_pair_by_pair(checker, machine):
 
     rng = np.random.default_rng(45)
     rho = np.vstack([[865.0, 725.0, 815.0], rng.uniform(0, 1100, (500, 3))])
-    state = solve_batch(checker, rho, budget_iter=1)
+    state = solve_batch(checker, rho)
     cm = checker.collision_model(TOOL)
     checked = 0
     for q in state.q[state.closed]:

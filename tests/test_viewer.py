@@ -188,18 +188,18 @@ def test_a_sample_is_bound_by_the_constraint_it_is_nearest_to_failing(run_dir, n
             assert np.median(m[b == name]) < np.median(m[b != name]), name
 
 
-def test_strokes_of_tool_tips_put_the_tool_tip_there(nominal):
+def test_strokes_of_tool_tips_put_the_tool_tip_there(nominal, machine):
     """Sliders from tool-tip points: the forward kinematics of those sliders puts U back on the points."""
     x, y, z, alpha_deg, _ = analytic.random_poses(nominal, 50, 3, (-250, -250, 700), (250, 250, 1300))
     d_pu = nominal.l_p1 + 100.0
     U = np.stack(analytic.tool_tip(x, y, z, alpha_deg, d_pu), axis=1)
-    rho = analysis.strokes_of_tool_tips(nominal, U, d_pu)
+    rho = analysis.strokes_of_tool_tips(machine, U, d_pu)
     assert np.isfinite(rho).all()
     X, ok = analytic.fk(rho, nominal, X0=np.c_[x, y, z, alpha_deg])
     assert ok.all()
     back = np.stack(analytic.tool_tip(X[:, 0], X[:, 1], X[:, 2], X[:, 3], d_pu), axis=1)
     assert np.abs(back - U).max() < 1e-6
-    far = analysis.strokes_of_tool_tips(nominal, [[0.0, 5 * nominal.L1, 1000.0]], d_pu)
+    far = analysis.strokes_of_tool_tips(machine, [[0.0, 5 * nominal.L1, 1000.0]], d_pu)
     assert np.isnan(far).all()  # out of reach: a NaN row, never a number
 
 

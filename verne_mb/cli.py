@@ -328,12 +328,43 @@ def _load_machine(args):
     return closure.build(_load_params(args))
 
 
+def _pose_error(p, rho, pose) -> tuple[dict, list[str]]:
+    """On a machine as built: its pose error against the ideal machine at the same strokes.
+
+    Returns the ``pose_error`` JSON object and the text lines (both empty on
+    a model without ``[deviations]``).
+    """
+    if not getattr(p, "deviated", False):
+        return {}, []
+    from verne_mb.workspace.pose_error import IdealReference
+
+    e = IdealReference(p).error_of_pose(rho, pose)
+    if not e["ideal_assembles"]:
+        return {"pose_error": e}, ["pose error  the ideal machine does not assemble at these strokes"]
+
+    def fmt(key: str, unit: str) -> str:
+        return f"{e[key]:.4g} {unit}"
+
+    return {"pose_error": e}, [
+        f"pose error  |P - P_ideal| = {fmt('position_error_mm', 'mm')}   after homing "
+        f"{fmt('position_error_homed_mm', 'mm')}   alpha - alpha_ideal = {fmt('alpha_error_deg', 'deg')}   "
+        f"rot_y = {fmt('rot_y_deg', 'deg')}   rot_z = {fmt('rot_z_deg', 'deg')}   (against the ideal machine)"
+    ]
+
+
 def _cmd_fk(args) -> int:
     from verne_mb.kinematics import closure
 
     machine = _load_machine(args)
     res = closure.solve(machine, (args.rho1, args.rho2, args.rho3), sigma=True)
     payload = res.as_dict()
+    error_lines: list[str] = []
+    if res.ok:
+        P = res.pose
+        extra, error_lines = _pose_error(
+            machine.params, res.rho_mm, [P.x_mm, P.y_mm, P.z_mm, P.alpha_deg, P.rot_y_deg, P.rot_z_deg]
+        )
+        payload.update(extra)
     lines = [f"status     {res.status}" + (f"  ({res.message})" if res.message else "")]
     if res.pose is not None and res.status not in ("out_of_stroke",):
         P = res.pose
@@ -343,17 +374,22 @@ def _cmd_fk(args) -> int:
             f"rotation   alpha = {P.alpha_deg:.9f} deg   rot_y = {P.rot_y_deg:.3g} deg   rot_z = {P.rot_z_deg:.3g} deg",
             f"residual   {res.residual_m:.3g} m after {res.iterations} iterations",
         ]
+    lines += error_lines
     _emit(args, payload, "\n".join(lines))
     return EXIT_OK if res.ok else EXIT_NOT_COMPUTED
 
 
 def _cmd_ik(args) -> int:
-    """``verne-mb ik``: the closed form, then the multibody model at its strokes.
+    """``verne-mb ik``: the strokes of P, checked by forward kinematics on the multibody model.
 
-    Statuses (docs/cli.md): ``ok``; ``unreachable`` (no working-mode pose);
-    ``out_of_stroke`` (a pose, but strokes outside [rho_min, rho_max]);
-    ``multibody_mismatch`` (the multibody model at those strokes does not
-    put P at the point, or does not assemble in the working mode).
+    On the ideal machine the paper's closed form gives the strokes; on a
+    machine as built (a non-zero ``[deviations]`` table) the model's own
+    inverse kinematics does (:func:`_ik_as_built`). Statuses (docs/cli.md):
+    ``ok``; ``unreachable`` (no working-mode pose); ``out_of_stroke`` (a
+    pose, but strokes outside [rho_min, rho_max]); ``multibody_mismatch``
+    (forward kinematics of the multibody model at those strokes, walked from
+    home, does not put P at the point, or does not assemble in the working
+    mode); ``not_converged`` (as built only: the inverse solve failed).
     """
     import numpy as np
 
@@ -361,6 +397,8 @@ def _cmd_ik(args) -> int:
 
     machine = _load_machine(args)
     p = machine.params
+    if p.deviated:
+        return _ik_as_built(args, machine)
     rho, alpha_deg, valid = analytic.ik(args.x, args.y, args.z, p)
     if not bool(valid):
         payload = {
@@ -410,6 +448,69 @@ def _cmd_ik(args) -> int:
     return EXIT_OK if status == "ok" else EXIT_NOT_COMPUTED
 
 
+def _ik_as_built(args, machine) -> int:
+    """``verne-mb ik`` on a machine as built: :func:`verne_mb.kinematics.inverse.solve`, then the fk check."""
+    import numpy as np
+
+    from verne_mb.kinematics import closure, inverse
+
+    res = inverse.solve(machine, (args.x, args.y, args.z))
+    if not res.solved:
+        payload = {
+            "status": res.status,
+            "rho_mm": None,
+            "alpha_deg": None,
+            "message": res.message,
+            "iterations": res.iterations,
+        }
+        _emit(args, payload, f"status     {res.status}  ({res.message})")
+        return EXIT_NOT_COMPUTED
+    rho = list(res.rho_mm)
+    payload = {
+        "status": res.status,
+        "rho_mm": rho,
+        "alpha_deg": res.pose.alpha_deg,
+        "in_stroke": res.status == "ok",
+        "pose": res.pose.as_dict(),
+        "residual_m": res.residual_m,
+        "iterations": res.iterations,
+    }
+    # the multibody forward kinematics at these strokes, walked from home,
+    # must give the point back (it assembles on the home pose's branch)
+    check = closure.solve(machine, rho, check_stroke=False)
+    err = None
+    if check.pose is not None and check.residual_m <= closure.TOL and check.working_mode:
+        err = float(
+            np.linalg.norm(np.array([check.pose.x_mm - args.x, check.pose.y_mm - args.y, check.pose.z_mm - args.z]))
+        )
+    payload["multibody_status"] = check.status
+    payload["multibody_error_mm"] = err
+    if res.status != "ok":
+        payload["message"] = res.message
+    elif err is None or err > IK_MATCH_TOL_MM:
+        payload["status"] = "multibody_mismatch"
+        payload["message"] = "forward kinematics from home at these strokes puts P " + (
+            f"{err:.3g} mm away"
+            if err is not None
+            else f"nowhere in the working mode ({check.status}: {check.message})"
+        )
+    status = payload["status"]
+    pose = res.pose
+    text = [
+        f"status     {status}" + (f"  ({payload['message']})" if "message" in payload else ""),
+        "rho        "
+        + "   ".join(
+            f"rho{i + 1} = {r:.6f} mm" if abs(r) < 1e9 else f"rho{i + 1} = {r:.6g} mm" for i, r in enumerate(rho)
+        ),
+        f"rotation   alpha = {pose.alpha_deg:.9f} deg   rot_y = {pose.rot_y_deg:.6f} deg   "
+        f"rot_z = {pose.rot_z_deg:.6f} deg   (machine as built: the model's own inverse kinematics)",
+    ]
+    if err is not None:
+        text.append(f"multibody  fk at these rho: {check.status}, P within {err:.2g} mm")
+    _emit(args, payload, "\n".join(text))
+    return EXIT_OK if status == "ok" else EXIT_NOT_COMPUTED
+
+
 def _cmd_check(args) -> int:
     from verne_mb.kinematics import closure
     from verne_mb.verdict.checker import Checker
@@ -417,6 +518,14 @@ def _cmd_check(args) -> int:
 
     checker = Checker(closure.build(_load_params(args)))
     v = checker.check((args.rho1, args.rho2, args.rho3), args.tool, args.collisions)
+    payload = v.as_dict()
+    error_lines: list[str] = []
+    if v.computed:
+        P = v.fk.pose
+        extra, error_lines = _pose_error(
+            checker.machine.params, v.fk.rho_mm, [P.x_mm, P.y_mm, P.z_mm, P.alpha_deg, P.rot_y_deg, P.rot_z_deg]
+        )
+        payload.update(extra)
     lines = [
         f"status      {v.fk.status}" + (f"  ({v.fk.message})" if v.fk.message else ""),
         f"feasible    {'yes' if v.feasible else 'no'}"
@@ -435,10 +544,15 @@ def _cmd_check(args) -> int:
             lines.append(
                 "collisions  "
                 + (", ".join(f"{a}-{b}" for a, b in v.collisions) or "none")
-                + f"   (min distance {v.min_distance_mm:.2f} mm)"
+                + (
+                    f"   (closest: {v.closest_pair[0]}-{v.closest_pair[1]} at {v.min_distance_mm:.2f} mm)"
+                    if v.closest_pair
+                    else ""
+                )
             )
         lines.append(f"margins     sigma_min = {v.sigma_min:.3g}   serial = {v.serial_margin_deg:.2f} deg")
-    _emit(args, v.as_dict(), "\n".join(lines))
+        lines += error_lines
+    _emit(args, payload, "\n".join(lines))
     return EXIT_OK if v.computed else EXIT_NOT_COMPUTED
 
 
@@ -505,6 +619,11 @@ def _cmd_sample(args) -> int:
             f"{r['tool_mm']:7g}  {r['point']:>5}  {r['volume_m3']:.5f}   {r['volume_stderr_m3']:.5f}"
             f"     {r['volume_voxel_m3']:.5f}    {r['feasible_samples']}"
         )
+    st = summary["statuses"]
+    why = ", ".join(f"{k} {v}" for k, v in st["unassemblable_by_reason"].items() if v)
+    lines.append(
+        "statuses: " + ", ".join(f"{k} {v}" for k, v in st.items() if isinstance(v, int)) + (f" ({why})" if why else "")
+    )
     lines.append(f"written to {args.out}/summary.json")
     _emit(args, summary, "\n".join(lines))
     return EXIT_OK
@@ -563,7 +682,9 @@ def _cmd_snapshot(args) -> int:
     if args.path:
         path = _read_rows(args.path, "--path")
     elif args.tip_path:
-        path = analysis.strokes_of_tool_tips(p, _read_rows(args.tip_path, "--tip-path"), p.l_p1 + args.tool)
+        path = analysis.strokes_of_tool_tips(
+            checker.machine, _read_rows(args.tip_path, "--tip-path"), p.l_p1 + args.tool
+        )
         if np.isnan(path).any():
             bad = int(np.flatnonzero(np.isnan(path).any(axis=1))[0])
             raise InputError(f"--tip-path: row {bad + 1} is out of reach")

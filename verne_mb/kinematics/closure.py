@@ -490,33 +490,6 @@ class Continuation:
         return result
 
 
-def capped_attempt(machine: Machine, rho_mm, q0: np.ndarray, steps: int = 1) -> tuple[str, np.ndarray]:
-    """A short multibody attempt where no good start is known.
-
-    At most ``steps`` plain Newton steps from ``q0`` with the sliders at ``rho_mm`` (mm).
-
-    Returns (status, q): ``ok`` when the closures then hold to ``TOL`` in the
-    working mode, ``unassemblable`` when they hold in another mode,
-    ``not_converged`` otherwise (no claim that no assembly exists). Leaves
-    the Machine's data at the returned q.
-    """
-    q = machine.with_rho(q0, np.asarray(rho_mm, dtype=float) * _MM)
-    for _ in range(steps):
-        r, J = machine.residual_and_jacobian(q)
-        _, _, dvp, info = _dgesv(J[:, machine.passive_v], -r)
-        if info != 0:
-            break
-        scale = np.abs(dvp).max()
-        v = np.zeros(machine.model.nv)
-        v[machine.passive_v] = dvp / max(scale, 1.0)
-        q = machine.integrate(q, v)
-    r = machine.residual(q)
-    if machine.closure_errors(r).max() > TOL:
-        return "not_converged", q
-    in_mode = working_mode(machine.rod_vectors(), machine.platform_placement(q)[1])
-    return ("ok" if in_mode else "unassemblable"), q
-
-
 def platform_tangent(machine: Machine, q: np.ndarray) -> np.ndarray:
     """d(v, omega)/d rho (6, 3) of the platform at a solved ``q``.
 
@@ -545,15 +518,16 @@ def home_seed(machine: Machine) -> np.ndarray:
     return machine.aim_rods(rho_m, P, np.eye(3))
 
 
-def analytic_seed(machine: Machine, rho_mm) -> np.ndarray:
-    """Starting configurations from the paper's reduced forward kinematics.
+def closed_form_seed(machine: Machine, rho_mm) -> tuple[np.ndarray, np.ndarray]:
+    """Starting configurations from the paper's reduced forward kinematics, and where it found a pose.
 
     By :func:`verne_mb.kinematics.analytic.fk`, vectorised: the platform at the
-    closed-form pose, the rods aimed at it. ``rho_mm`` (..., 3) in mm gives q
-    (..., nq); where the closed form fails, the home configuration with
-    the sliders at ``rho_mm``.
-    A predictor only: :func:`solve` still closes the loops on the multibody
-    model and judges the result.
+    closed-form pose, the rods aimed at it. ``rho_mm`` (..., 3) in mm gives
+    q (..., nq) and a mask (...) of the triples where the closed form found a
+    working-mode pose; elsewhere q is the home configuration with the sliders
+    at ``rho_mm``. The closed form is that of the ideal machine: a seed only,
+    never a decision (:func:`solve`, :func:`newton_at` close the loops on the
+    multibody model and judge the result).
     """
     from verne_mb.kinematics import analytic
 
@@ -568,7 +542,12 @@ def analytic_seed(machine: Machine, rho_mm) -> np.ndarray:
     home = machine.home_q if machine.home_q is not None else machine.neutral()
     q = np.where(ok[..., None], q, home)
     q[..., machine.rho_q] = rho_mm * _MM  # where the closed form failed: home, at these sliders
-    return q
+    return q, ok
+
+
+def analytic_seed(machine: Machine, rho_mm) -> np.ndarray:
+    """Starting configurations (..., nq) from the closed form at ``rho_mm`` (..., 3), mm (:func:`closed_form_seed`)."""
+    return closed_form_seed(machine, rho_mm)[0]
 
 
 #: The model-file keys that place the joints and size the rods.
@@ -595,3 +574,370 @@ def build(params: Params) -> Machine:
         )
     machine.home_q = res.q
     return machine
+
+
+# -- continuation across the stroke box ---------------------------------------
+
+#: Why a slider triple is ``unassemblable`` (index 0: it is not). ``rods_up``
+#: and ``platform_turned``: the home branch, followed there, leaves the working
+#: mode; ``no_closure``: the continuation from an assembled neighbour cannot
+#: meet the closures (the rods cannot reach: the branch folds before it);
+#: ``not_reached``: no assembled configuration lies within reach
+#: (:data:`REACH_STEPS` map steps), so nothing is attempted.
+UNASSEMBLABLE_REASONS = ("", "rods_up", "platform_turned", "no_closure", "not_reached")
+#: Newton steps of one continuation step (plain Newton, no damping): from a
+#: tangent prediction inside the working mode it converges in two to four.
+STEP_NEWTON_ITER = 8
+#: A continuation step is halved at most this many times (the shortest step
+#: is 1/2**STEP_HALVINGS of the segment) before the target is given up.
+STEP_HALVINGS = 4
+#: Closure residual (m) above which a failed last step means the rods cannot
+#: reach (``no_closure``); below it, a failure is ``not_converged``.
+NO_CLOSURE_RESIDUAL = 1e-6
+#: Node spacing of the assembly map (mm): the stroke box is cut into cubes of
+#: about this size, whose centres are decided first (:class:`AssemblyMap`).
+MAP_STEP_MM = 40.0
+#: A sample is attempted only when an assembled map node lies within this
+#: many map steps of it; beyond, it is ``unassemblable`` (``not_reached``)
+#: at no cost.
+REACH_STEPS = 1.5
+#: The closed-form-seeded solution of a sample is taken as the continuation's
+#: when it lies within this distance of the tangent prediction from the
+#: nearest assembled node: (m, rad) per m of slider travel, plus
+#: :data:`BRANCH_TOL_ABS`. Other assembly branches at the same strokes lie
+#: hundreds of mm or tens of degrees away; elsewhere the continuation is run.
+BRANCH_TOL_PER_M = 0.5
+BRANCH_TOL_ABS = 1e-4
+
+
+def mode_reason(rod_vectors, R) -> str:
+    """Why one closed configuration is outside the working mode: a reason of :data:`UNASSEMBLABLE_REASONS`.
+
+    Args:
+        rod_vectors: A_ij -> B_ij (6, 3), any length unit, world frame.
+        R: the platform rotation (3, 3), platform to world.
+
+    Returns:
+        ``""`` in the working mode, else ``"rods_up"`` (a rod points up from
+        its slider) or ``"platform_turned"`` (turned by
+        :data:`MAX_PLATFORM_ROTATION_DEG` or more).
+    """
+    if not np.all(np.asarray(rod_vectors)[:, 2] > 0.0):
+        return "rods_up"
+    if not (np.trace(R) - 1.0) / 2.0 > _COS_MAX_ROTATION:
+        return "platform_turned"
+    return ""
+
+
+@dataclass
+class Reached:
+    """The end of a solve at one slider triple (:func:`newton_at`, :func:`continue_to`).
+
+    Attributes:
+        status: one of :data:`STATUSES` (never ``out_of_stroke``).
+        reason: for ``unassemblable``, one of :data:`UNASSEMBLABLE_REASONS`, else ``""``.
+        q: the configuration (m, rad) at the end (closed when ``status`` is
+            ``ok``; the last point reached otherwise); the Machine's data hold it.
+        tangent: d q_passive / d rho (18, 3) at ``q`` when ``ok``, else None.
+        residual_m: largest closure distance at ``q``, m.
+        steps: Newton steps taken.
+    """
+
+    status: str
+    reason: str
+    q: np.ndarray
+    tangent: np.ndarray | None
+    residual_m: float
+    steps: int
+
+
+def newton_at(
+    machine: Machine, rho_mm, q_start: np.ndarray, max_iter: int = STEP_NEWTON_ITER, judge: bool = True
+) -> Reached:
+    """Plain Newton on the closures with the sliders at ``rho_mm`` (mm), from ``q_start``.
+
+    A step that does not reduce the residual ends the solve (no damping,
+    no walk: a caller that has a better start halves its step instead).
+    Classified as: ``ok`` (closed to :data:`TOL_STOP`, working mode, regular),
+    ``unassemblable`` with ``rods_up`` / ``platform_turned`` (closed outside
+    the working mode) or ``no_closure`` (stopped above
+    :data:`NO_CLOSURE_RESIDUAL`), ``singular`` (closed, sigma_min below
+    :data:`SIGMA_TOL`; checked where Newton was slow), else ``not_converged``.
+    With ``judge`` False, a closed end is ``ok`` without the working-mode
+    test and the tangent (the caller judges the batch at once).
+    """
+    passive = machine.passive_v
+    q = machine.with_rho(q_start, np.asarray(rho_mm, dtype=float) * _MM)
+    r = machine.residual(q)
+    norm2 = float(r @ r)
+    J = None
+    steps = 0
+    stop2 = TOL_STOP**2
+    if norm2 > stop2:
+        r, J = machine.residual_and_jacobian(q)
+        nv = machine.model.nv
+        while norm2 > stop2 and steps < max_iter:
+            _, _, dvp, info = _dgesv(J[:, passive], -r)
+            if info != 0:
+                break
+            scale = np.abs(dvp).max()
+            if scale > 1.0:  # at most a radian / a metre: beyond, the linearisation says nothing
+                dvp = dvp / scale
+            v = np.zeros(nv)
+            v[passive] = dvp
+            q_new = machine.integrate(q, v)
+            r_new, J_new = machine.residual_and_jacobian(q_new)
+            steps += 1
+            n_new = float(r_new @ r_new)
+            if not n_new < norm2:
+                machine.residual_and_jacobian(q)  # the data hold q again
+                break
+            q, r, J, norm2 = q_new, r_new, J_new, n_new
+    err = float(machine.closure_errors(r).max())
+    if norm2 > stop2:
+        status, reason = ("unassemblable", "no_closure") if err > NO_CLOSURE_RESIDUAL else ("not_converged", "")
+        return Reached(status, reason, q, None, err, steps)
+    if not judge:
+        return Reached("ok", "", q, None, err, steps)
+    reason = mode_reason(machine.rod_vectors(), machine.platform_placement(q)[1])
+    if reason:
+        return Reached("unassemblable", reason, q, None, err, steps)
+    if J is None:
+        _, J = machine.residual_and_jacobian(q)
+    Jp = J[:, passive]
+    if steps > STEP_NEWTON_ITER // 2 and passive_sigma_min(machine, J) < SIGMA_TOL:
+        return Reached("singular", "", q, None, err, steps)
+    _, _, T, info = _dgesv(Jp, -J[:, machine.rho_v])
+    if info != 0:
+        return Reached("singular", "", q, None, err, steps)
+    return Reached("ok", "", q, T, err, steps)
+
+
+def tangent_step(machine: Machine, q: np.ndarray, tangent: np.ndarray, rho_mm) -> np.ndarray:
+    """The first-order prediction at sliders ``rho_mm`` (mm) from a solved ``q`` and its tangent (18, 3)."""
+    v = np.zeros(machine.model.nv)
+    drho = np.asarray(rho_mm, dtype=float) * _MM - machine.rho(q)
+    v[machine.rho_v] = drho
+    v[machine.passive_v] = tangent @ drho
+    return machine.integrate(q, v)
+
+
+def continue_to(machine: Machine, q_from: np.ndarray, tangent: np.ndarray, rho_mm) -> Reached:
+    """Follow the assembly branch of a solved ``q_from`` along the straight slider segment to ``rho_mm`` (mm).
+
+    Each step predicts with the tangent (18, 3) of the last solved point and
+    corrects by :func:`newton_at`. A step that fails is halved, at most
+    :data:`STEP_HALVINGS` times in a row; a step that succeeds doubles the
+    next one (never beyond the rest of the segment). The answer is that of
+    the last step: ``ok`` at the target; ``unassemblable`` with
+    ``rods_up`` / ``platform_turned`` where the branch closes outside the
+    working mode (the branch is not followed beyond); after the shortest
+    step fails, its classification (``no_closure``: the rods cannot reach,
+    ``singular``, or ``not_converged``).
+    """
+    target = np.asarray(rho_mm, dtype=float)
+    start = machine.rho(q_from) / _MM
+    q, T = q_from, tangent
+    t, h = 0.0, 1.0
+    halvings, steps = 0, 0
+    while True:
+        h = min(h, 1.0 - t)
+        last = t + h >= 1.0
+        rho_h = target if last else start + (t + h) * (target - start)
+        end = newton_at(machine, rho_h, tangent_step(machine, q, T, rho_h))
+        steps += end.steps
+        if end.status == "ok" or end.reason in ("rods_up", "platform_turned"):
+            if end.status != "ok" or last:
+                end.steps = steps
+                return end
+            q, T, t = end.q, end.tangent, t + h
+            h, halvings = 2.0 * h, 0
+            continue
+        if halvings == STEP_HALVINGS:
+            end.steps = steps
+            return end
+        h, halvings = 0.5 * h, halvings + 1
+
+
+@dataclass
+class AssemblyMap:
+    """The home branch decided on a coarse grid of the stroke box, for seeding every sample.
+
+    Nodes are the centres of ``n`` cubes per slider over [rho_min, rho_max]
+    (mm), in C order. A node is assembled (``status`` ``ok``) when
+
+    1. Newton from the closed-form seed closes it in the working mode and it
+       belongs to the 6-connected component of such nodes that holds the
+       node nearest home (reached itself by continuation from the home
+       configuration), or
+    2. the continuation (:func:`continue_to`) from an assembled 6-neighbour
+       reaches it, repeated until no node is added (neighbours in a fixed
+       order, each pass using the nodes assembled before it: deterministic).
+
+    Every other node keeps the status of its last failed continuation, or
+    ``unassemblable`` / ``not_reached`` when no assembled neighbour was tried.
+
+    Attributes:
+        n: nodes per slider. rho_min, step_mm: the grid (mm).
+        status: (n**3,) codes into :data:`STATUSES`. reason: (n**3,) codes
+            into :data:`UNASSEMBLABLE_REASONS`.
+        nodes: (M,) indices of the assembled nodes; q (M, nq) their
+            configurations (m, rad); tangent (M, 18, 3) their d q_passive / d rho.
+    """
+
+    n: int
+    rho_min: float
+    step_mm: float
+    status: np.ndarray
+    reason: np.ndarray
+    nodes: np.ndarray
+    q: np.ndarray
+    tangent: np.ndarray
+    _tree: object = field(default=None, repr=False, compare=False)
+
+    ARRAYS = ("status", "reason", "nodes", "q", "tangent")
+
+    def rho_of(self, idx) -> np.ndarray:
+        """Slider triples (k, 3), mm, of node indices ``idx`` (k,)."""
+        ijk = np.stack(np.unravel_index(np.asarray(idx, dtype=np.int64), (self.n,) * 3), axis=-1)
+        return self.rho_min + (ijk + 0.5) * self.step_mm
+
+    @property
+    def reach_mm(self) -> float:
+        """Largest distance (mm) from an assembled node at which a sample is attempted."""
+        return REACH_STEPS * self.step_mm
+
+    def nearest(self, rho_mm) -> tuple[np.ndarray, np.ndarray]:
+        """Distance (mm) to the nearest assembled node and its row in ``nodes``, for (k, 3) triples (mm).
+
+        Ties are broken by the lower row (the k-d tree is built from the
+        node rows in order), so the answer depends on the triple only.
+        """
+        from scipy.spatial import cKDTree
+
+        if len(self.nodes) == 0:
+            k = len(rho_mm)
+            return np.full(k, np.inf), np.zeros(k, dtype=np.int64)
+        if self._tree is None:
+            self._tree = cKDTree(self.rho_of(self.nodes))
+        d, row = self._tree.query(np.asarray(rho_mm, dtype=float))
+        return d, row.astype(np.int64)
+
+    def node_at(self, rho_mm) -> np.ndarray:
+        """Node index (k,) of triples (k, 3) that lie on a node (within 1e-9 mm), else -1."""
+        rho = np.asarray(rho_mm, dtype=float)
+        f = (rho - self.rho_min) / self.step_mm - 0.5
+        ijk = np.rint(f)
+        on = np.all((np.abs(f - ijk) * self.step_mm <= 1e-9) & (ijk >= 0) & (ijk < self.n), axis=1)
+        idx = np.full(len(rho), -1, dtype=np.int64)
+        if on.any():
+            idx[on] = np.ravel_multi_index(ijk[on].astype(np.int64).T, (self.n,) * 3)
+        return idx
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The map as the arrays of an npz file (with ``grid`` = n, rho_min, step_mm)."""
+        out = {k: getattr(self, k) for k in self.ARRAYS}
+        out["grid"] = np.array([self.n, self.rho_min, self.step_mm])
+        return out
+
+    @classmethod
+    def from_arrays(cls, a) -> AssemblyMap:
+        """The map of :meth:`arrays`."""
+        n, rho_min, step = (float(x) for x in a["grid"])
+        return cls(int(n), rho_min, step, *(np.asarray(a[k]) for k in cls.ARRAYS))
+
+    @classmethod
+    def build(cls, machine: Machine, n: int | None = None) -> AssemblyMap:
+        """Decide the nodes of an ``n``-per-slider grid (default: cubes of about :data:`MAP_STEP_MM`).
+
+        Deterministic: the same machine and ``n`` give the same map.
+        """
+        from scipy import ndimage
+
+        p = machine.params
+        span = p.rho_max - p.rho_min
+        if n is None:
+            n = max(1, math.ceil(span / MAP_STEP_MM - 1e-9))
+        grid = cls(int(n), p.rho_min, span / n, *(np.zeros(0) for _ in cls.ARRAYS))
+        total = n**3
+        rho = grid.rho_of(np.arange(total))
+        status = np.full(total, STATUSES.index("unassemblable"), dtype=np.uint8)
+        reason = np.full(total, UNASSEMBLABLE_REASONS.index("not_reached"), dtype=np.uint8)
+        q_all: dict[int, np.ndarray] = {}
+        t_all: dict[int, np.ndarray] = {}
+        # 1. closed-form seeds, closed by Newton on the multibody model
+        seeds, predicted = closed_form_seed(machine, rho)
+        candidate = np.zeros(total, dtype=bool)
+        for k in np.flatnonzero(predicted):
+            end = newton_at(machine, rho[k], seeds[k])
+            if end.status == "ok":
+                candidate[k] = True
+                q_all[k], t_all[k] = end.q, end.tangent
+        # the node nearest home, reached from the home configuration
+        home_rho = np.asarray(p.home_rho, dtype=float)
+        k_home = int(np.argmin(np.linalg.norm(rho - home_rho, axis=1)))
+        home = machine.home_q if machine.home_q is not None else machine.neutral()
+        _, J = machine.residual_and_jacobian(home)
+        T_home = np.linalg.solve(J[:, machine.passive_v], -J[:, machine.rho_v])
+        end = continue_to(machine, home, T_home, rho[k_home])
+        _record(end, k_home, status, reason, q_all, t_all)
+        if end.status == "ok":
+            candidate[k_home] = True
+        # 2. the component of home
+        accepted = np.zeros(total, dtype=bool)
+        if candidate[k_home]:
+            labels, _ = ndimage.label(candidate.reshape((n,) * 3))
+            accepted = labels.ravel() == labels.ravel()[k_home]
+        for k in np.flatnonzero(candidate & ~accepted):  # assembled, but not (yet) known connected to home
+            q_all.pop(k), t_all.pop(k)
+        status[accepted] = STATUSES.index("ok")
+        reason[accepted] = 0
+        # 3. grow by continuation into the neighbours, pass after pass
+        shape = (n,) * 3
+        tried = np.zeros((total, 6), dtype=bool)  # (node, direction of the neighbour tried from)
+        offsets = ((-1, 0, 0), (1, 0, 0), (0, -1, 0), (0, 1, 0), (0, 0, -1), (0, 0, 1))
+        while True:
+            sources = accepted.copy()
+            added = False
+            ijk = np.stack(np.unravel_index(np.arange(total), shape), axis=1)
+            for k in np.flatnonzero(~accepted & _has_accepted_neighbour(sources.reshape(shape)).ravel()):
+                for d, off in enumerate(offsets):
+                    nb = ijk[k] + off
+                    if tried[k, d] or np.any(nb < 0) or np.any(nb >= n):
+                        continue
+                    j = int(np.ravel_multi_index(tuple(nb), shape))
+                    if not sources[j]:
+                        continue
+                    tried[k, d] = True
+                    end = continue_to(machine, q_all[j], t_all[j], rho[k])
+                    _record(end, k, status, reason, q_all, t_all)
+                    if end.status == "ok":
+                        accepted[k] = added = True
+                        break
+            if not added:
+                break
+        nodes = np.flatnonzero(accepted)
+        nq = machine.model.nq
+        q = np.array([q_all[k] for k in nodes]).reshape(-1, nq)
+        tangent = np.array([t_all[k] for k in nodes]).reshape(-1, len(machine.passive_v), 3)
+        return cls(int(n), p.rho_min, span / n, status, reason, nodes, q, tangent)
+
+
+def _record(end: Reached, k: int, status, reason, q_all: dict, t_all: dict) -> None:
+    """Store the outcome ``end`` of node ``k`` in the map under construction."""
+    status[k] = STATUSES.index(end.status)
+    reason[k] = UNASSEMBLABLE_REASONS.index(end.reason)
+    if end.status == "ok":
+        q_all[k], t_all[k] = end.q, end.tangent
+
+
+def _has_accepted_neighbour(accepted: np.ndarray) -> np.ndarray:
+    """(n, n, n) bool: some 6-neighbour of the node is accepted."""
+    out = np.zeros_like(accepted)
+    out[1:] |= accepted[:-1]
+    out[:-1] |= accepted[1:]
+    out[:, 1:] |= accepted[:, :-1]
+    out[:, :-1] |= accepted[:, 1:]
+    out[:, :, 1:] |= accepted[:, :, :-1]
+    out[:, :, :-1] |= accepted[:, :, 1:]
+    return out

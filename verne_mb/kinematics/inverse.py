@@ -49,9 +49,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg.lapack import dgesv as _dgesv
 
-from verne_mb.kinematics import analytic, closure
+from verne_mb.kinematics import analytic, closure, distance_equations
 from verne_mb.kinematics.closure import Pose
 from verne_mb.model.machine import Machine
+from verne_mb.model.params import Params
 
 STATUSES = ("ok", "out_of_stroke", "unreachable", "not_converged")
 #: Largest distance between the point asked for and the point reached, mm,
@@ -393,3 +394,37 @@ def _walk_from_home(machine: Machine, target, d_pu_mm: float, max_iter: int) -> 
         seed="walk",
         message=f"{why} near ({', '.join(f'{v:.1f}' for v in reached)}) mm",
     )
+
+
+def strokes_of_many_points(p: Params, points_mm, d_pu_mm: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Strokes of many points at once, on the machine the model file describes.
+
+    For task-space grids (occupancy voxels, the comparison's points), where a
+    Newton solve per point on the multibody model would cost too much. On
+    the ideal machine: the paper's closed form, exact there (Eq. 17 solved
+    for P first when ``d_pu_mm`` > 0). On a machine as built: the six
+    distance equations of its per-element geometry, vectorised
+    (:func:`verne_mb.kinematics.distance_equations.solve_strokes`), which
+    agree with the multibody inverse kinematics to about 1e-9 mm. Either
+    way the strokes are then judged on the multibody model by the caller.
+
+    Args:
+        p: the model.
+        points_mm: (N, 3) points, mm, world frame: P, or the point ``d_pu_mm``
+            below it along the platform z axis.
+        d_pu_mm: 0 for P, ``l_p1 + l_u`` for the tool tip, mm.
+
+    Returns:
+        (rho, ok): strokes (N, 3) in mm (NaN where not reached) and the mask
+        of points reached in the working mode (strokes not checked).
+    """
+    pts = np.asarray(points_mm, dtype=float).reshape(-1, 3)
+    if p.deviated:
+        rho, _, ok = distance_equations.solve_strokes(pts, p, d_pu_mm)
+        return rho, ok
+    valid = np.ones(len(pts), dtype=bool)
+    if d_pu_mm:
+        pts, _, valid = analytic.platform_of_tool_tip(pts, d_pu_mm, p)
+    rho, _, ok = analytic.ik(pts[:, 0], pts[:, 1], pts[:, 2], p)
+    ok &= valid
+    return np.where(ok[:, None], rho, np.nan), ok

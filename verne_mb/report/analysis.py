@@ -20,8 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from verne_mb.kinematics import analytic, closure
-from verne_mb.model.params import Params
+from verne_mb.kinematics import closure, inverse
 
 
 def binding_constraints(data, t: int, feasible: np.ndarray, names, stroke=None) -> np.ndarray:
@@ -111,15 +110,16 @@ def singularity_margins(machine, data, feasible: np.ndarray, n: int = 1500, seed
     return SingularityMargins(data["serial_margin_deg"][feasible], sub, sig)
 
 
-def strokes_of_tool_tips(p: Params, tips_mm, d_pu_mm: float) -> np.ndarray:
+def strokes_of_tool_tips(machine, tips_mm, d_pu_mm: float) -> np.ndarray:
     """Slider triples that put the tool tip at the given points.
 
-    The tool tip is taken back to P by
-    :func:`verne_mb.kinematics.analytic.platform_of_tool_tip` (Eq. 17
-    solved for P), then the closed-form inverse kinematics gives the strokes.
+    The machine's own inverse kinematics of the tool tip
+    (:func:`verne_mb.kinematics.inverse.strokes_of_points`: the ideal closed
+    form as a seed, Newton on the multibody model), so that a machine as
+    built is driven along the path asked, not the ideal machine's.
 
     Args:
-        p: the model.
+        machine: the multibody model.
         tips_mm: tool-tip points U (N, 3), mm, world frame.
         d_pu_mm: distance P to tool tip, ``l_p1 + l_u``, mm.
 
@@ -128,6 +128,5 @@ def strokes_of_tool_tips(p: Params, tips_mm, d_pu_mm: float) -> np.ndarray:
         does not close, or a rod cannot reach in the working mode). The
         stroke is not checked.
     """
-    P, _, valid = analytic.platform_of_tool_tip(tips_mm, d_pu_mm, p)
-    rho, _, ok = analytic.ik(P[:, 0], P[:, 1], P[:, 2], p)
-    return np.where((valid & ok)[:, None], rho, np.nan)
+    rho, _ = inverse.strokes_of_points(machine, tips_mm, d_pu_mm=d_pu_mm)
+    return rho

@@ -29,7 +29,7 @@ from scipy.ndimage import binary_dilation
 from scipy.spatial import cKDTree
 
 from verne_mb.geometric import method as geometric
-from verne_mb.kinematics import analytic, closure
+from verne_mb.kinematics import analytic, closure, inverse
 from verne_mb.model.params import Params
 from verne_mb.verdict.checker import Checker
 from verne_mb.workspace import sampling, volumes
@@ -132,16 +132,19 @@ def geometric_sample(gm, bounds_lo, bounds_hi, tool_mm: float, n: int, seed: int
     return pts[inside]
 
 
-def multibody_inside(checker, P: np.ndarray, tool_mm: float, collisions: str, ignore=()):
-    """The multibody verdict at task-space points P (N, 3), mm.
+def multibody_inside(checker, P: np.ndarray, tool_mm: float, collisions: str, ignore=(), d_pu_mm: float = 0.0):
+    """The multibody verdict at task-space points (N, 3), mm.
 
-    Closed-form inverse kinematics to rho, then
-    :meth:`verne_mb.verdict.checker.Checker.check_batch`. Returns
+    The machine's strokes of the points
+    (:func:`verne_mb.kinematics.inverse.strokes_of_many_points`: the closed
+    form on the ideal machine, the as-built geometry otherwise), then
+    :meth:`verne_mb.verdict.checker.Checker.check_batch`. The points are P,
+    or with ``d_pu_mm`` > 0 the tool tip ``d_pu_mm`` below P. Returns
     (feasible, violations); a point with no working-mode sliders is
     ``unreachable``.
     """
     p = checker.machine.params
-    rho, _, ok = analytic.ik(P[:, 0], P[:, 1], P[:, 2], p)
+    rho, ok = inverse.strokes_of_many_points(p, P, d_pu_mm)
     feasible = np.zeros(len(P), dtype=bool)
     violations = [["unreachable"] for _ in range(len(P))]
     idx = np.flatnonzero(ok)
@@ -213,10 +216,8 @@ def refine_occupancy(
     band = binary_dilation(edge, iterations=max(0, width - 1)) if width > 1 else edge
     idx = np.argwhere(band)
     pts = occ.origin_mm + idx * occ.voxel_mm
-    if point == "U":
-        p = checker.machine.params
-        pts, _, _ = analytic.platform_of_tool_tip(pts, p.l_p1 + tool_mm, p)
-    inside, _ = multibody_inside(checker, pts, tool_mm, collisions, ignore)
+    d_pu = checker.machine.params.l_p1 + tool_mm if point == "U" else 0.0
+    inside, _ = multibody_inside(checker, pts, tool_mm, collisions, ignore, d_pu)
     grid = occ.grid.copy()
     grid[tuple(idx.T)] = inside
     return volumes.Occupancy(occ.origin_mm, occ.voxel_mm, grid)
@@ -318,9 +319,18 @@ def compare_run(
         disagreements[tool]["grids"] = grids
         if progress:
             progress(t + 1, len(tools))
+    deviated = bool(getattr(p, "deviated", False))
     return {
         "collisions": collisions,
         "tolerance_mm": tol_mm,
+        "machine": "as built" if deviated else "ideal",
+        "geometric_method": "ideal geometry (the paper's method has no per-element errors)",
+        "note": (
+            "the multibody side is the machine as built, the geometric method the ideal machine: the difference "
+            "between the two includes the effect of the manufacturing errors"
+            if deviated
+            else "both methods describe the same ideal machine"
+        ),
         "cause_meanings": CAUSES,
         "results": results,
     }, disagreements

@@ -229,3 +229,52 @@ def singularity_figure(data, margins, path: Path) -> Path:
     axes[1].set_title("parallel-singularity margin over the workspace (coal, tool 0)")
     fig.tight_layout()
     return _save(fig, path, 90)
+
+
+def pose_error_figure(pose: np.ndarray, errors: dict[str, np.ndarray], path: Path, n_slices: int = 3) -> Path:
+    """Maps of what manufacturing errors do, over horizontal slices of the workspace.
+
+    One column per slice (a band of z_P around a height), one row per
+    quantity: the position error after homing |dP - dP_home| (mm), and the
+    parasitic rotations rot_y and rot_z (deg); each point a feasible sample at
+    its (x_P, y_P), coloured by the value (colour bar per row).
+
+    Args:
+        pose: (N, 6) poses of the feasible samples (x, y, z mm; alpha, rot_y, rot_z deg).
+        errors: per-sample arrays of :mod:`verne_mb.workspace.pose_error` (``COLUMNS``) for those samples.
+        path: the PNG to write.
+        n_slices: number of z bands.
+    """
+    plt = _pyplot()
+    rows = (
+        ("position_error_homed_mm", "position error after homing (mm)", "viridis"),
+        ("rot_y_deg", "rot_y (deg)", "coolwarm"),
+        ("rot_z_deg", "rot_z (deg)", "coolwarm"),
+    )
+    ok = np.isfinite(errors["position_error_mm"]) & np.all(np.isfinite(pose[:, :3]), axis=1)
+    z = pose[ok, 2]
+    fig, axes = plt.subplots(len(rows), n_slices, figsize=(4.2 * n_slices, 3.6 * len(rows)), squeeze=False)
+    if len(z) == 0:
+        fig.suptitle("no feasible sample assembles on both machines")
+        return _save(fig, path, 90)
+    edges = np.quantile(z, np.linspace(0.1, 0.9, n_slices + 1))
+    band = max(float(np.diff(edges).min()) / 2, 1.0)
+    centres = (edges[:-1] + edges[1:]) / 2
+    for r, (key, label, cmap) in enumerate(rows):
+        values = errors[key][ok]
+        if cmap == "coolwarm":
+            lim = float(np.nanmax(np.abs(values))) or 1.0
+            vmin, vmax = -lim, lim
+        else:
+            vmin, vmax = 0.0, float(np.nanmax(values)) or 1.0
+        for c, zc in enumerate(centres):
+            ax = axes[r, c]
+            sel = np.abs(z - zc) <= band
+            sc = ax.scatter(pose[ok, 0][sel], pose[ok, 1][sel], c=values[sel], s=6, cmap=cmap, vmin=vmin, vmax=vmax)
+            ax.set_aspect("equal")
+            ax.set_xlabel("x_P (mm)")
+            ax.set_ylabel("y_P (mm)")
+            ax.set_title(f"z_P = {zc:.0f} +- {band:.0f} mm", fontsize=9)
+        fig.colorbar(sc, ax=list(axes[r]), label=label, shrink=0.9)
+    fig.suptitle("Machine as built against the ideal machine, at the same strokes")
+    return _save(fig, path, 90)

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from verne_mb.exceptions import InputError
-from verne_mb.kinematics import analytic, closure
+from verne_mb.kinematics import closure
 from verne_mb.kinematics.rotations import matrices_from_quaternions, rpy_from_matrices
 from verne_mb.model.machine import Machine
 from verne_mb.verdict import collision
@@ -66,6 +66,8 @@ class BatchState:
     serial_margin: np.ndarray
     #: coal hits of the tool-free bodies, computed once for all tool lengths
     base_hits: np.ndarray | None = None
+    #: (N,) why a sample is ``unassemblable``: codes into ``closure.UNASSEMBLABLE_REASONS`` (0 otherwise)
+    reason: np.ndarray | None = None
 
 
 @dataclass
@@ -304,60 +306,160 @@ def solve_batch(
     q0: np.ndarray | None = None,
     *,
     max_iter: int = 50,
-    budget_iter: int | None = None,
+    seeds: closure.AssemblyMap | None = None,
 ) -> BatchState:
     """Solve and read N slider triples (N, 3), mm.
 
-    Each sample starts from the closed-form predictor (or ``q0``); its closure
-    residual is evaluated on the multibody model and, where it exceeds the
-    solver's stopping residual, solved by :func:`closure.solve` (up to
-    ``max_iter`` steps, walking from home when that fails). Where the
-    predictor itself found no working-mode pose, ``budget_iter`` (if given)
-    caps the multibody attempt instead (:func:`closure.capped_attempt`, that
-    many Newton steps, no walk; status ``not_converged`` when it fails).
-    Triples further outside the stroke than ``closure.STROKE_MARGIN`` of it
-    are ``out_of_stroke`` and not solved, as in the one-pose check.
+    Without ``seeds`` (the check of a few triples): each sample starts from the
+    closed-form predictor (or ``q0``); its closure residual is evaluated on
+    the multibody model and, where it exceeds the solver's stopping residual,
+    solved by :func:`closure.solve` (up to ``max_iter`` steps, walking from
+    home when that fails).
+
+    With ``seeds`` (sampling), the home branch is followed from the nearest
+    assembled node of the map (:meth:`closure.AssemblyMap.nearest`):
+
+    * a triple on a node takes the node's decision;
+    * a triple farther than ``seeds.reach_mm`` from every assembled node is
+      ``unassemblable`` (``not_reached``) without any solve;
+    * otherwise Newton from the closed-form seed, where the closed form has a
+      pose, is kept when it closes in the working mode within the branch
+      tolerance of the node's tangent prediction (the same branch); if not,
+      and wherever the closed form has no pose, the continuation along the
+      segment from the node (:func:`closure.continue_to`) decides.
+
+    The closed form thus only seeds: no triple is rejected because it found
+    no pose. Triples further outside the stroke than ``closure.STROKE_MARGIN``
+    of it are ``out_of_stroke`` and not solved, as in the one-pose check.
     """
     m, p = checker.machine, checker.machine.params
     rho = np.asarray(rho_mm, dtype=float).reshape(-1, 3)
     N = len(rho)
     if q0 is None:
-        predicted = analytic.fk(rho, p)[1]
-        Q = closure.analytic_seed(m, rho)
+        Q, predicted = closure.closed_form_seed(m, rho)
     else:
         predicted = np.ones(N, dtype=bool)
         Q = np.array(q0, dtype=float)
     Q[:, m.rho_q] = rho * _MM
     status = np.full(N, "ok", dtype="<U16")
+    reason = np.zeros(N, dtype=np.uint8)
     residual = np.full(N, np.inf)
     R_rod = np.full((N, 6, 3, 3), np.nan)
     R_housing = np.full((N, 6, 3, 3), np.nan)
-    stop2 = closure.TOL_STOP**2
     band = closure.STROKE_MARGIN * (p.rho_max - p.rho_min)  # beyond it, not solved (as closure.solve)
     far = ~np.all((rho >= p.rho_min - band) & (rho <= p.rho_max + band), axis=1)
     status[far] = "out_of_stroke"
-    for n in range(N):
-        if far[n]:
-            continue
-        q = Q[n]
-        capped = budget_iter is not None and not predicted[n]
-        r = None if capped else m.residual(q)
-        if capped:
-            status[n], q_end = closure.capped_attempt(m, rho[n], q, budget_iter)
-            if status[n] != "ok":
-                continue
-            Q[n] = q_end
-            r = m.residual(q_end)
-        elif r @ r > stop2:  # the predictor is not close enough: solve on the model
-            res = closure.solve(m, rho[n], q, check_stroke=False, sigma=False, max_iter=max_iter)
-            status[n] = res.status
-            if not (res.residual_m <= closure.TOL):
-                continue
-            Q[n] = res.q
-            r = m.residual(res.q)
-        residual[n] = np.sqrt((r.reshape(6, 3) ** 2).sum(axis=1)).max()
+
+    def keep(n: int, q: np.ndarray, err: float | None = None) -> None:
+        """Keep sample ``n``, closed at ``q``; ``err``: its closure error (m) with the Machine's data at ``q``."""
+        if err is None:
+            err = float(m.closure_errors(m.residual(q)).max())
+        Q[n] = q
+        residual[n] = err
         R_rod[n], R_housing[n] = closure_frame_rotations(m)
-    return read_batch(checker, rho, Q, status, residual, R_rod, R_housing)
+
+    if seeds is None:
+        _solve_each(m, rho, Q, far, status, max_iter, keep)
+    else:
+        dropped = _follow_branch(m, seeds, rho, Q, predicted, far, status, reason, keep)
+        residual[dropped] = np.inf  # kept by the shortcut, then not reached by the continuation
+        R_rod[dropped] = R_housing[dropped] = np.nan
+    state = read_batch(checker, rho, Q, status, residual, R_rod, R_housing)
+    mine = (state.status == "unassemblable") & (reason > 0)
+    state.reason[mine] = reason[mine]
+    return state
+
+
+def _solve_each(m: Machine, rho, Q, far, status, max_iter, keep) -> None:
+    """The full solve of every triple from its start in ``Q``; ``keep`` the closed ones."""
+    stop2 = closure.TOL_STOP**2
+    for n in np.flatnonzero(~far):
+        r = m.residual(Q[n])
+        if r @ r <= stop2:
+            keep(n, Q[n], float(m.closure_errors(r).max()))
+            continue
+        # the predictor is not close enough: solve on the model
+        res = closure.solve(m, rho[n], Q[n], check_stroke=False, sigma=False, max_iter=max_iter)
+        status[n] = res.status
+        if res.residual_m <= closure.TOL:
+            keep(n, res.q)
+
+
+def _follow_branch(m: Machine, seeds: closure.AssemblyMap, rho, Q, predicted, far, status, reason, keep) -> np.ndarray:
+    """Decide every triple from the assembly map ``seeds`` (see :func:`solve_batch`); ``keep`` the closed ones.
+
+    Returns the (N,) samples kept by the closed-form shortcut and then
+    handed to the continuation (the caller clears what they kept if the
+    continuation fails).
+    """
+    dist, row = seeds.nearest(rho)
+    on_node = seeds.node_at(rho)
+    node_row = np.full(seeds.n**3, -1, dtype=np.int64)
+    node_row[seeds.nodes] = np.arange(len(seeds.nodes))
+    reasons = closure.UNASSEMBLABLE_REASONS
+    todo = ~far & (on_node < 0)
+    for n in np.flatnonzero(~far & (on_node >= 0)):  # a node of the map: its decision
+        k = on_node[n]
+        status[n], reason[n] = closure.STATUSES[seeds.status[k]], seeds.reason[k]
+        if node_row[k] >= 0:
+            keep(n, m.with_rho(seeds.q[node_row[k]], rho[n] * _MM))
+    lost = todo & ~(dist <= seeds.reach_mm)
+    status[lost], reason[lost] = "unassemblable", reasons.index("not_reached")
+    todo &= ~lost
+    # the closed-form seed, closed on the model, kept when on the node's branch
+    shortcut = np.zeros(len(rho), dtype=bool)
+    for n in np.flatnonzero(todo & predicted):
+        end = closure.newton_at(m, rho[n], Q[n], judge=False)  # read_batch judges the mode
+        if end.status == "ok":
+            keep(n, end.q, end.residual_m)
+            shortcut[n] = True
+    same = _on_branch(m, seeds, row[shortcut], rho[shortcut], Q[shortcut], dist[shortcut])
+    tried, kept = np.flatnonzero(shortcut)[~same], np.flatnonzero(shortcut)[same]
+    todo &= ~shortcut
+    todo[tried] = True
+    for n in np.flatnonzero(todo):  # the continuation from the nearest assembled node
+        end = closure.continue_to(m, seeds.q[row[n]], seeds.tangent[row[n]], rho[n])
+        status[n], reason[n] = end.status, reasons.index(end.reason)
+        if end.status == "ok":
+            keep(n, end.q, end.residual_m)
+            shortcut[n] = False
+    shortcut[kept] = False
+    return shortcut
+
+
+def _on_branch(m: Machine, seeds: closure.AssemblyMap, rows, rho, Q, dist) -> np.ndarray:
+    """(k,) bool: the solved configurations ``Q`` (k, nq) lie on the branch of their nodes ``rows``.
+
+    True where every passive coordinate is within ``closure.BRANCH_TOL_ABS
+    + closure.BRANCH_TOL_PER_M * travel`` (m or rad) of the node's tangent
+    prediction at ``rho`` (k, 3), mm; ``dist`` (k,) the travel, mm. First
+    order, vectorised: the universal joints as angles, the platform as the
+    offset of P and the rotation vector of R, both in the node's platform frame.
+    """
+    if len(rows) == 0:
+        return np.zeros(0, dtype=bool)
+    qn, T = seeds.q[rows], seeds.tangent[rows]
+    drho = rho * _MM - qn[:, m.rho_q]
+    step = np.einsum("kij,kj->ki", T, drho)  # predicted passive step (k, 18)
+    uq = m.universal_q.ravel()
+    uv = np.searchsorted(m.passive_v, [m.model.idx_vs[j] for j in _joint_ids(m, uq)])
+    du = Q[:, uq] - qn[:, uq] - step[:, uv]
+    gap = np.abs((du + np.pi) % (2 * np.pi) - np.pi).max(axis=1)
+    pq = m.platform_q
+    Rn = matrices_from_quaternions(qn[:, pq + 3 : pq + 7])
+    R = matrices_from_quaternions(Q[:, pq + 3 : pq + 7])
+    dP = np.einsum("kji,kj->ki", Rn, Q[:, pq : pq + 3] - qn[:, pq : pq + 3]) - step[:, m.platform_rows[:3]]
+    Rrel = np.einsum("kji,kjl->kil", Rn, R)  # node frame to the solved one
+    w = 0.5 * np.stack([Rrel[:, 2, 1] - Rrel[:, 1, 2], Rrel[:, 0, 2] - Rrel[:, 2, 0], Rrel[:, 1, 0] - Rrel[:, 0, 1]], 1)
+    dw = w - step[:, m.platform_rows[3:]]
+    gap = np.maximum(gap, np.maximum(np.abs(dP).max(axis=1), np.abs(dw).max(axis=1)))
+    return gap <= closure.BRANCH_TOL_ABS + closure.BRANCH_TOL_PER_M * dist * _MM
+
+
+def _joint_ids(m: Machine, q_indices) -> list[int]:
+    """The joint ids owning configuration indices ``q_indices`` (one-coordinate joints)."""
+    idx_qs = list(m.model.idx_qs)
+    return [idx_qs.index(int(i)) for i in q_indices]
 
 
 def read_batch(checker: Checker, rho, Q, status, residual, R_rod, R_housing) -> BatchState:
@@ -381,7 +483,11 @@ def read_batch(checker: Checker, rho, Q, status, residual, R_rod, R_housing) -> 
     with np.errstate(invalid="ignore"):
         closed = (residual <= closure.TOL) & closure.working_mode(rod_vec, R)
     status = status.copy()
-    status[(status == "ok") & ~closed] = "unassemblable"
+    out_of_mode = (status == "ok") & ~closed
+    status[out_of_mode] = "unassemblable"
+    reason = np.zeros(len(status), dtype=np.uint8)
+    for n in np.flatnonzero(out_of_mode & (residual <= closure.TOL)):
+        reason[n] = closure.UNASSEMBLABLE_REASONS.index(closure.mode_reason(rod_vec[n], R[n]))
     nan = np.where(closed, 1.0, np.nan)
     alpha, rot_y, rot_z = rpy_from_matrices(R)
     pose = np.c_[P_m / _MM, np.degrees(alpha), np.degrees(rot_y), np.degrees(rot_z)] * nan[:, None]
@@ -392,7 +498,9 @@ def read_batch(checker: Checker, rho, Q, status, residual, R_rod, R_housing) -> 
     with np.errstate(invalid="ignore"):
         u = rod_vec / np.linalg.norm(rod_vec, axis=-1)[..., None]
         serial = np.degrees(np.arcsin(np.clip(u[..., 2], -1.0, 1.0))).min(axis=1) * nan
-    return BatchState(rho, Q, closed, status, residual, P_m, R, pose, rod_vec, joints, margins, inside, serial)
+    return BatchState(
+        rho, Q, closed, status, residual, P_m, R, pose, rod_vec, joints, margins, inside, serial, reason=reason
+    )
 
 
 def judge_batch(checker: Checker, state: BatchState, tool_mm: float, collisions: str) -> BatchVerdict:

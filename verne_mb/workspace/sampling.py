@@ -42,10 +42,9 @@ from verne_mb.verdict.checker import Checker, constraint_names, judge_batch, sol
 from verne_mb.workspace import volumes
 
 _MM = 1e-3
-#: Newton/LM steps given to the multibody model where the closed-form
-#: predictor found no working-mode pose (see verdict.solve_batch).
-BUDGET_ITER = 1
-FORMAT = 3  # bump when chunk contents change: older runs are then refused, not mixed
+FORMAT = 4  # bump when chunk contents change: older runs are then refused, not mixed
+#: The run's assembly map (:class:`verne_mb.kinematics.closure.AssemblyMap`), in the output directory.
+MAP_FILE = "assembly_map.npz"
 
 #: Most samples one run may have. A sample takes about 400 bytes in the
 #: chunk files and all of them are loaded at once to summarize the run, so
@@ -64,6 +63,7 @@ RANDOM_BLOCK = 4096
 CHUNK_KEYS = (
     "rho_mm",
     "status",
+    "reason",
     "closed",
     "pose",
     "joints_deg",
@@ -192,8 +192,27 @@ class Plan:
         return d
 
 
+def assembly_map(checker: Checker, plan: Plan | None = None) -> closure.AssemblyMap:
+    """The assembly map of a run: the plan's own grid when it is no finer than the map's step, else the map's grid.
+
+    A grid plan of cells of :data:`closure.MAP_STEP_MM` or more is decided
+    node by node as the map itself (a flood fill over the sampling grid);
+    finer grids and random plans are seeded from a map of cubes of about
+    :data:`closure.MAP_STEP_MM`.
+    """
+    n = None
+    if plan is not None and plan.mode == "grid" and plan.step_mm >= closure.MAP_STEP_MM - 1e-9:
+        n = plan.n_per_axis
+    return closure.AssemblyMap.build(checker.machine, n)
+
+
 def evaluate_chunk(
-    checker: Checker, rho: np.ndarray, tools: tuple[float, ...], collisions: str, ignore: tuple[str, ...] = ()
+    checker: Checker,
+    rho: np.ndarray,
+    tools: tuple[float, ...],
+    collisions: str,
+    ignore: tuple[str, ...] = (),
+    seeds: closure.AssemblyMap | None = None,
 ) -> dict[str, np.ndarray]:
     """Solve and judge one chunk of slider triples for every tool length.
 
@@ -204,13 +223,16 @@ def evaluate_chunk(
         collisions: ``"coal"`` or ``"paper"``.
         ignore: constraints left out of feasibility (the tangents are
             computed where a sample is feasible without them).
+        seeds: the run's assembly map (default: built here, see :func:`assembly_map`).
 
     Returns:
         The arrays stored in a chunk file (see :func:`load`).
     """
     names = constraint_names(collisions)
     keep = np.array([n not in ignore for n in names])
-    state = solve_batch(checker, rho, budget_iter=BUDGET_ITER)
+    if seeds is None:
+        seeds = assembly_map(checker)
+    state = solve_batch(checker, rho, seeds=seeds)
     bits = np.zeros((len(tools), len(rho)), dtype=np.uint16)
     feasible_any = np.zeros(len(rho), dtype=bool)
     weights = (1 << np.arange(len(names))).astype(np.uint16)
@@ -226,6 +248,7 @@ def evaluate_chunk(
     return {
         "rho_mm": rho,
         "status": np.array([code[s] for s in state.status], dtype=np.uint8),
+        "reason": state.reason.astype(np.uint8),
         "closed": state.closed,
         "pose": state.pose,
         "joints_deg": state.joints.astype(np.float32),
@@ -253,6 +276,7 @@ class ChunkJob:
         collisions: ``"coal"`` or ``"paper"``.
         ignore: constraints left out of feasibility.
         chunk_dir: the directory of the chunk files.
+        map_path: the run's assembly map file.
     """
 
     source: str | None
@@ -263,6 +287,7 @@ class ChunkJob:
     collisions: str
     ignore: tuple[str, ...]
     chunk_dir: str
+    map_path: str
 
     @property
     def samples(self) -> int:
@@ -271,6 +296,7 @@ class ChunkJob:
 
 
 _CHECKERS: dict = {}
+_MAPS: dict = {}
 
 
 def _checker_for(source: str | None, raw: dict) -> Checker:
@@ -293,7 +319,14 @@ def compute_chunk(job: ChunkJob) -> tuple[int, float]:
     """
     t0 = time.perf_counter()
     idx, rho = job.plan.chunk(job.chunk)
-    arrays = evaluate_chunk(_checker_for(job.source, job.raw), rho, job.tools, job.collisions, job.ignore)
+    stat = os.stat(job.map_path)
+    key = (job.map_path, stat.st_mtime_ns, stat.st_size)
+    if key not in _MAPS:
+        if len(_MAPS) > 8:
+            _MAPS.clear()
+        _MAPS[key] = closure.AssemblyMap.from_arrays(_read_chunk(Path(job.map_path)))
+    checker = _checker_for(job.source, job.raw)
+    arrays = evaluate_chunk(checker, rho, job.tools, job.collisions, job.ignore, _MAPS[key])
     arrays["index"] = idx
     arrays["compute_s"] = np.array(time.perf_counter() - t0)
     files.write_npz(Path(job.chunk_dir) / _chunk_name(job.chunk), arrays)
@@ -327,6 +360,17 @@ def _chunk_ok(path: Path, plan: Plan, c: int, n_tools: int) -> bool:
         and arrays["bits"].shape == (n_tools, n)
         and all(len(arrays[k]) == n for k in CHUNK_KEYS if k not in ("bits", "compute_s"))
     )
+
+
+def _map_ok(path: Path) -> bool:
+    """Whether ``path`` is a complete assembly map file."""
+    if not path.is_file():
+        return False
+    try:
+        closure.AssemblyMap.from_arrays(_read_chunk(path))
+    except Exception:  # noqa: BLE001 - any unreadable file is recomputed
+        return False
+    return True
 
 
 def run_signature(p: Params, plan: Plan, tools, collisions, ignore) -> dict:
@@ -415,7 +459,11 @@ def prepare(p: Params, plan: Plan, tools, collisions: str, out_dir, ignore=()) -
     for directory in (out, chunk_dir, out / "meshes"):
         files.remove_stale_temporaries(directory)
     todo = [c for c in range(plan.n_chunks) if not _chunk_ok(chunk_dir / _chunk_name(c), plan, c, len(tools))]
-    jobs = [ChunkJob(p.source, p.raw, c, plan, tools, collisions, ignore, str(chunk_dir)) for c in todo]
+    map_path = out / MAP_FILE
+    if todo and not _map_ok(map_path):
+        # deterministic: a map recomputed after a crash is the one the finished chunks used
+        files.write_npz(map_path, assembly_map(_checker_for(p.source, p.raw), plan).arrays())
+    jobs = [ChunkJob(p.source, p.raw, c, plan, tools, collisions, ignore, str(chunk_dir), str(map_path)) for c in todo]
     return PreparedRun(p, plan, tools, collisions, ignore, out, jobs, plan.n_chunks - len(todo))
 
 
@@ -553,8 +601,8 @@ def run(
     workers = check_workers(workers)
     volumes.check_voxel(voxel_mm)
     with files.locked_directory(out_dir, "--out") as out:
+        t0 = time.perf_counter()  # the assembly map (built in prepare) counts in the run's time
         prepared = prepare(p, plan, tools, collisions, out, ignore)
-        t0 = time.perf_counter()
         done = prepared.reused
 
         def one_done() -> None:
@@ -634,6 +682,11 @@ def summarize(p: Params, plan: Plan, data, tools, collisions, ignore, voxel_mm, 
     if N != plan.samples:
         raise InputError(f"the run has {N} samples on disk, the plan {plan.samples}")
     status_counts = {s: int((data["status"] == i).sum()) for i, s in enumerate(STATUSES)}
+    unassemblable = data["status"] == STATUSES.index("unassemblable")
+    statuses = dict(status_counts)
+    statuses["unassemblable_by_reason"] = {
+        r: int((unassemblable & (data["reason"] == i)).sum()) for i, r in enumerate(closure.UNASSEMBLABLE_REASONS) if r
+    }
     results = []
     for t, tool in enumerate(tools):
         feas = volumes.feasible_mask(data, t, names, ignore)
@@ -664,6 +717,7 @@ def summarize(p: Params, plan: Plan, data, tools, collisions, ignore, voxel_mm, 
         "ignore": list(ignore),
         "constraints": list(names),
         "status_counts": status_counts,
+        "statuses": statuses,
         "results": results,
     }
 
