@@ -22,10 +22,11 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
+from scipy.interpolate import RegularGridInterpolator
 from scipy.spatial import cKDTree
 
 from verne_mb.exceptions import InputError
-from verne_mb.kinematics import analytic
+from verne_mb.kinematics import analytic, inverse
 from verne_mb.kinematics.rotations import z_axes_from_rpy
 from verne_mb.model.params import Params
 
@@ -144,6 +145,79 @@ class Occupancy:
         return float(self.grid.sum()) * (self.voxel_mm * _MM) ** 3
 
 
+#: Spacing (mm) of the lattice on which a machine as built's strokes are solved exactly for the voxel
+#: map; in between, its offset from the ideal closed form is interpolated (smooth: under 0.5 mm error
+#: measured on the example machine, for offsets up to 12 mm).
+_LATTICE_MM = 32.0
+#: Voxels whose interpolated strokes lie within this (mm) of a change of verdict are solved exactly.
+_EXACT_BAND_MM = 2.0
+
+
+def _verdict_of_strokes(plan: Plan, feasible: np.ndarray, tree, rho: np.ndarray) -> np.ndarray:
+    """The feasibility of the sample cell (grid) or nearest sample (random) of strokes (M, 3), mm."""
+    with np.errstate(invalid="ignore"):
+        inside = np.all((rho >= plan.rho_min) & (rho <= plan.rho_max), axis=1)
+    out = np.zeros(len(rho), dtype=bool)
+    r = rho[inside]
+    if len(r) == 0:
+        return out
+    if plan.mode == "grid":
+        ijk = np.clip(((r - plan.rho_min) / plan.step_mm).astype(int), 0, plan.n_per_axis - 1)
+        out[inside] = feasible[np.ravel_multi_index(ijk.T, (plan.n_per_axis,) * 3)]
+    else:
+        out[inside] = feasible[tree.query(r)[1]]
+    return out
+
+
+def _ideal_columns(p: Params, X, Y, point: str, d_pu_mm: float):
+    """What the ideal closed form needs per voxel column (x, y): (P_y, alpha rad, valid, lift mm).
+
+    alpha depends on (x, y) of P only (Eq. 5); for U, ``P_y = U_y + d_pu sin(alpha)``
+    is a fixed point in the same column, and ``P_z = U_z - d_pu cos(alpha)``.
+    """
+    Py = np.array(Y, dtype=float)
+    alpha, ok = analytic.alpha_rad_of_xy(X, Py, p)
+    if point == "U":
+        for _ in range(8):
+            Py = Y + d_pu_mm * np.sin(alpha)
+            alpha, ok = analytic.alpha_rad_of_xy(X, Py, p)
+    lift = d_pu_mm * np.cos(alpha) if point == "U" else 0.0
+    return Py, alpha, ok, lift
+
+
+def _ideal_strokes(p: Params, X, columns, Z) -> np.ndarray:
+    """Strokes (M, 3), mm, of voxel centres at heights Z on the ideal machine (NaN where out of reach)."""
+    Py, alpha, ok, lift = columns
+    rho = analytic.rho_of_pose(X, Py, Z - lift, alpha, p)
+    return np.where(ok[:, None], rho, np.nan)
+
+
+def _as_built_strokes(p: Params, axes, point: str, d_pu_mm: float):
+    """A map voxel centres -> strokes of the machine as built, on the voxel grid ``axes``.
+
+    The strokes are solved exactly (the six distance equations) on a lattice
+    of :data:`_LATTICE_MM`; at a voxel the ideal closed form plus the lattice
+    offset, trilinearly interpolated. Returns ``(approx, exact)``: the
+    interpolated strokes of given centres and a function giving the exact ones.
+    """
+    d = d_pu_mm if point == "U" else 0.0
+    ideal = p.ideal()
+    lattice = [np.arange(a[0] - _LATTICE_MM, a[-1] + 2 * _LATTICE_MM, _LATTICE_MM) for a in axes]
+    L = np.stack(np.meshgrid(*lattice, indexing="ij"), -1).reshape(-1, 3)
+    built, ok = inverse.strokes_of_many_points(p, L, d)
+    ideal_L = _ideal_strokes(ideal, L[:, 0], _ideal_columns(ideal, L[:, 0], L[:, 1], point, d), L[:, 2])
+    offset = np.where(ok[:, None], built - ideal_L, np.nan)
+    field = RegularGridInterpolator(lattice, offset.reshape(*[len(a) for a in lattice], 3), bounds_error=False)
+
+    def approx(X, Y, columns, Z):
+        return _ideal_strokes(ideal, X, columns, Z) + field(np.c_[X, Y, Z])
+
+    def exact(X, Y, Z):
+        return inverse.strokes_of_many_points(p, np.c_[X, Y, Z], d)[0]
+
+    return approx, exact
+
+
 def occupancy(
     p: Params,
     plan: Plan,
@@ -156,11 +230,16 @@ def occupancy(
 ) -> Occupancy:
     """Task-space voxels whose centre is reachable by a feasible sample.
 
-    A voxel of ``voxel_mm`` counts when its centre maps, by the closed-form
-    inverse kinematics (for U through Eq. 17 solved for P), to slider
-    positions whose sample cell (grid plan) or nearest sample (random plan)
-    is feasible. The grid spans the feasible points plus three voxels on
-    every side.
+    A voxel of ``voxel_mm`` counts when its centre maps, by the machine's
+    inverse kinematics, to slider positions whose sample cell (grid plan) or
+    nearest sample (random plan) is feasible. On the ideal machine that map
+    is the closed form (for U through Eq. 17 solved for P). On a machine as
+    built it is the six distance equations of its per-element geometry
+    (:func:`verne_mb.kinematics.inverse.strokes_of_many_points`), solved
+    exactly on a 32 mm lattice and interpolated between (as an offset from
+    the ideal closed form); every voxel whose interpolated strokes lie within
+    2 mm of a change of verdict is solved exactly. The grid spans the feasible
+    points plus three voxels on every side.
 
     Args:
         p: the model.
@@ -181,33 +260,27 @@ def occupancy(
         lo[2] = z_face - math.ceil((z_face - lo[2]) / voxel_mm) * voxel_mm
     axes = [np.arange(a + voxel_mm / 2, b, voxel_mm) for a, b in zip(lo, hi)]
     grid = np.zeros(tuple(len(a) for a in axes), dtype=bool)
-    if plan.mode == "random":
-        tree = cKDTree(data["rho_mm"])
+    tree = cKDTree(data["rho_mm"]) if plan.mode == "random" else None
     X, Y = np.meshgrid(axes[0], axes[1], indexing="ij")
     X, Y = X.ravel(), Y.ravel()
-    # alpha depends on (x, y) of P only (Eq. 5); for U, P_y = U_y + d_pu sin(alpha)
-    # is a fixed point in the same column, so each column is inverted once
-    Py = Y.copy()
-    alpha, ok_col = analytic.alpha_rad_of_xy(X, Py, p)
-    if point == "U":
-        for _ in range(8):
-            Py = Y + d_pu_mm * np.sin(alpha)
-            alpha, ok_col = analytic.alpha_rad_of_xy(X, Py, p)
-    lift = d_pu_mm * np.cos(alpha) if point == "U" else 0.0
+    columns = _ideal_columns(p.ideal(), X, Y, point, d_pu_mm)
+    if p.deviated:
+        approx, exact = _as_built_strokes(p, axes, point, d_pu_mm)
+        shifts = _EXACT_BAND_MM * np.vstack([np.eye(3), -np.eye(3)])
     for iz, z in enumerate(axes[2]):
-        rho = analytic.rho_of_pose(X, Py, z - lift, alpha, p)
-        with np.errstate(invalid="ignore"):
-            ok = ok_col & np.all((rho >= plan.rho_min) & (rho <= plan.rho_max), axis=1)
-        if not ok.any():
-            continue
-        r = rho[ok]
-        if plan.mode == "grid":
-            ijk = np.clip(((r - plan.rho_min) / plan.step_mm).astype(int), 0, plan.n_per_axis - 1)
-            hit = feasible[np.ravel_multi_index(ijk.T, (plan.n_per_axis,) * 3)]
+        Z = np.full(len(X), z)
+        if not p.deviated:
+            column = _verdict_of_strokes(plan, feasible, tree, _ideal_strokes(p, X, columns, Z))
         else:
-            hit = feasible[tree.query(r)[1]]
-        column = np.zeros(len(X), dtype=bool)
-        column[np.flatnonzero(ok)[hit]] = True
+            rho = approx(X, Y, columns, Z)
+            column = _verdict_of_strokes(plan, feasible, tree, rho)
+            # near a change of verdict (or where the lattice does not cover the voxel), solve exactly
+            unsure = ~np.all(np.isfinite(rho), axis=1)
+            for s in shifts:
+                unsure |= _verdict_of_strokes(plan, feasible, tree, rho + s) != column
+            idx = np.flatnonzero(unsure)
+            if len(idx):
+                column[idx] = _verdict_of_strokes(plan, feasible, tree, exact(X[idx], Y[idx], Z[idx]))
         grid[:, :, iz] = column.reshape(len(axes[0]), len(axes[1]))
     return Occupancy(np.array([a[0] for a in axes]), voxel_mm, grid)
 
