@@ -624,9 +624,36 @@ def _cmd_sample(args) -> int:
     lines.append(
         "statuses: " + ", ".join(f"{k} {v}" for k, v in st.items() if isinstance(v, int)) + (f" ({why})" if why else "")
     )
+    if "pose_error" in summary:
+        lines += _pose_error_summary(summary, args.out, sampling)
     lines.append(f"written to {args.out}/summary.json")
     _emit(args, summary, "\n".join(lines))
     return EXIT_OK
+
+
+def _pose_error_summary(summary: dict, out: str, sampling) -> list[str]:
+    """On a machine as built: the pose-error lines of ``sample`` and its map figure (``pose_error.png``)."""
+    import numpy as np
+
+    from verne_mb.report import figures
+    from verne_mb.workspace import pose_error
+
+    e = summary["pose_error"]
+    t = f"{e['tool_mm']:g}"
+    data = np.load(Path(out) / f"feasible_tool{t}mm.npz")
+    figures.pose_error_figure(data["pose"], {k: data[k] for k in pose_error.COLUMNS}, Path(out) / "pose_error.png")
+
+    def fmt(key: str, unit: str) -> str:
+        return "-" if e[key] is None else f"{e[key]:.4g} {unit}"
+
+    return [
+        f"pose error (machine as built against the ideal machine, tool {t} mm, {e['samples']} samples): "
+        f"max |dP| {fmt('max_position_error_mm', 'mm')} (p95 {fmt('p95_position_error_mm', 'mm')}, "
+        f"after homing {fmt('max_position_error_homed_mm', 'mm')}), max |rot_y| {fmt('max_abs_rot_y_deg', 'deg')}, "
+        f"max |rot_z| {fmt('max_abs_rot_z_deg', 'deg')}, max |d alpha| {fmt('max_abs_alpha_error_deg', 'deg')}; "
+        f"{e['ideal_unassemblable']} feasible samples where the ideal machine does not assemble",
+        f"map of the pose errors: {out}/pose_error.png",
+    ]
 
 
 def _cmd_geometric(args) -> int:

@@ -253,7 +253,9 @@ def pose_error_figure(pose: np.ndarray, errors: dict[str, np.ndarray], path: Pat
     )
     ok = np.isfinite(errors["position_error_mm"]) & np.all(np.isfinite(pose[:, :3]), axis=1)
     z = pose[ok, 2]
-    fig, axes = plt.subplots(len(rows), n_slices, figsize=(4.2 * n_slices, 3.6 * len(rows)), squeeze=False)
+    fig, axes = plt.subplots(
+        len(rows), n_slices, figsize=(4.2 * n_slices, 3.6 * len(rows)), squeeze=False, layout="constrained"
+    )
     if len(z) == 0:
         fig.suptitle("no feasible sample assembles on both machines")
         return _save(fig, path, 90)
@@ -272,9 +274,12 @@ def pose_error_figure(pose: np.ndarray, errors: dict[str, np.ndarray], path: Pat
             sel = np.abs(z - zc) <= band
             sc = ax.scatter(pose[ok, 0][sel], pose[ok, 1][sel], c=values[sel], s=6, cmap=cmap, vmin=vmin, vmax=vmax)
             ax.set_aspect("equal")
-            ax.set_xlabel("x_P (mm)")
-            ax.set_ylabel("y_P (mm)")
-            ax.set_title(f"z_P = {zc:.0f} +- {band:.0f} mm", fontsize=9)
+            if r == len(rows) - 1:
+                ax.set_xlabel("x_P (mm)")
+            if c == 0:
+                ax.set_ylabel("y_P (mm)")
+            if r == 0:
+                ax.set_title(f"z_P = {zc:.0f} +- {band:.0f} mm", fontsize=9)
         fig.colorbar(sc, ax=list(axes[r]), label=label, shrink=0.9)
     fig.suptitle("Machine as built against the ideal machine, at the same strokes")
     return _save(fig, path, 90)

@@ -39,7 +39,7 @@ from verne_mb.kinematics.closure import STATUSES
 from verne_mb.model import params as model_params
 from verne_mb.model.params import Params
 from verne_mb.verdict.checker import Checker, constraint_names, judge_batch, solve_batch
-from verne_mb.workspace import volumes
+from verne_mb.workspace import pose_error, volumes
 
 _MM = 1e-3
 FORMAT = 4  # bump when chunk contents change: older runs are then refused, not mixed
@@ -508,9 +508,40 @@ def finish(run: PreparedRun, elapsed: float, workers: int, voxel_mm: float = 8.0
             "compute_s": float(data["compute_s"].sum()),
         }
     )
-    write_feasible(out, p, data, run.tools, run.collisions, run.ignore, plan)
+    errors = None
+    if p.deviated:
+        errors = pose_errors_of_run(p, data, run.tools, run.collisions, run.ignore)
+        t_min = int(np.argmin(run.tools))
+        feas = volumes.feasible_mask(data, t_min, constraint_names(run.collisions), run.ignore)
+        summary["pose_error"] = {"tool_mm": float(run.tools[t_min]), **pose_error.summary(errors, feas)}
+    write_feasible(out, p, data, run.tools, run.collisions, run.ignore, plan, errors)
     files.write_json(out / "summary.json", summary)
     return summary
+
+
+def pose_errors_of_run(p: Params, data, tools, collisions, ignore) -> pose_error.PoseErrors:
+    """Pose errors against the ideal machine of every sample feasible for some tool length.
+
+    The ideal machine is solved at those samples' strokes only (NaN rows elsewhere).
+    """
+    names = constraint_names(collisions)
+    any_feasible = np.zeros(len(data["rho_mm"]), dtype=bool)
+    for t in range(len(tools)):
+        any_feasible |= volumes.feasible_mask(data, t, names, ignore)
+    N = len(any_feasible)
+    idx = np.flatnonzero(any_feasible)
+    sub = pose_error.IdealReference(p).errors(data["rho_mm"][idx], data["pose"][idx])
+    full = pose_error.PoseErrors(
+        np.full((N, 3), np.nan),
+        np.full((N, 3), np.nan),
+        np.full(N, np.nan),
+        np.full(N, np.nan),
+        np.full(N, np.nan),
+        np.zeros(N, dtype=bool),
+    )
+    for name in ("position_mm", "homed_mm", "alpha_error_deg", "rot_y_deg", "rot_z_deg", "ideal_assembled"):
+        getattr(full, name)[idx] = getattr(sub, name)
+    return full
 
 
 def check_workers(workers: int | None) -> int:
@@ -722,12 +753,16 @@ def summarize(p: Params, plan: Plan, data, tools, collisions, ignore, voxel_mm, 
     }
 
 
-def write_feasible(out: Path, p: Params, data, tools, collisions, ignore, plan: Plan) -> None:
+def write_feasible(
+    out: Path, p: Params, data, tools, collisions, ignore, plan: Plan, errors: pose_error.PoseErrors | None = None
+) -> None:
     """Per tool length, ``feasible_tool<L>mm.npz``: the feasible samples.
 
     Arrays: slider triples (mm), poses (mm, deg), tool tips (mm, machine
     frame), violation bits, joint margins (deg), |det dX/drho| of P and U
-    and each sample's weight (m^3).
+    and each sample's weight (m^3); on a machine as built also the pose
+    errors against the ideal machine (:data:`verne_mb.workspace.pose_error.COLUMNS`,
+    NaN where the ideal machine does not assemble).
     """
     names = constraint_names(collisions)
     for t, tool in enumerate(tools):
@@ -748,5 +783,6 @@ def write_feasible(out: Path, p: Params, data, tools, collisions, ignore, plan: 
                 "jac_det_P": volumes.jacobian_det(tan, "P", d_pu),
                 "jac_det_U": volumes.jacobian_det(tan, "U", d_pu),
                 "weight_m3": np.full(int(feas.sum()), plan.weight_m3),
+                **({} if errors is None else {k: v[feas] for k, v in errors.columns().items()}),
             },
         )
