@@ -17,6 +17,7 @@ import pytest
 
 from verne_mb import cli
 from verne_mb.kinematics import analytic, closure
+from verne_mb.model import params
 from verne_mb.verdict.checker import Checker, solve_batch
 from verne_mb.workspace import sampling, volumes
 
@@ -204,6 +205,19 @@ def test_sampling_statuses_equal_independent_walks_from_home(machine, n):
     assert differ < 0.01 * n, (differ, band)
     assert set(state.status) <= {"ok", "unassemblable"}
     assert 0.5 * n < (state.status == "ok").sum() < 0.85 * n  # both sides are sampled
+
+
+@pytest.mark.parametrize("n", [pytest.param(200, id="200"), pytest.param(2000, id="2000", marks=pytest.mark.slow)])
+def test_sampling_statuses_of_a_machine_as_built_equal_independent_walks(n):
+    """On a machine as built (joint centres, rod lengths and guideways off by
+    tenths of a mm), where no closed form holds, sampling's statuses still
+    equal those of independent walks from home, outside the stated band."""
+    machine = closure.build(params.load(params.NOMINAL_MODEL.parent / "examples" / "verne_as_built.toml"))
+    state, differ, band, outside_band = _compare_with_walks(machine, n, seed=4048 + n)
+    assert not outside_band, outside_band[:5]
+    assert differ < 0.01 * n, (differ, band)
+    assert "not_converged" not in set(state.status)
+    assert 0.5 * n < (state.status == "ok").sum() < 0.85 * n
 
 
 def test_the_closed_form_decides_nothing(machine, monkeypatch):

@@ -518,6 +518,17 @@ def home_seed(machine: Machine) -> np.ndarray:
     return machine.aim_rods(rho_m, P, np.eye(3))
 
 
+def matrices_from_rpy_deg(angles_deg) -> np.ndarray:
+    """R = Rz(rot_z) Ry(rot_y) Rx(alpha) (..., 3, 3) of angles (..., 3): alpha, rot_y, rot_z in degrees."""
+    a, b, c = (np.radians(np.asarray(angles_deg, dtype=float)[..., k]) for k in range(3))
+    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
+    R = np.empty(a.shape + (3, 3))
+    R[..., 0, 0], R[..., 0, 1], R[..., 0, 2] = cc * cb, cc * sb * sa - sc * ca, cc * sb * ca + sc * sa
+    R[..., 1, 0], R[..., 1, 1], R[..., 1, 2] = sc * cb, sc * sb * sa + cc * ca, sc * sb * ca - cc * sa
+    R[..., 2, 0], R[..., 2, 1], R[..., 2, 2] = -sb, cb * sa, cb * ca
+    return R
+
+
 def closed_form_seed(machine: Machine, rho_mm) -> tuple[np.ndarray, np.ndarray]:
     """Starting configurations from the paper's reduced forward kinematics, and where it found a pose.
 
@@ -527,18 +538,24 @@ def closed_form_seed(machine: Machine, rho_mm) -> tuple[np.ndarray, np.ndarray]:
     working-mode pose; elsewhere q is the home configuration with the sliders
     at ``rho_mm``. The closed form is that of the ideal machine: a seed only,
     never a decision (:func:`solve`, :func:`newton_at` close the loops on the
-    multibody model and judge the result).
+    multibody model and judge the result). On a machine as built the seed is
+    the six distance equations of its per-element geometry solved from the
+    closed form (:func:`verne_mb.kinematics.distance_equations.solve_pose`,
+    vectorised), so that the multibody model mostly only checks its residual.
     """
-    from verne_mb.kinematics import analytic
+    # imported here: both modules import this one
+    from verne_mb.kinematics import analytic, distance_equations
 
     rho_mm = np.asarray(rho_mm, dtype=float)
-    X, ok = analytic.fk(rho_mm, machine.params)
-    alpha = np.radians(X[..., 3])
-    c, s = np.cos(alpha), np.sin(alpha)
-    R = np.zeros(alpha.shape + (3, 3))
-    R[..., 0, 0] = 1.0
-    R[..., 1, 1], R[..., 1, 2], R[..., 2, 1], R[..., 2, 2] = c, -s, s, c  # Rx(alpha)
-    q = machine.aim_rods(rho_mm * _MM, X[..., :3] * _MM, R)
+    shape = rho_mm.shape[:-1]
+    if machine.params.deviated:
+        pose, ok = distance_equations.solve_pose(rho_mm.reshape(-1, 3), machine.params)
+        pose, ok = pose.reshape(shape + (6,)), ok.reshape(shape)
+        X, R = pose[..., :3], matrices_from_rpy_deg(pose[..., 3:])
+    else:
+        X4, ok = analytic.fk(rho_mm, machine.params)
+        X, R = X4[..., :3], matrices_from_rpy_deg(np.stack([X4[..., 3], 0 * X4[..., 3], 0 * X4[..., 3]], -1))
+    q = machine.aim_rods(rho_mm * _MM, X * _MM, R)
     home = machine.home_q if machine.home_q is not None else machine.neutral()
     q = np.where(ok[..., None], q, home)
     q[..., machine.rho_q] = rho_mm * _MM  # where the closed form failed: home, at these sliders

@@ -24,7 +24,13 @@ from verne_mb.kinematics.rotations import matrices_from_quaternions, rpy_from_ma
 from verne_mb.model.machine import Machine
 from verne_mb.verdict import collision
 from verne_mb.verdict.constraints import Situation, constraint_names, constraints_of
-from verne_mb.verdict.limits import JOINTS, GLKLimit, closure_frame_rotations, joint_angles_of_frames
+from verne_mb.verdict.limits import (
+    JOINTS,
+    GLKLimit,
+    closure_frame_rotations,
+    closure_frame_rotations_of,
+    joint_angles_of_frames,
+)
 
 _MM = 1e-3
 
@@ -356,7 +362,6 @@ def solve_batch(
             err = float(m.closure_errors(m.residual(q)).max())
         Q[n] = q
         residual[n] = err
-        R_rod[n], R_housing[n] = closure_frame_rotations(m)
 
     if seeds is None:
         _solve_each(m, rho, Q, far, status, max_iter, keep)
@@ -364,6 +369,8 @@ def solve_batch(
         dropped = _follow_branch(m, seeds, rho, Q, predicted, far, status, reason, keep)
         residual[dropped] = np.inf  # kept by the shortcut, then not reached by the continuation
         R_rod[dropped] = R_housing[dropped] = np.nan
+    solved = np.isfinite(residual)
+    R_rod[solved], R_housing[solved] = closure_frame_rotations_of(m, Q[solved])
     state = read_batch(checker, rho, Q, status, residual, R_rod, R_housing)
     mine = (state.status == "unassemblable") & (reason > 0)
     state.reason[mine] = reason[mine]
@@ -493,8 +500,10 @@ def read_batch(checker: Checker, rho, Q, status, residual, R_rod, R_housing) -> 
     pose = np.c_[P_m / _MM, np.degrees(alpha), np.degrees(rot_y), np.degrees(rot_z)] * nan[:, None]
     joints = joint_angles_of_frames(Q[:, m.universal_q], R_housing, R_rod) * nan[:, None, None]
     glk = checker.glk
-    margins = glk.margin(joints[..., 0], joints[..., 1])
-    inside = glk.inside(joints[..., 0], joints[..., 1])
+    margins = np.full(joints.shape[:2], np.nan)  # the limit is read where the pose exists
+    inside = np.zeros(joints.shape[:2], dtype=bool)
+    margins[closed] = glk.margin(joints[closed][..., 0], joints[closed][..., 1])
+    inside[closed] = glk.inside(joints[closed][..., 0], joints[closed][..., 1])
     with np.errstate(invalid="ignore"):
         u = rod_vec / np.linalg.norm(rod_vec, axis=-1)[..., None]
         serial = np.degrees(np.arcsin(np.clip(u[..., 2], -1.0, 1.0))).min(axis=1) * nan

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from verne_mb.kinematics.rotations import matrices_from_quaternions
 from verne_mb.model.machine import Machine
 from verne_mb.model.params import BASE_JOINTS, PLATFORM_JOINTS, Params
 
@@ -109,6 +110,32 @@ def closure_frame_rotations(machine: Machine) -> tuple[np.ndarray, np.ndarray]:
     """
     cds = machine.constraint_datas
     return np.array([cd.oMc1.rotation for cd in cds]), np.array([cd.oMc2.rotation for cd in cds])
+
+
+def closure_frame_rotations_of(machine: Machine, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The same rotations (N, 6, 3, 3) for N configurations ``Q`` (N, nq), vectorised.
+
+    The sliders translate only, so a rod's tip frame turns as its base
+    housing times the universal joint, ``H_ij Ry(delta) Rx(beta)`` (then the
+    tip frame's fixed placement), and a platform housing frame as the
+    platform, ``R P_ij``. Equal to :func:`closure_frame_rotations` after a
+    residual evaluation at each configuration (a test checks it).
+    """
+    Q = np.asarray(Q, dtype=float)
+    u = Q[:, machine.universal_q]  # (N, 6, 2): delta, beta
+    cd, sd, cb, sb = np.cos(u[..., 0]), np.sin(u[..., 0]), np.cos(u[..., 1]), np.sin(u[..., 1])
+    # Ry(delta) Rx(beta)
+    J = np.empty(u.shape[:2] + (3, 3))
+    J[..., 0, 0], J[..., 0, 1], J[..., 0, 2] = cd, sd * sb, sd * cb
+    J[..., 1, 0], J[..., 1, 1], J[..., 1, 2] = 0.0, cb, -sb
+    J[..., 2, 0], J[..., 2, 1], J[..., 2, 2] = -sd, cd * sb, cd * cb
+    tip = np.array([c.joint1_placement.rotation for c in machine.constraints])
+    housing = np.array([c.joint2_placement.rotation for c in machine.constraints])
+    R_rod = np.einsum("kij,nkjl,klm->nkim", machine.base_housing, J, tip)
+    pq = machine.platform_q
+    R = matrices_from_quaternions(Q[:, pq + 3 : pq + 7])
+    R_housing = np.einsum("nij,kjl->nkil", R, housing)
+    return R_rod, R_housing
 
 
 def joint_angles(machine: Machine, q: np.ndarray, evaluated: bool = False) -> np.ndarray:
