@@ -10,6 +10,7 @@ import pytest
 
 from verne_mb.kinematics import analytic, closure
 from verne_mb.kinematics.rotations import rot_x
+from verne_mb.model import params
 
 from .conftest import random_working_poses
 
@@ -20,6 +21,32 @@ def round_trip(machine, nominal):
     x, y, z, alpha, rho = random_working_poses(nominal, 2000, seed=2026)
     results = [closure.solve(machine, r) for r in rho]
     return x, y, z, alpha, rho, results
+
+
+def test_a_continuation_toward_a_fold_ends_in_bounded_steps(tmp_path):
+    """On a machine at the plausibility bound of every deviation (10 mm, 5 deg)
+    the home branch folds inside the stroke box; a continuation that creeps
+    toward the fold used to halve its step after every success without end.
+    Every continuation from home across the box now ends within its step cap."""
+    import copy
+
+    from .conftest import write_model
+
+    raw = copy.deepcopy(params.load().raw)
+    rods = ("11", "12", "21", "22", "31", "32")
+    raw["deviations"] = {
+        **{f"A{r}": [10.0, -10.0, 10.0] for r in rods},
+        **{f"L{r}": -10.0 if r[1] == "1" else 10.0 for r in rods},
+        "guideway1": [5.0, -5.0],
+    }
+    machine = closure.build(params.load(write_model(tmp_path, raw)))
+    home = machine.home_q
+    _, J = machine.residual_and_jacobian(home)
+    T = np.linalg.solve(J[:, machine.passive_v], -J[:, machine.rho_v])
+    rng = np.random.default_rng(7)
+    for rho in rng.uniform(0.0, 1100.0, (40, 3)):
+        end = closure.continue_to(machine, home, T, rho)
+        assert end.steps <= closure.MAX_CONTINUATION_STEPS * closure.STEP_NEWTON_ITER
 
 
 def test_multibody_fk_inverts_the_paper_ik(round_trip):

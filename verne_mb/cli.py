@@ -836,6 +836,8 @@ def _cmd_compare(args) -> int:
             f"{r['only_sampled']:8d}      "
             f"{r['only_geometric']:8d}   {r['causes']}"
         )
+    if result.get("machine") == "as built":
+        lines.append(f"note: {result['note']}")
     lines.append(f"written to {out / 'compare.json'}")
     _emit(args, result, "\n".join(lines))
     return EXIT_OK

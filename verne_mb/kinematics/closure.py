@@ -608,6 +608,9 @@ STEP_NEWTON_ITER = 8
 #: A continuation step is halved at most this many times (the shortest step
 #: is 1/2**STEP_HALVINGS of the segment) before the target is given up.
 STEP_HALVINGS = 4
+_H_MIN = 0.5**STEP_HALVINGS
+#: Most continuation steps (successful or not) along one segment.
+MAX_CONTINUATION_STEPS = 64
 #: Closure residual (m) above which a failed last step means the rods cannot
 #: reach (``no_closure``); below it, a failure is ``not_converged``.
 NO_CLOSURE_RESIDUAL = 1e-6
@@ -745,7 +748,11 @@ def continue_to(machine: Machine, q_from: np.ndarray, tangent: np.ndarray, rho_m
     Each step predicts with the tangent (18, 3) of the last solved point and
     corrects by :func:`newton_at`. A step that fails is halved, at most
     :data:`STEP_HALVINGS` times in a row; a step that succeeds doubles the
-    next one (never beyond the rest of the segment). The answer is that of
+    next one (never beyond the rest of the segment). No step is shorter than
+    1 / 2**STEP_HALVINGS of the segment and at most :data:`MAX_CONTINUATION_STEPS`
+    steps are taken, so a branch creeping toward a fold ends in bounded
+    time (it did not, before: halving after each success let the steps
+    shrink without end). The answer is that of
     the last step: ``ok`` at the target; ``unassemblable`` with
     ``rods_up`` / ``platform_turned`` where the branch closes outside the
     working mode (the branch is not followed beyond); after the shortest
@@ -756,7 +763,7 @@ def continue_to(machine: Machine, q_from: np.ndarray, tangent: np.ndarray, rho_m
     start = machine.rho(q_from) / _MM
     q, T = q_from, tangent
     t, h = 0.0, 1.0
-    halvings, steps = 0, 0
+    halvings, steps, tries = 0, 0, 0
     while True:
         h = min(h, 1.0 - t)
         last = t + h >= 1.0
@@ -769,11 +776,16 @@ def continue_to(machine: Machine, q_from: np.ndarray, tangent: np.ndarray, rho_m
                 return end
             q, T, t = end.q, end.tangent, t + h
             h, halvings = 2.0 * h, 0
+            tries += 1
+            if tries >= MAX_CONTINUATION_STEPS:
+                end.status, end.reason, end.steps = "not_converged", "", steps
+                return end
             continue
-        if halvings == STEP_HALVINGS:
+        tries += 1
+        if halvings == STEP_HALVINGS or h <= _H_MIN or tries >= MAX_CONTINUATION_STEPS:
             end.steps = steps
             return end
-        h, halvings = 0.5 * h, halvings + 1
+        h, halvings = max(0.5 * h, _H_MIN), halvings + 1
 
 
 @dataclass

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from verne_mb.exceptions import ModelFileError
 from verne_mb.kinematics import closure
 from verne_mb.model.params import Params
 from verne_mb.verdict.checker import Checker, solve_batch
@@ -67,6 +68,9 @@ class IdealReference:
 
     Args:
         p: the model as built (``p.deviated``).
+
+    Raises:
+        ModelFileError: the home strokes do not assemble on one of the two machines.
     """
 
     def __init__(self, p: Params):
@@ -78,7 +82,8 @@ class IdealReference:
         built_home = solve_batch(self.built, home)
         ideal_home = solve_batch(self.ideal, home)
         if not (built_home.closed[0] and ideal_home.closed[0]):
-            raise ValueError("the home strokes do not assemble on both machines")
+            which = "the machine as built" if not built_home.closed[0] else "the ideal machine"
+            raise ModelFileError("home.rho", f"the home strokes do not assemble on {which}", p.source)
         self.home_offset_mm = built_home.pose[0, :3] - ideal_home.pose[0, :3]
 
     def errors(self, rho_mm, pose) -> PoseErrors:
