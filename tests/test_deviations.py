@@ -30,9 +30,9 @@ from verne_mb.model import params, urdf
 from verne_mb.model.machine import Machine
 from verne_mb.verdict import collision
 
+from .as_built import RODS, FromFile, rx, ry, rz
 from .conftest import random_working_poses, write_model
 
-RODS = ("11", "12", "21", "22", "31", "32")
 EXAMPLE = params.NOMINAL_MODEL.parent / "examples" / "verne_as_built.toml"
 HOME = (400.0, 420.0, 420.0)
 
@@ -47,64 +47,6 @@ def _with(deviations: dict | None, source: str | None = None) -> params.Params:
     if deviations is not None:
         raw["deviations"] = deviations
     return params.from_dict(raw, source=source)
-
-
-def _rx(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
-def _ry(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def _rz(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-class _FromFile:
-    """The as-built geometry of a model file, from its TOML numbers and the formulas of docs/model.md (mm, rad)."""
-
-    def __init__(self, path):
-        with open(path, "rb") as f:
-            m = tomllib.load(f)
-        d1, D1, r1, R1, d2, D2, r4, R2, e = (m[k] for k in ("d1", "D1", "r1", "R1", "d2", "D2", "r4", "R2", "e"))
-        base = {
-            "11": (d1, r1),
-            "12": (d1, -r1),
-            "21": (d2, -r4),
-            "22": (d2 + e, -r4),
-            "31": (d2, r4),
-            "32": (d2 + e, r4),
-        }
-        plat = {
-            "11": (D1, R1),
-            "12": (D1, -R1),
-            "21": (D2, -R2),
-            "22": (D2 + e, -R2),
-            "31": (D2, R2),
-            "32": (D2 + e, R2),
-        }
-        dev = m.get("deviations", {})
-        self.A0 = {r: np.array([*base[r], 0.0]) + dev.get("A" + r, [0.0, 0.0, 0.0]) for r in RODS}
-        self.b = {r: np.array([*plat[r], 0.0]) + dev.get("B" + r, [0.0, 0.0, 0.0]) for r in RODS}
-        self.L = {r: m["L" + r[0]] + dev.get("L" + r, 0.0) for r in RODS}
-        self.u = {}
-        self.turn = {}
-        for i in (1, 2, 3):
-            a, b = (math.radians(v) for v in dev.get(f"guideway{i}", [0.0, 0.0]))
-            self.turn[i] = _rx(a) @ _ry(b)
-            self.u[i] = self.turn[i] @ np.array([0.0, 0.0, 1.0])
-        self.housings = {k: v for k, v in m["housings"].items()}
-
-    def A(self, rod, rho_mm):
-        return self.A0[rod] + rho_mm[int(rod[0]) - 1] * self.u[int(rod[0])]
-
-    def housing(self, joint):
-        h = self.housings[joint]
-        return _ry(math.radians(h["psi"])) @ _rx(math.radians(h["theta"])) @ _rz(math.radians(h["phi"]))
 
 
 @pytest.fixture(scope="module")
@@ -189,7 +131,7 @@ def test_ideal_drops_the_deviations_and_keeps_everything_else(example, nominal):
 
 
 def test_urdf_frames_of_a_deviated_file_are_the_formulas_of_the_model_file():
-    truth = _FromFile(EXAMPLE)
+    truth = FromFile(EXAMPLE)
     u = yourdfpy.URDF.load(str(EXAMPLE.with_suffix(".urdf")), load_meshes=False)
     assert u.validate(), u.errors
     rng = np.random.default_rng(12)
@@ -212,7 +154,7 @@ def test_urdf_frames_of_a_deviated_file_are_the_formulas_of_the_model_file():
 
 
 def test_the_machine_reads_the_tilted_guideways_and_places_the_base_joints_on_them(built):
-    truth = _FromFile(EXAMPLE)
+    truth = FromFile(EXAMPLE)
     rho = np.array([123.0, 456.0, 789.0])
     A = built.base_joints(rho * 1e-3) * 1e3
     for k, rod in enumerate(RODS):
@@ -229,10 +171,10 @@ def test_the_machine_reads_the_tilted_guideways_and_places_the_base_joints_on_th
 def test_aimed_rods_point_from_the_built_base_joints_at_the_platform_joints(built):
     # aim_rods must use A_ij(rho) on the tilted guideway, not a vertical one
     rho = np.array([400.0, 420.0, 420.0]) * 1e-3
-    P, R = np.array([-0.03, 0.001, 1.0155]), _rx(0.004)
+    P, R = np.array([-0.03, 0.001, 1.0155]), rx(0.004)
     q = built.aim_rods(rho, P, R)
     built.residual(q)
-    truth = _FromFile(EXAMPLE)
+    truth = FromFile(EXAMPLE)
     for k, rod in enumerate(RODS):
         B = P * 1e3 + R @ truth.b[rod]
         w = built.rod_vectors()[k]
@@ -241,7 +183,7 @@ def test_aimed_rods_point_from_the_built_base_joints_at_the_platform_joints(buil
 
 
 def test_rods_keep_their_built_lengths_at_solved_poses(built):
-    truth = _FromFile(EXAMPLE)
+    truth = FromFile(EXAMPLE)
     _, _, _, _, rhos = random_working_poses(built.params.ideal(), 40, seed=5)
     solved = 0
     for rho in rhos:
@@ -250,7 +192,7 @@ def test_rods_keep_their_built_lengths_at_solved_poses(built):
             continue
         solved += 1
         P = res.pose
-        R = _rz(math.radians(P.rot_z_deg)) @ _ry(math.radians(P.rot_y_deg)) @ _rx(math.radians(P.alpha_deg))
+        R = rz(math.radians(P.rot_z_deg)) @ ry(math.radians(P.rot_y_deg)) @ rx(math.radians(P.alpha_deg))
         for rod in RODS:
             B = np.array([P.x_mm, P.y_mm, P.z_mm]) + R @ truth.b[rod]
             assert np.linalg.norm(B - truth.A(rod, rho)) == pytest.approx(truth.L[rod], abs=1e-6)
@@ -398,7 +340,7 @@ def test_guideway_and_carriage_boxes_follow_a_tilted_guideway(nominal):
     m = closure.build(tilted)
     cm = collision.build(m, 0.0)
     gm, gd = cm.geom_model, cm.geom_data
-    turn = _rx(math.radians(2.0)) @ _ry(math.radians(-3.0))
+    turn = rx(math.radians(2.0)) @ ry(math.radians(-3.0))
     u = turn @ np.array([0.0, 0.0, 1.0])
     placements = []
     for rho1 in (200.0, 900.0):
@@ -429,7 +371,7 @@ def test_guideway_and_carriage_boxes_follow_a_tilted_guideway(nominal):
 
 def test_rod_capsules_have_the_built_rod_lengths(built):
     cm = collision.build(built, 0.0)
-    truth = _FromFile(EXAMPLE)
+    truth = FromFile(EXAMPLE)
     for rod in RODS:
         g = cm.geom_model.geometryObjects[cm.geom_model.getGeometryId(f"rod{rod}")]
         assert 2.0 * g.geometry.halfLength * 1e3 == pytest.approx(truth.L[rod], abs=1e-9)

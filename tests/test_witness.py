@@ -1,7 +1,7 @@
 """An independent witness of the machine as built: the six rod-length equations
 solved by scipy from the model file's numbers alone.
 
-The witness reads the TOML file itself (tomllib), builds every joint centre,
+The witness reads the TOML file itself (tomllib, in tests/as_built.py), builds every joint centre,
 rod length and guideway axis from the formulas of docs/model.md
 (``A_ij(rho) = A_ij(0) + rho_i u_i``, ``B_ij = P + R b_ij``,
 ``|B_ij - A_ij| = L_ij``, ``R = Rz(rot_z) Ry(rot_y) Rx(alpha)``) and solves the
@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import copy
 import math
-import tomllib
 
 import numpy as np
 import pytest
@@ -26,68 +25,28 @@ from scipy.optimize import least_squares
 from verne_mb.kinematics import analytic, closure
 from verne_mb.model import params
 
+from .as_built import RODS, FromFile, rx, ry, rz
 from .conftest import write_model
 
-RODS = ("11", "12", "21", "22", "31", "32")
 #: Poses whose passive closure Jacobian has a smallest singular value under
 #: this are near a parallel singularity: there the pose is ill-conditioned and
 #: the two solvers may differ by more than the tolerance; counted apart.
 SIGMA_ILL = 2e-3
 
 
-def _rx(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
-def _ry(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def _rz(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 class Witness:
     """The machine of one model file, from its numbers only (mm, radians inside)."""
 
     def __init__(self, path):
-        with open(path, "rb") as f:
-            m = tomllib.load(f)
-        d1, D1, r1, R1 = m["d1"], m["D1"], m["r1"], m["R1"]
-        d2, D2, r4, R2, e = m["d2"], m["D2"], m["r4"], m["R2"], m["e"]
-        base = {
-            "11": (d1, r1),
-            "12": (d1, -r1),
-            "21": (d2, -r4),
-            "22": (d2 + e, -r4),
-            "31": (d2, r4),
-            "32": (d2 + e, r4),
-        }
-        plat = {
-            "11": (D1, R1),
-            "12": (D1, -R1),
-            "21": (D2, -R2),
-            "22": (D2 + e, -R2),
-            "31": (D2, R2),
-            "32": (D2 + e, R2),
-        }
-        length = {"1": m["L1"], "2": m["L2"], "3": m["L3"]}
-        dev = m.get("deviations", {})
-        self.A0 = np.array([[*base[r], 0.0] for r in RODS]) + np.array([dev.get("A" + r, [0, 0, 0]) for r in RODS])
-        self.b = np.array([[*plat[r], 0.0] for r in RODS]) + np.array([dev.get("B" + r, [0, 0, 0]) for r in RODS])
-        self.L = np.array([length[r[0]] + dev.get("L" + r, 0.0) for r in RODS])
-        axes = []
-        for i in (1, 2, 3):
-            a, b = (math.radians(v) for v in dev.get(f"guideway{i}", [0.0, 0.0]))
-            axes.append(_rx(a) @ _ry(b) @ np.array([0.0, 0.0, 1.0]))
-        self.u = np.array([axes[int(r[0]) - 1] for r in RODS])
+        g = FromFile(path)
+        self.A0 = np.array([g.A0[r] for r in RODS])
+        self.b = np.array([g.b[r] for r in RODS])
+        self.L = np.array([g.L[r] for r in RODS])
+        self.u = np.array([g.u[int(r[0])] for r in RODS])
 
     def equations(self, X, rho):
         """|B_ij - A_ij| - L_ij (6,), mm, for X = (x, y, z, alpha, rot_y, rot_z)."""
-        R = _rz(X[5]) @ _ry(X[4]) @ _rx(X[3])
+        R = rz(X[5]) @ ry(X[4]) @ rx(X[3])
         A = self.A0 + self.u * np.asarray(rho)[[0, 0, 1, 1, 2, 2], None]
         B = X[:3] + self.b @ R.T
         return np.linalg.norm(B - A, axis=1) - self.L

@@ -73,6 +73,17 @@ def _check_tool_length(value: float) -> None:
         )
 
 
+def _add_tool_lengths(parser: argparse.ArgumentParser) -> None:
+    """The repeatable ``--tool MM`` of the commands that take several tool lengths."""
+    parser.add_argument(
+        "--tool",
+        metavar="MM",
+        type=_finite("--tool"),
+        action="append",
+        help="tool length l_u, mm; repeat for several (default: the model's tool_lengths)",
+    )
+
+
 def _build_parser() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument(
@@ -118,13 +129,7 @@ def _build_parser() -> argparse.ArgumentParser:
     sample = sub.add_parser(
         "sample", parents=[common], help="forward sampling of the strokes: reachable set of P and the tool tip"
     )
-    sample.add_argument(
-        "--tool",
-        metavar="MM",
-        type=_finite("--tool"),
-        action="append",
-        help="tool length l_u, mm; repeat for several (default: the model's tool_lengths)",
-    )
+    _add_tool_lengths(sample)
     grid = sample.add_mutually_exclusive_group()
     grid.add_argument(
         "--step",
@@ -165,13 +170,7 @@ def _build_parser() -> argparse.ArgumentParser:
     geo = sub.add_parser(
         "geometric", parents=[common], help="the paper's geometric method (Steps 1-15): workspace volumes, f1/f2 files"
     )
-    geo.add_argument(
-        "--tool",
-        metavar="MM",
-        type=_finite("--tool"),
-        action="append",
-        help="tool length l_u, mm; repeat for several (default: the model's tool_lengths)",
-    )
+    _add_tool_lengths(geo)
     geo.add_argument("--dz", metavar="MM", type=_finite("--dz"), default=5.0, help="z step, mm (default 5)")
     geo.add_argument(
         "--dalpha",
@@ -218,13 +217,7 @@ def _build_parser() -> argparse.ArgumentParser:
         required=True,
         help="a model-file key and its values (mm, deg); repeat for a cartesian product",
     )
-    sw.add_argument(
-        "--tool",
-        metavar="MM",
-        type=_finite("--tool"),
-        action="append",
-        help="tool length, mm; repeat (default: the model's tool_lengths)",
-    )
+    _add_tool_lengths(sw)
     sw_grid = sw.add_mutually_exclusive_group()
     sw_grid.add_argument("--step", metavar="MM", type=_finite("--step"), help="grid of cell centres, mm")
     sw_grid.add_argument("--samples", metavar="N", type=int, help="seeded random samples (default 100000)")
@@ -238,13 +231,7 @@ def _build_parser() -> argparse.ArgumentParser:
     cmp_ = sub.add_parser(
         "compare", parents=[common], help="forward sampling against the geometric method: counts, IoU, causes"
     )
-    cmp_.add_argument(
-        "--tool",
-        metavar="MM",
-        type=_finite("--tool"),
-        action="append",
-        help="tool length, mm; repeat (default: the model's tool_lengths)",
-    )
+    _add_tool_lengths(cmp_)
     cmp_.add_argument(
         "--collisions",
         choices=("coal", "paper"),
@@ -272,13 +259,7 @@ def _build_parser() -> argparse.ArgumentParser:
         default=20.0,
         help="grid step of the forward sampling, mm (default 20; finer is slower)",
     )
-    rep.add_argument(
-        "--tool",
-        metavar="MM",
-        type=_finite("--tool"),
-        action="append",
-        help="tool length, mm; repeat (default: the model's tool_lengths)",
-    )
+    _add_tool_lengths(rep)
     rep.add_argument("--workers", metavar="N", type=int, default=None, help="sampling worker processes")
 
     build = sub.add_parser(
