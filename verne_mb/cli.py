@@ -262,6 +262,14 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_tool_lengths(rep)
     rep.add_argument("--workers", metavar="N", type=int, default=None, help="sampling worker processes")
 
+    sens = sub.add_parser(
+        "sensitivity",
+        parents=[common],
+        help="first-order sensitivity of the pose to the 48 geometric parameters at fixed strokes",
+    )
+    for i in (1, 2, 3):
+        sens.add_argument(f"rho{i}", metavar=f"RHO{i}", type=_finite(f"RHO{i}"), help=f"slider {i}, mm")
+
     build = sub.add_parser(
         "build-model", parents=[common], help="generate the URDF and loop-closure file from the model file"
     )
@@ -358,6 +366,42 @@ def _cmd_fk(args) -> int:
     lines += error_lines
     _emit(args, payload, "\n".join(lines))
     return EXIT_OK if res.ok else EXIT_NOT_COMPUTED
+
+
+def _cmd_sensitivity(args) -> int:
+    """``verne-mb sensitivity``: d pose / d parameter at fixed strokes, on the multibody model."""
+    import numpy as np
+
+    from verne_mb.kinematics import closure, sensitivity
+    from verne_mb.model.tolerances import PARAMETER_UNITS, PARAMETERS
+
+    machine = _load_machine(args)
+    res = closure.solve(machine, (args.rho1, args.rho2, args.rho3), sigma=True)
+    S = sensitivity.of_configurations(machine, res.q[None])[0] if res.ok else None
+    if S is not None and not np.all(np.isfinite(S)):
+        res.status, S = "singular", None
+    payload = {
+        "status": res.status,
+        "pose": res.pose.as_dict() if S is not None else None,
+        "parameters": list(PARAMETERS),
+        "outputs": list(sensitivity.OUTPUTS),
+        "matrix": S.tolist() if S is not None else None,
+    }
+    lines = [f"status     {res.status}" + (f"  ({res.message})" if res.message else "")]
+    if S is not None:
+        P = res.pose
+        lines.append(
+            f"pose       x = {P.x_mm:.3f} mm   y = {P.y_mm:.3f} mm   z = {P.z_mm:.3f} mm   "
+            f"alpha = {P.alpha_deg:.4f} deg   rot_y = {P.rot_y_deg:.3g} deg   rot_z = {P.rot_z_deg:.3g} deg"
+        )
+        lines.append("largest sensitivities per output (output unit per mm, or per deg for guideways):")
+        for row, output in zip(S, sensitivity.OUTPUTS):
+            top = np.argsort(-np.abs(row))[:4]
+            terms = "   ".join(f"{PARAMETERS[k]} {row[k] + 0.0:+.4g} /{PARAMETER_UNITS[k]}" for k in top)
+            lines.append(f"  {output:<10} {terms}")
+        lines.append("(--json gives the full 6 x 48 matrix)")
+    _emit(args, payload, "\n".join(lines))
+    return EXIT_OK if S is not None else EXIT_NOT_COMPUTED
 
 
 def _cmd_ik(args) -> int:
@@ -892,6 +936,7 @@ _COMMANDS = {
     "sweep": _cmd_sweep,
     "report": _cmd_report,
     "build-model": _cmd_build_model,
+    "sensitivity": _cmd_sensitivity,
 }
 
 

@@ -266,6 +266,14 @@ class Machine:
         if self.evaluated_q is not q:
             self.residual(q)
 
+    def tip_rotations(self) -> np.ndarray:
+        """Rotations (6, 3, 3) of the rod-tip frames (rod frame to world) at the last evaluated configuration.
+
+        The closure residual of rod k is expressed in that frame: its world
+        form is ``tip_rotations()[k] @ residual[3k:3k+3]`` = rod tip - B_ij (m).
+        """
+        return np.array([cd.oMc1.rotation for cd in self.constraint_datas])
+
     def rod_vectors(self) -> np.ndarray:
         """Rod vectors A_ij -> rod tip (6, 3), m, world frame, at the last evaluated configuration.
 

@@ -1,0 +1,143 @@
+"""The pose sensitivity to the 48 geometric parameters (implicit-function theorem on the closures).
+
+Checked against an independent path: central finite differences of the
+full nonlinear solve, each machine rebuilt from a model file whose
+``[deviations]`` differ by +-h in one parameter. And against rigid-body
+facts that need no solver: moving every base joint by the same vector moves
+the platform by that vector; moving every platform joint by d (platform
+frame) moves P by -R d.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from verne_mb import cli
+from verne_mb.kinematics import closure, sensitivity
+from verne_mb.model import params
+from verne_mb.model import tolerances as tl
+
+AS_BUILT = params.NOMINAL_MODEL.parent / "examples" / "verne_as_built.toml"
+H = 0.01  # mm or deg: the pose noise of a solve (1e-9 mm) divided by 2h stays < 1e-6
+
+
+def _pose(p, rho, q0):
+    res = closure.solve(closure.build(p), rho, q0)
+    assert res.ok, res.message
+    return np.array([res.pose.as_dict()[k] for k in sensitivity.OUTPUTS])
+
+
+def _finite_differences(p, rho, q0, columns):
+    out = np.empty((6, len(columns)))
+    for j, k in enumerate(columns):
+        e = np.zeros(len(tl.PARAMETERS))
+        e[k] = H
+        plus = params.from_dict(tl.with_deviations(p.raw, e))
+        minus = params.from_dict(tl.with_deviations(p.raw, -e))
+        out[:, j] = (_pose(plus, rho, q0) - _pose(minus, rho, q0)) / (2 * H)
+    return out
+
+
+def _assert_agree(S, fd):
+    """Within 1% or 1e-6 absolute, entry by entry."""
+    err = np.abs(S - fd)
+    bad = (err > 1e-6) & (err > 0.01 * np.abs(fd))
+    assert not bad.any(), f"{bad.sum()} entries differ; worst {err.max():.3g}"
+
+
+@pytest.mark.parametrize(
+    "model, rho",
+    [
+        (params.NOMINAL_MODEL, (700.0, 650.0, 600.0)),
+        (params.NOMINAL_MODEL, (300.0, 900.0, 450.0)),
+        (AS_BUILT, (520.0, 610.0, 830.0)),
+    ],
+)
+def test_sensitivity_equals_central_differences_of_the_nonlinear_solve(model, rho):
+    p = params.load(model)
+    m = closure.build(p)
+    res = closure.solve(m, rho)
+    assert res.ok
+    S = sensitivity.of_configurations(m, res.q[None])[0]
+    _assert_agree(S, _finite_differences(p, rho, res.q, range(len(tl.PARAMETERS))))
+
+
+@pytest.mark.slow
+def test_sensitivity_equals_central_differences_over_random_working_poses():
+    rng = np.random.default_rng(13)
+    for model in (params.NOMINAL_MODEL, AS_BUILT):
+        p = params.load(model)
+        m = closure.build(p)
+        done = 0
+        while done < 12:
+            rho = tuple(rng.uniform(p.rho_min, p.rho_max, 3))
+            res = closure.solve(m, rho, sigma=True)
+            if not res.ok or res.sigma_min < 1e-2:
+                continue
+            S = sensitivity.of_configurations(m, res.q[None])[0]
+            _assert_agree(S, _finite_differences(p, rho, res.q, range(len(tl.PARAMETERS))))
+            done += 1
+
+
+def _solved(p, n, seed):
+    m = closure.build(p)
+    rng = np.random.default_rng(seed)
+    Q = []
+    while len(Q) < n:
+        res = closure.solve(m, rng.uniform(p.rho_min, p.rho_max, 3))
+        if res.ok:
+            Q.append(res.q)
+    return m, np.array(Q)
+
+
+@pytest.mark.parametrize("model", [params.NOMINAL_MODEL, AS_BUILT])
+def test_moving_every_base_joint_by_one_vector_translates_the_platform_by_it(model):
+    m, Q = _solved(params.load(model), 20, 5)
+    S = sensitivity.of_configurations(m, Q)
+    for c in range(3):
+        cols = [tl.PARAMETERS.index(f"A{rod}.{'xyz'[c]}") for rod in params.RODS]
+        total = S[:, :, cols].sum(axis=2)
+        expected = np.zeros(6)
+        expected[c] = 1.0
+        assert np.allclose(total, expected, atol=1e-9)
+
+
+@pytest.mark.parametrize("model", [params.NOMINAL_MODEL, AS_BUILT])
+def test_moving_every_platform_joint_by_d_moves_P_by_minus_R_d(model):
+    m, Q = _solved(params.load(model), 20, 6)
+    S = sensitivity.of_configurations(m, Q)
+    for n, q in enumerate(Q):
+        _, R = m.platform_placement(q)
+        for c in range(3):
+            cols = [tl.PARAMETERS.index(f"B{rod}.{'xyz'[c]}") for rod in params.RODS]
+            total = S[n, :, cols].sum(axis=0)
+            assert np.allclose(total[:3], -R[:, c], atol=1e-9)
+            assert np.allclose(total[3:], 0.0, atol=1e-9)
+
+
+def test_of_poses_rebuilds_the_configuration_and_gives_the_same_matrix(machine):
+    res = closure.solve(machine, (650.0, 700.0, 720.0))
+    P = res.pose
+    pose = [P.x_mm, P.y_mm, P.z_mm, P.alpha_deg, P.rot_y_deg, P.rot_z_deg]
+    a = sensitivity.of_configurations(machine, res.q[None])
+    b = sensitivity.of_poses(machine, [res.rho_mm], [pose])
+    assert np.allclose(a, b, rtol=1e-7, atol=1e-9)
+
+
+def test_cli_sensitivity_json_has_exactly_the_documented_keys(capsys):
+    assert cli.main(["sensitivity", "700", "650", "600", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert list(out) == ["status", "pose", "parameters", "outputs", "matrix"]
+    assert out["parameters"][:4] == ["A11.x", "A11.y", "A11.z", "A12.x"]
+    assert out["parameters"][36:38] == ["L11", "L12"] and out["parameters"][-1] == "guideway3.b"
+    assert len(out["parameters"]) == 48 and out["outputs"][3] == "alpha_deg"
+    assert np.shape(out["matrix"]) == (6, 48)
+
+
+def test_cli_sensitivity_where_no_pose_exists_is_a_status(capsys):
+    assert cli.main(["sensitivity", "0", "0", "1100", "--json"]) == 1
+    out = json.loads(capsys.readouterr().out)
+    assert out["status"] == "unassemblable" and out["matrix"] is None and out["pose"] is None
