@@ -141,3 +141,18 @@ def test_cli_sensitivity_where_no_pose_exists_is_a_status(capsys):
     assert cli.main(["sensitivity", "0", "0", "1100", "--json"]) == 1
     out = json.loads(capsys.readouterr().out)
     assert out["status"] == "unassemblable" and out["matrix"] is None and out["pose"] is None
+
+
+def test_on_the_ideal_machine_leg_I_errors_and_equal_parallelogram_rods_cannot_turn_the_platform_about_y_or_z():
+    # rot_y and rot_z are blocked by the parallelograms of legs II and III:
+    # leg I's parameters, and one length change of both rods of a
+    # parallelogram (L21 and L22 together), leave them at zero
+    m, Q = _solved(params.load(), 20, 7)
+    S = sensitivity.of_configurations(m, Q)
+    rot = [sensitivity.OUTPUTS.index("rot_y_deg"), sensitivity.OUTPUTS.index("rot_z_deg")]
+    leg1 = [k for k, name in enumerate(tl.PARAMETERS) if name[1:3] in ("11", "12") or name.startswith("guideway1")]
+    assert np.abs(S[:, rot][:, :, leg1]).max() < 1e-9
+    assert np.abs(S[:, rot][:, :, leg1]).max() < 1e-6 * np.abs(S[:, rot]).max()
+    for a, b in (("L21", "L22"), ("L31", "L32")):
+        pair = S[:, rot, tl.PARAMETERS.index(a)] + S[:, rot, tl.PARAMETERS.index(b)]
+        assert np.abs(pair).max() < 1e-9 and np.abs(S[:, rot, tl.PARAMETERS.index(a)]).max() > 1e-3

@@ -270,6 +270,32 @@ def _build_parser() -> argparse.ArgumentParser:
     for i in (1, 2, 3):
         sens.add_argument(f"rho{i}", metavar=f"RHO{i}", type=_finite(f"RHO{i}"), help=f"slider {i}, mm")
 
+    tol = sub.add_parser(
+        "tolerance",
+        parents=[common],
+        help="manufacturing tolerances: linear study over the workspace, worst case, synthesis, exact Monte Carlo",
+    )
+    tol.add_argument("--tolerances", metavar="FILE", help="tolerance file (default: models/tolerances.toml)")
+    tol.add_argument("--machines", metavar="N", type=int, default=100, help="machines drawn (default 100)")
+    tol_grid = tol.add_mutually_exclusive_group()
+    tol_grid.add_argument("--step", metavar="MM", type=_finite("--step"), help="grid of cell centres, mm")
+    tol_grid.add_argument("--samples", metavar="M", type=int, help="seeded random samples (default 100000)")
+    tol.add_argument("--seed", metavar="S", type=int, default=0, help="seed of the draws and the samples")
+    tol.add_argument("--collisions", choices=("coal", "paper"), default="paper", help="interference model")
+    tol.add_argument(
+        "--target",
+        metavar="QUANTITY=VALUE",
+        action="append",
+        help="synthesis target (position_mm, alpha_deg, rot_y_deg, rot_z_deg); default 0.05 mm, 0.01 deg",
+    )
+    tol.add_argument(
+        "--verify-machines", metavar="N", type=int, default=20, help="machines drawn from the synthesised bounds"
+    )
+    tol.add_argument("--scheduler", metavar="ADDRESS", help="an existing dask scheduler (default: a LocalCluster)")
+    tol.add_argument("--workers", metavar="N", type=int, default=None, help="LocalCluster workers (default: cores)")
+    tol.add_argument("--chunk-size", metavar="N", type=int, default=4096)
+    tol.add_argument("--out", metavar="DIR", default="out/tolerance", help="output directory (resumable)")
+
     build = sub.add_parser(
         "build-model", parents=[common], help="generate the URDF and loop-closure file from the model file"
     )
@@ -802,6 +828,63 @@ def _cmd_sweep(args) -> int:
     return EXIT_OK
 
 
+def _parse_targets(texts) -> dict | None:
+    """``--target QUANTITY=VALUE`` options as a dict (None: the defaults)."""
+    if not texts:
+        return None
+    out = {}
+    for text in texts:
+        key, sep, value = text.partition("=")
+        try:
+            out[key.strip()] = float(value) if sep else None
+        except ValueError:
+            raise InputError(f"--target: expected QUANTITY=VALUE, got {text!r}") from None
+        if out[key.strip()] is None:
+            raise InputError(f"--target: expected QUANTITY=VALUE, got {text!r}")
+    return out
+
+
+def _cmd_tolerance(args) -> int:
+    """``verne-mb tolerance``: the tolerance study, written to ``--out``."""
+    from verne_mb.model import tolerances
+    from verne_mb.tolerance import study
+    from verne_mb.workspace import sampling
+
+    p = _load_params(args)
+    tol = tolerances.load(args.tolerances)
+    samples = args.samples if args.samples is not None or args.step is not None else 100_000
+    plan = sampling.Plan.make(p, step_mm=args.step, samples=samples, seed=args.seed, chunk_size=args.chunk_size)
+    bars: dict = {}
+
+    def progress(label, done, total):
+        if label not in bars:
+            for bar in bars.values():
+                bar.close()
+            bars[label] = _progress_bar(label)
+        bars[label](done, total)
+
+    try:
+        result = study.run(
+            p,
+            tol,
+            plan,
+            args.machines,
+            args.seed,
+            args.collisions,
+            args.out,
+            scheduler=args.scheduler,
+            n_workers=args.workers,
+            targets=_parse_targets(args.target),
+            verify_machines=args.verify_machines,
+            progress=progress,
+        )
+    finally:
+        for bar in bars.values():
+            bar.close()
+    _emit(args, result, "\n".join(study.text_summary(result, args.out)))
+    return EXIT_OK
+
+
 def _step_and_tools(args, p) -> tuple[float, ...]:
     """Check --step and --tool; the tool lengths asked for (default the model's)."""
     if args.step <= 0:
@@ -937,6 +1020,7 @@ _COMMANDS = {
     "report": _cmd_report,
     "build-model": _cmd_build_model,
     "sensitivity": _cmd_sensitivity,
+    "tolerance": _cmd_tolerance,
 }
 
 

@@ -95,18 +95,8 @@ class IdealReference:
                 rows where the machine as built does not assemble.
         """
         rho = np.asarray(rho_mm, dtype=float).reshape(-1, 3)
-        pose = np.asarray(pose, dtype=float).reshape(-1, 6)
         ideal = solve_batch(self.ideal, rho)
-        ideal_pose = np.where(ideal.closed[:, None], ideal.pose, np.nan)
-        d = pose[:, :3] - ideal_pose[:, :3]
-        return PoseErrors(
-            position_mm=d,
-            homed_mm=d - self.home_offset_mm,
-            alpha_error_deg=pose[:, 3] - ideal_pose[:, 3],
-            rot_y_deg=pose[:, 4],
-            rot_z_deg=pose[:, 5],
-            ideal_assembled=ideal.closed,
-        )
+        return errors_between(pose, ideal.pose, ideal.closed, self.home_offset_mm)
 
     def error_of_pose(self, rho_mm, pose) -> dict[str, float | None]:
         """One sample's errors as the ``pose_error`` JSON object of ``fk`` and ``check``."""
@@ -117,6 +107,29 @@ class IdealReference:
             out[name] = v if np.isfinite(v) else None
         out["ideal_assembles"] = bool(e.ideal_assembled[0])
         return out
+
+
+def errors_between(pose, ideal_pose, ideal_closed, home_offset_mm) -> PoseErrors:
+    """Pose errors of N samples from the as-built and the ideal poses at the same strokes.
+
+    Args:
+        pose: as-built poses (N, 6): x, y, z (mm), alpha, rot_y, rot_z (deg); NaN rows where it does not assemble.
+        ideal_pose: the ideal machine's poses (N, 6) at the same strokes.
+        ideal_closed: (N,) the ideal machine assembles there (its other rows are ignored).
+        home_offset_mm: P_home - P_ideal,home (3,), mm: the error removed by homing.
+    """
+    pose = np.asarray(pose, dtype=float).reshape(-1, 6)
+    ideal_closed = np.asarray(ideal_closed, dtype=bool)
+    ideal_pose = np.where(ideal_closed[:, None], np.asarray(ideal_pose, dtype=float).reshape(-1, 6), np.nan)
+    d = pose[:, :3] - ideal_pose[:, :3]
+    return PoseErrors(
+        position_mm=d,
+        homed_mm=d - np.asarray(home_offset_mm, dtype=float),
+        alpha_error_deg=pose[:, 3] - ideal_pose[:, 3],
+        rot_y_deg=pose[:, 4],
+        rot_z_deg=pose[:, 5],
+        ideal_assembled=ideal_closed,
+    )
 
 
 def summary(errors: PoseErrors, feasible: np.ndarray) -> dict:

@@ -21,6 +21,7 @@ variants that differ from the base variant in that key only.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import hashlib
 import io
@@ -295,12 +296,14 @@ def run(
     return result
 
 
-def _compute_on_dask(
-    jobs: list[sampling.ChunkJob], scheduler: str | None, n_workers: int, done: int, total: int, progress
-) -> None:
-    """Compute the chunk jobs on a dask cluster (the given scheduler or a LocalCluster)."""
-    # lazy: dask.distributed takes about a second to import and only a sweep needs it
-    from dask.distributed import Client, LocalCluster, as_completed
+@contextlib.contextmanager
+def dask_client(scheduler: str | None, n_workers: int):
+    """A dask client of the scheduler at ``scheduler``, or of a LocalCluster of ``n_workers`` processes.
+
+    The LocalCluster's processes are single-threaded; client and cluster are closed on leaving the context.
+    """
+    # lazy: dask.distributed takes about a second to import and only sweeps and tolerance studies need it
+    from dask.distributed import Client, LocalCluster
 
     cluster = None
     if scheduler:
@@ -309,15 +312,25 @@ def _compute_on_dask(
         cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None)
         client = Client(cluster)
     try:
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _compute_on_dask(
+    jobs: list[sampling.ChunkJob], scheduler: str | None, n_workers: int, done: int, total: int, progress
+) -> None:
+    """Compute the chunk jobs on a dask cluster (the given scheduler or a LocalCluster)."""
+    from dask.distributed import as_completed
+
+    with dask_client(scheduler, n_workers) as client:
         futures = client.map(sampling.compute_chunk, jobs, pure=False)
         for _ in as_completed(futures):
             done += 1
             if progress:
                 progress(done, total)
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
 
 
 def sensitivity(base: params.Params, swept, items) -> dict:

@@ -1,0 +1,1 @@
+"""Manufacturing tolerances on the multibody model: linear study, corners, synthesis, Monte Carlo."""

@@ -1,0 +1,317 @@
+"""The tolerance study of ``verne-mb tolerance``: linear model over the workspace, worst case, synthesis, Monte Carlo.
+
+1. The reference machine (the model file without its deviations: the ideal
+   machine) is sampled once; its sensitivity matrices are computed at every
+   sample where it assembles (:mod:`verne_mb.kinematics.sensitivity`).
+2. Linear study of the tolerance box over its feasible samples (tool 0):
+   ranking, worst cases, where they are largest (:mod:`verne_mb.tolerance.linear`).
+3. The linear worst case checked by exact corner solves at the worst poses
+   (:mod:`verne_mb.tolerance.corners`).
+4. Synthesis of the least-cost bounds meeting target errors, verified by
+   exact corner solves (:mod:`verne_mb.tolerance.synthesis`) and by a Monte
+   Carlo of machines drawn from them.
+5. The Monte Carlo of N machines drawn from the tolerance file
+   (:mod:`verne_mb.tolerance.montecarlo`), each sampled exactly on the same
+   strokes, with the linear prediction of each machine's largest errors
+   beside the exact value.
+
+Writes ``tolerance.json`` and the figures in the output directory; the run
+directories of the machines stay there for a rerun (finished chunks reused).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from verne_mb import files
+from verne_mb.exceptions import InputError, ModelFileError
+from verne_mb.kinematics import closure
+from verne_mb.model import params
+from verne_mb.model import tolerances as tl
+from verne_mb.tolerance import corners, linear, montecarlo, synthesis
+from verne_mb.workspace import sampling, sweep
+
+#: Most machines in one Monte Carlo.
+MAX_MACHINES = 10_000
+RESULT_FILE = "tolerance.json"
+
+
+def check_targets(targets: dict) -> dict:
+    """Validate synthesis targets (quantity -> largest error, > 0).
+
+    Raises:
+        InputError: an unknown quantity or a non-positive or non-finite target (names ``--target``).
+    """
+    out = {}
+    for q, v in targets.items():
+        if q not in synthesis.DEFAULT_TARGETS:
+            raise InputError(f"--target: unknown quantity {q!r} (known: {', '.join(synthesis.DEFAULT_TARGETS)})")
+        if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            raise InputError(f"--target: {q} must be a positive number, got {v!r}")
+        out[q] = float(v)
+    return out
+
+
+def reference_samples(ref: montecarlo.Reference) -> linear.Samples:
+    """The feasible samples of the reference run (tool 0) as a linear study's input."""
+    f = ref.feasible
+    margins = ref.data["margins_deg"][f]
+    return linear.Samples(
+        rho_mm=ref.data["rho_mm"][f],
+        pose=ref.data["pose"][f],
+        S=ref.S[f],
+        sigma_min=ref.sigma_min[f],
+        weight=ref.det[f],
+        joint_margin_deg=np.nanmin(margins, axis=1) if margins.size else np.zeros(0),
+    )
+
+
+def _exceeds(entry: dict, targets: dict) -> bool:
+    """A machine's exact largest errors exceed some target."""
+    pe = entry["pose_error"]
+    keys = {
+        "position_mm": "max_position_error_mm",
+        "alpha_deg": "max_abs_alpha_error_deg",
+        "rot_y_deg": "max_abs_rot_y_deg",
+        "rot_z_deg": "max_abs_rot_z_deg",
+    }
+    return any(pe.get(keys[q]) is not None and pe[keys[q]] > t for q, t in targets.items())
+
+
+def _results(specs, errors, ref, plan, collisions) -> tuple[list[dict], list[dict]]:
+    machines, invalid = [], []
+    for spec in specs:
+        if errors.get(spec.name) is not None:
+            invalid.append({"name": spec.name, "error": errors[spec.name]})
+        else:
+            machines.append(montecarlo.machine_result(spec, ref, plan, collisions))
+    return machines, invalid
+
+
+def _linear_agreement(machines: list[dict]) -> dict:
+    """Over the machines, the ratio linear / exact of each largest error: min, mean, max."""
+    out = {}
+    for m in machines:
+        for key, v in m["linear_vs_exact"].items():
+            if v["ratio"] is not None:
+                out.setdefault(key, []).append(v["ratio"])
+    return {k: {"min": float(np.min(v)), "mean": float(np.mean(v)), "max": float(np.max(v))} for k, v in out.items()}
+
+
+def run(
+    base: params.Params,
+    tolerances: tl.Tolerances,
+    plan: sampling.Plan,
+    n_machines: int,
+    seed: int,
+    collisions: str,
+    out_dir,
+    *,
+    scheduler: str | None = None,
+    n_workers: int | None = None,
+    targets: dict | None = None,
+    verify_machines: int = 20,
+    figures: bool = True,
+    progress=None,
+) -> dict:
+    """Run the whole study; returns (and writes) ``tolerance.json``.
+
+    Args:
+        base: the model file (its deviations, if any, are the machine the draws are added to).
+        tolerances: the tolerance file.
+        plan: the sampling plan of every machine (the same strokes).
+        n_machines: machines drawn for the Monte Carlo (>= 1).
+        seed: seed of the draws (>= 0).
+        collisions: ``"paper"`` or ``"coal"``.
+        out_dir: output directory (locked for the run; resumable).
+        scheduler: an existing dask scheduler's address (default: a LocalCluster).
+        n_workers: the LocalCluster's size (default: the cores).
+        targets: synthesis targets (default :data:`verne_mb.tolerance.synthesis.DEFAULT_TARGETS`).
+        verify_machines: machines drawn from the synthesised bounds to verify them (0: none).
+        figures: also write the PNG figures.
+        progress: ``(label, done, total)`` callback.
+
+    Raises:
+        InputError: a bad option, naming it.
+    """
+    if not 1 <= n_machines <= MAX_MACHINES:
+        raise InputError(f"--machines: expected a count from 1 to {MAX_MACHINES}, got {n_machines}")
+    if not 0 <= verify_machines <= MAX_MACHINES:
+        raise InputError(f"--verify-machines: expected a count from 0 to {MAX_MACHINES}, got {verify_machines}")
+    if seed < 0:
+        raise InputError(f"--seed: expected an integer >= 0, got {seed}")
+    targets = check_targets(synthesis.DEFAULT_TARGETS if targets is None else targets)
+    total = (n_machines + verify_machines + 1) * plan.samples
+    if total > sampling.MAX_SAMPLES:
+        raise InputError(f"--machines: {total:.3g} samples in all; at most {sampling.MAX_SAMPLES:.0e}")
+    n_workers = sampling.check_workers(n_workers)
+    ideal = base.ideal()
+    try:
+        closure.build(ideal)
+    except ModelFileError as exc:
+        raise InputError(f"the ideal machine of the model file does not assemble: {exc}") from None
+    timings: dict[str, float] = {}
+
+    def stage(label):
+        t0 = time.perf_counter()
+
+        def report(done, all_):
+            if progress:
+                progress(label, done, all_)
+
+        return t0, report
+
+    with files.locked_directory(out_dir, "--out") as out:
+        t_start = time.perf_counter()
+        root = out / "machines"
+        ref_spec = montecarlo.reference_spec(base, out)
+        deltas = tolerances.draw(np.random.default_rng(seed), n_machines)
+        specs = montecarlo.specs(base, deltas, root)
+        with sweep.dask_client(scheduler, n_workers) as client:
+            t0, report = stage("sampling the machines")
+            errors = montecarlo.compute([ref_spec] + specs, plan, collisions, client, report)
+            timings["sampling_s"] = time.perf_counter() - t0
+            if errors.get("reference") is not None:
+                raise InputError(f"the reference machine cannot be sampled: {errors['reference']}")
+            t0 = time.perf_counter()
+            ref = montecarlo.load_reference(ref_spec, collisions)
+            timings["sensitivities_s"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            samples = reference_samples(ref)
+            if len(samples.S) == 0:
+                raise InputError("--samples: no sample of the reference machine is feasible; sample more")
+            study = linear.summary(ideal, samples, tolerances.bounds)
+            machine = closure.build(ideal)
+            wc = linear.worst_case(samples.S, tolerances.bounds)
+            worst_checks = corners.check(ideal, machine, samples, tolerances.bounds, wc)
+            timings["linear_and_corners_s"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            synth = synthesis.synthesize(samples.S, tolerances.cost, targets)
+            verified, checks, factor = synthesis.verify(ideal, machine, samples, synth["bounds"], targets)
+            timings["synthesis_s"] = time.perf_counter() - t0
+            t0, report = stage("verifying the synthesised bounds")
+            synth_tol = dataclasses.replace(tolerances, bounds=verified)
+            vspecs = montecarlo.specs(
+                base, synth_tol.draw(np.random.default_rng([seed, 1]), verify_machines), out / "verify", prefix="v"
+            )
+            verrors = montecarlo.compute(vspecs, plan, collisions, client, report) if vspecs else {}
+            timings["verification_sampling_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        machines, invalid = _results(specs, errors, ref, plan, collisions)
+        vmachines, vinvalid = _results(vspecs, verrors, ref, plan, collisions)
+        timings["results_s"] = time.perf_counter() - t0
+        ref_volume = float(plan.weight_m3 * ref.det.sum())
+        result = {
+            "model": Path(base.source).name if base.source else None,
+            "tolerances": tolerances.as_dict(),
+            "collisions": collisions,
+            "plan": plan.describe(),
+            "seed": seed,
+            "reference": {
+                "volume_m3": ref_volume,
+                "feasible_samples": int(ref.feasible.sum()),
+                "dir": Path(ref_spec.out).name,
+            },
+            "machines": machines,
+            "invalid_machines": invalid,
+            "distributions": montecarlo.distributions(machines),
+            "linear_vs_exact": _linear_agreement(machines),
+            "sensitivity": study,
+            "worst_case_check": worst_checks,
+            "synthesis": {
+                "targets": targets,
+                "bounds": {name: float(t) for name, t in zip(tl.PARAMETERS, verified)},
+                "per_class_tightest": synthesis.per_class(verified, tl.PARAMETER_CLASSES),
+                "cost": float(np.sum(tolerances.cost / verified)),
+                "cost_of_the_tolerance_file": float(np.sum(tolerances.cost / np.maximum(tolerances.bounds, 1e-300))),
+                "linear_max": synth["linear_max"],
+                "converged": synth["converged"],
+                "tightened_by": factor,
+                "exact_checks": checks,
+                "monte_carlo": {
+                    "machines": vmachines,
+                    "invalid_machines": vinvalid,
+                    "distributions": montecarlo.distributions(vmachines),
+                    "exceeding_a_target": sum(_exceeds(m, targets) for m in vmachines),
+                },
+            },
+        }
+        if figures:
+            t0 = time.perf_counter()
+            from verne_mb.tolerance import figures as tfig
+
+            result["figures"] = [
+                str(path.relative_to(out)) for path in tfig.write_all(out, result, samples, wc, tolerances.bounds)
+            ]
+            timings["figures_s"] = time.perf_counter() - t0
+        result["timings"] = timings
+        result["elapsed_s"] = time.perf_counter() - t_start
+        files.write_json(out / RESULT_FILE, result)
+    return result
+
+
+def text_summary(result: dict, out) -> list[str]:
+    """The lines ``verne-mb tolerance`` prints: the headline numbers of ``tolerance.json``."""
+    lines = []
+    ref = result["reference"]
+    n = len(result["machines"])
+    lines.append(
+        f"reference (ideal) machine: V(P, tool 0) = {ref['volume_m3']:.5f} m^3 from {ref['feasible_samples']} "
+        f"feasible samples; {n} machines drawn ({len(result['invalid_machines'])} invalid), "
+        f"{result['tolerances']['distribution']} within the bounds"
+    )
+    d = result["distributions"]
+    names = {
+        "max_position_error_mm": ("largest |P - P_ideal|", "mm"),
+        "max_position_error_homed_mm": ("  after homing", "mm"),
+        "max_abs_alpha_error_deg": ("largest |alpha error|", "deg"),
+        "max_abs_rot_y_deg": ("largest |rot_y|", "deg"),
+        "max_abs_rot_z_deg": ("largest |rot_z|", "deg"),
+        "volume_change_m3": ("volume change", "m^3"),
+    }
+    lines.append("over the machines (exact)          mean        p95        max     linear/exact")
+    agreement = result["linear_vs_exact"]
+    for key, (label, unit) in names.items():
+        if key in d:
+            s = d[key]
+            ratio = agreement.get(key)
+            r = f"{ratio['min']:.3f} to {ratio['max']:.3f}" if ratio else ""
+            lines.append(f"  {label:<30} {s['mean']:>10.4g} {s['p95']:>10.4g} {s['max']:>10.4g} {unit:<4} {r}")
+    lines.append("largest linearised worst case over the workspace, and the tolerances that drive it:")
+    for q in QUANTITY_ORDER:
+        wc = result["sensitivity"]["worst_case"][q]
+        where = result["sensitivity"]["where_largest"][q]
+        top = ", ".join(r["parameter"] for r in result["sensitivity"]["ranking"][q][:4])
+        lines.append(
+            f"  {q:<12} {wc['max']:.4g} {wc['unit']} (mean {wc['mean']:.3g}; largest near the {where['near']}, "
+            f"sigma_min {where['sigma_min']:.3g}) driven by {top}"
+        )
+    worst = []
+    for q, rows in result["worst_case_check"].items():
+        r = rows[0]
+        exact = "does not assemble" if r["exact"] is None else f"{r['exact']:.4g}"
+        worst.append(f"{q} {r['linear']:.4g} / {exact}")
+    lines.append("corner deviations at the worst pose, linear / exact: " + "; ".join(worst))
+    syn = result["synthesis"]
+    targets = ", ".join(f"{k} <= {v:g}" for k, v in syn["targets"].items())
+    tight = ", ".join(f"{k} {v:.3g}" for k, v in syn["per_class_tightest"].items())
+    mc = syn["monte_carlo"]
+    lines.append(
+        f"synthesis for {targets}: tightest bound per class {tight} (mm, deg); cost {syn['cost']:.4g} "
+        f"(the tolerance file's: {syn['cost_of_the_tolerance_file']:.4g}); exact corners within target"
+        + (f" after tightening by {syn['tightened_by']:.3f}" if syn["tightened_by"] < 1.0 else "")
+        + f"; {mc['exceeding_a_target']} of {len(mc['machines'])} verification machines exceed a target"
+    )
+    lines.append(
+        f"written to {Path(out) / RESULT_FILE}" + (" and the figures beside it" if result.get("figures") else "")
+    )
+    return lines
+
+
+#: The quantities of the text summary.
+QUANTITY_ORDER = ("position_mm", "alpha_deg", "rot_y_deg", "rot_z_deg")

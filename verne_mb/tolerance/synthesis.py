@@ -1,0 +1,164 @@
+"""Tolerance synthesis: the bounds that meet target pose errors at least cost, on the linear model.
+
+Given targets for the largest position error (mm) and for each rotation
+(deg) over the workspace, find bounds t (48,) that minimise the total cost
+``sum_k c_k / t_k`` (c_k the cost of the parameter's class: tightening a
+bound costs more the tighter it gets) subject to, at every feasible sample
+n,
+
+    sum_k ||S_n,xyz,k|| t_k <= target_position          (the position bound)
+    sum_k |S_n,ok| t_k      <= target_o,  o = alpha, rot_y, rot_z
+
+A convex problem (a convex objective, linear constraints, ``t > 0``),
+solved by scipy's SLSQP on the constraints of the samples that matter,
+found by cutting planes: solve with a few rows, add the most violated rows
+of all samples, repeat until none is violated. Then verified exactly
+(:mod:`verne_mb.tolerance.corners`): at the worst poses of the result the
+predicted corner machines are built and solved; where one exceeds its
+target, every bound is scaled down by the excess and the check repeated.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.optimize import minimize
+
+from verne_mb.model.params import MAX_DEVIATION_DEG, MAX_DEVIATION_MM
+from verne_mb.model.tolerances import PARAMETER_UNITS
+from verne_mb.tolerance import corners
+from verne_mb.tolerance.linear import QUANTITIES, contributions
+
+#: Default targets: the largest position error (mm) and rotation errors (deg) over the workspace.
+DEFAULT_TARGETS = {"position_mm": 0.05, "alpha_deg": 0.01, "rot_y_deg": 0.01, "rot_z_deg": 0.01}
+#: Tightest bound the synthesis may ask for (a micrometre, a ten-thousandth of a degree).
+MIN_BOUND = 1e-4
+
+
+def _constraint_rows(S: np.ndarray, targets: dict) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Rows G (N, m, 48) and right-hand sides b (m,) of the constraints ``G_n t <= b`` per sample."""
+    C = contributions(S, np.ones(S.shape[2]))  # per unit bound
+    idx = [QUANTITIES.index(q) for q in targets]
+    return C[:, idx, :], np.array([float(v) for v in targets.values()]), list(targets)
+
+
+def _solve(A: np.ndarray, cost: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """Minimise sum c / t subject to A t <= 1 and lower <= t <= upper, through its dual.
+
+    For multipliers lam >= 0 the Lagrangian's minimiser is separable,
+    ``t_k(lam) = clip(sqrt(c_k / (A^T lam)_k), lower_k, upper_k)``, and the
+    dual ``g(lam) = sum c / t + lam . (A t - 1)`` is concave with gradient
+    ``A t(lam) - 1``: a smooth problem in as many variables as rows, solved
+    by L-BFGS-B. The result is scaled onto the feasible set if the solver
+    ends a hair outside it.
+    """
+
+    def t_of(lam):
+        w = A.T @ lam
+        with np.errstate(divide="ignore"):
+            t = np.sqrt(cost / np.maximum(w, 1e-300))
+        return np.clip(t, lower, upper)
+
+    def negative_dual(lam):
+        t = t_of(lam)
+        slack = A @ t - 1.0
+        return -(float(np.sum(cost / t)) + float(lam @ slack)), -slack
+
+    lam0 = np.full(len(A), float(np.sum(cost)) / len(A))
+    res = minimize(
+        negative_dual,
+        lam0,
+        jac=True,
+        method="L-BFGS-B",
+        bounds=[(0.0, None)] * len(A),
+        options={"maxiter": 5000, "ftol": 1e-15, "gtol": 1e-12},
+    )
+    t = t_of(res.x)
+    worst = float((A @ t).max())
+    return t / worst if worst > 1.0 else t
+
+
+def synthesize(S: np.ndarray, cost: np.ndarray, targets: dict | None = None, max_rounds: int = 30) -> dict:
+    """The least-cost bounds meeting the targets on the linear model at every sample.
+
+    Args:
+        S: sensitivity matrices (N, 6, 48) of the feasible samples.
+        cost: relative cost per parameter (48,), > 0.
+        targets: quantity -> largest error allowed (``position_mm``, ``alpha_deg``, ...; see
+            :data:`DEFAULT_TARGETS`).
+        max_rounds: cutting-plane rounds.
+
+    Returns:
+        ``{"bounds"`` (48,), ``"cost"`` (sum c / t), ``"rows"`` (constraints kept), ``"rounds"``,
+        ``"converged"`` (no sample violates a target on the linear model), ``"linear_max"`` (the largest
+        linearised worst case of each quantity with these bounds)``}``.
+    """
+    targets = dict(DEFAULT_TARGETS if targets is None else targets)
+    G, b, names = _constraint_rows(S, targets)
+    N, m, K = G.shape
+    upper = np.array([MAX_DEVIATION_DEG if u == "deg" else MAX_DEVIATION_MM for u in PARAMETER_UNITS])
+    # start: the largest uniform scaling of the upper bounds that meets every row
+    t = upper * min(1.0, float(np.min(b / np.maximum((G @ upper).max(axis=0), 1e-300))))
+    rows: set[tuple[int, int]] = set()
+    converged = False
+    for rounds in range(1, max_rounds + 1):
+        lhs = G @ t  # (N, m)
+        excess = lhs / b - 1.0
+        added = 0
+        for j in range(m):
+            for n in np.argsort(-excess[:, j])[:8]:
+                if excess[n, j] > 1e-9 and (n, j) not in rows:
+                    rows.add((int(n), j))
+                    added += 1
+        if rounds > 1 and added == 0:
+            converged = True
+            break
+        if not rows:  # the start meets every row: add the tightest of each quantity
+            rows = {(int(np.argmax(lhs[:, j])), j) for j in range(m)}
+        A = np.array([G[n, j] / b[j] for n, j in sorted(rows)])
+        t = _solve(A, cost, np.full(K, MIN_BOUND), upper)
+    lhs = G @ t
+    return {
+        "bounds": t,
+        "cost": float(np.sum(cost / t)),
+        "rows": len(rows),
+        "rounds": rounds,
+        "converged": converged and bool(np.all(lhs <= b * (1 + 1e-9))),
+        "linear_max": {q: float(lhs[:, j].max()) for j, q in enumerate(names)},
+    }
+
+
+def verify(base, machine, samples, bounds: np.ndarray, targets: dict, n_poses: int = 3, max_rounds: int = 5):
+    """Exact corner solves at the worst poses of ``bounds``; tighten until every one is within its target.
+
+    Returns:
+        ``(bounds, checks, tightened)``: the verified bounds (48,), the last
+        round's exact checks (:func:`verne_mb.tolerance.corners.check`), and
+        the factor applied to the synthesised bounds (1.0: none needed).
+    """
+    factor = 1.0
+    idx = [QUANTITIES.index(q) for q in targets]
+    for _ in range(max_rounds):
+        t = bounds * factor
+        wc = contributions(samples.S, t).sum(axis=2)
+        checks = corners.check(base, machine, samples, t, wc, n_poses)
+        worst = 1.0
+        for q, i in zip(targets, idx):
+            for row in checks[QUANTITIES[i]]:
+                if row["exact"] is None:
+                    worst = max(worst, 2.0)  # a corner machine that does not assemble: tighten
+                else:
+                    worst = max(worst, row["exact"] / targets[q])
+        if worst <= 1.0:
+            return t, checks, factor
+        factor /= worst * 1.001
+    return bounds * factor, checks, factor
+
+
+def per_class(bounds: np.ndarray, classes) -> dict:
+    """The tightest synthesised bound of each class (mm or deg), for a summary line."""
+    out: dict[str, float] = {}
+    for t, cls in zip(bounds, classes):
+        out[cls] = min(out.get(cls, math.inf), float(t))
+    return out
