@@ -88,3 +88,136 @@ def test_open_chain_frames_agree_with_pinocchio(model_and_yourdf):
 def test_numbers_are_written_with_17_significant_digits(nominal):
     text = urdf.urdf_text(nominal)
     assert 'xyz="0.55000000000000004 0.14999999999999999 0"' in text
+
+
+# -- the complete URDF: geometry and inertia, loaded by every tool -------------------------------------------
+
+#: Links that carry a body's shape in the committed URDF (the tool's only when a length is asked).
+SHAPED_LINKS = {f"slider{i}" for i in (1, 2, 3)} | {f"rod{r}" for r in params.RODS}
+SHAPED_LINKS |= {"platform", "spindle", "hood", "table", "guideway1", "guideway2", "guideway3"}
+
+
+def _toml(model):
+    import tomllib
+
+    with open(model, "rb") as f:
+        return tomllib.load(f)
+
+
+@pytest.mark.parametrize("model", COMMITTED, ids=lambda p: p.stem)
+def test_pinocchio_reads_every_body_from_the_urdf_file_itself(model):
+    """Model, collision and visual models straight from the file: every shaped
+    link has its elements (a rod: cylinder and two end spheres, none dropped
+    as a rejected capsule would be), the bodies add frames but no joint."""
+    path = str(urdf.output_paths(model)[0])
+    m = pin.buildModelFromUrdf(path)
+    assert (m.nq, m.nv, m.njoints) == (22, 21, 17)
+    for kind in (pin.GeometryType.COLLISION, pin.GeometryType.VISUAL):
+        g = pin.buildGeomFromUrdf(m, path, kind)
+        links = [m.frames[o.parentFrame].name for o in g.geometryObjects]
+        assert set(links) == SHAPED_LINKS
+        for link in SHAPED_LINKS:
+            assert links.count(link) == (3 if link.startswith("rod") else 1), link
+
+
+def test_the_collision_boxes_span_the_model_files_intervals(nominal):
+    """At the neutral configuration the hood, table, guideway-1 and platform
+    boxes read back from the URDF span the intervals written in the model
+    file (mm), corner to corner."""
+    raw = _toml(params.NOMINAL_MODEL)
+    s = raw["shapes"]
+    path = str(urdf.output_paths(params.NOMINAL_MODEL)[0])
+    m = pin.buildModelFromUrdf(path)
+    g = pin.buildGeomFromUrdf(m, path, pin.GeometryType.COLLISION)
+    gd = pin.GeometryData(g)
+    pin.updateGeometryPlacements(m, m.createData(), g, gd, pin.neutral(m))
+    span = {}
+    for k, o in enumerate(g.geometryObjects):
+        if hasattr(o.geometry, "halfSide"):
+            M = gd.oMg[k]
+            corners = (
+                np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * o.geometry.halfSide
+            )
+            world = corners @ M.rotation.T + M.translation
+            span[m.frames[o.parentFrame].name] = np.c_[world.min(axis=0), world.max(axis=0)] * 1e3
+    gap, depth, margin = s["guideway_gap"], s["guideway_depth"], s["guideway_margin_y"]
+    expected = {
+        "hood": [s["hood_x"], s["hood_y"], [raw["z_hood"] - s["hood_thickness"], raw["z_hood"]]],
+        "table": [s["table_x"], s["table_y"], [raw["z_table"], raw["z_table"] + s["table_thickness"]]],
+        "guideway1": [
+            [raw["d1"] + gap, raw["d1"] + gap + depth],
+            [-raw["r1"] - margin, raw["r1"] + margin],
+            s["guideway_z"],
+        ],
+        "platform": [s["platform_x"], s["platform_y"], [-raw["l_p2"], 0.0]],
+    }
+    for link, box in expected.items():
+        assert span[link] == pytest.approx(np.array(box, dtype=float), abs=1e-9), link
+
+
+@pytest.mark.parametrize("model", COMMITTED, ids=lambda p: p.stem)
+def test_mujoco_loads_the_urdf_as_generated_with_its_bodies_and_nominal_masses(model):
+    """MuJoCo's own URDF importer takes the file unchanged: every link kept
+    as a body (not fused), the platform on a free joint, and the masses of
+    solid shapes of the model file's density (a rod: a cylinder of length L
+    and two half spheres; a box: its volume), the cross links the stated
+    minimum."""
+    mujoco = pytest.importorskip("mujoco")
+    from verne_mb.model import bodies
+
+    path = urdf.output_paths(model)[0]
+    mj = mujoco.MjModel.from_xml_path(str(path))
+    names = {mj.body(i).name for i in range(mj.nbody)}
+    assert SHAPED_LINKS | {f"rod{r}_tip" for r in params.RODS} | {f"B{r}" for r in params.RODS} | {"tool"} <= names
+    assert mj.jnt("platform").type == mujoco.mjtJoint.mjJNT_FREE and mj.nq == 22 and mj.nv == 21
+    raw, p = _toml(model), params.load(model)
+    s, rho = raw["shapes"], raw["shapes"]["density"]
+    r = s["rod_radius"] * 1e-3
+    for rod in params.RODS:
+        L = p.rod_length_built(rod) * 1e-3
+        assert mj.body(f"rod{rod}").mass[0] == pytest.approx(rho * np.pi * r * r * (L + 4.0 * r / 3.0), rel=1e-12)
+        assert mj.body(f"A{rod}_cross").mass[0] == pytest.approx(bodies.MIN_MASS, rel=1e-12)
+    hood = (s["hood_x"][1] - s["hood_x"][0]) * (s["hood_y"][1] - s["hood_y"][0]) * s["hood_thickness"] * 1e-9
+    assert mj.body("hood").mass[0] == pytest.approx(rho * hood, rel=1e-12)
+
+
+@pytest.mark.parametrize("model", COMMITTED, ids=lambda p: p.stem)
+def test_check_urdf_parses_the_committed_urdf(model):
+    """urdfdom's own checker (Debian's liburdfdom-tools) reads the file and finds its tree."""
+    import shutil
+    import subprocess
+
+    if shutil.which("check_urdf") is None:
+        pytest.skip("check_urdf is not installed (Debian package liburdfdom-tools)")
+    out = subprocess.run(["check_urdf", str(urdf.output_paths(model)[0])], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "Successfully Parsed XML" in out.stdout and "root Link: world" in out.stdout
+
+
+def test_yourdfpy_scene_shows_every_body(nominal):
+    """yourdfpy builds its trimesh scene from the visual elements: every body
+    is drawn, and the scene reaches from the guideways' top (guideway_z[0])
+    to the table's underside (z_table + table_thickness), in metres."""
+    u = yourdfpy.URDF.load(str(urdf.output_paths(params.NOMINAL_MODEL)[0]), build_scene_graph=True, load_meshes=True)
+    drawn = set(u.scene.geometry)
+    for body in {b for pair in nominal.collision_pairs for b in pair} - {"tool"}:
+        assert f"{body}_visual" in drawn, body
+    lo, hi = u.scene.bounds
+    raw = _toml(params.NOMINAL_MODEL)
+    assert lo[2] == pytest.approx(raw["shapes"]["guideway_z"][0] * 1e-3, abs=1e-9)
+    assert hi[2] == pytest.approx((raw["z_table"] + raw["shapes"]["table_thickness"]) * 1e-3, abs=1e-9)
+
+
+def test_a_bad_density_exits_2_naming_the_key(tmp_path, capsys, nominal):
+    import copy
+
+    from verne_mb import cli
+
+    from .conftest import write_model
+
+    raw = copy.deepcopy(nominal.raw)
+    raw["shapes"]["density"] = -1.0
+    path = write_model(tmp_path, raw)
+    assert cli.main(["fk", "400", "420", "420", "--model", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "'shapes.density'" in err and len(err.strip().splitlines()) == 1

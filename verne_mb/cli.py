@@ -297,13 +297,13 @@ def _build_parser() -> argparse.ArgumentParser:
     tol.add_argument("--out", metavar="DIR", default="out/tolerance", help="output directory (resumable)")
 
     build = sub.add_parser(
-        "build-model", parents=[common], help="generate the URDF and loop-closure file from the model file"
+        "build-model", parents=[common], help="generate the URDF, closures and MuJoCo model from the model file"
     )
     build.add_argument(
         "--out",
         metavar="DIR",
         default=None,
-        help="directory for <model>.urdf and <model>.closures.toml (default: beside the model file)",
+        help="directory for <model>.urdf, <model>.closures.toml and <model>.xml (default: beside the model file)",
     )
     build.add_argument(
         "--check",
@@ -986,16 +986,20 @@ def _cmd_report(args) -> int:
 
 
 def _cmd_build_model(args) -> int:
-    from verne_mb.model import urdf
+    from verne_mb.kinematics import closure
+    from verne_mb.model import mjcf, urdf
 
     p = _load_params(args)
+    machine = closure.build(p)  # the MJCF opens at the home pose it solves
     if args.check:
         urdf_path, closures_path = urdf.output_paths(p.source, args.out)
+        mjcf_path = mjcf.output_path(p.source, args.out)
         stale = [
             str(path)
             for path, text in (
                 (urdf_path, urdf.urdf_text(p, urdf_path.stem)),
                 (closures_path, urdf.closures_text(p, urdf_path.name)),
+                (mjcf_path, mjcf.mjcf_text(machine, mjcf_path.stem)),
             )
             if not path.exists() or path.read_text(encoding="utf-8") != text
         ]
@@ -1003,8 +1007,9 @@ def _cmd_build_model(args) -> int:
         _emit(args, payload, "up to date" if not stale else "stale: " + ", ".join(stale))
         return EXIT_NOT_COMPUTED if stale else EXIT_OK
     paths = urdf.write(p, args.out)
-    payload = {"status": "ok", "urdf": str(paths[0]), "closures": str(paths[1])}
-    _emit(args, payload, f"wrote {paths[0]}\nwrote {paths[1]}")
+    mjcf_path = mjcf.write(machine, args.out)
+    payload = {"status": "ok", "urdf": str(paths[0]), "closures": str(paths[1]), "mjcf": str(mjcf_path)}
+    _emit(args, payload, f"wrote {paths[0]}\nwrote {paths[1]}\nwrote {mjcf_path}")
     return EXIT_OK
 
 

@@ -524,8 +524,13 @@ def _read_glk(rd: _Reader, raw: dict) -> tuple[str, tuple[float, ...], tuple[flo
 
 def _read_shapes(rd: _Reader, raw: dict) -> dict[str, Any]:
     shapes_raw = rd.table(raw, "shapes", "shapes")
-    rd.only(shapes_raw, _SHAPE_POSITIVE + _SHAPE_INTERVALS, "shapes")
+    rd.only(shapes_raw, _SHAPE_POSITIVE + _SHAPE_INTERVALS + ("density",), "shapes")
     shapes: dict[str, Any] = {}
+    # nominal density of every body (kg/m^3), for the inertias of the generated URDF and MJCF only
+    density = rd.number(rd.require(shapes_raw, "density", "shapes.density"), "shapes.density", 1e5, "kg/m^3")
+    if density <= 0.0:
+        rd.fail("shapes.density", f"must be a positive density in kg/m^3, got {density:g}")
+    shapes["density"] = density
     for k in _SHAPE_POSITIVE:
         shapes[k] = rd.positive(rd.require(shapes_raw, k, f"shapes.{k}"), f"shapes.{k}", "size")
     for k in _SHAPE_INTERVALS:

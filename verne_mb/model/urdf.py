@@ -34,6 +34,29 @@ Loop closures: the convention of this project is a TOML file beside the URDF
 it lists the actuated joints and, per closure, its name, its type (``3D``: the
 origins of two frames coincide, a ball joint) and the two frames. Here the six
 closures join ``rod{ij}_tip`` to ``B{ij}``.
+
+Bodies (:mod:`verne_mb.model.bodies`, the one definition of the shapes):
+every link that carries a body has its ``<visual>`` and ``<collision>``
+elements and an ``<inertial>`` from the shape and ``shapes.density``
+(nominal); a link without a shape (``A{ij}_cross``, ``tool`` without a
+length, the frame links) carries the stated minimum mass and inertia, the
+frame links ``rod{ij}_tip``, ``B{ij}`` none. The fixed links added for the
+bodies::
+
+    platform +-- spindle_fixed  -> link spindle   (the platform frame)
+             +-- tool_fixed     -> link tool      at (0, 0, l_p1): the spindle nose
+    world    +-- hood_fixed, table_fixed, guideway{i}_fixed -> links at their box centres
+
+URDF has no capsule that every parser reads (urdfdom rejects ``<capsule>``
+and drops the link's other collision elements with it): a rod is a cylinder
+and a sphere at each end of it, exactly a capsule. A ``<mujoco>`` element
+tells MuJoCo's importer to keep the fixed links (``fusestatic="false"``)
+and the visuals; the other parsers ignore it.
+
+The tool's length is chosen at run time: :func:`urdf_text` with
+``tool_mm = l_u > 0`` puts the tool's cylinder on link ``tool``; the
+committed file has none (``tool_mm = 0``, its link is a frame at the
+spindle nose).
 """
 
 from __future__ import annotations
@@ -41,8 +64,11 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
+
 from verne_mb import files
 from verne_mb.kinematics.rotations import housing_rotation, rpy_from_matrix
+from verne_mb.model import bodies
 from verne_mb.model.params import RODS, Params
 
 #: Actuated joints, in the order rho1, rho2, rho3.
@@ -63,17 +89,83 @@ def _housing_rpy(params: Params, joint: str) -> tuple[float, float, float]:
     return rpy_from_matrix(housing_rotation(*params.housings[joint]))
 
 
-def urdf_text(params: Params, name: str = "verne") -> str:
-    """The URDF of the open tree (metres, radians), as a string."""
+def _geometry(shape: bodies.Shape) -> list[tuple[str, tuple[float, float, float], str, str]]:
+    """(name suffix, centre in the link frame (m), ``<geometry>`` text, rpy text) of the elements of one shape.
+
+    A capsule is its cylinder and a sphere on each end of the cylinder's axis.
+    """
+    rpy = _vec(*rpy_from_matrix(shape.R))
+    if shape.kind == "box":
+        return [("", shape.xyz, f'<geometry><box size="{_vec(*shape.size)}"/></geometry>', rpy)]
+    r, h = shape.size
+    cylinder = f'<geometry><cylinder radius="{_num(r)}" length="{_num(h)}"/></geometry>'
+    if shape.kind == "cylinder":
+        return [("", shape.xyz, cylinder, rpy)]
+    axis = shape.R[:, 2] * (h / 2)
+    sphere = f'<geometry><sphere radius="{_num(r)}"/></geometry>'
+    c = np.asarray(shape.xyz)
+    return [
+        ("", shape.xyz, cylinder, rpy),
+        ("_end_A", c - axis, sphere, "0 0 0"),
+        ("_end_B", c + axis, sphere, "0 0 0"),
+    ]
+
+
+def _inertial(mass: float, xyz, rpy: str, moments) -> str:
+    ixx, iyy, izz = (_num(v) for v in moments)
+    return (
+        f'<inertial><origin xyz="{_vec(*xyz)}" rpy="{rpy}"/><mass value="{_num(mass)}"/>'
+        f'<inertia ixx="{ixx}" ixy="0" ixz="0" iyy="{iyy}" iyz="0" izz="{izz}"/></inertial>'
+    )
+
+
+def _link(name: str, shape: bodies.Shape | None, density: float, frame_only: bool = False) -> list[str]:
+    """The ``<link>`` element: a shape's visual, collision and inertia, or the minimum inertia, or nothing."""
+    if frame_only:
+        return [f'  <link name="{name}"/>']
+    if shape is None:
+        m, i = bodies.MIN_MASS, bodies.MIN_INERTIA
+        return [f'  <link name="{name}">', f"    {_inertial(m, (0, 0, 0), '0 0 0', (i, i, i))}", "  </link>"]
+    mass, moments = shape.inertia(density)
+    rpy = _vec(*rpy_from_matrix(shape.R))
+    out = [f'  <link name="{name}">', f"    {_inertial(mass, shape.xyz, rpy, moments)}"]
+    material = bodies.kind_of(shape.body)
+    for suffix, xyz, geometry, g_rpy in _geometry(shape):
+        origin = f'<origin xyz="{_vec(*xyz)}" rpy="{g_rpy}"/>'
+        out.append(
+            f'    <visual name="{shape.body}{suffix}_visual">{origin}{geometry}<material name="{material}"/></visual>'
+        )
+        out.append(f'    <collision name="{shape.body}{suffix}">{origin}{geometry}</collision>')
+    out.append("  </link>")
+    return out
+
+
+def urdf_text(params: Params, name: str = "verne", tool_mm: float = 0.0) -> str:
+    """The URDF of the open tree (metres, radians), as a string.
+
+    Args:
+        params: the validated model.
+        name: the robot's name.
+        tool_mm: a tool length l_u (mm) whose cylinder goes on link ``tool``;
+            0 (the committed file): no tool shape.
+    """
     big = 1e3  # effort / velocity: unused, URDF requires them
+    density = params.shapes["density"]
+    shape_of = {s.link: s for s in bodies.shapes(params)}
+    tool = bodies.tool_shape(params, tool_mm)
+    if tool is not None:
+        shape_of["tool"] = tool
     out = [
         '<?xml version="1.0"?>',
         f"<!-- Generated by `verne-mb build-model` from {Path(params.source or 'verne.toml').name}."
         " Do not edit: edit the model file and regenerate. Frame: z down (paper). "
-        "Units: m, rad. Loop closures: see the .closures.toml file beside this one. -->",
+        "Units: m, rad, kg (masses and inertias nominal: solid shapes of shapes.density)."
+        " Loop closures: see the .closures.toml file beside this one. -->",
         f'<robot name="{name}">',
-        '  <link name="world"/>',
+        '  <mujoco><compiler fusestatic="false" discardvisual="false"/></mujoco>',
     ]
+    out += [f'  <material name="{k}"><color rgba="{v}"/></material>' for k, v in bodies.RGBA.items()]
+    out += ['  <link name="world"/>']
     for i in (1, 2, 3):
         out += [
             f'  <joint name="rho{i}" type="prismatic">',
@@ -82,7 +174,7 @@ def urdf_text(params: Params, name: str = "verne") -> str:
             f'    <limit lower="{_num(params.rho_min * _MM)}" upper="{_num(params.rho_max * _MM)}"'
             f' effort="{_num(big)}" velocity="{_num(big)}"/>',
             "  </joint>",
-            f'  <link name="slider{i}"/>',
+            *_link(f"slider{i}", shape_of[f"slider{i}"], density),
         ]
     half_pi = math.pi / 2
     for rod in RODS:
@@ -95,25 +187,25 @@ def urdf_text(params: Params, name: str = "verne") -> str:
             f'    <origin xyz="{_vec(x * _MM, y * _MM, z * _MM)}" rpy="{_vec(roll, pitch, yaw)}"/>',
             f'    <axis xyz="0 1 0"/>{limit}',
             "  </joint>",
-            f'  <link name="A{rod}_cross"/>',
+            *_link(f"A{rod}_cross", None, density),
             f'  <joint name="A{rod}_beta" type="revolute">',
             f'    <parent link="A{rod}_cross"/><child link="rod{rod}"/>',
             '    <origin xyz="0 0 0" rpy="0 0 0"/>',
             f'    <axis xyz="1 0 0"/>{limit}',
             "  </joint>",
-            f'  <link name="rod{rod}"/>',
+            *_link(f"rod{rod}", shape_of[f"rod{rod}"], density),
             f'  <joint name="rod{rod}_tip_fixed" type="fixed">',
             f'    <parent link="rod{rod}"/><child link="rod{rod}_tip"/>',
             f'    <origin xyz="0 0 {_num(params.rod_length_built(rod) * _MM)}" rpy="0 0 0"/>',
             "  </joint>",
-            f'  <link name="rod{rod}_tip"/>',
+            *_link(f"rod{rod}_tip", None, density, frame_only=True),
         ]
     out += [
         '  <joint name="platform" type="floating">',
         '    <parent link="world"/><child link="platform"/>',
         '    <origin xyz="0 0 0" rpy="0 0 0"/>',
         "  </joint>",
-        '  <link name="platform"/>',
+        *_link("platform", shape_of["platform"], density),
     ]
     for rod in RODS:
         bx, by, bz = params.platform_joint_built(rod)
@@ -124,6 +216,14 @@ def urdf_text(params: Params, name: str = "verne") -> str:
             f'    <origin xyz="{_vec(bx * _MM, by * _MM, bz * _MM)}" rpy="{_vec(roll, pitch, yaw)}"/>',
             "  </joint>",
             f'  <link name="B{rod}"/>',
+        ]
+    for fixed in bodies.fixed_links(params):
+        out += [
+            f'  <joint name="{fixed.name}_fixed" type="fixed">',
+            f'    <parent link="{fixed.parent}"/><child link="{fixed.name}"/>',
+            f'    <origin xyz="{_vec(*fixed.xyz)}" rpy="{_vec(*rpy_from_matrix(fixed.R))}"/>',
+            "  </joint>",
+            *_link(fixed.name, shape_of.get(fixed.name), density),
         ]
     out += ["</robot>", ""]
     return "\n".join(out)

@@ -1,12 +1,13 @@
 """Meshcat scenes of the machine and its workspace, saved as one HTML file.
 
-The scene is drawn from the same shapes as the coal collision model, at a
-solved pose, and shown with z up for the eye (the model keeps the paper's
-z down: the root of the scene is turned 180 degrees about x). Colliding
-bodies are red; a joint beyond its GLK limit is a red sphere. With a
-sampling output, the workspace of P and of the tool tip is added as point
-clouds coloured by the constraint that binds them nearest, and as
-surfaces; every layer can be toggled in meshcat's control panel.
+The scene is drawn from the URDF's visual elements (the shapes the coal
+collision model reads from its collision elements), at a solved pose, and
+shown with z up for the eye (the model keeps the paper's z down: the root
+of the scene is turned 180 degrees about x). Colliding bodies are red; a
+joint beyond its GLK limit is a red sphere. With a sampling output, the
+workspace of P and of the tool tip is added as point clouds coloured by
+the constraint that binds them nearest, and as surfaces; every layer can
+be toggled in meshcat's control panel.
 
 No meshcat server is used: :class:`SceneRecorder` takes meshcat's drawing
 commands as a server would, and :meth:`SceneRecorder.html` writes them,
@@ -37,6 +38,7 @@ from verne_mb.kinematics import closure
 from verne_mb.model.params import RODS
 from verne_mb.report import analysis
 from verne_mb.report.figures import BINDING_COLOURS
+from verne_mb.verdict import collision
 from verne_mb.verdict.checker import Checker
 from verne_mb.workspace import sampling, volumes
 
@@ -149,6 +151,8 @@ def _shape_nodes(shape) -> list[tuple[object, np.ndarray]]:
     """Meshcat geometries (and their local transforms) for a coal shape."""
     if isinstance(shape, coal.Box):
         return [(mg.Box(2.0 * np.asarray(shape.halfSide)), np.eye(4))]
+    if isinstance(shape, coal.Sphere):
+        return [(mg.Sphere(shape.radius), np.eye(4))]
     # meshcat cylinders run along y: turn them onto z
     to_z = mtf.rotation_matrix(math.pi / 2, [1, 0, 0])
     if isinstance(shape, coal.Cylinder):
@@ -198,7 +202,12 @@ class Snapshot:
         self.vis["/Grid"].set_property("visible", False)
         self.vis["/Axes"].set_property("visible", False)
         self.vis["/Cameras/default/rotated/<object>"].set_property("position", [2.1, 0.9, 1.8])
-        self.cm = checker.collision_model(tool_mm)
+        # the URDF's visual elements (a rod: its cylinder and two end spheres), each object's body,
+        # and each body's first object (whose placement the body's node takes)
+        self.visual, self.visual_bodies = collision.visual_model(self.machine, self.tool_mm)
+        self._first = {}
+        for k, body in enumerate(self.visual_bodies):
+            self._first.setdefault(body, k)
         self.verdict = None
 
     # -- the machine ------------------------------------------------------------
@@ -208,17 +217,22 @@ class Snapshot:
         self.verdict = v
         if not v.computed:
             raise ValueError(f"the machine does not assemble at rho = {list(rho_mm)}: {v.fk.message}")
-        m, gm, gd = self.machine, self.cm.geom_model, self.cm.geom_data
+        m, gm = self.machine, self.visual
+        gd = pin.GeometryData(gm)
         pin.updateGeometryPlacements(m.model, m.data, gm, gd, v.fk.q)
         hit = {name for pair in v.collisions for name in pair}
-        for k, obj in enumerate(gm.geometryObjects):
-            colour = COLOURS["collision"] if obj.name in hit else _colour_of(obj.name)
-            opacity = 0.35 if obj.name in ("hood", "table") else 1.0
-            node = self.root["machine"][obj.name]
-            for j, (geom, local) in enumerate(_shape_nodes(obj.geometry)):
+        parts: dict[str, int] = {}
+        for k, (obj, body) in enumerate(zip(gm.geometryObjects, self.visual_bodies)):
+            colour = COLOURS["collision"] if body in hit else _colour_of(body)
+            opacity = 0.35 if body in ("hood", "table") else 1.0
+            node = self.root["machine"][body]
+            first = self._first[body]
+            relative = _se3(gd.oMg[first].actInv(gd.oMg[k]))  # the object in its body's node
+            for geom, local in _shape_nodes(obj.geometry):
+                j = parts[body] = parts.get(body, -1) + 1
                 node[f"part{j}"].set_object(geom, _material(colour, opacity))
-                node[f"part{j}"].set_transform(local)
-            node.set_transform(_se3(gd.oMg[k]))
+                node[f"part{j}"].set_transform(relative @ local)
+            node.set_transform(_se3(gd.oMg[first]))
         A, B = m.rod_endpoints(v.fk.q)
         for k, rod in enumerate(RODS):
             for side, pos, margin in (("A", A[k], v.joints[k, 2]), ("B", B[k], v.joints[6 + k, 2])):
@@ -272,7 +286,7 @@ class Snapshot:
     # -- animation --------------------------------------------------------------------
     def animate(self, rho_path, fps: int = 10) -> Snapshot:
         """Play a path of slider triples (N, 3), mm, as a meshcat animation."""
-        m, gm = self.machine, self.cm.geom_model
+        m, gm = self.machine, self.visual
         gd = pin.GeometryData(gm)
         anim = Animation(default_framerate=fps)
         q = None
@@ -284,8 +298,8 @@ class Snapshot:
             pin.updateGeometryPlacements(m.model, m.data, gm, gd, q)
             A, B = m.rod_endpoints(q)
             with anim.at_frame(self.vis, i) as frame:
-                for k, obj in enumerate(gm.geometryObjects):
-                    frame["verne"]["machine"][obj.name].set_transform(_se3(gd.oMg[k]))
+                for body, k in self._first.items():
+                    frame["verne"]["machine"][body].set_transform(_se3(gd.oMg[k]))
                 for k, rod in enumerate(RODS):
                     frame["verne"]["joints"]["A" + rod].set_transform(mtf.translation_matrix(A[k]))
                     frame["verne"]["joints"]["B" + rod].set_transform(mtf.translation_matrix(B[k]))

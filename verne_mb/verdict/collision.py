@@ -1,30 +1,25 @@
-"""The coal collision model: the machine's shapes as a Pinocchio GeometryModel.
+"""The coal collision model: the URDF's collision elements as a Pinocchio GeometryModel.
 
-Shapes and pairs come from the model file (``[shapes]``, ``[collision]``),
-sizes in mm there, metres here. Bodies (names as in the model file):
+The shapes are the generated URDF's (:func:`verne_mb.model.urdf.urdf_text`,
+defined once in :mod:`verne_mb.model.bodies` from the model file's
+``[shapes]``), loaded by Pinocchio's URDF geometry loader
+(``buildGeomFromUrdfString``); the pairs are the model file's
+``[collision]`` pairs. Pinocchio names the objects ``<link>_<k>``; each is
+mapped back to the model file's body of its link
+(:func:`verne_mb.model.bodies.body_of_link`: ``rod{ij}``, ``platform``,
+``spindle``, ``tool``, ``hood``, ``table``, ``guideway{i}``, and
+``carriage{i}`` on link ``slider{i}``), and the objects of one body become
+one coal object named after it: a rod's cylinder and its two end spheres
+(the URDF's spelling of a capsule) are checked to form a capsule and
+replaced by ``coal.Capsule`` of that radius and segment (the same solid,
+one shape for coal instead of three).
 
-* ``rod{ij}``: capsule of radius ``rod_radius`` from A_ij to the rod tip,
-  on the rod joint (length L_ij as built: the rod follows the URDF);
-* ``platform``: box, platform frame x in ``platform_x``, y in ``platform_y``,
-  z in [-l_p2, 0]; ``spindle``: cylinder of ``spindle_radius`` on the platform
-  z axis, z in [0, l_p1]; ``tool``: cylinder of ``tool_radius``, z in
-  [l_p1, l_p1 + l_u] (absent for l_u = 0);
-* ``hood``: world box x in ``hood_x``, y in ``hood_y``, z in
-  [z_hood - hood_thickness, z_hood]; ``table``: world box x in ``table_x``,
-  y in ``table_y``, z in [z_table, z_table + table_thickness] (zero tilt);
-* ``guideway{i}``: world box behind the joint plane of slider i,
-  ``guideway_gap`` to ``guideway_gap + guideway_depth`` away from it in x,
-  z in ``guideway_z``, y spanning the slider's joints +- ``guideway_margin_y``;
-* ``carriage{i}``: box on slider i carrying its joints: x from the guideway
-  face across the joints, the same y span, z in rho_i +- carriage_height / 2.
+The tool's length is chosen at run time: :func:`build` reads the URDF
+generated with that tool (its cylinder on link ``tool``, absent for
+l_u = 0). :func:`visual_model` loads the URDF's visual elements the same
+way, for the viewer.
 
-The guideway and carriage boxes are sized in the frame of their guideway
-(:func:`slider_boxes`, axis-aligned there). On a machine with tilted
-guideways (``[deviations] guideway{i}``) both boxes are turned by
-``Rx(a) Ry(b)``, the rotation that takes (0, 0, 1) to the slider axis u_i,
-about the guideway's base point (:func:`guideway_frame`), and the carriage
-slides along u_i with its slider joint. Ideal guideways: the rotation is the
-identity and the boxes are exactly the axis-aligned ones.
+Units: metres inside, mm in every distance returned.
 """
 
 from __future__ import annotations
@@ -35,70 +30,62 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from verne_mb.exceptions import InputError
-from verne_mb.kinematics.rotations import rot_x, rot_y
+from verne_mb.exceptions import InputError, ModelBuildError
+from verne_mb.model import bodies, urdf
 from verne_mb.model.machine import Machine
-from verne_mb.model.params import RODS, Params
 
 _MM = 1e-3
+#: How far (m) a rod's end sphere may sit from its cylinder's end and still make a capsule with it.
+_CAPSULE_TOL = 1e-12
 
 
-def _box(x, y, z):
-    """Coal box and its centre (m) from [lo, hi] intervals in mm."""
-    lo = np.array([x[0], y[0], z[0]]) * _MM
-    hi = np.array([x[1], y[1], z[1]]) * _MM
-    return coal.Box(*(hi - lo)), (lo + hi) / 2
+def _urdf_objects(
+    machine: Machine, tool_mm: float, kind: pin.GeometryType
+) -> tuple[list[pin.GeometryObject], list[str]]:
+    """Pinocchio's geometry objects of the machine's URDF with a tool of ``tool_mm`` (mm), and each one's body name."""
+    xml = urdf.urdf_text(machine.params, tool_mm=tool_mm)
+    gm = pin.buildGeomFromUrdfString(machine.model, xml, kind)
+    objects = list(gm.geometryObjects)
+    return objects, [bodies.body_of_link(machine.model.frames[o.parentFrame].name) for o in objects]
 
 
-def slider_boxes(p, i: int, rho_mm: float | None = None):
-    """The x, y, z intervals (mm) of guideway i (world) and of carriage i.
+def visual_model(machine: Machine, tool_mm: float) -> tuple[pin.GeometryModel, list[str]]:
+    """The URDF's visual elements (a tool of ``tool_mm``, mm) as a GeometryModel, and each object's body name.
 
-    The carriage's z interval is about ``rho_mm``, or about 0 in the slider
-    frame when ``rho_mm`` is None.
+    A rod is three objects there (its cylinder and two end spheres).
     """
-    s = p.shapes
-    if i == 1:
-        xj, ys = (p.d1, p.d1), (-p.r1, p.r1)
-        face = p.d1 + s["guideway_gap"]
-        guide_x = (face, face + s["guideway_depth"])
-        carriage_x = (p.d1, face)
-    else:
-        xj, ys = (p.d2, p.d2 + p.e), ((-p.r4, -p.r4) if i == 2 else (p.r4, p.r4))
-        face = p.d2 - s["guideway_gap"]
-        guide_x = (face - s["guideway_depth"], face)
-        carriage_x = (face, xj[1])
-    m = s["guideway_margin_y"]
-    y = (min(ys) - m, max(ys) + m)
-    zc = 0.0 if rho_mm is None else rho_mm
-    h = s["carriage_height"] / 2
-    return (guide_x, y, tuple(s["guideway_z"])), (carriage_x, y, (zc - h, zc + h))
+    gm = pin.GeometryModel()
+    objects, names = _urdf_objects(machine, tool_mm, pin.GeometryType.VISUAL)
+    for o in objects:
+        gm.addGeometryObject(o)
+    return gm, names
 
 
-def guideway_frame(p: Params, i: int) -> tuple[np.ndarray, np.ndarray]:
-    """Orientation and base point of guideway ``i`` (1, 2, 3), the frame :func:`slider_boxes` sizes its boxes in.
+def _one_body(name: str, objects: list[pin.GeometryObject]) -> pin.GeometryObject:
+    """The coal object of body ``name`` from its URDF objects.
 
-    Returns:
-        (R, c): ``R = Rx(a) Ry(b)`` (3, 3), world frame, with (a, b) the
-        ``deviations.guideway{i}`` angles, so that ``R (0, 0, 1) = u_i``
-        (:meth:`~verne_mb.model.params.Params.guideway_axis`); and ``c`` (3,),
-        mm, world frame, the point of the slider's ideal joint line at
-        rho = 0 (the middle of its ideal base joints in x and y, z = 0),
-        about which the boxes turn.
+    The one object, or the capsule of a cylinder and a sphere on each end.
     """
-    a, b = (np.radians(v) for v in p.deviations.guideway.get(f"guideway{i}", (0.0, 0.0)))
-    R = rot_x(a) @ rot_y(b)
-    rods = [r for r in RODS if r[0] == str(i)]
-    c = np.array([*np.mean([p.base_joint_xy(r) for r in rods], axis=0), 0.0])
-    return R, c
-
-
-def _turned_box(x, y, z, R: np.ndarray, c_mm: np.ndarray):
-    """A :func:`_box` turned by ``R`` about the point ``c_mm`` (mm): coal box and its placement (m)."""
-    box, centre = _box(x, y, z)
-    if np.array_equal(R, np.eye(3)):  # an ideal guideway: exactly the axis-aligned box
-        return box, pin.SE3(np.eye(3), centre)
-    c = np.asarray(c_mm, dtype=float) * _MM
-    return box, pin.SE3(R, c + R @ (centre - c))
+    if len(objects) == 1:
+        o = objects[0]
+        return pin.GeometryObject(name, o.parentJoint, o.parentFrame, o.placement, o.geometry)
+    cylinders = [o for o in objects if isinstance(o.geometry, coal.Cylinder)]
+    spheres = [o for o in objects if isinstance(o.geometry, coal.Sphere)]
+    if len(objects) == 3 and len(cylinders) == 1 and len(spheres) == 2:
+        c = cylinders[0]
+        r, h = c.geometry.radius, c.geometry.halfLength
+        ends = sorted(float(c.placement.actInv(s.placement).translation[2]) for s in spheres)
+        offsets = [c.placement.actInv(s.placement).translation[:2] for s in spheres]
+        if (
+            all(s.parentJoint == c.parentJoint and s.geometry.radius == r for s in spheres)
+            and abs(ends[0] + h) <= _CAPSULE_TOL
+            and abs(ends[1] - h) <= _CAPSULE_TOL
+            and max(np.abs(d).max() for d in offsets) <= _CAPSULE_TOL
+        ):
+            return pin.GeometryObject(name, c.parentJoint, c.parentFrame, c.placement, coal.Capsule(r, 2.0 * h))
+    raise ModelBuildError(
+        f"body {name}: its URDF collision elements are neither one shape nor a cylinder with a sphere on each end"
+    )
 
 
 @dataclass
@@ -204,53 +191,26 @@ def _robust_requests(geom_data: pin.GeometryData) -> None:
 
 
 def build(machine: Machine, tool_mm: float, only_with: str | None = None) -> CollisionModel:
-    """The collision model of ``machine`` with a tool of length ``tool_mm`` (mm).
+    """The collision model of ``machine`` with a tool of length ``tool_mm`` (mm), from its URDF's collision elements.
 
     ``only_with``: keep only the pairs that involve this body (the others'
     objects stay in the model but are not checked).
     """
     if not tool_mm >= 0.0:
         raise InputError(f"--tool: a tool length cannot be negative, got {tool_mm:g} mm")
-    p, model = machine.params, machine.model
-    s = p.shapes
+    objects, names = _urdf_objects(machine, float(tool_mm), pin.GeometryType.COLLISION)
+    by_body: dict[str, list[pin.GeometryObject]] = {}
+    for o, name in zip(objects, names):
+        by_body.setdefault(name, []).append(o)
     gm = pin.GeometryModel()
-
-    def add(name, joint, shape, centre):
-        placement = centre if isinstance(centre, pin.SE3) else pin.SE3(np.eye(3), np.asarray(centre, float))
-        gm.addGeometryObject(pin.GeometryObject(name, int(joint), placement, shape))
-
-    for rod in RODS:
-        L = p.rod_length_built(rod) * _MM
-        add(f"rod{rod}", model.getJointId(f"A{rod}_beta"), coal.Capsule(s["rod_radius"] * _MM, L), (0.0, 0.0, L / 2))
-    platform = machine.platform_joint
-    box, centre = _box(s["platform_x"], s["platform_y"], (-p.l_p2, 0.0))
-    add("platform", platform, box, centre)
-    add("spindle", platform, coal.Cylinder(s["spindle_radius"] * _MM, p.l_p1 * _MM), (0.0, 0.0, p.l_p1 * _MM / 2))
-    if tool_mm > 0.0:
-        add(
-            "tool",
-            platform,
-            coal.Cylinder(s["tool_radius"] * _MM, tool_mm * _MM),
-            (0.0, 0.0, (p.l_p1 + tool_mm / 2) * _MM),
-        )
-    box, centre = _box(s["hood_x"], s["hood_y"], (p.z_hood - s["hood_thickness"], p.z_hood))
-    add("hood", 0, box, centre)
-    box, centre = _box(s["table_x"], s["table_y"], (p.z_table, p.z_table + s["table_thickness"]))
-    add("table", 0, box, centre)
-    for i in (1, 2, 3):
-        guide, carriage = slider_boxes(p, i)
-        R, c = guideway_frame(p, i)
-        add(f"guideway{i}", 0, *_turned_box(*guide, R, c))
-        # the slider joint's frame sits at rho_i u_i with world axes: the carriage turned
-        # about c at rho = 0, then carried along u_i
-        add(f"carriage{i}", model.getJointId(f"rho{i}"), *_turned_box(*carriage, R, c))
-    names = [g.name for g in gm.geometryObjects]
+    for name, group in by_body.items():
+        gm.addGeometryObject(_one_body(name, group))
     pairs = []
-    for a, b in p.collision_pairs:
+    for a, b in machine.params.collision_pairs:
         if only_with is not None and only_with not in (a, b):
             continue
-        if a in names and b in names:  # the tool is absent for l_u = 0
-            gm.addCollisionPair(pin.CollisionPair(names.index(a), names.index(b)))
+        if a in by_body and b in by_body:  # the tool is absent for l_u = 0
+            gm.addCollisionPair(pin.CollisionPair(gm.getGeometryId(a), gm.getGeometryId(b)))
             pairs.append((a, b))
     gd = pin.GeometryData(gm)
     _robust_requests(gd)
