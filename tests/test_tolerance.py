@@ -164,6 +164,14 @@ def test_worst_case_corners_solved_exactly_match_the_linear_prediction(small_stu
             assert abs(row["exact"] / row["linear"] - 1.0) < 0.05, (q, row)
 
 
+def test_the_linear_model_holds_at_the_tolerance_box_and_drifts_as_the_box_grows(small_study):
+    _, _, _, result = small_study
+    for pose in result["linearity"]:
+        ratios = [abs(s["ratio"] - 1.0) for s in pose["scales"]]
+        assert ratios[0] < 0.02, pose
+        assert max(ratios) >= ratios[0], pose  # a box 16 times larger is never closer to linear
+
+
 def test_synthesised_bounds_meet_their_targets_on_the_exact_corners(small_study):
     _, _, _, result = small_study
     syn = result["synthesis"]

@@ -126,3 +126,55 @@ def check(base: params.Params, machine, samples, bounds: np.ndarray, wc: np.ndar
             )
         out[q] = rows
     return out
+
+
+#: Quantiles of sigma_min at which :func:`linearity` probes the linear model, and the scales of the box.
+LINEARITY_QUANTILES = (0.0, 0.01, 0.1, 0.5, 1.0)
+LINEARITY_SCALES = (1.0, 4.0, 16.0)
+
+
+def linearity(base: params.Params, machine, samples, bounds: np.ndarray) -> list[dict]:
+    """Where the linear model fails: exact against linear at poses of growing conditioning and growing boxes.
+
+    At the samples whose sigma_min sits at :data:`LINEARITY_QUANTILES` of the
+    feasible set (from the worst conditioned, nearest a singularity, to the
+    best), the position corner of the box scaled by each of
+    :data:`LINEARITY_SCALES` is built and solved exactly. ``ratio`` = exact
+    |dP| / linear |dP|: 1 where the first-order model holds; it drifts from 1
+    as the box grows and as the pose nears a singularity (sigma_min -> 0).
+
+    Returns:
+        one ``{"sigma_min", "quantile", "rho_mm", "scales": [{"scale", "linear_mm", "exact_mm", "ratio"}]}`` per pose.
+    """
+    order = np.argsort(samples.sigma_min, kind="stable")
+    out = []
+    for quantile in LINEARITY_QUANTILES:
+        n = int(order[min(len(order) - 1, int(round(quantile * (len(order) - 1))))])
+        S = samples.S[n]
+        delta = position_corner(S, bounds)
+        rho = samples.rho_mm[n]
+        q_ref = machine.aim_rods(
+            rho * 1e-3, samples.pose[n, :3] * 1e-3, closure.matrices_from_rpy_deg(samples.pose[n, 3:])
+        )
+        rows = []
+        for scale in LINEARITY_SCALES:
+            lin = abs(linear_value(S, scale * delta, "position_mm"))
+            ex = exact_value(base, scale * delta, rho, q_ref, samples.pose[n])
+            exact = None if ex is None else float(ex[0])
+            rows.append(
+                {
+                    "scale": scale,
+                    "linear_mm": lin,
+                    "exact_mm": exact,
+                    "ratio": exact / lin if exact is not None and lin > 0 else None,
+                }
+            )
+        out.append(
+            {
+                "sigma_min": float(samples.sigma_min[n]),
+                "quantile": quantile,
+                "rho_mm": [float(r) for r in rho],
+                "scales": rows,
+            }
+        )
+    return out

@@ -142,7 +142,7 @@ def where_largest(p: Params, samples: Samples, wc: np.ndarray) -> dict:
         margin = float(samples.joint_margin_deg[n])
         # relative closeness in [0, 1]: 0 on the singularity / boundary itself
         closeness = {
-            "singularity": percentile / 100.0,
+            "ill conditioning (low sigma_min)": percentile / 100.0,
             "leg I singular tilt": (1.0 - abs(alpha) / tilt) if tilt else 1.0,
             "stroke end": stroke_gap / (0.5 * span),
             "GLK joint limit": margin / 30.0 if math.isfinite(margin) else 1.0,

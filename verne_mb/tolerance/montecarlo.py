@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -83,42 +84,65 @@ def prepare_machine(spec: MachineSpec, plan: sampling.Plan, collisions: str):
     """Validate one machine and prepare its run directory (a worker task).
 
     Returns:
-        ``(spec.name, jobs, error)``: the chunk jobs still to compute, or
-        ``None`` and the reason the machine cannot be sampled (a draw whose
-        model is invalid or does not assemble at home).
+        ``(spec.name, jobs, error, seconds)``: the chunk jobs still to
+        compute, or ``None`` and the reason the machine cannot be sampled (a
+        draw whose model is invalid or does not assemble at home); the time
+        taken (mostly the assembly map, when it is built).
     """
+    t0 = time.perf_counter()
     try:
         p = params.from_dict(spec.raw, source=spec.source)
         closure.build(p)
     except ModelFileError as exc:
-        return spec.name, None, str(exc)
+        return spec.name, None, str(exc), time.perf_counter() - t0
     prepared = sampling.prepare(p, plan, TOOLS, collisions, spec.out)
-    return spec.name, prepared.jobs, None
+    return spec.name, prepared.jobs, None, time.perf_counter() - t0
 
 
-def compute(all_specs: list[MachineSpec], plan, collisions, client, progress=None) -> dict[str, str | None]:
-    """Prepare and sample every machine on the dask ``client``; returns name -> error (None when sampled)."""
-    from dask.distributed import as_completed
+def compute(all_specs: list[MachineSpec], plan, collisions, client, progress=None) -> tuple[dict, dict]:
+    """Prepare and sample every machine on the dask ``client`` (None: in this process).
 
+    Returns:
+        ``(errors, seconds)``: name -> error (None when sampled), and the
+        worker time spent preparing (``prepare_s``: validation and assembly
+        maps) and computing chunks (``chunks_s``), summed over workers.
+    """
     errors: dict[str, str | None] = {}
+    seconds = {"prepare_s": 0.0, "chunks_s": 0.0}
     total = len(all_specs) * (1 + plan.n_chunks)
     done = 0
     if progress:
         progress(done, total)
+    if client is None:  # in this process, one machine after the other
+        for spec in all_specs:
+            name, jobs, error, took = prepare_machine(spec, plan, collisions)
+            errors[name] = error
+            seconds["prepare_s"] += took
+            done += 1 + plan.n_chunks - len(jobs or ())
+            for job in jobs or ():
+                seconds["chunks_s"] += sampling.compute_chunk(job)[1]
+                done += 1
+            if progress:
+                progress(done, total)
+        return errors, seconds
+    from dask.distributed import as_completed
+
     pending = as_completed(client.map(prepare_machine, all_specs, plan=plan, collisions=collisions, pure=False))
     for future in pending:
         result = future.result()
-        if isinstance(result, tuple) and len(result) == 3 and isinstance(result[0], str):
-            name, jobs, error = result
+        if len(result) == 4:  # a machine prepared
+            name, jobs, error, took = result
             errors[name] = error
+            seconds["prepare_s"] += took
             done += 1 + (plan.n_chunks - len(jobs) if jobs is not None else plan.n_chunks)
             if jobs:
                 pending.update(client.map(sampling.compute_chunk, jobs, pure=False))
-        else:
+        else:  # a chunk computed: (chunk number, seconds)
+            seconds["chunks_s"] += result[1]
             done += 1
         if progress:
             progress(done, total)
-    return errors
+    return errors, seconds
 
 
 @dataclass

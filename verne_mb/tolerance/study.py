@@ -21,6 +21,7 @@ directories of the machines stay there for a rerun (finished chunks reused).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import time
@@ -130,7 +131,8 @@ def run(
         collisions: ``"paper"`` or ``"coal"``.
         out_dir: output directory (locked for the run; resumable).
         scheduler: an existing dask scheduler's address (default: a LocalCluster).
-        n_workers: the LocalCluster's size (default: the cores).
+        n_workers: the LocalCluster's size (default: the cores); 1 without a
+            scheduler: everything in this process, no cluster.
         targets: synthesis targets (default :data:`verne_mb.tolerance.synthesis.DEFAULT_TARGETS`).
         verify_machines: machines drawn from the synthesised bounds to verify them (0: none).
         figures: also write the PNG figures.
@@ -172,10 +174,15 @@ def run(
         ref_spec = montecarlo.reference_spec(base, out)
         deltas = tolerances.draw(np.random.default_rng(seed), n_machines)
         specs = montecarlo.specs(base, deltas, root)
-        with sweep.dask_client(scheduler, n_workers) as client:
+        with (
+            sweep.dask_client(scheduler, n_workers)
+            if n_workers > 1 or scheduler
+            else contextlib.nullcontext() as client
+        ):
             t0, report = stage("sampling the machines")
-            errors = montecarlo.compute([ref_spec] + specs, plan, collisions, client, report)
+            errors, worker_s = montecarlo.compute([ref_spec] + specs, plan, collisions, client, report)
             timings["sampling_s"] = time.perf_counter() - t0
+            timings.update({f"sampling_{k}_in_workers": v for k, v in worker_s.items()})
             if errors.get("reference") is not None:
                 raise InputError(f"the reference machine cannot be sampled: {errors['reference']}")
             t0 = time.perf_counter()
@@ -189,6 +196,7 @@ def run(
             machine = closure.build(ideal)
             wc = linear.worst_case(samples.S, tolerances.bounds)
             worst_checks = corners.check(ideal, machine, samples, tolerances.bounds, wc)
+            linearity = corners.linearity(ideal, machine, samples, tolerances.bounds)
             timings["linear_and_corners_s"] = time.perf_counter() - t0
             t0 = time.perf_counter()
             synth = synthesis.synthesize(samples.S, tolerances.cost, targets)
@@ -199,7 +207,7 @@ def run(
             vspecs = montecarlo.specs(
                 base, synth_tol.draw(np.random.default_rng([seed, 1]), verify_machines), out / "verify", prefix="v"
             )
-            verrors = montecarlo.compute(vspecs, plan, collisions, client, report) if vspecs else {}
+            verrors = montecarlo.compute(vspecs, plan, collisions, client, report)[0] if vspecs else {}
             timings["verification_sampling_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         machines, invalid = _results(specs, errors, ref, plan, collisions)
@@ -223,6 +231,7 @@ def run(
             "linear_vs_exact": _linear_agreement(machines),
             "sensitivity": study,
             "worst_case_check": worst_checks,
+            "linearity": linearity,
             "synthesis": {
                 "targets": targets,
                 "bounds": {name: float(t) for name, t in zip(tl.PARAMETERS, verified)},
