@@ -36,3 +36,101 @@ def test_ruff_passes():
         text=True,
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+# -- the README's examples, re-run ------------------------------------------------
+
+_NUMBER = re.compile(r"[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?")
+
+
+def _console_examples():
+    """(command, expected output lines) of every ``$ verne-mb fk|ik|check ...`` in the README's console blocks."""
+    text = (ROOT / "README.md").read_text()
+    out = []
+    for block in re.findall(r"```console\n(.*?)\n```", text, re.S):
+        current = None
+        for line in block.splitlines():
+            if line.startswith("$ "):
+                current = None
+                command = line[2:]
+                words = command.split()
+                if len(words) > 1 and words[0] == "verne-mb" and words[1] in ("fk", "ik", "check"):
+                    current = (command, [])
+                    out.append(current)
+            elif current is not None:
+                current[1].append(line)
+    return out
+
+
+def _same_numbers(expected: str, got: str) -> bool:
+    """Equal text apart from the numbers, and the numbers within 1e-6 relative or 1e-9 absolute."""
+    if _NUMBER.sub("#", expected).split() != _NUMBER.sub("#", got).split():
+        return False
+    for a, b in zip(_NUMBER.findall(expected), _NUMBER.findall(got)):
+        x, y = float(a), float(b)
+        if not abs(x - y) <= max(1e-9, 1e-6 * abs(x), 0.51 * 10.0 ** _last_digit(a)):
+            return False
+    return True
+
+
+def _last_digit(text: str) -> int:
+    """The exponent of the last printed digit of a number ('1015.401' -> -3), for rounding in print."""
+    mantissa, _, exponent = text.lower().partition("e")
+    decimals = len(mantissa.split(".")[1]) if "." in mantissa else 0
+    return (int(exponent) if exponent else 0) - decimals
+
+
+def _run(command: str) -> tuple[str, int]:
+    import contextlib
+    import io
+    import json
+    import shlex
+
+    from verne_mb import cli
+
+    words = shlex.split(command.split(";")[0])[1:]
+    words = [str(ROOT / w) if w.startswith("models/") else w for w in words]
+    buffer = io.StringIO()
+    with contextlib.redirect_stdout(buffer):
+        status = cli.main(words)
+    text = buffer.getvalue()
+    if "--json" in words:
+        text = json.dumps(json.loads(text))
+    return text, status
+
+
+def test_the_readme_console_examples_print_what_the_readme_shows():
+    examples = _console_examples()
+    assert len(examples) >= 4
+    for command, expected in examples:
+        got, status = _run(command)
+        lines = got.rstrip("\n").splitlines()
+        shown = [line for line in expected if not line.startswith("exit ")]
+        while shown and not shown[-1].strip():
+            shown.pop()
+        if "..." in shown:  # an elided block: the lines before and after it
+            cut = shown.index("...")
+            head, tail = shown[:cut], shown[cut + 1 :]
+            lines = lines[: len(head)] + (lines[len(lines) - len(tail) :] if tail else [])
+            shown = head + tail
+        assert len(lines) == len(shown), (command, got)
+        for e, g in zip(shown, lines):
+            assert _same_numbers(e, g), (command, e, g)
+        for line in expected:
+            if line.startswith("exit "):
+                assert status == int(line.split()[1]), (command, status)
+
+
+def test_the_readme_python_example_runs_and_agrees_with_the_closed_form():
+    text = (ROOT / "README.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)\n```", text, re.S)
+    assert blocks
+    import contextlib
+    import io
+
+    for block in blocks:
+        scope: dict = {}
+        with contextlib.redirect_stdout(io.StringIO()):
+            exec(compile(block, "README.md", "exec"), scope)  # noqa: S102 - the README's own example
+        if "res" in scope and "rho" in scope:  # the multibody pose's strokes back through the paper's IK
+            assert all(abs(a - b) < 1e-6 for a, b in zip(scope["rho"], scope["res"].rho_mm))
