@@ -197,3 +197,62 @@ def test_build_model_writes_a_loadable_urdf(tmp_path, capsys):
     assert code == 0 and data["urdf"].endswith("verne.urdf")
     assert (tmp_path / "verne.urdf").read_text().startswith("<?xml")
     assert "[[closures]]" in (tmp_path / "verne.closures.toml").read_text()
+
+
+def test_check_text_names_the_closest_pair_at_the_distance_coal_measures_between_them(capsys, machine):
+    """The pair the text names beside the minimum distance is the pair of the
+    JSON, and coal's own distance query between those two bodies at the
+    solved pose gives that distance; no other pair of the model is closer."""
+    from verne_mb.verdict.checker import Checker
+
+    rho = ("300", "600", "500")
+    _, text, _ = run(capsys, "check", *rho)
+    code, out, _ = run(capsys, "check", *rho, "--json")
+    data = json.loads(out)
+    a, b = data["closest_pair"]
+    d = data["min_distance_mm"]
+    assert code == 0 and f"(closest: {a}-{b} at {d:.2f} mm)" in text
+    checker = Checker(machine)
+    q = checker.check([float(r) for r in rho], 0.0, "coal", margins=False).fk.q
+    cm = checker.collision_model(0.0)
+    assert abs(cm.distance(machine, q, a, b) - d) <= 1e-6
+    assert min(cm.distance(machine, q, u, v) for u, v in cm.pairs) >= d - 1e-6
+
+
+def test_number_formatting_drops_the_sign_of_a_value_that_rounds_to_zero():
+    """A value that rounds to zero at the precision shown prints as zero; any
+    other value prints as Python formats it (sign, width, precision kept)."""
+    assert cli._num(-1e-12, ".3f") == "0.000" and cli._num(-0.0, ".6f") == "0.000000"
+    assert cli._num(-4e-4, "10.3f") == format(0.0, "10.3f") and cli._num(-0.0, "+.4g") == "+0"
+    for x, spec in [(-6e-4, ".3f"), (-1.56e-14, ".3g"), (2.5, "+.4g"), (-12.3456, "10.3f"), (float("nan"), ".3f")]:
+        assert cli._num(x, spec) == format(x, spec)
+
+
+@pytest.mark.parametrize("argv", [("fk", "500", "500", "500"), ("check", "700", "400", "400", "--tool", "50")])
+def test_text_outputs_show_no_negative_zero_where_the_json_holds_a_tiny_negative_value(capsys, argv):
+    """At these symmetric strokes (rho2 = rho3) the platform lies on y = 0; the
+    solver leaves y a tiny negative number (the JSON), which the text shows as 0."""
+    code, out, _ = run(capsys, *argv, "--json")
+    y = json.loads(out)["pose"]["y_mm"]
+    assert code == 0 and -1e-9 < y < 0.0  # the case the formatting must handle
+    _, text, _ = run(capsys, *argv)
+    assert "-0.000" not in text and " 0.000" in text
+
+
+def test_geometric_prints_the_step_used_and_why_it_differs_from_the_one_asked(capsys, tmp_path):
+    """The scan tiles (-alpha1, alpha1) with n = ceil(2 alpha1 / dalpha) equal
+    cells: the text prints the step used, 2 alpha1 / n, with that n; a step
+    that divides the range exactly is used as asked and printed without a note."""
+    import math
+
+    argv = ["geometric", "--tool", "0", "--dz", "40", "--no-figures", "--json"]
+    code, out, _ = run(capsys, *argv, "--dalpha", "0.5", "--out", str(tmp_path / "a"))
+    s = json.loads(out)
+    alpha1 = s["alpha1_deg"]
+    n = math.ceil(2 * alpha1 / 0.5)
+    assert code == 0 and abs(s["steps"]["dalpha_deg"] - 2 * alpha1 / n) <= 1e-12
+    _, text, _ = run(capsys, *argv[:-1], "--dalpha", "0.5", "--out", str(tmp_path / "a"))
+    assert f"dalpha = {2 * alpha1 / n:.6g} deg (0.5 deg asked" in text and f"{n} equal cells" in text
+    exact = 2 * alpha1 / 80
+    _, text, _ = run(capsys, *argv[:-1], "--dalpha", repr(exact), "--out", str(tmp_path / "b"))
+    assert f"dalpha = {exact:.6g} deg," in text

@@ -324,6 +324,15 @@ def _json_safe(obj):
     return obj
 
 
+def _num(x: float, spec: str) -> str:
+    """``x`` formatted by ``spec`` (e.g. ``".3f"``), a value that rounds to zero without a minus sign."""
+    text = format(x, spec)
+    try:
+        return format(0.0, spec) if float(text) == 0.0 else text
+    except ValueError:  # not a plain number (a spec with a separator): as formatted
+        return text
+
+
 def _emit(args, payload: dict, text: str) -> None:
     if getattr(args, "json", False):
         sys.stdout.write(json.dumps(_json_safe(payload), allow_nan=False) + "\n")
@@ -358,7 +367,7 @@ def _pose_error(p, rho, pose) -> tuple[dict, list[str]]:
         return {"pose_error": e}, ["pose error  the ideal machine does not assemble at these strokes"]
 
     def fmt(key: str, unit: str) -> str:
-        return f"{e[key]:.4g} {unit}"
+        return f"{_num(e[key], '.4g')} {unit}"
 
     return {"pose_error": e}, [
         f"pose error  |P - P_ideal| = {fmt('position_error_mm', 'mm')}   after homing "
@@ -385,8 +394,9 @@ def _cmd_fk(args) -> int:
         P = res.pose
         label = "P" if res.working_mode else "P (other mode)"
         lines += [
-            f"{label:<10} x = {P.x_mm:.6f} mm   y = {P.y_mm:.6f} mm   z = {P.z_mm:.6f} mm",
-            f"rotation   alpha = {P.alpha_deg:.9f} deg   rot_y = {P.rot_y_deg:.3g} deg   rot_z = {P.rot_z_deg:.3g} deg",
+            f"{label:<10} x = {_num(P.x_mm, '.6f')} mm   y = {_num(P.y_mm, '.6f')} mm   z = {_num(P.z_mm, '.6f')} mm",
+            f"rotation   alpha = {_num(P.alpha_deg, '.9f')} deg   rot_y = {_num(P.rot_y_deg, '.3g')} deg   "
+            f"rot_z = {_num(P.rot_z_deg, '.3g')} deg",
             f"residual   {res.residual_m:.3g} m after {res.iterations} iterations",
         ]
     lines += error_lines
@@ -417,13 +427,14 @@ def _cmd_sensitivity(args) -> int:
     if S is not None:
         P = res.pose
         lines.append(
-            f"pose       x = {P.x_mm:.3f} mm   y = {P.y_mm:.3f} mm   z = {P.z_mm:.3f} mm   "
-            f"alpha = {P.alpha_deg:.4f} deg   rot_y = {P.rot_y_deg:.3g} deg   rot_z = {P.rot_z_deg:.3g} deg"
+            f"pose       x = {_num(P.x_mm, '.3f')} mm   y = {_num(P.y_mm, '.3f')} mm   z = {_num(P.z_mm, '.3f')} mm   "
+            f"alpha = {_num(P.alpha_deg, '.4f')} deg   rot_y = {_num(P.rot_y_deg, '.3g')} deg   "
+            f"rot_z = {_num(P.rot_z_deg, '.3g')} deg"
         )
         lines.append("largest sensitivities per output (output unit per mm, or per deg for guideways):")
         for row, output in zip(S, sensitivity.OUTPUTS):
             top = np.argsort(-np.abs(row))[:4]
-            terms = "   ".join(f"{PARAMETERS[k]} {row[k] + 0.0:+.4g} /{PARAMETER_UNITS[k]}" for k in top)
+            terms = "   ".join(f"{PARAMETERS[k]} {_num(row[k], '+.4g')} /{PARAMETER_UNITS[k]}" for k in top)
             lines.append(f"  {output:<10} {terms}")
         lines.append("(--json gives the full 6 x 48 matrix)")
     _emit(args, payload, "\n".join(lines))
@@ -488,10 +499,8 @@ def _cmd_ik(args) -> int:
     text = [
         f"status     {status}" + (f"  ({payload['message']})" if "message" in payload else ""),
         "rho        "
-        + "   ".join(
-            f"rho{i + 1} = {r:.6f} mm" if abs(r) < 1e9 else f"rho{i + 1} = {r:.6g} mm" for i, r in enumerate(rho)
-        ),
-        f"alpha      {payload['alpha_deg']:.9f} deg",
+        + "   ".join(f"rho{i + 1} = {_num(r, '.6f' if abs(r) < 1e9 else '.6g')} mm" for i, r in enumerate(rho)),
+        f"alpha      {_num(payload['alpha_deg'], '.9f')} deg",
     ]
     if err is not None:
         text.append(f"multibody  fk at these rho: {check.status}, P within {err:.2g} mm")
@@ -550,11 +559,9 @@ def _ik_as_built(args, machine) -> int:
     text = [
         f"status     {status}" + (f"  ({payload['message']})" if "message" in payload else ""),
         "rho        "
-        + "   ".join(
-            f"rho{i + 1} = {r:.6f} mm" if abs(r) < 1e9 else f"rho{i + 1} = {r:.6g} mm" for i, r in enumerate(rho)
-        ),
-        f"rotation   alpha = {pose.alpha_deg:.9f} deg   rot_y = {pose.rot_y_deg:.6f} deg   "
-        f"rot_z = {pose.rot_z_deg:.6f} deg   (machine as built: the model's own inverse kinematics)",
+        + "   ".join(f"rho{i + 1} = {_num(r, '.6f' if abs(r) < 1e9 else '.6g')} mm" for i, r in enumerate(rho)),
+        f"rotation   alpha = {_num(pose.alpha_deg, '.9f')} deg   rot_y = {_num(pose.rot_y_deg, '.6f')} deg   "
+        f"rot_z = {_num(pose.rot_z_deg, '.6f')} deg   (machine as built: the model's own inverse kinematics)",
     ]
     if err is not None:
         text.append(f"multibody  fk at these rho: {check.status}, P within {err:.2g} mm")
@@ -586,22 +593,27 @@ def _cmd_check(args) -> int:
         P = v.fk.pose
         U = v.tool_tip_mm
         lines += [
-            f"P           x = {P.x_mm:.3f}  y = {P.y_mm:.3f}  z = {P.z_mm:.3f} mm   alpha = {P.alpha_deg:.4f} deg",
-            f"tool tip    x = {U[0]:.3f}  y = {U[1]:.3f}  z = {U[2]:.3f} mm   (l_u = {args.tool:g} mm)",
+            f"P           x = {_num(P.x_mm, '.3f')}  y = {_num(P.y_mm, '.3f')}  z = {_num(P.z_mm, '.3f')} mm   "
+            f"alpha = {_num(P.alpha_deg, '.4f')} deg",
+            f"tool tip    x = {_num(U[0], '.3f')}  y = {_num(U[1], '.3f')}  z = {_num(U[2], '.3f')} mm   "
+            f"(l_u = {_num(args.tool, 'g')} mm)",
             "joint       delta deg   beta deg   margin deg",
         ]
-        lines += [f"{n:<10} {d:10.3f} {b:10.3f} {mg:12.3f}" for n, (d, b, mg) in zip(JOINTS, v.joints)]
+        v_joints = zip(JOINTS, v.joints)
+        lines += [f"{n:<10} {_num(d, '10.3f')} {_num(b, '10.3f')} {_num(m, '12.3f')}" for n, (d, b, m) in v_joints]
         if args.collisions == "coal":
             lines.append(
                 "collisions  "
                 + (", ".join(f"{a}-{b}" for a, b in v.collisions) or "none")
                 + (
-                    f"   (closest: {v.closest_pair[0]}-{v.closest_pair[1]} at {v.min_distance_mm:.2f} mm)"
+                    f"   (closest: {v.closest_pair[0]}-{v.closest_pair[1]} at {_num(v.min_distance_mm, '.2f')} mm)"
                     if v.closest_pair
                     else ""
                 )
             )
-        lines.append(f"margins     sigma_min = {v.sigma_min:.3g}   serial = {v.serial_margin_deg:.2f} deg")
+        lines.append(
+            f"margins     sigma_min = {_num(v.sigma_min, '.3g')}   serial = {_num(v.serial_margin_deg, '.2f')} deg"
+        )
         lines += error_lines
     _emit(args, payload, "\n".join(lines))
     return EXIT_OK if v.computed else EXIT_NOT_COMPUTED
@@ -667,8 +679,8 @@ def _cmd_sample(args) -> int:
     ]
     for r in summary["results"]:
         lines.append(
-            f"{r['tool_mm']:7g}  {r['point']:>5}  {r['volume_m3']:.5f}   {r['volume_stderr_m3']:.5f}"
-            f"     {r['volume_voxel_m3']:.5f}    {r['feasible_samples']}"
+            f"{_num(r['tool_mm'], '7g')}  {r['point']:>5}  {_num(r['volume_m3'], '.5f')}   "
+            f"{_num(r['volume_stderr_m3'], '.5f')}     {_num(r['volume_voxel_m3'], '.5f')}    {r['feasible_samples']}"
         )
     st = summary["statuses"]
     why = ", ".join(f"{k} {v}" for k, v in st["unassemblable_by_reason"].items() if v)
@@ -722,12 +734,23 @@ def _cmd_geometric(args) -> int:
         f2_dx_mm=args.f2_step,
         figures=not args.no_figures,
     )
+    steps = summary["steps"]
+    # the scan divides each range into equal cells (midpoint rule), so a step is rounded down to tile it
+    dz_note = f" ({args.dz:g} mm asked, rounded down to tile the z range)"
+    dz_note = "" if math.isclose(steps["dz_mm"], args.dz) else dz_note
+    n_alpha = round(2 * summary["alpha1_deg"] / steps["dalpha_deg"])
+    dalpha_note = (
+        ""
+        if math.isclose(steps["dalpha_deg"], args.dalpha)
+        else f" ({args.dalpha:g} deg asked, rounded down so that {n_alpha} equal cells tile "
+        f"(-alpha1, alpha1), alpha1 = {_num(summary['alpha1_deg'], '.4f')} deg)"
+    )
     lines = [
-        f"geometric method: dz = {summary['steps']['dz_mm']:.3f} mm, "
-        f"dalpha = {summary['steps']['dalpha_deg']:.4f} deg, {summary['elapsed_s']:.1f} s",
+        f"geometric method: dz = {_num(steps['dz_mm'], '.6g')} mm{dz_note}, "
+        f"dalpha = {_num(steps['dalpha_deg'], '.6g')} deg{dalpha_note}, {_num(summary['elapsed_s'], '.1f')} s",
         "tool mm  point  volume m3",
     ]
-    lines += [f"{r['tool_mm']:7g}  {r['point']:>5}  {r['volume_m3']:.5f}" for r in summary["results"]]
+    lines += [f"{_num(r['tool_mm'], '7g')}  {r['point']:>5}  {_num(r['volume_m3'], '.5f')}" for r in summary["results"]]
     lines.append(f"written to {args.out}/summary.json (f1, f2 files and figures beside it)")
     _emit(args, summary, "\n".join(lines))
     return EXIT_OK
