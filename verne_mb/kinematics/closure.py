@@ -688,13 +688,14 @@ def newton_at(
     """
     passive = machine.passive_v
     q = machine.with_rho(q_start, np.asarray(rho_mm, dtype=float) * _MM)
-    r = machine.residual(q)
+    # judged, a closed end needs its Jacobian (the tangent): evaluate both at once
+    r, J = machine.residual_and_jacobian(q) if judge else (machine.residual(q), None)
     norm2 = float(r @ r)
-    J = None
     steps = 0
     stop2 = TOL_STOP**2
     if norm2 > stop2:
-        r, J = machine.residual_and_jacobian(q)
+        if J is None:
+            r, J = machine.residual_and_jacobian(q)
         nv = machine.model.nv
         while norm2 > stop2 and steps < max_iter:
             _, _, dvp, info = _dgesv(J[:, passive], -r)
