@@ -156,3 +156,17 @@ def test_on_the_ideal_machine_leg_I_errors_and_equal_parallelogram_rods_cannot_t
     for a, b in (("L21", "L22"), ("L31", "L32")):
         pair = S[:, rot, tl.PARAMETERS.index(a)] + S[:, rot, tl.PARAMETERS.index(b)]
         assert np.abs(pair).max() < 1e-9 and np.abs(S[:, rot, tl.PARAMETERS.index(a)]).max() > 1e-3
+
+
+def test_sensitivity_equals_central_differences_on_a_machine_with_large_tilts_and_offsets():
+    # guideways tilted by 1.5 deg and joints off by 3 mm: rot_y about 4 deg, so the angle-rate matrix E
+    # and the guideway derivative du/da, du/db are far from their values at zero tilt (the example
+    # machine's hundredths of a degree cannot tell sin from tan there)
+    limits = np.where(np.array(tl.PARAMETER_UNITS) == "deg", 5.0, 10.0)
+    delta = 0.3 * limits * np.where(np.arange(len(tl.PARAMETERS)) % 2, -1.0, 1.0)
+    p = params.from_dict(tl.with_deviations(params.load().raw, delta))
+    m = closure.build(p)
+    res = closure.solve(m, (700.0, 300.0, 800.0))
+    assert res.ok and abs(res.pose.rot_y_deg) > 2.0
+    S = sensitivity.of_configurations(m, res.q[None])[0]
+    _assert_agree(S, _finite_differences(p, (700.0, 300.0, 800.0), res.q, range(len(tl.PARAMETERS))))

@@ -21,7 +21,7 @@ from verne_mb import cli
 from verne_mb.exceptions import ModelFileError
 from verne_mb.model import params
 from verne_mb.model import tolerances as tl
-from verne_mb.tolerance import corners, linear, study, synthesis
+from verne_mb.tolerance import corners, linear, montecarlo, study, synthesis
 from verne_mb.workspace import sampling
 
 from .conftest import model_toml
@@ -194,6 +194,8 @@ def test_machines_drawn_with_zero_tolerances_are_the_reference_itself(small_stud
     assert m["pose_error"]["max_position_error_mm"] == 0.0 and m["pose_error"]["max_abs_alpha_error_deg"] == 0.0
     # rot_z is the machine's own rotation, not a difference: the solver's 1e-14 deg on the ideal machine
     assert m["pose_error"]["max_abs_rot_z_deg"] < 1e-9
+    # a zero bound costs without limit (sum c / t): no number, rather than c / 1e-300
+    assert result["synthesis"]["cost_of_the_tolerance_file"] is None
 
 
 def test_a_rerun_reuses_the_machines_runs_and_gives_the_same_numbers(small_study):
@@ -222,3 +224,151 @@ def test_linear_study_weights_sum_to_one_and_drop_singular_samples():
     S[1] = np.nan
     s = linear.Samples(np.zeros((3, 3)), np.zeros((3, 6)), S, np.ones(3), np.array([1.0, 5.0, 3.0]), np.ones(3))
     assert len(s.S) == 2 and np.isclose(s.weight.sum(), 1.0) and np.isclose(s.weight[0], 0.25)
+
+
+# -- hostile inputs (regressions) ------------------------------------------------
+
+
+def _few_samples(p, rhos):
+    """A linear study's samples at a few solved poses of the machine of ``p`` (weights equal)."""
+    from verne_mb.kinematics import closure, sensitivity
+
+    m = closure.build(p)
+    res = [closure.solve(m, rho, sigma=True) for rho in rhos]
+    assert all(r.ok for r in res)
+    Q = np.array([r.q for r in res])
+    S, sigma = sensitivity.of_configurations(m, Q, sigma=True)
+    pose = np.array([[r.pose.as_dict()[k] for k in linear.OUTPUTS] for r in res])
+    n = len(rhos)
+    return m, linear.Samples(np.array(rhos, float), pose, S, sigma, np.ones(n), np.full(n, 20.0))
+
+
+def test_a_box_scaled_past_the_plausibility_bound_is_not_built_and_the_rest_is_still_solved():
+    # 1 mm bounds (0.5 deg): the linearity probe's 16x box (16 mm) is no machine (at most 10 mm); it used to
+    # raise a ModelFileError naming the model file's deviations (exit 2 for a valid tolerance file)
+    p = params.load()
+    m, samples = _few_samples(p, [(700.0, 650.0, 600.0), (400.0, 420.0, 420.0)])
+    bounds = np.where(np.array(tl.PARAMETER_UNITS) == "deg", 0.5, 1.0)
+    rows = corners.linearity(p, m, samples, bounds)
+    for pose in rows:
+        by_scale = {s["scale"]: s for s in pose["scales"]}
+        assert not by_scale[16.0]["plausible"] and by_scale[16.0]["exact_mm"] is None
+        assert by_scale[4.0]["plausible"]  # 4 mm: a machine (whether or not it assembles)
+        assert by_scale[1.0]["plausible"] and by_scale[1.0]["exact_mm"] > 0  # built and solved
+    delta = np.zeros(len(tl.PARAMETERS))
+    delta[0] = 11.0
+    assert corners.exact_value(p, delta, (700.0, 650.0, 600.0), m.home_q, samples.pose[0]) is None
+
+
+def test_synthesis_below_what_the_tightest_bounds_give_is_unreachable_not_a_bound_below_the_minimum():
+    # every bound at MIN_BOUND gives sum_k |S_k| MIN_BOUND; a target below that has no admissible bounds
+    S = np.zeros((2, 6, 48))
+    S[:, 3] = 1.0  # alpha: 1 deg per unit of every parameter
+    floor = 48 * synthesis.MIN_BOUND
+    for target in (0.5 * floor, 1e-308):
+        res = synthesis.synthesize(S, np.ones(48), {"alpha_deg": target})
+        assert res["status"] == "unreachable" and res["bounds"] is None
+        assert np.isclose(res["floor"]["alpha_deg"], floor)
+    res = synthesis.synthesize(S, np.ones(48), {"alpha_deg": 2 * floor})
+    assert res["status"] == "ok" and np.all(res["bounds"] >= synthesis.MIN_BOUND * (1 - 1e-9))
+    assert np.allclose(res["bounds"], 2 * synthesis.MIN_BOUND, rtol=1e-3)  # equal costs: equal bounds
+
+
+@pytest.mark.parametrize("cost", [1e308, 1e-308, float("inf"), True, "2"])
+def test_a_cost_beyond_the_relative_range_is_refused_naming_the_key(cost):
+    raw = _raw()
+    raw["cost"]["L"] = cost
+    with pytest.raises(ModelFileError) as exc:
+        tl.from_dict(raw)
+    assert exc.value.key == "cost.L"
+
+
+def test_cli_tolerance_refuses_a_target_given_twice(tmp_path, capsys):
+    argv = ["tolerance", "--target", "position_mm=0.1", "--target", "position_mm=0.2", "--out", str(tmp_path)]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "--target" in err and "twice" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("address", ["bogus://", "no port here", "tcp://127.0.0.1:1"])
+def test_cli_tolerance_names_a_scheduler_it_cannot_use_within_a_bounded_time(tmp_path, capsys, monkeypatch, address):
+    # dask retries a refused connection until its timeout: bounded, then one line naming --scheduler
+    monkeypatch.setattr(study, "SCHEDULER_TIMEOUT_S", 2)
+    argv = ["tolerance", "--scheduler", address, "--step", "100", "--machines", "1", "--out", str(tmp_path)]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("verne-mb: error: --scheduler") and not any("Traceback" in line for line in err)
+
+
+def test_a_draw_beyond_the_plausibility_bound_is_an_invalid_machine_with_its_reason(tmp_path):
+    # a normal draw can exceed the 10 mm / 5 deg bound of a model file's deviation: no machine to sample
+    p = params.load()
+    delta = np.zeros(len(tl.PARAMETERS))
+    delta[tl.PARAMETERS.index("A22.x")] = 11.0
+    spec = montecarlo.specs(p, delta[None], tmp_path)[0]
+    name, jobs, error, _ = montecarlo.prepare_machine(spec, sampling.Plan.make(p, step_mm=100.0), "paper")
+    assert name == "m0001" and jobs is None and "deviations.A22" in error
+
+
+@pytest.mark.slow
+def test_cli_tolerance_with_a_wide_box_and_an_unreachable_target_writes_the_study_and_exits_1(tmp_path, capsys):
+    # 1 mm bounds: the 16x linearity box is beyond the plausibility bound (not built); a target below
+    # what bounds of MIN_BOUND give: synthesis "unreachable", the rest of the study written, exit 1
+    raw = _raw()
+    raw["bounds"].update(A=1.0, B=1.0, L=1.0, guideway=0.5)
+    raw["bounds"].pop("A11")
+    path = tmp_path / "wide.toml"
+    path.write_text(model_toml(raw))
+    out = tmp_path / "o"
+    argv = ["tolerance", "--tolerances", str(path), "--step", "100", "--machines", "1", "--verify-machines", "1"]
+    argv += ["--workers", "1", "--target", "position_mm=0.001", "--out", str(out)]
+    assert cli.main(argv) == 1
+    result = json.loads((out / "tolerance.json").read_text())
+    assert result["synthesis"]["status"] == "unreachable" and result["synthesis"]["bounds"] is None
+    assert result["synthesis"]["floor"]["position_mm"] > 0.001
+    assert all(not p["scales"][-1]["plausible"] for p in result["linearity"])
+    assert len(result["machines"]) == 1 and "unreachable" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_a_dask_client_from_a_fresh_process_keeps_the_distributed_config():
+    # setting a distributed.* key before distributed was imported dropped its whole config on leaving the
+    # context (KeyError: 'distributed' at the first map on a scheduler)
+    import subprocess
+    import sys
+
+    code = (
+        "from verne_mb.tolerance import study\n"
+        "with study._dask(None, 1) as c:\n"
+        "    print(sum(c.gather(c.map(abs, [-2, 3]))))\n"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout.split()[-1] == "5"
+
+
+def test_the_position_bound_is_at_most_twice_the_largest_displacement_over_the_box():
+    # sum_k ||S_k|| t_k >= max |S delta| (triangle inequality) and <= 2 max |S delta| (the mean of
+    # |u . S_k| over unit vectors u is ||S_k|| / 2); brute force over every corner of small boxes
+    rng = np.random.default_rng(8)
+
+    def bound_and_max(Sxyz, t):
+        S = np.zeros((1, 6, 48))
+        S[0, :3, : len(t)] = Sxyz
+        bound = linear.worst_case(S, np.pad(t, (0, 48 - len(t))))[0, 0]
+        signs = np.array(list(itertools.product((-1, 1), repeat=len(t))))
+        return bound, np.linalg.norm((signs * t) @ Sxyz.T, axis=1).max()
+
+    for _ in range(20):
+        bound, largest = bound_and_max(rng.normal(size=(3, 12)), rng.uniform(0.1, 1.0, 12))
+        assert largest - 1e-12 <= bound <= 2 * largest + 1e-12
+    # the six axes of an icosahedron: the bound is 1.854 times the largest |dP|, beyond sqrt(3)
+    g = (1 + 5**0.5) / 2
+    axes = np.array([[0, 1, g], [0, -1, g], [1, g, 0], [-1, g, 0], [g, 0, 1], [-g, 0, 1]]).T
+    bound, largest = bound_and_max(axes / np.linalg.norm(axes, axis=0), np.ones(6))
+    assert bound / largest > np.sqrt(3) + 0.1
+
+
+def test_a_target_given_replaces_only_its_own_default():
+    got = study.check_targets({"rot_y_deg": 0.02})
+    assert got == {**synthesis.DEFAULT_TARGETS, "rot_y_deg": 0.02}

@@ -858,11 +858,14 @@ def _parse_targets(texts) -> dict | None:
     out = {}
     for text in texts:
         key, sep, value = text.partition("=")
+        key = key.strip()
+        if key in out:
+            raise InputError(f"--target: {key} is given twice")
         try:
-            out[key.strip()] = float(value) if sep else None
+            out[key] = float(value) if sep else None
         except ValueError:
             raise InputError(f"--target: expected QUANTITY=VALUE, got {text!r}") from None
-        if out[key.strip()] is None:
+        if out[key] is None:
             raise InputError(f"--target: expected QUANTITY=VALUE, got {text!r}")
     return out
 
@@ -901,11 +904,19 @@ def _cmd_tolerance(args) -> int:
             verify_machines=args.verify_machines,
             progress=progress,
         )
+    except KeyboardInterrupt:
+        for bar in bars.values():
+            bar.close()
+        sys.stderr.write(
+            f"verne-mb: interrupted; the finished chunks are kept in {args.out}: rerun the same command to resume\n"
+        )
+        return 130
     finally:
         for bar in bars.values():
             bar.close()
     _emit(args, result, "\n".join(study.text_summary(result, args.out)))
-    return EXIT_OK
+    # the study is written; bounds meeting the targets were not found: a status (synthesis.status)
+    return EXIT_OK if result["synthesis"]["status"] == "ok" else EXIT_NOT_COMPUTED
 
 
 def _step_and_tools(args, p) -> tuple[float, ...]:

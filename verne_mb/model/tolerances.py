@@ -58,6 +58,9 @@ PARAMETERS: tuple[str, ...] = (
 )
 #: Unit of each parameter.
 PARAMETER_UNITS: tuple[str, ...] = tuple("deg" if name.startswith("guideway") else "mm" for name in PARAMETERS)
+#: Plausibility bound of each parameter (mm or deg): the largest magnitude a model file's deviation may have.
+PARAMETER_LIMITS: np.ndarray = np.array([deviation_bound(name.partition(".")[0])[0] for name in PARAMETERS])
+PARAMETER_LIMITS.setflags(write=False)
 #: The tolerance classes and the deviation keys each covers.
 CLASSES: dict[str, tuple[str, ...]] = {
     "A": BASE_JOINTS,
@@ -66,6 +69,8 @@ CLASSES: dict[str, tuple[str, ...]] = {
     "guideway": GUIDEWAY_KEYS,
 }
 DISTRIBUTIONS = ("uniform", "normal")
+#: The range of a class's relative cost (only ratios matter; beyond this the synthesis loses precision).
+COST_RANGE = (1e-6, 1e6)
 #: The tolerance file that ships with the package.
 DEFAULT_FILE = Path(__file__).resolve().parents[2] / "models" / "tolerances.toml"
 
@@ -217,8 +222,12 @@ def from_dict(raw: Any, source: str | None = None) -> Tolerances:
         if cls not in cost_raw:
             _fail(source, f"cost.{cls}", "missing class cost")
         c = cost_raw[cls]
-        if isinstance(c, bool) or not isinstance(c, int | float) or not math.isfinite(c) or c <= 0:
-            _fail(source, f"cost.{cls}", f"expected a finite cost > 0, got {c!r}")
+        if isinstance(c, bool) or not isinstance(c, int | float) or not COST_RANGE[0] <= c <= COST_RANGE[1]:
+            _fail(
+                source,
+                f"cost.{cls}",
+                f"expected a relative cost from {COST_RANGE[0]:g} to {COST_RANGE[1]:g}, got {c!r}",
+            )
         class_cost[cls] = float(c)
     bounds = np.empty(len(PARAMETERS))
     for k, name in enumerate(PARAMETERS):

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from verne_mb.exceptions import ModelFileError
 from verne_mb.kinematics import closure
 from verne_mb.kinematics.sensitivity import OUTPUTS
 from verne_mb.model import params
@@ -60,7 +61,7 @@ def linear_value(S: np.ndarray, delta: np.ndarray, quantity: str) -> float:
     return float(np.linalg.norm(d[:3])) if quantity == "position_mm" else float(d[OUTPUTS.index(quantity)])
 
 
-def exact_value(base: params.Params, delta: np.ndarray, rho_mm, q_ref: np.ndarray, pose_ref) -> float | None:
+def exact_value(base: params.Params, delta: np.ndarray, rho_mm, q_ref: np.ndarray, pose_ref) -> np.ndarray | None:
     """The exact change of every quantity when the machine ``base`` is built with ``delta`` added.
 
     Args:
@@ -72,12 +73,14 @@ def exact_value(base: params.Params, delta: np.ndarray, rho_mm, q_ref: np.ndarra
 
     Returns:
         the changes (7,) in :data:`QUANTITIES` order (|dP| in mm, then the
-        six outputs), or None where the deviated machine does not assemble.
+        six outputs), or None where the deviated machine is no machine (a
+        deviation beyond the plausibility bound of a model file) or does not
+        assemble.
     """
-    p = params.from_dict(tl.with_deviations(base.raw, delta), source=base.source)
     try:
+        p = params.from_dict(tl.with_deviations(base.raw, delta), source=base.source)
         machine = closure.build(p)
-    except Exception:  # noqa: BLE001 - a machine that does not assemble at home has no exact value
+    except ModelFileError:  # implausible deviations, or no assembly at home: no exact value
         return None
     res = closure.solve(machine, rho_mm, q_ref)
     if not res.ok:
@@ -143,10 +146,16 @@ def linearity(base: params.Params, machine, samples, bounds: np.ndarray) -> list
     |dP| / linear |dP|: 1 where the first-order model holds; it drifts from 1
     as the box grows and as the pose nears a singularity (sigma_min -> 0).
 
+    A scaled box whose corner lies beyond the plausibility bound of a
+    deviation (10 mm, 5 deg) is not built: ``plausible`` false, ``exact_mm``
+    and ``ratio`` None.
+
     Returns:
-        one ``{"sigma_min", "quantile", "rho_mm", "scales": [{"scale", "linear_mm", "exact_mm", "ratio"}]}`` per pose.
+        one ``{"sigma_min", "quantile", "rho_mm", "scales": [{"scale", "linear_mm", "exact_mm", "ratio",
+        "plausible"}]}`` per pose.
     """
     order = np.argsort(samples.sigma_min, kind="stable")
+    own = tl.deviation_vector(base.deviations)
     out = []
     for quantile in LINEARITY_QUANTILES:
         n = int(order[min(len(order) - 1, int(round(quantile * (len(order) - 1))))])
@@ -159,7 +168,9 @@ def linearity(base: params.Params, machine, samples, bounds: np.ndarray) -> list
         rows = []
         for scale in LINEARITY_SCALES:
             lin = abs(linear_value(S, scale * delta, "position_mm"))
-            ex = exact_value(base, scale * delta, rho, q_ref, samples.pose[n])
+            # a box scaled past the plausibility bound of a deviation is no machine: no exact solve
+            plausible = bool(np.all(np.abs(own + scale * delta) <= tl.PARAMETER_LIMITS))
+            ex = exact_value(base, scale * delta, rho, q_ref, samples.pose[n]) if plausible else None
             exact = None if ex is None else float(ex[0])
             rows.append(
                 {
@@ -167,6 +178,7 @@ def linearity(base: params.Params, machine, samples, bounds: np.ndarray) -> list
                     "linear_mm": lin,
                     "exact_mm": exact,
                     "ratio": exact / lin if exact is not None and lin > 0 else None,
+                    "plausible": plausible,
                 }
             )
         out.append(

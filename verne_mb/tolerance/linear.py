@@ -9,8 +9,10 @@ tolerance box ``|delta_k| <= t_k``:
 * linearised worst case of output o: ``sum_k |S_n,ok| t_k`` (attained at
   the corner ``delta_k = t_k sign(S_n,ok)``);
 * position bound: ``sum_k ||S_n,xyz,k|| t_k`` (mm), an upper bound of
-  ``|dP|`` over the box (the triangle inequality), within a factor sqrt(3)
-  of the attained maximum.
+  ``|dP|`` over the box (the triangle inequality), within a factor 2 of
+  the attained maximum (for every unit u the corner ``t sign(S^T u)``
+  reaches ``sum_k |u . S_k| t_k``, whose mean over the sphere is half the
+  bound; 2 is approached when the S_k point every way).
 
 Statistics over the feasible set are weighted by each sample's share of the
 workspace of P (``|det dP/drho|``, the change of variables of

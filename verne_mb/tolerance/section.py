@@ -128,6 +128,9 @@ def html(result: dict, out_dir, img: Callable[[Path], str]) -> str:
         parts.append(img(out / "tolerance_histograms.png"))
     syn = result["synthesis"]
     targets = ", ".join(f"{_LABEL[k]} {v:g} {QUANTITY_UNITS[k]}" for k, v in syn["targets"].items())
+    if syn.get("status", "ok") != "ok":
+        parts += ["<h3>Tolerances that meet a target</h3>", f"<p>Targets: {e(targets)}: {e(syn['message'])}.</p>"]
+        return "\n".join(parts)
     tight = ", ".join(f"{k} {v:.3g}" for k, v in syn["per_class_tightest"].items())
     mc = syn["monte_carlo"]
     parts += [
@@ -135,7 +138,7 @@ def html(result: dict, out_dir, img: Callable[[Path], str]) -> str:
         f"<p>Targets over the workspace: {e(targets)}. The bounds of least total cost (sum of cost / bound, "
         f"costs per class from the tolerance file) meeting them on the linear model at every sample: tightest "
         f"bound per class {e(tight)} (mm, deg); total cost {syn['cost']:.4g} against "
-        f"{syn['cost_of_the_tolerance_file']:.4g} "
+        f"{_f(syn['cost_of_the_tolerance_file'], '.4g')} "
         "for the tolerance file's bounds. Verified by exact corner solves at the worst poses"
         + (
             f" (bounds tightened by {syn['tightened_by']:.3f} to pass)"

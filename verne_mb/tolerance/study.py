@@ -43,12 +43,15 @@ RESULT_FILE = "tolerance.json"
 
 
 def check_targets(targets: dict) -> dict:
-    """Validate synthesis targets (quantity -> largest error, > 0).
+    """Validate synthesis targets (quantity -> largest error, > 0); the quantities not given keep their defaults.
+
+    Returns:
+        every quantity of :data:`verne_mb.tolerance.synthesis.DEFAULT_TARGETS` with its target.
 
     Raises:
         InputError: an unknown quantity or a non-positive or non-finite target (names ``--target``).
     """
-    out = {}
+    out = dict(synthesis.DEFAULT_TARGETS)
     for q, v in targets.items():
         if q not in synthesis.DEFAULT_TARGETS:
             raise InputError(f"--target: unknown quantity {q!r} (known: {', '.join(synthesis.DEFAULT_TARGETS)})")
@@ -104,6 +107,81 @@ def _linear_agreement(machines: list[dict]) -> dict:
     return {k: {"min": float(np.min(v)), "mean": float(np.mean(v)), "max": float(np.max(v))} for k, v in out.items()}
 
 
+#: Seconds to connect to ``--scheduler`` and for a first worker to join it, before giving up.
+SCHEDULER_TIMEOUT_S = 20
+
+
+@contextlib.contextmanager
+def _dask(scheduler: str | None, n_workers: int):
+    """A dask client (:func:`verne_mb.workspace.sweep.dask_client`) whose scheduler is reachable and has a worker.
+
+    Raises:
+        InputError: ``--scheduler`` cannot be reached, does not speak dask,
+            or has no worker within :data:`SCHEDULER_TIMEOUT_S` (naming the option).
+    """
+    import dask
+    import distributed  # noqa: F401 - its defaults must be in dask's config before a key of it is set
+
+    with contextlib.ExitStack() as stack:
+        try:
+            with dask.config.set({"distributed.comm.timeouts.connect": f"{SCHEDULER_TIMEOUT_S}s"}):
+                client = stack.enter_context(sweep.dask_client(scheduler, n_workers))
+            if scheduler:
+                client.wait_for_workers(1, timeout=SCHEDULER_TIMEOUT_S)
+        except Exception as exc:  # noqa: BLE001 - any failure to reach a scheduler is the address's
+            if not scheduler:
+                raise
+            why = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise InputError(f"--scheduler: cannot use the dask scheduler at {scheduler!r}: {why}") from None
+        yield client
+
+
+def _file_cost(tolerances: tl.Tolerances) -> float | None:
+    """The total cost ``sum c / t`` of the tolerance file's bounds (None: a zero bound costs without limit)."""
+    return float(np.sum(tolerances.cost / tolerances.bounds)) if np.all(tolerances.bounds > 0) else None
+
+
+def _synthesis_entry(synth, targets, tolerances, verified, checks, factor, vmachines, vinvalid) -> dict:
+    """The ``synthesis`` entry of ``tolerance.json`` for bounds found and verified."""
+    return {
+        "status": "ok",
+        "targets": targets,
+        "bounds": {name: float(t) for name, t in zip(tl.PARAMETERS, verified)},
+        "per_class_tightest": synthesis.per_class(verified, tl.PARAMETER_CLASSES),
+        "cost": float(np.sum(tolerances.cost / verified)),
+        "cost_of_the_tolerance_file": _file_cost(tolerances),
+        "linear_max": synth["linear_max"],
+        "converged": synth["converged"],
+        "tightened_by": factor,
+        "exact_checks": checks,
+        "monte_carlo": {
+            "machines": vmachines,
+            "invalid_machines": vinvalid,
+            "distributions": montecarlo.distributions(vmachines),
+            "exceeding_a_target": sum(_exceeds(m, targets) for m in vmachines),
+        },
+    }
+
+
+def _unreachable_entry(synth, targets, tolerances) -> dict:
+    """The ``synthesis`` entry when a target is below what the tightest bounds can give: no bounds, no check."""
+    short = [q for q, f in synth["floor"].items() if f > targets[q]]
+    return {
+        "status": "unreachable",
+        "message": "no bounds of at least "
+        f"{synthesis.MIN_BOUND:g} mm or deg meet "
+        + ", ".join(
+            f"--target {q}={targets[q]:g} (every bound at {synthesis.MIN_BOUND:g} gives {synth['floor'][q]:.3g})"
+            for q in short
+        ),
+        "targets": targets,
+        "floor": synth["floor"],
+        "bounds": None,
+        "cost": None,
+        "cost_of_the_tolerance_file": _file_cost(tolerances),
+    }
+
+
 def run(
     base: params.Params,
     tolerances: tl.Tolerances,
@@ -147,7 +225,7 @@ def run(
         raise InputError(f"--verify-machines: expected a count from 0 to {MAX_MACHINES}, got {verify_machines}")
     if seed < 0:
         raise InputError(f"--seed: expected an integer >= 0, got {seed}")
-    targets = check_targets(synthesis.DEFAULT_TARGETS if targets is None else targets)
+    targets = check_targets({} if targets is None else targets)
     total = (n_machines + verify_machines + 1) * plan.samples
     if total > sampling.MAX_SAMPLES:
         raise InputError(f"--machines: {total:.3g} samples in all; at most {sampling.MAX_SAMPLES:.0e}")
@@ -174,11 +252,7 @@ def run(
         ref_spec = montecarlo.reference_spec(base, out)
         deltas = tolerances.draw(np.random.default_rng(seed), n_machines)
         specs = montecarlo.specs(base, deltas, root)
-        with (
-            sweep.dask_client(scheduler, n_workers)
-            if n_workers > 1 or scheduler
-            else contextlib.nullcontext() as client
-        ):
+        with _dask(scheduler, n_workers) if n_workers > 1 or scheduler else contextlib.nullcontext() as client:
             t0, report = stage("sampling the machines")
             errors, worker_s = montecarlo.compute([ref_spec] + specs, plan, collisions, client, report)
             timings["sampling_s"] = time.perf_counter() - t0
@@ -200,14 +274,17 @@ def run(
             timings["linear_and_corners_s"] = time.perf_counter() - t0
             t0 = time.perf_counter()
             synth = synthesis.synthesize(samples.S, tolerances.cost, targets)
-            verified, checks, factor = synthesis.verify(ideal, machine, samples, synth["bounds"], targets)
+            reachable = synth["status"] == "ok"
+            if reachable:
+                verified, checks, factor = synthesis.verify(ideal, machine, samples, synth["bounds"], targets)
             timings["synthesis_s"] = time.perf_counter() - t0
             t0, report = stage("verifying the synthesised bounds")
-            synth_tol = dataclasses.replace(tolerances, bounds=verified)
-            vspecs = montecarlo.specs(
-                base, synth_tol.draw(np.random.default_rng([seed, 1]), verify_machines), out / "verify", prefix="v"
-            )
-            verrors = montecarlo.compute(vspecs, plan, collisions, client, report)[0] if vspecs else {}
+            vspecs, verrors = [], {}
+            if reachable and verify_machines:
+                synth_tol = dataclasses.replace(tolerances, bounds=verified)
+                draws = synth_tol.draw(np.random.default_rng([seed, 1]), verify_machines)
+                vspecs = montecarlo.specs(base, draws, out / "verify", prefix="v")
+                verrors = montecarlo.compute(vspecs, plan, collisions, client, report)[0]
             timings["verification_sampling_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         machines, invalid = _results(specs, errors, ref, plan, collisions)
@@ -232,23 +309,9 @@ def run(
             "sensitivity": study,
             "worst_case_check": worst_checks,
             "linearity": linearity,
-            "synthesis": {
-                "targets": targets,
-                "bounds": {name: float(t) for name, t in zip(tl.PARAMETERS, verified)},
-                "per_class_tightest": synthesis.per_class(verified, tl.PARAMETER_CLASSES),
-                "cost": float(np.sum(tolerances.cost / verified)),
-                "cost_of_the_tolerance_file": float(np.sum(tolerances.cost / np.maximum(tolerances.bounds, 1e-300))),
-                "linear_max": synth["linear_max"],
-                "converged": synth["converged"],
-                "tightened_by": factor,
-                "exact_checks": checks,
-                "monte_carlo": {
-                    "machines": vmachines,
-                    "invalid_machines": vinvalid,
-                    "distributions": montecarlo.distributions(vmachines),
-                    "exceeding_a_target": sum(_exceeds(m, targets) for m in vmachines),
-                },
-            },
+            "synthesis": _synthesis_entry(synth, targets, tolerances, verified, checks, factor, vmachines, vinvalid)
+            if reachable
+            else _unreachable_entry(synth, targets, tolerances),
         }
         if figures:
             t0 = time.perf_counter()
@@ -268,7 +331,7 @@ def text_summary(result: dict, out) -> list[str]:
     """The lines ``verne-mb tolerance`` prints: the headline numbers of ``tolerance.json``."""
     lines = []
     ref = result["reference"]
-    n = len(result["machines"])
+    n = len(result["machines"]) + len(result["invalid_machines"])
     lines.append(
         f"reference (ideal) machine: V(P, tool 0) = {ref['volume_m3']:.5f} m^3 from {ref['feasible_samples']} "
         f"feasible samples; {n} machines drawn ({len(result['invalid_machines'])} invalid), "
@@ -308,11 +371,17 @@ def text_summary(result: dict, out) -> list[str]:
     lines.append("corner deviations at the worst pose, linear / exact: " + "; ".join(worst))
     syn = result["synthesis"]
     targets = ", ".join(f"{k} <= {v:g}" for k, v in syn["targets"].items())
+    if syn["status"] != "ok":
+        lines.append(f"synthesis for {targets}: {syn['status']}: {syn['message']}")
+        lines.append(
+            f"written to {Path(out) / RESULT_FILE}" + (" and the figures beside it" if result.get("figures") else "")
+        )
+        return lines
     tight = ", ".join(f"{k} {v:.3g}" for k, v in syn["per_class_tightest"].items())
     mc = syn["monte_carlo"]
     lines.append(
         f"synthesis for {targets}: tightest bound per class {tight} (mm, deg); cost {syn['cost']:.4g} "
-        f"(the tolerance file's: {syn['cost_of_the_tolerance_file']:.4g}); exact corners within target"
+        f"(the tolerance file's: {_g(syn['cost_of_the_tolerance_file'])}); exact corners within target"
         + (f" after tightening by {syn['tightened_by']:.3f}" if syn["tightened_by"] < 1.0 else "")
         + f"; {mc['exceeding_a_target']} of {len(mc['machines'])} verification machines exceed a target"
     )
@@ -320,6 +389,11 @@ def text_summary(result: dict, out) -> list[str]:
         f"written to {Path(out) / RESULT_FILE}" + (" and the figures beside it" if result.get("figures") else "")
     )
     return lines
+
+
+def _g(value) -> str:
+    """A number for the text summary, or ``unbounded`` for None."""
+    return "unbounded" if value is None else f"{value:.4g}"
 
 
 #: The quantities of the text summary.

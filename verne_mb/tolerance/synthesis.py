@@ -10,8 +10,8 @@ n,
     sum_k |S_n,ok| t_k      <= target_o,  o = alpha, rot_y, rot_z
 
 A convex problem (a convex objective, linear constraints, ``t > 0``),
-solved by scipy's SLSQP on the constraints of the samples that matter,
-found by cutting planes: solve with a few rows, add the most violated rows
+solved through its dual (:func:`_solve`, L-BFGS-B) on the constraints of
+the samples that matter, found by cutting planes: solve with a few rows, add the most violated rows
 of all samples, repeat until none is violated. Then verified exactly
 (:mod:`verne_mb.tolerance.corners`): at the worst poses of the result the
 predicted corner machines are built and solved; where one exceeds its
@@ -25,8 +25,7 @@ import math
 import numpy as np
 from scipy.optimize import minimize
 
-from verne_mb.model.params import MAX_DEVIATION_DEG, MAX_DEVIATION_MM
-from verne_mb.model.tolerances import PARAMETER_UNITS
+from verne_mb.model.tolerances import PARAMETER_LIMITS
 from verne_mb.tolerance import corners
 from verne_mb.tolerance.linear import QUANTITIES, contributions
 
@@ -90,14 +89,31 @@ def synthesize(S: np.ndarray, cost: np.ndarray, targets: dict | None = None, max
         max_rounds: cutting-plane rounds.
 
     Returns:
-        ``{"bounds"`` (48,), ``"cost"`` (sum c / t), ``"rows"`` (constraints kept), ``"rounds"``,
-        ``"converged"`` (no sample violates a target on the linear model), ``"linear_max"`` (the largest
-        linearised worst case of each quantity with these bounds)``}``.
+        ``{"status"``: ``"ok"``, or ``"unreachable"`` when a target cannot be met even with every bound
+        at :data:`MIN_BOUND` (then ``"bounds"`` and ``"cost"`` are None and ``"floor"`` gives, per
+        quantity, the linearised worst case with every bound at :data:`MIN_BOUND`); ``"bounds"`` (48,),
+        ``"cost"`` (sum c / t), ``"rows"`` (constraints kept), ``"rounds"``, ``"converged"`` (no sample
+        violates a target on the linear model), ``"linear_max"`` (the largest linearised worst case of
+        each quantity with these bounds)``}``.
     """
     targets = dict(DEFAULT_TARGETS if targets is None else targets)
     G, b, names = _constraint_rows(S, targets)
     N, m, K = G.shape
-    upper = np.array([MAX_DEVIATION_DEG if u == "deg" else MAX_DEVIATION_MM for u in PARAMETER_UNITS])
+    upper = np.array(PARAMETER_LIMITS)
+    lower = np.full(K, MIN_BOUND)
+    # the rows are >= 0: the smallest bounds give the smallest errors; beyond that no bound meets a target
+    floor = (G @ lower).max(axis=0)
+    if np.any(floor > b):
+        return {
+            "status": "unreachable",
+            "bounds": None,
+            "cost": None,
+            "rows": 0,
+            "rounds": 0,
+            "converged": False,
+            "linear_max": None,
+            "floor": {q: float(f) for q, f in zip(names, floor)},
+        }
     # start: the largest uniform scaling of the upper bounds that meets every row
     t = upper * min(1.0, float(np.min(b / np.maximum((G @ upper).max(axis=0), 1e-300))))
     rows: set[tuple[int, int]] = set()
@@ -117,14 +133,18 @@ def synthesize(S: np.ndarray, cost: np.ndarray, targets: dict | None = None, max
         if not rows:  # the start meets every row: add the tightest of each quantity
             rows = {(int(np.argmax(lhs[:, j])), j) for j in range(m)}
         A = np.array([G[n, j] / b[j] for n, j in sorted(rows)])
-        t = _solve(A, cost, np.full(K, MIN_BOUND), upper)
+        t = _solve(A, cost, lower, upper)
+    converged = converged and bool(np.all(G @ t <= b * (1 + 1e-9)))
+    if not converged:  # out of rounds: the bounds scaled onto every row (feasible, perhaps not least-cost)
+        t = t / max(1.0, float((G @ t / b).max()))
     lhs = G @ t
     return {
+        "status": "ok",
         "bounds": t,
         "cost": float(np.sum(cost / t)),
         "rows": len(rows),
         "rounds": rounds,
-        "converged": converged and bool(np.all(lhs <= b * (1 + 1e-9))),
+        "converged": converged,
         "linear_max": {q: float(lhs[:, j].max()) for j, q in enumerate(names)},
     }
 
