@@ -564,7 +564,7 @@ def _worker_ignores_sigint() -> None:
 
 
 @contextlib.contextmanager
-def _sigint_blocked() -> Iterator[None]:
+def sigint_blocked() -> Iterator[None]:
     """Hold SIGINT back while worker processes start.
 
     The workers begin with it blocked and ignore it before it can interrupt
@@ -579,7 +579,7 @@ def _sigint_blocked() -> Iterator[None]:
 
 def _compute_in_pool(jobs: list[ChunkJob], workers: int, chunk_dir: Path, on_done: Callable[[], None]) -> None:
     ctx = multiprocessing.get_context("fork")
-    with _sigint_blocked():
+    with sigint_blocked():
         pool = ctx.Pool(min(workers, len(jobs)), initializer=_worker_ignores_sigint)
     try:
         for _ in pool.imap_unordered(compute_chunk, jobs):

@@ -27,7 +27,9 @@ import hashlib
 import io
 import itertools
 import json
+import logging
 import math
+import signal
 import time
 from pathlib import Path
 
@@ -309,7 +311,21 @@ def dask_client(scheduler: str | None, n_workers: int):
     if scheduler:
         client = Client(scheduler)
     else:
-        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        # the worker processes inherit SIGINT ignored: a Ctrl-C at the terminal interrupts this process
+        # only, which closes the cluster (and no worker prints a traceback). Blocked meanwhile, a Ctrl-C
+        # during the start waits for the handler to be back.
+        with sampling.sigint_blocked():
+            handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
+            try:
+                cluster = LocalCluster(
+                    n_workers=n_workers,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    silence_logs=logging.ERROR,  # a cancelled task's warning on Ctrl-C is not news
+                )
+            finally:
+                signal.signal(signal.SIGINT, handler)
         client = Client(cluster)
     try:
         yield client
