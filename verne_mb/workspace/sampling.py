@@ -39,7 +39,7 @@ from verne_mb.kinematics.closure import STATUSES
 from verne_mb.model import params as model_params
 from verne_mb.model.params import Params
 from verne_mb.verdict.checker import Checker, constraint_names, judge_batch, solve_batch
-from verne_mb.workspace import pose_error, volumes
+from verne_mb.workspace import boundary, pose_error, volumes
 
 _MM = 1e-3
 FORMAT = 4  # bump when chunk contents change: older runs are then refused, not mixed
@@ -483,7 +483,8 @@ def finish(run: PreparedRun, elapsed: float, workers: int, voxel_mm: float = 8.0
     p, plan, out = run.p, run.plan, run.out
     data = load(out)
     grids: dict = {}
-    summary = summarize(p, plan, data, run.tools, run.collisions, run.ignore, voxel_mm, grids)
+    crossings = boundary_crossings(run, data, workers)
+    summary = summarize(p, plan, data, run.tools, run.collisions, run.ignore, voxel_mm, grids, crossings)
     if meshes:
         # lazy: meshes loads trimesh and scikit-image (about 1 s), needed only by runs writing surfaces
         from verne_mb.workspace import meshes as mesh_io
@@ -517,6 +518,27 @@ def finish(run: PreparedRun, elapsed: float, workers: int, voxel_mm: float = 8.0
     write_feasible(out, p, data, run.tools, run.collisions, run.ignore, plan, errors)
     files.write_json(out / "summary.json", summary)
     return summary
+
+
+def boundary_crossings(run: PreparedRun, data, workers: int) -> list[boundary.Crossings] | None:
+    """For a grid plan, where the feasibility boundary crosses the grid's edges, per tool length.
+
+    Located on the run's own model and assembly map (:func:`boundary.locate`,
+    ``workers`` processes); None for a random plan, whose volumes keep the
+    uncorrected estimate.
+    """
+    plan = run.plan
+    if plan.mode != "grid":
+        return None
+    checker = _checker_for(run.p.source, run.p.raw)
+    path = run.out / MAP_FILE
+    seeds = closure.AssemblyMap.from_arrays(_read_chunk(path)) if _map_ok(path) else assembly_map(checker, plan)
+    names = constraint_names(run.collisions)
+    n = plan.n_per_axis
+    F = np.stack([volumes.feasible_mask(data, t, names, run.ignore).reshape(n, n, n) for t in range(len(run.tools))])
+    return boundary.locate(
+        checker, seeds, plan.rho_min, plan.step_mm, F, run.tools, run.collisions, run.ignore, workers=max(1, workers)
+    )
 
 
 def pose_errors_of_run(p: Params, data, tools, collisions, ignore) -> pose_error.PoseErrors:
@@ -700,13 +722,17 @@ def load(out_dir: str | Path) -> dict[str, np.ndarray]:
 # -- results -----------------------------------------------------------------
 
 
-def summarize(p: Params, plan: Plan, data, tools, collisions, ignore, voxel_mm, grids: dict | None = None) -> dict:
+def summarize(
+    p: Params, plan: Plan, data, tools, collisions, ignore, voxel_mm, grids: dict | None = None, crossings=None
+) -> dict:
     """The ``summary.json`` of a run, from its loaded chunks.
 
     Per tool length (mm) and point (P, U): both volume estimates (m^3, see
     :mod:`verne_mb.workspace.volumes`), the feasible count, the violation
     counts per constraint, the bounds (mm) and the range of alpha (deg).
     ``grids``, if given, receives the voxel occupancy per (tool, point).
+    ``crossings`` (grid plans, :func:`boundary_crossings`): per tool length,
+    the boundary crossings that correct the volume.
     """
     names = constraint_names(collisions)
     N = len(data["index"])
@@ -723,8 +749,9 @@ def summarize(p: Params, plan: Plan, data, tools, collisions, ignore, voxel_mm, 
         feas = volumes.feasible_mask(data, t, names, ignore)
         counts = {n: int(((data["bits"][t] >> k) & 1).sum()) for k, n in enumerate(names)}
         d_pu = p.l_p1 + tool
+        correction = None if crossings is None else volumes.BoundaryCorrection(plan, feas, crossings[t])
         for point in ("P", "U"):
-            estimates, occ = volumes.estimate(p, plan, data, feas, point, d_pu, voxel_mm)
+            estimates, occ = volumes.estimate(p, plan, data, feas, point, d_pu, voxel_mm, correction)
             if grids is not None:
                 grids[(tool, point)] = occ
             pts = volumes.points_of(data, point, d_pu)[feas]

@@ -8,7 +8,12 @@ in the machine frame of the paper (z down).
    sample's share of the stroke box and ``dX/drho`` from the closure Jacobian
    (implicit-function theorem, the platform tangents of a chunk file). Its
    standard error comes from the samples' spread (random plans) or from the
-   eight interleaved half-resolution sub-grids (grid plans).
+   eight interleaved half-resolution sub-grids (grid plans). On a grid plan
+   the cells the feasibility boundary cuts are corrected
+   (:class:`BoundaryCorrection`, from the crossings that
+   :mod:`verne_mb.workspace.boundary` locates on the multibody model): the
+   plain estimate's error is of first order in the grid step, the
+   corrected one's of second order, with an uncertainty that bounds it.
 2. Task-space voxels: a voxel counts when its centre maps, by the closed-form
    inverse kinematics, to slider positions whose sample is feasible. The same
    grid (:class:`Occupancy`) is what the surfaces and the comparison with the
@@ -23,6 +28,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.interpolate import RegularGridInterpolator
+from scipy.ndimage import maximum_filter, uniform_filter
 from scipy.spatial import cKDTree
 
 from verne_mb.exceptions import InputError
@@ -285,8 +291,326 @@ def occupancy(
     return Occupancy(np.array([a[0] for a in axes]), voxel_mm, grid)
 
 
+#: Cells (per side of a cube) of the neighbourhood whose crossings give the boundary's normal.
+NORMAL_WINDOW = 5
+
+
+def _window_sums(arrays: np.ndarray, size: int) -> np.ndarray:
+    """Sums of each of ``arrays`` (k, n, n, n) over the cube of ``size`` cells centred on each cell (0 outside)."""
+    return uniform_filter(arrays, (1, size, size, size), mode="constant") * size**3
+
+
+def _boundary_normals(F: np.ndarray, T: np.ndarray, edges: list, x: list) -> list[np.ndarray]:
+    """Per axis, the unit normal (E, 3) of the feasibility boundary at each crossing, pointing out of the set.
+
+    Args:
+        F: (n, n, n) bool, the verdicts of the cell centres.
+        T: (3, n, n, n), the crossing on the edge from cell i to i + e_a, as a
+            fraction of the edge; NaN where the two ends agree.
+        edges: per axis, the lower cells of the crossings (``np.nonzero``).
+        x: per axis, the positions of the grid's points (in any unit of length).
+
+    The crossings whose lower cell lies in the cube of :data:`NORMAL_WINDOW`
+    cells around a crossing's are fitted by a plane (least squares: the
+    eigenvector of the smallest eigenvalue of their scatter). Its sign, and
+    the normal itself where the fit is degenerate (fewer than four
+    crossings, or all near one line), come from the sum of their outward
+    edge directions, which on a plane is proportional to the normal (edges
+    along axis a cross a plane of unit normal n once per h^2 / |n_a| of its
+    area).
+    """
+    win = min(NORMAL_WINDOW, 2 * ((F.shape[0] - 1) // 2) + 1)
+    grids = np.stack(np.meshgrid(*x, indexing="ij"))
+    # per cell: count, sum of positions, sum of their products (upper triangle), sum of outward directions
+    moments = np.zeros((13,) + F.shape)
+    pairs = [(i, j) for i in range(3) for j in range(i, 3)]
+    for a in range(3):
+        cut = np.isfinite(T[a])
+        pos = grids.copy()
+        if len(x[a]) > 1:
+            spacing = np.diff(x[a], append=x[a][-1]).reshape([-1 if b == a else 1 for b in range(3)])
+            pos[a] += np.where(cut, T[a], 0.0) * spacing
+        moments[0] += cut
+        moments[1:4] += cut * pos
+        for k, (i, j) in enumerate(pairs):
+            moments[4 + k] += cut * pos[i] * pos[j]
+        moments[10 + a] = np.where(cut, np.where(F, 1.0, -1.0), 0.0)  # +1: feasible at the lower end
+    sums = _window_sums(moments, win)
+    normals = []
+    for a in range(3):
+        at = sums[(slice(None),) + edges[a]].T  # (E, 13)
+        k = np.maximum(at[:, 0], 1.0)
+        mean = at[:, 1:4] / k[:, None]
+        scatter = np.empty((len(k), 3, 3))
+        for m, (i, j) in enumerate(pairs):
+            scatter[:, i, j] = scatter[:, j, i] = at[:, 4 + m] / k - mean[:, i] * mean[:, j]
+        lam, vec = np.linalg.eigh(scatter)
+        fit = vec[:, :, 0]
+        crude = at[:, 10:13]
+        size = np.linalg.norm(crude, axis=1)
+        good = (at[:, 0] >= 4) & (lam[:, 1] > 2.0 * np.maximum(lam[:, 0], 0.0))
+        sign = np.where(np.einsum("ei,ei->e", fit, crude) < 0, -1.0, 1.0)
+        nrm = np.full((len(k), 3), 1.0 / math.sqrt(3.0))  # no direction at all: the three axes weigh the same
+        nrm[good] = fit[good] * sign[good, None]
+        rough = ~good & (size > 0)
+        nrm[rough] = crude[rough] / size[rough, None]
+        normals.append(nrm)
+    return normals
+
+
+def _lines(n: int, parity: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """The points of one axis of a grid level, as fine cell indices, and the length (fine cells) each stands for.
+
+    ``parity`` None: the fine grid (every cell, 1 each). 0 or 1: every other
+    cell from that one (cells of 2), plus the first and last fine cells if
+    the stride misses them, so that each level sees the stroke's ends as the
+    fine grid does. Each point stands for the stroke up to half way to its
+    neighbours (from the stroke's ends for the first and last).
+    """
+    if parity is None:
+        sel = np.arange(n)
+    else:
+        sel = np.unique(np.r_[0, np.arange(parity, n, 2), n - 1])
+    x = sel + 0.5
+    bounds = np.r_[0.0, 0.5 * (x[1:] + x[:-1]), float(n)]
+    return sel, bounds
+
+
+@dataclass
+class _Cuts:
+    """The crossings of one grid level, ready to weigh any integrand (see :func:`_cuts`).
+
+    Lengths in fine cells. Attributes:
+        points: per axis, the fine cell indices of the level's points.
+        weight: the level's cells' shares of the stroke box (in fine cells), as a grid.
+        end: per axis, flat index (in the level) of the feasible end of each crossing's edge.
+        behind: per axis, flat index of the point behind that end (-1: none, or not feasible).
+        gap: per axis, the distance to that point.
+        d: per axis, the distance from the feasible end to the crossing.
+        ahead: per axis, the end's cell's extent toward the crossing; back: away from it.
+        factor: per axis, the weight n_a^2 times the line's cross-section.
+        crossings: the number of crossings.
+    """
+
+    points: list
+    weight: np.ndarray
+    end: list
+    behind: list
+    gap: list
+    d: list
+    ahead: list
+    back: list
+    factor: list
+    crossings: int
+
+
+def _cuts(F: np.ndarray, T: np.ndarray, parity=None) -> _Cuts:
+    """The geometry of the boundary correction on the fine grid (``parity`` None) or one of its 8 sub-grids.
+
+    Args:
+        F: (n, n, n) bool, the fine grid's verdicts.
+        T: (3, n, n, n), its crossings (fractions of an edge from the lower cell, NaN where the ends agree).
+        parity: offsets (3 ints, 0 or 1) of the sub-grid of every other cell (cells of 2h, :func:`_lines`).
+
+    A sub-grid edge of two fine edges has, when its ends differ, exactly one
+    fine crossing, which is its own; two crossings inside it (ends alike)
+    are not seen, as a grid of 2h would not see them.
+    """
+    n = F.shape[0]
+    lines = [_lines(n, None if parity is None else parity[a]) for a in range(3)]
+    points = [sel for sel, _ in lines]
+    Fs = F[np.ix_(*points)]
+    length = [np.diff(bounds) for _, bounds in lines]
+    weight = length[0][:, None, None] * length[1][None, :, None] * length[2][None, None, :]
+    Ts = np.full((3,) + Fs.shape, np.nan)
+    for a in range(3):
+        sel = points[a]
+        if len(sel) < 2:
+            continue
+        step = np.diff(sel)  # 1 or 2 fine edges
+        shape = [1, 1, 1]
+        shape[a] = len(step)
+        step = step.reshape(shape)
+        first = T[a][np.ix_(*[sel[:-1] if b == a else points[b] for b in range(3)])]
+        second = T[a][np.ix_(*[np.minimum(sel[:-1] + 1, n - 1) if b == a else points[b] for b in range(3)])]
+        one, two = np.isfinite(first), np.isfinite(second)
+        with np.errstate(invalid="ignore"):
+            ts = np.where(
+                step == 1, first, np.where(one & ~two, 0.5 * first, np.where(two & ~one, 0.5 * (1.0 + second), np.nan))
+            )
+        Ts[a][tuple(slice(0, len(sel) - 1) if b == a else slice(None) for b in range(3))] = ts
+    edges = [np.nonzero(np.isfinite(Ts[a])) for a in range(3)]
+    normals = _boundary_normals(Fs, Ts, edges, [sel + 0.5 for sel in points])
+    end, behind, gap, d, ahead, back, factor = [], [], [], [], [], [], []
+    for a in range(3):
+        x, bounds = points[a] + 0.5, lines[a][1]
+        lower = np.stack(edges[a], axis=1)
+        k = lower[:, a]
+        span = x[np.minimum(k + 1, len(x) - 1)] - x[k]
+        t = Ts[a][edges[a]]
+        low = Fs[edges[a]]  # the feasible end is the lower one
+        c = np.where(low, k, k + 1)
+        b = np.where(low, c - 1, c + 1)
+        has = (b >= 0) & (b < len(x))
+        bc = np.clip(b, 0, len(x) - 1)
+        at_c, at_b = lower.copy(), lower.copy()
+        at_c[:, a], at_b[:, a] = c, bc
+        has &= Fs[tuple(at_b.T)]
+        end.append(np.ravel_multi_index(tuple(at_c.T), Fs.shape))
+        behind.append(np.where(has, np.ravel_multi_index(tuple(at_b.T), Fs.shape), -1))
+        gap.append(np.abs(x[bc] - x[c]))
+        d.append(np.where(low, t, 1.0 - t) * span)
+        ahead.append(np.where(low, bounds[c + 1] - x[c], x[c] - bounds[c]))
+        back.append(np.where(low, x[c] - bounds[c], bounds[np.minimum(c + 1, len(x))] - x[c]))
+        section = np.prod([length[o][lower[:, o]] for o in range(3) if o != a], axis=0)
+        factor.append(normals[a][:, a] ** 2 * section)
+    return _Cuts(points, weight, end, behind, gap, d, ahead, back, factor, sum(len(e[0]) for e in edges))
+
+
+def _corrected(cuts: _Cuts, f: np.ndarray, w_m3: float, tol: float) -> tuple[float, float]:
+    """The boundary-corrected change-of-variables volume on one grid level, and the bisection's share of its error.
+
+    Args:
+        cuts: the level's crossings (:func:`_cuts`).
+        f: (n, n, n) on the fine grid, |det dX/drho| where feasible, else 0.
+        w_m3: the volume of a fine cell, m^3 of slider space.
+        tol: half the bisection bracket, in fine cells.
+
+    Returns:
+        (volume, standard deviation from the bisection), m^3.
+
+    The midpoint rule ``w sum f`` counts a cell whole or not at all. Along a
+    line of cells parallel to axis a, the integral of f over the feasible
+    part is known much better: the feasible cell whose centre lies at a
+    distance D from a crossing, and whose cell reaches s toward it and s'
+    away from it, stands for ``f (s' + D) + g (D^2 - s'^2) / 2`` instead of
+    ``f (s' + s)``, with f linear along the line (slope g from the point
+    behind when that one is feasible, never below 0 at the crossing). Summed
+    over the lines of one axis this is a midpoint rule over the other two
+    axes of exact integrals along the lines: exact on any planar piece of
+    boundary whose normal n has n_a != 0, but of first order where the
+    boundary runs along the lines (n_a -> 0: the length jumps from line to
+    line). Each crossing's correction is therefore weighted by n_a^2 (n the
+    local normal, :func:`_boundary_normals`), which sums to 1 over the three
+    axes: exact on planes, the boundary's curvature and edges left at second
+    order in h. The crossing lies within ``+-tol`` of the bracket's
+    midpoint, taken as uniform (variance ``tol^2 / 3`` per crossing, independent).
+    """
+    fs = f[np.ix_(*cuts.points)]
+    flat = fs.ravel()
+    total = float((cuts.weight * fs).sum())
+    var = 0.0
+    for a in range(3):
+        if not len(cuts.end[a]):
+            continue
+        fc = flat[cuts.end[a]]
+        has = cuts.behind[a] >= 0
+        g = np.zeros(len(fc))
+        g[has] = (fc[has] - flat[cuts.behind[a][has]]) / cuts.gap[a][has]
+        D, s, s_back = cuts.d[a], cuts.ahead[a], cuts.back[a]
+        g = np.maximum(g, -fc / D)  # f stays >= 0 up to the crossing
+        total += float((cuts.factor[a] * (fc * (D - s) + 0.5 * g * (D * D - s_back * s_back))).sum())
+        var += float(((cuts.factor[a] * (fc + g * D) * tol) ** 2).sum()) / 3.0
+    return w_m3 * total, w_m3 * math.sqrt(var)
+
+
+class BoundaryCorrection:
+    """The boundary correction of one tool length on a grid plan, for any point's volume (P or U).
+
+    Args:
+        plan: the run's grid plan.
+        feasible: (N,) bool, the feasible samples of this tool length.
+        crossings: this tool length's crossings (:func:`verne_mb.workspace.boundary.locate`).
+    """
+
+    def __init__(self, plan: Plan, feasible: np.ndarray, crossings):
+        n = plan.n_per_axis
+        F, T = feasible.reshape(n, n, n), crossings.dense(n)
+        self.plan, self.tol = plan, crossings.tol
+        self.fine = _cuts(F, T)
+        self.subgrids = [_cuts(F, T, (i, j, k)) for i in (0, 1) for j in (0, 1) for k in (0, 1)]
+        self.faces = _face_border(F)
+
+    def estimate(self, det: np.ndarray) -> dict:
+        """The corrected volume and its uncertainty, m^3, for ``det`` (N,): |det dX/drho| where feasible, else 0.
+
+        The uncertainty adds in quadrature: the spread of the same estimate
+        on the 8 interleaved sub-grids of cells 2h (the standard error of
+        their mean); the difference between that mean (the estimate at 2h)
+        and the estimate at h (the whole error at h if the estimate were of
+        first order; it is of second order, so this bounds it with room);
+        the bisection tolerance; the half cells between the outermost centres
+        and the stroke's ends, which no level sees into (:func:`_face_border`).
+
+        Returns:
+            ``volume_m3``, ``volume_stderr_m3`` and, under ``boundary``, the parts.
+        """
+        plan = self.plan
+        n, w = plan.n_per_axis, plan.weight_m3
+        f = det.reshape(n, n, n)
+        fine, bisection = _corrected(self.fine, f, w, self.tol)
+        parts = np.array([_corrected(c, f, w, self.tol)[0] for c in self.subgrids])
+        coarse = float(parts.mean())
+        subgrids = float(parts.std(ddof=1) / math.sqrt(8))
+        resolution = abs(coarse - fine)
+        near = 0.5 * maximum_filter(f, size=3, mode="nearest")  # half a cell of the largest f around
+        faces = w * math.sqrt(sum(float((near[m] ** 2).sum()) for m in self.faces) / 3.0)
+        parts_m3 = {"subgrids": subgrids, "resolution": resolution, "bisection": bisection, "faces": faces}
+        return {
+            "volume_m3": fine,
+            "volume_stderr_m3": math.sqrt(sum(v * v for v in parts_m3.values())),
+            "boundary": {
+                "crossings": self.fine.crossings,
+                "bisection_tolerance_mm": self.tol * plan.step_mm,
+                "volume_half_resolution_m3": coarse,
+                "uncertainty_m3": parts_m3,
+            },
+        }
+
+
+def _face_border(F: np.ndarray) -> list[np.ndarray]:
+    """Cells on the faces of the stroke box where the boundary meets the face, as masks (n, n, n), one per face.
+
+    Between the outermost cell centre and the stroke's end lies half a cell
+    that every grid level judges by that centre: a boundary crossing it is
+    not seen. It can only be where the boundary meets the face, i.e. at face
+    cells whose verdict differs from a neighbour's on the face or from the
+    next cell inward. Each such half cell may be wrong by up to its whole
+    volume times the largest f nearby; taken as uniform and independent
+    (variance (f / 2)^2 / 3 in cells), this is the ``faces`` part of the uncertainty.
+    """
+    n = F.shape[0]
+    masks = []
+    for a in range(3):
+        for end, inward in ((0, 1), (n - 1, n - 2)):
+            if n < 2:
+                continue
+            layer = np.take(F, end, axis=a)
+            differs = layer != np.take(F, inward, axis=a)
+            for b in (0, 1):
+                step = np.diff(layer, axis=b)
+                lo = [slice(None)] * 2
+                hi = [slice(None)] * 2
+                lo[b], hi[b] = slice(0, -1), slice(1, None)
+                differs[tuple(lo)] |= step
+                differs[tuple(hi)] |= step
+            mask = np.zeros_like(F)
+            index = [slice(None)] * 3
+            index[a] = end
+            mask[tuple(index)] = differs
+            masks.append(mask)
+    return masks
+
+
 def estimate(
-    p: Params, plan: Plan, data, feasible: np.ndarray, point: str, d_pu_mm: float, voxel_mm: float
+    p: Params,
+    plan: Plan,
+    data,
+    feasible: np.ndarray,
+    point: str,
+    d_pu_mm: float,
+    voxel_mm: float,
+    correction: BoundaryCorrection | None = None,
 ) -> tuple[dict, Occupancy]:
     """Both volume estimates of one point for one tool length.
 
@@ -298,16 +622,28 @@ def estimate(
         point: ``"P"`` or ``"U"``.
         d_pu_mm: distance from P to U, mm.
         voxel_mm: voxel size of the second estimate, mm.
+        correction: for a grid plan, this tool length's
+            :class:`BoundaryCorrection`: the volume is then the corrected one.
 
     Returns:
-        ``({"volume_m3", "volume_stderr_m3", "volume_voxel_m3"}, the voxel grid)``,
-        volumes in m^3.
+        ``({"volume_m3", "volume_stderr_m3", "volume_uncorrected_m3",
+        "volume_uncorrected_stderr_m3", "volume_voxel_m3"[, "boundary"]},
+        the voxel grid)``, volumes in m^3. Without crossings (random plans)
+        the volume is the uncorrected one.
     """
     det = np.zeros(len(feasible))
     det[feasible] = jacobian_det(data["tangent"][feasible], point, d_pu_mm)
     occ = occupancy(p, plan, data, feasible, point, d_pu_mm, voxel_mm)
+    plain = float(plan.weight_m3 * det.sum())
+    plain_se = standard_error(plan, det, data["rho_mm"])
+    out = {"volume_m3": plain, "volume_stderr_m3": plain_se}
+    if correction is not None:
+        out = correction.estimate(det)
     return {
-        "volume_m3": float(plan.weight_m3 * det.sum()),
-        "volume_stderr_m3": standard_error(plan, det, data["rho_mm"]),
+        "volume_m3": out["volume_m3"],
+        "volume_stderr_m3": out["volume_stderr_m3"],
+        "volume_uncorrected_m3": plain,
+        "volume_uncorrected_stderr_m3": plain_se,
         "volume_voxel_m3": occ.volume_m3,
+        **({"boundary": out["boundary"]} if "boundary" in out else {}),
     }, occ
