@@ -11,6 +11,7 @@ import json
 import math
 import re
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -31,15 +32,16 @@ def report_run(tmp_path_factory):
     disagreeing points of each comparison are kept for the cause checks."""
     out = tmp_path_factory.mktemp("report")
     points = {}
-    real = compare.compare_run
+    real = compare.compare_runs
 
-    def recording(p, run_dir, geo, collisions, **kw):
-        result, disagreements = real(p, run_dir, geo, collisions, **kw)
-        points[collisions] = disagreements
-        return result, disagreements
+    def recording(p, run_dirs, geo, **kw):
+        both = real(p, run_dirs, geo, **kw)
+        for m, (_, disagreements) in both.items():
+            points[m] = disagreements
+        return both
 
     mp = pytest.MonkeyPatch()
-    mp.setattr(compare, "compare_run", recording)
+    mp.setattr(compare, "compare_runs", recording)
     try:
         assert cli.main(["report", "--tool", "0", "--tool", "200", "--out", str(out)]) == 0
     finally:
@@ -163,7 +165,7 @@ def test_report_json_holds_every_table_of_the_page(report_dir):
             ) in page, k
     assert html.escape(rep["findings"][:60]) in page
     for f in rep["figures"]:
-        assert (report_dir / f).is_file()
+        assert (report_dir / f["file"]).is_file()
     assert rep["meshes"] and all((report_dir / m).is_file() for m in rep["meshes"])
 
 
@@ -179,10 +181,83 @@ def test_every_number_of_the_model_file_has_a_meaning_and_a_unit():
 
 
 def test_page_is_self_contained(report_dir):
+    """The page opens from disk: every file it references lies in the report folder, nothing on the network."""
     page = (report_dir / "index.html").read_text()
-    assert not re.search(r"<(script|img|link|iframe)[^>]+(src|href)=\"(?!data:)", page, re.I)
+    refs = re.findall(r"<(?:script|img|link|iframe)[^>]+(?:src|href)=\"([^\"]+)\"", page, re.I)
+    assert refs and all(not r.startswith(("http", "/", "file:")) and ".." not in r for r in refs), refs
+    assert all((report_dir / r).is_file() for r in refs), refs
     outside = set(re.findall(r"https?://[^\s\"'<>)&]+", page))
     assert outside <= {"http://www.w3.org/1999/xhtml"}, outside
+
+
+def test_no_path_outside_the_report_or_repository(report_dir):
+    """Neither the page nor report.json names a machine path (the run used a temporary folder)."""
+    for name in ("index.html", "report.json", "compare_coal.json", "compare_paper.json"):
+        text = (report_dir / name).read_text()
+        assert str(report_dir) not in text, name
+        assert not re.search(r"(?<![\w.])/(tmp|root|home|work|usr|var)/", text), name
+
+
+def test_sizes_a_reader_gets(report_dir):
+    """index.html at most 3 MB; page, figures, JSON and meshes at most 50 MB (the cache folder apart)."""
+    assert (report_dir / "index.html").stat().st_size <= 3e6
+    handed = sum(
+        f.stat().st_size
+        for f in report_dir.rglob("*")
+        if f.is_file() and ".cache" not in f.relative_to(report_dir).parts
+    )
+    assert handed <= 50e6, handed
+
+
+def test_every_figure_has_a_caption_that_is_not_its_file_name(report_dir):
+    rep = json.loads((report_dir / "report.json").read_text())
+    page = (report_dir / "index.html").read_text()
+    assert len(rep["figures"]) >= 7
+    for f in rep["figures"]:
+        assert len(f["caption"]) > 80 and Path(f["file"]).name not in f["caption"], f
+        assert html.escape(f["caption"]) in page
+
+
+def test_rerun_with_unchanged_inputs_reuses_every_stage(report_dir):
+    """The same command again computes no stage: each comes from the cache with the same numbers."""
+    before = json.loads((report_dir / "report.json").read_text())
+    assert cli.main(["report", "--tool", "0", "--tool", "200", "--out", str(report_dir)]) == 0
+    after = json.loads((report_dir / "report.json").read_text())
+    stages = {k: v for k, v in after["stages"].items() if k != "page"}
+    assert stages and all(v["from_cache"] for v in stages.values()), stages
+    assert [r["iou"] for r in after["volumes"]] == [r["iou"] for r in before["volumes"]]
+
+
+def test_refined_forward_set_is_the_multibody_verdict_on_its_boundary(report_run, nominal, machine):
+    """Voxels on the boundary of the refined forward set, checked again one by one by the full cold solve
+    (Checker.check, the closed-form inverse kinematics first), have the verdict the grid gives them."""
+    _, points = report_run
+    checker = Checker(machine)
+    rng = np.random.default_rng(3)
+    for model in ("paper", "coal"):
+        for tool, dis in points[model].items():
+            occ, _ = dis["grids"]["P"]
+            edge = compare._edges(occ.grid)
+            idx = np.argwhere(edge)
+            for i in rng.choice(len(idx), size=12, replace=False):
+                P = occ.origin_mm + idx[i] * occ.voxel_mm
+                rho, _, ok = analytic.ik(*P, nominal)
+                feasible = bool(ok) and checker.check(rho, tool, model, margins=False).feasible
+                assert feasible == bool(occ.grid[tuple(idx[i])]), (model, tool, P)
+
+
+def test_tool_tips_taken_back_to_P_per_column_give_the_same_strokes(nominal):
+    """The comparison's shortcut for tool tips (one fixed point per vertical column) against the
+    pointwise inverse kinematics of each tool tip."""
+    from verne_mb.kinematics import inverse
+
+    rng = np.random.default_rng(1)
+    x, y = np.round(rng.uniform(-300, 200, 200) / 8) * 8, np.round(rng.uniform(-300, 300, 200) / 8) * 8
+    U = np.c_[np.repeat(x, 6), np.repeat(y, 6), rng.uniform(900, 1450, 1200)]
+    a, ok_a = inverse.strokes_of_many_points(nominal, U, 250.0)
+    b, ok_b = compare._strokes(nominal, U, 250.0)
+    assert ok_a.sum() > 600 and (ok_a == ok_b).all()
+    assert np.nanmax(np.abs(a - b)) < 1e-9
 
 
 @pytest.mark.skipif(BROWSER is None, reason="no Chromium installed (.ci/run installs Debian's chromium)")
@@ -215,3 +290,47 @@ def test_compare_command_writes_compare_json(tmp_path, capsys):
         "causes",
     }
     assert [r["point"] for r in c["results"]] == ["P", "U"] and all(keys <= set(r) for r in c["results"])
+
+
+def test_stage_runner_recomputes_only_what_depends_on_a_changed_input(tmp_path):
+    """Two stages, b reading a: a rerun computes nothing; a new input of b recomputes b only; a new input
+    of a recomputes both (b's key holds a's); the results come back equal from the compressed cache."""
+    from verne_mb.report.stages import Runner, Stage
+
+    calls = []
+
+    def run(inputs_a, inputs_b):
+        r = Runner(tmp_path / "cache")
+        a = r.run(Stage("a", inputs_a, lambda prog: calls.append("a") or np.arange(5)))
+        b = r.run(Stage("b", inputs_b, lambda prog: calls.append("b") or {"sum": int(a.sum())}, after=("a",)))
+        return a, b, r
+
+    a, b, _ = run({"x": 1}, {"y": 1})
+    assert calls == ["a", "b"] and b == {"sum": 10}
+    a2, b2, r = run({"x": 1}, {"y": 1})
+    assert calls == ["a", "b"] and (a2 == a).all() and b2 == b
+    assert all(from_cache for _, from_cache in r.times.values())
+    run({"x": 1}, {"y": 2})
+    assert calls == ["a", "b", "b"]
+    run({"x": 2}, {"y": 2})
+    assert calls == ["a", "b", "b", "a", "b"]
+    assert len(list((tmp_path / "cache").glob("*.pkl.gz"))) == 2  # one result kept per stage
+
+
+def test_place_of_the_largest_coal_distance_is_a_collision_the_paper_does_not_see(report_dir, nominal, machine):
+    """Where the coal rows' Hausdorff distance is reached: the far voxel of the forward set is feasible on the
+    multibody model, the point midway to the geometric boundary collides (coal) but passes the paper's
+    inequalities, so the geometric method keeps it: checked again by the full cold solve."""
+    checker = Checker(machine)
+    c = json.loads((report_dir / "compare_coal.json").read_text())
+    for r in c["results"]:
+        if r["point"] != "P" or r["hausdorff_on"] != "sampled":
+            continue
+        at, to = np.array(r["hausdorff_at_mm"]), np.array(r["hausdorff_to_mm"])
+        assert abs(np.linalg.norm(at - to) - r["hausdorff_mm"]) < 1e-6
+        rho, _, ok = analytic.ik(*at, nominal)
+        assert ok and checker.check(rho, r["tool_mm"], "coal", margins=False).feasible, r
+        rho, _, ok = analytic.ik(*(0.5 * (at + to)), nominal)
+        coal = checker.check(rho, r["tool_mm"], "coal", margins=False)
+        assert ok and "collision" in coal.violations and coal.collisions, r
+        assert checker.check(rho, r["tool_mm"], "paper", margins=False).feasible, r

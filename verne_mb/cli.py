@@ -260,7 +260,13 @@ def _build_parser() -> argparse.ArgumentParser:
         help="grid step of the forward sampling, mm (default 20; finer is slower)",
     )
     _add_tool_lengths(rep)
-    rep.add_argument("--workers", metavar="N", type=int, default=None, help="sampling worker processes")
+    rep.add_argument("--workers", metavar="N", type=int, default=None, help="worker processes (default: the cores)")
+    rep.add_argument(
+        "--cache",
+        metavar="DIR",
+        default=None,
+        help="folder of the stages' results, reused by a rerun with the same inputs (default <out>/.cache)",
+    )
 
     sens = sub.add_parser(
         "sensitivity",
@@ -992,20 +998,38 @@ def _cmd_report(args) -> int:
 
     p = _load_params(args)
     tools = _step_and_tools(args, p)
-    bar = tqdm(total=6, unit="stage", desc="report", file=sys.stderr, disable=None, leave=False)
+    bar = None
+    terminal = sys.stderr.isatty()
 
-    def progress(label, done, total):
-        bar.total = total
-        bar.set_postfix_str(label)
-        bar.update(done - bar.n)
+    def progress(event) -> None:
+        # a bar per stage on a terminal (the stage and its progress inside it); a log line per stage elsewhere
+        nonlocal bar
+        if event.kind == "start" and terminal:
+            if bar is not None:
+                bar.close()
+            bar = tqdm(desc=event.stage, file=sys.stderr, leave=False, bar_format="{desc} {elapsed}")
+        elif event.kind == "progress" and bar is not None and bar.desc == event.stage:
+            if bar.total != event.total:
+                bar.reset(total=event.total)
+                bar.bar_format = None
+            bar.update(event.done - bar.n)
+        elif event.kind == "end":
+            if bar is not None and bar.desc == event.stage:
+                bar.close()
+                bar = None
+            how = "reused from the cache" if event.from_cache else "computed"
+            sys.stderr.write(f"report: {event.stage} {how} in {event.seconds:.1f} s\n")
 
     try:
-        rep = report.build(p, args.out, step_mm=args.step, tools=tools, workers=args.workers, progress=progress)
+        rep = report.build(
+            p, args.out, step_mm=args.step, tools=tools, workers=args.workers, progress=progress, cache_dir=args.cache
+        )
     except KeyboardInterrupt:
         sys.stderr.write(f"verne-mb: interrupted; rerun the same command to resume the sampling in {args.out}\n")
         return 130
     finally:
-        bar.close()
+        if bar is not None:
+            bar.close()
     _emit(
         args,
         {
@@ -1013,6 +1037,7 @@ def _cmd_report(args) -> int:
             "index": str(Path(args.out) / "index.html"),
             "findings": rep["findings"],
             "elapsed_s": rep["elapsed_s"],
+            "stages": rep["stages"],
         },
         f"{rep['findings']}\n\nwrote {Path(args.out) / 'index.html'} ({rep['elapsed_s']:.0f} s)",
     )

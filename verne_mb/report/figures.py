@@ -9,7 +9,6 @@ never half written. Lengths in mm, angles in degrees, the paper's frame
 from __future__ import annotations
 
 import io
-import math
 from pathlib import Path
 
 import numpy as np
@@ -102,12 +101,14 @@ def volume_figure(tables, path: Path) -> Path:
 def slice_figure(gm, ws, runs, disagreements, tool, heights, step_mm, path: Path, models) -> Path:
     """Horizontal slices z = const of the workspace of P, one row per interference model.
 
-    Each slice shows the feasible forward samples, the geometric method's
-    kept arcs (grey) and the disagreeing points coloured by cause.
+    Each slice shows the feasible forward samples, the boundary of the
+    geometric method's workspace (black line, its classifier on a 4 mm grid)
+    and the disagreeing points coloured by cause.
 
     Args:
         gm: the geometric model (:class:`verne_mb.geometric.method.GeometricModel`).
-        ws: a scan of it holding ``tool`` (:func:`verne_mb.geometric.method.scan`).
+        ws: a scan of it holding ``tool`` (:func:`verne_mb.geometric.method.scan`): its heights are the
+            slices' (the nearest to each of ``heights``).
         runs: per model, (loaded sampling output, feasible mask).
         disagreements: per model and tool, the points in one set only and
             their causes (from :func:`verne_mb.report.compare.compare_run`).
@@ -126,17 +127,26 @@ def slice_figure(gm, ws, runs, disagreements, tool, heights, step_mm, path: Path
         sharey=True,
         squeeze=False,
     )
-    rows = ws.f1[tool]
+    from verne_mb.geometric import method as geometric
+
+    # the geometric method's workspace in each slice, on a 4 mm grid of (x, y): its boundary is drawn
+    allP = np.vstack([runs[m][0]["pose"][runs[m][1], :3] for m in models])
+    xs = np.arange(allP[:, 0].min() - 40, allP[:, 0].max() + 40, 4.0)
+    ys = np.arange(allP[:, 1].min() - 40, allP[:, 1].max() + 40, 4.0)
+    X, Y = np.meshgrid(xs, ys)
+    zs_of = [ws.z[int(np.argmin(np.abs(ws.z - z0)))] for z0 in heights]
+    inside_of = {
+        zs: geometric.classify_columns(gm, X.ravel(), Y.ravel(), np.full((X.size, 1), zs), tool)[:, 0].reshape(X.shape)
+        for zs in set(zs_of)
+    }
     for i, model in enumerate(models):
         data, feas = runs[model]
         dis = disagreements[model][tool]
-        for j, z0 in enumerate(heights):
+        for j, zs in enumerate(zs_of):
             ax = axes[i, j]
-            zs = ws.z[int(np.argmin(np.abs(ws.z - z0)))]
-            for _, a_deg, x0, _, x1, _ in rows[np.isclose(rows[:, 0], zs)][::2]:
-                c, a, beta = gm.ellipse(math.radians(a_deg))
-                x = np.linspace(min(x0, x1), max(x0, x1), 20)
-                ax.plot(x, beta * np.sqrt(np.clip(1 - ((x - c) / a) ** 2, 0, 1)), color="0.75", lw=0.5)
+            if inside_of[zs].any():
+                ax.contour(X, Y, inside_of[zs].astype(float), levels=[0.5], colors="k", linewidths=1.2)
+            ax.plot([], [], "k-", lw=1.2, label="geometric method: boundary")
             P = data["pose"][feas, :3]
             near = np.abs(P[:, 2] - zs) <= step_mm / 2
             ax.scatter(P[near, 0], P[near, 1], s=3, color="tab:blue", label="forward samples")
@@ -163,7 +173,7 @@ def slice_figure(gm, ws, runs, disagreements, tool, heights, step_mm, path: Path
             handles, labels = ax.get_legend_handles_labels()
             uniq = dict(zip(labels, handles))
             ax.legend(uniq.values(), uniq.keys(), fontsize=6, loc="upper right")
-    fig.suptitle(f"Slices of the workspace of P (tool {tool:g} mm): grey arcs = geometric method")
+    fig.suptitle(f"Slices of the workspace of P (tool {tool:g} mm): black line = geometric method's boundary")
     fig.tight_layout()
     return _save(fig, path, 90)
 

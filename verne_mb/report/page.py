@@ -1,34 +1,46 @@
 """The verification report: forward sampling against the geometric method.
 
-``build(p, out_dir)`` runs forward sampling in both interference models,
-the geometric method and the comparison for the model's tool lengths, and
-writes ``index.html`` (one self-contained page: tables, figures as inline
-PNG, the 3-D viewer), ``report.json`` (every table of the page), the PNG
-figures and the workspace meshes (STL, in the sampling directories).
-Lengths in mm, volumes in m^3, angles in degrees.
+``build(p, out_dir)`` runs the report's stages (:mod:`verne_mb.report.stages`):
+forward sampling in both interference models, the geometric method, the
+comparison of both with it, the singularity margins; each is kept in the
+cache folder (default ``<out>/.cache``) and reused by a rerun whose inputs
+are unchanged. It writes what a reader needs: ``index.html`` (the page; its
+figures are the PNG files of ``figures/``, its 3-D viewer ``viewer.html``),
+``report.json`` (every table of the page), ``compare_<model>.json`` and the
+workspace surfaces of the coal model (``meshes/``, STL in mm). Lengths in
+mm, volumes in m^3, angles in degrees.
 """
 
 from __future__ import annotations
 
-import base64
+import datetime
 import html
-import json
+import importlib.metadata
 import math
+import shutil
+import subprocess
 import time
 from pathlib import Path
 
 import numpy as np
 
+import verne_mb
 from verne_mb import files
 from verne_mb.geometric import method as geometric
 from verne_mb.kinematics import closure
 from verne_mb.model import symbols
 from verne_mb.model.params import Params
 from verne_mb.report import analysis, compare, figures, viewer
+from verne_mb.report.stages import Runner, Stage, code_digest, digest
 from verne_mb.verdict.checker import Checker
 from verne_mb.workspace import sampling, volumes
 
 MODELS = ("paper", "coal")
+#: Points of each workspace cloud drawn in the 3-D viewer (a random subset of the feasible samples).
+VIEWER_POINTS = 12_000
+#: The packages whose versions the page states.
+PACKAGES = ("pin", "coal", "numpy", "scipy", "shapely", "matplotlib", "meshcat", "scikit-image", "trimesh")
+_REPO = Path(verne_mb.__file__).resolve().parents[1]
 
 
 def findings(tables, compare_results) -> str:
@@ -52,63 +64,298 @@ def findings(tables, compare_results) -> str:
             for k, v in r["causes"].items():
                 causes_coal[k] = causes_coal.get(k, 0) + v
     hd = max((r["hausdorff_mm"] for r in coal if r["hausdorff_mm"] is not None), default=math.nan)
+
+    def checked(model_rows):
+        return sum(r.get("sampled_poses", 0) + r.get("geometric_points", 0) for r in model_rows)
+
     text = (
         f"With the paper's interference model (the inequalities of its section C), forward sampling of "
         f"the multibody model and the paper's geometric method agree: the volumes of P differ by at most "
         f"{100 * max(dv):.2f}% over the tool lengths, and the intersection over union of the two sets is at "
-        f"least {iou_paper:.4f}. The points in one set only are explained by "
+        f"least {iou_paper:.4f}. Of the {checked(paper)} points checked one by one over the tool lengths, those "
+        "in one set only are explained by "
         + (", ".join(f"{k} ({v})" for k, v in sorted(causes_paper.items(), key=lambda kv: -kv[1])) or "nothing")
         + ". With the real shapes checked by coal, the machine reaches "
         + ", ".join(f"{100 * (1 - f):.1f}%" for _, f in loss)
         + " of the geometric method's volume of P for tool lengths "
         + ", ".join(f"{t:g}" for t, _ in loss)
-        + " mm; the disagreements are "
+        + f" mm; of its {checked(coal)} points checked one by one, the disagreements are "
         + (", ".join(f"{k} ({v})" for k, v in sorted(causes_coal.items(), key=lambda kv: -kv[1])) or "none")
-        + f", and the two boundaries lie up to {hd:.0f} mm apart. 'collision' marks workspace that the "
-        "geometric method claims but where a rod, the platform, the spindle or the tool meets the hood, the "
-        "table, a guideway or a carriage; 'coal_allows' marks poses the paper's box excludes (Eq. 7, 9 at "
-        "alpha = 0) that touch nothing."
+        + f", and the two boundaries lie up to {hd:.0f} mm apart ({_hausdorff_sentence(coal)}). 'collision' "
+        "marks workspace that the geometric method claims but where a rod, the platform, the spindle or the tool "
+        "meets the hood, the table, a guideway or a carriage; 'coal_allows' marks poses the paper's box excludes "
+        "(Eq. 7, 9 at alpha = 0) that touch nothing."
     )
     return text
 
 
-def build(p: Params, out_dir, *, step_mm: float = 20.0, tools=None, workers=None, progress=None) -> dict:
-    """Run everything and write the report; returns ``report.json``'s object.
+def _hausdorff_sentence(rows) -> str:
+    """Where the largest Hausdorff distance of ``rows`` lies and what the multibody verdict fails there."""
+    rows = [r for r in rows if r.get("hausdorff_mm") is not None and r.get("hausdorff_at_mm")]
+    if not rows:
+        return "no distance"
+    r = max(rows, key=lambda r: r["hausdorff_mm"])
+    at, to = r["hausdorff_at_mm"], r["hausdorff_to_mm"]
+    side = "forward-sampled" if r["hausdorff_on"] == "sampled" else "geometric"
+    other = "geometric" if side == "forward-sampled" else "forward-sampled"
+    why = ", ".join(r.get("hausdorff_violations") or []) or "nothing"
+    return (
+        f"largest at tool {r['tool_mm']:g} mm, point {r['point']}: the {side} boundary at x = {at[0]:.0f}, "
+        f"y = {at[1]:.0f}, z = {at[2]:.0f} mm lies {r['hausdorff_mm']:.0f} mm from the {other} boundary, "
+        f"whose nearest voxel is at x = {to[0]:.0f}, y = {to[1]:.0f}, z = {to[2]:.0f} mm; between the two the "
+        f"multibody verdict fails {why}"
+    )
+
+
+def _xyz(v) -> str:
+    return "-" if not v else ", ".join(f"{c:.0f}" for c in v)
+
+
+def _hausdorff_rows(rows) -> str:
+    e = html.escape
+    return "".join(
+        f"<tr><td>{r['tool_mm']:g}</td><td>{r['point']}</td><td>{_hausdorff(r['hausdorff_mm'])}</td>"
+        f"<td>{e(r.get('hausdorff_on') or '-')}</td><td>{_xyz(r.get('hausdorff_at_mm'))}</td>"
+        f"<td>{_xyz(r.get('hausdorff_to_mm'))}</td>"
+        f'<td class="text">{e(", ".join(r.get("hausdorff_violations") or []) or "nothing")}</td></tr>'
+        for r in rows
+    )
+
+
+def _hausdorff_common(rows) -> str:
+    """A sentence on what every row's farthest place has in common (from the numbers)."""
+    rows = [r for r in rows if r.get("hausdorff_at_mm")]
+    if not rows:
+        return ""
+    common = set(rows[0].get("hausdorff_violations") or [])
+    for r in rows[1:]:
+        common &= set(r.get("hausdorff_violations") or [])
+    d = [r["hausdorff_mm"] for r in rows]
+    z_p = [r["hausdorff_at_mm"][2] for r in rows if r["point"] == "P"]
+    text = f"The largest distance is {min(d):.0f} to {max(d):.0f} mm over these rows"
+    if z_p:
+        text += f"; for P its place lies at z = {min(z_p):.0f} to {max(z_p):.0f} mm"
+    if common:
+        pairs = sorted(c for c in common if "-" in c)
+        text += (
+            ", and in every row the multibody verdict fails "
+            + ", ".join(sorted(common))
+            + " there"
+            + (
+                f": the real shapes ({', '.join(pairs)}) cut off workspace that the paper's inequalities "
+                "(Eqs. 7, 9: the platform's top against the hood, the tool tip against the table) keep"
+                if pairs
+                else ""
+            )
+        )
+    return text + "."
+
+
+def _model_digest(p: Params) -> str:
+    return digest(p.raw)
+
+
+def _relative(path) -> str:
+    """A path as the report may print it: relative to the repository, else its file name only."""
+    if path is None:
+        return "the nominal model"
+    path = Path(path).resolve()
+    try:
+        return str(path.relative_to(_REPO))
+    except ValueError:
+        return path.name
+
+
+def provenance() -> dict:
+    """The date, the commit of the repository (if any) and the package versions."""
+    try:
+        commit = subprocess.run(
+            ["git", "-C", str(_REPO), "rev-parse", "--short=12", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=False,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(_REPO), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=False,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        commit, dirty = "", ""
+    versions = {"verne_mb": verne_mb.__version__}
+    for name in PACKAGES:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    return {
+        "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "commit": (commit + (" (with local changes)" if dirty else "")) if commit else "unknown (not a git checkout)",
+        "versions": versions,
+    }
+
+
+def build(
+    p: Params,
+    out_dir,
+    *,
+    step_mm: float = 20.0,
+    tools=None,
+    workers=None,
+    progress=None,
+    cache_dir=None,
+) -> dict:
+    """Run the stages and write the report; returns ``report.json``'s object.
 
     Args:
         p: the model.
         out_dir: the report directory.
         step_mm: grid step of the forward sampling (both models), mm.
         tools: tool lengths l_u, mm (default: the model's).
-        workers: sampling worker processes.
-        progress: called with (stage label, done, total).
+        workers: worker processes (sampling and comparison; default the cores).
+        progress: called with every :class:`verne_mb.report.stages.Event`.
+        cache_dir: the cache folder (default ``<out_dir>/.cache``).
     """
+    t0 = time.perf_counter()
     out = files.prepare_directory(out_dir, "--out")
     figs = out / "figures"
     figs.mkdir(exist_ok=True)
+    runner = Runner(Path(cache_dir) if cache_dir is not None else out / ".cache", progress)
+    workers = sampling.check_workers(workers)
     tools = tuple(float(t) for t in (tools if tools is not None else p.tool_lengths))
-    t0 = time.perf_counter()
     plan = sampling.Plan.make(p, step_mm=step_mm)
+    model = _model_digest(p)
+
+    # -- the stages: name, inputs, work, the stages read --------------------------------
+    run_dirs = {}
     summaries = {}
-    stages = 2 * len(MODELS) + 2
-    stage = 0
+    code_sampling = code_digest("model", "kinematics", "verdict", "workspace")
+    # the geometric method (one process) runs beside the sampling (its workers)
+    geo_stage = Stage("geometric", {"model": model, "tools": tools, "code": code_digest("geometric")}, None)
+    geo_dir = runner.directory(geo_stage)
+    geo_stage.run = lambda prog: geometric.run(p, tools, geo_dir)
+    geo_stage.valid = lambda: all((geo_dir / f).is_file() for f in ("fig13_regions.png", "summary.json"))
+    geo_result = runner.start(geo_stage)
+    for m in MODELS:
+        inputs = {"model": model, "plan": plan.describe(), "tools": tools, "collisions": m, "code": code_sampling}
+        stage = Stage(f"sample_{m}", inputs, None)
+        run_dirs[m] = runner.directory(stage)
+        stage.run = lambda prog, m=m: sampling.run(p, plan, tools, m, run_dirs[m], workers=workers, progress=prog)
+        stage.valid = lambda m=m: (run_dirs[m] / "summary.json").is_file()
+        summaries[m] = runner.run(stage)
+    geo = geo_result()
+    both = runner.run(
+        Stage(
+            "compare",
+            {
+                "voxel_mm": compare.VOXEL_MM,
+                "n_geometric": 20000,
+                "tol_mm": 0.5,
+                "code": code_digest("report/compare.py"),
+            },
+            lambda prog: compare.compare_runs(p, run_dirs, geo, workers=workers, progress=prog),
+            after=("sample_paper", "sample_coal", "geometric"),
+        )
+    )
+    comparisons = {m: both[m][0] for m in MODELS}
+    disagreements = {m: both[m][1] for m in MODELS}
+    names = {m: summaries[m]["constraints"] for m in MODELS}
+    loaded: dict = {}
 
-    def tick(label):
-        nonlocal stage
-        stage += 1
-        if progress:
-            progress(label, stage, stages)
+    def run_data(m):
+        """The loaded run of model m and its feasible samples for the first tool (loaded once, when needed)."""
+        if m not in loaded:
+            d = sampling.load(run_dirs[m])
+            loaded[m] = (d, volumes.feasible_mask(d, 0, names[m], ()))
+        return loaded[m]
 
-    for model in MODELS:
-        summaries[model] = sampling.run(p, plan, tools, model, out / f"sample_{model}", workers=workers)
-        tick(f"sampled ({model})")
-    geo = geometric.run(p, tools, out / "geometric")
-    tick("geometric method")
-    comparisons, disagreements = {}, {}
-    for model in MODELS:
-        comparisons[model], disagreements[model] = compare.compare_run(p, out / f"sample_{model}", geo, model)
-        files.write_json(out / f"compare_{model}.json", comparisons[model])
-        tick(f"compared ({model})")
+    checker = Checker(closure.build(p))
+    margins = runner.run(
+        Stage(
+            "margins",
+            {"n": 1500, "seed": 0, "code": code_digest("kinematics", "report/analysis.py")},
+            lambda prog: analysis.singularity_margins(checker.machine, *run_data("coal")),
+            after=("sample_coal",),
+        )
+    )
+    gm = geometric.GeometricModel(p)
+    scan = runner.run(
+        Stage(
+            "slice_scan",
+            {
+                "model": model,
+                "tool": tools[0],
+                "dz": 5.0,
+                "dalpha_deg": 0.2,
+                "dt_mm": 1.0,
+                "code": code_digest("geometric"),
+            },
+            lambda prog: geometric.scan(gm, (tools[0],), dz=5.0, dalpha_deg=0.2, dt_mm=1.0),
+        )
+    )
+    tables = _tables(comparisons, summaries)
+    fig_stage = Stage(
+        "figures",
+        {"step_mm": step_mm, "code": code_digest("report/figures.py", "report/page.py", "report/analysis.py")},
+        None,
+        after=("compare", "margins", "slice_scan", "geometric"),
+    )
+    fig_dir = runner.directory(fig_stage)
+
+    def draw(prog):
+        fig_dir.mkdir(parents=True, exist_ok=True)
+        made = _figures(p, fig_dir, tables, gm, scan, run_data, disagreements, tools, step_mm, names, margins)
+        made += _copy_geometric_figures(geo, geo_dir, fig_dir)
+        return [(f.name, caption) for f, caption in made]
+
+    fig_stage.run = draw
+    fig_stage.valid = lambda: fig_dir.is_dir()
+    fig_list = runner.run(fig_stage)
+    view_stage = Stage(
+        "viewer",
+        {"points": VIEWER_POINTS, "model": model, "tool": tools[0], "code": code_digest("report/viewer.py")},
+        None,
+        after=("sample_coal",),
+    )
+    view_dir = runner.directory(view_stage)
+
+    def scene(prog):
+        snap = viewer.snapshot(checker, p.home_rho, tools[0])
+        snap.workspace(run_dirs["coal"], max_points=VIEWER_POINTS)
+        view_dir.mkdir(parents=True, exist_ok=True)
+        snap.save(view_dir / "viewer.html", legend=viewer.legend_html(tools[0], "coal"))
+
+    view_stage.run = scene
+    view_stage.valid = lambda: (view_dir / "viewer.html").is_file()
+    runner.run(view_stage)
+
+    # -- what the reader gets: copies and the page (fast, every run) ------------------------
+    t_page = time.perf_counter()
+    report = _report(p, plan, tools, summaries, geo, comparisons, tables, margins)
+    for name, _ in fig_list:
+        shutil.copyfile(fig_dir / name, figs / name)
+    shutil.copyfile(view_dir / "viewer.html", out / "viewer.html")
+    meshes = _copy_meshes(run_dirs["coal"], out / "meshes")
+    for m in MODELS:
+        files.write_json(out / f"compare_{m}.json", _plain(comparisons[m]))
+    report["figures"] = [{"file": f"figures/{name}", "caption": c} for name, c in fig_list]
+    report["meshes"] = meshes
+    runner.times["page"] = (time.perf_counter() - t_page, False)
+    report["stages"] = {
+        k: {"seconds": round(s, 2), "cpu_s": round(runner.cpu.get(k, s), 2), "from_cache": c}
+        for k, (s, c) in runner.times.items()
+    }
+    report["elapsed_s"] = time.perf_counter() - t0
+    files.write_json(out / "report.json", _plain(report))
+    files.write_text(out / "index.html", _page(report))
+    return report
+
+
+def _tables(comparisons: dict, summaries: dict) -> list[dict]:
+    """The rows of the volume table: one per model, tool length and point."""
     tables = []
     for model in MODELS:
         for r in comparisons[model]["results"]:
@@ -118,81 +365,139 @@ def build(p: Params, out_dir, *, step_mm: float = 20.0, tools=None, workers=None
             tables.append(
                 {
                     "model": model,
-                    **{
-                        k: r[k]
-                        for k in (
-                            "tool_mm",
-                            "point",
-                            "volume_sampled_m3",
-                            "volume_geometric_m3",
-                            "iou",
-                            "hausdorff_mm",
-                            "only_sampled",
-                            "only_geometric",
-                        )
-                    },
+                    **{k: v for k, v in r.items() if k != "causes"},
                     "volume_stderr_m3": s["volume_stderr_m3"],
                     "difference_pct": 100 * (r["volume_sampled_m3"] / r["volume_geometric_m3"] - 1),
                     "causes": r["causes"],
-                    "mesh": s.get("mesh", {}).get("stl"),
+                    "mesh": f"meshes/{Path(s['mesh']['stl']).name}" if model == "coal" and s.get("mesh") else None,
                 }
             )
-    fig_list = [figures.volume_figure(tables, figs / "volumes.png")]
-    data0 = {m: sampling.load(out / f"sample_{m}") for m in MODELS}
-    names = {m: summaries[m]["constraints"] for m in MODELS}
-    feas0 = {m: volumes.feasible_mask(data0[m], 0, names[m], ()) for m in MODELS}
-    gm = geometric.GeometricModel(p)
-    ws = geometric.scan(gm, (tools[0],), dz=5.0, dalpha_deg=0.2, dt_mm=1.0)
-    lo, hi = gm.I2(0.0)
-    z_lo, z_hi = gm.z_range(tools[0])
-    heights = (max(z_lo + 20, lo - 30), 0.5 * (lo + hi), min(hi + 120, z_hi - 20))
-    fig_list.append(
-        figures.slice_figure(
-            gm,
-            ws,
-            {m: (data0[m], feas0[m]) for m in MODELS},
-            disagreements,
-            tools[0],
-            heights,
-            step_mm,
-            figs / "slices.png",
-            MODELS,
-        )
-    )
-    binding = analysis.binding_constraints(data0["coal"], 0, feas0["coal"], names["coal"], (p.rho_min, p.rho_max))
-    fig_list.append(figures.binding_figure(data0["coal"], feas0["coal"], binding, figs / "binding.png", step_mm))
-    checker = Checker(closure.build(p))
-    margins = analysis.singularity_margins(checker.machine, data0["coal"], feas0["coal"])
-    fig_list.append(figures.singularity_figure(data0["coal"], margins, figs / "singularity.png"))
-    fig_list += [out / "geometric" / f for f in geo.get("figures", [])]
-    snap = viewer.snapshot(checker, p.home_rho, tools[0], out / "sample_coal")
-    snap.save(out / "viewer.html")
-    text = findings(tables, comparisons)
+    return tables
+
+
+def _report(p, plan, tools, summaries, geo, comparisons, tables, margins) -> dict:
     parameters = {k: v for k, v in p.raw.items() if not isinstance(v, dict)}
-    report = {
+    return {
         "title": "VERNE parallel module: multibody workspace against the paper's geometric method",
+        "provenance": provenance(),
         "model": {
-            "source": p.source,
+            "source": _relative(p.source),
             "provenance": p.provenance,
             "parameters_mm_deg": parameters,
             "symbols": _symbol_table(parameters),
             "housings_deg": p.housings,
             "glk": {"delta_deg": p.glk_delta_deg, "beta_max_deg": p.glk_beta_max_deg},
         },
-        "sampling": {"plan": plan.describe(), "status_counts": {m: summaries[m]["status_counts"] for m in MODELS}},
+        "sampling": {
+            "plan": plan.describe(),
+            "tools_mm": list(tools),
+            "status_counts": {m: summaries[m]["status_counts"] for m in MODELS},
+            "statuses": {m: summaries[m].get("statuses", summaries[m]["status_counts"]) for m in MODELS},
+            "samples": {m: summaries[m]["samples"] for m in MODELS},
+        },
         "geometric": {"steps": geo["steps"]},
         "volumes": tables,
         "compare": comparisons,
         "singularity_margins": margins.stats(),
-        "findings": text,
-        "figures": [str(f.relative_to(out)) for f in fig_list],
-        "meshes": sorted(str(f.relative_to(out)) for f in out.glob("sample_*/meshes/*.stl")),
-        "elapsed_s": time.perf_counter() - t0,
+        "findings": findings(tables, comparisons),
     }
-    files.write_json(out / "report.json", _plain(report))
-    files.write_text(out / "index.html", _page(report, out, snap.html()))
-    tick("report written")
-    return report
+
+
+def _figures(p, figs, tables, gm, scan, run_data, disagreements, tools, step_mm, names, margins):
+    """Draw the report's own figures into ``figs``; returns [(path, caption)].
+
+    ``run_data(model)`` gives a loaded sampling run and its feasible mask for the first tool.
+    """
+    data0 = {m: run_data(m)[0] for m in MODELS}
+    feas0 = {m: run_data(m)[1] for m in MODELS}
+    lo, hi = gm.I2(0.0)
+    z_lo, z_hi = gm.z_range(tools[0])
+    heights = (max(z_lo + 20, lo - 30), 0.5 * (lo + hi), min(hi + 120, z_hi - 20))
+    out_list = [
+        (
+            figures.volume_figure(tables, figs / "volumes.png"),
+            "Workspace volume (m^3) against the tool length l_u (mm); left the platform centre P, right the tool "
+            "tip U. Circles: forward sampling of the multibody model with the paper's interference inequalities; "
+            "squares: the same with the real shapes checked by coal; dashed: the paper's geometric method. "
+            "The paper model and the geometric method should coincide; the gap to the coal curve is the "
+            "workspace the real shapes take away.",
+        ),
+        (
+            figures.slice_figure(
+                gm,
+                scan,
+                {m: (data0[m], feas0[m]) for m in MODELS},
+                disagreements,
+                tools[0],
+                heights,
+                step_mm,
+                figs / "slices.png",
+                MODELS,
+            ),
+            f"Horizontal slices z = const of the workspace of P (tool {tools[0]:g} mm; top row paper model, "
+            "bottom row coal), seen from above in the paper's frame (x right, y up). Blue dots: feasible forward "
+            "samples within half a sampling step of the slice; black line: the boundary of the geometric "
+            "method's workspace in that slice; crosses and pluses: points in one set only, coloured by their "
+            "cause (legend). Where blue fills the black outline the two methods agree.",
+        ),
+    ]
+    binding = analysis.binding_constraints(data0["coal"], 0, feas0["coal"], names["coal"], (p.rho_min, p.rho_max))
+    out_list.append(
+        (
+            figures.binding_figure(data0["coal"], feas0["coal"], binding, figs / "binding.png", step_mm),
+            f"Which constraint bounds the workspace where (coal model, tool {tools[0]:g} mm): each feasible sample "
+            "of P coloured by the constraint its nearest infeasible neighbour (in slider space) fails. Left, the "
+            "middle horizontal slice seen from above; right, the vertical section y = 0 (z down). The colours "
+            "name the constraint that a move outward would violate first.",
+        )
+    )
+    margins_fig = figures.singularity_figure(data0["coal"], margins, figs / "singularity.png")
+    out_list.append(
+        (
+            margins_fig,
+            "Distance to singularities over the feasible samples (coal model, tool 0). Left: histogram of the "
+            "serial margin, the smallest angle of a rod to the horizontal (0 deg = serial singularity). Right: "
+            "sigma_min of the passive closure Jacobian at 1500 random feasible samples, seen along y (projected on "
+            "the x-z plane, z down; colour bar): about 0.01 to 0.03 is normal on this machine, below 0.005 would be "
+            "worrying (0 = parallel singularity).",
+        )
+    )
+    return out_list
+
+
+_GEOMETRIC_CAPTIONS = {
+    "fig13_regions.png": "The paper's Fig. 13 redrawn (geometric method, one tilt alpha = 5 deg): where P may lie in a "
+    "horizontal plane as allowed by (a) the ball-joint limits at the base joints A_ij, (b) those at the platform "
+    "joints B_ij, one closed curve per studied rod (11, 12, 21, 31; P must be inside each), and (c) all of them "
+    "together. x, y in mm in the paper's frame.",
+    "fig14_s1.png": "The paper's Fig. 14 redrawn (alpha = 5 deg). Left: every region P must lie in at that tilt, "
+    "per rod its reachable disk (dotted), its base and platform joint regions (solid, dashed) and the box of "
+    "Eqs. 7, 8 (dash-dot); right: their intersection S1 (black) and the half ellipse of leg I (Eq. 6, purple) "
+    "on which P lies at that tilt: the workspace at this alpha is where the two meet.",
+    "fig15_arcs.png": "The paper's Fig. 15 redrawn: the places of P at two heights z (mm), each a set of arcs "
+    "of leg I's half ellipses kept by the scan, one arc per tilt alpha (blue: alpha < 0, y > 0; red: alpha > 0, "
+    "y < 0; the darker, the larger |alpha|). The arcs fill the slice of the geometric workspace.",
+}
+
+
+def _copy_geometric_figures(geo, geo_dir: Path, figs: Path):
+    out = []
+    for f in geo.get("figures", []):
+        src = geo_dir / f
+        if src.is_file():
+            dst = figs / Path(f).name
+            shutil.copyfile(src, dst)
+            out.append((dst, _GEOMETRIC_CAPTIONS.get(dst.name, "A figure of the geometric method.")))
+    return out
+
+
+def _copy_meshes(run_dir: Path, dst: Path) -> list[str]:
+    dst.mkdir(exist_ok=True)
+    names = []
+    for f in sorted((run_dir / "meshes").glob("*.stl")):
+        shutil.copyfile(f, dst / f.name)
+        names.append(f"meshes/{f.name}")
+    return names
 
 
 def _plain(obj):
@@ -213,18 +518,30 @@ def _symbol_table(parameters: dict) -> dict:
     return {k: {"meaning": symbols.describe(k).meaning, "unit": symbols.describe(k).unit} for k in keys}
 
 
-def _img(path: Path) -> str:
-    data = base64.b64encode(path.read_bytes()).decode("ascii")
-    return f'<img src="data:image/png;base64,{data}" alt="{html.escape(path.name)}">'
-
-
 def _value(v) -> str:
     if isinstance(v, list | tuple):
         return ", ".join(f"{x:g}" if isinstance(x, int | float) else str(x) for x in v)
     return f"{v:g}" if isinstance(v, int | float) else str(v)
 
 
-def _page(report: dict, out: Path, viewer_html: str) -> str:
+def _number(v, spec: str) -> str:
+    return "n/a" if v is None else format(v + 0.0, spec)
+
+
+def _hausdorff(v) -> str:
+    return "n/a" if v is None else f"{v:.0f}"
+
+
+_STATUS_MEANINGS = {
+    "ok": "the closures hold in the working mode",
+    "out_of_stroke": "a slider outside its stroke (not solved)",
+    "unassemblable": "no working-mode closure reachable from home",
+    "singular": "the closures hold but the passive Jacobian is singular (sigma_min below 1e-6)",
+    "not_converged": "the solver did not decide within its step budget",
+}
+
+
+def _page(report: dict) -> str:
     e = html.escape
     par = report["model"]["parameters_mm_deg"]
     sym = report["model"]["symbols"]
@@ -243,58 +560,144 @@ def _page(report: dict, out: Path, viewer_html: str) -> str:
         f"<tr><td>{r['model']}</td><td>{r['tool_mm']:g}</td><td>{r['point']}</td>"
         f"<td>{r['volume_sampled_m3']:.5f} &plusmn; {r['volume_stderr_m3']:.5f}</td>"
         f"<td>{r['volume_geometric_m3']:.5f}</td><td>{r['difference_pct']:+.2f}%</td><td>{r['iou']:.4f}</td>"
-        f"<td>{_hausdorff(r['hausdorff_mm'])}</td><td>{r['only_sampled']}</td><td>{r['only_geometric']}</td>"
-        f"<td>{e(', '.join(f'{k}: {v}' for k, v in r['causes'].items()))}</td></tr>"
+        f"<td>{r['voxels_both']} / {r['voxels_both'] + r['voxels_only_sampled'] + r['voxels_only_geometric']}</td>"
+        f"<td>{r['voxels_only_sampled']}</td><td>{r['voxels_only_geometric']}</td>"
+        f"<td>{_hausdorff(r['hausdorff_mm'])}</td></tr>"
         for r in report["volumes"]
+    )
+    pose_rows = "".join(
+        f"<tr><td>{r['model']}</td><td>{r['tool_mm']:g}</td>"
+        f"<td>{r['agree_sampled']} / {r['sampled_poses']}</td><td>{r['only_sampled']}</td>"
+        f"<td>{r['agree_geometric']} / {r['geometric_points']}</td><td>{r['only_geometric']}</td>"
+        f'<td class="text">{e(", ".join(f"{k}: {v}" for k, v in r["causes"].items()) or "none")}</td></tr>'
+        for r in report["volumes"]
+        if r["point"] == "P"
     )
     meanings = "".join(f"<li><b>{e(k)}</b>: {e(v)}</li>" for k, v in compare.CAUSES.items())
     figures_html = "".join(
-        f"<figure>{_img(out / f)}<figcaption>{e(f)}</figcaption></figure>" for f in report["figures"]
+        f'<figure><img src="{e(f["file"])}" alt="{e(f["caption"][:80])}">'
+        f"<figcaption>Figure {i + 1}. {e(f['caption'])}</figcaption></figure>"
+        for i, f in enumerate(report["figures"])
     )
     sing = report["singularity_margins"]
-    srcdoc = html.escape(viewer_html, quote=True)
+    smp = report["sampling"]
+    plan = smp["plan"]
+    plan_rows = "".join(
+        f'<tr><td class="text">{e(label)}</td><td>{e(str(value))}</td></tr>'
+        for label, value in (
+            ("interference models", "paper (the inequalities of the paper's section C) and coal (the real shapes)"),
+            ("plan", "a regular grid over the stroke box" if plan["mode"] == "grid" else "random samples"),
+            ("grid step of each slider", f"{plan.get('step_mm', float('nan')):g} mm"),
+            ("samples per slider", plan.get("n_per_axis", "")),
+            ("samples in all", f"{plan['samples']:,}"),
+            ("stroke range of each slider", f"{plan['rho_min']:g} to {plan['rho_max']:g} mm"),
+            ("tool lengths", ", ".join(f"{t:g}" for t in smp["tools_mm"]) + " mm"),
+            ("samples per chunk (files)", plan["chunk_size"]),
+            ("seed", plan["seed"]),
+            ("comparison voxel", f"{compare.VOXEL_MM:g} mm"),
+        )
+    )
+    status_rows = ""
+    for m in MODELS:
+        st = smp["statuses"][m]
+        n = smp["samples"][m]
+        for s in ("ok", "out_of_stroke", "unassemblable", "singular", "not_converged"):
+            extra = ""
+            if s == "unassemblable" and isinstance(st.get("unassemblable_by_reason"), dict):
+                extra = " (" + ", ".join(f"{k}: {v}" for k, v in st["unassemblable_by_reason"].items()) + ")"
+            status_rows += (
+                f"<tr><td>{m}</td><td>{s}</td><td>{st.get(s, 0)} / {n}</td>"
+                f'<td class="text">{e(_STATUS_MEANINGS[s] + extra)}</td></tr>'
+            )
+    steps = report["geometric"]["steps"]
+    step_rows = "".join(f"<tr><td>{e(str(k))}</td><td>{e(_value(v))}</td></tr>" for k, v in steps.items())
+    prov = report["provenance"]
+    version_rows = "".join(f"<tr><td>{e(k)}</td><td>{e(v)}</td></tr>" for k, v in prov["versions"].items())
+    stage_rows = "".join(
+        f"<tr><td>{e(k)}</td><td>{v['seconds']:.1f}</td><td>{'reused' if v['from_cache'] else 'computed'}</td></tr>"
+        for k, v in report.get("stages", {}).items()
+    )
+    coal_rows = [r for r in report["volumes"] if r["model"] == "coal"]
+    voxel = compare.VOXEL_MM
     return f"""<!DOCTYPE html>
 <html><head><meta charset="utf-8"><title>{e(report["title"])}</title>
 <style>
-body {{ font-family: sans-serif; margin: 2em auto; max-width: 1250px; color: #222; }}
+body {{ font-family: sans-serif; margin: 2em auto; max-width: 1250px; color: #222; line-height: 1.4; }}
 table {{ border-collapse: collapse; font-size: 0.85em; margin: 1em 0; }}
 td, th {{ border: 1px solid #bbb; padding: 3px 7px; text-align: right; }}
 th {{ background: #eee; }} td:first-child, td.text {{ text-align: left; }}
-img {{ max-width: 100%; }} figure {{ margin: 1.5em 0; }} figcaption {{ color: #666; font-size: 0.8em; }}
+img {{ max-width: 100%; }} figure {{ margin: 1.5em 0; }} figcaption {{ color: #444; font-size: 0.85em; }}
 iframe {{ width: 100%; height: 640px; border: 1px solid #bbb; }}
 .findings {{ background: #f4f7fb; padding: 1em; border-left: 4px solid #4c72b0; }}
+.legend span {{ display: inline-block; width: 0.9em; height: 0.9em; margin: 0 0.3em 0 1em; vertical-align: middle; }}
 </style></head><body>
 <h1>{e(report["title"])}</h1>
+<p>Generated {e(prov["date"])} from commit {e(prov["commit"])}, verne_mb {e(prov["versions"]["verne_mb"])};
+model file {e(report["model"]["source"])}. How to read every part of this page: docs/report.md.</p>
 <h2>Findings</h2><p class="findings">{e(report["findings"])}</p>
-<h2>Workspace volumes</h2>
+<h2>Workspace volumes and agreement</h2>
+<p>Per interference model, tool length and point (P the platform centre, U the tool tip): the volume from forward
+sampling of the multibody model (change of variables over the feasible samples, &plusmn; its standard error) and
+from the paper's geometric method, their difference, and how well the two sets overlap on a common grid of
+{voxel:g} mm voxels. <b>IoU</b> (intersection over union) = voxels in both sets / voxels in either set (the
+column "both / either"): 1 when the sets coincide, 0.99 means 1% of the union is claimed by one method only.
+"only sampled" and "only geometric" count the voxels of that row in one set only. The <b>Hausdorff distance</b>
+is the largest distance from a boundary voxel of one set to the nearest boundary voxel of the other, at the
+same {voxel:g} mm resolution (so 0 or {voxel:g} mm means the boundaries coincide to a voxel): it says how far
+apart the two boundaries get at their worst place, where IoU says how much volume differs.</p>
 <table><tr><th>interference</th><th>tool mm</th><th>point</th><th>sampled m&sup3;</th><th>geometric m&sup3;</th>
-<th>difference</th><th>IoU</th><th>Hausdorff mm</th><th>only sampled</th><th>only geometric</th><th>causes</th></tr>
+<th>difference</th><th>IoU</th><th>voxels both / either</th><th>only sampled</th><th>only geometric</th>
+<th>Hausdorff mm</th></tr>
 {vol_rows}</table>
+<p>Where the largest distance lies (coal model): {e(_hausdorff_sentence(coal_rows))}. Per row, the boundary
+voxel farthest from the other set's boundary, and what the multibody verdict fails midway to it:</p>
+<table><tr><th>tool mm</th><th>point</th><th>Hausdorff mm</th><th>on the boundary of</th><th>at x, y, z mm</th>
+<th>nearest voxel of the other boundary, mm</th><th>failing midway</th></tr>{_hausdorff_rows(coal_rows)}</table>
+<p>{e(_hausdorff_common(coal_rows))}</p>
+<h3>Poses checked one by one</h3>
+<p>Per tool length (the same poses give P and U, so these counts hold for both points): every feasible forward
+sample is classified by the geometric method ("in geometric set": how many of the feasible samples), and a
+uniform random sample of the geometric workspace is checked by the multibody verdict ("feasible in the
+multibody model": how many of those points). Each point in one set only is given a cause.</p>
+<table><tr><th>interference</th><th>tool mm</th><th>forward samples in geometric set</th><th>only sampled</th>
+<th>geometric points feasible in the multibody model</th><th>only geometric</th><th>causes</th></tr>
+{pose_rows}</table>
 <p>Causes of disagreement:</p><ul>{meanings}</ul>
 <h2>3-D viewer</h2><p>The machine at its home pose and the workspace of the coal model (tool
-{report["volumes"][0]["tool_mm"]:g} mm): points coloured by binding constraint, surfaces; layers toggle in
-the controls.</p>
-<iframe srcdoc="{srcdoc}"></iframe>
+{report["sampling"]["tools_mm"][0]:g} mm), z pointing up on the screen (the paper's z points down). Drag to turn,
+scroll to zoom; the control panel (top right) switches every layer on and off. The legend is in the viewer's
+corner; it is also in docs/report.md.</p>
+<iframe src="viewer.html" title="3-D viewer"></iframe>
+<p class="legend">{viewer.legend_inline()}</p>
 <h2>Figures</h2>{figures_html}
 <h2>Singularity margins</h2>
-<p>Serial margin (smallest rod angle to the horizontal) over the feasible samples: minimum
-{_number(sing["serial_margin_deg_min"], ".2f")} deg, median {_number(sing["serial_margin_deg_median"], ".2f")} deg.
-Parallel margin (sigma_min of the passive closure Jacobian) on {sing["sigma_samples"]} samples: minimum
-{_number(sing["sigma_min_min"], ".4g")}, median {_number(sing["sigma_min_median"], ".4g")}.</p>
-<h2>Model</h2><p>{e(report["model"]["provenance"])}</p><p>Source: {e(str(report["model"]["source"]))}</p>
-<p>The paper's fixed frame: origin O, z pointing down.</p>
+<p><b>Serial margin</b>: the smallest angle, over the six rods, between a rod and the horizontal; at 0 deg a rod
+is perpendicular to its guideway and the slider moves without moving the platform (serial singularity). Over the
+feasible samples (coal, tool 0): minimum {_number(sing["serial_margin_deg_min"], ".2f")} deg, median
+{_number(sing["serial_margin_deg_median"], ".2f")} deg.</p>
+<p><b>sigma_min</b>: the smallest singular value of the passive closure Jacobian (the derivative of the six
+closure residuals, in metres, with respect to the passive joints, per radian or per metre). At 0 the platform can
+move with the sliders locked (parallel singularity); the pose error grows like residual / sigma_min. On this
+machine its scale is set by the rod length (0.7 m): about 0.02 at the home pose, about 0.01 to 0.03 over the
+workspace; below about 0.005 is worrying (next to a singularity), and the solver calls a pose singular below
+1e-6. On {sing["sigma_samples"]} feasible samples drawn at random: minimum {_number(sing["sigma_min_min"], ".4g")},
+median {_number(sing["sigma_min_median"], ".4g")}.</p>
+<h2>Sampling</h2>
+<table><tr><th>setting</th><th>value</th></tr>{plan_rows}</table>
+<p>Solver statuses of the samples (count / samples of the run):</p>
+<table><tr><th>interference</th><th>status</th><th>samples</th><th>meaning</th></tr>{status_rows}</table>
+<p>Geometric method's steps:</p>
+<table><tr><th>step</th><th>value</th></tr>{step_rows}</table>
+<h2>Model</h2><p>{e(report["model"]["provenance"])}</p>
+<p>The paper's fixed frame: origin O, z pointing down. Joint A_ij is the ball joint of rod ij on its slider, B_ij
+on the platform (docs/model.md).</p>
 <table><tr><th>symbol</th><th>value</th><th>unit</th><th>meaning</th></tr>{par_rows}</table>
 <p>Other symbols of this report:</p>
 <table><tr><th>symbol</th><th>unit</th><th>meaning</th></tr>{other_rows}</table>
-<p>Sampling: {e(json.dumps(report["sampling"]["plan"]))};
-geometric steps: {e(json.dumps(report["geometric"]["steps"]))}; {report["elapsed_s"]:.0f} s.</p>
+<h2>Provenance and run</h2>
+<table><tr><th>package</th><th>version</th></tr>{version_rows}</table>
+<p>Stages (a rerun with unchanged inputs reuses them from the cache folder):</p>
+<table><tr><th>stage</th><th>seconds</th><th>this run</th></tr>{stage_rows}</table>
+<p>{report.get("elapsed_s", 0):.0f} s in all.</p>
 </body></html>
 """
-
-
-def _number(v, spec: str) -> str:
-    return "n/a" if v is None else format(v, spec)
-
-
-def _hausdorff(v) -> str:
-    return "n/a" if v is None else f"{v:.0f}"

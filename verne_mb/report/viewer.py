@@ -18,6 +18,7 @@ network. Lengths in the scene: metres (three.js units).
 from __future__ import annotations
 
 import base64
+import html
 import json
 import math
 from pathlib import Path
@@ -106,11 +107,11 @@ class SceneRecorder:
                 out.append(node.animation)
         return out
 
-    def html(self, title: str = "verne_mb") -> str:
+    def html(self, title: str = "verne_mb", legend: str = "") -> str:
         """A self-contained page: meshcat's script inlined, then the commands.
 
         The commands are base64 strings decoded in the page: no fetch, no
-        network.
+        network. ``legend``: an HTML fragment shown in the lower left corner.
         """
         js = (Path(meshcat.__file__).parent / "viewer" / "dist" / "main.min.js").read_text(encoding="utf-8")
         if "</script" in js.lower():
@@ -119,10 +120,14 @@ class SceneRecorder:
         return f"""<!DOCTYPE html>
 <html>
 <head><meta charset="utf-8"><title>{title}</title>
-<style>body {{ margin: 0; }} #meshcat-pane {{ width: 100vw; height: 100vh; overflow: hidden; }}</style>
+<style>body {{ margin: 0; }} #meshcat-pane {{ width: 100vw; height: 100vh; overflow: hidden; }}
+#legend {{ position: absolute; left: 8px; bottom: 8px; background: rgba(255,255,255,0.85); padding: 6px 9px;
+font: 12px sans-serif; max-width: 46%; border: 1px solid #bbb; }}
+#legend span {{ display: inline-block; width: 10px; height: 10px; margin: 0 4px 0 8px; }}</style>
 </head>
 <body>
 <div id="meshcat-pane"></div>
+{f'<div id="legend">{legend}</div>' if legend else ""}
 <script>
 {js}
 </script>
@@ -306,15 +311,48 @@ class Snapshot:
         self.vis.set_animation(anim, play=True, repetitions=0)
         return self
 
-    def html(self) -> str:
-        """The scene as one self-contained HTML page."""
-        return self.recorder.html("verne_mb: VERNE parallel module")
+    def html(self, legend: str = "") -> str:
+        """The scene as one self-contained HTML page (``legend``: an HTML fragment shown in a corner)."""
+        return self.recorder.html("verne_mb: VERNE parallel module", legend)
 
-    def save(self, path) -> Path:
+    def save(self, path, legend: str = "") -> Path:
         """Write the page (one file, no outside reference) atomically."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        return files.write_text(path, self.html())
+        return files.write_text(path, self.html(legend))
+
+
+def _swatch(rgb) -> str:
+    r, g, b = (int(round(255 * c)) for c in rgb)
+    return f'<span style="background: #{r:02x}{g:02x}{b:02x}"></span>'
+
+
+def _hex(colour: int) -> tuple[float, float, float]:
+    return ((colour >> 16) / 255, ((colour >> 8) & 255) / 255, (colour & 255) / 255)
+
+
+def legend_inline() -> str:
+    """The colours of the scene as an HTML fragment: bodies, joints, workspace points and surfaces, axes."""
+    bodies = ", ".join(
+        f"{_swatch(_hex(COLOURS[k]))}{k}"
+        for k in ("rod", "platform", "spindle", "tool", "hood", "table", "guideway", "carriage")
+    )
+    joints = f"{_swatch(_hex(COLOURS['joint_ok']))}ball joint within its GLK limit"
+    joints += f"{_swatch(_hex(COLOURS['joint_bad']))}beyond it, or a colliding body"
+    points = ", ".join(f"{_swatch(c)}{k}" for k, c in BINDING_COLOURS.items())
+    surfaces = f"{_swatch(_hex(0x4C72B0))}surface of the workspace of P{_swatch(_hex(0xDD8452))}of the tool tip U"
+    return (
+        f"<b>Bodies</b>: {bodies}. <b>Joints</b>: {joints}. <b>Workspace points</b> (feasible samples of P "
+        f"and U, a random subset), coloured by the constraint that bounds them nearest: {points}. "
+        f"<b>Surfaces</b> (translucent): {surfaces}. <b>Axes</b>: the scene shows the paper's frame turned "
+        "over (z up on the screen, so the paper's z, pointing down, points into the floor); x runs from "
+        "legs II and III (x &lt; 0) to leg I (x &gt; 0), y across; lengths in metres."
+    )
+
+
+def legend_html(tool_mm: float, model: str) -> str:
+    """The legend shown in the viewer's corner."""
+    return f"<b>Workspace: {html.escape(model)} model, tool {tool_mm:g} mm.</b> " + legend_inline()
 
 
 def snapshot(

@@ -1,0 +1,250 @@
+"""The report's stages, each computed once and kept in a cache folder.
+
+A stage is a name, the inputs its result depends on, and a function; its
+result (any picklable object: dicts, numpy arrays) is written compressed
+to ``<cache>/<name>-<key>.pkl.gz``, where the key is a hash of the inputs,
+of the package version and of the keys of the stages it reads. A rerun whose
+inputs are unchanged loads the file instead of computing; a changed input
+(model file, option, version, a file the stage reads) changes the key of
+that stage and of every stage after it, and only those are computed again.
+
+Adding a stage is a few lines in :func:`verne_mb.report.page.build`::
+
+    box = runner.run(Stage(
+        "usable_box",
+        {"resolution_mm": 5.0},          # what the result depends on (JSON)
+        lambda progress: usable.find(...),  # the work; may call progress(done, total)
+        after=("compare",),              # stages whose results it reads
+    ))
+
+The runner reports what it does through ``on_event(event)``
+(:class:`Event`): a stage starting, its progress (done, total), its end with
+the seconds it took and whether the result came from the cache.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import gzip
+import hashlib
+import json
+import multiprocessing
+import pickle
+import resource
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from verne_mb import __version__, files
+
+
+@dataclass
+class Stage:
+    """One step of the report.
+
+    Attributes:
+        name: a file-name-safe name, unique in the report (``sample_coal``).
+        inputs: what the result depends on, as JSON-serialisable values
+            (options, hashes of files); the package version is added.
+        run: computes the result; called with ``progress(done, total)``.
+        after: names of the stages whose results ``run`` reads: their keys
+            enter this stage's key.
+        cached: keep the result in the cache (False for cheap stages whose
+            result is large or only written to files).
+        valid: for a stage that also writes files (in :meth:`Runner.directory`):
+            whether they are still there; if not, the stage is computed again.
+    """
+
+    name: str
+    inputs: dict
+    run: Callable[[Callable[[float, float], None]], Any]
+    after: tuple[str, ...] = ()
+    cached: bool = True
+    valid: Callable[[], bool] | None = None
+
+
+@dataclass
+class Event:
+    """What the runner reports: ``kind`` is ``start``, ``progress`` or ``end``.
+
+    Attributes:
+        stage: the stage's name.
+        kind: ``start``, ``progress`` or ``end``.
+        done: progress inside the stage (``progress``).
+        total: the amount ``done`` counts up to (``progress``).
+        seconds: time the stage took (``end``).
+        from_cache: the result was read from the cache (``end``).
+    """
+
+    stage: str
+    kind: str
+    done: float = 0.0
+    total: float = 0.0
+    seconds: float = 0.0
+    from_cache: bool = False
+
+
+def digest(obj) -> str:
+    """A hex SHA-256 of a JSON-serialisable object (keys sorted)."""
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def file_digest(path) -> str:
+    """A hex SHA-256 of a file's bytes."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+#: The work of the stage being started by :meth:`Runner.start` (a forked worker inherits it).
+_PENDING: list = []
+
+
+def _call_pending():
+    result = _PENDING[-1](lambda done, total: None)
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    return result, own.ru_utime + own.ru_stime
+
+
+def _cpu_seconds() -> float:
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+def code_digest(*parts: str) -> str:
+    """A hex SHA-256 of the package's source files under ``parts`` (subpackages or modules of verne_mb).
+
+    In a stage's inputs it makes an edit of the code the stage runs recompute it, as a new version would.
+    """
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for part in parts:
+        target = root / part
+        for f in sorted(target.rglob("*.py")) if target.is_dir() else [target]:
+            h.update(str(f.relative_to(root)).encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+@dataclass
+class Runner:
+    """Runs stages against a cache folder.
+
+    Attributes:
+        cache: the cache folder (created).
+        on_event: called with every :class:`Event`.
+        keys: per stage run, its key.
+        times: per stage run, (seconds, from the cache).
+        cpu: per stage run, the CPU seconds of this process and of its finished
+            worker processes (on a shared machine the wall time says less).
+    """
+
+    cache: Path
+    on_event: Callable[[Event], None] | None = None
+    keys: dict = field(default_factory=dict)
+    times: dict = field(default_factory=dict)
+    cpu: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.cache = files.prepare_directory(self.cache, "--cache")
+
+    def key(self, stage: Stage) -> str:
+        """The stage's key: its name, inputs, the package version and the keys of the stages it reads."""
+        missing = [a for a in stage.after if a not in self.keys]
+        if missing:
+            raise ValueError(f"stage {stage.name!r} reads {missing}, which have not run")
+        return digest(
+            {
+                "stage": stage.name,
+                "inputs": stage.inputs,
+                "version": __version__,
+                "after": {a: self.keys[a] for a in stage.after},
+            }
+        )[:20]
+
+    def path(self, stage: Stage) -> Path:
+        """Where the stage's result is kept."""
+        return self.cache / f"{stage.name}-{self.key(stage)}.pkl.gz"
+
+    def directory(self, stage: Stage) -> Path:
+        """A folder of the cache for files the stage writes (for a stage whose work lives in files)."""
+        return self.cache / f"{stage.name}-{self.key(stage)}"
+
+    def _emit(self, event: Event) -> None:
+        if self.on_event:
+            self.on_event(event)
+
+    def _cached(self, stage: Stage):
+        """(True, result) if the cache holds the stage's result for its key, else (False, None)."""
+        path = self.path(stage)
+        if stage.cached and path.exists() and (stage.valid is None or stage.valid()):
+            try:
+                return True, pickle.loads(gzip.decompress(path.read_bytes()))
+            except Exception:  # noqa: BLE001 - a damaged cache file is computed again
+                pass
+        return False, None
+
+    def _drop_others(self, stage: Stage) -> None:
+        """Remove the cached results of the stage's other keys (one result is kept per stage)."""
+        mine = f"{stage.name}-{self.key(stage)}"
+        for old in self.cache.glob(f"{stage.name}-*"):
+            if old.name.split(".")[0] == mine:
+                continue
+            if old.is_dir():
+                shutil.rmtree(old)
+            else:
+                old.unlink(missing_ok=True)
+
+    def _done(self, stage: Stage, result, from_cache: bool, t0: float, c0: float, cpu: float | None = None):
+        if not from_cache and stage.cached:
+            files.write_bytes(self.path(stage), gzip.compress(pickle.dumps(result, protocol=5), compresslevel=3))
+        self.keys[stage.name] = self.key(stage)
+        seconds = time.perf_counter() - t0
+        self.times[stage.name] = (seconds, from_cache)
+        self.cpu[stage.name] = _cpu_seconds() - c0 if cpu is None else cpu
+        self._emit(Event(stage.name, "end", seconds=seconds, from_cache=from_cache))
+        return result
+
+    def run(self, stage: Stage):
+        """The stage's result: from the cache if its key matches, else computed (and kept)."""
+        t0, c0 = time.perf_counter(), _cpu_seconds()
+        self._emit(Event(stage.name, "start"))
+        from_cache, result = self._cached(stage)
+        if not from_cache:
+
+            def progress(done, total):
+                self._emit(Event(stage.name, "progress", float(done), float(total)))
+
+            self._drop_others(stage)
+            result = stage.run(progress)
+        return self._done(stage, result, from_cache, t0, c0)
+
+    def start(self, stage: Stage) -> Callable[[], Any]:
+        """Begin a stage in a forked process, beside what runs next; returns a function that waits for its result.
+
+        For a single-threaded stage (the geometric method) while the sampling
+        stages keep the cores busy. From the cache, nothing is started.
+        Progress inside the stage is not reported; its end is, when waited for.
+        """
+        t0, c0 = time.perf_counter(), _cpu_seconds()
+        self._emit(Event(stage.name, "start"))
+        self.key(stage)  # the stages it reads have run
+        from_cache, result = self._cached(stage)
+        if from_cache:
+            self._done(stage, result, True, t0, c0)
+            return lambda: result
+        self._drop_others(stage)
+        _PENDING.append(stage.run)
+        pool = concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"))
+        future = pool.submit(_call_pending)
+
+        def wait():
+            try:
+                value, cpu = future.result()
+            finally:
+                pool.shutdown()
+                _PENDING.remove(stage.run)
+            return self._done(stage, value, False, t0, c0, cpu)
+
+        return wait
