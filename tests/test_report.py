@@ -18,7 +18,7 @@ import pytest
 
 from verne_mb import cli
 from verne_mb.kinematics import analytic
-from verne_mb.model import params, symbols
+from verne_mb.model import params, symbols, tolerances
 from verne_mb.report import compare
 from verne_mb.verdict.checker import Checker
 
@@ -192,7 +192,7 @@ def test_page_is_self_contained(report_dir):
 
 def test_no_path_outside_the_report_or_repository(report_dir):
     """Neither the page nor report.json names a machine path (the run used a temporary folder)."""
-    for name in ("index.html", "report.json", "compare_coal.json", "compare_paper.json"):
+    for name in ("index.html", "report.json", "compare_coal.json", "compare_paper.json", "tolerance.json"):
         text = (report_dir / name).read_text()
         assert str(report_dir) not in text, name
         assert not re.search(r"(?<![\w.])/(tmp|root|home|work|usr|var)/", text), name
@@ -334,3 +334,48 @@ def test_place_of_the_largest_coal_distance_is_a_collision_the_paper_does_not_se
         coal = checker.check(rho, r["tool_mm"], "coal", margins=False)
         assert ok and "collision" in coal.violations and coal.collisions, r
         assert checker.check(rho, r["tool_mm"], "paper", margins=False).feasible, r
+
+
+def test_the_usable_box_and_cube_are_feasible_inside_by_the_one_pose_check(report_dir, nominal, machine):
+    """Per tool length report.json has a verified largest box and cube; their corners, centres and random
+    interior points, taken to strokes by the paper's closed form and judged one at a time by the full
+    verdict (Checker.check, coal), are feasible: another path than the batch verification that found them."""
+    rep = json.loads((report_dir / "report.json").read_text())
+    rows = rep["usable_volume"]
+    assert [r["tool_mm"] for r in rows] == [0.0, 200.0]
+    checker = Checker(machine)
+    rng = np.random.default_rng(2)
+    for r in rows:
+        for kind in ("largest_box", "largest_cube"):
+            u = r[kind]
+            assert u["verified"] and u["volume_m3"] > 0.02, (kind, u)
+            lo, hi = np.array(u["min_mm"]), np.array(u["max_mm"])
+            corners = np.array([[(lo, hi)[b >> k & 1][k] for k in range(3)] for b in range(8)])
+            pts = np.vstack([corners, 0.5 * (lo + hi), lo + rng.uniform(size=(12, 3)) * (hi - lo)])
+            P, _, ok = analytic.platform_of_tool_tip(pts, nominal.l_p1 + r["tool_mm"], nominal)
+            rho, _, ok2 = analytic.ik(P[:, 0], P[:, 1], P[:, 2], nominal)
+            assert ok.all() and ok2.all()
+            for rho_i in rho:
+                v = checker.check(rho_i, r["tool_mm"], "coal", margins=False)
+                assert v.feasible, (kind, r["tool_mm"], rho_i, v.violations)
+        if r["largest_cube"]["edge_mm"]:
+            assert np.ptp(r["largest_cube"]["size_mm"]) < 1e-6  # a cube
+            assert r["largest_box"]["volume_m3"] >= r["largest_cube"]["volume_m3"] - 1e-12
+
+
+def test_the_report_has_its_tolerance_section_from_the_tolerance_study(report_dir):
+    page = (report_dir / "index.html").read_text()
+    tol = json.loads((report_dir / "tolerance.json").read_text())
+    assert "<h2>Manufacturing tolerances</h2>" in page
+    for name in ("tolerance_ranking.png", "tolerance_worst_case_maps.png", "tolerance_histograms.png"):
+        assert f'src="figures/{name}"' in page and (report_dir / "figures" / name).is_file()
+    first = tol["sensitivity"]["ranking"]["position_mm"][0]
+    assert first["parameter"] in page and tol["machines"]
+
+
+def test_a_bad_tolerance_file_stops_the_report_before_anything_runs(tmp_path, capsys):
+    bad = tmp_path / "t.toml"
+    bad.write_text(tolerances.DEFAULT_FILE.read_text().replace("A = 0.05", "A = -0.05", 1))
+    assert cli.main(["report", "--tolerances", str(bad), "--out", str(tmp_path / "r")]) == 2
+    assert "bounds.A" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()

@@ -267,6 +267,12 @@ def _build_parser() -> argparse.ArgumentParser:
         default=None,
         help="folder of the stages' results, reused by a rerun with the same inputs (default <out>/.cache)",
     )
+    rep.add_argument(
+        "--tolerances",
+        metavar="FILE",
+        default=None,
+        help="tolerance file of the manufacturing-tolerances section (default models/tolerances.toml)",
+    )
 
     sens = sub.add_parser(
         "sensitivity",
@@ -994,10 +1000,12 @@ def _cmd_compare(args) -> int:
 def _cmd_report(args) -> int:
     from tqdm import tqdm
 
+    from verne_mb.model import tolerances
     from verne_mb.report import page as report
 
     p = _load_params(args)
     tools = _step_and_tools(args, p)
+    tolerances.load(args.tolerances)  # a bad tolerance file is refused before anything runs
     bar = None
     terminal = sys.stderr.isatty()
 
@@ -1022,7 +1030,14 @@ def _cmd_report(args) -> int:
 
     try:
         rep = report.build(
-            p, args.out, step_mm=args.step, tools=tools, workers=args.workers, progress=progress, cache_dir=args.cache
+            p,
+            args.out,
+            step_mm=args.step,
+            tools=tools,
+            workers=args.workers,
+            progress=progress,
+            cache_dir=args.cache,
+            tolerances=tolerances.load(args.tolerances),
         )
     except KeyboardInterrupt:
         sys.stderr.write(f"verne-mb: interrupted; rerun the same command to resume the sampling in {args.out}\n")

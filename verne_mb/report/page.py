@@ -29,15 +29,19 @@ from verne_mb import files
 from verne_mb.geometric import method as geometric
 from verne_mb.kinematics import closure
 from verne_mb.model import symbols
+from verne_mb.model import tolerances as tl
 from verne_mb.model.params import Params
 from verne_mb.report import analysis, compare, figures, viewer
 from verne_mb.report.stages import Runner, Stage, code_digest, digest
+from verne_mb.tolerance import section
 from verne_mb.verdict.checker import Checker
-from verne_mb.workspace import sampling, volumes
+from verne_mb.workspace import sampling, usable, volumes
 
 MODELS = ("paper", "coal")
 #: Points of each workspace cloud drawn in the 3-D viewer (a random subset of the feasible samples).
 VIEWER_POINTS = 12_000
+#: Spacing of the multibody verification points of the usable box and cube: on their faces, inside (mm).
+USABLE_FACE_MM, USABLE_INNER_MM = 10.0, 50.0
 #: The packages whose versions the page states.
 PACKAGES = ("pin", "coal", "numpy", "scipy", "shapely", "matplotlib", "meshcat", "scikit-image", "trimesh")
 _REPO = Path(verne_mb.__file__).resolve().parents[1]
@@ -207,6 +211,7 @@ def build(
     workers=None,
     progress=None,
     cache_dir=None,
+    tolerances=None,
 ) -> dict:
     """Run the stages and write the report; returns ``report.json``'s object.
 
@@ -218,6 +223,8 @@ def build(
         workers: worker processes (sampling and comparison; default the cores).
         progress: called with every :class:`verne_mb.report.stages.Event`.
         cache_dir: the cache folder (default ``<out_dir>/.cache``).
+        tolerances: the tolerance file of the "Manufacturing tolerances" section
+            (:class:`verne_mb.model.tolerances.Tolerances`; default ``models/tolerances.toml``).
     """
     t0 = time.perf_counter()
     out = files.prepare_directory(out_dir, "--out")
@@ -239,6 +246,23 @@ def build(
     geo_stage.run = lambda prog: geometric.run(p, tools, geo_dir)
     geo_stage.valid = lambda: all((geo_dir / f).is_file() for f in ("fig13_regions.png", "summary.json"))
     geo_result = runner.start(geo_stage)
+    # the tolerance section samples its own coarse grid: it needs no other stage and runs beside them
+    tol = tolerances if tolerances is not None else tl.load()
+    tol_stage = Stage(
+        "tolerance",
+        {
+            "model": model,
+            "tolerances": tol.as_dict() | {"source": None},
+            "step_mm": section.STEP_MM,
+            "machines": section.MACHINES,
+            "code": code_digest("model", "kinematics", "verdict", "workspace", "tolerance"),
+        },
+        None,
+    )
+    tol_dir = runner.directory(tol_stage)
+    tol_stage.run = lambda prog: section.run(p, tol_dir, tol)
+    tol_stage.valid = lambda: (tol_dir / "tolerance.json").is_file()
+    tol_result = runner.start(tol_stage)
     for m in MODELS:
         inputs = {"model": model, "plan": plan.describe(), "tools": tools, "collisions": m, "code": code_sampling}
         stage = Stage(f"sample_{m}", inputs, None)
@@ -273,6 +297,8 @@ def build(
         return loaded[m]
 
     checker = Checker(closure.build(p))
+    # the usable volume runs in two forked processes beside the margins and the figures
+    usable_wait = _usable_stages(runner, p, run_dirs["coal"], tools, checker)
     margins = runner.run(
         Stage(
             "margins",
@@ -314,17 +340,22 @@ def build(
     fig_stage.run = draw
     fig_stage.valid = lambda: fig_dir.is_dir()
     fig_list = runner.run(fig_stage)
+    usable_found = usable_wait()
     view_stage = Stage(
         "viewer",
         {"points": VIEWER_POINTS, "model": model, "tool": tools[0], "code": code_digest("report/viewer.py")},
         None,
-        after=("sample_coal",),
+        after=("sample_coal", "usable_a", "usable_b"),
     )
     view_dir = runner.directory(view_stage)
 
     def scene(prog):
         snap = viewer.snapshot(checker, p.home_rho, tools[0])
         snap.workspace(run_dirs["coal"], max_points=VIEWER_POINTS)
+        first = usable_found[0]
+        for kind in ("largest_box", "largest_cube"):
+            if first[kind].get("min_mm") is not None:
+                snap.box(kind, first[kind]["min_mm"], first[kind]["max_mm"], viewer.COLOURS[kind])
         view_dir.mkdir(parents=True, exist_ok=True)
         snap.save(view_dir / "viewer.html", legend=viewer.legend_html(tools[0], "coal"))
 
@@ -334,7 +365,16 @@ def build(
 
     # -- what the reader gets: copies and the page (fast, every run) ------------------------
     t_page = time.perf_counter()
+    tolerance = tol_result()
     report = _report(p, plan, tools, summaries, geo, comparisons, tables, margins)
+    report["usable_volume"] = usable_found
+    report["tolerances"] = {k: tolerance[k] for k in _TOLERANCE_KEYS if k in tolerance}
+    tol_figures = []
+    for name in ("tolerance_ranking.png", "tolerance_worst_case_maps.png", "tolerance_histograms.png"):
+        if (tol_dir / name).is_file():
+            shutil.copyfile(tol_dir / name, figs / name)
+            tol_figures.append(name)
+    files.write_json(out / "tolerance.json", _plain(tolerance))
     for name, _ in fig_list:
         shutil.copyfile(fig_dir / name, figs / name)
     shutil.copyfile(view_dir / "viewer.html", out / "viewer.html")
@@ -350,8 +390,56 @@ def build(
     }
     report["elapsed_s"] = time.perf_counter() - t0
     files.write_json(out / "report.json", _plain(report))
-    files.write_text(out / "index.html", _page(report))
+    tolerance_html = section.html(tolerance, figs, lambda path: _figure_tag(f"figures/{path.name}"))
+    files.write_text(out / "index.html", _page(report, tolerance_html))
     return report
+
+
+#: What ``report.json`` keeps of the tolerance study (the whole study is ``tolerance.json`` beside it).
+_TOLERANCE_KEYS = ("tolerances", "plan", "reference", "distributions", "linear_vs_exact", "worst_case_check")
+
+
+def _usable_stages(runner: Runner, p, coal_dir, tools, checker):
+    """Start the largest box and cube per tool length (coal model): half the tools in each of two forked processes.
+
+    Returns a function that waits for them and gives one ``{"tool_mm",
+    "largest_box", "largest_cube"}`` per tool length, in order.
+    """
+    halves = {"usable_a": tools[0::2], "usable_b": tools[1::2]}
+    code = code_digest("workspace/usable.py", "verdict", "kinematics")
+
+    def stage(name):
+        subset = halves[name]
+        return Stage(
+            name,
+            {"tools": subset, "face_mm": USABLE_FACE_MM, "inner_mm": USABLE_INNER_MM, "code": code},
+            lambda prog: (
+                {
+                    tool: {kind: u.as_dict() for kind, u in found.items()}
+                    for tool, found in usable.of_run(
+                        p,
+                        coal_dir,
+                        tools=subset,
+                        checker=checker,
+                        face_step_mm=USABLE_FACE_MM,
+                        interior_step_mm=USABLE_INNER_MM,
+                    ).items()
+                }
+                if subset
+                else {}
+            ),
+            after=("sample_coal",),
+        )
+
+    waits = [runner.start(stage(name)) for name in halves]
+
+    def wait() -> list[dict]:
+        found = {}
+        for w in waits:
+            found.update(w())
+        return [{"tool_mm": float(t), **found[t]} for t in tools]
+
+    return wait
 
 
 def _tables(comparisons: dict, summaries: dict) -> list[dict]:
@@ -541,7 +629,45 @@ _STATUS_MEANINGS = {
 }
 
 
-def _page(report: dict) -> str:
+def _figure_tag(src: str) -> str:
+    """An image of the page (its caption is the text around it)."""
+    return f'<figure><img src="{html.escape(src)}" alt="{html.escape(Path(src).stem)}"></figure>'
+
+
+def _usable_html(rows: list[dict]) -> str:
+    """The "Usable machining volume" section: per tool length the verified largest box and cube."""
+
+    def cells(u: dict, cube: bool) -> str:
+        if u.get("min_mm") is None:
+            return "<td>none</td>" + "<td></td>" * 4
+        size = " x ".join(f"{v:.0f}" for v in u["size_mm"])
+        lo = ", ".join(f"{v:.0f}" for v in u["min_mm"])
+        hi = ", ".join(f"{v:.0f}" for v in u["max_mm"])
+        v = u.get("verification") or {}
+        checked = f"{v.get('face_points', 0) + v.get('interior_points', 0)} points" if v else ""
+        edge = f"edge {u['edge_mm']:.0f} mm" if cube and u.get("edge_mm") else size
+        return (
+            f"<td>{edge}</td><td>{u['volume_m3']:.4f}</td><td>{lo}</td><td>{hi}</td>"
+            f"<td>{'yes' if u['verified'] else 'NO'}, {checked}</td>"
+        )
+
+    body = "".join(
+        f"<tr><td>{r['tool_mm']:g}</td>{cells(r['largest_box'], False)}{cells(r['largest_cube'], True)}</tr>"
+        for r in rows
+    )
+    return f"""<h2>Usable machining volume</h2>
+<p>The figure machine-tool builders quote: per tool length, the axis-aligned box of largest volume and the cube of
+largest edge inside the workspace of the tool tip U (coal model, machine frame, z down), searched on a 5 mm voxel
+grid of the sampled workspace and then verified by the multibody verdict: the strokes of a grid of tool-tip points
+over the faces ({USABLE_FACE_MM:g} mm apart) and the interior ({USABLE_INNER_MM:g} mm apart) solved and judged
+with every constraint; a box with a failing point is shrunk, one that passes is grown a voxel layer at a time while
+the verdict allows (docs/usable.md). The box and cube of the first tool length are drawn in the 3-D viewer.</p>
+<table><tr><th rowspan="2">tool mm</th><th colspan="5">largest box</th><th colspan="5">largest cube</th></tr>
+<tr><th>size x, y, z mm</th><th>m&sup3;</th><th>from x, y, z mm</th><th>to x, y, z mm</th><th>verified</th>
+<th>size</th><th>m&sup3;</th><th>from x, y, z mm</th><th>to x, y, z mm</th><th>verified</th></tr>{body}</table>"""
+
+
+def _page(report: dict, tolerance_html: str = "") -> str:
     e = html.escape
     par = report["model"]["parameters_mm_deg"]
     sym = report["model"]["symbols"]
@@ -669,7 +795,9 @@ scroll to zoom; the control panel (top right) switches every layer on and off. T
 corner; it is also in docs/report.md.</p>
 <iframe src="viewer.html" title="3-D viewer"></iframe>
 <p class="legend">{viewer.legend_inline()}</p>
+{_usable_html(report["usable_volume"]) if report.get("usable_volume") else ""}
 <h2>Figures</h2>{figures_html}
+{tolerance_html}
 <h2>Singularity margins</h2>
 <p><b>Serial margin</b>: the smallest angle, over the six rods, between a rod and the horizontal; at 0 deg a rod
 is perpendicular to its guideway and the slider moves without moving the platform (serial singularity). Over the

@@ -58,6 +58,8 @@ COLOURS = {
     "collision": 0xE02020,
     "joint_ok": 0x30B030,
     "joint_bad": 0xE02020,
+    "largest_box": 0x2CA02C,
+    "largest_cube": 0xD62728,
 }
 
 
@@ -288,6 +290,14 @@ class Snapshot:
             ws["infeasible_P"].set_object(mg.PointCloud((pts[keep] * _MM).T, np.full((3, len(keep)), 0.6), size=0.004))
         return self
 
+    def box(self, name: str, lo_mm, hi_mm, colour: int, opacity: float = 0.2) -> Snapshot:
+        """Add a translucent axis-aligned box from corner ``lo_mm`` to ``hi_mm`` (machine frame, mm), layer ``name``."""
+        lo, hi = np.asarray(lo_mm, dtype=float) * _MM, np.asarray(hi_mm, dtype=float) * _MM
+        node = self.root["usable"][name]
+        node.set_object(mg.Box(hi - lo), _material(colour, opacity))
+        node.set_transform(mtf.translation_matrix(0.5 * (lo + hi)))
+        return self
+
     # -- animation --------------------------------------------------------------------
     def animate(self, rho_path, fps: int = 10) -> Snapshot:
         """Play a path of slider triples (N, 3), mm, as a meshcat animation."""
@@ -341,10 +351,14 @@ def legend_inline() -> str:
     joints += f"{_swatch(_hex(COLOURS['joint_bad']))}beyond it, or a colliding body"
     points = ", ".join(f"{_swatch(c)}{k}" for k, c in BINDING_COLOURS.items())
     surfaces = f"{_swatch(_hex(0x4C72B0))}surface of the workspace of P{_swatch(_hex(0xDD8452))}of the tool tip U"
+    usable_boxes = (
+        f"{_swatch(_hex(COLOURS['largest_box']))}largest box{_swatch(_hex(COLOURS['largest_cube']))}largest cube"
+    )
     return (
         f"<b>Bodies</b>: {bodies}. <b>Joints</b>: {joints}. <b>Workspace points</b> (feasible samples of P "
         f"and U, a random subset), coloured by the constraint that bounds them nearest: {points}. "
-        f"<b>Surfaces</b> (translucent): {surfaces}. <b>Axes</b>: the scene shows the paper's frame turned "
+        f"<b>Surfaces</b> (translucent): {surfaces}. <b>Usable volume</b> (translucent, report only, inside the "
+        f"workspace of U): {usable_boxes}. <b>Axes</b>: the scene shows the paper's frame turned "
         "over (z up on the screen, so the paper's z, pointing down, points into the floor); x runs from "
         "legs II and III (x &lt; 0) to leg I (x &gt; 0), y across; lengths in metres."
     )

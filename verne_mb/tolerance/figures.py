@@ -52,22 +52,27 @@ def ranking_figure(study: dict, path: Path, top: int = 12) -> Path:
     return _save(fig, path, 100)
 
 
-def maps_figure(samples, wc: np.ndarray, path: Path, n_slices: int = 3) -> Path:
-    """Linearised worst case of each quantity over slices of the workspace of P (z bands), colour = value."""
+def maps_figure(samples, wc: np.ndarray, path: Path, n_slices: int = 3, quantities=QUANTITIES) -> Path:
+    """Linearised worst case of each quantity over slices of the workspace of P (z bands), colour = value.
+
+    ``wc`` holds the worst cases of every quantity of :data:`QUANTITIES`; ``quantities`` are the rows drawn.
+    """
     plt = _pyplot()
+    rows = [QUANTITIES.index(q) for q in quantities]
     z = samples.pose[:, 2]
     edges = np.quantile(z, np.linspace(0.0, 1.0, n_slices + 1))
     fig, axes = plt.subplots(
-        len(QUANTITIES),
+        len(rows),
         n_slices,
-        figsize=(3.6 * n_slices + 1.2, 3.0 * len(QUANTITIES)),
+        figsize=(3.6 * n_slices + 1.2, 3.0 * len(rows)),
         squeeze=False,
         layout="constrained",
     )
-    for i, q in enumerate(QUANTITIES):
+    for r, i in enumerate(rows):
+        q = QUANTITIES[i]
         vmax = float(wc[:, i].max()) if len(wc) else 1.0
         for j in range(n_slices):
-            ax = axes[i, j]
+            ax = axes[r, j]
             band = (z >= edges[j]) & (z <= edges[j + 1])
             sc = ax.scatter(
                 samples.pose[band, 0], samples.pose[band, 1], c=wc[band, i], s=6, vmin=0.0, vmax=vmax, cmap="viridis"
@@ -77,7 +82,7 @@ def maps_figure(samples, wc: np.ndarray, path: Path, n_slices: int = 3) -> Path:
             ax.set_xlabel("x (mm)", fontsize=8)
             ax.set_ylabel("y (mm)", fontsize=8)
             ax.tick_params(labelsize=7)
-        fig.colorbar(sc, ax=axes[i, :].tolist(), label=_LABELS[q].split(" sum")[0])
+        fig.colorbar(sc, ax=axes[r, :].tolist(), label=_LABELS[q].split(" sum")[0])
     fig.suptitle("Linearised worst case over the tolerance box, by slices of the workspace of P", fontsize=11)
     return _save(fig, path, 80)
 
@@ -120,11 +125,15 @@ def linear_vs_exact_figure(machines: list[dict], path: Path) -> Path:
     return _save(fig, path, 90)
 
 
-def write_all(out: Path, result: dict, samples, wc: np.ndarray, bounds) -> list[Path]:
-    """Every figure of a study, in ``out``; returns the paths written."""
+#: The rows of the worst-case maps of a small study (the report's): the position bound and the rotations.
+SMALL_MAPS = ("position_mm", "alpha_deg", "rot_y_deg", "rot_z_deg")
+
+
+def write_all(out: Path, result: dict, samples, wc: np.ndarray, bounds, small: bool = False) -> list[Path]:
+    """Every figure of a study, in ``out``; returns the paths written (``small``: fewer map rows)."""
     paths = [
         ranking_figure(result["sensitivity"], out / "tolerance_ranking.png"),
-        maps_figure(samples, wc, out / "tolerance_worst_case_maps.png"),
+        maps_figure(samples, wc, out / "tolerance_worst_case_maps.png", quantities=SMALL_MAPS if small else QUANTITIES),
     ]
     if result["machines"]:
         paths.append(histograms_figure(result["machines"], out / "tolerance_histograms.png"))

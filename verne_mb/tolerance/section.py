@@ -37,7 +37,9 @@ def run(p: Params, out_dir, tolerances: tl.Tolerances | None = None, *, step_mm:
     """The section's study (paper interference model, tool 0), written to ``out_dir``; returns ``tolerance.json``."""
     tol = tolerances if tolerances is not None else tl.load()
     plan = sampling.Plan.make(p, step_mm=step_mm)
-    return study.run(p, tol, plan, MACHINES, SEED, "paper", out_dir, n_workers=1, verify_machines=VERIFY_MACHINES)
+    return study.run(
+        p, tol, plan, MACHINES, SEED, "paper", out_dir, n_workers=1, verify_machines=VERIFY_MACHINES, small_figures=True
+    )
 
 
 def _f(v, spec=".3g") -> str:

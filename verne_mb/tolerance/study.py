@@ -196,6 +196,7 @@ def run(
     targets: dict | None = None,
     verify_machines: int = 20,
     figures: bool = True,
+    small_figures: bool = False,
     progress=None,
 ) -> dict:
     """Run the whole study; returns (and writes) ``tolerance.json``.
@@ -214,6 +215,7 @@ def run(
         targets: synthesis targets (default :data:`verne_mb.tolerance.synthesis.DEFAULT_TARGETS`).
         verify_machines: machines drawn from the synthesised bounds to verify them (0: none).
         figures: also write the PNG figures.
+        small_figures: draw the worst-case maps of the position and the rotations only (the report's).
         progress: ``(label, done, total)`` callback.
 
     Raises:
@@ -318,7 +320,8 @@ def run(
             from verne_mb.tolerance import figures as tfig
 
             result["figures"] = [
-                str(path.relative_to(out)) for path in tfig.write_all(out, result, samples, wc, tolerances.bounds)
+                str(path.relative_to(out))
+                for path in tfig.write_all(out, result, samples, wc, tolerances.bounds, small_figures)
             ]
             timings["figures_s"] = time.perf_counter() - t0
         result["timings"] = timings
