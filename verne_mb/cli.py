@@ -245,7 +245,9 @@ def _build_parser() -> argparse.ArgumentParser:
         default=20.0,
         help="grid step of the forward sampling, mm (default 20)",
     )
-    cmp_.add_argument("--workers", metavar="N", type=int, default=None, help="sampling worker processes")
+    cmp_.add_argument(
+        "--workers", metavar="N", type=int, default=None, help="worker processes of the sampling and the comparison"
+    )
     cmp_.add_argument("--out", metavar="DIR", default="out/compare", help="output directory")
 
     rep = sub.add_parser(
@@ -980,7 +982,14 @@ def _cmd_compare(args) -> int:
             f"mm ({args.collisions} model, step {args.step:g} mm); nothing to compare"
         )
     geo = geometric.run(p, tools, out / "geometric")
-    result, _ = compare.compare_run(p, out / "sample", geo, args.collisions, progress=_progress_bar("comparing"))
+    result, _ = compare.compare_run(
+        p,
+        out / "sample",
+        geo,
+        args.collisions,
+        workers=sampling.check_workers(args.workers),
+        progress=_progress_bar("comparing"),
+    )
     files.write_json(out / "compare.json", result)
     lines = ["tool mm  point  sampled m3  geometric m3   IoU     Hausdorff mm  only sampled  only geometric"]
     for r in result["results"]:

@@ -71,7 +71,8 @@ def regions_figure(gm: GeometricModel, alpha: float, path: Path) -> Path:
 
 def s1_figure(gm: GeometricModel, alpha: float, path: Path) -> Path:
     """Fig. 14: the curves of S1(alpha), alpha in rad, before and after intersection."""
-    fig, axes = plt.subplots(1, 2, figsize=(11, 5.5), sharex=True, sharey=True)
+    # constrained layout keeps the axis labels inside the image (tight_layout clipped the x label)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 6), sharex=True, sharey=True, layout="constrained")
     for rod in STUDIED:
         for name, g in gm.rod_regions(rod, alpha).items():
             _outline(
@@ -96,15 +97,17 @@ def s1_figure(gm: GeometricModel, alpha: float, path: Path) -> Path:
     axes[0].set_title("before intersection")
     axes[1].set_title("after intersection: S1")
     fig.suptitle(f"Zone S1(alpha), alpha = {math.degrees(alpha):.1f} deg")
-    fig.tight_layout()
     return _save(fig, path)
 
 
 def arcs_figure(gm: GeometricModel, ws: Workspace, z_values, path: Path, tool: float = 0.0) -> Path:
     """Fig. 15: the kept arcs of the half ellipses for given heights z (mm), tool length ``tool`` (mm)."""
-    fig, axes = plt.subplots(1, len(z_values), figsize=(6 * len(z_values), 5.5), sharex=True, sharey=True)
+    fig, axes = plt.subplots(
+        1, len(z_values), figsize=(6 * len(z_values) + 1, 5.5), sharex=True, sharey=True, layout="constrained"
+    )
     axes = np.atleast_1d(axes)
     rows = ws.f1[tool]
+    colours = plt.cm.ScalarMappable(plt.Normalize(-10.0, 10.0), plt.cm.coolwarm)
     for ax, z in zip(axes, z_values):
         iz = int(np.argmin(np.abs(ws.z - z)))
         zs = ws.z[iz]
@@ -113,7 +116,7 @@ def arcs_figure(gm: GeometricModel, ws: Workspace, z_values, path: Path, tool: f
             c, a, beta = gm.ellipse(math.radians(a_deg))
             x = np.linspace(min(x0, x1), max(x0, x1), 30)
             y = beta * np.sqrt(np.clip(1 - ((x - c) / a) ** 2, 0, 1))
-            ax.plot(x, y, color=plt.cm.coolwarm(0.5 + a_deg / 20), lw=0.6)
+            ax.plot(x, y, color=colours.to_rgba(a_deg), lw=0.6)
         lo, hi = gm.I2(0.0)
         where = "I2" if lo <= zs <= hi else ("I3" if zs < lo else "I1")
         ax.set_title(f"z = {zs:.1f} mm ({where}), {len(sel)} kept arcs")
@@ -121,8 +124,8 @@ def arcs_figure(gm: GeometricModel, ws: Workspace, z_values, path: Path, tool: f
         ax.grid(alpha=0.3)
         ax.set_xlabel("x (mm)")
     axes[0].set_ylabel("y (mm)")
+    fig.colorbar(colours, ax=list(axes), label="platform tilt alpha of the arc (deg)")
     fig.suptitle("Places of P for one height: kept arcs of the half ellipses, coloured by alpha")
-    fig.tight_layout()
     return _save(fig, path)
 
 
