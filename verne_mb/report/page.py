@@ -763,8 +763,9 @@ model file {e(report["model"]["source"])}. How to read every part of this page: 
 <h2>Findings</h2><p class="findings">{e(report["findings"])}</p>
 <h2>Workspace volumes and agreement</h2>
 <p>Per interference model, tool length and point (P the platform centre, U the tool tip): the volume from forward
-sampling of the multibody model (change of variables over the feasible samples, &plusmn; its standard error) and
-from the paper's geometric method, their difference, and how well the two sets overlap on a common grid of
+sampling of the multibody model (change of variables over the feasible samples, corrected at the boundary of
+the feasible set; &plusmn; its uncertainty, which covers the remaining discretisation error: docs/sampling.md)
+and from the paper's geometric method, their difference, and how well the two sets overlap on a common grid of
 {voxel:g} mm voxels. <b>IoU</b> (intersection over union) = voxels in both sets / voxels in either set (the
 column "both / either"): 1 when the sets coincide, 0.99 means 1% of the union is claimed by one method only.
 "only sampled" and "only geometric" count the voxels of that row in one set only. The <b>Hausdorff distance</b>
