@@ -26,8 +26,6 @@ from __future__ import annotations
 
 import json
 import math
-import multiprocessing
-import signal
 import time
 from pathlib import Path
 
@@ -40,6 +38,7 @@ from verne_mb.kinematics import analytic, closure, inverse
 from verne_mb.model.params import Params
 from verne_mb.verdict.checker import Checker, judge_batch, solve_batch
 from verne_mb.verdict.constraints import constraint_names
+from verne_mb.workers import pool as worker_pool
 from verne_mb.workspace import sampling, volumes
 
 #: The named causes of disagreement, with what they mean.
@@ -549,11 +548,6 @@ def _run_job(job):
     return job, result, time.perf_counter() - t0
 
 
-def _worker_init() -> None:
-    """Pool initializer: Ctrl-C reaches the parent only, which stops the pool."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
 #: Voxel size of the comparison's grids (IoU, Hausdorff distance), mm.
 VOXEL_MM = 8.0
 
@@ -635,18 +629,11 @@ def compare_runs(
                 if progress:
                     progress(k + 1, len(jobs))
         else:
-            pool = multiprocessing.get_context("fork").Pool(min(workers, len(jobs)), initializer=_worker_init)
-            try:
+            with worker_pool(min(workers, len(jobs))) as pool:
                 for k, (job, result, _) in enumerate(pool.imap_unordered(_run_job, jobs)):
                     done[job] = result
                     if progress:
                         progress(k + 1, len(jobs))
-                pool.close()
-            except BaseException:
-                pool.terminate()
-                raise
-            finally:
-                pool.join()
     finally:
         _CONTEXT.clear()
     geo_vol = {(r["tool_mm"], r["point"]): r["volume_m3"] for r in geo_summary["results"]}

@@ -22,13 +22,12 @@ the boundary correction of the volume.
 from __future__ import annotations
 
 import dataclasses
-import multiprocessing
-import signal
 
 import numpy as np
 
 from verne_mb.kinematics import closure
 from verne_mb.verdict.checker import BatchState, Checker, constraint_names, judge_batch, solve_batch
+from verne_mb.workers import pool as worker_pool
 
 #: Halvings of each bracket: a crossing within h / 2**(STEPS + 1) (0.3 mm on a 20 mm grid).
 STEPS = 5
@@ -137,12 +136,6 @@ def _take(state: BatchState, idx: np.ndarray) -> BatchState:
     return sub
 
 
-def _quiet_worker() -> None:
-    """Pool initializer: Ctrl-C reaches the parent only, which stops the pool."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-
-
 def _bisect_block(block: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
     """:func:`_bisect` in a forked worker, with the inherited :data:`_WORK`."""
     return _bisect(_WORK, *block)
@@ -201,19 +194,10 @@ def locate(
         pieces = np.split(np.arange(P), np.unique(cuts))
         blocks = [(start[s], axis[s], tool[s], feasible_start[s]) for s in pieces if len(s)]
         _WORK = work
-        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})  # the workers start with it held back
         try:
-            pool = multiprocessing.get_context("fork").Pool(min(workers, len(blocks)), initializer=_quiet_worker)
+            with worker_pool(min(workers, len(blocks))) as pool:
+                t = np.concatenate(pool.map(_bisect_block, blocks))
         finally:
-            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-        try:
-            t = np.concatenate(pool.map(_bisect_block, blocks))
-            pool.close()
-        except BaseException:
-            pool.terminate()
-            raise
-        finally:
-            pool.join()
             _WORK = None
     tol = 2.0 ** -(steps + 1)
     return [Crossings(axis[tool == k], lower[tool == k], t[tool == k], tol) for k in range(len(tools))]

@@ -18,15 +18,12 @@ time writes an output directory (a lock held for the whole run).
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import math
-import multiprocessing
 import os
-import signal
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -39,6 +36,7 @@ from verne_mb.kinematics.closure import STATUSES
 from verne_mb.model import params as model_params
 from verne_mb.model.params import Params
 from verne_mb.verdict.checker import Checker, constraint_names, judge_batch, solve_batch
+from verne_mb.workers import pool as worker_pool
 from verne_mb.workspace import boundary, pose_error, volumes
 
 _MM = 1e-3
@@ -579,39 +577,12 @@ def check_workers(workers: int | None) -> int:
     return int(workers)
 
 
-def _worker_ignores_sigint() -> None:
-    """Pool initializer: Ctrl-C reaches the parent only, which stops the pool."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-
-
-@contextlib.contextmanager
-def sigint_blocked() -> Iterator[None]:
-    """Hold SIGINT back while worker processes start.
-
-    The workers begin with it blocked and ignore it before it can interrupt
-    them; the parent receives a pending one when the block ends.
-    """
-    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-
-
 def _compute_in_pool(jobs: list[ChunkJob], workers: int, chunk_dir: Path, on_done: Callable[[], None]) -> None:
-    ctx = multiprocessing.get_context("fork")
-    with sigint_blocked():
-        pool = ctx.Pool(min(workers, len(jobs)), initializer=_worker_ignores_sigint)
     try:
-        for _ in pool.imap_unordered(compute_chunk, jobs):
-            on_done()
-        pool.close()
-    except BaseException:
-        pool.terminate()
-        raise
+        with worker_pool(min(workers, len(jobs))) as pool:
+            for _ in pool.imap_unordered(compute_chunk, jobs):
+                on_done()
     finally:
-        pool.join()
         files.remove_stale_temporaries(chunk_dir)  # of workers stopped mid-write
 
 

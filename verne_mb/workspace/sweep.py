@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from verne_mb import files
+from verne_mb import files, workers
 from verne_mb.exceptions import InputError, ModelFileError
 from verne_mb.kinematics import closure
 from verne_mb.model import params
@@ -314,7 +314,7 @@ def dask_client(scheduler: str | None, n_workers: int):
         # the worker processes inherit SIGINT ignored: a Ctrl-C at the terminal interrupts this process
         # only, which closes the cluster (and no worker prints a traceback). Blocked meanwhile, a Ctrl-C
         # during the start waits for the handler to be back.
-        with sampling.sigint_blocked():
+        with workers.sigint_blocked():
             handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
             try:
                 cluster = LocalCluster(
