@@ -169,7 +169,7 @@ def test_the_linear_model_holds_at_the_tolerance_box_and_drifts_as_the_box_grows
     for pose in result["linearity"]:
         ratios = [abs(s["ratio"] - 1.0) for s in pose["scales"]]
         assert ratios[0] < 0.02, pose
-        assert max(ratios) >= ratios[0], pose  # a box 16 times larger is never closer to linear
+        assert ratios[-1] >= ratios[0], pose  # a box 16 times larger is never closer to linear
 
 
 def test_synthesised_bounds_meet_their_targets_on_the_exact_corners(small_study):

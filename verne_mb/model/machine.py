@@ -270,7 +270,7 @@ class Machine:
         """Rotations (6, 3, 3) of the rod-tip frames (rod frame to world) at the last evaluated configuration.
 
         The closure residual of rod k is expressed in that frame: its world
-        form is ``tip_rotations()[k] @ residual[3k:3k+3]`` = rod tip - B_ij (m).
+        form is ``tip_rotations()[k] @ residual[3k:3k+3]`` = B_ij - rod tip (m).
         """
         return np.array([cd.oMc1.rotation for cd in self.constraint_datas])
 

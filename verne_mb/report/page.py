@@ -40,6 +40,8 @@ from verne_mb.workspace import sampling, usable, volumes
 MODELS = ("paper", "coal")
 #: Points of each workspace cloud drawn in the 3-D viewer (a random subset of the feasible samples).
 VIEWER_POINTS = 12_000
+#: Random points of the geometric workspace judged one by one, and the boundary band of the causes (mm).
+N_GEOMETRIC, TOL_MM = 20000, 0.5
 #: Spacing of the multibody verification points of the usable box and cube: on their faces, inside (mm).
 USABLE_FACE_MM, USABLE_INNER_MM = 10.0, 50.0
 #: The packages whose versions the page states.
@@ -231,170 +233,195 @@ def build(
     figs = out / "figures"
     figs.mkdir(exist_ok=True)
     runner = Runner(Path(cache_dir) if cache_dir is not None else out / ".cache", progress)
-    workers = sampling.check_workers(workers)
-    tools = tuple(float(t) for t in (tools if tools is not None else p.tool_lengths))
-    plan = sampling.Plan.make(p, step_mm=step_mm)
-    model = _model_digest(p)
+    with runner:
+        workers = sampling.check_workers(workers)
+        tools = tuple(float(t) for t in (tools if tools is not None else p.tool_lengths))
+        plan = sampling.Plan.make(p, step_mm=step_mm)
+        model = _model_digest(p)
 
-    # -- the stages: name, inputs, work, the stages read --------------------------------
-    run_dirs = {}
-    summaries = {}
-    code_sampling = code_digest("model", "kinematics", "verdict", "workspace")
-    # the geometric method (one process) runs beside the sampling (its workers)
-    geo_stage = Stage("geometric", {"model": model, "tools": tools, "code": code_digest("geometric")}, None)
-    geo_dir = runner.directory(geo_stage)
-    geo_stage.run = lambda prog: geometric.run(p, tools, geo_dir)
-    geo_stage.valid = lambda: all((geo_dir / f).is_file() for f in ("fig13_regions.png", "summary.json"))
-    geo_result = runner.start(geo_stage)
-    # the tolerance section samples its own coarse grid: it needs no other stage and runs beside them
-    tol = tolerances if tolerances is not None else tl.load()
-    tol_stage = Stage(
-        "tolerance",
-        {
-            "model": model,
-            "tolerances": tol.as_dict() | {"source": None},
-            "step_mm": section.STEP_MM,
-            "machines": section.MACHINES,
-            "code": code_digest("model", "kinematics", "verdict", "workspace", "tolerance"),
-        },
-        None,
-    )
-    tol_dir = runner.directory(tol_stage)
-    tol_stage.run = lambda prog: section.run(p, tol_dir, tol)
-    tol_stage.valid = lambda: (tol_dir / "tolerance.json").is_file()
-    tol_result = runner.start(tol_stage)
-    for m in MODELS:
-        inputs = {"model": model, "plan": plan.describe(), "tools": tools, "collisions": m, "code": code_sampling}
-        stage = Stage(f"sample_{m}", inputs, None)
-        run_dirs[m] = runner.directory(stage)
-        stage.run = lambda prog, m=m: sampling.run(p, plan, tools, m, run_dirs[m], workers=workers, progress=prog)
-        stage.valid = lambda m=m: (run_dirs[m] / "summary.json").is_file()
-        summaries[m] = runner.run(stage)
-    geo = geo_result()
-    both = runner.run(
-        Stage(
-            "compare",
-            {
-                "voxel_mm": compare.VOXEL_MM,
-                "n_geometric": 20000,
-                "tol_mm": 0.5,
-                "code": code_digest("report/compare.py"),
-            },
-            lambda prog: compare.compare_runs(p, run_dirs, geo, workers=workers, progress=prog),
-            after=("sample_paper", "sample_coal", "geometric"),
-        )
-    )
-    comparisons = {m: both[m][0] for m in MODELS}
-    disagreements = {m: both[m][1] for m in MODELS}
-    names = {m: summaries[m]["constraints"] for m in MODELS}
-    loaded: dict = {}
-
-    def run_data(m):
-        """The loaded run of model m and its feasible samples for the first tool (loaded once, when needed)."""
-        if m not in loaded:
-            d = sampling.load(run_dirs[m])
-            loaded[m] = (d, volumes.feasible_mask(d, 0, names[m], ()))
-        return loaded[m]
-
-    checker = Checker(closure.build(p))
-    # the usable volume runs in two forked processes beside the margins and the figures
-    usable_wait = _usable_stages(runner, p, run_dirs["coal"], tools, checker)
-    margins = runner.run(
-        Stage(
-            "margins",
-            {"n": 1500, "seed": 0, "code": code_digest("kinematics", "report/analysis.py")},
-            lambda prog: analysis.singularity_margins(checker.machine, *run_data("coal")),
-            after=("sample_coal",),
-        )
-    )
-    gm = geometric.GeometricModel(p)
-    scan = runner.run(
-        Stage(
-            "slice_scan",
+        # -- the stages: name, inputs, work, the stages read --------------------------------
+        run_dirs = {}
+        summaries = {}
+        code_sampling = code_digest("model", "kinematics", "verdict", "workspace")
+        # the geometric method (one process) runs beside the sampling (its workers)
+        code_geometric = code_digest("geometric", "kinematics/rotations.py", "model/params.py")
+        geo_stage = Stage("geometric", {"model": model, "tools": tools, "code": code_geometric}, None)
+        geo_dir = runner.directory(geo_stage)
+        geo_stage.run = lambda prog: geometric.run(p, tools, geo_dir)
+        geo_stage.valid = lambda: all((geo_dir / f).is_file() for f in ("fig13_regions.png", "summary.json"))
+        geo_result = runner.start(geo_stage)
+        # the tolerance section samples its own coarse grid: it needs no other stage and runs beside them
+        tol = tolerances if tolerances is not None else tl.load()
+        tol_stage = Stage(
+            "tolerance",
             {
                 "model": model,
-                "tool": tools[0],
-                "dz": 5.0,
-                "dalpha_deg": 0.2,
-                "dt_mm": 1.0,
-                "code": code_digest("geometric"),
+                "tolerances": tol.as_dict() | {"source": None},
+                "step_mm": section.STEP_MM,
+                "machines": section.MACHINES,
+                "code": code_digest("model", "kinematics", "verdict", "workspace", "tolerance"),
             },
-            lambda prog: geometric.scan(gm, (tools[0],), dz=5.0, dalpha_deg=0.2, dt_mm=1.0),
+            None,
         )
-    )
-    tables = _tables(comparisons, summaries)
-    fig_stage = Stage(
-        "figures",
-        {"step_mm": step_mm, "code": code_digest("report/figures.py", "report/page.py", "report/analysis.py")},
-        None,
-        after=("compare", "margins", "slice_scan", "geometric"),
-    )
-    fig_dir = runner.directory(fig_stage)
+        tol_dir = runner.directory(tol_stage)
+        tol_stage.run = lambda prog: section.run(p, tol_dir, tol)
+        tol_stage.valid = lambda: (tol_dir / "tolerance.json").is_file()
+        tol_result = runner.start(tol_stage)
+        for m in MODELS:
+            inputs = {"model": model, "plan": plan.describe(), "tools": tools, "collisions": m, "code": code_sampling}
+            stage = Stage(f"sample_{m}", inputs, None)
+            run_dirs[m] = runner.directory(stage)
+            stage.run = lambda prog, m=m: sampling.run(p, plan, tools, m, run_dirs[m], workers=workers, progress=prog)
+            stage.valid = lambda m=m: (run_dirs[m] / "summary.json").is_file()
+            summaries[m] = runner.run(stage)
+        geo = geo_result()
+        both = runner.run(
+            Stage(
+                "compare",
+                {
+                    "voxel_mm": compare.VOXEL_MM,
+                    "n_geometric": N_GEOMETRIC,
+                    "tol_mm": TOL_MM,
+                    "code": code_digest("report/compare.py"),
+                },
+                lambda prog: compare.compare_runs(
+                    p, run_dirs, geo, n_geometric=N_GEOMETRIC, tol_mm=TOL_MM, workers=workers, progress=prog
+                ),
+                after=("sample_paper", "sample_coal", "geometric"),
+            )
+        )
+        comparisons = {m: both[m][0] for m in MODELS}
+        disagreements = {m: both[m][1] for m in MODELS}
+        names = {m: summaries[m]["constraints"] for m in MODELS}
+        loaded: dict = {}
 
-    def draw(prog):
-        fig_dir.mkdir(parents=True, exist_ok=True)
-        made = _figures(p, fig_dir, tables, gm, scan, run_data, disagreements, tools, step_mm, names, margins)
-        made += _copy_geometric_figures(geo, geo_dir, fig_dir)
-        return [(f.name, caption) for f, caption in made]
+        def run_data(m):
+            """The loaded run of model m and its feasible samples for the first tool (loaded once, when needed)."""
+            if m not in loaded:
+                d = sampling.load(run_dirs[m])
+                loaded[m] = (d, volumes.feasible_mask(d, 0, names[m], ()))
+            return loaded[m]
 
-    fig_stage.run = draw
-    fig_stage.valid = lambda: fig_dir.is_dir()
-    fig_list = runner.run(fig_stage)
-    usable_found = usable_wait()
-    view_stage = Stage(
-        "viewer",
-        {"points": VIEWER_POINTS, "model": model, "tool": tools[0], "code": code_digest("report/viewer.py")},
-        None,
-        after=("sample_coal", "usable_a", "usable_b"),
-    )
-    view_dir = runner.directory(view_stage)
+        checker = Checker(closure.build(p))
+        # the usable volume runs in two forked processes beside the margins and the figures
+        usable_wait = _usable_stages(runner, p, run_dirs["coal"], tools, checker)
+        margins = runner.run(
+            Stage(
+                "margins",
+                {"n": 1500, "seed": 0, "code": code_digest("kinematics", "report/analysis.py")},
+                lambda prog: analysis.singularity_margins(checker.machine, *run_data("coal")),
+                after=("sample_coal",),
+            )
+        )
+        gm = geometric.GeometricModel(p)
+        scan = runner.run(
+            Stage(
+                "slice_scan",
+                {
+                    "model": model,
+                    "tool": tools[0],
+                    "dz": 5.0,
+                    "dalpha_deg": 0.2,
+                    "dt_mm": 1.0,
+                    "code": code_geometric,
+                },
+                lambda prog: geometric.scan(gm, (tools[0],), dz=5.0, dalpha_deg=0.2, dt_mm=1.0),
+            )
+        )
+        tables = _tables(comparisons, summaries)
+        fig_stage = Stage(
+            "figures",
+            {"step_mm": step_mm, "code": code_digest("report/figures.py", "report/page.py", "report/analysis.py")},
+            None,
+            after=("compare", "margins", "slice_scan", "geometric"),
+        )
+        fig_dir = runner.directory(fig_stage)
 
-    def scene(prog):
-        snap = viewer.snapshot(checker, p.home_rho, tools[0])
-        snap.workspace(run_dirs["coal"], max_points=VIEWER_POINTS)
-        first = usable_found[0]
-        for kind in ("largest_box", "largest_cube"):
-            if first[kind].get("min_mm") is not None:
-                snap.box(kind, first[kind]["min_mm"], first[kind]["max_mm"], viewer.COLOURS[kind])
-        view_dir.mkdir(parents=True, exist_ok=True)
-        snap.save(view_dir / "viewer.html", legend=viewer.legend_html(tools[0], "coal"))
+        def draw(prog):
+            fig_dir.mkdir(parents=True, exist_ok=True)
+            made = _figures(p, fig_dir, tables, gm, scan, run_data, disagreements, tools, step_mm, names, margins)
+            made += _copy_geometric_figures(geo, geo_dir, fig_dir)
+            return [(f.name, caption) for f, caption in made]
 
-    view_stage.run = scene
-    view_stage.valid = lambda: (view_dir / "viewer.html").is_file()
-    runner.run(view_stage)
+        fig_stage.run = draw
+        fig_stage.valid = lambda: fig_dir.is_dir() and any(fig_dir.glob("*.png"))
+        fig_list = runner.run(fig_stage)
+        usable_found = usable_wait()
+        code_viewer = code_digest("report/viewer.py", "report/page.py", "report/analysis.py", "report/figures.py")
+        view_stage = Stage(
+            "viewer",
+            {"points": VIEWER_POINTS, "model": model, "tool": tools[0], "code": code_viewer},
+            None,
+            after=("sample_coal", "usable_a", "usable_b"),
+        )
+        view_dir = runner.directory(view_stage)
 
-    # -- what the reader gets: copies and the page (fast, every run) ------------------------
-    t_page = time.perf_counter()
-    tolerance = tol_result()
-    report = _report(p, plan, tools, summaries, geo, comparisons, tables, margins)
-    report["usable_volume"] = usable_found
-    report["tolerances"] = {k: tolerance[k] for k in _TOLERANCE_KEYS if k in tolerance}
-    tol_figures = []
-    for name in ("tolerance_ranking.png", "tolerance_worst_case_maps.png", "tolerance_histograms.png"):
-        if (tol_dir / name).is_file():
+        def scene(prog):
+            snap = viewer.snapshot(checker, p.home_rho, tools[0])
+            snap.workspace(run_dirs["coal"], max_points=VIEWER_POINTS)
+            first = usable_found[0]
+            for kind in ("largest_box", "largest_cube"):
+                if first[kind].get("min_mm") is not None:
+                    snap.box(kind, first[kind]["min_mm"], first[kind]["max_mm"], viewer.COLOURS[kind])
+            view_dir.mkdir(parents=True, exist_ok=True)
+            snap.save(view_dir / "viewer.html", legend=viewer.legend_html(tools[0], "coal"))
+
+        view_stage.run = scene
+        view_stage.valid = lambda: (view_dir / "viewer.html").is_file()
+        runner.run(view_stage)
+
+        # -- what the reader gets: copies and the page (fast, every run) ------------------------
+        t_page = time.perf_counter()
+        tolerance = tol_result()
+        report = _report(p, plan, tools, summaries, geo, comparisons, tables, margins)
+        report["usable_volume"] = usable_found
+        report["tolerances"] = {k: tolerance[k] for k in _TOLERANCE_KEYS if k in tolerance}
+        files.write_json(out / "tolerance.json", _plain(tolerance))
+        for name, _ in fig_list:
+            shutil.copyfile(fig_dir / name, figs / name)
+        tol_list = [(n, c) for n, c in _TOLERANCE_CAPTIONS.items() if (tol_dir / n).is_file()]
+        for name, _ in tol_list:
             shutil.copyfile(tol_dir / name, figs / name)
-            tol_figures.append(name)
-    files.write_json(out / "tolerance.json", _plain(tolerance))
-    for name, _ in fig_list:
-        shutil.copyfile(fig_dir / name, figs / name)
-    shutil.copyfile(view_dir / "viewer.html", out / "viewer.html")
-    meshes = _copy_meshes(run_dirs["coal"], out / "meshes")
-    for m in MODELS:
-        files.write_json(out / f"compare_{m}.json", _plain(comparisons[m]))
-    report["figures"] = [{"file": f"figures/{name}", "caption": c} for name, c in fig_list]
-    report["meshes"] = meshes
-    runner.times["page"] = (time.perf_counter() - t_page, False)
-    report["stages"] = {
-        k: {"seconds": round(s, 2), "cpu_s": round(runner.cpu.get(k, s), 2), "from_cache": c}
-        for k, (s, c) in runner.times.items()
-    }
-    report["elapsed_s"] = time.perf_counter() - t0
-    files.write_json(out / "report.json", _plain(report))
-    tolerance_html = section.html(tolerance, figs, lambda path: _figure_tag(f"figures/{path.name}"))
-    files.write_text(out / "index.html", _page(report, tolerance_html))
-    return report
+        shutil.copyfile(view_dir / "viewer.html", out / "viewer.html")
+        meshes = _copy_meshes(run_dirs["coal"], out / "meshes")
+        for m in MODELS:
+            files.write_json(out / f"compare_{m}.json", _plain(comparisons[m]))
+        report["figures"] = [{"file": f"figures/{name}", "caption": c} for name, c in fig_list + tol_list]
+        report["meshes"] = meshes
+        runner.times["page"] = (time.perf_counter() - t_page, False)
+        report["stages"] = {
+            k: {"seconds": round(s, 2), "cpu_s": round(runner.cpu.get(k, s), 2), "from_cache": c}
+            for k, (s, c) in runner.times.items()
+        }
+        report["elapsed_s"] = time.perf_counter() - t0
+        files.write_json(out / "report.json", _plain(report))
+        tolerance_html = section.html(
+            tolerance,
+            figs,
+            lambda path: _figure_tag(f"figures/{path.name}", _TOLERANCE_CAPTIONS.get(path.name, "")),
+            source=_relative(tol.source) or "models/tolerances.toml",
+        )
+        files.write_text(out / "index.html", _page(report, tolerance_html))
+        return report
 
 
+#: The tolerance section's figures and their captions.
+_TOLERANCE_CAPTIONS = {
+    "tolerance_ranking.png": (
+        "Which tolerances move the platform: for the position bound and the three rotations, the largest (blue) and "
+        "the mean (orange) contribution |S_k| t_k of each parameter's tolerance over the workspace (the sensitivity "
+        "of the pose times the tolerance bound), the top ones; longer bars matter more."
+    ),
+    "tolerance_worst_case_maps.png": (
+        "Linearised worst case over the tolerance box (sum over the parameters of |S_k| t_k; for the position the "
+        "bound sum of ||S_k,xyz|| t_k) at the feasible samples of the coarse grid, in three horizontal bands of the "
+        "workspace of P (x, y in mm); the colour bar of each row gives the value in mm or deg."
+    ),
+    "tolerance_histograms.png": (
+        "The small Monte Carlo: over the machines drawn from the tolerance box and solved exactly, histograms of "
+        "each machine's largest position error (before and after homing), largest rotation errors and volume change."
+    ),
+}
 #: What ``report.json`` keeps of the tolerance study (the whole study is ``tolerance.json`` beside it).
 _TOLERANCE_KEYS = ("tolerances", "plan", "reference", "distributions", "linear_vs_exact", "worst_case_check")
 
@@ -543,8 +570,8 @@ def _figures(p, figs, tables, gm, scan, run_data, disagreements, tools, step_mm,
     out_list.append(
         (
             margins_fig,
-            "Distance to singularities over the feasible samples (coal model, tool 0). Left: histogram of the "
-            "serial margin, the smallest angle of a rod to the horizontal (0 deg = serial singularity). Right: "
+            f"Distance to singularities over the feasible samples (coal model, tool {tools[0]:g} mm). Left: histogram "
+            "of the serial margin, the smallest angle of a rod to the horizontal (0 deg = serial singularity). Right: "
             "sigma_min of the passive closure Jacobian at 1500 random feasible samples, seen along y (projected on "
             "the x-z plane, z down; colour bar): about 0.01 to 0.03 is normal on this machine, below 0.005 would be "
             "worrying (0 = parallel singularity).",
@@ -629,9 +656,10 @@ _STATUS_MEANINGS = {
 }
 
 
-def _figure_tag(src: str) -> str:
-    """An image of the page (its caption is the text around it)."""
-    return f'<figure><img src="{html.escape(src)}" alt="{html.escape(Path(src).stem)}"></figure>'
+def _figure_tag(src: str, caption: str = "") -> str:
+    """An image of the page with its caption."""
+    cap = f"<figcaption>{html.escape(caption)}</figcaption>" if caption else ""
+    return f'<figure><img src="{html.escape(src)}" alt="{html.escape(Path(src).stem)}">{cap}</figure>'
 
 
 def _usable_html(rows: list[dict]) -> str:
@@ -703,7 +731,7 @@ def _page(report: dict, tolerance_html: str = "") -> str:
     figures_html = "".join(
         f'<figure><img src="{e(f["file"])}" alt="{e(f["caption"][:80])}">'
         f"<figcaption>Figure {i + 1}. {e(f['caption'])}</figcaption></figure>"
-        for i, f in enumerate(report["figures"])
+        for i, f in enumerate(f for f in report["figures"] if Path(f["file"]).name not in _TOLERANCE_CAPTIONS)
     )
     sing = report["singularity_margins"]
     smp = report["sampling"]
@@ -802,7 +830,8 @@ corner; it is also in docs/report.md.</p>
 <h2>Singularity margins</h2>
 <p><b>Serial margin</b>: the smallest angle, over the six rods, between a rod and the horizontal; at 0 deg a rod
 is perpendicular to its guideway and the slider moves without moving the platform (serial singularity). Over the
-feasible samples (coal, tool 0): minimum {_number(sing["serial_margin_deg_min"], ".2f")} deg, median
+feasible samples (coal, tool {report["sampling"]["tools_mm"][0]:g} mm): minimum
+{_number(sing["serial_margin_deg_min"], ".2f")} deg, median
 {_number(sing["serial_margin_deg_median"], ".2f")} deg.</p>
 <p><b>sigma_min</b>: the smallest singular value of the passive closure Jacobian (the derivative of the six
 closure residuals, in metres, with respect to the passive joints, per radian or per metre). At 0 the platform can

@@ -24,7 +24,6 @@ the seconds it took and whether the result came from the cache.
 
 from __future__ import annotations
 
-import concurrent.futures
 import gzip
 import hashlib
 import json
@@ -38,7 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from verne_mb import __version__, files
+from verne_mb import __version__, files, workers
 
 
 @dataclass
@@ -145,6 +144,7 @@ class Runner:
     keys: dict = field(default_factory=dict)
     times: dict = field(default_factory=dict)
     cpu: dict = field(default_factory=dict)
+    _pools: list = field(default_factory=list, repr=False)
 
     def __post_init__(self):
         self.cache = files.prepare_directory(self.cache, "--cache")
@@ -226,6 +226,8 @@ class Runner:
         For a single-threaded stage (the geometric method) while the sampling
         stages keep the cores busy. From the cache, nothing is started.
         Progress inside the stage is not reported; its end is, when waited for.
+        The process leaves Ctrl-C to this one (:mod:`verne_mb.workers`);
+        :meth:`stop` ends the processes still running.
         """
         t0, c0 = time.perf_counter(), _cpu_seconds()
         self._emit(Event(stage.name, "start"))
@@ -236,15 +238,36 @@ class Runner:
             return lambda: result
         self._drop_others(stage)
         _PENDING.append(stage.run)
-        pool = concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"))
-        future = pool.submit(_call_pending)
+        with workers.sigint_blocked():
+            pool = multiprocessing.get_context("fork").Pool(1, initializer=workers.ignore_sigint)
+        self._pools.append(pool)
+        future = pool.apply_async(_call_pending)
 
         def wait():
             try:
-                value, cpu = future.result()
+                value, cpu = future.get()
+                pool.close()
+                pool.join()
             finally:
-                pool.shutdown()
-                _PENDING.remove(stage.run)
+                if stage.run in _PENDING:
+                    _PENDING.remove(stage.run)
+                if pool in self._pools:
+                    self._pools.remove(pool)
             return self._done(stage, value, False, t0, c0, cpu)
 
         return wait
+
+    def __enter__(self) -> Runner:
+        return self
+
+    def __exit__(self, kind, value, traceback) -> None:
+        """Leaving the stages: on an error or Ctrl-C, end the forked ones still running."""
+        if kind is not None:
+            self.stop()
+
+    def stop(self) -> None:
+        """End the forked stages still running (after an error or Ctrl-C in this process)."""
+        while self._pools:
+            pool = self._pools.pop()
+            pool.terminate()
+            pool.join()

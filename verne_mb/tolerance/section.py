@@ -13,6 +13,7 @@ import html as _html
 from collections.abc import Callable
 from pathlib import Path
 
+from verne_mb.exceptions import InputError
 from verne_mb.model import tolerances as tl
 from verne_mb.model.params import Params
 from verne_mb.tolerance import study
@@ -37,17 +38,29 @@ def run(p: Params, out_dir, tolerances: tl.Tolerances | None = None, *, step_mm:
     """The section's study (paper interference model, tool 0), written to ``out_dir``; returns ``tolerance.json``."""
     tol = tolerances if tolerances is not None else tl.load()
     plan = sampling.Plan.make(p, step_mm=step_mm)
-    return study.run(
-        p, tol, plan, MACHINES, SEED, "paper", out_dir, n_workers=1, verify_machines=VERIFY_MACHINES, small_figures=True
-    )
+    try:
+        return study.run(
+            p,
+            tol,
+            plan,
+            MACHINES,
+            SEED,
+            "paper",
+            out_dir,
+            n_workers=1,
+            verify_machines=VERIFY_MACHINES,
+            small_figures=True,
+        )
+    except InputError as exc:  # its messages name the options of verne-mb tolerance, which report has not
+        raise InputError(f"--model: the tolerance section's study on its {step_mm:g} mm grid failed: {exc}") from None
 
 
 def _f(v, spec=".3g") -> str:
     return "-" if v is None else format(v + 0.0, spec)
 
 
-def html(result: dict, out_dir, img: Callable[[Path], str]) -> str:
-    """The section as an HTML fragment (``img(path)`` inlines a figure)."""
+def html(result: dict, out_dir, img: Callable[[Path], str], source: str = "models/tolerances.toml") -> str:
+    """The section as an HTML fragment (``img(path)`` gives a figure's tag; ``source``: the tolerance file's name)."""
     out = Path(out_dir)
     e = _html.escape
     tol = result["tolerances"]
@@ -63,7 +76,7 @@ def html(result: dict, out_dir, img: Callable[[Path], str]) -> str:
         "first-order model S (the sensitivity of the pose, by the implicit-function theorem on the closures "
         f"of the multibody model) is evaluated at the {sens['samples']} feasible samples of a coarse grid "
         f"({plan['step_mm']:g} mm cells of the stroke box, paper interference model, tool 0) for the "
-        f"tolerance box of <code>models/tolerances.toml</code> ({e(tol['distribution'])}; bounds in mm, "
+        f"tolerance box of <code>{e(source)}</code> ({e(tol['distribution'])}; bounds in mm, "
         f"guideways in deg: {e(box)}). Every linear figure is set beside exact nonlinear solves of machines "
         "built with the deviations. <code>verne-mb tolerance</code> runs the full study.</p>",
         "<h3>Which tolerances matter</h3>",
@@ -141,11 +154,15 @@ def html(result: dict, out_dir, img: Callable[[Path], str]) -> str:
         f"costs per class from the tolerance file) meeting them on the linear model at every sample: tightest "
         f"bound per class {e(tight)} (mm, deg); total cost {syn['cost']:.4g} against "
         f"{_f(syn['cost_of_the_tolerance_file'], '.4g')} "
-        "for the tolerance file's bounds. Verified by exact corner solves at the worst poses"
+        "for the tolerance file's bounds. Checked by exact corner solves at the worst poses"
         + (
-            f" (bounds tightened by {syn['tightened_by']:.3f} to pass)"
-            if syn["tightened_by"] < 1.0
-            else " (all within)"
+            (
+                f" (bounds tightened by {syn['tightened_by']:.3f} to pass)"
+                if syn["tightened_by"] < 1.0
+                else " (all within)"
+            )
+            if syn["verified"]
+            else f" (NOT all within after tightening by {syn['tightened_by']:.3f})"
         )
         + f" and by {len(mc['machines'])} machines drawn from them: {mc['exceeding_a_target']} exceed a target.</p>",
         "<table><tr><th>parameter</th><th>synthesised bound</th><th>tolerance file</th></tr>",
@@ -153,5 +170,5 @@ def html(result: dict, out_dir, img: Callable[[Path], str]) -> str:
     for k in sorted(syn["bounds"], key=lambda k: syn["bounds"][k])[:12]:
         unit = "deg" if k.startswith("guideway") else "mm"
         parts.append(f"<tr><td>{k}</td><td>{syn['bounds'][k]:.3g} {unit}</td><td>{bounds[k]:g} {unit}</td></tr>")
-    parts.append("</table><p>(the twelve tightest; every bound in <code>tolerance/tolerance.json</code>)</p>")
+    parts.append("</table><p>(the twelve tightest; every bound in <code>tolerance.json</code> beside this page)</p>")
     return "\n".join(parts)

@@ -141,7 +141,7 @@ def _file_cost(tolerances: tl.Tolerances) -> float | None:
     return float(np.sum(tolerances.cost / tolerances.bounds)) if np.all(tolerances.bounds > 0) else None
 
 
-def _synthesis_entry(synth, targets, tolerances, verified, checks, factor, vmachines, vinvalid) -> dict:
+def _synthesis_entry(synth, targets, tolerances, verified, checks, factor, passed, vmachines, vinvalid) -> dict:
     """The ``synthesis`` entry of ``tolerance.json`` for bounds found and verified."""
     return {
         "status": "ok",
@@ -153,6 +153,7 @@ def _synthesis_entry(synth, targets, tolerances, verified, checks, factor, vmach
         "linear_max": synth["linear_max"],
         "converged": synth["converged"],
         "tightened_by": factor,
+        "verified": passed,
         "exact_checks": checks,
         "monte_carlo": {
             "machines": vmachines,
@@ -278,7 +279,7 @@ def run(
             synth = synthesis.synthesize(samples.S, tolerances.cost, targets)
             reachable = synth["status"] == "ok"
             if reachable:
-                verified, checks, factor = synthesis.verify(ideal, machine, samples, synth["bounds"], targets)
+                verified, checks, factor, passed = synthesis.verify(ideal, machine, samples, synth["bounds"], targets)
             timings["synthesis_s"] = time.perf_counter() - t0
             t0, report = stage("verifying the synthesised bounds")
             vspecs, verrors = [], {}
@@ -311,7 +312,9 @@ def run(
             "sensitivity": study,
             "worst_case_check": worst_checks,
             "linearity": linearity,
-            "synthesis": _synthesis_entry(synth, targets, tolerances, verified, checks, factor, vmachines, vinvalid)
+            "synthesis": _synthesis_entry(
+                synth, targets, tolerances, verified, checks, factor, passed, vmachines, vinvalid
+            )
             if reachable
             else _unreachable_entry(synth, targets, tolerances),
         }
@@ -384,7 +387,8 @@ def text_summary(result: dict, out) -> list[str]:
     mc = syn["monte_carlo"]
     lines.append(
         f"synthesis for {targets}: tightest bound per class {tight} (mm, deg); cost {syn['cost']:.4g} "
-        f"(the tolerance file's: {_g(syn['cost_of_the_tolerance_file'])}); exact corners within target"
+        f"(the tolerance file's: {_g(syn['cost_of_the_tolerance_file'])}); "
+        + ("exact corners within target" if syn["verified"] else "exact corners NOT all within target")
         + (f" after tightening by {syn['tightened_by']:.3f}" if syn["tightened_by"] < 1.0 else "")
         + f"; {mc['exceeding_a_target']} of {len(mc['machines'])} verification machines exceed a target"
     )

@@ -31,7 +31,7 @@ from verne_mb.tolerance.linear import QUANTITIES, contributions
 
 #: Default targets: the largest position error (mm) and rotation errors (deg) over the workspace.
 DEFAULT_TARGETS = {"position_mm": 0.05, "alpha_deg": 0.01, "rot_y_deg": 0.01, "rot_z_deg": 0.01}
-#: Tightest bound the synthesis may ask for (a micrometre, a ten-thousandth of a degree).
+#: Tightest bound the synthesis may ask for: 1e-4 mm (0.1 micrometre) or 1e-4 deg.
 MIN_BOUND = 1e-4
 
 
@@ -153,9 +153,11 @@ def verify(base, machine, samples, bounds: np.ndarray, targets: dict, n_poses: i
     """Exact corner solves at the worst poses of ``bounds``; tighten until every one is within its target.
 
     Returns:
-        ``(bounds, checks, tightened)``: the verified bounds (48,), the last
-        round's exact checks (:func:`verne_mb.tolerance.corners.check`), and
-        the factor applied to the synthesised bounds (1.0: none needed).
+        ``(bounds, checks, tightened, passed)``: the bounds last checked
+        (48,), their exact checks (:func:`verne_mb.tolerance.corners.check`),
+        the factor applied to the synthesised bounds (1.0: none needed), and
+        whether every checked corner met its target (False when
+        ``max_rounds`` tightenings did not get there).
     """
     factor = 1.0
     idx = [QUANTITIES.index(q) for q in targets]
@@ -171,9 +173,11 @@ def verify(base, machine, samples, bounds: np.ndarray, targets: dict, n_poses: i
                 else:
                     worst = max(worst, row["exact"] / targets[q])
         if worst <= 1.0:
-            return t, checks, factor
+            return t, checks, factor, True
+        if _ == max_rounds - 1:
+            break
         factor /= worst * 1.001
-    return bounds * factor, checks, factor
+    return t, checks, factor, False
 
 
 def per_class(bounds: np.ndarray, classes) -> dict:
