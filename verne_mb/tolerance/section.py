@@ -21,7 +21,7 @@ from verne_mb.tolerance.linear import QUANTITY_UNITS
 from verne_mb.workspace import sampling
 
 #: The section's settings: coarse grid step (mm), machines, verification machines, seed.
-STEP_MM, MACHINES, VERIFY_MACHINES, SEED = 100.0, 8, 4, 0
+STEP_MM, MACHINES, VERIFY_MACHINES, SEED = 100.0, 6, 2, 0
 _QUANTITIES = ("position_mm", "alpha_deg", "rot_y_deg", "rot_z_deg")
 _LABEL = {
     "position_mm": "position (bound)",
