@@ -455,6 +455,27 @@ def _cmd_sensitivity(args) -> int:
     return EXIT_OK if S is not None else EXIT_NOT_COMPUTED
 
 
+def _forward_check(machine, rho, target_mm, payload: dict):
+    """Forward kinematics of ``ik``'s strokes on the multibody model, walked from home: the point back?
+
+    Writes ``multibody_status`` and ``multibody_error_mm`` (|P - target|, mm; None where the
+    strokes do not assemble in the working mode, beyond the stroke by more than the solver's
+    margin included) into ``payload``; returns the forward solve and that error.
+    """
+    import numpy as np
+
+    from verne_mb.kinematics import closure
+
+    check = closure.solve(machine, rho, check_stroke=False)
+    err = None
+    if check.pose is not None and check.residual_m <= closure.TOL and check.working_mode:
+        P = check.pose
+        err = float(np.linalg.norm(np.array([P.x_mm, P.y_mm, P.z_mm]) - np.asarray(target_mm, dtype=float)))
+    payload["multibody_status"] = check.status
+    payload["multibody_error_mm"] = err
+    return check, err
+
+
 def _cmd_ik(args) -> int:
     """``verne-mb ik``: the strokes of P, checked by forward kinematics on the multibody model.
 
@@ -467,9 +488,7 @@ def _cmd_ik(args) -> int:
     home, does not put P at the point, or does not assemble in the working
     mode); ``not_converged`` (as built only: the inverse solve failed).
     """
-    import numpy as np
-
-    from verne_mb.kinematics import analytic, closure
+    from verne_mb.kinematics import analytic
 
     machine = _load_machine(args)
     p = machine.params
@@ -490,14 +509,7 @@ def _cmd_ik(args) -> int:
     payload = {"status": "ok", "rho_mm": rho, "alpha_deg": float(alpha_deg), "in_stroke": in_stroke}
     # the closed form is checked on the multibody model: assemble at rho
     # (within the solver's margin of the stroke; beyond it, not solved)
-    check = closure.solve(machine, rho, check_stroke=False)
-    err = None
-    if check.pose is not None and check.residual_m <= closure.TOL and check.working_mode:
-        err = float(
-            np.linalg.norm(np.array([check.pose.x_mm - args.x, check.pose.y_mm - args.y, check.pose.z_mm - args.z]))
-        )
-    payload["multibody_status"] = check.status
-    payload["multibody_error_mm"] = err
+    check, err = _forward_check(machine, rho, (args.x, args.y, args.z), payload)
     if not in_stroke:
         bad = [f"rho{i + 1} = {r:g}" for i, r in enumerate(rho) if not p.rho_min <= r <= p.rho_max]
         payload["status"] = "out_of_stroke"
@@ -524,9 +536,7 @@ def _cmd_ik(args) -> int:
 
 def _ik_as_built(args, machine) -> int:
     """``verne-mb ik`` on a machine as built: :func:`verne_mb.kinematics.inverse.solve`, then the fk check."""
-    import numpy as np
-
-    from verne_mb.kinematics import closure, inverse
+    from verne_mb.kinematics import inverse
 
     res = inverse.solve(machine, (args.x, args.y, args.z))
     if not res.solved:
@@ -551,14 +561,7 @@ def _ik_as_built(args, machine) -> int:
     }
     # the multibody forward kinematics at these strokes, walked from home,
     # must give the point back (it assembles on the home pose's branch)
-    check = closure.solve(machine, rho, check_stroke=False)
-    err = None
-    if check.pose is not None and check.residual_m <= closure.TOL and check.working_mode:
-        err = float(
-            np.linalg.norm(np.array([check.pose.x_mm - args.x, check.pose.y_mm - args.y, check.pose.z_mm - args.z]))
-        )
-    payload["multibody_status"] = check.status
-    payload["multibody_error_mm"] = err
+    check, err = _forward_check(machine, rho, (args.x, args.y, args.z), payload)
     if res.status != "ok":
         payload["message"] = res.message
     elif err is None or err > IK_MATCH_TOL_MM:

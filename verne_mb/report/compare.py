@@ -550,6 +550,10 @@ def _run_job(job):
 
 #: Voxel size of the comparison's grids (IoU, Hausdorff distance), mm.
 VOXEL_MM = 8.0
+#: Random points of the geometric workspace judged one by one on the multibody model.
+N_GEOMETRIC = 20000
+#: Width of the boundary band (mm) within which a disagreement counts as discretisation.
+TOL_MM = 0.5
 
 
 def compare_runs(
@@ -557,8 +561,8 @@ def compare_runs(
     run_dirs: dict,
     geo_summary: dict,
     *,
-    n_geometric: int = 20000,
-    tol_mm: float = 0.5,
+    n_geometric: int = N_GEOMETRIC,
+    tol_mm: float = TOL_MM,
     workers: int = 1,
     progress=None,
 ) -> dict:
@@ -703,8 +707,8 @@ def compare_run(
     geo_summary: dict,
     collisions: str,
     *,
-    n_geometric: int = 20000,
-    tol_mm: float = 0.5,
+    n_geometric: int = N_GEOMETRIC,
+    tol_mm: float = TOL_MM,
     workers: int = 1,
     progress=None,
 ) -> tuple[dict, dict]:

@@ -40,8 +40,6 @@ from verne_mb.workspace import sampling, usable, volumes
 MODELS = ("paper", "coal")
 #: Points of each workspace cloud drawn in the 3-D viewer (a random subset of the feasible samples).
 VIEWER_POINTS = 12_000
-#: Random points of the geometric workspace judged one by one, and the boundary band of the causes (mm).
-N_GEOMETRIC, TOL_MM = 20000, 0.5
 #: Spacing of the multibody verification points of the usable box and cube: on their faces, inside (mm).
 USABLE_FACE_MM, USABLE_INNER_MM = 10.0, 50.0
 #: The packages whose versions the page states.
@@ -280,13 +278,11 @@ def build(
                 "compare",
                 {
                     "voxel_mm": compare.VOXEL_MM,
-                    "n_geometric": N_GEOMETRIC,
-                    "tol_mm": TOL_MM,
+                    "n_geometric": compare.N_GEOMETRIC,
+                    "tol_mm": compare.TOL_MM,
                     "code": code_digest("report/compare.py"),
                 },
-                lambda prog: compare.compare_runs(
-                    p, run_dirs, geo, n_geometric=N_GEOMETRIC, tol_mm=TOL_MM, workers=workers, progress=prog
-                ),
+                lambda prog: compare.compare_runs(p, run_dirs, geo, workers=workers, progress=prog),
                 after=("sample_paper", "sample_coal", "geometric"),
             )
         )
