@@ -14,193 +14,193 @@
   <joint name="rho1" type="prismatic">
     <parent link="world"/><child link="slider1"/>
     <origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/>
-    <limit lower="0" upper="1.1000000000000001" effort="1000" velocity="1000"/>
+    <limit lower="0" upper="1.1" effort="1000" velocity="1000"/>
   </joint>
   <link name="slider1">
-    <inertial><origin xyz="0.56000000000000005 0 0" rpy="0 0 0"/><mass value="5.2752000000000043"/><inertia ixx="0.080358880000000049" ixy="0" ixz="0" iyy="0.002989280000000003" iyz="0" izz="0.077721280000000059"/></inertial>
-    <visual name="carriage1_visual"><origin xyz="0.56000000000000005 0 0" rpy="0 0 0"/><geometry><box size="0.020000000000000018 0.41999999999999998 0.080000000000000002"/></geometry><material name="carriage"/></visual>
-    <collision name="carriage1"><origin xyz="0.56000000000000005 0 0" rpy="0 0 0"/><geometry><box size="0.020000000000000018 0.41999999999999998 0.080000000000000002"/></geometry></collision>
+    <inertial><origin xyz="0.56 0 0" rpy="0 0 0"/><mass value="5.2752"/><inertia ixx="0.08035888" ixy="0" ixz="0" iyy="0.00298928" iyz="0" izz="0.0777212800000001"/></inertial>
+    <visual name="carriage1_visual"><origin xyz="0.56 0 0" rpy="0 0 0"/><geometry><box size="0.02 0.42 0.08"/></geometry><material name="carriage"/></visual>
+    <collision name="carriage1"><origin xyz="0.56 0 0" rpy="0 0 0"/><geometry><box size="0.02 0.42 0.08"/></geometry></collision>
   </link>
   <joint name="rho2" type="prismatic">
     <parent link="world"/><child link="slider2"/>
     <origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/>
-    <limit lower="0" upper="1.1000000000000001" effort="1000" velocity="1000"/>
+    <limit lower="0" upper="1.1" effort="1000" velocity="1000"/>
   </joint>
   <link name="slider2">
-    <inertial><origin xyz="-0.51000000000000001 -0.40000000000000002 0" rpy="0 0 0"/><mass value="9.0432000000000041"/><inertia ixx="0.015674880000000006" ixy="0" ixz="0" iyy="0.015674880000000016" iyz="0" izz="0.02170368000000002"/></inertial>
-    <visual name="carriage2_visual"><origin xyz="-0.51000000000000001 -0.40000000000000002 0" rpy="0 0 0"/><geometry><box size="0.12000000000000005 0.12 0.080000000000000002"/></geometry><material name="carriage"/></visual>
-    <collision name="carriage2"><origin xyz="-0.51000000000000001 -0.40000000000000002 0" rpy="0 0 0"/><geometry><box size="0.12000000000000005 0.12 0.080000000000000002"/></geometry></collision>
+    <inertial><origin xyz="-0.51 -0.4 0" rpy="0 0 0"/><mass value="9.0432"/><inertia ixx="0.01567488" ixy="0" ixz="0" iyy="0.01567488" iyz="0" izz="0.02170368"/></inertial>
+    <visual name="carriage2_visual"><origin xyz="-0.51 -0.4 0" rpy="0 0 0"/><geometry><box size="0.12 0.12 0.08"/></geometry><material name="carriage"/></visual>
+    <collision name="carriage2"><origin xyz="-0.51 -0.4 0" rpy="0 0 0"/><geometry><box size="0.12 0.12 0.08"/></geometry></collision>
   </link>
   <joint name="rho3" type="prismatic">
     <parent link="world"/><child link="slider3"/>
     <origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/>
-    <limit lower="0" upper="1.1000000000000001" effort="1000" velocity="1000"/>
+    <limit lower="0" upper="1.1" effort="1000" velocity="1000"/>
   </joint>
   <link name="slider3">
-    <inertial><origin xyz="-0.51000000000000001 0.40000000000000002 0" rpy="0 0 0"/><mass value="9.0432000000000041"/><inertia ixx="0.015674880000000006" ixy="0" ixz="0" iyy="0.015674880000000016" iyz="0" izz="0.02170368000000002"/></inertial>
-    <visual name="carriage3_visual"><origin xyz="-0.51000000000000001 0.40000000000000002 0" rpy="0 0 0"/><geometry><box size="0.12000000000000005 0.12 0.080000000000000002"/></geometry><material name="carriage"/></visual>
-    <collision name="carriage3"><origin xyz="-0.51000000000000001 0.40000000000000002 0" rpy="0 0 0"/><geometry><box size="0.12000000000000005 0.12 0.080000000000000002"/></geometry></collision>
+    <inertial><origin xyz="-0.51 0.4 0" rpy="0 0 0"/><mass value="9.0432"/><inertia ixx="0.01567488" ixy="0" ixz="0" iyy="0.01567488" iyz="0" izz="0.02170368"/></inertial>
+    <visual name="carriage3_visual"><origin xyz="-0.51 0.4 0" rpy="0 0 0"/><geometry><box size="0.12 0.12 0.08"/></geometry><material name="carriage"/></visual>
+    <collision name="carriage3"><origin xyz="-0.51 0.4 0" rpy="0 0 0"/><geometry><box size="0.12 0.12 0.08"/></geometry></collision>
   </link>
   <joint name="A11_delta" type="revolute">
     <parent link="slider1"/><child link="A11_cross"/>
-    <origin xyz="0.55000000000000004 0.14999999999999999 0" rpy="-0.0715584993317675 -0.44331363000655966 0"/>
-    <axis xyz="0 1 0"/><limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="1000" velocity="1000"/>
+    <origin xyz="0.55 0.15 0" rpy="-0.071558499332 -0.443313630007 0"/>
+    <axis xyz="0 1 0"/><limit lower="-1.570796326795" upper="1.570796326795" effort="1000" velocity="1000"/>
   </joint>
   <link name="A11_cross">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="9.9999999999999995e-07" ixy="0" ixz="0" iyy="9.9999999999999995e-07" iyz="0" izz="9.9999999999999995e-07"/></inertial>
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="1e-06" ixy="0" ixz="0" iyy="1e-06" iyz="0" izz="1e-06"/></inertial>
   </link>
   <joint name="A11_beta" type="revolute">
     <parent link="A11_cross"/><child link="rod11"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
-    <axis xyz="1 0 0"/><limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="1000" velocity="1000"/>
+    <axis xyz="1 0 0"/><limit lower="-1.570796326795" upper="1.570796326795" effort="1000" velocity="1000"/>
   </joint>
   <link name="rod11">
-    <inertial><origin xyz="0 0 0.35000000000000003" rpy="0 0 0"/><mass value="2.5426995363024183"/><inertia ixx="0.10873895382770112" ixy="0" ixz="0" iyy="0.10873895382770112" iyz="0" izz="0.00018225615715404775"/></inertial>
-    <visual name="rod11_visual"><origin xyz="0 0 0.35000000000000003" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.70000000000000007"/></geometry><material name="rod"/></visual>
-    <collision name="rod11"><origin xyz="0 0 0.35000000000000003" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.70000000000000007"/></geometry></collision>
+    <inertial><origin xyz="0 0 0.35" rpy="0 0 0"/><mass value="2.54269953630242"/><inertia ixx="0.108738953827701" ixy="0" ixz="0" iyy="0.108738953827701" iyz="0" izz="0.000182256157154048"/></inertial>
+    <visual name="rod11_visual"><origin xyz="0 0 0.35" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.7"/></geometry><material name="rod"/></visual>
+    <collision name="rod11"><origin xyz="0 0 0.35" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.7"/></geometry></collision>
     <visual name="rod11_end_A_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
     <collision name="rod11_end_A"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
-    <visual name="rod11_end_B_visual"><origin xyz="0 0 0.70000000000000007" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
-    <collision name="rod11_end_B"><origin xyz="0 0 0.70000000000000007" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
+    <visual name="rod11_end_B_visual"><origin xyz="0 0 0.7" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
+    <collision name="rod11_end_B"><origin xyz="0 0 0.7" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
   </link>
   <joint name="rod11_tip_fixed" type="fixed">
     <parent link="rod11"/><child link="rod11_tip"/>
-    <origin xyz="0 0 0.70000000000000007" rpy="0 0 0"/>
+    <origin xyz="0 0 0.7" rpy="0 0 0"/>
   </joint>
   <link name="rod11_tip"/>
   <joint name="A12_delta" type="revolute">
     <parent link="slider1"/><child link="A12_cross"/>
-    <origin xyz="0.55000000000000004 -0.14999999999999999 0" rpy="0.0715584993317675 -0.44331363000655966 0"/>
-    <axis xyz="0 1 0"/><limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="1000" velocity="1000"/>
+    <origin xyz="0.55 -0.15 0" rpy="0.071558499332 -0.443313630007 0"/>
+    <axis xyz="0 1 0"/><limit lower="-1.570796326795" upper="1.570796326795" effort="1000" velocity="1000"/>
   </joint>
   <link name="A12_cross">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="9.9999999999999995e-07" ixy="0" ixz="0" iyy="9.9999999999999995e-07" iyz="0" izz="9.9999999999999995e-07"/></inertial>
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="1e-06" ixy="0" ixz="0" iyy="1e-06" iyz="0" izz="1e-06"/></inertial>
   </link>
   <joint name="A12_beta" type="revolute">
     <parent link="A12_cross"/><child link="rod12"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
-    <axis xyz="1 0 0"/><limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="1000" velocity="1000"/>
+    <axis xyz="1 0 0"/><limit lower="-1.570796326795" upper="1.570796326795" effort="1000" velocity="1000"/>
   </joint>
   <link name="rod12">
-    <inertial><origin xyz="0 0 0.35000000000000003" rpy="0 0 0"/><mass value="2.5426995363024183"/><inertia ixx="0.10873895382770112" ixy="0" ixz="0" iyy="0.10873895382770112" iyz="0" izz="0.00018225615715404775"/></inertial>
-    <visual name="rod12_visual"><origin xyz="0 0 0.35000000000000003" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.70000000000000007"/></geometry><material name="rod"/></visual>
-    <collision name="rod12"><origin xyz="0 0 0.35000000000000003" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.70000000000000007"/></geometry></collision>
+    <inertial><origin xyz="0 0 0.35" rpy="0 0 0"/><mass value="2.54269953630242"/><inertia ixx="0.108738953827701" ixy="0" ixz="0" iyy="0.108738953827701" iyz="0" izz="0.000182256157154048"/></inertial>
+    <visual name="rod12_visual"><origin xyz="0 0 0.35" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.7"/></geometry><material name="rod"/></visual>
+    <collision name="rod12"><origin xyz="0 0 0.35" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.7"/></geometry></collision>
     <visual name="rod12_end_A_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
     <collision name="rod12_end_A"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
-    <visual name="rod12_end_B_visual"><origin xyz="0 0 0.70000000000000007" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
-    <collision name="rod12_end_B"><origin xyz="0 0 0.70000000000000007" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
+    <visual name="rod12_end_B_visual"><origin xyz="0 0 0.7" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
+    <collision name="rod12_end_B"><origin xyz="0 0 0.7" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
   </link>
   <joint name="rod12_tip_fixed" type="fixed">
     <parent link="rod12"/><child link="rod12_tip"/>
-    <origin xyz="0 0 0.70000000000000007" rpy="0 0 0"/>
+    <origin xyz="0 0 0.7" rpy="0 0 0"/>
   </joint>
   <link name="rod12_tip"/>
   <joint name="A21_delta" type="revolute">
     <parent link="slider2"/><child link="A21_cross"/>
-    <origin xyz="-0.55000000000000004 -0.40000000000000002 0" rpy="-0.36477381366681477 0.47647488579445196 0"/>
-    <axis xyz="0 1 0"/><limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="1000" velocity="1000"/>
+    <origin xyz="-0.55 -0.4 0" rpy="-0.364773813667 0.476474885794 0"/>
+    <axis xyz="0 1 0"/><limit lower="-1.570796326795" upper="1.570796326795" effort="1000" velocity="1000"/>
   </joint>
   <link name="A21_cross">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="9.9999999999999995e-07" ixy="0" ixz="0" iyy="9.9999999999999995e-07" iyz="0" izz="9.9999999999999995e-07"/></inertial>
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="1e-06" ixy="0" ixz="0" iyy="1e-06" iyz="0" izz="1e-06"/></inertial>
   </link>
   <joint name="A21_beta" type="revolute">
     <parent link="A21_cross"/><child link="rod21"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
-    <axis xyz="1 0 0"/><limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="1000" velocity="1000"/>
+    <axis xyz="1 0 0"/><limit lower="-1.570796326795" upper="1.570796326795" effort="1000" velocity="1000"/>
   </joint>
   <link name="rod21">
-    <inertial><origin xyz="0 0 0.35000000000000003" rpy="0 0 0"/><mass value="2.5426995363024183"/><inertia ixx="0.10873895382770112" ixy="0" ixz="0" iyy="0.10873895382770112" iyz="0" izz="0.00018225615715404775"/></inertial>
-    <visual name="rod21_visual"><origin xyz="0 0 0.35000000000000003" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.70000000000000007"/></geometry><material name="rod"/></visual>
-    <collision name="rod21"><origin xyz="0 0 0.35000000000000003" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.70000000000000007"/></geometry></collision>
+    <inertial><origin xyz="0 0 0.35" rpy="0 0 0"/><mass value="2.54269953630242"/><inertia ixx="0.108738953827701" ixy="0" ixz="0" iyy="0.108738953827701" iyz="0" izz="0.000182256157154048"/></inertial>
+    <visual name="rod21_visual"><origin xyz="0 0 0.35" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.7"/></geometry><material name="rod"/></visual>
+    <collision name="rod21"><origin xyz="0 0 0.35" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.7"/></geometry></collision>
     <visual name="rod21_end_A_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
     <collision name="rod21_end_A"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
-    <visual name="rod21_end_B_visual"><origin xyz="0 0 0.70000000000000007" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
-    <collision name="rod21_end_B"><origin xyz="0 0 0.70000000000000007" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
+    <visual name="rod21_end_B_visual"><origin xyz="0 0 0.7" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
+    <collision name="rod21_end_B"><origin xyz="0 0 0.7" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
   </link>
   <joint name="rod21_tip_fixed" type="fixed">
     <parent link="rod21"/><child link="rod21_tip"/>
-    <origin xyz="0 0 0.70000000000000007" rpy="0 0 0"/>
+    <origin xyz="0 0 0.7" rpy="0 0 0"/>
   </joint>
   <link name="rod21_tip"/>
   <joint name="A22_delta" type="revolute">
     <parent link="slider2"/><child link="A22_cross"/>
-    <origin xyz="-0.45000000000000001 -0.40000000000000002 0" rpy="-0.36477381366681477 0.47647488579445196 0"/>
-    <axis xyz="0 1 0"/><limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="1000" velocity="1000"/>
+    <origin xyz="-0.45 -0.4 0" rpy="-0.364773813667 0.476474885794 0"/>
+    <axis xyz="0 1 0"/><limit lower="-1.570796326795" upper="1.570796326795" effort="1000" velocity="1000"/>
   </joint>
   <link name="A22_cross">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="9.9999999999999995e-07" ixy="0" ixz="0" iyy="9.9999999999999995e-07" iyz="0" izz="9.9999999999999995e-07"/></inertial>
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="1e-06" ixy="0" ixz="0" iyy="1e-06" iyz="0" izz="1e-06"/></inertial>
   </link>
   <joint name="A22_beta" type="revolute">
     <parent link="A22_cross"/><child link="rod22"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
-    <axis xyz="1 0 0"/><limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="1000" velocity="1000"/>
+    <axis xyz="1 0 0"/><limit lower="-1.570796326795" upper="1.570796326795" effort="1000" velocity="1000"/>
   </joint>
   <link name="rod22">
-    <inertial><origin xyz="0 0 0.35000000000000003" rpy="0 0 0"/><mass value="2.5426995363024183"/><inertia ixx="0.10873895382770112" ixy="0" ixz="0" iyy="0.10873895382770112" iyz="0" izz="0.00018225615715404775"/></inertial>
-    <visual name="rod22_visual"><origin xyz="0 0 0.35000000000000003" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.70000000000000007"/></geometry><material name="rod"/></visual>
-    <collision name="rod22"><origin xyz="0 0 0.35000000000000003" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.70000000000000007"/></geometry></collision>
+    <inertial><origin xyz="0 0 0.35" rpy="0 0 0"/><mass value="2.54269953630242"/><inertia ixx="0.108738953827701" ixy="0" ixz="0" iyy="0.108738953827701" iyz="0" izz="0.000182256157154048"/></inertial>
+    <visual name="rod22_visual"><origin xyz="0 0 0.35" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.7"/></geometry><material name="rod"/></visual>
+    <collision name="rod22"><origin xyz="0 0 0.35" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.7"/></geometry></collision>
     <visual name="rod22_end_A_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
     <collision name="rod22_end_A"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
-    <visual name="rod22_end_B_visual"><origin xyz="0 0 0.70000000000000007" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
-    <collision name="rod22_end_B"><origin xyz="0 0 0.70000000000000007" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
+    <visual name="rod22_end_B_visual"><origin xyz="0 0 0.7" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
+    <collision name="rod22_end_B"><origin xyz="0 0 0.7" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
   </link>
   <joint name="rod22_tip_fixed" type="fixed">
     <parent link="rod22"/><child link="rod22_tip"/>
-    <origin xyz="0 0 0.70000000000000007" rpy="0 0 0"/>
+    <origin xyz="0 0 0.7" rpy="0 0 0"/>
   </joint>
   <link name="rod22_tip"/>
   <joint name="A31_delta" type="revolute">
     <parent link="slider3"/><child link="A31_cross"/>
-    <origin xyz="-0.55000000000000004 0.40000000000000002 0" rpy="0.36477381366681477 0.47647488579445196 0"/>
-    <axis xyz="0 1 0"/><limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="1000" velocity="1000"/>
+    <origin xyz="-0.55 0.4 0" rpy="0.364773813667 0.476474885794 0"/>
+    <axis xyz="0 1 0"/><limit lower="-1.570796326795" upper="1.570796326795" effort="1000" velocity="1000"/>
   </joint>
   <link name="A31_cross">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="9.9999999999999995e-07" ixy="0" ixz="0" iyy="9.9999999999999995e-07" iyz="0" izz="9.9999999999999995e-07"/></inertial>
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="1e-06" ixy="0" ixz="0" iyy="1e-06" iyz="0" izz="1e-06"/></inertial>
   </link>
   <joint name="A31_beta" type="revolute">
     <parent link="A31_cross"/><child link="rod31"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
-    <axis xyz="1 0 0"/><limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="1000" velocity="1000"/>
+    <axis xyz="1 0 0"/><limit lower="-1.570796326795" upper="1.570796326795" effort="1000" velocity="1000"/>
   </joint>
   <link name="rod31">
-    <inertial><origin xyz="0 0 0.35000000000000003" rpy="0 0 0"/><mass value="2.5426995363024183"/><inertia ixx="0.10873895382770112" ixy="0" ixz="0" iyy="0.10873895382770112" iyz="0" izz="0.00018225615715404775"/></inertial>
-    <visual name="rod31_visual"><origin xyz="0 0 0.35000000000000003" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.70000000000000007"/></geometry><material name="rod"/></visual>
-    <collision name="rod31"><origin xyz="0 0 0.35000000000000003" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.70000000000000007"/></geometry></collision>
+    <inertial><origin xyz="0 0 0.35" rpy="0 0 0"/><mass value="2.54269953630242"/><inertia ixx="0.108738953827701" ixy="0" ixz="0" iyy="0.108738953827701" iyz="0" izz="0.000182256157154048"/></inertial>
+    <visual name="rod31_visual"><origin xyz="0 0 0.35" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.7"/></geometry><material name="rod"/></visual>
+    <collision name="rod31"><origin xyz="0 0 0.35" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.7"/></geometry></collision>
     <visual name="rod31_end_A_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
     <collision name="rod31_end_A"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
-    <visual name="rod31_end_B_visual"><origin xyz="0 0 0.70000000000000007" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
-    <collision name="rod31_end_B"><origin xyz="0 0 0.70000000000000007" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
+    <visual name="rod31_end_B_visual"><origin xyz="0 0 0.7" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
+    <collision name="rod31_end_B"><origin xyz="0 0 0.7" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
   </link>
   <joint name="rod31_tip_fixed" type="fixed">
     <parent link="rod31"/><child link="rod31_tip"/>
-    <origin xyz="0 0 0.70000000000000007" rpy="0 0 0"/>
+    <origin xyz="0 0 0.7" rpy="0 0 0"/>
   </joint>
   <link name="rod31_tip"/>
   <joint name="A32_delta" type="revolute">
     <parent link="slider3"/><child link="A32_cross"/>
-    <origin xyz="-0.45000000000000001 0.40000000000000002 0" rpy="0.36477381366681477 0.47647488579445196 0"/>
-    <axis xyz="0 1 0"/><limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="1000" velocity="1000"/>
+    <origin xyz="-0.45 0.4 0" rpy="0.364773813667 0.476474885794 0"/>
+    <axis xyz="0 1 0"/><limit lower="-1.570796326795" upper="1.570796326795" effort="1000" velocity="1000"/>
   </joint>
   <link name="A32_cross">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="9.9999999999999995e-07" ixy="0" ixz="0" iyy="9.9999999999999995e-07" iyz="0" izz="9.9999999999999995e-07"/></inertial>
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="1e-06" ixy="0" ixz="0" iyy="1e-06" iyz="0" izz="1e-06"/></inertial>
   </link>
   <joint name="A32_beta" type="revolute">
     <parent link="A32_cross"/><child link="rod32"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
-    <axis xyz="1 0 0"/><limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="1000" velocity="1000"/>
+    <axis xyz="1 0 0"/><limit lower="-1.570796326795" upper="1.570796326795" effort="1000" velocity="1000"/>
   </joint>
   <link name="rod32">
-    <inertial><origin xyz="0 0 0.35000000000000003" rpy="0 0 0"/><mass value="2.5426995363024183"/><inertia ixx="0.10873895382770112" ixy="0" ixz="0" iyy="0.10873895382770112" iyz="0" izz="0.00018225615715404775"/></inertial>
-    <visual name="rod32_visual"><origin xyz="0 0 0.35000000000000003" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.70000000000000007"/></geometry><material name="rod"/></visual>
-    <collision name="rod32"><origin xyz="0 0 0.35000000000000003" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.70000000000000007"/></geometry></collision>
+    <inertial><origin xyz="0 0 0.35" rpy="0 0 0"/><mass value="2.54269953630242"/><inertia ixx="0.108738953827701" ixy="0" ixz="0" iyy="0.108738953827701" iyz="0" izz="0.000182256157154048"/></inertial>
+    <visual name="rod32_visual"><origin xyz="0 0 0.35" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.7"/></geometry><material name="rod"/></visual>
+    <collision name="rod32"><origin xyz="0 0 0.35" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.7"/></geometry></collision>
     <visual name="rod32_end_A_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
     <collision name="rod32_end_A"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
-    <visual name="rod32_end_B_visual"><origin xyz="0 0 0.70000000000000007" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
-    <collision name="rod32_end_B"><origin xyz="0 0 0.70000000000000007" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
+    <visual name="rod32_end_B_visual"><origin xyz="0 0 0.7" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
+    <collision name="rod32_end_B"><origin xyz="0 0 0.7" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
   </link>
   <joint name="rod32_tip_fixed" type="fixed">
     <parent link="rod32"/><child link="rod32_tip"/>
-    <origin xyz="0 0 0.70000000000000007" rpy="0 0 0"/>
+    <origin xyz="0 0 0.7" rpy="0 0 0"/>
   </joint>
   <link name="rod32_tip"/>
   <joint name="platform" type="floating">
@@ -208,38 +208,38 @@
     <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <link name="platform">
-    <inertial><origin xyz="0 0 -0.050000000000000003" rpy="0 0 0"/><mass value="45.216000000000001"/><inertia ixx="0.25471679999999997" ixy="0" ixz="0" iyy="0.25471679999999997" iyz="0" izz="0.4340736"/></inertial>
-    <visual name="platform_visual"><origin xyz="0 0 -0.050000000000000003" rpy="0 0 0"/><geometry><box size="0.23999999999999999 0.23999999999999999 0.10000000000000001"/></geometry><material name="platform"/></visual>
-    <collision name="platform"><origin xyz="0 0 -0.050000000000000003" rpy="0 0 0"/><geometry><box size="0.23999999999999999 0.23999999999999999 0.10000000000000001"/></geometry></collision>
+    <inertial><origin xyz="0 0 -0.05" rpy="0 0 0"/><mass value="45.216"/><inertia ixx="0.2547168" ixy="0" ixz="0" iyy="0.2547168" iyz="0" izz="0.4340736"/></inertial>
+    <visual name="platform_visual"><origin xyz="0 0 -0.05" rpy="0 0 0"/><geometry><box size="0.24 0.24 0.1"/></geometry><material name="platform"/></visual>
+    <collision name="platform"><origin xyz="0 0 -0.05" rpy="0 0 0"/><geometry><box size="0.24 0.24 0.1"/></geometry></collision>
   </link>
   <joint name="B11_fixed" type="fixed">
     <parent link="platform"/><child link="B11"/>
-    <origin xyz="0.25 0.20000000000000001 0" rpy="-3.0700341542580256 0.61086523819801519 3.1415926535897931"/>
+    <origin xyz="0.25 0.2 0" rpy="-3.070034154258 0.610865238198 3.14159265359"/>
   </joint>
   <link name="B11"/>
   <joint name="B12_fixed" type="fixed">
     <parent link="platform"/><child link="B12"/>
-    <origin xyz="0.25 -0.20000000000000001 0" rpy="3.0700341542580256 0.61086523819801519 3.1415926535897931"/>
+    <origin xyz="0.25 -0.2 0" rpy="3.070034154258 0.610865238198 3.14159265359"/>
   </joint>
   <link name="B12"/>
   <joint name="B21_fixed" type="fixed">
     <parent link="platform"/><child link="B21"/>
-    <origin xyz="-0.25 -0.14999999999999999 0" rpy="-2.7768188399229783 -0.31066860685499098 3.1415926535897931"/>
+    <origin xyz="-0.25 -0.15 0" rpy="-2.776818839923 -0.310668606855 3.14159265359"/>
   </joint>
   <link name="B21"/>
   <joint name="B22_fixed" type="fixed">
     <parent link="platform"/><child link="B22"/>
-    <origin xyz="-0.14999999999999999 -0.14999999999999999 0" rpy="-2.7768188399229783 -0.31066860685499098 3.1415926535897931"/>
+    <origin xyz="-0.15 -0.15 0" rpy="-2.776818839923 -0.310668606855 3.14159265359"/>
   </joint>
   <link name="B22"/>
   <joint name="B31_fixed" type="fixed">
     <parent link="platform"/><child link="B31"/>
-    <origin xyz="-0.25 0.14999999999999999 0" rpy="2.7768188399229783 -0.31066860685499098 3.1415926535897931"/>
+    <origin xyz="-0.25 0.15 0" rpy="2.776818839923 -0.310668606855 3.14159265359"/>
   </joint>
   <link name="B31"/>
   <joint name="B32_fixed" type="fixed">
     <parent link="platform"/><child link="B32"/>
-    <origin xyz="-0.14999999999999999 0.14999999999999999 0" rpy="2.7768188399229783 -0.31066860685499098 3.1415926535897931"/>
+    <origin xyz="-0.15 0.15 0" rpy="2.776818839923 -0.310668606855 3.14159265359"/>
   </joint>
   <link name="B32"/>
   <joint name="spindle_fixed" type="fixed">
@@ -247,60 +247,60 @@
     <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <link name="spindle">
-    <inertial><origin xyz="0 0 0.074999999999999997" rpy="0 0 0"/><mass value="13.317211258567131"/><inertia ixx="0.036955261242523782" ixy="0" ixz="0" iyy="0.036955261242523782" iyz="0" izz="0.023970980265420834"/></inertial>
-    <visual name="spindle_visual"><origin xyz="0 0 0.074999999999999997" rpy="0 0 0"/><geometry><cylinder radius="0.059999999999999998" length="0.14999999999999999"/></geometry><material name="spindle"/></visual>
-    <collision name="spindle"><origin xyz="0 0 0.074999999999999997" rpy="0 0 0"/><geometry><cylinder radius="0.059999999999999998" length="0.14999999999999999"/></geometry></collision>
+    <inertial><origin xyz="0 0 0.075" rpy="0 0 0"/><mass value="13.3172112585671"/><inertia ixx="0.0369552612425238" ixy="0" ixz="0" iyy="0.0369552612425238" iyz="0" izz="0.0239709802654208"/></inertial>
+    <visual name="spindle_visual"><origin xyz="0 0 0.075" rpy="0 0 0"/><geometry><cylinder radius="0.06" length="0.15"/></geometry><material name="spindle"/></visual>
+    <collision name="spindle"><origin xyz="0 0 0.075" rpy="0 0 0"/><geometry><cylinder radius="0.06" length="0.15"/></geometry></collision>
   </link>
   <joint name="tool_fixed" type="fixed">
     <parent link="platform"/><child link="tool"/>
-    <origin xyz="0 0 0.14999999999999999" rpy="0 0 0"/>
+    <origin xyz="0 0 0.15" rpy="0 0 0"/>
   </joint>
   <link name="tool">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="9.9999999999999995e-07" ixy="0" ixz="0" iyy="9.9999999999999995e-07" iyz="0" izz="9.9999999999999995e-07"/></inertial>
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="1e-06" ixy="0" ixz="0" iyy="1e-06" iyz="0" izz="1e-06"/></inertial>
   </link>
   <joint name="hood_fixed" type="fixed">
     <parent link="world"/><child link="hood"/>
-    <origin xyz="0 0 0.53000000000000003" rpy="0 0 0"/>
+    <origin xyz="0 0 0.53" rpy="0 0 0"/>
   </joint>
   <link name="hood">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="117.7500000000001"/><inertia ixx="2.488450000000002" ixy="0" ixz="0" iyy="2.488450000000002" iyz="0" izz="4.9062500000000044"/></inertial>
-    <visual name="hood_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.5 0.5 0.060000000000000053"/></geometry><material name="hood"/></visual>
-    <collision name="hood"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.5 0.5 0.060000000000000053"/></geometry></collision>
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="117.75"/><inertia ixx="2.48845" ixy="0" ixz="0" iyy="2.48845" iyz="0" izz="4.90625"/></inertial>
+    <visual name="hood_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.5 0.5 0.06"/></geometry><material name="hood"/></visual>
+    <collision name="hood"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.5 0.5 0.06"/></geometry></collision>
   </link>
   <joint name="table_fixed" type="fixed">
     <parent link="world"/><child link="table"/>
     <origin xyz="0 0 1.55" rpy="0 0 0"/>
   </joint>
   <link name="table">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="785.00000000000068"/><inertia ixx="66.070833333333397" ixy="0" ixz="0" iyy="66.070833333333397" iyz="0" izz="130.83333333333346"/></inertial>
-    <visual name="table_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="1 1 0.10000000000000009"/></geometry><material name="table"/></visual>
-    <collision name="table"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="1 1 0.10000000000000009"/></geometry></collision>
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="785.000000000001"/><inertia ixx="66.0708333333334" ixy="0" ixz="0" iyy="66.0708333333334" iyz="0" izz="130.833333333333"/></inertial>
+    <visual name="table_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="1 1 0.1"/></geometry><material name="table"/></visual>
+    <collision name="table"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="1 1 0.1"/></geometry></collision>
   </link>
   <joint name="guideway1_fixed" type="fixed">
     <parent link="world"/><child link="guideway1"/>
-    <origin xyz="0.62000000000000011 0 0.55000000000000004" rpy="0 0 0"/>
+    <origin xyz="0.62 0 0.55" rpy="0 0 0"/>
   </joint>
   <link name="guideway1">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="494.5499999999999"/><inertia ixx="99.998009999999979" ixy="0" ixz="0" iyy="93.140249999999966" iyz="0" izz="7.6820099999999965"/></inertial>
-    <visual name="guideway1_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.099999999999999978 0.41999999999999998 1.5"/></geometry><material name="guideway"/></visual>
-    <collision name="guideway1"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.099999999999999978 0.41999999999999998 1.5"/></geometry></collision>
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="494.55"/><inertia ixx="99.99801" ixy="0" ixz="0" iyy="93.14025" iyz="0" izz="7.68201"/></inertial>
+    <visual name="guideway1_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.1 0.42 1.5"/></geometry><material name="guideway"/></visual>
+    <collision name="guideway1"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.1 0.42 1.5"/></geometry></collision>
   </link>
   <joint name="guideway2_fixed" type="fixed">
     <parent link="world"/><child link="guideway2"/>
-    <origin xyz="-0.62000000000000011 -0.40000000000000002 0.55000000000000004" rpy="0 0 0"/>
+    <origin xyz="-0.62 -0.4 0.55" rpy="0 0 0"/>
   </joint>
   <link name="guideway2">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="141.29999999999995"/><inertia ixx="26.663309999999996" ixy="0" ixz="0" iyy="26.611499999999989" iyz="0" izz="0.28730999999999984"/></inertial>
-    <visual name="guideway2_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.099999999999999978 0.12 1.5"/></geometry><material name="guideway"/></visual>
-    <collision name="guideway2"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.099999999999999978 0.12 1.5"/></geometry></collision>
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="141.3"/><inertia ixx="26.66331" ixy="0" ixz="0" iyy="26.6115" iyz="0" izz="0.28731"/></inertial>
+    <visual name="guideway2_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.1 0.12 1.5"/></geometry><material name="guideway"/></visual>
+    <collision name="guideway2"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.1 0.12 1.5"/></geometry></collision>
   </link>
   <joint name="guideway3_fixed" type="fixed">
     <parent link="world"/><child link="guideway3"/>
-    <origin xyz="-0.62000000000000011 0.40000000000000002 0.55000000000000004" rpy="0 0 0"/>
+    <origin xyz="-0.62 0.4 0.55" rpy="0 0 0"/>
   </joint>
   <link name="guideway3">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="141.29999999999995"/><inertia ixx="26.663309999999996" ixy="0" ixz="0" iyy="26.611499999999989" iyz="0" izz="0.28730999999999984"/></inertial>
-    <visual name="guideway3_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.099999999999999978 0.12 1.5"/></geometry><material name="guideway"/></visual>
-    <collision name="guideway3"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.099999999999999978 0.12 1.5"/></geometry></collision>
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="141.3"/><inertia ixx="26.66331" ixy="0" ixz="0" iyy="26.6115" iyz="0" izz="0.28731"/></inertial>
+    <visual name="guideway3_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.1 0.12 1.5"/></geometry><material name="guideway"/></visual>
+    <collision name="guideway3"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.1 0.12 1.5"/></geometry></collision>
   </link>
 </robot>

@@ -18,117 +18,117 @@
     <geom contype="0" conaffinity="0"/>
   </default>
   <worldbody>
-    <body name="hood" pos="0 0 0.53000000000000003" quat="1 0 0 0">
-      <inertial pos="0 0 0" quat="1 0 0 0" mass="117.7500000000001" diaginertia="2.488450000000002 2.488450000000002 4.9062500000000044"/>
-      <geom name="hood" pos="0 0 0" quat="1 0 0 0" material="hood" type="box" size="0.25 0.25 0.030000000000000027"/>
+    <body name="hood" pos="0 0 0.53" quat="1 0 0 0">
+      <inertial pos="0 0 0" quat="1 0 0 0" mass="117.75" diaginertia="2.48845 2.48845 4.90625"/>
+      <geom name="hood" pos="0 0 0" quat="1 0 0 0" material="hood" type="box" size="0.25 0.25 0.03"/>
     </body>
     <body name="table" pos="0 0 1.55" quat="1 0 0 0">
-      <inertial pos="0 0 0" quat="1 0 0 0" mass="785.00000000000068" diaginertia="66.070833333333397 66.070833333333397 130.83333333333346"/>
-      <geom name="table" pos="0 0 0" quat="1 0 0 0" material="table" type="box" size="0.5 0.5 0.050000000000000044"/>
+      <inertial pos="0 0 0" quat="1 0 0 0" mass="785.000000000001" diaginertia="66.0708333333334 66.0708333333334 130.833333333333"/>
+      <geom name="table" pos="0 0 0" quat="1 0 0 0" material="table" type="box" size="0.5 0.5 0.05"/>
     </body>
-    <body name="guideway1" pos="0.62000000000000011 0 0.55000000000000004" quat="1 0 0 0">
-      <inertial pos="0 0 0" quat="1 0 0 0" mass="494.5499999999999" diaginertia="99.998009999999979 93.140249999999966 7.6820099999999965"/>
-      <geom name="guideway1" pos="0 0 0" quat="1 0 0 0" material="guideway" type="box" size="0.049999999999999989 0.20999999999999999 0.75"/>
+    <body name="guideway1" pos="0.62 0 0.55" quat="1 0 0 0">
+      <inertial pos="0 0 0" quat="1 0 0 0" mass="494.55" diaginertia="99.99801 93.14025 7.68201"/>
+      <geom name="guideway1" pos="0 0 0" quat="1 0 0 0" material="guideway" type="box" size="0.05 0.21 0.75"/>
     </body>
-    <body name="guideway2" pos="-0.62000000000000011 -0.40000000000000002 0.55000000000000004" quat="1 0 0 0">
-      <inertial pos="0 0 0" quat="1 0 0 0" mass="141.29999999999995" diaginertia="26.663309999999996 26.611499999999989 0.28730999999999984"/>
-      <geom name="guideway2" pos="0 0 0" quat="1 0 0 0" material="guideway" type="box" size="0.049999999999999989 0.059999999999999998 0.75"/>
+    <body name="guideway2" pos="-0.62 -0.4 0.55" quat="1 0 0 0">
+      <inertial pos="0 0 0" quat="1 0 0 0" mass="141.3" diaginertia="26.66331 26.6115 0.28731"/>
+      <geom name="guideway2" pos="0 0 0" quat="1 0 0 0" material="guideway" type="box" size="0.05 0.06 0.75"/>
     </body>
-    <body name="guideway3" pos="-0.62000000000000011 0.40000000000000002 0.55000000000000004" quat="1 0 0 0">
-      <inertial pos="0 0 0" quat="1 0 0 0" mass="141.29999999999995" diaginertia="26.663309999999996 26.611499999999989 0.28730999999999984"/>
-      <geom name="guideway3" pos="0 0 0" quat="1 0 0 0" material="guideway" type="box" size="0.049999999999999989 0.059999999999999998 0.75"/>
+    <body name="guideway3" pos="-0.62 0.4 0.55" quat="1 0 0 0">
+      <inertial pos="0 0 0" quat="1 0 0 0" mass="141.3" diaginertia="26.66331 26.6115 0.28731"/>
+      <geom name="guideway3" pos="0 0 0" quat="1 0 0 0" material="guideway" type="box" size="0.05 0.06 0.75"/>
     </body>
-    <body name="slider1" pos="0 0 0.40000000000000002">
-      <joint name="rho1" type="slide" axis="0 0 1" ref="0.40000000000000002" limited="true" range="0 1.1000000000000001" damping="20000"/>
-      <inertial pos="0.56000000000000005 0 0" quat="1 0 0 0" mass="5.2752000000000043" diaginertia="0.080358880000000049 0.002989280000000003 0.077721280000000059"/>
-      <geom name="carriage1" pos="0.56000000000000005 0 0" quat="1 0 0 0" material="carriage" type="box" size="0.010000000000000009 0.20999999999999999 0.040000000000000001"/>
-      <body name="A11_cross" pos="0.55000000000000004 0.14999999999999999 0" quat="0.9692902903105316 -0.035077047634999955 -0.2433037701623165 -0.0070149314850510855">
-        <joint name="A11_delta" type="hinge" axis="0 1 0" ref="-0.048548718722599998" limited="false" damping="50"/>
-        <inertial pos="0 0 0" mass="0.001" diaginertia="9.9999999999999995e-07 9.9999999999999995e-07 9.9999999999999995e-07"/>
-        <body name="rod11" quat="0.99999999997032052 -7.7044728389737783e-06 0 0">
-          <joint name="A11_beta" type="hinge" axis="1 0 0" ref="-1.5408945678099999e-05" limited="false" damping="50"/>
-          <inertial pos="0 0 0.35000000000000003" quat="1 0 0 0" mass="2.5426995363024183" diaginertia="0.10873895382770112 0.10873895382770112 0.00018225615715404775"/>
-          <geom name="rod11" pos="0 0 0.35000000000000003" quat="1 0 0 0" material="rod" type="capsule" size="0.012 0.35000000000000003"/>
-          <site name="rod11_tip" pos="0 0 0.70000000000000007"/>
+    <body name="slider1" pos="0 0 0.4">
+      <joint name="rho1" type="slide" axis="0 0 1" ref="0.4" limited="true" range="0 1.1" damping="20000"/>
+      <inertial pos="0.56 0 0" quat="1 0 0 0" mass="5.2752" diaginertia="0.08035888 0.00298928 0.0777212800000001"/>
+      <geom name="carriage1" pos="0.56 0 0" quat="1 0 0 0" material="carriage" type="box" size="0.01 0.21 0.04"/>
+      <body name="A11_cross" pos="0.55 0.15 0" quat="0.969290290311 -0.035077047635 -0.243303770162 -0.007014931485">
+        <joint name="A11_delta" type="hinge" axis="0 1 0" ref="-0.048548718722" limited="false" damping="50"/>
+        <inertial pos="0 0 0" mass="0.001" diaginertia="1e-06 1e-06 1e-06"/>
+        <body name="rod11" quat="0.99999999997 -0.000007704473 0 0">
+          <joint name="A11_beta" type="hinge" axis="1 0 0" ref="-0.000015408945" limited="false" damping="50"/>
+          <inertial pos="0 0 0.35" quat="1 0 0 0" mass="2.54269953630242" diaginertia="0.108738953827701 0.108738953827701 0.000182256157154048"/>
+          <geom name="rod11" pos="0 0 0.35" quat="1 0 0 0" material="rod" type="capsule" size="0.012 0.35"/>
+          <site name="rod11_tip" pos="0 0 0.7"/>
         </body>
       </body>
-      <body name="A12_cross" pos="0.55000000000000004 -0.14999999999999999 0" quat="0.9692902903105316 0.035077047634999955 -0.2433037701623165 0.0070149314850510855">
-        <joint name="A12_delta" type="hinge" axis="0 1 0" ref="-0.048548718722599998" limited="false" damping="50"/>
-        <inertial pos="0 0 0" mass="0.001" diaginertia="9.9999999999999995e-07 9.9999999999999995e-07 9.9999999999999995e-07"/>
-        <body name="rod12" quat="0.99999999997032052 7.704472839073779e-06 0 0">
-          <joint name="A12_beta" type="hinge" axis="1 0 0" ref="1.54089456783e-05" limited="false" damping="50"/>
-          <inertial pos="0 0 0.35000000000000003" quat="1 0 0 0" mass="2.5426995363024183" diaginertia="0.10873895382770112 0.10873895382770112 0.00018225615715404775"/>
-          <geom name="rod12" pos="0 0 0.35000000000000003" quat="1 0 0 0" material="rod" type="capsule" size="0.012 0.35000000000000003"/>
-          <site name="rod12_tip" pos="0 0 0.70000000000000007"/>
-        </body>
-      </body>
-    </body>
-    <body name="slider2" pos="0 0 0.41999999999999998">
-      <joint name="rho2" type="slide" axis="0 0 1" ref="0.41999999999999998" limited="true" range="0 1.1000000000000001" damping="20000"/>
-      <inertial pos="-0.51000000000000001 -0.40000000000000002 0" quat="1 0 0 0" mass="9.0432000000000041" diaginertia="0.015674880000000006 0.015674880000000016 0.02170368000000002"/>
-      <geom name="carriage2" pos="-0.51000000000000001 -0.40000000000000002 0" quat="1 0 0 0" material="carriage" type="box" size="0.060000000000000026 0.059999999999999998 0.040000000000000001"/>
-      <body name="A21_cross" pos="-0.55000000000000004 -0.40000000000000002 0" quat="0.96084277756716985 -0.17519646773022038 0.20948363649106599 0.046946358051920004">
-        <joint name="A21_delta" type="hinge" axis="0 1 0" ref="-0.047151646395699999" limited="false" damping="50"/>
-        <inertial pos="0 0 0" mass="0.001" diaginertia="9.9999999999999995e-07 9.9999999999999995e-07 9.9999999999999995e-07"/>
-        <body name="rod21" quat="0.99999990799511729 -0.00042896358459191809 0 0">
-          <joint name="A21_beta" type="hinge" axis="1 0 0" ref="-0.00085792719549500004" limited="false" damping="50"/>
-          <inertial pos="0 0 0.35000000000000003" quat="1 0 0 0" mass="2.5426995363024183" diaginertia="0.10873895382770112 0.10873895382770112 0.00018225615715404775"/>
-          <geom name="rod21" pos="0 0 0.35000000000000003" quat="1 0 0 0" material="rod" type="capsule" size="0.012 0.35000000000000003"/>
-          <site name="rod21_tip" pos="0 0 0.70000000000000007"/>
-        </body>
-      </body>
-      <body name="A22_cross" pos="-0.45000000000000001 -0.40000000000000002 0" quat="0.96084277756716985 -0.17519646773022038 0.20948363649106599 0.046946358051920004">
-        <joint name="A22_delta" type="hinge" axis="0 1 0" ref="-0.047151646395699999" limited="false" damping="50"/>
-        <inertial pos="0 0 0" mass="0.001" diaginertia="9.9999999999999995e-07 9.9999999999999995e-07 9.9999999999999995e-07"/>
-        <body name="rod22" quat="0.99999990799511729 -0.00042896358459191809 0 0">
-          <joint name="A22_beta" type="hinge" axis="1 0 0" ref="-0.00085792719549500004" limited="false" damping="50"/>
-          <inertial pos="0 0 0.35000000000000003" quat="1 0 0 0" mass="2.5426995363024183" diaginertia="0.10873895382770112 0.10873895382770112 0.00018225615715404775"/>
-          <geom name="rod22" pos="0 0 0.35000000000000003" quat="1 0 0 0" material="rod" type="capsule" size="0.012 0.35000000000000003"/>
-          <site name="rod22_tip" pos="0 0 0.70000000000000007"/>
+      <body name="A12_cross" pos="0.55 -0.15 0" quat="0.969290290311 0.035077047635 -0.243303770162 0.007014931485">
+        <joint name="A12_delta" type="hinge" axis="0 1 0" ref="-0.048548718722" limited="false" damping="50"/>
+        <inertial pos="0 0 0" mass="0.001" diaginertia="1e-06 1e-06 1e-06"/>
+        <body name="rod12" quat="0.99999999997 0.000007704473 0 0">
+          <joint name="A12_beta" type="hinge" axis="1 0 0" ref="0.000015408945" limited="false" damping="50"/>
+          <inertial pos="0 0 0.35" quat="1 0 0 0" mass="2.54269953630242" diaginertia="0.108738953827701 0.108738953827701 0.000182256157154048"/>
+          <geom name="rod12" pos="0 0 0.35" quat="1 0 0 0" material="rod" type="capsule" size="0.012 0.35"/>
+          <site name="rod12_tip" pos="0 0 0.7"/>
         </body>
       </body>
     </body>
-    <body name="slider3" pos="0 0 0.41999999999999998">
-      <joint name="rho3" type="slide" axis="0 0 1" ref="0.41999999999999998" limited="true" range="0 1.1000000000000001" damping="20000"/>
-      <inertial pos="-0.51000000000000001 0.40000000000000002 0" quat="1 0 0 0" mass="9.0432000000000041" diaginertia="0.015674880000000006 0.015674880000000016 0.02170368000000002"/>
-      <geom name="carriage3" pos="-0.51000000000000001 0.40000000000000002 0" quat="1 0 0 0" material="carriage" type="box" size="0.060000000000000026 0.059999999999999998 0.040000000000000001"/>
-      <body name="A31_cross" pos="-0.55000000000000004 0.40000000000000002 0" quat="0.96084277756716985 0.17519646773022038 0.20948363649106599 -0.046946358051920004">
-        <joint name="A31_delta" type="hinge" axis="0 1 0" ref="-0.047151646395699999" limited="false" damping="50"/>
-        <inertial pos="0 0 0" mass="0.001" diaginertia="9.9999999999999995e-07 9.9999999999999995e-07 9.9999999999999995e-07"/>
-        <body name="rod31" quat="0.99999990799511729 0.00042896358459191809 0 0">
-          <joint name="A31_beta" type="hinge" axis="1 0 0" ref="0.00085792719549500004" limited="false" damping="50"/>
-          <inertial pos="0 0 0.35000000000000003" quat="1 0 0 0" mass="2.5426995363024183" diaginertia="0.10873895382770112 0.10873895382770112 0.00018225615715404775"/>
-          <geom name="rod31" pos="0 0 0.35000000000000003" quat="1 0 0 0" material="rod" type="capsule" size="0.012 0.35000000000000003"/>
-          <site name="rod31_tip" pos="0 0 0.70000000000000007"/>
+    <body name="slider2" pos="0 0 0.42">
+      <joint name="rho2" type="slide" axis="0 0 1" ref="0.42" limited="true" range="0 1.1" damping="20000"/>
+      <inertial pos="-0.51 -0.4 0" quat="1 0 0 0" mass="9.0432" diaginertia="0.01567488 0.01567488 0.02170368"/>
+      <geom name="carriage2" pos="-0.51 -0.4 0" quat="1 0 0 0" material="carriage" type="box" size="0.06 0.06 0.04"/>
+      <body name="A21_cross" pos="-0.55 -0.4 0" quat="0.960842777567 -0.17519646773 0.209483636491 0.046946358052">
+        <joint name="A21_delta" type="hinge" axis="0 1 0" ref="-0.047151646395" limited="false" damping="50"/>
+        <inertial pos="0 0 0" mass="0.001" diaginertia="1e-06 1e-06 1e-06"/>
+        <body name="rod21" quat="0.999999907995 -0.000428963584 0 0">
+          <joint name="A21_beta" type="hinge" axis="1 0 0" ref="-0.000857927195" limited="false" damping="50"/>
+          <inertial pos="0 0 0.35" quat="1 0 0 0" mass="2.54269953630242" diaginertia="0.108738953827701 0.108738953827701 0.000182256157154048"/>
+          <geom name="rod21" pos="0 0 0.35" quat="1 0 0 0" material="rod" type="capsule" size="0.012 0.35"/>
+          <site name="rod21_tip" pos="0 0 0.7"/>
         </body>
       </body>
-      <body name="A32_cross" pos="-0.45000000000000001 0.40000000000000002 0" quat="0.96084277756716985 0.17519646773022038 0.20948363649106599 -0.046946358051920004">
-        <joint name="A32_delta" type="hinge" axis="0 1 0" ref="-0.047151646395699999" limited="false" damping="50"/>
-        <inertial pos="0 0 0" mass="0.001" diaginertia="9.9999999999999995e-07 9.9999999999999995e-07 9.9999999999999995e-07"/>
-        <body name="rod32" quat="0.99999990799511729 0.00042896358459191809 0 0">
-          <joint name="A32_beta" type="hinge" axis="1 0 0" ref="0.00085792719549500004" limited="false" damping="50"/>
-          <inertial pos="0 0 0.35000000000000003" quat="1 0 0 0" mass="2.5426995363024183" diaginertia="0.10873895382770112 0.10873895382770112 0.00018225615715404775"/>
-          <geom name="rod32" pos="0 0 0.35000000000000003" quat="1 0 0 0" material="rod" type="capsule" size="0.012 0.35000000000000003"/>
-          <site name="rod32_tip" pos="0 0 0.70000000000000007"/>
+      <body name="A22_cross" pos="-0.45 -0.4 0" quat="0.960842777567 -0.17519646773 0.209483636491 0.046946358052">
+        <joint name="A22_delta" type="hinge" axis="0 1 0" ref="-0.047151646395" limited="false" damping="50"/>
+        <inertial pos="0 0 0" mass="0.001" diaginertia="1e-06 1e-06 1e-06"/>
+        <body name="rod22" quat="0.999999907995 -0.000428963584 0 0">
+          <joint name="A22_beta" type="hinge" axis="1 0 0" ref="-0.000857927195" limited="false" damping="50"/>
+          <inertial pos="0 0 0.35" quat="1 0 0 0" mass="2.54269953630242" diaginertia="0.108738953827701 0.108738953827701 0.000182256157154048"/>
+          <geom name="rod22" pos="0 0 0.35" quat="1 0 0 0" material="rod" type="capsule" size="0.012 0.35"/>
+          <site name="rod22_tip" pos="0 0 0.7"/>
         </body>
       </body>
     </body>
-    <body name="platform" pos="-0.029819955670099998 6.4461273800499999e-17 1.0154013299" quat="1 1.06959408926e-16 -6.6525600273899997e-17 -2.4211869003200001e-16">
+    <body name="slider3" pos="0 0 0.42">
+      <joint name="rho3" type="slide" axis="0 0 1" ref="0.42" limited="true" range="0 1.1" damping="20000"/>
+      <inertial pos="-0.51 0.4 0" quat="1 0 0 0" mass="9.0432" diaginertia="0.01567488 0.01567488 0.02170368"/>
+      <geom name="carriage3" pos="-0.51 0.4 0" quat="1 0 0 0" material="carriage" type="box" size="0.06 0.06 0.04"/>
+      <body name="A31_cross" pos="-0.55 0.4 0" quat="0.960842777567 0.17519646773 0.209483636491 -0.046946358052">
+        <joint name="A31_delta" type="hinge" axis="0 1 0" ref="-0.047151646395" limited="false" damping="50"/>
+        <inertial pos="0 0 0" mass="0.001" diaginertia="1e-06 1e-06 1e-06"/>
+        <body name="rod31" quat="0.999999907995 0.000428963584 0 0">
+          <joint name="A31_beta" type="hinge" axis="1 0 0" ref="0.000857927195" limited="false" damping="50"/>
+          <inertial pos="0 0 0.35" quat="1 0 0 0" mass="2.54269953630242" diaginertia="0.108738953827701 0.108738953827701 0.000182256157154048"/>
+          <geom name="rod31" pos="0 0 0.35" quat="1 0 0 0" material="rod" type="capsule" size="0.012 0.35"/>
+          <site name="rod31_tip" pos="0 0 0.7"/>
+        </body>
+      </body>
+      <body name="A32_cross" pos="-0.45 0.4 0" quat="0.960842777567 0.17519646773 0.209483636491 -0.046946358052">
+        <joint name="A32_delta" type="hinge" axis="0 1 0" ref="-0.047151646395" limited="false" damping="50"/>
+        <inertial pos="0 0 0" mass="0.001" diaginertia="1e-06 1e-06 1e-06"/>
+        <body name="rod32" quat="0.999999907995 0.000428963584 0 0">
+          <joint name="A32_beta" type="hinge" axis="1 0 0" ref="0.000857927195" limited="false" damping="50"/>
+          <inertial pos="0 0 0.35" quat="1 0 0 0" mass="2.54269953630242" diaginertia="0.108738953827701 0.108738953827701 0.000182256157154048"/>
+          <geom name="rod32" pos="0 0 0.35" quat="1 0 0 0" material="rod" type="capsule" size="0.012 0.35"/>
+          <site name="rod32_tip" pos="0 0 0.7"/>
+        </body>
+      </body>
+    </body>
+    <body name="platform" pos="-0.02981995567 0 1.015401329899" quat="1 0 0 0">
       <freejoint name="platform"/>
-      <inertial pos="0 0 -0.050000000000000003" quat="1 0 0 0" mass="45.216000000000001" diaginertia="0.25471679999999997 0.25471679999999997 0.4340736"/>
-      <geom name="platform" pos="0 0 -0.050000000000000003" quat="1 0 0 0" material="platform" type="box" size="0.12 0.12 0.050000000000000003"/>
-      <site name="B11" pos="0.25 0.20000000000000001 0" quat="0.30051334506426525 0.010756732486674352 0.9531065632466067 -0.034115996845147906"/>
-      <site name="B12" pos="0.25 -0.20000000000000001 0" quat="0.30051334506426525 -0.010756732486674352 0.9531065632466067 0.034115996845147906"/>
-      <site name="B21" pos="-0.25 -0.14999999999999999 0" quat="0.15214429232361976 0.02806096830609436 -0.97157313233428788 0.17919359613895133"/>
-      <site name="B22" pos="-0.14999999999999999 -0.14999999999999999 0" quat="0.15214429232361976 0.02806096830609436 -0.97157313233428788 0.17919359613895133"/>
-      <site name="B31" pos="-0.25 0.14999999999999999 0" quat="0.15214429232361976 -0.02806096830609436 -0.97157313233428788 -0.17919359613895133"/>
-      <site name="B32" pos="-0.14999999999999999 0.14999999999999999 0" quat="0.15214429232361976 -0.02806096830609436 -0.97157313233428788 -0.17919359613895133"/>
+      <inertial pos="0 0 -0.05" quat="1 0 0 0" mass="45.216" diaginertia="0.2547168 0.2547168 0.4340736"/>
+      <geom name="platform" pos="0 0 -0.05" quat="1 0 0 0" material="platform" type="box" size="0.12 0.12 0.05"/>
+      <site name="B11" pos="0.25 0.2 0" quat="0.300513345064 0.010756732487 0.953106563247 -0.034115996845"/>
+      <site name="B12" pos="0.25 -0.2 0" quat="0.300513345064 -0.010756732487 0.953106563247 0.034115996845"/>
+      <site name="B21" pos="-0.25 -0.15 0" quat="0.152144292324 0.028060968306 -0.971573132334 0.179193596139"/>
+      <site name="B22" pos="-0.15 -0.15 0" quat="0.152144292324 0.028060968306 -0.971573132334 0.179193596139"/>
+      <site name="B31" pos="-0.25 0.15 0" quat="0.152144292324 -0.028060968306 -0.971573132334 -0.179193596139"/>
+      <site name="B32" pos="-0.15 0.15 0" quat="0.152144292324 -0.028060968306 -0.971573132334 -0.179193596139"/>
       <body name="spindle" pos="0 0 0" quat="1 0 0 0">
-        <inertial pos="0 0 0.074999999999999997" quat="1 0 0 0" mass="13.317211258567131" diaginertia="0.036955261242523782 0.036955261242523782 0.023970980265420834"/>
-        <geom name="spindle" pos="0 0 0.074999999999999997" quat="1 0 0 0" material="spindle" type="cylinder" size="0.059999999999999998 0.074999999999999997"/>
+        <inertial pos="0 0 0.075" quat="1 0 0 0" mass="13.3172112585671" diaginertia="0.0369552612425238 0.0369552612425238 0.0239709802654208"/>
+        <geom name="spindle" pos="0 0 0.075" quat="1 0 0 0" material="spindle" type="cylinder" size="0.06 0.075"/>
       </body>
-      <body name="tool" pos="0 0 0.14999999999999999" quat="1 0 0 0">
-        <inertial pos="0 0 0" mass="0.001" diaginertia="9.9999999999999995e-07 9.9999999999999995e-07 9.9999999999999995e-07"/>
+      <body name="tool" pos="0 0 0.15" quat="1 0 0 0">
+        <inertial pos="0 0 0" mass="0.001" diaginertia="1e-06 1e-06 1e-06"/>
       </body>
     </body>
   </worldbody>
@@ -141,11 +141,11 @@
     <connect name="B32" site1="rod32_tip" site2="B32" solref="0.002 1" solimp="0.9999 0.9999 0.001 0.5 2"/>
   </equality>
   <actuator>
-    <position name="rho1" joint="rho1" kp="1000000" ctrllimited="true" ctrlrange="0 1.1000000000000001"/>
-    <position name="rho2" joint="rho2" kp="1000000" ctrllimited="true" ctrlrange="0 1.1000000000000001"/>
-    <position name="rho3" joint="rho3" kp="1000000" ctrllimited="true" ctrlrange="0 1.1000000000000001"/>
+    <position name="rho1" joint="rho1" kp="1000000" ctrllimited="true" ctrlrange="0 1.1"/>
+    <position name="rho2" joint="rho2" kp="1000000" ctrllimited="true" ctrlrange="0 1.1"/>
+    <position name="rho3" joint="rho3" kp="1000000" ctrllimited="true" ctrlrange="0 1.1"/>
   </actuator>
   <keyframe>
-    <key name="home" qpos="0.40000000000000002 -0.048548718722599998 -1.5408945678099999e-05 -0.048548718722599998 1.54089456783e-05 0.41999999999999998 -0.047151646395699999 -0.00085792719549500004 -0.047151646395699999 -0.00085792719549500004 0.41999999999999998 -0.047151646395699999 0.00085792719549500004 -0.047151646395699999 0.00085792719549500004 -0.029819955670099998 6.4461273800499999e-17 1.0154013299 1 1.06959408926e-16 -6.6525600273899997e-17 -2.4211869003200001e-16" ctrl="0.40000000000000002 0.41999999999999998 0.41999999999999998"/>
+    <key name="home" qpos="0.4 -0.048548718722 -0.000015408945 -0.048548718722 0.000015408945 0.42 -0.047151646395 -0.000857927195 -0.047151646395 -0.000857927195 0.42 -0.047151646395 0.000857927195 -0.047151646395 0.000857927195 -0.02981995567 0 1.015401329899 1 0 0 0" ctrl="0.4 0.42 0.42"/>
   </keyframe>
 </mujoco>

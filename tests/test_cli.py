@@ -220,23 +220,32 @@ def test_check_text_names_the_closest_pair_at_the_distance_coal_measures_between
 
 
 def test_number_formatting_drops_the_sign_of_a_value_that_rounds_to_zero():
-    """A value that rounds to zero at the precision shown prints as zero; any
+    """A value that rounds to zero at the precision shown, or lies below the noise floor, prints as zero; any
     other value prints as Python formats it (sign, width, precision kept)."""
     assert cli._num(-1e-12, ".3f") == "0.000" and cli._num(-0.0, ".6f") == "0.000000"
     assert cli._num(-4e-4, "10.3f") == format(0.0, "10.3f") and cli._num(-0.0, "+.4g") == "+0"
-    for x, spec in [(-6e-4, ".3f"), (-1.56e-14, ".3g"), (2.5, "+.4g"), (-12.3456, "10.3f"), (float("nan"), ".3f")]:
+    for x, spec in [(-6e-4, ".3f"), (-1.56e-6, ".3g"), (2.5, "+.4g"), (-12.3456, "10.3f"), (float("nan"), ".3f")]:
         assert cli._num(x, spec) == format(x, spec)
 
 
+@pytest.mark.parametrize("noise", [-7.62e-15, 2.75e-17, -5e-10, 9e-10])
+def test_solver_noise_prints_as_zero_in_any_format(noise):
+    """rot_y = -7.62e-15 deg on the ideal machine is zero by symmetry: it prints 0, in g and f formats alike."""
+    assert cli._num(noise, ".3g") == "0" and cli._num(noise, ".6f") == "0.000000" and cli._num(noise, "+.4g") == "+0"
+    assert cli._num(noise * 1e3 if abs(noise) > 1e-12 else 2e-9, ".3g") != "0"  # above the floor: printed
+
+
 @pytest.mark.parametrize("argv", [("fk", "500", "500", "500"), ("check", "700", "400", "400", "--tool", "50")])
-def test_text_outputs_show_no_negative_zero_where_the_json_holds_a_tiny_negative_value(capsys, argv):
-    """At these symmetric strokes (rho2 = rho3) the platform lies on y = 0; the
-    solver leaves y a tiny negative number (the JSON), which the text shows as 0."""
+def test_text_outputs_show_zero_where_symmetry_makes_a_coordinate_zero(capsys, argv):
+    """At these symmetric strokes (rho2 = rho3) the platform lies on y = 0 and does not turn about y or z; the
+    solver leaves noise of either sign there (the JSON keeps it, below 1e-9), the text shows zeros."""
     code, out, _ = run(capsys, *argv, "--json")
-    y = json.loads(out)["pose"]["y_mm"]
-    assert code == 0 and -1e-9 < y < 0.0  # the case the formatting must handle
+    pose = json.loads(out)["pose"]
+    assert code == 0 and max(abs(pose["y_mm"]), abs(pose["rot_y_deg"]), abs(pose["rot_z_deg"])) < 1e-9
     _, text, _ = run(capsys, *argv)
-    assert "-0.000" not in text and " 0.000" in text
+    assert "-0.000" not in text and "y = 0.000" in text
+    if argv[0] == "fk":
+        assert "rot_y = 0 deg" in text and "rot_z = 0 deg" in text
 
 
 def test_geometric_prints_the_step_used_and_why_it_differs_from_the_one_asked(capsys, tmp_path):

@@ -26,7 +26,7 @@ import yourdfpy
 from verne_mb import cli
 from verne_mb.exceptions import ModelFileError
 from verne_mb.kinematics import analytic, closure, inverse
-from verne_mb.model import params, urdf
+from verne_mb.model import numbers, params, urdf
 from verne_mb.model.machine import Machine
 from verne_mb.verdict import collision
 
@@ -160,7 +160,8 @@ def test_the_machine_reads_the_tilted_guideways_and_places_the_base_joints_on_th
     for k, rod in enumerate(RODS):
         assert np.abs(A[k] - truth.A(rod, rho)).max() <= 1e-9
     for i in (1, 2, 3):
-        assert np.abs(built.guideway_axes[i - 1] - truth.u[i]).max() <= 1e-15
+        # the URDF writes the axis at the model files' resolution (a component to 1e-12)
+        assert np.abs(built.guideway_axes[i - 1] - truth.u[i]).max() <= numbers.RESOLUTION / 2 + 1e-16
     # and the open chain of Pinocchio puts the joints there too
     q = built.with_rho(built.neutral(), rho * 1e-3)
     pin.forwardKinematics(built.model, built.data, q)
@@ -208,7 +209,7 @@ def test_zero_deviations_give_the_nominal_urdf_and_solves_bit_for_bit(table, nom
     raw["deviations"] = table
     zero = params.load(write_model(tmp_path, raw, "verne.toml"))
     assert zero.deviations.declared and not zero.deviated
-    assert urdf.urdf_text(zero, "verne") == (params.NOMINAL_MODEL.with_suffix(".urdf")).read_text()
+    assert urdf.urdf_text(zero, "verne") == urdf.urdf_text(nominal, "verne")
     assert urdf.closures_text(zero, "verne.urdf") == urdf.closures_text(nominal, "verne.urdf")
     m0 = closure.build(zero)
     for rho in (HOME, (100.0, 700.0, 300.0), (900.0, 800.0, 850.0), (0.0, 1100.0, 1100.0)):

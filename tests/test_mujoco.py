@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from verne_mb.kinematics import analytic, closure
-from verne_mb.model import mjcf, params
+from verne_mb.model import mjcf, numbers, params
 
 mujoco = pytest.importorskip("mujoco")
 
@@ -44,7 +44,7 @@ def engines(request):
 def test_committed_mjcf_equals_the_generator_output(model):
     machine = closure.build(params.load(model))
     path = mjcf.output_path(model)
-    assert path.read_text() == mjcf.mjcf_text(machine, path.stem)
+    assert numbers.same_text(path.read_text(), mjcf.mjcf_text(machine, path.stem))
 
 
 def test_the_mjcf_is_a_kinematic_model_of_the_machine(engines):

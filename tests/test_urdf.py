@@ -4,12 +4,14 @@ Pinocchio's."""
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pinocchio as pin
 import pytest
 import yourdfpy
 
-from verne_mb.model import params, urdf
+from verne_mb.model import numbers, params, urdf
 from verne_mb.model.machine import Machine, parse_closures
 
 MODELS = params.NOMINAL_MODEL.parent
@@ -22,7 +24,7 @@ COMMITTED = [params.NOMINAL_MODEL, MODELS / "examples" / "verne_as_built.toml"]
 def test_committed_files_equal_the_generator_output(model):
     p = params.load(model)
     urdf_path, closures_path = urdf.output_paths(model)
-    assert urdf_path.read_text() == urdf.urdf_text(p, urdf_path.stem)
+    assert numbers.same_text(urdf_path.read_text(), urdf.urdf_text(p, urdf_path.stem))
     assert closures_path.read_text() == urdf.closures_text(p, urdf_path.name)
 
 
@@ -85,9 +87,14 @@ def test_open_chain_frames_agree_with_pinocchio(model_and_yourdf):
         assert np.abs(T[:3, :3] - f.placement.rotation).max() <= 1e-12
 
 
-def test_numbers_are_written_with_17_significant_digits(nominal):
+def test_geometry_is_written_at_the_stated_resolution_and_noise_below_it_as_zero(nominal):
+    """Lengths in m at 1e-12: the joint A11 at (550, 150, 0) mm reads 0.55 0.15 0, not 0.55000000000000004."""
     text = urdf.urdf_text(nominal)
-    assert 'xyz="0.55000000000000004 0.14999999999999999 0"' in text
+    assert 'xyz="0.55 0.15 0"' in text
+    geometry = " ".join(re.findall(r'(?:xyz|rpy|radius|length|size)="([^"]*)"', text))
+    for token in geometry.split():
+        assert "e" not in token.lower() and len(token.partition(".")[2]) <= numbers.DECIMALS, token
+    assert "-0 " not in text and '"-0"' not in text
 
 
 # -- the complete URDF: geometry and inertia, loaded by every tool -------------------------------------------
@@ -183,13 +190,16 @@ def test_mujoco_loads_the_urdf_as_generated_with_its_bodies_and_nominal_masses(m
 
 @pytest.mark.parametrize("model", COMMITTED, ids=lambda p: p.stem)
 def test_check_urdf_parses_the_committed_urdf(model):
-    """urdfdom's own checker (Debian's liburdfdom-tools) reads the file and finds its tree."""
+    """urdfdom's own checker (installed with pin, by cmeel-urdfdom) reads the file and finds its tree."""
     import shutil
     import subprocess
+    import sys
+    from pathlib import Path
 
-    if shutil.which("check_urdf") is None:
-        pytest.skip("check_urdf is not installed (Debian package liburdfdom-tools)")
-    out = subprocess.run(["check_urdf", str(urdf.output_paths(model)[0])], capture_output=True, text=True, timeout=60)
+    # pin's own dependency cmeel-urdfdom installs check_urdf beside the Python that runs the tests
+    check_urdf = shutil.which("check_urdf", path=str(Path(sys.executable).parent))
+    assert check_urdf is not None, "check_urdf missing beside python: pin's dependency cmeel-urdfdom is not installed"
+    out = subprocess.run([check_urdf, str(urdf.output_paths(model)[0])], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "Successfully Parsed XML" in out.stdout and "root Link: world" in out.stdout
 

@@ -322,7 +322,8 @@ def _build_parser() -> argparse.ArgumentParser:
     build.add_argument(
         "--check",
         action="store_true",
-        help="only compare the files on disk with what would be generated (exit 1 if stale)",
+        help="only compare the files on disk with what would be generated, numbers at the files' resolution"
+        " (1e-12 m, 1e-12 rad, 12 significant digits; exit 1 if stale)",
     )
     return parser
 
@@ -338,8 +339,17 @@ def _json_safe(obj):
     return obj
 
 
+#: A value printed in text output with a magnitude below this (mm, deg, or a ratio of them) is noise and prints as
+#: zero: 100 times the solver's noise at coordinates that are zero by symmetry (measured below 1e-11 mm and
+#: 1e-12 deg), far below any real effect (a guideway tilted by 1e-6 deg). The JSON keeps every value unrounded.
+TEXT_NOISE_FLOOR = 1e-9
+
+
 def _num(x: float, spec: str) -> str:
-    """``x`` formatted by ``spec`` (e.g. ``".3f"``), a value that rounds to zero without a minus sign."""
+    """``x`` formatted by ``spec`` (e.g. ``".3f"``); noise (below :data:`TEXT_NOISE_FLOOR`) or a value that rounds
+    to zero at that precision prints as zero, without a minus sign."""
+    if abs(x) < TEXT_NOISE_FLOOR:
+        x = 0.0
     text = format(x, spec)
     try:
         return format(0.0, spec) if float(text) == 0.0 else text
@@ -1073,7 +1083,7 @@ def _cmd_report(args) -> int:
 
 def _cmd_build_model(args) -> int:
     from verne_mb.kinematics import closure
-    from verne_mb.model import mjcf, urdf
+    from verne_mb.model import mjcf, numbers, urdf
 
     p = _load_params(args)
     machine = closure.build(p)  # the MJCF opens at the home pose it solves
@@ -1087,7 +1097,7 @@ def _cmd_build_model(args) -> int:
                 (closures_path, urdf.closures_text(p, urdf_path.name)),
                 (mjcf_path, mjcf.mjcf_text(machine, mjcf_path.stem)),
             )
-            if not path.exists() or path.read_text(encoding="utf-8") != text
+            if not path.exists() or not numbers.same_text(path.read_text(encoding="utf-8"), text)
         ]
         payload = {"status": "stale" if stale else "ok", "stale": stale}
         _emit(args, payload, "up to date" if not stale else "stale: " + ", ".join(stale))

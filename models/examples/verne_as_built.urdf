@@ -13,194 +13,194 @@
   <link name="world"/>
   <joint name="rho1" type="prismatic">
     <parent link="world"/><child link="slider1"/>
-    <origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="-0.00052359875167370289 -0.00034906579546090642 0.99999980199868921"/>
-    <limit lower="0" upper="1.1000000000000001" effort="1000" velocity="1000"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="-0.000523598752 -0.000349065795 0.999999801999"/>
+    <limit lower="0" upper="1.1" effort="1000" velocity="1000"/>
   </joint>
   <link name="slider1">
-    <inertial><origin xyz="0.55999999862922167 -1.8277043980909519e-09 5.2359871977424349e-06" rpy="0.00034906589824805994 -0.00052359874369883451 -1.8277046486287276e-07"/><mass value="5.2752000000000043"/><inertia ixx="0.080358880000000049" ixy="0" ixz="0" iyy="0.002989280000000003" iyz="0" izz="0.077721280000000059"/></inertial>
-    <visual name="carriage1_visual"><origin xyz="0.55999999862922167 -1.8277043980909519e-09 5.2359871977424349e-06" rpy="0.00034906589824805994 -0.00052359874369883451 -1.8277046486287276e-07"/><geometry><box size="0.020000000000000018 0.41999999999999998 0.080000000000000002"/></geometry><material name="carriage"/></visual>
-    <collision name="carriage1"><origin xyz="0.55999999862922167 -1.8277043980909519e-09 5.2359871977424349e-06" rpy="0.00034906589824805994 -0.00052359874369883451 -1.8277046486287276e-07"/><geometry><box size="0.020000000000000018 0.41999999999999998 0.080000000000000002"/></geometry></collision>
+    <inertial><origin xyz="0.559999998629 -0.000000001828 0.000005235987" rpy="0.000349065898 -0.000523598744 -0.00000018277"/><mass value="5.2752"/><inertia ixx="0.08035888" ixy="0" ixz="0" iyy="0.00298928" iyz="0" izz="0.0777212800000001"/></inertial>
+    <visual name="carriage1_visual"><origin xyz="0.559999998629 -0.000000001828 0.000005235987" rpy="0.000349065898 -0.000523598744 -0.00000018277"/><geometry><box size="0.02 0.42 0.08"/></geometry><material name="carriage"/></visual>
+    <collision name="carriage1"><origin xyz="0.559999998629 -0.000000001828 0.000005235987" rpy="0.000349065898 -0.000523598744 -0.00000018277"/><geometry><box size="0.02 0.42 0.08"/></geometry></collision>
   </link>
   <joint name="rho2" type="prismatic">
     <parent link="world"/><child link="slider2"/>
-    <origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0.00043633229915333009 0.00026179935988712119 0.99999987053760153"/>
-    <limit lower="0" upper="1.1000000000000001" effort="1000" velocity="1000"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0.000436332299 0.00026179936 0.999999870538"/>
+    <limit lower="0" upper="1.1" effort="1000" velocity="1000"/>
   </joint>
   <link name="slider2">
-    <inertial><origin xyz="-0.50999999904807058 -0.39999999885768472 4.363322842004584e-06" rpy="-0.00026179941272060461 0.00043633229804570893 -1.1423153836448861e-07"/><mass value="9.0432000000000041"/><inertia ixx="0.015674880000000006" ixy="0" ixz="0" iyy="0.015674880000000016" iyz="0" izz="0.02170368000000002"/></inertial>
-    <visual name="carriage2_visual"><origin xyz="-0.50999999904807058 -0.39999999885768472 4.363322842004584e-06" rpy="-0.00026179941272060461 0.00043633229804570893 -1.1423153836448861e-07"/><geometry><box size="0.12000000000000005 0.12 0.080000000000000002"/></geometry><material name="carriage"/></visual>
-    <collision name="carriage2"><origin xyz="-0.50999999904807058 -0.39999999885768472 4.363322842004584e-06" rpy="-0.00026179941272060461 0.00043633229804570893 -1.1423153836448861e-07"/><geometry><box size="0.12000000000000005 0.12 0.080000000000000002"/></geometry></collision>
+    <inertial><origin xyz="-0.509999999048 -0.399999998858 0.000004363323" rpy="-0.000261799413 0.000436332298 -0.000000114232"/><mass value="9.0432"/><inertia ixx="0.01567488" ixy="0" ixz="0" iyy="0.01567488" iyz="0" izz="0.02170368"/></inertial>
+    <visual name="carriage2_visual"><origin xyz="-0.509999999048 -0.399999998858 0.000004363323" rpy="-0.000261799413 0.000436332298 -0.000000114232"/><geometry><box size="0.12 0.12 0.08"/></geometry><material name="carriage"/></visual>
+    <collision name="carriage2"><origin xyz="-0.509999999048 -0.399999998858 0.000004363323" rpy="-0.000261799413 0.000436332298 -0.000000114232"/><geometry><box size="0.12 0.12 0.08"/></geometry></collision>
   </link>
   <joint name="rho3" type="prismatic">
     <parent link="world"/><child link="slider3"/>
-    <origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0.00017453292431333681 -0.00052359874369883787 0.99999984769129546"/>
-    <limit lower="0" upper="1.1000000000000001" effort="1000" velocity="1000"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0.000174532924 -0.000523598744 0.999999847691"/>
+    <limit lower="0" upper="1.1" effort="1000" velocity="1000"/>
   </joint>
   <link name="slider3">
-    <inertial><origin xyz="-0.50999999984769129 0.39999999908614781 1.7453290038874143e-06" rpy="0.00052359878357316275 0.00017453290127483704 9.1385222688300302e-08"/><mass value="9.0432000000000041"/><inertia ixx="0.015674880000000006" ixy="0" ixz="0" iyy="0.015674880000000016" iyz="0" izz="0.02170368000000002"/></inertial>
-    <visual name="carriage3_visual"><origin xyz="-0.50999999984769129 0.39999999908614781 1.7453290038874143e-06" rpy="0.00052359878357316275 0.00017453290127483704 9.1385222688300302e-08"/><geometry><box size="0.12000000000000005 0.12 0.080000000000000002"/></geometry><material name="carriage"/></visual>
-    <collision name="carriage3"><origin xyz="-0.50999999984769129 0.39999999908614781 1.7453290038874143e-06" rpy="0.00052359878357316275 0.00017453290127483704 9.1385222688300302e-08"/><geometry><box size="0.12000000000000005 0.12 0.080000000000000002"/></geometry></collision>
+    <inertial><origin xyz="-0.509999999848 0.399999999086 0.000001745329" rpy="0.000523598784 0.000174532901 0.000000091385"/><mass value="9.0432"/><inertia ixx="0.01567488" ixy="0" ixz="0" iyy="0.01567488" iyz="0" izz="0.02170368"/></inertial>
+    <visual name="carriage3_visual"><origin xyz="-0.509999999848 0.399999999086 0.000001745329" rpy="0.000523598784 0.000174532901 0.000000091385"/><geometry><box size="0.12 0.12 0.08"/></geometry><material name="carriage"/></visual>
+    <collision name="carriage3"><origin xyz="-0.509999999848 0.399999999086 0.000001745329" rpy="0.000523598784 0.000174532901 0.000000091385"/><geometry><box size="0.12 0.12 0.08"/></geometry></collision>
   </link>
   <joint name="A11_delta" type="revolute">
     <parent link="slider1"/><child link="A11_cross"/>
-    <origin xyz="0.55030000000000001 0.14980000000000002 0.0001" rpy="-0.0715584993317675 -0.44331363000655966 0"/>
-    <axis xyz="0 1 0"/><limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="1000" velocity="1000"/>
+    <origin xyz="0.5503 0.1498 0.0001" rpy="-0.071558499332 -0.443313630007 0"/>
+    <axis xyz="0 1 0"/><limit lower="-1.570796326795" upper="1.570796326795" effort="1000" velocity="1000"/>
   </joint>
   <link name="A11_cross">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="9.9999999999999995e-07" ixy="0" ixz="0" iyy="9.9999999999999995e-07" iyz="0" izz="9.9999999999999995e-07"/></inertial>
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="1e-06" ixy="0" ixz="0" iyy="1e-06" iyz="0" izz="1e-06"/></inertial>
   </link>
   <joint name="A11_beta" type="revolute">
     <parent link="A11_cross"/><child link="rod11"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
-    <axis xyz="1 0 0"/><limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="1000" velocity="1000"/>
+    <axis xyz="1 0 0"/><limit lower="-1.570796326795" upper="1.570796326795" effort="1000" velocity="1000"/>
   </joint>
   <link name="rod11">
-    <inertial><origin xyz="0 0 0.35010000000000002" rpy="0 0 0"/><mass value="2.5434097875695416"/><inertia ixx="0.10883003915151934" ixy="0" ixz="0" iyy="0.10883003915151934" iyz="0" izz="0.00018230729524528063"/></inertial>
-    <visual name="rod11_visual"><origin xyz="0 0 0.35010000000000002" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.70020000000000004"/></geometry><material name="rod"/></visual>
-    <collision name="rod11"><origin xyz="0 0 0.35010000000000002" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.70020000000000004"/></geometry></collision>
+    <inertial><origin xyz="0 0 0.3501" rpy="0 0 0"/><mass value="2.54340978756954"/><inertia ixx="0.108830039151519" ixy="0" ixz="0" iyy="0.108830039151519" iyz="0" izz="0.000182307295245281"/></inertial>
+    <visual name="rod11_visual"><origin xyz="0 0 0.3501" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.7002"/></geometry><material name="rod"/></visual>
+    <collision name="rod11"><origin xyz="0 0 0.3501" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.7002"/></geometry></collision>
     <visual name="rod11_end_A_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
     <collision name="rod11_end_A"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
-    <visual name="rod11_end_B_visual"><origin xyz="0 0 0.70020000000000004" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
-    <collision name="rod11_end_B"><origin xyz="0 0 0.70020000000000004" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
+    <visual name="rod11_end_B_visual"><origin xyz="0 0 0.7002" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
+    <collision name="rod11_end_B"><origin xyz="0 0 0.7002" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
   </link>
   <joint name="rod11_tip_fixed" type="fixed">
     <parent link="rod11"/><child link="rod11_tip"/>
-    <origin xyz="0 0 0.70020000000000004" rpy="0 0 0"/>
+    <origin xyz="0 0 0.7002" rpy="0 0 0"/>
   </joint>
   <link name="rod11_tip"/>
   <joint name="A12_delta" type="revolute">
     <parent link="slider1"/><child link="A12_cross"/>
-    <origin xyz="0.54989999999999994 -0.14985000000000001 -0.00020000000000000001" rpy="0.0715584993317675 -0.44331363000655966 0"/>
-    <axis xyz="0 1 0"/><limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="1000" velocity="1000"/>
+    <origin xyz="0.5499 -0.14985 -0.0002" rpy="0.071558499332 -0.443313630007 0"/>
+    <axis xyz="0 1 0"/><limit lower="-1.570796326795" upper="1.570796326795" effort="1000" velocity="1000"/>
   </joint>
   <link name="A12_cross">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="9.9999999999999995e-07" ixy="0" ixz="0" iyy="9.9999999999999995e-07" iyz="0" izz="9.9999999999999995e-07"/></inertial>
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="1e-06" ixy="0" ixz="0" iyy="1e-06" iyz="0" izz="1e-06"/></inertial>
   </link>
   <joint name="A12_beta" type="revolute">
     <parent link="A12_cross"/><child link="rod12"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
-    <axis xyz="1 0 0"/><limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="1000" velocity="1000"/>
+    <axis xyz="1 0 0"/><limit lower="-1.570796326795" upper="1.570796326795" effort="1000" velocity="1000"/>
   </joint>
   <link name="rod12">
-    <inertial><origin xyz="0 0 0.34994999999999998" rpy="0 0 0"/><mass value="2.5423444106688562"/><inertia ixx="0.10869343023692629" ixy="0" ixz="0" iyy="0.10869343023692629" iyz="0" izz="0.00018223058810843128"/></inertial>
-    <visual name="rod12_visual"><origin xyz="0 0 0.34994999999999998" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.69989999999999997"/></geometry><material name="rod"/></visual>
-    <collision name="rod12"><origin xyz="0 0 0.34994999999999998" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.69989999999999997"/></geometry></collision>
+    <inertial><origin xyz="0 0 0.34995" rpy="0 0 0"/><mass value="2.54234441066886"/><inertia ixx="0.108693430236926" ixy="0" ixz="0" iyy="0.108693430236926" iyz="0" izz="0.000182230588108431"/></inertial>
+    <visual name="rod12_visual"><origin xyz="0 0 0.34995" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.6999"/></geometry><material name="rod"/></visual>
+    <collision name="rod12"><origin xyz="0 0 0.34995" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.6999"/></geometry></collision>
     <visual name="rod12_end_A_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
     <collision name="rod12_end_A"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
-    <visual name="rod12_end_B_visual"><origin xyz="0 0 0.69989999999999997" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
-    <collision name="rod12_end_B"><origin xyz="0 0 0.69989999999999997" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
+    <visual name="rod12_end_B_visual"><origin xyz="0 0 0.6999" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
+    <collision name="rod12_end_B"><origin xyz="0 0 0.6999" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
   </link>
   <joint name="rod12_tip_fixed" type="fixed">
     <parent link="rod12"/><child link="rod12_tip"/>
-    <origin xyz="0 0 0.69989999999999997" rpy="0 0 0"/>
+    <origin xyz="0 0 0.6999" rpy="0 0 0"/>
   </joint>
   <link name="rod12_tip"/>
   <joint name="A21_delta" type="revolute">
     <parent link="slider2"/><child link="A21_cross"/>
-    <origin xyz="-0.54979999999999996 -0.39989999999999998 5.0000000000000002e-05" rpy="-0.36477381366681477 0.47647488579445196 0"/>
-    <axis xyz="0 1 0"/><limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="1000" velocity="1000"/>
+    <origin xyz="-0.5498 -0.3999 0.00005" rpy="-0.364773813667 0.476474885794 0"/>
+    <axis xyz="0 1 0"/><limit lower="-1.570796326795" upper="1.570796326795" effort="1000" velocity="1000"/>
   </joint>
   <link name="A21_cross">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="9.9999999999999995e-07" ixy="0" ixz="0" iyy="9.9999999999999995e-07" iyz="0" izz="9.9999999999999995e-07"/></inertial>
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="1e-06" ixy="0" ixz="0" iyy="1e-06" iyz="0" izz="1e-06"/></inertial>
   </link>
   <joint name="A21_beta" type="revolute">
     <parent link="A21_cross"/><child link="rod21"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
-    <axis xyz="1 0 0"/><limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="1000" velocity="1000"/>
+    <axis xyz="1 0 0"/><limit lower="-1.570796326795" upper="1.570796326795" effort="1000" velocity="1000"/>
   </joint>
   <link name="rod21">
-    <inertial><origin xyz="0 0 0.35007499999999997" rpy="0 0 0"/><mass value="2.5432322247527606"/><inertia ixx="0.10880726305222628" ixy="0" ixz="0" iyy="0.10880726305222628" iyz="0" izz="0.0001822945107224724"/></inertial>
-    <visual name="rod21_visual"><origin xyz="0 0 0.35007499999999997" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.70014999999999994"/></geometry><material name="rod"/></visual>
-    <collision name="rod21"><origin xyz="0 0 0.35007499999999997" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.70014999999999994"/></geometry></collision>
+    <inertial><origin xyz="0 0 0.350075" rpy="0 0 0"/><mass value="2.54323222475276"/><inertia ixx="0.108807263052226" ixy="0" ixz="0" iyy="0.108807263052226" iyz="0" izz="0.000182294510722472"/></inertial>
+    <visual name="rod21_visual"><origin xyz="0 0 0.350075" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.70015"/></geometry><material name="rod"/></visual>
+    <collision name="rod21"><origin xyz="0 0 0.350075" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.70015"/></geometry></collision>
     <visual name="rod21_end_A_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
     <collision name="rod21_end_A"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
-    <visual name="rod21_end_B_visual"><origin xyz="0 0 0.70014999999999994" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
-    <collision name="rod21_end_B"><origin xyz="0 0 0.70014999999999994" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
+    <visual name="rod21_end_B_visual"><origin xyz="0 0 0.70015" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
+    <collision name="rod21_end_B"><origin xyz="0 0 0.70015" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
   </link>
   <joint name="rod21_tip_fixed" type="fixed">
     <parent link="rod21"/><child link="rod21_tip"/>
-    <origin xyz="0 0 0.70014999999999994" rpy="0 0 0"/>
+    <origin xyz="0 0 0.70015" rpy="0 0 0"/>
   </joint>
   <link name="rod21_tip"/>
   <joint name="A22_delta" type="revolute">
     <parent link="slider2"/><child link="A22_cross"/>
-    <origin xyz="-0.45014999999999999 -0.40010000000000001 0.00020000000000000001" rpy="-0.36477381366681477 0.47647488579445196 0"/>
-    <axis xyz="0 1 0"/><limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="1000" velocity="1000"/>
+    <origin xyz="-0.45015 -0.4001 0.0002" rpy="-0.364773813667 0.476474885794 0"/>
+    <axis xyz="0 1 0"/><limit lower="-1.570796326795" upper="1.570796326795" effort="1000" velocity="1000"/>
   </joint>
   <link name="A22_cross">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="9.9999999999999995e-07" ixy="0" ixz="0" iyy="9.9999999999999995e-07" iyz="0" izz="9.9999999999999995e-07"/></inertial>
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="1e-06" ixy="0" ixz="0" iyy="1e-06" iyz="0" izz="1e-06"/></inertial>
   </link>
   <joint name="A22_beta" type="revolute">
     <parent link="A22_cross"/><child link="rod22"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
-    <axis xyz="1 0 0"/><limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="1000" velocity="1000"/>
+    <axis xyz="1 0 0"/><limit lower="-1.570796326795" upper="1.570796326795" effort="1000" velocity="1000"/>
   </joint>
   <link name="rod22">
-    <inertial><origin xyz="0 0 0.34989999999999999" rpy="0 0 0"/><mass value="2.5419892850352945"/><inertia ixx="0.10864791935787355" ixy="0" ixz="0" iyy="0.10864791935787355" iyz="0" izz="0.00018220501906281484"/></inertial>
-    <visual name="rod22_visual"><origin xyz="0 0 0.34989999999999999" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.69979999999999998"/></geometry><material name="rod"/></visual>
-    <collision name="rod22"><origin xyz="0 0 0.34989999999999999" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.69979999999999998"/></geometry></collision>
+    <inertial><origin xyz="0 0 0.3499" rpy="0 0 0"/><mass value="2.54198928503529"/><inertia ixx="0.108647919357874" ixy="0" ixz="0" iyy="0.108647919357874" iyz="0" izz="0.000182205019062815"/></inertial>
+    <visual name="rod22_visual"><origin xyz="0 0 0.3499" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.6998"/></geometry><material name="rod"/></visual>
+    <collision name="rod22"><origin xyz="0 0 0.3499" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.6998"/></geometry></collision>
     <visual name="rod22_end_A_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
     <collision name="rod22_end_A"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
-    <visual name="rod22_end_B_visual"><origin xyz="0 0 0.69979999999999998" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
-    <collision name="rod22_end_B"><origin xyz="0 0 0.69979999999999998" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
+    <visual name="rod22_end_B_visual"><origin xyz="0 0 0.6998" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
+    <collision name="rod22_end_B"><origin xyz="0 0 0.6998" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
   </link>
   <joint name="rod22_tip_fixed" type="fixed">
     <parent link="rod22"/><child link="rod22_tip"/>
-    <origin xyz="0 0 0.69979999999999998" rpy="0 0 0"/>
+    <origin xyz="0 0 0.6998" rpy="0 0 0"/>
   </joint>
   <link name="rod22_tip"/>
   <joint name="A31_delta" type="revolute">
     <parent link="slider3"/><child link="A31_cross"/>
-    <origin xyz="-0.54989999999999994 0.39974999999999999 -0.0001" rpy="0.36477381366681477 0.47647488579445196 0"/>
-    <axis xyz="0 1 0"/><limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="1000" velocity="1000"/>
+    <origin xyz="-0.5499 0.39975 -0.0001" rpy="0.364773813667 0.476474885794 0"/>
+    <axis xyz="0 1 0"/><limit lower="-1.570796326795" upper="1.570796326795" effort="1000" velocity="1000"/>
   </joint>
   <link name="A31_cross">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="9.9999999999999995e-07" ixy="0" ixz="0" iyy="9.9999999999999995e-07" iyz="0" izz="9.9999999999999995e-07"/></inertial>
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="1e-06" ixy="0" ixz="0" iyy="1e-06" iyz="0" izz="1e-06"/></inertial>
   </link>
   <joint name="A31_beta" type="revolute">
     <parent link="A31_cross"/><child link="rod31"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
-    <axis xyz="1 0 0"/><limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="1000" velocity="1000"/>
+    <axis xyz="1 0 0"/><limit lower="-1.570796326795" upper="1.570796326795" effort="1000" velocity="1000"/>
   </joint>
   <link name="rod31">
-    <inertial><origin xyz="0 0 0.35005000000000003" rpy="0 0 0"/><mass value="2.54305466193598"/><inertia ixx="0.10878449013197357" ixy="0" ixz="0" iyy="0.10878449013197357" iyz="0" izz="0.00018228172619966419"/></inertial>
-    <visual name="rod31_visual"><origin xyz="0 0 0.35005000000000003" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.70010000000000006"/></geometry><material name="rod"/></visual>
-    <collision name="rod31"><origin xyz="0 0 0.35005000000000003" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.70010000000000006"/></geometry></collision>
+    <inertial><origin xyz="0 0 0.35005" rpy="0 0 0"/><mass value="2.54305466193598"/><inertia ixx="0.108784490131974" ixy="0" ixz="0" iyy="0.108784490131974" iyz="0" izz="0.000182281726199664"/></inertial>
+    <visual name="rod31_visual"><origin xyz="0 0 0.35005" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.7001"/></geometry><material name="rod"/></visual>
+    <collision name="rod31"><origin xyz="0 0 0.35005" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.7001"/></geometry></collision>
     <visual name="rod31_end_A_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
     <collision name="rod31_end_A"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
-    <visual name="rod31_end_B_visual"><origin xyz="0 0 0.70010000000000006" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
-    <collision name="rod31_end_B"><origin xyz="0 0 0.70010000000000006" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
+    <visual name="rod31_end_B_visual"><origin xyz="0 0 0.7001" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
+    <collision name="rod31_end_B"><origin xyz="0 0 0.7001" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
   </link>
   <joint name="rod31_tip_fixed" type="fixed">
     <parent link="rod31"/><child link="rod31_tip"/>
-    <origin xyz="0 0 0.70010000000000006" rpy="0 0 0"/>
+    <origin xyz="0 0 0.7001" rpy="0 0 0"/>
   </joint>
   <link name="rod31_tip"/>
   <joint name="A32_delta" type="revolute">
     <parent link="slider3"/><child link="A32_cross"/>
-    <origin xyz="-0.44974999999999998 0.40005000000000002 0.00014999999999999999" rpy="0.36477381366681477 0.47647488579445196 0"/>
-    <axis xyz="0 1 0"/><limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="1000" velocity="1000"/>
+    <origin xyz="-0.44975 0.40005 0.00015" rpy="0.364773813667 0.476474885794 0"/>
+    <axis xyz="0 1 0"/><limit lower="-1.570796326795" upper="1.570796326795" effort="1000" velocity="1000"/>
   </joint>
   <link name="A32_cross">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="9.9999999999999995e-07" ixy="0" ixz="0" iyy="9.9999999999999995e-07" iyz="0" izz="9.9999999999999995e-07"/></inertial>
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="1e-06" ixy="0" ixz="0" iyy="1e-06" iyz="0" izz="1e-06"/></inertial>
   </link>
   <joint name="A32_beta" type="revolute">
     <parent link="A32_cross"/><child link="rod32"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
-    <axis xyz="1 0 0"/><limit lower="-1.5707963267948966" upper="1.5707963267948966" effort="1000" velocity="1000"/>
+    <axis xyz="1 0 0"/><limit lower="-1.570796326795" upper="1.570796326795" effort="1000" velocity="1000"/>
   </joint>
   <link name="rod32">
-    <inertial><origin xyz="0 0 0.34992500000000004" rpy="0 0 0"/><mass value="2.5421668478520756"/><inertia ixx="0.10867067320854568" ixy="0" ixz="0" iyy="0.10867067320854568" iyz="0" izz="0.0001822178035856231"/></inertial>
-    <visual name="rod32_visual"><origin xyz="0 0 0.34992500000000004" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.69985000000000008"/></geometry><material name="rod"/></visual>
-    <collision name="rod32"><origin xyz="0 0 0.34992500000000004" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.69985000000000008"/></geometry></collision>
+    <inertial><origin xyz="0 0 0.349925" rpy="0 0 0"/><mass value="2.54216684785208"/><inertia ixx="0.108670673208546" ixy="0" ixz="0" iyy="0.108670673208546" iyz="0" izz="0.000182217803585623"/></inertial>
+    <visual name="rod32_visual"><origin xyz="0 0 0.349925" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.69985"/></geometry><material name="rod"/></visual>
+    <collision name="rod32"><origin xyz="0 0 0.349925" rpy="0 0 0"/><geometry><cylinder radius="0.012" length="0.69985"/></geometry></collision>
     <visual name="rod32_end_A_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
     <collision name="rod32_end_A"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
-    <visual name="rod32_end_B_visual"><origin xyz="0 0 0.69985000000000008" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
-    <collision name="rod32_end_B"><origin xyz="0 0 0.69985000000000008" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
+    <visual name="rod32_end_B_visual"><origin xyz="0 0 0.69985" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="rod"/></visual>
+    <collision name="rod32_end_B"><origin xyz="0 0 0.69985" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
   </link>
   <joint name="rod32_tip_fixed" type="fixed">
     <parent link="rod32"/><child link="rod32_tip"/>
-    <origin xyz="0 0 0.69985000000000008" rpy="0 0 0"/>
+    <origin xyz="0 0 0.69985" rpy="0 0 0"/>
   </joint>
   <link name="rod32_tip"/>
   <joint name="platform" type="floating">
@@ -208,38 +208,38 @@
     <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <link name="platform">
-    <inertial><origin xyz="0 0 -0.050000000000000003" rpy="0 0 0"/><mass value="45.216000000000001"/><inertia ixx="0.25471679999999997" ixy="0" ixz="0" iyy="0.25471679999999997" iyz="0" izz="0.4340736"/></inertial>
-    <visual name="platform_visual"><origin xyz="0 0 -0.050000000000000003" rpy="0 0 0"/><geometry><box size="0.23999999999999999 0.23999999999999999 0.10000000000000001"/></geometry><material name="platform"/></visual>
-    <collision name="platform"><origin xyz="0 0 -0.050000000000000003" rpy="0 0 0"/><geometry><box size="0.23999999999999999 0.23999999999999999 0.10000000000000001"/></geometry></collision>
+    <inertial><origin xyz="0 0 -0.05" rpy="0 0 0"/><mass value="45.216"/><inertia ixx="0.2547168" ixy="0" ixz="0" iyy="0.2547168" iyz="0" izz="0.4340736"/></inertial>
+    <visual name="platform_visual"><origin xyz="0 0 -0.05" rpy="0 0 0"/><geometry><box size="0.24 0.24 0.1"/></geometry><material name="platform"/></visual>
+    <collision name="platform"><origin xyz="0 0 -0.05" rpy="0 0 0"/><geometry><box size="0.24 0.24 0.1"/></geometry></collision>
   </link>
   <joint name="B11_fixed" type="fixed">
     <parent link="platform"/><child link="B11"/>
-    <origin xyz="0.25009999999999999 0.20000000000000001 0.00020000000000000001" rpy="-3.0700341542580256 0.61086523819801519 3.1415926535897931"/>
+    <origin xyz="0.2501 0.2 0.0002" rpy="-3.070034154258 0.610865238198 3.14159265359"/>
   </joint>
   <link name="B11"/>
   <joint name="B12_fixed" type="fixed">
     <parent link="platform"/><child link="B12"/>
-    <origin xyz="0.24980000000000002 -0.19990000000000002 -0.0001" rpy="3.0700341542580256 0.61086523819801519 3.1415926535897931"/>
+    <origin xyz="0.2498 -0.1999 -0.0001" rpy="3.070034154258 0.610865238198 3.14159265359"/>
   </joint>
   <link name="B12"/>
   <joint name="B21_fixed" type="fixed">
     <parent link="platform"/><child link="B21"/>
-    <origin xyz="-0.24995000000000001 -0.15015000000000001 0.0001" rpy="-2.7768188399229783 -0.31066860685499098 3.1415926535897931"/>
+    <origin xyz="-0.24995 -0.15015 0.0001" rpy="-2.776818839923 -0.310668606855 3.14159265359"/>
   </joint>
   <link name="B21"/>
   <joint name="B22_fixed" type="fixed">
     <parent link="platform"/><child link="B22"/>
-    <origin xyz="-0.14985000000000001 -0.14980000000000002 -5.0000000000000002e-05" rpy="-2.7768188399229783 -0.31066860685499098 3.1415926535897931"/>
+    <origin xyz="-0.14985 -0.1498 -0.00005" rpy="-2.776818839923 -0.310668606855 3.14159265359"/>
   </joint>
   <link name="B22"/>
   <joint name="B31_fixed" type="fixed">
     <parent link="platform"/><child link="B31"/>
-    <origin xyz="-0.25009999999999999 0.15005000000000002 0.00014999999999999999" rpy="2.7768188399229783 -0.31066860685499098 3.1415926535897931"/>
+    <origin xyz="-0.2501 0.15005 0.00015" rpy="2.776818839923 -0.310668606855 3.14159265359"/>
   </joint>
   <link name="B31"/>
   <joint name="B32_fixed" type="fixed">
     <parent link="platform"/><child link="B32"/>
-    <origin xyz="-0.14980000000000002 0.14990000000000001 -0.00020000000000000001" rpy="2.7768188399229783 -0.31066860685499098 3.1415926535897931"/>
+    <origin xyz="-0.1498 0.1499 -0.0002" rpy="2.776818839923 -0.310668606855 3.14159265359"/>
   </joint>
   <link name="B32"/>
   <joint name="spindle_fixed" type="fixed">
@@ -247,60 +247,60 @@
     <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <link name="spindle">
-    <inertial><origin xyz="0 0 0.074999999999999997" rpy="0 0 0"/><mass value="13.317211258567131"/><inertia ixx="0.036955261242523782" ixy="0" ixz="0" iyy="0.036955261242523782" iyz="0" izz="0.023970980265420834"/></inertial>
-    <visual name="spindle_visual"><origin xyz="0 0 0.074999999999999997" rpy="0 0 0"/><geometry><cylinder radius="0.059999999999999998" length="0.14999999999999999"/></geometry><material name="spindle"/></visual>
-    <collision name="spindle"><origin xyz="0 0 0.074999999999999997" rpy="0 0 0"/><geometry><cylinder radius="0.059999999999999998" length="0.14999999999999999"/></geometry></collision>
+    <inertial><origin xyz="0 0 0.075" rpy="0 0 0"/><mass value="13.3172112585671"/><inertia ixx="0.0369552612425238" ixy="0" ixz="0" iyy="0.0369552612425238" iyz="0" izz="0.0239709802654208"/></inertial>
+    <visual name="spindle_visual"><origin xyz="0 0 0.075" rpy="0 0 0"/><geometry><cylinder radius="0.06" length="0.15"/></geometry><material name="spindle"/></visual>
+    <collision name="spindle"><origin xyz="0 0 0.075" rpy="0 0 0"/><geometry><cylinder radius="0.06" length="0.15"/></geometry></collision>
   </link>
   <joint name="tool_fixed" type="fixed">
     <parent link="platform"/><child link="tool"/>
-    <origin xyz="0 0 0.14999999999999999" rpy="0 0 0"/>
+    <origin xyz="0 0 0.15" rpy="0 0 0"/>
   </joint>
   <link name="tool">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="9.9999999999999995e-07" ixy="0" ixz="0" iyy="9.9999999999999995e-07" iyz="0" izz="9.9999999999999995e-07"/></inertial>
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="1e-06" ixy="0" ixz="0" iyy="1e-06" iyz="0" izz="1e-06"/></inertial>
   </link>
   <joint name="hood_fixed" type="fixed">
     <parent link="world"/><child link="hood"/>
-    <origin xyz="0 0 0.53000000000000003" rpy="0 0 0"/>
+    <origin xyz="0 0 0.53" rpy="0 0 0"/>
   </joint>
   <link name="hood">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="117.7500000000001"/><inertia ixx="2.488450000000002" ixy="0" ixz="0" iyy="2.488450000000002" iyz="0" izz="4.9062500000000044"/></inertial>
-    <visual name="hood_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.5 0.5 0.060000000000000053"/></geometry><material name="hood"/></visual>
-    <collision name="hood"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.5 0.5 0.060000000000000053"/></geometry></collision>
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="117.75"/><inertia ixx="2.48845" ixy="0" ixz="0" iyy="2.48845" iyz="0" izz="4.90625"/></inertial>
+    <visual name="hood_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.5 0.5 0.06"/></geometry><material name="hood"/></visual>
+    <collision name="hood"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.5 0.5 0.06"/></geometry></collision>
   </link>
   <joint name="table_fixed" type="fixed">
     <parent link="world"/><child link="table"/>
     <origin xyz="0 0 1.55" rpy="0 0 0"/>
   </joint>
   <link name="table">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="785.00000000000068"/><inertia ixx="66.070833333333397" ixy="0" ixz="0" iyy="66.070833333333397" iyz="0" izz="130.83333333333346"/></inertial>
-    <visual name="table_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="1 1 0.10000000000000009"/></geometry><material name="table"/></visual>
-    <collision name="table"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="1 1 0.10000000000000009"/></geometry></collision>
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="785.000000000001"/><inertia ixx="66.0708333333334" ixy="0" ixz="0" iyy="66.0708333333334" iyz="0" izz="130.833333333333"/></inertial>
+    <visual name="table_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="1 1 0.1"/></geometry><material name="table"/></visual>
+    <collision name="table"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="1 1 0.1"/></geometry></collision>
   </link>
   <joint name="guideway1_fixed" type="fixed">
     <parent link="world"/><child link="guideway1"/>
-    <origin xyz="0.61971201109113105 -0.00019199898143428519 0.55003654300966331" rpy="0.00034906589824805994 -0.00052359874369883451 -1.8277046486287276e-07"/>
+    <origin xyz="0.619712011091 -0.000191998981 0.55003654301" rpy="0.000349065898 -0.000523598744 -0.00000018277"/>
   </joint>
   <link name="guideway1">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="494.5499999999999"/><inertia ixx="99.998009999999979" ixy="0" ixz="0" iyy="93.140249999999966" iyz="0" izz="7.6820099999999965"/></inertial>
-    <visual name="guideway1_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.099999999999999978 0.41999999999999998 1.5"/></geometry><material name="guideway"/></visual>
-    <collision name="guideway1"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.099999999999999978 0.41999999999999998 1.5"/></geometry></collision>
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="494.55"/><inertia ixx="99.99801" ixy="0" ixz="0" iyy="93.14025" iyz="0" izz="7.68201"/></inertial>
+    <visual name="guideway1_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.1 0.42 1.5"/></geometry><material name="guideway"/></visual>
+    <collision name="guideway1"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.1 0.42 1.5"/></geometry></collision>
   </link>
   <joint name="guideway2_fixed" type="fixed">
     <parent link="world"/><child link="guideway2"/>
-    <origin xyz="-0.61976000581231272 -0.39985599664427879 0.55005228866978495" rpy="-0.00026179941272060461 0.00043633229804570893 -1.1423153836448861e-07"/>
+    <origin xyz="-0.619760005812 -0.399855996644 0.55005228867" rpy="-0.000261799413 0.000436332298 -0.000000114232"/>
   </joint>
   <link name="guideway2">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="141.29999999999995"/><inertia ixx="26.663309999999996" ixy="0" ixz="0" iyy="26.611499999999989" iyz="0" izz="0.28730999999999984"/></inertial>
-    <visual name="guideway2_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.099999999999999978 0.12 1.5"/></geometry><material name="guideway"/></visual>
-    <collision name="guideway2"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.099999999999999978 0.12 1.5"/></geometry></collision>
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="141.3"/><inertia ixx="26.66331" ixy="0" ixz="0" iyy="26.6115" iyz="0" izz="0.28731"/></inertial>
+    <visual name="guideway2_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.1 0.12 1.5"/></geometry><material name="guideway"/></visual>
+    <collision name="guideway2"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.1 0.12 1.5"/></geometry></collision>
   </link>
   <joint name="guideway3_fixed" type="fixed">
     <parent link="world"/><child link="guideway3"/>
-    <origin xyz="-0.61990400506392329 0.39971200972473908 0.55002086017825924" rpy="0.00052359878357316275 0.00017453290127483704 9.1385222688300302e-08"/>
+    <origin xyz="-0.619904005064 0.399712009725 0.550020860178" rpy="0.000523598784 0.000174532901 0.000000091385"/>
   </joint>
   <link name="guideway3">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="141.29999999999995"/><inertia ixx="26.663309999999996" ixy="0" ixz="0" iyy="26.611499999999989" iyz="0" izz="0.28730999999999984"/></inertial>
-    <visual name="guideway3_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.099999999999999978 0.12 1.5"/></geometry><material name="guideway"/></visual>
-    <collision name="guideway3"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.099999999999999978 0.12 1.5"/></geometry></collision>
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="141.3"/><inertia ixx="26.66331" ixy="0" ixz="0" iyy="26.6115" iyz="0" izz="0.28731"/></inertial>
+    <visual name="guideway3_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.1 0.12 1.5"/></geometry><material name="guideway"/></visual>
+    <collision name="guideway3"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.1 0.12 1.5"/></geometry></collision>
   </link>
 </robot>

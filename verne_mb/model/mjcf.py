@@ -36,7 +36,7 @@ import numpy as np
 
 from verne_mb import files
 from verne_mb.kinematics.rotations import housing_rotation, quaternion_from_matrix, rot_x, rot_y
-from verne_mb.model import bodies
+from verne_mb.model import bodies, numbers
 from verne_mb.model.machine import Machine
 from verne_mb.model.params import RODS
 
@@ -49,21 +49,14 @@ PASSIVE_DAMPING = 50.0
 #: The closures' solver reference and impedance: effectively hard.
 CLOSURE_SOLREF = "0.002 1"
 CLOSURE_SOLIMP = "0.9999 0.9999 0.001 0.5 2"
-#: The home configuration is written with this many significant digits (the closures hold there to ~1e-12 m).
-_HOME_DIGITS = 12
-
-
-def _num(v: float) -> str:
-    v = float(v)
-    return "0" if v == 0.0 else f"{v:.17g}"
 
 
 def _vec(*vs: float) -> str:
-    return " ".join(_num(v) for v in vs)
+    return " ".join(numbers.fixed(v) for v in vs)
 
 
-def _round(v: float) -> float:
-    return float(f"{float(v):.{_HOME_DIGITS}g}")
+def _sig(*vs: float) -> str:
+    return " ".join(numbers.significant(v) for v in vs)
 
 
 def _quat(R: np.ndarray) -> str:
@@ -75,11 +68,11 @@ def _quat(R: np.ndarray) -> str:
 def _inertial(shape: bodies.Shape | None, density: float) -> str:
     if shape is None:
         i = bodies.MIN_INERTIA
-        return f'<inertial pos="0 0 0" mass="{_num(bodies.MIN_MASS)}" diaginertia="{_vec(i, i, i)}"/>'
+        return f'<inertial pos="0 0 0" mass="{numbers.significant(bodies.MIN_MASS)}" diaginertia="{_sig(i, i, i)}"/>'
     mass, moments = shape.inertia(density)
     return (
-        f'<inertial pos="{_vec(*shape.xyz)}" quat="{_quat(shape.R)}" mass="{_num(mass)}"'
-        f' diaginertia="{_vec(*moments)}"/>'
+        f'<inertial pos="{_vec(*shape.xyz)}" quat="{_quat(shape.R)}" mass="{numbers.significant(mass)}"'
+        f' diaginertia="{_sig(*moments)}"/>'
     )
 
 
@@ -112,7 +105,7 @@ def mjcf_text(machine: Machine, name: str = "verne", tool_mm: float = 0.0) -> st
     if tool is not None:
         shape_of["tool"] = tool
     fixed = {f.name: f for f in bodies.fixed_links(params)}
-    q = np.array([_round(v) for v in machine.home_q])
+    q = np.asarray(machine.home_q, dtype=float)
     rho_home = q[machine.rho_q]
     angles = {rod: q[machine.universal_q[k]] for k, rod in enumerate(RODS)}
     P, quat_xyzw = q[machine.platform_q : machine.platform_q + 3], q[machine.platform_q + 3 : machine.platform_q + 7]
@@ -146,9 +139,9 @@ def mjcf_text(machine: Machine, name: str = "verne", tool_mm: float = 0.0) -> st
         u = params.guideway_axis(i)
         out += [
             f'    <body name="slider{i}" pos="{_vec(*(rho_home[i - 1] * np.asarray(u)))}">',
-            f'      <joint name="rho{i}" type="slide" axis="{_vec(*u)}" ref="{_num(rho_home[i - 1])}"'
+            f'      <joint name="rho{i}" type="slide" axis="{_vec(*u)}" ref="{numbers.fixed(rho_home[i - 1])}"'
             f' limited="true" range="{_vec(params.rho_min * _MM, params.rho_max * _MM)}"'
-            f' damping="{_num(SLIDER_DAMPING)}"/>',
+            f' damping="{numbers.significant(SLIDER_DAMPING)}"/>',
             f"      {_inertial(shape_of[f'slider{i}'], density)}",
             *(f"      {g}" for g in _geom(shape_of[f"slider{i}"])),
         ]
@@ -159,15 +152,15 @@ def mjcf_text(machine: Machine, name: str = "verne", tool_mm: float = 0.0) -> st
             L = params.rod_length_built(rod) * _MM
             out += [
                 f'      <body name="A{rod}_cross" pos="{_vec(*A0)}" quat="{_quat(R_cross)}">',
-                f'        <joint name="A{rod}_delta" type="hinge" axis="0 1 0" ref="{_num(delta)}" limited="false"'
-                f' damping="{_num(PASSIVE_DAMPING)}"/>',
+                f'        <joint name="A{rod}_delta" type="hinge" axis="0 1 0" ref="{numbers.fixed(delta)}" limited="false"'
+                f' damping="{numbers.significant(PASSIVE_DAMPING)}"/>',
                 f"        {_inertial(None, density)}",
                 f'        <body name="rod{rod}" quat="{_quat(rot_x(beta))}">',
-                f'          <joint name="A{rod}_beta" type="hinge" axis="1 0 0" ref="{_num(beta)}" limited="false"'
-                f' damping="{_num(PASSIVE_DAMPING)}"/>',
+                f'          <joint name="A{rod}_beta" type="hinge" axis="1 0 0" ref="{numbers.fixed(beta)}" limited="false"'
+                f' damping="{numbers.significant(PASSIVE_DAMPING)}"/>',
                 f"          {_inertial(shape_of[f'rod{rod}'], density)}",
                 *(f"          {g}" for g in _geom(shape_of[f"rod{rod}"])),
-                f'          <site name="rod{rod}_tip" pos="0 0 {_num(L)}"/>',
+                f'          <site name="rod{rod}_tip" pos="0 0 {numbers.fixed(L)}"/>',
                 "        </body>",
                 "      </body>",
             ]
@@ -199,7 +192,7 @@ def mjcf_text(machine: Machine, name: str = "verne", tool_mm: float = 0.0) -> st
     ]
     out += ["  </equality>", "  <actuator>"]
     out += [
-        f'    <position name="rho{i}" joint="rho{i}" kp="{_num(ACTUATOR_KP)}" ctrllimited="true"'
+        f'    <position name="rho{i}" joint="rho{i}" kp="{numbers.significant(ACTUATOR_KP)}" ctrllimited="true"'
         f' ctrlrange="{_vec(params.rho_min * _MM, params.rho_max * _MM)}"/>'
         for i in (1, 2, 3)
     ]

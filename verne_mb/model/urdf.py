@@ -1,8 +1,9 @@
 """Generate the URDF and its loop-closure declaration from a model file.
 
-Units in the generated files: metres and radians, numbers written with 17
-significant digits (9 left a 4e-10 m closure error; 17 remove it). The frame
-is the paper's, z pointing down, kept as is.
+Units in the generated files: metres and radians, geometry written as a
+multiple of 1e-12 m and 1e-12 rad, masses and inertias with 12 significant
+digits (:mod:`verne_mb.model.numbers`: the same file on every machine). The
+frame is the paper's, z pointing down, kept as is.
 
 The geometry is the machine as built (:class:`~verne_mb.model.params.Params`'
 ``*_built`` accessors and ``guideway_axis``): with a ``[deviations]`` table
@@ -68,7 +69,7 @@ import numpy as np
 
 from verne_mb import files
 from verne_mb.kinematics.rotations import housing_rotation, rpy_from_matrix
-from verne_mb.model import bodies
+from verne_mb.model import bodies, numbers
 from verne_mb.model.params import RODS, Params
 
 #: Actuated joints, in the order rho1, rho2, rho3.
@@ -76,13 +77,8 @@ ACTUATED_JOINTS = ("rho1", "rho2", "rho3")
 _MM = 1e-3
 
 
-def _num(v: float) -> str:
-    v = float(v)
-    return "0" if v == 0.0 else f"{v:.17g}"
-
-
 def _vec(*vs: float) -> str:
-    return " ".join(_num(v) for v in vs)
+    return " ".join(numbers.fixed(v) for v in vs)
 
 
 def _housing_rpy(params: Params, joint: str) -> tuple[float, float, float]:
@@ -98,11 +94,11 @@ def _geometry(shape: bodies.Shape) -> list[tuple[str, tuple[float, float, float]
     if shape.kind == "box":
         return [("", shape.xyz, f'<geometry><box size="{_vec(*shape.size)}"/></geometry>', rpy)]
     r, h = shape.size
-    cylinder = f'<geometry><cylinder radius="{_num(r)}" length="{_num(h)}"/></geometry>'
+    cylinder = f'<geometry><cylinder radius="{numbers.fixed(r)}" length="{numbers.fixed(h)}"/></geometry>'
     if shape.kind == "cylinder":
         return [("", shape.xyz, cylinder, rpy)]
     axis = shape.R[:, 2] * (h / 2)
-    sphere = f'<geometry><sphere radius="{_num(r)}"/></geometry>'
+    sphere = f'<geometry><sphere radius="{numbers.fixed(r)}"/></geometry>'
     c = np.asarray(shape.xyz)
     return [
         ("", shape.xyz, cylinder, rpy),
@@ -112,9 +108,9 @@ def _geometry(shape: bodies.Shape) -> list[tuple[str, tuple[float, float, float]
 
 
 def _inertial(mass: float, xyz, rpy: str, moments) -> str:
-    ixx, iyy, izz = (_num(v) for v in moments)
+    ixx, iyy, izz = (numbers.significant(v) for v in moments)
     return (
-        f'<inertial><origin xyz="{_vec(*xyz)}" rpy="{rpy}"/><mass value="{_num(mass)}"/>'
+        f'<inertial><origin xyz="{_vec(*xyz)}" rpy="{rpy}"/><mass value="{numbers.significant(mass)}"/>'
         f'<inertia ixx="{ixx}" ixy="0" ixz="0" iyy="{iyy}" iyz="0" izz="{izz}"/></inertial>'
     )
 
@@ -171,8 +167,8 @@ def urdf_text(params: Params, name: str = "verne", tool_mm: float = 0.0) -> str:
             f'  <joint name="rho{i}" type="prismatic">',
             f'    <parent link="world"/><child link="slider{i}"/>',
             f'    <origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="{_vec(*params.guideway_axis(i))}"/>',
-            f'    <limit lower="{_num(params.rho_min * _MM)}" upper="{_num(params.rho_max * _MM)}"'
-            f' effort="{_num(big)}" velocity="{_num(big)}"/>',
+            f'    <limit lower="{numbers.fixed(params.rho_min * _MM)}" upper="{numbers.fixed(params.rho_max * _MM)}"'
+            f' effort="{numbers.significant(big)}" velocity="{numbers.significant(big)}"/>',
             "  </joint>",
             *_link(f"slider{i}", shape_of[f"slider{i}"], density),
         ]
@@ -180,7 +176,7 @@ def urdf_text(params: Params, name: str = "verne", tool_mm: float = 0.0) -> str:
     for rod in RODS:
         x, y, z = params.base_joint_built(rod)  # A_ij(0), world axes (the slider frame's)
         roll, pitch, yaw = _housing_rpy(params, "A" + rod)
-        limit = f'<limit lower="{_num(-half_pi)}" upper="{_num(half_pi)}" effort="{_num(big)}" velocity="{_num(big)}"/>'
+        limit = f'<limit lower="{numbers.fixed(-half_pi)}" upper="{numbers.fixed(half_pi)}" effort="{numbers.significant(big)}" velocity="{numbers.significant(big)}"/>'
         out += [
             f'  <joint name="A{rod}_delta" type="revolute">',
             f'    <parent link="slider{rod[0]}"/><child link="A{rod}_cross"/>',
@@ -196,7 +192,7 @@ def urdf_text(params: Params, name: str = "verne", tool_mm: float = 0.0) -> str:
             *_link(f"rod{rod}", shape_of[f"rod{rod}"], density),
             f'  <joint name="rod{rod}_tip_fixed" type="fixed">',
             f'    <parent link="rod{rod}"/><child link="rod{rod}_tip"/>',
-            f'    <origin xyz="0 0 {_num(params.rod_length_built(rod) * _MM)}" rpy="0 0 0"/>',
+            f'    <origin xyz="0 0 {numbers.fixed(params.rod_length_built(rod) * _MM)}" rpy="0 0 0"/>',
             "  </joint>",
             *_link(f"rod{rod}_tip", None, density, frame_only=True),
         ]
@@ -217,13 +213,13 @@ def urdf_text(params: Params, name: str = "verne", tool_mm: float = 0.0) -> str:
             "  </joint>",
             f'  <link name="B{rod}"/>',
         ]
-    for fixed in bodies.fixed_links(params):
+    for link in bodies.fixed_links(params):
         out += [
-            f'  <joint name="{fixed.name}_fixed" type="fixed">',
-            f'    <parent link="{fixed.parent}"/><child link="{fixed.name}"/>',
-            f'    <origin xyz="{_vec(*fixed.xyz)}" rpy="{_vec(*rpy_from_matrix(fixed.R))}"/>',
+            f'  <joint name="{link.name}_fixed" type="fixed">',
+            f'    <parent link="{link.parent}"/><child link="{link.name}"/>',
+            f'    <origin xyz="{_vec(*link.xyz)}" rpy="{_vec(*rpy_from_matrix(link.R))}"/>',
             "  </joint>",
-            *_link(fixed.name, shape_of.get(fixed.name), density),
+            *_link(link.name, shape_of.get(link.name), density),
         ]
     out += ["</robot>", ""]
     return "\n".join(out)
