@@ -346,8 +346,11 @@ TEXT_NOISE_FLOOR = 1e-9
 
 
 def _num(x: float, spec: str) -> str:
-    """``x`` formatted by ``spec`` (e.g. ``".3f"``); noise (below :data:`TEXT_NOISE_FLOOR`) or a value that rounds
-    to zero at that precision prints as zero, without a minus sign."""
+    """``x`` formatted by ``spec`` (e.g. ``".3f"``), noise printed as zero.
+
+    A value below :data:`TEXT_NOISE_FLOOR`, or one that rounds to zero at that
+    precision, prints as zero without a minus sign.
+    """
     if abs(x) < TEXT_NOISE_FLOOR:
         x = 0.0
     text = format(x, spec)

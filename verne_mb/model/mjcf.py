@@ -152,12 +152,12 @@ def mjcf_text(machine: Machine, name: str = "verne", tool_mm: float = 0.0) -> st
             L = params.rod_length_built(rod) * _MM
             out += [
                 f'      <body name="A{rod}_cross" pos="{_vec(*A0)}" quat="{_quat(R_cross)}">',
-                f'        <joint name="A{rod}_delta" type="hinge" axis="0 1 0" ref="{numbers.fixed(delta)}" limited="false"'
-                f' damping="{numbers.significant(PASSIVE_DAMPING)}"/>',
+                f'        <joint name="A{rod}_delta" type="hinge" axis="0 1 0" ref="{numbers.fixed(delta)}"'
+                f' limited="false" damping="{numbers.significant(PASSIVE_DAMPING)}"/>',
                 f"        {_inertial(None, density)}",
                 f'        <body name="rod{rod}" quat="{_quat(rot_x(beta))}">',
-                f'          <joint name="A{rod}_beta" type="hinge" axis="1 0 0" ref="{numbers.fixed(beta)}" limited="false"'
-                f' damping="{numbers.significant(PASSIVE_DAMPING)}"/>',
+                f'          <joint name="A{rod}_beta" type="hinge" axis="1 0 0" ref="{numbers.fixed(beta)}"'
+                f' limited="false" damping="{numbers.significant(PASSIVE_DAMPING)}"/>',
                 f"          {_inertial(shape_of[f'rod{rod}'], density)}",
                 *(f"          {g}" for g in _geom(shape_of[f"rod{rod}"])),
                 f'          <site name="rod{rod}_tip" pos="0 0 {numbers.fixed(L)}"/>',

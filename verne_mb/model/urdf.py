@@ -176,7 +176,9 @@ def urdf_text(params: Params, name: str = "verne", tool_mm: float = 0.0) -> str:
     for rod in RODS:
         x, y, z = params.base_joint_built(rod)  # A_ij(0), world axes (the slider frame's)
         roll, pitch, yaw = _housing_rpy(params, "A" + rod)
-        limit = f'<limit lower="{numbers.fixed(-half_pi)}" upper="{numbers.fixed(half_pi)}" effort="{numbers.significant(big)}" velocity="{numbers.significant(big)}"/>'
+        big_text = numbers.significant(big)
+        lower, upper = numbers.fixed(-half_pi), numbers.fixed(half_pi)
+        limit = f'<limit lower="{lower}" upper="{upper}" effort="{big_text}" velocity="{big_text}"/>'
         out += [
             f'  <joint name="A{rod}_delta" type="revolute">',
             f'    <parent link="slider{rod[0]}"/><child link="A{rod}_cross"/>',
