@@ -17,6 +17,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from verne_mb import ties
 from verne_mb.kinematics import closure
 from verne_mb.model import params, urdf
 from verne_mb.verdict import collision
@@ -58,7 +59,14 @@ def test_verdicts_from_the_urdf_shapes_equal_those_of_the_hand_built_shapes(reco
                 assert not np.isfinite(v.min_distance_mm), where
             else:
                 assert v.min_distance_mm == pytest.approx(c["min_distance_mm"], abs=2e-6), where
-                assert list(v.closest_pair) == c["closest_pair"] or abs(c["min_distance_mm"]) < 1e-9, where
+                if abs(c["min_distance_mm"]) < 1e-9:
+                    continue  # touching: every pair at zero ties
+                # the closest pair is compared where it is unique by more than the tie tolerance; where
+                # symmetric pairs tie, the recorded one must be among them and the rule names the first by name
+                cm = checker.collision_model(c["tool_mm"])
+                d = {pair: cm.distance(checker.machine, v.fk.q, *pair) for pair in cm.pairs}
+                tied = sorted(pair for pair, dist in d.items() if dist - min(d.values()) <= ties.DISTANCE_TIE_MM)
+                assert tuple(c["closest_pair"]) in tied and v.closest_pair == tied[0], where
 
 
 def test_each_coal_object_is_the_urdf_collision_elements_of_its_body(machine):

@@ -33,6 +33,7 @@ import numpy as np
 import shapely
 from scipy.spatial import cKDTree
 
+from verne_mb import ties
 from verne_mb.geometric import method as geometric
 from verne_mb.kinematics import analytic, closure, inverse
 from verne_mb.model.params import Params
@@ -232,17 +233,21 @@ def hausdorff(a: volumes.Occupancy, b: volumes.Occupancy) -> tuple[float, np.nda
         (distance, the boundary voxel centre (mm) farthest from the other
         boundary, the nearest voxel centre of the other boundary); (inf,
         None, None) if one is empty. The first point is on ``a`` when ``a``'s
-        boundary holds it, else on ``b``.
+        boundary holds it, else on ``b``; of several voxels at the largest
+        distance (within :data:`verne_mb.ties.DISTANCE_TIE_MM`) the first by
+        coordinates (x, then y, then z).
     """
     pa, pb = _boundary_points(a), _boundary_points(b)
     if len(pa) == 0 or len(pb) == 0:
         return math.inf, None, None
     da, ia = cKDTree(pb).query(pa)
     db, ib = cKDTree(pa).query(pb)
-    if da.max() >= db.max():
-        k = int(np.argmax(da))
+    # many voxels lie at the largest distance: the first by coordinates (x, then y, then z) is named, on a if a's
+    # distance ties b's
+    if da.max() >= db.max() - ties.DISTANCE_TIE_MM:
+        k = ties.argbest(da, largest=True, atol=ties.DISTANCE_TIE_MM, key=lambda k: tuple(pa[k]))
         return float(da[k]), pa[k], pb[ia[k]]
-    k = int(np.argmax(db))
+    k = ties.argbest(db, largest=True, atol=ties.DISTANCE_TIE_MM, key=lambda k: tuple(pb[k]))
     return float(db[k]), pb[k], pa[ib[k]]
 
 

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 import verne_mb
-from verne_mb import files
+from verne_mb import files, ties
 from verne_mb.geometric import method as geometric
 from verne_mb.kinematics import closure
 from verne_mb.model import symbols
@@ -67,7 +67,9 @@ def findings(tables, compare_results) -> str:
         if r["point"] == "P":
             for k, v in r["causes"].items():
                 causes_coal[k] = causes_coal.get(k, 0) + v
-    hd = max((r["hausdorff_mm"] for r in coal if r["hausdorff_mm"] is not None), default=math.nan)
+    coal_all = [r for r in tables if r["model"] == "coal"]  # P and U: the figure the section below quotes too
+    largest = _largest_hausdorff(coal_all)
+    hd = math.nan if largest is None else largest["hausdorff_mm"]
 
     def checked(model_rows):
         return sum(r.get("sampled_poses", 0) + r.get("geometric_points", 0) for r in model_rows)
@@ -85,7 +87,7 @@ def findings(tables, compare_results) -> str:
         + ", ".join(f"{t:g}" for t, _ in loss)
         + f" mm; of its {checked(coal)} points checked one by one, the disagreements are "
         + (", ".join(f"{k} ({v})" for k, v in sorted(causes_coal.items(), key=lambda kv: -kv[1])) or "none")
-        + f", and the two boundaries lie up to {hd:.0f} mm apart ({_hausdorff_sentence(coal)}). 'collision' "
+        + f", and the two boundaries lie up to {hd:.0f} mm apart ({_hausdorff_sentence(coal_all)}). 'collision' "
         "marks workspace that the geometric method claims but where a rod, the platform, the spindle or the tool "
         "meets the hood, the table, a guideway or a carriage; 'coal_allows' marks poses the paper's box excludes "
         "(Eq. 7, 9 at alpha = 0) that touch nothing."
@@ -93,12 +95,19 @@ def findings(tables, compare_results) -> str:
     return text
 
 
-def _hausdorff_sentence(rows) -> str:
-    """Where the largest Hausdorff distance of ``rows`` lies and what the multibody verdict fails there."""
+def _largest_hausdorff(rows) -> dict | None:
+    """The row of ``rows`` with the largest Hausdorff distance (ties: the first in the table's order), or None."""
     rows = [r for r in rows if r.get("hausdorff_mm") is not None and r.get("hausdorff_at_mm")]
     if not rows:
+        return None
+    return rows[ties.argbest([r["hausdorff_mm"] for r in rows], largest=True, atol=ties.DISTANCE_TIE_MM)]
+
+
+def _hausdorff_sentence(rows) -> str:
+    """Where the largest Hausdorff distance of ``rows`` lies and what the multibody verdict fails there."""
+    r = _largest_hausdorff(rows)
+    if r is None:
         return "no distance"
-    r = max(rows, key=lambda r: r["hausdorff_mm"])
     at, to = r["hausdorff_at_mm"], r["hausdorff_to_mm"]
     side = "forward-sampled" if r["hausdorff_on"] == "sampled" else "geometric"
     other = "geometric" if side == "forward-sampled" else "forward-sampled"

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from verne_mb import ties
 from verne_mb.kinematics.sensitivity import OUTPUTS
 from verne_mb.model.params import Params
 from verne_mb.model.tolerances import PARAMETER_UNITS, PARAMETERS
@@ -135,7 +136,7 @@ def where_largest(p: Params, samples: Samples, wc: np.ndarray) -> dict:
     tilt = singular_tilt_deg(p)
     span = p.rho_max - p.rho_min
     for i, q in enumerate(QUANTITIES):
-        n = int(np.argmax(wc[:, i]))
+        n = ties.argbest(wc[:, i], largest=True)  # near-equal peaks (symmetric poses): the first sample
         rho = samples.rho_mm[n]
         stroke_gap = float(min((rho - p.rho_min).min(), (p.rho_max - rho).min()))
         alpha = float(samples.pose[n, 3])

@@ -30,6 +30,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from verne_mb import ties
 from verne_mb.exceptions import InputError, ModelBuildError
 from verne_mb.model import bodies, urdf
 from verne_mb.model.machine import Machine
@@ -125,14 +126,18 @@ class CollisionModel:
         """The smallest signed distance over the pairs at ``q`` and the pair that has it.
 
         Distance in mm, negative for penetration; (NaN, None) without pairs.
+        Pairs within :data:`verne_mb.ties.DISTANCE_TIE_MM` of the smallest
+        distance tie; the first of them by name (body names, sorted as
+        written in the pair) is named, so every machine names the same pair.
         """
         if not self.pairs:
             return float("nan"), None
         pin.updateGeometryPlacements(machine.model, machine.data, self.geom_model, self.geom_data, q)
         pin.computeDistances(self.geom_model, self.geom_data)
-        d = [r.min_distance for r in self.geom_data.distanceResults]
-        k = int(np.argmin(d))
-        return d[k] / _MM, self.pairs[k]
+        d = np.array([r.min_distance for r in self.geom_data.distanceResults]) / _MM
+        # symmetric pairs tie (rod11 and rod12 against guideway1): the first by name among those within the tie
+        k = ties.argbest(d, atol=ties.DISTANCE_TIE_MM, key=lambda k: self.pairs[k])
+        return float(d[k]), self.pairs[k]
 
     def any_collision_batch(self, machine: Machine, Q: np.ndarray) -> np.ndarray:
         """For configurations ``Q`` (N, nq): True where some pair collides.
