@@ -12,6 +12,9 @@ import pytest
 from verne_mb import cli
 from verne_mb.kinematics import analytic
 
+#: Compares text, files or README examples: CI runs these again under another OPENBLAS_CORETYPE.
+pytestmark = pytest.mark.crossmachine
+
 
 def run(capsys, *argv):
     code = cli.main(list(argv))

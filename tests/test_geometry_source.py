@@ -23,6 +23,9 @@ from verne_mb.model import params, urdf
 from verne_mb.verdict import collision
 from verne_mb.verdict.checker import Checker
 
+#: Compares text, files or README examples: CI runs these again under another OPENBLAS_CORETYPE.
+pytestmark = pytest.mark.crossmachine
+
 FIXTURE = Path(__file__).parent / "fixtures" / "verdicts.json"
 ROOT = Path(__file__).parent.parent
 

@@ -40,6 +40,7 @@ def engines(request):
     return machine, model, mujoco.MjData(model)
 
 
+@pytest.mark.crossmachine
 @pytest.mark.parametrize("model", COMMITTED, ids=lambda p: p.stem)
 def test_committed_mjcf_equals_the_generator_output(model):
     machine = closure.build(params.load(model))

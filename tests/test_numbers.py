@@ -17,6 +17,9 @@ import pytest
 from verne_mb import cli
 from verne_mb.model import numbers, params
 
+#: Compares text, files or README examples: CI runs these again under another OPENBLAS_CORETYPE.
+pytestmark = pytest.mark.crossmachine
+
 
 @pytest.mark.parametrize(
     ("value", "text"),

@@ -9,6 +9,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+#: Compares text, files or README examples: CI runs these again under another OPENBLAS_CORETYPE.
+pytestmark = pytest.mark.crossmachine
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -62,13 +67,24 @@ def _console_examples():
     return out
 
 
+#: JSON prints every number at full precision, whose last digits differ between machines: its examples are
+#: compared to 1e-9 (relative, or absolute below 1), the solver's precision; text at the digits it prints.
+JSON_TOLERANCE = 1e-9
+
+
 def _same_numbers(expected: str, got: str) -> bool:
-    """Equal text apart from the numbers, and the numbers within 1e-6 relative or 1e-9 absolute."""
+    """Equal text apart from the numbers; a number of text output equal at the digits it prints (half a unit of
+    its last digit, the rounding of print), one of a JSON line to :data:`JSON_TOLERANCE`."""
     if _NUMBER.sub("#", expected).split() != _NUMBER.sub("#", got).split():
         return False
+    json_line = expected.lstrip().startswith("{")
     for a, b in zip(_NUMBER.findall(expected), _NUMBER.findall(got)):
         x, y = float(a), float(b)
-        if not abs(x - y) <= max(1e-9, 1e-6 * abs(x), 0.51 * 10.0 ** _last_digit(a)):
+        if json_line:
+            tol = JSON_TOLERANCE * max(1.0, abs(x))
+        else:
+            tol = 0.5 * 10.0 ** _last_digit(a) * (1 + 1e-9)
+        if not abs(x - y) <= tol:
             return False
     return True
 

@@ -14,6 +14,9 @@ import yourdfpy
 from verne_mb.model import numbers, params, urdf
 from verne_mb.model.machine import Machine, parse_closures
 
+#: Compares text, files or README examples: CI runs these again under another OPENBLAS_CORETYPE.
+pytestmark = pytest.mark.crossmachine
+
 MODELS = params.NOMINAL_MODEL.parent
 #: Every committed model file with its generated URDF and closures: the
 #: nominal machine and a machine as built (a [deviations] table).

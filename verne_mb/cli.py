@@ -360,6 +360,13 @@ def _num(x: float, spec: str) -> str:
         return text
 
 
+def _residual(residual_m: float) -> str:
+    """A closure residual (m) as text: below the solver's stopping tolerance it is noise, printed as a bound."""
+    from verne_mb.kinematics import closure
+
+    return f"< {closure.TOL_STOP:g} m" if residual_m < closure.TOL_STOP else f"{residual_m:.3g} m"
+
+
 def _emit(args, payload: dict, text: str) -> None:
     if getattr(args, "json", False):
         sys.stdout.write(json.dumps(_json_safe(payload), allow_nan=False) + "\n")
@@ -424,7 +431,7 @@ def _cmd_fk(args) -> int:
             f"{label:<10} x = {_num(P.x_mm, '.6f')} mm   y = {_num(P.y_mm, '.6f')} mm   z = {_num(P.z_mm, '.6f')} mm",
             f"rotation   alpha = {_num(P.alpha_deg, '.9f')} deg   rot_y = {_num(P.rot_y_deg, '.3g')} deg   "
             f"rot_z = {_num(P.rot_z_deg, '.3g')} deg",
-            f"residual   {res.residual_m:.3g} m after {res.iterations} iterations",
+            f"residual   {_residual(res.residual_m)} after {res.iterations} iterations",
         ]
     lines += error_lines
     _emit(args, payload, "\n".join(lines))
@@ -542,7 +549,7 @@ def _cmd_ik(args) -> int:
         f"alpha      {_num(payload['alpha_deg'], '.9f')} deg",
     ]
     if err is not None:
-        text.append(f"multibody  fk at these rho: {check.status}, P within {err:.2g} mm")
+        text.append(f"multibody  fk at these rho: {check.status}, P within {_num(err, '.2g')} mm")
     _emit(args, payload, "\n".join(text))
     return EXIT_OK if status == "ok" else EXIT_NOT_COMPUTED
 
@@ -594,7 +601,7 @@ def _ik_as_built(args, machine) -> int:
         f"rot_z = {_num(pose.rot_z_deg, '.6f')} deg   (machine as built: the model's own inverse kinematics)",
     ]
     if err is not None:
-        text.append(f"multibody  fk at these rho: {check.status}, P within {err:.2g} mm")
+        text.append(f"multibody  fk at these rho: {check.status}, P within {_num(err, '.2g')} mm")
     _emit(args, payload, "\n".join(text))
     return EXIT_OK if status == "ok" else EXIT_NOT_COMPUTED
 
