@@ -101,7 +101,7 @@ def main():
             verdict = "" if model != "paper" else (" (goal met)" if s["samples_per_s"] >= goal else " (goal MISSED)")
             print(
                 f"  {model:>5}: {s['samples_per_s']:8.0f} samples/s{verdict}, goal {goal} in the paper model "
-                f"(sampling {s['elapsed_s']:.1f} s incl. the map, with summary {wall:.1f} s)"
+                f"(sampling {s['sampling_s']:.1f} s incl. the map, with summary {wall:.1f} s)"
             )
             print(f"         statuses {s['statuses']}")
             r0 = next(r for r in s["results"] if r["point"] == "P")

@@ -268,3 +268,29 @@ def test_geometric_prints_the_step_used_and_why_it_differs_from_the_one_asked(ca
     exact = 2 * alpha1 / 80
     _, text, _ = run(capsys, *argv[:-1], "--dalpha", repr(exact), "--out", str(tmp_path / "b"))
     assert f"dalpha = {exact:.6g} deg," in text
+
+
+def test_snapshot_names_the_line_of_a_path_file_that_is_not_three_numbers(capsys, tmp_path):
+    bad = tmp_path / "badpath.txt"
+    bad.write_text("# rho1 rho2 rho3\n400 420 420\n410, 420, 430\nabc def\n")
+    code, _, err = run_safely(capsys, ["snapshot", "--path", str(bad), "--out", str(tmp_path / "s.html")])
+    assert code == 2 and "--path: line 4 of" in err and "'abc def'" in err and "usecols" not in err
+    assert err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_geometric_without_figures_does_not_promise_figures(capsys, tmp_path):
+    code, out, _ = run(capsys, "geometric", "--tool", "0", "--dz", "50", "--no-figures", "--out", str(tmp_path))
+    assert code == 0 and out.splitlines()[-1].endswith("(f1, f2 files beside it)")
+    assert not list(tmp_path.glob("*.png"))
+
+
+def test_the_printed_time_of_sample_covers_the_volumes_and_files_too(capsys, tmp_path):
+    """What the user waited for: the summary's elapsed_s includes the volumes and files after the sampling."""
+    import time
+
+    t0 = time.perf_counter()
+    code, out, _ = run(capsys, "sample", "--samples", "200", "--tool", "0", "--out", str(tmp_path), "--json")
+    wall = time.perf_counter() - t0
+    s = json.loads(out)
+    assert code == 0 and s["elapsed_s"] > s["sampling_s"] > 0
+    assert s["elapsed_s"] >= 0.5 * wall  # the rest of the command is loading the model

@@ -13,6 +13,7 @@ import json
 import math
 import re
 import sys
+import time
 from pathlib import Path
 
 from verne_mb.exceptions import InputError, VerneError
@@ -656,6 +657,18 @@ def _cmd_check(args) -> int:
     return EXIT_OK if v.computed else EXIT_NOT_COMPUTED
 
 
+def _stage_notice(label: str):
+    """A callback ``(stage name)`` that says on a terminal's stderr which stage a long command has reached."""
+    start = time.perf_counter()
+
+    def notice(name: str) -> None:
+        if sys.stderr.isatty():
+            sys.stderr.write(f"verne-mb {label}: {name} ({time.perf_counter() - start:.0f} s)\n")
+            sys.stderr.flush()
+
+    return notice
+
+
 def _progress_bar(label: str):
     """A progress callback ``(done, total)`` drawing a bar on stderr (tqdm).
 
@@ -701,6 +714,7 @@ def _cmd_sample(args) -> int:
             ignore=tuple(args.ignore),
             voxel_mm=args.voxel,
             progress=progress,
+            stage=_stage_notice("sample"),
         )
     except KeyboardInterrupt:
         progress.close()
@@ -710,8 +724,9 @@ def _cmd_sample(args) -> int:
         return 130
     lines = [
         f"{summary['samples']} samples ({plan.mode}), {args.collisions} interference model, "
-        f"{summary['elapsed_s']:.1f} s"
-        + (f", {summary['samples_per_s']:.0f} samples/s" if summary["samples_per_s"] else ""),
+        f"{summary['elapsed_s']:.1f} s in all (sampling {summary['sampling_s']:.1f} s"
+        + (f", {summary['samples_per_s']:.0f} samples/s" if summary["samples_per_s"] else "")
+        + "; the rest: volumes, boundary correction, files)",
         "tool mm  point  volume m3   stderr m3   voxel m3   feasible",
     ]
     for r in summary["results"]:
@@ -788,21 +803,40 @@ def _cmd_geometric(args) -> int:
         "tool mm  point  volume m3",
     ]
     lines += [f"{_num(r['tool_mm'], '7g')}  {r['point']:>5}  {_num(r['volume_m3'], '.5f')}" for r in summary["results"]]
-    lines.append(f"written to {args.out}/summary.json (f1, f2 files and figures beside it)")
+    beside = "f1, f2 files beside it" if args.no_figures else "f1, f2 files and figures beside it"
+    lines.append(f"written to {args.out}/summary.json ({beside})")
     _emit(args, summary, "\n".join(lines))
     return EXIT_OK
 
 
-def _read_rows(path: str, option: str):
+def _read_rows(path: str, option: str, columns: str):
+    """Rows of three numbers from a text file (separated by commas or spaces; blank and ``#`` lines skipped).
+
+    ``columns`` names the three numbers in messages (``"RHO1 RHO2 RHO3 (mm)"``).
+    """
     import numpy as np
 
     try:
-        rows = np.loadtxt(path, delimiter="," if path.endswith(".csv") else None, ndmin=2)
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{option}: cannot read {path}: {exc}") from None
-    if rows.shape[1] != 3 or len(rows) < 2:
-        raise InputError(f"{option}: expected at least two rows of three numbers in {path}")
-    return rows
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        reason = "not a text file" if isinstance(exc, UnicodeDecodeError) else (exc.strerror or str(exc))
+        raise InputError(f"{option}: cannot read {path}: {reason}") from None
+    rows = []
+    for n, line in enumerate(text.splitlines(), 1):
+        words = line.split("#", 1)[0].replace(",", " ").split()
+        if not words:
+            continue
+        try:
+            row = [float(w) for w in words]
+        except ValueError:
+            row = []
+        if len(row) != 3 or not all(math.isfinite(v) for v in row):
+            shown = line.strip() if len(line.strip()) <= 40 else line.strip()[:40] + "..."
+            raise InputError(f"{option}: line {n} of {path} is not three finite numbers {columns}: {shown!r}")
+        rows.append(row)
+    if len(rows) < 2:
+        raise InputError(f"{option}: {path} holds {len(rows)} row(s); a path needs at least two rows of {columns}")
+    return np.array(rows)
 
 
 def _cmd_snapshot(args) -> int:
@@ -818,10 +852,10 @@ def _cmd_snapshot(args) -> int:
     checker = Checker(closure.build(p))
     path = None
     if args.path:
-        path = _read_rows(args.path, "--path")
+        path = _read_rows(args.path, "--path", "RHO1 RHO2 RHO3 (mm)")
     elif args.tip_path:
         path = analysis.strokes_of_tool_tips(
-            checker.machine, _read_rows(args.tip_path, "--tip-path"), p.l_p1 + args.tool
+            checker.machine, _read_rows(args.tip_path, "--tip-path", "X Y Z (mm)"), p.l_p1 + args.tool
         )
         if np.isnan(path).any():
             bad = int(np.flatnonzero(np.isnan(path).any(axis=1))[0])

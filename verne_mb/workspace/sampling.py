@@ -465,25 +465,41 @@ def prepare(p: Params, plan: Plan, tools, collisions: str, out_dir, ignore=()) -
     return PreparedRun(p, plan, tools, collisions, ignore, out, jobs, plan.n_chunks - len(todo))
 
 
-def finish(run: PreparedRun, elapsed: float, workers: int, voxel_mm: float = 8.0, meshes: bool = True) -> dict:
+def finish(
+    run: PreparedRun,
+    elapsed: float,
+    workers: int,
+    voxel_mm: float = 8.0,
+    meshes: bool = True,
+    stage: Callable[[str], None] | None = None,
+) -> dict:
     """Summarize a run whose chunks are all on disk.
 
     Writes ``summary.json``, the feasible files and (``meshes``) the STL
-    surfaces (mm); returns the summary.
+    surfaces (mm); returns the summary. Its ``elapsed_s`` is the whole wall
+    time, ``elapsed`` plus this summary (the boundary correction, the voxel
+    volumes, the surfaces and pose errors); ``sampling_s`` is ``elapsed``
+    alone, and ``samples_per_s`` the sampling's throughput over it.
 
     Args:
         run: the prepared run.
-        elapsed: wall time of the run, s.
+        elapsed: wall time of the sampling (the assembly map and the chunks), s.
         workers: worker processes used (recorded).
         voxel_mm: voxel size of the second volume estimate, mm.
         meshes: also write the surfaces.
+        stage: called with the name of each summary stage as it starts (for a terminal's progress).
     """
+    t_summary = time.perf_counter()
+    stage = stage or (lambda name: None)
     p, plan, out = run.p, run.plan, run.out
+    stage("the boundary correction")
     data = load(out)
     grids: dict = {}
     crossings = boundary_crossings(run, data, workers)
+    stage("the volumes")
     summary = summarize(p, plan, data, run.tools, run.collisions, run.ignore, voxel_mm, grids, crossings)
     if meshes:
+        stage("the surfaces")
         # lazy: meshes loads trimesh and scikit-image (about 1 s), needed only by runs writing surfaces
         from verne_mb.workspace import meshes as mesh_io
 
@@ -499,7 +515,7 @@ def finish(run: PreparedRun, elapsed: float, workers: int, voxel_mm: float = 8.0
     computed = run.computed_samples
     summary.update(
         {
-            "elapsed_s": elapsed,
+            "sampling_s": elapsed,
             "samples_per_s": computed / elapsed if computed and elapsed > 0 else None,
             "computed_samples": computed,
             "reused_chunks": run.reused,
@@ -509,11 +525,14 @@ def finish(run: PreparedRun, elapsed: float, workers: int, voxel_mm: float = 8.0
     )
     errors = None
     if p.deviated:
+        stage("the pose errors")
         errors = pose_errors_of_run(p, data, run.tools, run.collisions, run.ignore)
         t_min = int(np.argmin(run.tools))
         feas = volumes.feasible_mask(data, t_min, constraint_names(run.collisions), run.ignore)
         summary["pose_error"] = {"tool_mm": float(run.tools[t_min]), **pose_error.summary(errors, feas)}
+    stage("the feasible files")
     write_feasible(out, p, data, run.tools, run.collisions, run.ignore, plan, errors)
+    summary["elapsed_s"] = elapsed + (time.perf_counter() - t_summary)
     files.write_json(out / "summary.json", summary)
     return summary
 
@@ -598,6 +617,7 @@ def run(
     voxel_mm: float = 8.0,
     meshes: bool = True,
     progress: Callable[[int, int], None] | None = None,
+    stage: Callable[[str], None] | None = None,
 ) -> dict:
     """Sample, judge, write ``out_dir``; returns the summary (also ``summary.json``).
 
@@ -617,6 +637,7 @@ def run(
         meshes: also write the workspace surfaces (marching cubes over the
             voxels) as ``meshes/<P|U>_tool<L>mm.stl``, in mm.
         progress: called with (finished chunks, total chunks) as chunks finish.
+        stage: called with the name of each stage after the chunks (:func:`finish`) as it starts.
 
     Raises:
         InputError: a bad argument or output directory, or a directory in
@@ -643,7 +664,7 @@ def run(
                 one_done()
         else:
             _compute_in_pool(prepared.jobs, workers, out / "chunks", one_done)
-        return finish(prepared, time.perf_counter() - t0, workers, voxel_mm, meshes)
+        return finish(prepared, time.perf_counter() - t0, workers, voxel_mm, meshes, stage)
 
 
 def load(out_dir: str | Path) -> dict[str, np.ndarray]:
