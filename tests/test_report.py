@@ -163,7 +163,8 @@ def test_report_json_holds_every_table_of_the_page(report_dir):
                 f"<td>{k}</td><td>{shown}</td><td>{html.escape(sym.unit)}</td>"
                 f'<td class="text">{html.escape(sym.meaning)}</td>'
             ) in page, k
-    assert html.escape(rep["findings"][:60]) in page
+    for line in rep["findings"].splitlines():
+        assert line.startswith("- ") and f"<li>{html.escape(line[2:])}</li>" in page
     for f in rep["figures"]:
         assert (report_dir / f["file"]).is_file()
     assert rep["meshes"] and all((report_dir / m).is_file() for m in rep["meshes"])
@@ -379,3 +380,22 @@ def test_a_bad_tolerance_file_stops_the_report_before_anything_runs(tmp_path, ca
     assert cli.main(["report", "--tolerances", str(bad), "--out", str(tmp_path / "r")]) == 2
     assert "bounds.A" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
+
+
+def test_the_first_screen_answers_the_first_question(report_dir):
+    """Before any table: the usable machining box at the first tool length (its size and volume as report.json
+    has them) and what the verdict fails beyond its faces; then the findings as a list, each cause code explained
+    where it first appears."""
+    rep = json.loads((report_dir / "report.json").read_text())
+    page = (report_dir / "index.html").read_text()
+    box = rep["usable_volume"][0]["largest_box"]
+    size = " x ".join(f"{v:.0f}" for v in box["size_mm"])
+    assert f"{size} mm" in rep["headline"] and f"{box['volume_m3']:.4f} m^3" in rep["headline"]
+    bound = {c for f in box["beyond_faces"].values() for c in f["causes"]}
+    assert bound and any(c in rep["headline"] for c in bound)
+    assert page.index(html.escape(rep["headline"])) < page.index("<table")
+    text = rep["findings"]
+    for code, meaning in compare.CAUSES.items():
+        if f"{code} (" in text:
+            first = text.index(f"{code} (")
+            assert text.index(meaning) > first and text.index(meaning) - first < len(code) + 20, code

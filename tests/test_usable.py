@@ -218,3 +218,30 @@ def test_the_largest_box_of_a_sampled_workspace_passes_and_a_false_slab_is_verif
     assert again.first.volume_m3 > box.box.volume_m3 and again.rejected_points > 0
     assert again.verified and again.box.volume_m3 <= again.first.volume_m3
     assert usable.verify(checker, again.box, 100.0, face_step_mm=20.0, interior_step_mm=100.0).ok
+
+
+def test_what_binds_a_box_is_read_one_voxel_beyond_each_face_and_names_the_table_below_it(checker, nominal):
+    """A box whose lower face (z+, z down) lies 2 mm above the table: one voxel (5 mm) beyond it the tool tip is
+    inside the table, and every point judged there fails; on the five other faces, a voxel beyond a small box
+    around a feasible pose, every point passes (the one-pose check, a separate path, agrees at each face's centre)."""
+    tool = 100.0
+    U = _feasible_tip(nominal, tool)
+    small = usable.Box(tuple(U - 20.0), tuple(U + 20.0))
+    faces = usable.beyond_faces(checker, small, tool, 5.0, "coal")
+    assert list(faces) == list(usable.FACES)
+    assert all(f["infeasible"] == 0 and f["points"] >= 4 for f in faces.values()), faces
+    to_table = usable.Box(small.min_mm, (small.max_mm[0], small.max_mm[1], nominal.z_table - 2.0))
+    z_plus = usable.beyond_faces(checker, to_table, tool, 5.0, "coal")["z+"]
+    assert z_plus["infeasible"] == z_plus["points"] and z_plus["causes"], z_plus
+    centre = np.array([U[0], U[1], nominal.z_table + 3.0])
+    rho, ok = inverse_strokes(nominal, centre, tool)
+    if ok:  # the tool tip can be placed there: the one-pose check names a failing constraint too
+        v = checker.check(tuple(rho), tool, "coal")
+        assert not v.feasible and set(v.violations) <= set(z_plus["causes"])
+
+
+def inverse_strokes(p, tip, tool):
+    from verne_mb.kinematics import inverse
+
+    rho, ok = inverse.strokes_of_many_points(p, np.atleast_2d(tip), p.l_p1 + tool)
+    return rho[0], bool(ok[0])

@@ -1116,11 +1116,13 @@ def _cmd_report(args) -> int:
         {
             "status": "ok",
             "index": str(Path(args.out) / "index.html"),
+            "headline": rep.get("headline", ""),
             "findings": rep["findings"],
             "elapsed_s": rep["elapsed_s"],
             "stages": rep["stages"],
         },
-        f"{rep['findings']}\n\nwrote {Path(args.out) / 'index.html'} ({rep['elapsed_s']:.0f} s)",
+        (f"{rep['headline']}\n\n" if rep.get("headline") else "")
+        + f"{rep['findings']}\n\nwrote {Path(args.out) / 'index.html'} ({rep['elapsed_s']:.0f} s)",
     )
     return EXIT_OK
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 import datetime
 import html
 import importlib.metadata
-import math
 import shutil
 import subprocess
 import time
@@ -35,6 +34,7 @@ from verne_mb.report import analysis, compare, figures, viewer
 from verne_mb.report.stages import Runner, Stage, code_digest, digest
 from verne_mb.tolerance import section
 from verne_mb.verdict.checker import Checker
+from verne_mb.verdict.constraints import REGISTRY
 from verne_mb.workspace import sampling, usable, volumes
 
 MODELS = ("paper", "coal")
@@ -45,53 +45,98 @@ USABLE_FACE_MM, USABLE_INNER_MM = 10.0, 50.0
 #: The packages whose versions the page states.
 PACKAGES = ("pin", "coal", "numpy", "scipy", "shapely", "matplotlib", "meshcat", "scikit-image", "trimesh")
 _REPO = Path(verne_mb.__file__).resolve().parents[1]
+#: What each constraint name means (the registry's own words), for the codes the findings quote.
+CONSTRAINT_MEANINGS = {c.name: c.meaning for c in REGISTRY}
+
+
+def _cause_list(causes: dict, explained: set) -> str:
+    """``code (count)`` per cause, most frequent first; a code's meaning follows its first appearance on the page."""
+    parts = []
+    for k, v in sorted(causes.items(), key=lambda kv: (-kv[1], kv[0])):
+        meaning = compare.CAUSES.get(k) or CONSTRAINT_MEANINGS.get(k)
+        parts.append(f"{k} ({v}: {meaning})" if meaning and k not in explained else f"{k} ({v})")
+        explained.add(k)
+    return "; ".join(parts)
 
 
 def findings(tables, compare_results) -> str:
-    """A short paragraph generated from the numbers."""
+    """The findings, generated from the numbers: one short item a line, each starting with ``- ``."""
 
     def rows(model, point="P"):
         return [r for r in tables if r["model"] == model and r["point"] == point]
 
-    paper, coal = rows("paper"), rows("coal")
-    dv = [abs(r["volume_sampled_m3"] - r["volume_geometric_m3"]) / r["volume_geometric_m3"] for r in paper]
-    iou_paper = min(r["iou"] for r in paper)
-    causes_paper: dict = {}
-    for r in compare_results["paper"]["results"]:
-        if r["point"] == "P":
-            for k, v in r["causes"].items():
-                causes_paper[k] = causes_paper.get(k, 0) + v
-    loss = [(r["tool_mm"], 1 - r["volume_sampled_m3"] / r["volume_geometric_m3"]) for r in coal]
-    causes_coal: dict = {}
-    for r in compare_results["coal"]["results"]:
-        if r["point"] == "P":
-            for k, v in r["causes"].items():
-                causes_coal[k] = causes_coal.get(k, 0) + v
-    coal_all = [r for r in tables if r["model"] == "coal"]  # P and U: the figure the section below quotes too
-    largest = _largest_hausdorff(coal_all)
-    hd = math.nan if largest is None else largest["hausdorff_mm"]
+    def causes_of(model):
+        total: dict = {}
+        for r in compare_results[model]["results"]:
+            if r["point"] == "P":
+                for k, v in r["causes"].items():
+                    total[k] = total.get(k, 0) + v
+        return total
 
     def checked(model_rows):
         return sum(r.get("sampled_poses", 0) + r.get("geometric_points", 0) for r in model_rows)
 
-    text = (
-        f"With the paper's interference model (the inequalities of its section C), forward sampling of "
-        f"the multibody model and the paper's geometric method agree: the volumes of P differ by at most "
-        f"{100 * max(dv):.2f}% over the tool lengths, and the intersection over union of the two sets is at "
-        f"least {iou_paper:.4f}. Of the {checked(paper)} points checked one by one over the tool lengths, those "
-        "in one set only are explained by "
-        + (", ".join(f"{k} ({v})" for k, v in sorted(causes_paper.items(), key=lambda kv: -kv[1])) or "nothing")
-        + ". With the real shapes checked by coal, the machine reaches "
+    paper, coal = rows("paper"), rows("coal")
+    dv = [abs(r["volume_sampled_m3"] - r["volume_geometric_m3"]) / r["volume_geometric_m3"] for r in paper]
+    loss = [(r["tool_mm"], 1 - r["volume_sampled_m3"] / r["volume_geometric_m3"]) for r in coal]
+    coal_all = [r for r in tables if r["model"] == "coal"]  # P and U: the figure the section below quotes too
+    largest = _largest_hausdorff(coal_all)
+    explained: set = set()
+    items = [
+        "The paper's interference model (its inequalities 7 and 9): forward sampling of the multibody model and the "
+        f"paper's geometric method agree; the volumes of P differ by at most {100 * max(dv):.2f}% over the tool "
+        f"lengths and the sets overlap with an intersection over union of at least {min(r['iou'] for r in paper):.4f}.",
+        f"Of the {checked(paper)} points checked one by one there, those in one set only are explained by: "
+        + (_cause_list(causes_of("paper"), explained) or "nothing")
+        + ".",
+        "The real shapes checked by coal: the machine reaches "
         + ", ".join(f"{100 * (1 - f):.1f}%" for _, f in loss)
         + " of the geometric method's volume of P for tool lengths "
         + ", ".join(f"{t:g}" for t, _ in loss)
-        + f" mm; of its {checked(coal)} points checked one by one, the disagreements are "
-        + (", ".join(f"{k} ({v})" for k, v in sorted(causes_coal.items(), key=lambda kv: -kv[1])) or "none")
-        + f", and the two boundaries lie up to {hd:.0f} mm apart ({_hausdorff_sentence(coal_all)}). 'collision' "
-        "marks workspace that the geometric method claims but where a rod, the platform, the spindle or the tool "
-        "meets the hood, the table, a guideway or a carriage; 'coal_allows' marks poses the paper's box excludes "
-        "(Eq. 7, 9 at alpha = 0) that touch nothing."
+        + " mm.",
+        f"Of the {checked(coal)} points checked one by one with coal, the disagreements are: "
+        + (_cause_list(causes_of("coal"), explained) or "none")
+        + ".",
+    ]
+    if largest is not None:
+        items.append(
+            f"The two boundaries lie up to {largest['hausdorff_mm']:.0f} mm apart (coal model, "
+            f"{_hausdorff_sentence(coal_all)})."
+        )
+    return "\n".join("- " + item for item in items)
+
+
+def headline(usable_rows: list[dict] | None) -> str:
+    """The first answer of the page: the usable machining box at the first tool length, and what bounds it."""
+    if not usable_rows:
+        return ""
+    r = usable_rows[0]
+    box, cube = r["largest_box"], r["largest_cube"]
+    if box.get("min_mm") is None:
+        return f"With a tool of {r['tool_mm']:g} mm the tool tip has no usable machining box."
+    size = " x ".join(f"{v:.0f}" for v in box["size_mm"])
+    text = (
+        f"Usable machining box with a tool of {r['tool_mm']:g} mm: {size} mm (x, y, z), {box['volume_m3']:.4f} m^3, "
+        + ("verified" if box["verified"] else "NOT verified")
+        + " by the full multibody verdict"
+        + (f"; largest cube {cube['edge_mm']:.0f} mm" if cube.get("edge_mm") else "")
+        + "."
     )
+    faces = box.get("beyond_faces") or {}
+    binding: dict[str, list[str]] = {}
+    for face, f in faces.items():
+        for cause in sorted(f["causes"], key=lambda c: (-f["causes"][c], c))[:2]:
+            binding.setdefault(cause, []).append(face)
+    if binding:
+        order = sorted(binding, key=lambda c: (-len(binding[c]), c))
+        text += (
+            " One voxel beyond its faces the multibody verdict fails: "
+            + "; ".join(
+                f"{c} ({', '.join(binding[c])}: {CONSTRAINT_MEANINGS.get(c) or usable.TIP_CAUSES.get(c, c)})"
+                for c in order
+            )
+            + " (faces: x-, x+ ... the lower and upper face along each machine axis, z down)."
+        )
     return text
 
 
@@ -380,6 +425,7 @@ def build(
         tolerance = tol_result()
         report = _report(p, plan, tools, summaries, geo, comparisons, tables, margins)
         report["usable_volume"] = usable_found
+        report["headline"] = headline(usable_found)
         report["tolerances"] = {k: tolerance[k] for k in _TOLERANCE_KEYS if k in tolerance}
         files.write_json(out / "tolerance.json", _plain(tolerance))
         for name, _ in fig_list:
@@ -667,6 +713,14 @@ def _figure_tag(src: str, caption: str = "") -> str:
     return f'<figure><img src="{html.escape(src)}" alt="{html.escape(Path(src).stem)}">{cap}</figure>'
 
 
+def _headline_html(text: str) -> str:
+    return f'<p class="headline">{html.escape(text)}</p>' if text else ""
+
+
+def _findings_html(text: str) -> str:
+    return "".join(f"<li>{html.escape(line[2:] if line.startswith('- ') else line)}</li>" for line in text.splitlines())
+
+
 def _usable_html(rows: list[dict]) -> str:
     """The "Usable machining volume" section: per tool length the verified largest box and cube."""
 
@@ -787,13 +841,15 @@ td, th {{ border: 1px solid #bbb; padding: 3px 7px; text-align: right; }}
 th {{ background: #eee; }} td:first-child, td.text {{ text-align: left; }}
 img {{ max-width: 100%; }} figure {{ margin: 1.5em 0; }} figcaption {{ color: #444; font-size: 0.85em; }}
 iframe {{ width: 100%; height: 640px; border: 1px solid #bbb; }}
-.findings {{ background: #f4f7fb; padding: 1em; border-left: 4px solid #4c72b0; }}
+.findings {{ background: #f4f7fb; padding: 1em 1em 1em 2em; border-left: 4px solid #4c72b0; }}
+.headline {{ font-size: 1.15em; background: #eef6ee; padding: 0.8em 1em; border-left: 4px solid #55a868; }}
 .legend span {{ display: inline-block; width: 0.9em; height: 0.9em; margin: 0 0.3em 0 1em; vertical-align: middle; }}
 </style></head><body>
 <h1>{e(report["title"])}</h1>
 <p>Generated {e(prov["date"])} from commit {e(prov["commit"])}, verne_mb {e(prov["versions"]["verne_mb"])};
 model file {e(report["model"]["source"])}. How to read every part of this page: docs/report.md.</p>
-<h2>Findings</h2><p class="findings">{e(report["findings"])}</p>
+{_headline_html(report.get("headline", ""))}
+<h2>Findings</h2><ul class="findings">{_findings_html(report["findings"])}</ul>
 <h2>Workspace volumes and agreement</h2>
 <p>Per interference model, tool length and point (P the platform centre, U the tool tip): the volume from forward
 sampling of the multibody model (change of variables over the feasible samples, corrected at the boundary of

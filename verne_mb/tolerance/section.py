@@ -171,4 +171,27 @@ def html(result: dict, out_dir, img: Callable[[Path], str], source: str = "model
         unit = "deg" if k.startswith("guideway") else "mm"
         parts.append(f"<tr><td>{k}</td><td>{syn['bounds'][k]:.3g} {unit}</td><td>{bounds[k]:g} {unit}</td></tr>")
     parts.append("</table><p>(the twelve tightest; every bound in <code>tolerance.json</code> beside this page)</p>")
+    parts.append(f"<p>{e(_why_so_tight(syn, sens, bounds))}</p>")
     return "\n".join(parts)
+
+
+def _why_so_tight(syn: dict, sens: dict, bounds: dict) -> str:
+    """Why the synthesised bounds are far tighter than the tolerance file's, and what that means (from the numbers)."""
+    over = []
+    for q, target in syn["targets"].items():
+        wc = sens["worst_case"].get(q, {}).get("max")
+        if wc is not None and target > 0:
+            over.append(f"{_LABEL[q]} {wc:.3g} {QUANTITY_UNITS[q]} against {target:g} ({wc / target:.0f}x)")
+    tightest = min(syn["bounds"].values())
+    file_tightest = min(v for k, v in bounds.items() if not k.startswith("guideway"))
+    return (
+        "Why these bounds are so much tighter than the tolerance file's: a target here holds for the worst case, all "
+        "48 errors at their bounds at once, each with the sign that adds up, at the worst pose of the workspace, "
+        "before homing or calibration. With the tolerance file's bounds that worst case is "
+        + "; ".join(over)
+        + ". Every parameter must then shrink about in proportion, the most sensitive ones most, down to "
+        f"{tightest:.2g} mm here against {file_tightest:g} mm in the file. Bounds of a few tenths of a micrometre "
+        "cannot be machined: what this says is that these targets are not reached by manufacturing accuracy "
+        "alone. A real machine reaches them by calibration, which identifies the deviations from measurements "
+        "and compensates the strokes; the tightest bounds name the parameters the calibration must know best."
+    )

@@ -62,6 +62,11 @@ FACE_STEP_MM = 5.0
 INTERIOR_STEP_MM = 25.0
 #: Largest distance (mm) between the tool tip of the solved pose and the point asked for.
 TIP_TOL_MM = 1e-6
+#: The causes of :func:`verdict_at_tool_tips` that are not constraints, with what they mean.
+TIP_CAUSES = {
+    "unreachable": "no strokes of the working mode place the tool tip there",
+    "tip_mismatch": f"the pose solved at the strokes puts the tool tip more than {TIP_TOL_MM:g} mm from the point",
+}
 #: Most searches after a failed verification before giving up (the result is then marked unverified).
 MAX_ROUNDS = 60
 #: Points judged per batch.
@@ -474,6 +479,8 @@ class Usable:
         verified: the final box passed (False if :data:`MAX_ROUNDS` was reached).
         search_s: time in the searches, s.
         verify_s: time in the multibody verdicts, s.
+        beyond_faces: what bounds the box: per face (``x-`` ... ``z+``) the verdict one voxel beyond it
+            (:func:`beyond_faces`); None for the cube or without a box.
     """
 
     kind: str
@@ -490,6 +497,7 @@ class Usable:
     verified: bool
     search_s: float
     verify_s: float
+    beyond_faces: dict[str, dict] | None = None
 
     @property
     def edge_mm(self) -> float | None:
@@ -516,6 +524,8 @@ class Usable:
                 "verify_s": self.verify_s,
             }
         )
+        if self.beyond_faces is not None:
+            out["beyond_faces"] = self.beyond_faces
         return out
 
 
@@ -707,8 +717,53 @@ def usable_volume(
     """
     judged = _Judged(checker, occ, tool_mm, collisions, ignore)
     box = _verified_search(judged, "box", face_step_mm, interior_step_mm)
+    if box.box is not None:
+        box.beyond_faces = beyond_faces(checker, box.box, tool_mm, float(occ.voxel_mm), collisions, ignore)
     cube = _verified_search(judged, "cube", face_step_mm, interior_step_mm)
     return {"largest_box": box, "largest_cube": cube}
+
+
+#: Largest spacing (mm) of the points judged one voxel beyond each face of the usable box (what binds it).
+BEYOND_STEP_MM = 20.0
+#: The faces of a box: the lower (-) and upper (+) face along each machine axis (z down: z+ is the lower face).
+FACES = ("x-", "x+", "y-", "y+", "z-", "z+")
+
+
+def beyond_faces(
+    checker: Checker,
+    box: Box,
+    tool_mm: float,
+    voxel_mm: float,
+    collisions: str = "coal",
+    ignore=(),
+    step_mm: float = BEYOND_STEP_MM,
+) -> dict[str, dict]:
+    """What bounds a box: the full multibody verdict on a lattice one voxel beyond each of its six faces.
+
+    Args:
+        checker: the multibody checker.
+        box: the box (corners in mm, machine frame).
+        tool_mm: the tool length l_u, mm.
+        voxel_mm: how far beyond each face the lattice lies, mm.
+        collisions: the interference model.
+        ignore: constraints left out of feasibility.
+        step_mm: largest spacing of the lattice on each face, mm.
+
+    Returns:
+        ``{face: {"points", "infeasible", "causes"}}`` per face of :data:`FACES`:
+        the points judged, those infeasible, and those per cause
+        (:func:`verdict_at_tool_tips`).
+    """
+    lo, hi = np.asarray(box.min_mm, dtype=float), np.asarray(box.max_mm, dtype=float)
+    out = {}
+    for face in FACES:
+        a, upper = "xyz".index(face[0]), face[1] == "+"
+        axes = [np.linspace(lo[b], hi[b], max(2, math.ceil((hi[b] - lo[b]) / step_mm) + 1)) for b in range(3)]
+        axes[a] = np.array([hi[a] + voxel_mm if upper else lo[a] - voxel_mm])
+        points = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+        feasible, counts = verdict_at_tool_tips(checker, points, tool_mm, collisions, ignore)
+        out[face] = {"points": len(points), "infeasible": int((~feasible).sum()), "causes": counts}
+    return out
 
 
 def of_run(
