@@ -130,12 +130,15 @@ def headline(usable_rows: list[dict] | None) -> str:
     if binding:
         order = sorted(binding, key=lambda c: (-len(binding[c]), c))
         text += (
-            " One voxel beyond its faces the multibody verdict fails: "
+            " What bounds it, one voxel beyond each face (x-, x+, ...: the lower and upper face along each machine "
+            "axis, z down): "
             + "; ".join(
-                f"{c} ({', '.join(binding[c])}: {CONSTRAINT_MEANINGS.get(c) or usable.TIP_CAUSES.get(c, c)})"
+                f"{c} beyond {', '.join(binding[c])} (the rule: {CONSTRAINT_MEANINGS.get(c) or usable.TIP_CAUSES[c]})"
+                if c in CONSTRAINT_MEANINGS or c in usable.TIP_CAUSES
+                else f"{c} beyond {', '.join(binding[c])}"
                 for c in order
             )
-            + " (faces: x-, x+ ... the lower and upper face along each machine axis, z down)."
+            + "."
         )
     return text
 
