@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from verne_mb.kinematics import analytic, closure
-from verne_mb.kinematics.rotations import rot_x
 from verne_mb.model import params
+from verne_mb.rotations import rot_x
 
 from .conftest import random_working_poses
 
@@ -314,7 +314,7 @@ def test_closures_with_every_rod_down_but_the_platform_pitched_are_not_the_worki
 def test_working_mode_rule_on_constructed_rods_and_rotations():
     """The rule by itself: all six rods down and a rotation under 30 deg,
     about any axis; a rod level or up, or 30 deg or more, is refused."""
-    from verne_mb.kinematics.rotations import rot_x
+    from verne_mb.rotations import rot_x
 
     down = np.tile([0.1, -0.2, 0.5], (6, 1))
     up = down.copy()

@@ -40,8 +40,8 @@ from shapely.geometry import Polygon, box
 
 from verne_mb import files
 from verne_mb.exceptions import InputError
-from verne_mb.kinematics.rotations import housing_rotation, rot_x
 from verne_mb.model.params import Params
+from verne_mb.rotations import housing_rotation, rot_x
 
 #: The rods the method studies (paper section III-A).
 STUDIED = ("11", "12", "21", "31")
@@ -117,6 +117,11 @@ class GeometricModel:
         self.alpha1 = math.acos(p.r1 / p.R1)  # Eq. 16
         self._box = self.box_xy()
         shapely.prepare(self._box)
+
+    @property
+    def studied(self) -> tuple[str, ...]:
+        """The rods whose regions the method intersects (:data:`STUDIED`)."""
+        return STUDIED
 
     # -- per rod ---------------------------------------------------------------
     def offset(self, rod: str, alpha: float) -> np.ndarray:

@@ -2,23 +2,23 @@
 
 Lengths in mm, the paper's frame (x, y horizontal); matplotlib's Agg
 backend, so no screen is needed. Every figure is rendered to memory and
-written with :func:`verne_mb.files.write_bytes` (atomically).
+written with :func:`verne_mb.figures.save` (atomically). The functions
+take the :class:`~verne_mb.geometric.method.GeometricModel` ``gm`` and the
+:class:`~verne_mb.geometric.method.Workspace` ``ws`` that
+:func:`verne_mb.geometric.method.run` computed; this module imports nothing of
+the method, which calls it.
 """
 
 from __future__ import annotations
 
-import io
 import math
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from verne_mb.figures import pyplot, save
 
-from verne_mb import files  # noqa: E402
-from verne_mb.geometric.method import STUDIED, GeometricModel, Workspace  # noqa: E402
+plt = pyplot()
 
 _COLOURS = {"11": "tab:red", "12": "tab:orange", "21": "tab:blue", "31": "tab:green"}
 
@@ -33,15 +33,11 @@ def _outline(ax, geom, **kw):
         kw.pop("label", None)
 
 
-def _save(fig, path: Path, dpi: int = 110) -> Path:
-    """Render ``fig`` to PNG, close it and write ``path`` atomically."""
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=dpi)
-    plt.close(fig)
-    return files.write_bytes(path, buffer.getvalue())
+def _save(fig, path: Path) -> Path:
+    return save(fig, path, 110)
 
 
-def regions_figure(gm: GeometricModel, alpha: float, path: Path) -> Path:
+def regions_figure(gm, alpha: float, path: Path) -> Path:
     """Fig. 13: the regions of P for one alpha (rad).
 
     Three panels: (a) base joint limits, (b) platform joint limits, (c) all
@@ -49,7 +45,7 @@ def regions_figure(gm: GeometricModel, alpha: float, path: Path) -> Path:
     """
     fig, axes = plt.subplots(1, 3, figsize=(15, 5), sharex=True, sharey=True)
     joint = None
-    for rod in STUDIED:
+    for rod in gm.studied:
         reg = gm.rod_regions(rod, alpha)
         _outline(axes[0], reg["base"], color=_COLOURS[rod], label=f"rod {rod}")
         _outline(axes[1], reg["platform"], color=_COLOURS[rod], label=f"rod {rod}")
@@ -69,11 +65,11 @@ def regions_figure(gm: GeometricModel, alpha: float, path: Path) -> Path:
     return _save(fig, path)
 
 
-def s1_figure(gm: GeometricModel, alpha: float, path: Path) -> Path:
+def s1_figure(gm, alpha: float, path: Path) -> Path:
     """Fig. 14: the curves of S1(alpha), alpha in rad, before and after intersection."""
     # constrained layout keeps the axis labels inside the image (tight_layout clipped the x label)
     fig, axes = plt.subplots(1, 2, figsize=(11, 6), sharex=True, sharey=True, layout="constrained")
-    for rod in STUDIED:
+    for rod in gm.studied:
         for name, g in gm.rod_regions(rod, alpha).items():
             _outline(
                 axes[0],
@@ -100,7 +96,7 @@ def s1_figure(gm: GeometricModel, alpha: float, path: Path) -> Path:
     return _save(fig, path)
 
 
-def arcs_figure(gm: GeometricModel, ws: Workspace, z_values, path: Path, tool: float = 0.0) -> Path:
+def arcs_figure(gm, ws, z_values, path: Path, tool: float = 0.0) -> Path:
     """Fig. 15: the kept arcs of the half ellipses for given heights z (mm), tool length ``tool`` (mm)."""
     fig, axes = plt.subplots(
         1, len(z_values), figsize=(6 * len(z_values) + 1, 5.5), sharex=True, sharey=True, layout="constrained"
@@ -129,7 +125,7 @@ def arcs_figure(gm: GeometricModel, ws: Workspace, z_values, path: Path, tool: f
     return _save(fig, path)
 
 
-def all_figures(gm: GeometricModel, ws: Workspace, out: Path) -> list[Path]:
+def all_figures(gm, ws, out: Path) -> list[Path]:
     """The three figures, written into ``out``."""
     alpha = math.radians(5.0)
     lo, hi = gm.I2(0.0)

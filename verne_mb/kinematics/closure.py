@@ -37,11 +37,18 @@ import numpy as np
 from scipy.linalg.lapack import dgesv as _dgesv
 
 from verne_mb.exceptions import ModelFileError
-from verne_mb.kinematics.rotations import rpy_from_matrix
+from verne_mb.kinematics.status import STATUSES, UNASSEMBLABLE_REASONS, Reason, Status  # noqa: F401 (re-exported)
+from verne_mb.kinematics.working_mode import (  # noqa: F401 (re-exported)
+    MAX_PLATFORM_ROTATION_DEG,
+    mode_reason,
+    platform_rotation_deg,
+    working_mode,
+)
+from verne_mb.kinematics.working_mode import outside_mode_message as _outside_mode
 from verne_mb.model.machine import Machine
-from verne_mb.model.params import RODS, Params
+from verne_mb.model.params import Params
+from verne_mb.rotations import rpy_from_matrix
 
-STATUSES = ("ok", "out_of_stroke", "unassemblable", "singular", "not_converged")
 #: Closure residual accepted as assembled (m).
 TOL = 1e-10
 #: Residual at which Newton stops iterating (m): well below TOL so that the
@@ -50,11 +57,6 @@ TOL_STOP = 1e-12
 #: Smallest singular value of the passive closure Jacobian (m per unit step)
 #: below which a configuration is reported ``singular``.
 SIGMA_TOL = 1e-6
-#: Largest rotation of the platform from its home orientation (the angle of
-#: R about whatever axis), degrees, in the working mode. Other closures with
-#: every rod down exist with the platform pitched by 45 deg or more or turned
-#: over; the machine is never meant to reach them.
-MAX_PLATFORM_ROTATION_DEG = 30.0
 #: How far outside the stroke, as a fraction of rho_max - rho_min, a solve
 #: with ``check_stroke=False`` still runs (to show the pose a verdict judges);
 #: beyond it the answer is ``out_of_stroke`` without solving.
@@ -64,38 +66,6 @@ WALK_STEP_MM = 200.0
 #: Most sub-steps of one walk from home (the margin keeps far fewer needed).
 MAX_WALK_STEPS = 20
 _MM = 1e-3
-_COS_MAX_ROTATION = math.cos(math.radians(MAX_PLATFORM_ROTATION_DEG))
-
-
-def platform_rotation_deg(R) -> np.ndarray:
-    """Angle, degrees, of the platform rotation R (..., 3, 3) from its home orientation.
-
-    The home orientation is the identity; the angle is that of R about
-    whatever axis, ``arccos((trace R - 1) / 2)``.
-    """
-    c = (np.trace(np.asarray(R, dtype=float), axis1=-2, axis2=-1) - 1.0) / 2.0
-    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
-
-
-def working_mode(rod_vectors, R) -> np.ndarray:
-    """The working-mode rule of the machine, for N configurations at once.
-
-    A configuration is in the working mode when every rod points down from
-    its slider (``z_B - z_A > 0``, z down: no serial singularity, the
-    paper's inverse-kinematic choice) and the platform is turned by less than
-    :data:`MAX_PLATFORM_ROTATION_DEG` from its home orientation.
-
-    Args:
-        rod_vectors: A_ij -> B_ij (N, 6, 3), any length unit, world frame.
-        R: platform rotations (N, 3, 3), platform to world.
-
-    Returns:
-        (N,) bool.
-    """
-    rod_vectors, R = np.asarray(rod_vectors, dtype=float), np.asarray(R, dtype=float)
-    down = np.all(rod_vectors[..., 2] > 0.0, axis=-1)
-    cos_angle = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
-    return down & (cos_angle > _COS_MAX_ROTATION)
 
 
 @dataclass(frozen=True)
@@ -328,21 +298,6 @@ def _newton(machine: Machine, rho_mm, q0, tol, max_iter, sigma) -> FKResult:
         # the Machine's data hold the rejected point; make them q's again
         r, J = machine.residual_and_jacobian(q)
     return _finish(machine, rho_mm, q, r, J, steps, tol, sigma, stalled)
-
-
-def _outside_mode(rod_vec: np.ndarray, R: np.ndarray) -> str:
-    """Why a closed configuration is not in the working mode, for the user."""
-    up = [rod for rod, dz in zip(RODS, rod_vec[:, 2]) if not dz > 0.0]
-    why = []
-    if up:
-        why.append("rod(s) " + ", ".join(up) + " point up from the slider")
-    turned = float(platform_rotation_deg(R))
-    if not turned < MAX_PLATFORM_ROTATION_DEG:
-        why.append(
-            f"the platform is turned by {turned:.1f} deg from its home orientation "
-            f"(at most {MAX_PLATFORM_ROTATION_DEG:g} deg)"
-        )
-    return "; ".join(why)
 
 
 def _finish(machine: Machine, rho_mm, q, r, J, steps, tol, sigma, stalled=False) -> FKResult:
@@ -595,13 +550,6 @@ def build(params: Params) -> Machine:
 
 # -- continuation across the stroke box ---------------------------------------
 
-#: Why a slider triple is ``unassemblable`` (index 0: it is not). ``rods_up``
-#: and ``platform_turned``: the home branch, followed there, leaves the working
-#: mode; ``no_closure``: the continuation from an assembled neighbour cannot
-#: meet the closures (the rods cannot reach: the branch folds before it);
-#: ``not_reached``: no assembled configuration lies within reach
-#: (:data:`REACH_STEPS` map steps), so nothing is attempted.
-UNASSEMBLABLE_REASONS = ("", "rods_up", "platform_turned", "no_closure", "not_reached")
 #: Newton steps of one continuation step (plain Newton, no damping): from a
 #: tangent prediction inside the working mode it converges in two to four.
 STEP_NEWTON_ITER = 8
@@ -628,25 +576,6 @@ REACH_STEPS = 1.5
 #: hundreds of mm or tens of degrees away; elsewhere the continuation is run.
 BRANCH_TOL_PER_M = 0.5
 BRANCH_TOL_ABS = 1e-4
-
-
-def mode_reason(rod_vectors, R) -> str:
-    """Why one closed configuration is outside the working mode: a reason of :data:`UNASSEMBLABLE_REASONS`.
-
-    Args:
-        rod_vectors: A_ij -> B_ij (6, 3), any length unit, world frame.
-        R: the platform rotation (3, 3), platform to world.
-
-    Returns:
-        ``""`` in the working mode, else ``"rods_up"`` (a rod points up from
-        its slider) or ``"platform_turned"`` (turned by
-        :data:`MAX_PLATFORM_ROTATION_DEG` or more).
-    """
-    if not np.all(np.asarray(rod_vectors)[:, 2] > 0.0):
-        return "rods_up"
-    if not (np.trace(R) - 1.0) / 2.0 > _COS_MAX_ROTATION:
-        return "platform_turned"
-    return ""
 
 
 @dataclass

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from verne_mb.kinematics import analytic
-from verne_mb.kinematics.closure import working_mode
+from verne_mb.kinematics.working_mode import working_mode
 from verne_mb.model.params import RODS, Params
 
 #: Accepted largest |f_ij| / (2 L_ij): a rod-length error in mm.

@@ -53,8 +53,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from verne_mb.kinematics.rotations import rot_x, rot_y
 from verne_mb.model.params import RODS, Params
+from verne_mb.rotations import rot_x, rot_y
 
 _MM = 1e-3
 #: Mass of a link without a shape, kg (a gram: present for the engines that refuse massless moving bodies).

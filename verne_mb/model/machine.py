@@ -28,9 +28,9 @@ import numpy as np
 import pinocchio as pin
 
 from verne_mb.exceptions import ModelBuildError
-from verne_mb.kinematics.rotations import quaternion_from_matrix
 from verne_mb.model import urdf
 from verne_mb.model.params import RODS, Params
+from verne_mb.rotations import quaternion_from_matrix
 
 
 @dataclass(frozen=True)

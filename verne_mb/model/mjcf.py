@@ -35,10 +35,10 @@ from pathlib import Path
 import numpy as np
 
 from verne_mb import files
-from verne_mb.kinematics.rotations import housing_rotation, quaternion_from_matrix, rot_x, rot_y
 from verne_mb.model import bodies
 from verne_mb.model.machine import Machine
 from verne_mb.model.params import RODS
+from verne_mb.rotations import housing_rotation, quaternion_from_matrix, rot_x, rot_y
 
 _MM = 1e-3
 #: Position actuators: stiffness (N/m) and the sliders' damping (N s/m), about critical for a 100 kg load.

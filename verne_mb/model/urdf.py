@@ -67,9 +67,9 @@ from pathlib import Path
 import numpy as np
 
 from verne_mb import files
-from verne_mb.kinematics.rotations import housing_rotation, rpy_from_matrix
 from verne_mb.model import bodies
 from verne_mb.model.params import RODS, Params
+from verne_mb.rotations import housing_rotation, rpy_from_matrix
 
 #: Actuated joints, in the order rho1, rho2, rho3.
 ACTUATED_JOINTS = ("rho1", "rho2", "rho3")

@@ -8,12 +8,11 @@ never half written. Lengths in mm, angles in degrees, the paper's frame
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import numpy as np
 
-from verne_mb import files
+from verne_mb.figures import pyplot, save
 
 #: Colours (r, g, b in [0, 1]) of the binding constraints, in the figures and the 3-D viewer.
 BINDING_COLOURS = {
@@ -38,25 +37,6 @@ CAUSE_COLOURS = {
 }
 
 
-def _pyplot():
-    # matplotlib is heavy to import: only the figure functions need it
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, path: Path, dpi: int) -> Path:
-    """Render ``fig`` to PNG bytes, close it and write the file atomically."""
-    plt = _pyplot()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=dpi)
-    plt.close(fig)
-    return files.write_bytes(path, buffer.getvalue())
-
-
 def volume_figure(tables, path: Path) -> Path:
     """Workspace volume (m^3) against the tool length l_u (mm), for P and the tool tip U.
 
@@ -68,7 +48,7 @@ def volume_figure(tables, path: Path) -> Path:
             ``volumes``).
         path: the PNG to write.
     """
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
     for ax, point in zip(axes, ("P", "U")):
         rows = [r for r in tables if r["point"] == point]
@@ -95,7 +75,7 @@ def volume_figure(tables, path: Path) -> Path:
     axes[0].set_ylabel("workspace volume (m^3)")
     axes[0].legend(fontsize=8)
     fig.tight_layout()
-    return _save(fig, path, 100)
+    return save(fig, path, 100)
 
 
 def slice_figure(gm, ws, runs, disagreements, tool, heights, step_mm, path: Path, models) -> Path:
@@ -118,7 +98,7 @@ def slice_figure(gm, ws, runs, disagreements, tool, heights, step_mm, path: Path
         path: the PNG to write.
         models: the interference models, one row each.
     """
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(
         len(models),
         len(heights),
@@ -175,7 +155,7 @@ def slice_figure(gm, ws, runs, disagreements, tool, heights, step_mm, path: Path
             ax.legend(uniq.values(), uniq.keys(), fontsize=6, loc="upper right")
     fig.suptitle(f"Slices of the workspace of P (tool {tool:g} mm): black line = geometric method's boundary")
     fig.tight_layout()
-    return _save(fig, path, 90)
+    return save(fig, path, 90)
 
 
 def binding_figure(data, feas, binding, path: Path, step_mm: float) -> Path:
@@ -191,7 +171,7 @@ def binding_figure(data, feas, binding, path: Path, step_mm: float) -> Path:
         path: the PNG to write.
         step_mm: sampling step, mm: the thickness of the slice and the section.
     """
-    plt = _pyplot()
+    plt = pyplot()
     P = data["pose"][feas, :3]
     fig, axes = plt.subplots(1, 2, figsize=(12, 5))
     zmid = np.median(P[:, 2])
@@ -214,7 +194,7 @@ def binding_figure(data, feas, binding, path: Path, step_mm: float) -> Path:
     axes[1].invert_yaxis()  # z down
     fig.suptitle("Binding constraint (coal model, tool 0): the constraint the nearest infeasible sample fails")
     fig.tight_layout()
-    return _save(fig, path, 90)
+    return save(fig, path, 90)
 
 
 def singularity_figure(data, margins, path: Path) -> Path:
@@ -225,7 +205,7 @@ def singularity_figure(data, margins, path: Path) -> Path:
         margins: :func:`verne_mb.report.analysis.singularity_margins`.
         path: the PNG to write.
     """
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     axes[0].hist(margins.serial_deg, bins=60, color="tab:blue")
     axes[0].set_xlabel("serial margin: smallest rod angle to the horizontal (deg)")
@@ -238,7 +218,7 @@ def singularity_figure(data, margins, path: Path) -> Path:
     fig.colorbar(sc, ax=axes[1], label="sigma_min of the passive closure Jacobian")
     axes[1].set_title("parallel-singularity margin over the workspace (coal, tool 0)")
     fig.tight_layout()
-    return _save(fig, path, 90)
+    return save(fig, path, 90)
 
 
 def pose_error_figure(pose: np.ndarray, errors: dict[str, np.ndarray], path: Path, n_slices: int = 3) -> Path:
@@ -255,7 +235,7 @@ def pose_error_figure(pose: np.ndarray, errors: dict[str, np.ndarray], path: Pat
         path: the PNG to write.
         n_slices: number of z bands.
     """
-    plt = _pyplot()
+    plt = pyplot()
     rows = (
         ("position_error_homed_mm", "position error after homing (mm)", "viridis"),
         ("rot_y_deg", "rot_y (deg)", "coolwarm"),
@@ -268,7 +248,7 @@ def pose_error_figure(pose: np.ndarray, errors: dict[str, np.ndarray], path: Pat
     )
     if len(z) == 0:
         fig.suptitle("no feasible sample assembles on both machines")
-        return _save(fig, path, 90)
+        return save(fig, path, 90)
     edges = np.quantile(z, np.linspace(0.1, 0.9, n_slices + 1))
     band = max(float(np.diff(edges).min()) / 2, 1.0)
     centres = (edges[:-1] + edges[1:]) / 2
@@ -292,4 +272,4 @@ def pose_error_figure(pose: np.ndarray, errors: dict[str, np.ndarray], path: Pat
                 ax.set_title(f"z_P = {zc:.0f} +- {band:.0f} mm", fontsize=9)
         fig.colorbar(sc, ax=list(axes[r]), label=label, shrink=0.9)
     fig.suptitle("Machine as built against the ideal machine, at the same strokes")
-    return _save(fig, path, 90)
+    return save(fig, path, 90)

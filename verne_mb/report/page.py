@@ -28,6 +28,7 @@ import verne_mb
 from verne_mb import files
 from verne_mb.geometric import method as geometric
 from verne_mb.kinematics import closure
+from verne_mb.kinematics.status import Status
 from verne_mb.model import symbols
 from verne_mb.model import tolerances as tl
 from verne_mb.model.params import Params
@@ -240,9 +241,9 @@ def build(
         # -- the stages: name, inputs, work, the stages read --------------------------------
         run_dirs = {}
         summaries = {}
-        code_sampling = code_digest("model", "kinematics", "verdict", "workspace")
+        code_sampling = code_digest("model", "kinematics", "verdict", "workspace", "rotations.py")
         # the geometric method (one process) runs beside the sampling (its workers)
-        code_geometric = code_digest("geometric", "kinematics/rotations.py", "model/params.py")
+        code_geometric = code_digest("geometric", "rotations.py", "figures.py", "model/params.py")
         geo_stage = Stage("geometric", {"model": model, "tools": tools, "code": code_geometric}, None)
         geo_dir = runner.directory(geo_stage)
         geo_stage.run = lambda prog: geometric.run(p, tools, geo_dir)
@@ -257,7 +258,9 @@ def build(
                 "tolerances": tol.as_dict() | {"source": None},
                 "step_mm": section.STEP_MM,
                 "machines": section.MACHINES,
-                "code": code_digest("model", "kinematics", "verdict", "workspace", "tolerance"),
+                "code": code_digest(
+                    "model", "kinematics", "verdict", "workspace", "tolerance", "rotations.py", "figures.py"
+                ),
             },
             None,
         )
@@ -327,7 +330,10 @@ def build(
         tables = _tables(comparisons, summaries)
         fig_stage = Stage(
             "figures",
-            {"step_mm": step_mm, "code": code_digest("report/figures.py", "report/page.py", "report/analysis.py")},
+            {
+                "step_mm": step_mm,
+                "code": code_digest("figures.py", "report/figures.py", "report/page.py", "report/analysis.py"),
+            },
             None,
             after=("compare", "margins", "slice_scan", "geometric"),
         )
@@ -429,7 +435,7 @@ def _usable_stages(runner: Runner, p, coal_dir, tools, checker):
     "largest_box", "largest_cube"}`` per tool length, in order.
     """
     halves = {"usable_a": tools[0::2], "usable_b": tools[1::2]}
-    code = code_digest("workspace/usable.py", "verdict", "kinematics")
+    code = code_digest("workspace/usable.py", "verdict", "kinematics", "rotations.py")
 
     def stage(name):
         subset = halves[name]
@@ -643,15 +649,6 @@ def _hausdorff(v) -> str:
     return "n/a" if v is None else f"{v:.0f}"
 
 
-_STATUS_MEANINGS = {
-    "ok": "the closures hold in the working mode",
-    "out_of_stroke": "a slider outside its stroke (not solved)",
-    "unassemblable": "no working-mode closure reachable from home",
-    "singular": "the closures hold but the passive Jacobian is singular (sigma_min below 1e-6)",
-    "not_converged": "the solver did not decide within its step budget",
-}
-
-
 def _figure_tag(src: str, caption: str = "") -> str:
     """An image of the page with its caption."""
     cap = f"<figcaption>{html.escape(caption)}</figcaption>" if caption else ""
@@ -751,13 +748,13 @@ def _page(report: dict, tolerance_html: str = "") -> str:
     for m in MODELS:
         st = smp["statuses"][m]
         n = smp["samples"][m]
-        for s in ("ok", "out_of_stroke", "unassemblable", "singular", "not_converged"):
+        for s in Status:
             extra = ""
             if s == "unassemblable" and isinstance(st.get("unassemblable_by_reason"), dict):
                 extra = " (" + ", ".join(f"{k}: {v}" for k, v in st["unassemblable_by_reason"].items()) + ")"
             status_rows += (
                 f"<tr><td>{m}</td><td>{s}</td><td>{st.get(s, 0)} / {n}</td>"
-                f'<td class="text">{e(_STATUS_MEANINGS[s] + extra)}</td></tr>'
+                f'<td class="text">{e(s.meaning + extra)}</td></tr>'
             )
     steps = report["geometric"]["steps"]
     step_rows = "".join(f"<tr><td>{e(str(k))}</td><td>{e(_value(v))}</td></tr>" for k, v in steps.items())

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from verne_mb.report.figures import _pyplot, _save
+from verne_mb.figures import pyplot, save
 from verne_mb.tolerance.linear import QUANTITIES, QUANTITY_UNITS
 
 #: Pose-error statistics of a machine, with their axis labels.
@@ -35,7 +35,7 @@ _LABELS = {
 
 def ranking_figure(study: dict, path: Path, top: int = 12) -> Path:
     """Bars of the largest contribution |S_k| t_k of each tolerance, for the position and the three rotations."""
-    plt = _pyplot()
+    plt = pyplot()
     quantities = ("position_mm", "alpha_deg", "rot_y_deg", "rot_z_deg")
     fig, axes = plt.subplots(1, 4, figsize=(16, 5.2), layout="constrained")
     for ax, q in zip(axes, quantities):
@@ -49,7 +49,7 @@ def ranking_figure(study: dict, path: Path, top: int = 12) -> Path:
     fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncols=2, fontsize=9)
     fig.get_layout_engine().set(rect=(0, 0.07, 1, 0.93))
     fig.suptitle("Which tolerances move the platform: |S_k| t_k per parameter (the top ones)", fontsize=11)
-    return _save(fig, path, 100)
+    return save(fig, path, 100)
 
 
 def maps_figure(samples, wc: np.ndarray, path: Path, n_slices: int = 3, quantities=QUANTITIES) -> Path:
@@ -57,7 +57,7 @@ def maps_figure(samples, wc: np.ndarray, path: Path, n_slices: int = 3, quantiti
 
     ``wc`` holds the worst cases of every quantity of :data:`QUANTITIES`; ``quantities`` are the rows drawn.
     """
-    plt = _pyplot()
+    plt = pyplot()
     rows = [QUANTITIES.index(q) for q in quantities]
     z = samples.pose[:, 2]
     edges = np.quantile(z, np.linspace(0.0, 1.0, n_slices + 1))
@@ -84,12 +84,12 @@ def maps_figure(samples, wc: np.ndarray, path: Path, n_slices: int = 3, quantiti
             ax.tick_params(labelsize=7)
         fig.colorbar(sc, ax=axes[r, :].tolist(), label=_LABELS[q].split(" sum")[0])
     fig.suptitle("Linearised worst case over the tolerance box, by slices of the workspace of P", fontsize=11)
-    return _save(fig, path, 80)
+    return save(fig, path, 80)
 
 
 def histograms_figure(machines: list[dict], path: Path) -> Path:
     """Histograms over the Monte Carlo machines of each largest pose error and of the volume change."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(2, 3, figsize=(13, 7))
     panels = list(ERROR_KEYS.items()) + [("volume_change_m3", "volume change of P, tool 0 (m^3)")]
     for ax, (key, label) in zip(axes.ravel(), panels):
@@ -100,12 +100,12 @@ def histograms_figure(machines: list[dict], path: Path) -> Path:
         ax.set_ylabel("machines")
     fig.suptitle(f"Monte Carlo: {len(machines)} machines drawn from the tolerance box, solved exactly", fontsize=11)
     fig.tight_layout()
-    return _save(fig, path, 90)
+    return save(fig, path, 90)
 
 
 def linear_vs_exact_figure(machines: list[dict], path: Path) -> Path:
     """Per machine, the linear model's largest errors against the exact ones (the line: equality)."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(ERROR_KEYS), figsize=(4 * len(ERROR_KEYS), 4))
     for ax, (key, label) in zip(axes, ERROR_KEYS.items()):
         pairs = [
@@ -122,7 +122,7 @@ def linear_vs_exact_figure(machines: list[dict], path: Path) -> Path:
         ax.set_ylabel("linear model", fontsize=8)
     fig.suptitle("Linear prediction against the exact nonlinear solve, one point per machine", fontsize=11)
     fig.tight_layout()
-    return _save(fig, path, 90)
+    return save(fig, path, 90)
 
 
 #: The rows of the worst-case maps of a small study (the report's): the position bound and the rotations.

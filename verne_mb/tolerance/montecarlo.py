@@ -28,6 +28,7 @@ import numpy as np
 
 from verne_mb.exceptions import ModelFileError
 from verne_mb.kinematics import closure, sensitivity
+from verne_mb.kinematics.status import Status
 from verne_mb.model import params
 from verne_mb.model import tolerances as tl
 from verne_mb.verdict.checker import constraint_names
@@ -180,7 +181,7 @@ def load_reference(spec: MachineSpec, collisions: str) -> Reference:
     machine = closure.build(p)
     data = sampling.load(spec.out)
     N = len(data["index"])
-    closed = data["closed"] & (data["status"] == closure.STATUSES.index("ok"))
+    closed = data["closed"] & (data["status"] == Status.OK.code)
     S = np.full((N, 6, len(tl.PARAMETERS)), np.nan)
     sigma = np.full(N, np.nan)
     idx = np.flatnonzero(closed)

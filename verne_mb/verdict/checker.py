@@ -20,8 +20,10 @@ import numpy as np
 
 from verne_mb.exceptions import InputError
 from verne_mb.kinematics import closure
-from verne_mb.kinematics.rotations import matrices_from_quaternions, rpy_from_matrices
+from verne_mb.kinematics.status import Reason, Status
+from verne_mb.kinematics.working_mode import mode_reason, working_mode
 from verne_mb.model.machine import Machine
+from verne_mb.rotations import matrices_from_quaternions, rpy_from_matrices
 from verne_mb.verdict import collision
 from verne_mb.verdict.constraints import Situation, constraint_names, constraints_of
 from verne_mb.verdict.limits import (
@@ -72,7 +74,7 @@ class BatchState:
     serial_margin: np.ndarray
     #: coal hits of the tool-free bodies, computed once for all tool lengths
     base_hits: np.ndarray | None = None
-    #: (N,) why a sample is ``unassemblable``: codes into ``closure.UNASSEMBLABLE_REASONS`` (0 otherwise)
+    #: (N,) why a sample is ``unassemblable``: codes of :class:`verne_mb.kinematics.status.Reason` (0 otherwise)
     reason: np.ndarray | None = None
 
 
@@ -403,15 +405,14 @@ def _follow_branch(m: Machine, seeds: closure.AssemblyMap, rho, Q, predicted, fa
     on_node = seeds.node_at(rho)
     node_row = np.full(seeds.n**3, -1, dtype=np.int64)
     node_row[seeds.nodes] = np.arange(len(seeds.nodes))
-    reasons = closure.UNASSEMBLABLE_REASONS
     todo = ~far & (on_node < 0)
     for n in np.flatnonzero(~far & (on_node >= 0)):  # a node of the map: its decision
         k = on_node[n]
-        status[n], reason[n] = closure.STATUSES[seeds.status[k]], seeds.reason[k]
+        status[n], reason[n] = Status.of_code(seeds.status[k]), seeds.reason[k]
         if node_row[k] >= 0:
             keep(n, m.with_rho(seeds.q[node_row[k]], rho[n] * _MM))
     lost = todo & ~(dist <= seeds.reach_mm)
-    status[lost], reason[lost] = "unassemblable", reasons.index("not_reached")
+    status[lost], reason[lost] = "unassemblable", Reason.NOT_REACHED.code
     todo &= ~lost
     # the closed-form seed, closed on the model, kept when on the node's branch
     shortcut = np.zeros(len(rho), dtype=bool)
@@ -426,7 +427,7 @@ def _follow_branch(m: Machine, seeds: closure.AssemblyMap, rho, Q, predicted, fa
     todo[tried] = True
     for n in np.flatnonzero(todo):  # the continuation from the nearest assembled node
         end = closure.continue_to(m, seeds.q[row[n]], seeds.tangent[row[n]], rho[n])
-        status[n], reason[n] = end.status, reasons.index(end.reason)
+        status[n], reason[n] = end.status, Reason(end.reason).code
         if end.status == "ok":
             keep(n, end.q, end.residual_m)
             shortcut[n] = False
@@ -488,13 +489,13 @@ def read_batch(checker: Checker, rho, Q, status, residual, R_rod, R_housing) -> 
     P_m = Q[:, m.platform_q : m.platform_q + 3]
     R = matrices_from_quaternions(Q[:, m.platform_q + 3 : m.platform_q + 7])
     with np.errstate(invalid="ignore"):
-        closed = (residual <= closure.TOL) & closure.working_mode(rod_vec, R)
+        closed = (residual <= closure.TOL) & working_mode(rod_vec, R)
     status = status.copy()
     out_of_mode = (status == "ok") & ~closed
     status[out_of_mode] = "unassemblable"
     reason = np.zeros(len(status), dtype=np.uint8)
     for n in np.flatnonzero(out_of_mode & (residual <= closure.TOL)):
-        reason[n] = closure.UNASSEMBLABLE_REASONS.index(closure.mode_reason(rod_vec[n], R[n]))
+        reason[n] = Reason(mode_reason(rod_vec[n], R[n])).code
     nan = np.where(closed, 1.0, np.nan)
     alpha, rot_y, rot_z = rpy_from_matrices(R)
     pose = np.c_[P_m / _MM, np.degrees(alpha), np.degrees(rot_y), np.degrees(rot_z)] * nan[:, None]

@@ -17,9 +17,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from verne_mb.kinematics.rotations import matrices_from_quaternions
 from verne_mb.model.machine import Machine
 from verne_mb.model.params import BASE_JOINTS, PLATFORM_JOINTS, Params
+from verne_mb.rotations import matrices_from_quaternions
 
 #: The 12 joint names in the order of :func:`joint_angles`: A11 ... A32, B11 ... B32.
 JOINTS: tuple[str, ...] = BASE_JOINTS + PLATFORM_JOINTS

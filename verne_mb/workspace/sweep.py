@@ -24,7 +24,6 @@ from __future__ import annotations
 import contextlib
 import copy
 import hashlib
-import io
 import itertools
 import json
 import logging
@@ -37,6 +36,7 @@ import numpy as np
 
 from verne_mb import files, workers
 from verne_mb.exceptions import InputError, ModelFileError
+from verne_mb.figures import pyplot, save
 from verne_mb.kinematics import closure
 from verne_mb.model import params
 from verne_mb.workspace import sampling
@@ -401,12 +401,7 @@ def plot_sensitivity(result: dict, path) -> Path:
     Returns:
         The path written.
     """
-    # lazy: matplotlib is slow to import and only the plot needs it
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     sens = result["sensitivity"]
     keys = list(sens)
     tool = result["tools_mm"][0]
@@ -427,7 +422,4 @@ def plot_sensitivity(result: dict, path) -> Path:
     ax.set_title(f"Workspace volume sensitivity, tool {tool:g} mm")
     ax.legend()
     fig.tight_layout()
-    image = io.BytesIO()
-    fig.savefig(image, format="png", dpi=100)
-    plt.close(fig)
-    return files.write_bytes(Path(path), image.getvalue())
+    return save(fig, Path(path), 100)

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.interpolate import RegularGridInterpolator
@@ -33,11 +32,9 @@ from scipy.spatial import cKDTree
 
 from verne_mb.exceptions import InputError
 from verne_mb.kinematics import analytic, inverse
-from verne_mb.kinematics.rotations import z_axes_from_rpy
 from verne_mb.model.params import Params
-
-if TYPE_CHECKING:  # sampling imports this module; the plan is only read here
-    from verne_mb.workspace.sampling import Plan
+from verne_mb.rotations import z_axes_from_rpy
+from verne_mb.workspace.plan import Plan
 
 _MM = 1e-3
 
