@@ -103,7 +103,7 @@ def test_a_directory_lock_keeps_a_second_process_out_and_dies_with_its_holder(tm
     )
     try:
         assert holder.stdout.readline().strip() == "locked"
-        with pytest.raises(InputError, match="--out"), files.locked_directory(out):
+        with pytest.raises(InputError, match="out_dir"), files.locked_directory(out):
             pass
     finally:
         holder.kill()
@@ -122,8 +122,8 @@ def test_a_directory_lock_keeps_a_second_process_out_and_dies_with_its_holder(tm
 def test_an_unusable_output_directory_is_refused_naming_the_option(tmp_path, monkeypatch, where):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "FILE").write_text("keep me")
-    with pytest.raises(InputError, match="--out"):
-        files.prepare_directory(where, "--out")
+    with pytest.raises(InputError, match="out_dir"):
+        files.prepare_directory(where, "out_dir")
     assert [p.name for p in tmp_path.iterdir()] == ["FILE"]
 
 

@@ -141,3 +141,39 @@ def test_module_map_equals_the_tree():
     tree = {str(p.relative_to(PACKAGE)) for p in PACKAGE.rglob("*.py")}
     tree = {p for p in tree if not (p.endswith("__init__.py") and p != "__init__.py")}
     assert documented == tree
+
+
+_FLAG = re.compile(r"(?<![\w-])--[a-z][a-z0-9-]*")
+
+
+def library_strings_naming_a_flag(root=PACKAGE):
+    """String literals outside the command line that name a ``--flag`` (docstrings and git's argv excepted)."""
+    hits = []
+    for path in sorted(root.rglob("*.py")):
+        rel = path.relative_to(root)
+        if rel.parts[0] in ("cli", "cli.py"):
+            continue
+        tree = ast.parse(path.read_text())
+        skip = set()
+        for node in ast.walk(tree):
+            body = getattr(node, "body", None)
+            if isinstance(node, ast.Module | ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef) and body:
+                if isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+                    skip.add(id(body[0].value))
+            if isinstance(node, ast.List) and node.elts and getattr(node.elts[0], "value", None) == "git":
+                skip |= {id(e) for e in node.elts}
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in skip:
+                if _FLAG.search(node.value):
+                    hits.append(f"{rel}:{node.lineno}: {node.value!r}")
+    return hits
+
+
+def test_flag_finder_sees_a_flag(tmp_path):
+    (tmp_path / "m.py").write_text('"""Doc naming --tool."""\n\nraise ValueError("--tool: bad")\n')
+    assert library_strings_naming_a_flag(tmp_path) == ["m.py:3: '--tool: bad'"]
+
+
+def test_only_the_command_line_names_flags():
+    """The library names arguments (``tool_mm``); the command line maps them to ``--tool``."""
+    assert library_strings_naming_a_flag() == []

@@ -1132,7 +1132,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return _COMMANDS[args.command](args)
     except InputError as exc:
-        sys.stderr.write(f"verne-mb: error: {exc}\n")
+        sys.stderr.write(f"verne-mb: error: {input_error_message(exc)}\n")
         return EXIT_BAD_INPUT
     except VerneError as exc:
         sys.stderr.write(f"verne-mb: error: {exc}\n")
@@ -1140,6 +1140,40 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         sys.stderr.write("verne-mb: interrupted\n")
         return 130
+
+
+#: The option of each library argument an :class:`InputError` may name: the
+#: one place where Python names become flags.
+FLAGS = {
+    "tool_mm": "--tool",
+    "tools": "--tool",
+    "collisions": "--collisions",
+    "ignore": "--ignore",
+    "out_dir": "--out",
+    "cache": "--cache",
+    "workers": "--workers",
+    "voxel_mm": "--voxel",
+    "chunk_size": "--chunk-size",
+    "seed": "--seed",
+    "step_mm": "--step",
+    "samples": "--samples",
+    "plan": "--samples",
+    "swept": "--param",
+    "p": "--model",
+    "targets": "--target",
+    "scheduler": "--scheduler",
+    "n_machines": "--machines",
+    "verify_machines": "--verify-machines",
+    "dz": "--dz",
+    "dalpha_deg": "--dalpha",
+    "dt_mm": "--dt",
+    "f2_dx_mm": "--f2-step",
+}
+
+
+def input_error_message(exc: InputError) -> str:
+    """The one-line message of a library error, its arguments named by their options (:data:`FLAGS`)."""
+    return exc.render(lambda name: FLAGS.get(name, name))
 
 
 def entry_point() -> None:

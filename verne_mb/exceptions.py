@@ -1,8 +1,10 @@
 """Exceptions of verne_mb, in one place.
 
-Every error a user can cause by input (a model file, a command-line value)
+Every error a user can cause by input (a model file, an argument's value)
 derives from :class:`InputError`; the command line turns it into exit
-status 2 with its one-line message.
+status 2 with its one-line message. The library names the offending
+argument by its Python name (``parameter``); only the command line turns
+that name into its option (``tool_mm`` -> ``--tool``).
 """
 
 
@@ -11,7 +13,40 @@ class VerneError(Exception):
 
 
 class InputError(VerneError):
-    """Bad input from the user: the message names the offending key or argument."""
+    """Bad input from the user: the message names the offending key or argument.
+
+    Args:
+        detail: what is wrong, a sentence fragment without the argument's name.
+        parameter: the offending argument's Python name (``"tool_mm"``), or
+            several names when the error is about how they combine
+            (``("step_mm", "samples")``); None when no argument is to blame
+            (a damaged file on disk, say).
+        value: the offending value, as given.
+
+    Attributes:
+        detail: as given.
+        parameter: as given.
+        value: as given.
+    """
+
+    def __init__(self, detail: str, parameter: str | tuple[str, ...] | None = None, value=None):
+        self.detail = detail
+        self.parameter = parameter
+        self.value = value
+        super().__init__(self.render(lambda name: name))
+
+    @property
+    def parameters(self) -> tuple[str, ...]:
+        """The offending arguments' names (empty when none)."""
+        if self.parameter is None:
+            return ()
+        return (self.parameter,) if isinstance(self.parameter, str) else tuple(self.parameter)
+
+    def render(self, name_of) -> str:
+        """The one-line message with each parameter named by ``name_of(parameter)`` (a flag, say)."""
+        if not self.parameters:
+            return self.detail
+        return " / ".join(name_of(p) for p in self.parameters) + ": " + self.detail
 
 
 class ModelFileError(InputError):

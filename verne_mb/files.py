@@ -121,12 +121,12 @@ class DirectoryLock:
 
     Args:
         directory: the output directory (created if missing).
-        option: the command-line option that named it, for the message.
+        parameter: the argument that named it, for the message.
     """
 
-    def __init__(self, directory: str | Path, option: str = "--out"):
+    def __init__(self, directory: str | Path, parameter: str = "out_dir"):
         self.directory = Path(directory)
-        self.option = option
+        self.parameter = parameter
         self._fd: int | None = None
 
     def acquire(self) -> DirectoryLock:
@@ -139,8 +139,10 @@ class DirectoryLock:
             os.close(fd)
             if exc.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
                 raise InputError(
-                    f"{self.option}: {self.directory} is in use by another running verne-mb; "
-                    "wait for it to finish or choose another directory"
+                    f"{self.directory} is in use by another running verne-mb; "
+                    "wait for it to finish or choose another directory",
+                    parameter=self.parameter,
+                    value=str(self.directory),
                 ) from None
             raise
         os.ftruncate(fd, 0)
@@ -163,35 +165,37 @@ class DirectoryLock:
 
 
 @contextlib.contextmanager
-def locked_directory(directory: str | Path, option: str = "--out") -> Iterator[Path]:
+def locked_directory(directory: str | Path, parameter: str = "out_dir") -> Iterator[Path]:
     """Create ``directory`` if needed and hold its :class:`DirectoryLock`.
 
     Raises:
         InputError: the path is not a usable directory (a regular file, not
             writable, empty) or another live run holds it; the message names
-            ``option``.
+            ``parameter``.
     """
-    directory = prepare_directory(directory, option)
-    with DirectoryLock(directory, option):
+    directory = prepare_directory(directory, parameter)
+    with DirectoryLock(directory, parameter):
         yield directory
 
 
-def prepare_directory(directory: str | Path, option: str = "--out") -> Path:
+def prepare_directory(directory: str | Path, parameter: str = "out_dir") -> Path:
     """Check that ``directory`` can be an output directory and create it.
 
     Raises:
         InputError: empty name, an existing non-directory, or a place that
-            cannot be created or written; the message names ``option``.
+            cannot be created or written; the message names ``parameter``.
     """
     if str(directory).strip() == "":
-        raise InputError(f"{option}: expected a directory name, got ''")
+        raise InputError("expected a directory name, got ''", parameter=parameter, value=str(directory))
     directory = Path(directory)
     if directory.exists() and not directory.is_dir():
-        raise InputError(f"{option}: {directory} exists and is not a directory")
+        raise InputError(f"{directory} exists and is not a directory", parameter=parameter, value=str(directory))
     try:
         directory.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise InputError(f"{option}: cannot create {directory}: {exc.strerror or exc}") from None
+        raise InputError(
+            f"cannot create {directory}: {exc.strerror or exc}", parameter=parameter, value=str(directory)
+        ) from None
     if not os.access(directory, os.W_OK | os.X_OK):
-        raise InputError(f"{option}: {directory} is not writable")
+        raise InputError(f"{directory} is not writable", parameter=parameter, value=str(directory))
     return directory

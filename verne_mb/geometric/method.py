@@ -529,16 +529,16 @@ def run(
 
     Raises:
         InputError: a step that is not positive or a negative tool length,
-            naming the option.
+            naming the argument.
     """
-    for name, v in (("--dz", dz), ("--dalpha", dalpha_deg), ("--dt", dt_mm), ("--f2-step", f2_dx_mm)):
+    for name, v in (("dz", dz), ("dalpha_deg", dalpha_deg), ("dt_mm", dt_mm), ("f2_dx_mm", f2_dx_mm)):
         if not v > 0:
-            raise InputError(f"{name}: expected a positive step, got {v:g}")
+            raise InputError(f"expected a positive step, got {v:g}", parameter=name, value=v)
     tools = tuple(float(t) for t in tools)
     for t in tools:
         if not t >= 0:
-            raise InputError(f"--tool: a tool length cannot be negative, got {t:g} mm")
-    out = files.prepare_directory(out_dir, "--out")
+            raise InputError(f"a tool length cannot be negative, got {t:g} mm", parameter="tools", value=t)
+    out = files.prepare_directory(out_dir, "out_dir")
     t0 = time.perf_counter()
     gm = GeometricModel(p)
     ws = scan(gm, tools, dz, dalpha_deg, dt_mm)

@@ -259,6 +259,6 @@ def output_path(model_path: str | Path, out_dir: str | Path | None = None) -> Pa
 def write(machine: Machine, out_dir: str | Path | None = None) -> Path:
     """Write ``<stem>.xml`` beside the machine's model file (or into ``out_dir``); returns its path."""
     path = output_path(machine.params.source or "verne.toml", out_dir)
-    files.prepare_directory(path.parent, "--out")
+    files.prepare_directory(path.parent, "out_dir")
     files.write_text(path, mjcf_text(machine, path.stem))
     return path

@@ -271,7 +271,7 @@ def write(params: Params, out_dir: str | Path | None = None) -> tuple[Path, Path
         The paths of the URDF and of the closure file.
     """
     urdf_path, closures_path = output_paths(params.source or "verne.toml", out_dir)
-    files.prepare_directory(urdf_path.parent, "--out")
+    files.prepare_directory(urdf_path.parent, "out_dir")
     files.write_text(urdf_path, urdf_text(params, urdf_path.stem))
     files.write_text(closures_path, closures_text(params, urdf_path.name))
     return urdf_path, closures_path

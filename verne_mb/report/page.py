@@ -228,7 +228,7 @@ def build(
             (:class:`verne_mb.model.tolerances.Tolerances`; default ``models/tolerances.toml``).
     """
     t0 = time.perf_counter()
-    out = files.prepare_directory(out_dir, "--out")
+    out = files.prepare_directory(out_dir, "out_dir")
     figs = out / "figures"
     figs.mkdir(exist_ok=True)
     runner = Runner(Path(cache_dir) if cache_dir is not None else out / ".cache", progress)

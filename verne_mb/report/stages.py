@@ -147,7 +147,7 @@ class Runner:
     _pools: list = field(default_factory=list, repr=False)
 
     def __post_init__(self):
-        self.cache = files.prepare_directory(self.cache, "--cache")
+        self.cache = files.prepare_directory(self.cache, "cache")
 
     def key(self, stage: Stage) -> str:
         """The stage's key: its name, inputs, the package version and the keys of the stages it reads."""

@@ -52,7 +52,9 @@ def run(p: Params, out_dir, tolerances: tl.Tolerances | None = None, *, step_mm:
             small_figures=True,
         )
     except InputError as exc:  # its messages name the options of verne-mb tolerance, which report has not
-        raise InputError(f"--model: the tolerance section's study on its {step_mm:g} mm grid failed: {exc}") from None
+        raise InputError(
+            f"the tolerance section's study on its {step_mm:g} mm grid failed: {exc}", parameter="p"
+        ) from None
 
 
 def _f(v, spec=".3g") -> str:

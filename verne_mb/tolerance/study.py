@@ -49,14 +49,16 @@ def check_targets(targets: dict) -> dict:
         every quantity of :data:`verne_mb.tolerance.synthesis.DEFAULT_TARGETS` with its target.
 
     Raises:
-        InputError: an unknown quantity or a non-positive or non-finite target (names ``--target``).
+        InputError: an unknown quantity or a non-positive or non-finite target (names ``targets``).
     """
     out = dict(synthesis.DEFAULT_TARGETS)
     for q, v in targets.items():
         if q not in synthesis.DEFAULT_TARGETS:
-            raise InputError(f"--target: unknown quantity {q!r} (known: {', '.join(synthesis.DEFAULT_TARGETS)})")
+            raise InputError(
+                f"unknown quantity {q!r} (known: {', '.join(synthesis.DEFAULT_TARGETS)})", parameter="targets", value=q
+            )
         if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-            raise InputError(f"--target: {q} must be a positive number, got {v!r}")
+            raise InputError(f"{q} must be a positive number, got {v!r}", parameter="targets", value=v)
         out[q] = float(v)
     return out
 
@@ -107,7 +109,7 @@ def _linear_agreement(machines: list[dict]) -> dict:
     return {k: {"min": float(np.min(v)), "mean": float(np.mean(v)), "max": float(np.max(v))} for k, v in out.items()}
 
 
-#: Seconds to connect to ``--scheduler`` and for a first worker to join it, before giving up.
+#: Seconds to connect to the dask scheduler and for a first worker to join it, before giving up.
 SCHEDULER_TIMEOUT_S = 20
 
 
@@ -116,7 +118,7 @@ def _dask(scheduler: str | None, n_workers: int):
     """A dask client (:func:`verne_mb.workspace.sweep.dask_client`) whose scheduler is reachable and has a worker.
 
     Raises:
-        InputError: ``--scheduler`` cannot be reached, does not speak dask,
+        InputError: ``scheduler`` cannot be reached, does not speak dask,
             or has no worker within :data:`SCHEDULER_TIMEOUT_S` (naming the option).
     """
     import dask
@@ -132,7 +134,9 @@ def _dask(scheduler: str | None, n_workers: int):
             if not scheduler:
                 raise
             why = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise InputError(f"--scheduler: cannot use the dask scheduler at {scheduler!r}: {why}") from None
+            raise InputError(
+                f"cannot use the dask scheduler at {scheduler!r}: {why}", parameter="scheduler", value=scheduler
+            ) from None
         yield client
 
 
@@ -172,7 +176,7 @@ def _unreachable_entry(synth, targets, tolerances) -> dict:
         "message": "no bounds of at least "
         f"{synthesis.MIN_BOUND:g} mm or deg meet "
         + ", ".join(
-            f"--target {q}={targets[q]:g} (every bound at {synthesis.MIN_BOUND:g} gives {synth['floor'][q]:.3g})"
+            f"target {q}={targets[q]:g} (every bound at {synthesis.MIN_BOUND:g} gives {synth['floor'][q]:.3g})"
             for q in short
         ),
         "targets": targets,
@@ -223,15 +227,23 @@ def run(
         InputError: a bad option, naming it.
     """
     if not 1 <= n_machines <= MAX_MACHINES:
-        raise InputError(f"--machines: expected a count from 1 to {MAX_MACHINES}, got {n_machines}")
+        raise InputError(
+            f"expected a count from 1 to {MAX_MACHINES}, got {n_machines}", parameter="n_machines", value=n_machines
+        )
     if not 0 <= verify_machines <= MAX_MACHINES:
-        raise InputError(f"--verify-machines: expected a count from 0 to {MAX_MACHINES}, got {verify_machines}")
+        raise InputError(
+            f"expected a count from 0 to {MAX_MACHINES}, got {verify_machines}",
+            parameter="verify_machines",
+            value=verify_machines,
+        )
     if seed < 0:
-        raise InputError(f"--seed: expected an integer >= 0, got {seed}")
+        raise InputError(f"expected an integer >= 0, got {seed}", parameter="seed", value=seed)
     targets = check_targets({} if targets is None else targets)
     total = (n_machines + verify_machines + 1) * plan.samples
     if total > sampling.MAX_SAMPLES:
-        raise InputError(f"--machines: {total:.3g} samples in all; at most {sampling.MAX_SAMPLES:.0e}")
+        raise InputError(
+            f"{total:.3g} samples in all; at most {sampling.MAX_SAMPLES:.0e}", parameter="n_machines", value=n_machines
+        )
     n_workers = sampling.check_workers(n_workers)
     ideal = base.ideal()
     try:
@@ -249,7 +261,7 @@ def run(
 
         return t0, report
 
-    with files.locked_directory(out_dir, "--out") as out:
+    with files.locked_directory(out_dir, "out_dir") as out:
         t_start = time.perf_counter()
         root = out / "machines"
         ref_spec = montecarlo.reference_spec(base, out)
@@ -268,7 +280,7 @@ def run(
             t0 = time.perf_counter()
             samples = reference_samples(ref)
             if len(samples.S) == 0:
-                raise InputError("--samples: no sample of the reference machine is feasible; sample more")
+                raise InputError("no sample of the reference machine is feasible; sample more", parameter="plan")
             study = linear.summary(ideal, samples, tolerances.bounds)
             machine = closure.build(ideal)
             wc = linear.worst_case(samples.S, tolerances.bounds)

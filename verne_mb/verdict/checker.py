@@ -39,7 +39,7 @@ _MM = 1e-3
 
 def _check_tool(tool_mm: float) -> None:
     if not tool_mm >= 0.0:
-        raise InputError(f"--tool: a tool length cannot be negative, got {tool_mm:g} mm")
+        raise InputError(f"a tool length cannot be negative, got {tool_mm:g} mm", parameter="tool_mm", value=tool_mm)
 
 
 @dataclass

@@ -197,7 +197,7 @@ def build(machine: Machine, tool_mm: float, only_with: str | None = None) -> Col
     objects stay in the model but are not checked).
     """
     if not tool_mm >= 0.0:
-        raise InputError(f"--tool: a tool length cannot be negative, got {tool_mm:g} mm")
+        raise InputError(f"a tool length cannot be negative, got {tool_mm:g} mm", parameter="tool_mm", value=tool_mm)
     objects, names = _urdf_objects(machine, float(tool_mm), pin.GeometryType.COLLISION)
     by_body: dict[str, list[pin.GeometryObject]] = {}
     for o, name in zip(objects, names):

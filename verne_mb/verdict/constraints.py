@@ -1,7 +1,7 @@
 """The constraints of a pose, each defined once, in one registry.
 
 A constraint is a small object: its name (the one reports, JSON files and
-``--ignore`` use), what it means, the interference model it belongs to
+sampling's ``ignore`` list use), what it means, the interference model it belongs to
 (``"all"`` for the ones every verdict checks, ``"paper"`` or ``"coal"``), how
 it reads a solved batch (:meth:`Constraint.violated`) and, where it has one,
 its margin (:meth:`Constraint.margin`: positive inside, negative when
@@ -270,7 +270,7 @@ def constraints_of(collisions: str) -> tuple[Constraint, ...]:
         InputError: ``collisions`` is neither ``"coal"`` nor ``"paper"``.
     """
     if collisions not in INTERFERENCE_MODELS:
-        raise InputError(f"--collisions: expected 'coal' or 'paper', got {collisions!r}")
+        raise InputError(f"expected 'coal' or 'paper', got {collisions!r}", parameter="collisions", value=collisions)
     return tuple(c for c in REGISTRY if c.model in ("all", collisions))
 
 

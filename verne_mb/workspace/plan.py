@@ -66,31 +66,41 @@ class Plan:
             chunk_size: samples per chunk file.
 
         Raises:
-            InputError: an option out of range, naming it (``--step``,
-                ``--samples``, ``--seed``, ``--chunk-size``); at most
+            InputError: an argument out of range, naming it (``step_mm``,
+                ``samples``, ``seed``, ``chunk_size``); at most
                 :data:`MAX_SAMPLES` samples.
         """
         span = p.rho_max - p.rho_min
         if (step_mm is None) == (samples is None):
-            raise InputError("--step / --samples: give exactly one")
+            raise InputError("give exactly one", parameter=("step_mm", "samples"), value=(step_mm, samples))
         if not 1 <= chunk_size <= MAX_SAMPLES:
-            raise InputError(f"--chunk-size: expected a count from 1 to {MAX_SAMPLES:.0e}, got {chunk_size}")
+            raise InputError(
+                f"expected a count from 1 to {MAX_SAMPLES:.0e}, got {chunk_size}",
+                parameter="chunk_size",
+                value=chunk_size,
+            )
         if not seed >= 0:
-            raise InputError(f"--seed: expected a non-negative integer, got {seed}")
+            raise InputError(f"expected a non-negative integer, got {seed}", parameter="seed", value=seed)
         if step_mm is not None:
             if not (step_mm > 0 and math.isfinite(step_mm)):
-                raise InputError(f"--step: expected a positive length in mm, got {step_mm:g}")
+                raise InputError(
+                    f"expected a positive length in mm, got {step_mm:g}", parameter="step_mm", value=step_mm
+                )
             per_axis = span / step_mm
             if not per_axis - 1e-9 <= MAX_PER_AXIS:
                 raise InputError(
-                    f"--step: {step_mm:g} mm is too fine: at most {MAX_PER_AXIS} cells per slider "
+                    f"{step_mm:g} mm is too fine: at most {MAX_PER_AXIS} cells per slider "
                     f"({MAX_PER_AXIS**3:.3g} samples), a step of at least "
-                    f"{span / MAX_PER_AXIS:.3f} mm"
+                    f"{span / MAX_PER_AXIS:.3f} mm",
+                    parameter="step_mm",
+                    value=step_mm,
                 )
             n = max(1, math.ceil(per_axis - 1e-9))
             return cls("grid", n**3, n, span / n, 0, int(chunk_size), p.rho_min, p.rho_max)
         if not 2 <= samples <= MAX_SAMPLES:  # two at least, for the volume's standard error
-            raise InputError(f"--samples: expected a count from 2 to {MAX_SAMPLES:.0e}, got {samples}")
+            raise InputError(
+                f"expected a count from 2 to {MAX_SAMPLES:.0e}, got {samples}", parameter="samples", value=samples
+            )
         return cls("random", int(samples), 0, math.nan, int(seed), int(chunk_size), p.rho_min, p.rho_max)
 
     @property

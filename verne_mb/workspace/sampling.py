@@ -300,20 +300,20 @@ def prepare(p: Params, plan: Plan, tools, collisions: str, out_dir, ignore=()) -
     directory's lock (:func:`run` does).
 
     Raises:
-        InputError: a bad tool length (``--tool``), constraint name
-            (``--ignore``) or output directory (``--out``).
+        InputError: a bad tool length (``tools``), constraint name
+            (``ignore``) or output directory (``out_dir``).
     """
     names = constraint_names(collisions)
     tools = tuple(float(t) for t in tools)
     for t in tools:
         if not t >= 0:
-            raise InputError(f"--tool: a tool length cannot be negative, got {t:g} mm")
+            raise InputError(f"a tool length cannot be negative, got {t:g} mm", parameter="tools", value=t)
     for name in ignore:
         if name not in names:
-            raise InputError(f"--ignore: unknown constraint {name!r} (known: {', '.join(names)})")
+            raise InputError(f"unknown constraint {name!r} (known: {', '.join(names)})", parameter="ignore", value=name)
     ignore = tuple(sorted(set(ignore)))
-    out = files.prepare_directory(out_dir, "--out")
-    chunk_dir = files.prepare_directory(out / "chunks", "--out")
+    out = files.prepare_directory(out_dir, "out_dir")
+    chunk_dir = files.prepare_directory(out / "chunks", "out_dir")
     signature = run_signature(p, plan, tools, collisions, ignore)
     sig_path = out / "run.json"
     if sig_path.exists():
@@ -323,7 +323,9 @@ def prepare(p: Params, plan: Plan, tools, collisions: str, out_dir, ignore=()) -
             old = None
         if old != signature:
             raise InputError(
-                f"--out: {out} holds a run with other arguments or another model; use another --out (or delete it)"
+                f"{out} holds a run with other arguments or another model; use another directory (or delete it)",
+                parameter="out_dir",
+                value=str(out_dir),
             )
     else:
         files.write_json(sig_path, signature)
@@ -441,12 +443,12 @@ def check_workers(workers: int | None) -> int:
     """The number of worker processes to use (default: the cores).
 
     Raises:
-        InputError: fewer than 1 or more than :data:`MAX_WORKERS` (names ``--workers``).
+        InputError: fewer than 1 or more than :data:`MAX_WORKERS` (names ``workers``).
     """
     if workers is None:
         return max(1, os.cpu_count() or 1)
     if not 1 <= workers <= MAX_WORKERS:
-        raise InputError(f"--workers: expected a count from 1 to {MAX_WORKERS}, got {workers}")
+        raise InputError(f"expected a count from 1 to {MAX_WORKERS}, got {workers}", parameter="workers", value=workers)
     return int(workers)
 
 
@@ -497,7 +499,7 @@ def run(
     """
     workers = check_workers(workers)
     volumes.check_voxel(voxel_mm)
-    with files.locked_directory(out_dir, "--out") as out:
+    with files.locked_directory(out_dir, "out_dir") as out:
         t0 = time.perf_counter()  # the assembly map (built in prepare) counts in the run's time
         prepared = prepare(p, plan, tools, collisions, out, ignore)
         done = prepared.reused

@@ -46,7 +46,7 @@ MAX_VARIANTS = 1000
 
 
 def parse_param(text: str) -> tuple[str, list[float]]:
-    """Parse one ``--param``: ``KEY=V1,V2,...`` -> (key, values).
+    """Parse one swept key and its values: ``KEY=V1,V2,...`` -> (key, values).
 
     Args:
         text: the option's value; the key may be dotted (``housings.A11.psi``),
@@ -54,22 +54,22 @@ def parse_param(text: str) -> tuple[str, list[float]]:
             each given once.
 
     Raises:
-        InputError: malformed, non-numeric, non-finite or repeated values (names ``--param``).
+        InputError: malformed, non-numeric, non-finite or repeated values (names ``swept``).
     """
     if "=" not in text:
-        raise InputError(f"--param: expected KEY=V1,V2,..., got {text!r}")
+        raise InputError(f"expected KEY=V1,V2,..., got {text!r}", parameter="swept", value=text)
     key, _, values = text.partition("=")
     key = key.strip()
     try:
         vals = [float(v) for v in values.split(",") if v.strip()]
     except ValueError:
-        raise InputError(f"--param {key}: the values must be numbers, got {values!r}") from None
+        raise InputError(f"{key}: the values must be numbers, got {values!r}", parameter="swept", value=key) from None
     if not key or not vals:
-        raise InputError(f"--param: expected KEY=V1,V2,..., got {text!r}")
+        raise InputError(f"expected KEY=V1,V2,..., got {text!r}", parameter="swept", value=text)
     if not all(math.isfinite(v) for v in vals):
-        raise InputError(f"--param {key}: the values must be finite numbers, got {values!r}")
+        raise InputError(f"{key}: the values must be finite numbers, got {values!r}", parameter="swept", value=text)
     if len(set(vals)) != len(vals):
-        raise InputError(f"--param {key}: a value is given twice in {values!r}")
+        raise InputError(f"{key}: a value is given twice in {values!r}", parameter="swept", value=key)
     return key, vals
 
 
@@ -81,7 +81,7 @@ def _deviation_path(key: str) -> tuple[str, int | None, float, str] | None:
     """``deviations.NAME[.c]`` -> (NAME, component index or None, bound, unit); None for another key.
 
     Raises:
-        InputError: an unknown deviation name or component (names ``--param``).
+        InputError: an unknown deviation name or component (names ``swept``).
     """
     parts = key.split(".")
     if parts[0] != "deviations":
@@ -91,16 +91,20 @@ def _deviation_path(key: str) -> tuple[str, int | None, float, str] | None:
         bound, unit, n = params.deviation_bound(name)
     except KeyError:
         raise InputError(
-            f"--param: {key!r} is not a deviation key (deviations.A11.x ... deviations.B32.z, "
-            f"deviations.L11 ... deviations.L32, deviations.guideway1.a ... deviations.guideway3.b)"
+            f"{key!r} is not a deviation key (deviations.A11.x ... deviations.B32.z, "
+            f"deviations.L11 ... deviations.L32, deviations.guideway1.a ... deviations.guideway3.b)",
+            parameter="swept",
+            value=key,
         ) from None
     if n == 1:
         if len(parts) != 2:
-            raise InputError(f"--param: {key!r}: deviations.{name} is one number (no component)")
+            raise InputError(f"{key!r}: deviations.{name} is one number (no component)", parameter="swept", value=key)
         return name, None, bound, unit
     names = _COMPONENTS[n]
     if len(parts) != 3 or parts[2] not in names:
-        raise InputError(f"--param: {key!r}: give a component of deviations.{name}: {', '.join(names)}")
+        raise InputError(
+            f"{key!r}: give a component of deviations.{name}: {', '.join(names)}", parameter="swept", value=key
+        )
     return name, names.index(parts[2]), bound, unit
 
 
@@ -112,7 +116,7 @@ def _set_deviation(raw: dict, key: str, value: float) -> bool:
     name, index, _, _ = path
     table = raw.setdefault("deviations", {})
     if not isinstance(table, dict):
-        raise InputError(f"--param: {key!r}: the model's deviations is not a table")
+        raise InputError(f"{key!r}: the model's deviations is not a table", parameter="swept", value=key)
     if index is None:
         table[name] = value
     else:
@@ -125,7 +129,7 @@ def _set_deviation(raw: dict, key: str, value: float) -> bool:
 
 
 def _check_deviation_values(key: str, values: list[float]) -> None:
-    """Refuse a swept deviation value beyond its plausibility bound (names ``--param KEY``)."""
+    """Refuse a swept deviation value beyond its plausibility bound (names ``swept``)."""
     path = _deviation_path(key)
     if path is None:
         return
@@ -133,7 +137,9 @@ def _check_deviation_values(key: str, values: list[float]) -> None:
     for v in values:
         if abs(v) > bound:
             raise InputError(
-                f"--param {key}: {v:g} {unit} is implausible for a manufacturing error (at most {bound:g} {unit})"
+                f"{key}: {v:g} {unit} is implausible for a manufacturing error (at most {bound:g} {unit})",
+                parameter="swept",
+                value=key,
             )
 
 
@@ -144,10 +150,10 @@ def _set(raw: dict, key: str, value: float) -> None:
     *head, last = key.split(".")
     for k in head:
         if not isinstance(node, dict) or k not in node:
-            raise InputError(f"--param: {key!r} is not a key of the model file")
+            raise InputError(f"{key!r} is not a key of the model file", parameter="swept", value=key)
         node = node[k]
     if not isinstance(node, dict) or last not in node or isinstance(node[last], (dict, list, str)):
-        raise InputError(f"--param: {key!r} is not a numeric key of the model file")
+        raise InputError(f"{key!r} is not a numeric key of the model file", parameter="swept", value=key)
     node[last] = value
 
 
@@ -177,11 +183,11 @@ def variants(base: params.Params, swept: list[tuple[str, list[float]]]) -> list[
     Raises:
         InputError: a key that is not a numeric key of the model file, a
             deviation value beyond its plausibility bound, or more than
-            :data:`MAX_VARIANTS` combinations (names ``--param``).
+            :data:`MAX_VARIANTS` combinations (names ``swept``).
     """
     count = math.prod(len(vals) for _, vals in swept)
     if count > MAX_VARIANTS:
-        raise InputError(f"--param: {count} combinations of values; at most {MAX_VARIANTS}")
+        raise InputError(f"{count} combinations of values; at most {MAX_VARIANTS}", parameter="swept", value=count)
     for key, vals in swept:
         _set(copy.deepcopy(base.raw), key, 0.0)  # the key exists and is numeric
         _check_deviation_values(key, vals)
@@ -246,18 +252,20 @@ def run(
         progress: called with (finished chunks, total chunks).
 
     Raises:
-        InputError: a bad option (``--param``, ``--workers``, ``--samples``,
-            ``--tool``, ``--out``), naming it.
+        InputError: a bad argument (``swept``, ``workers``, ``samples``,
+            ``tools``, ``out_dir``), naming it.
     """
     cluster_size = sampling.check_workers(n_workers)
     entries = variants(base, swept)
     total_samples = len(entries) * plan.samples
     if total_samples > sampling.MAX_SAMPLES:
         raise InputError(
-            f"--samples: {len(entries)} variants of {plan.samples} samples make {total_samples:.3g}; "
-            f"at most {sampling.MAX_SAMPLES:.0e} in one sweep"
+            f"{len(entries)} variants of {plan.samples} samples make {total_samples:.3g}; "
+            f"at most {sampling.MAX_SAMPLES:.0e} in one sweep",
+            parameter="samples",
+            value=plan.samples,
         )
-    with files.locked_directory(out_dir, "--out") as out:
+    with files.locked_directory(out_dir, "out_dir") as out:
         t0 = time.perf_counter()
         runs: dict[int, sampling.PreparedRun] = {}  # entry number -> its prepared run
         for i, e in enumerate(entries):

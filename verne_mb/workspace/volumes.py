@@ -49,11 +49,13 @@ def check_voxel(voxel_mm: float) -> float:
     """Return ``voxel_mm`` if it is a usable voxel size, else raise.
 
     Raises:
-        InputError: not within [MIN_VOXEL_MM, MAX_VOXEL_MM] (the message names ``--voxel``).
+        InputError: not within [MIN_VOXEL_MM, MAX_VOXEL_MM] (the message names ``voxel_mm``).
     """
     if not MIN_VOXEL_MM <= voxel_mm <= MAX_VOXEL_MM:
         raise InputError(
-            f"--voxel: expected a voxel size from {MIN_VOXEL_MM:g} to {MAX_VOXEL_MM:g} mm, got {voxel_mm:g}"
+            f"expected a voxel size from {MIN_VOXEL_MM:g} to {MAX_VOXEL_MM:g} mm, got {voxel_mm:g}",
+            parameter="voxel_mm",
+            value=voxel_mm,
         )
     return float(voxel_mm)
 
