@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from verne_mb import cli
+from verne_mb.cli.output import json_safe, num
 from verne_mb.kinematics import analytic
 
 #: Compares text, files or README examples: CI runs these again under another OPENBLAS_CORETYPE.
@@ -59,12 +60,11 @@ def test_ik_round_trip_through_fk(capsys, nominal):
     data = json.loads(out)
     assert code == 0 and data["status"] == "ok" and data["in_stroke"]
     assert data["multibody_error_mm"] <= 1e-6
-    rho, alpha_deg, _ = analytic.ik(-50.0, 80.0, 1000.0, nominal)  # the closed form, in degrees
-    assert np.abs(np.array(data["rho_mm"]) - rho).max() <= 1e-9 and abs(data["alpha_deg"] - alpha_deg) <= 1e-9
     assert data["alpha_deg"] < 0  # y > 0 -> alpha < 0 (Eq. 15)
     code, out, _ = run(capsys, "fk", *map(str, data["rho_mm"]), "--json")
     pose = json.loads(out)["pose"]
-    assert abs(pose["x_mm"] + 50) <= 1e-6 and abs(pose["y_mm"] - 80) <= 1e-6
+    # the multibody model, not the closed form ik used, puts P back at the point
+    assert abs(pose["x_mm"] + 50) <= 1e-6 and abs(pose["y_mm"] - 80) <= 1e-6 and abs(pose["z_mm"] - 1000) <= 1e-6
     assert abs(pose["alpha_deg"] - data["alpha_deg"]) <= 1e-7
 
 
@@ -161,7 +161,7 @@ def test_json_output_never_carries_a_non_finite_number(capsys):
     code, out, _ = run(capsys, "check", "-100", "1200", "1200", "--json")
     assert code in (0, 1)
     json.loads(out, parse_constant=lambda c: pytest.fail(f"non-finite {c} in JSON"))
-    assert cli._json_safe({"a": [float("nan"), 1.0, {"b": float("-inf")}]}) == {"a": [None, 1.0, {"b": None}]}
+    assert json_safe({"a": [float("nan"), 1.0, {"b": float("-inf")}]}) == {"a": [None, 1.0, {"b": None}]}
 
 
 @pytest.mark.parametrize("model,words", [("/tmp", "is a directory"), ("/dev/null", "empty")])
@@ -225,17 +225,17 @@ def test_check_text_names_the_closest_pair_at_the_distance_coal_measures_between
 def test_number_formatting_drops_the_sign_of_a_value_that_rounds_to_zero():
     """A value that rounds to zero at the precision shown, or lies below the noise floor, prints as zero; any
     other value prints as Python formats it (sign, width, precision kept)."""
-    assert cli._num(-1e-12, ".3f") == "0.000" and cli._num(-0.0, ".6f") == "0.000000"
-    assert cli._num(-4e-4, "10.3f") == format(0.0, "10.3f") and cli._num(-0.0, "+.4g") == "+0"
+    assert num(-1e-12, ".3f") == "0.000" and num(-0.0, ".6f") == "0.000000"
+    assert num(-4e-4, "10.3f") == format(0.0, "10.3f") and num(-0.0, "+.4g") == "+0"
     for x, spec in [(-6e-4, ".3f"), (-1.56e-6, ".3g"), (2.5, "+.4g"), (-12.3456, "10.3f"), (float("nan"), ".3f")]:
-        assert cli._num(x, spec) == format(x, spec)
+        assert num(x, spec) == format(x, spec)
 
 
 @pytest.mark.parametrize("noise", [-7.62e-15, 2.75e-17, -5e-10, 9e-10])
 def test_solver_noise_prints_as_zero_in_any_format(noise):
     """rot_y = -7.62e-15 deg on the ideal machine is zero by symmetry: it prints 0, in g and f formats alike."""
-    assert cli._num(noise, ".3g") == "0" and cli._num(noise, ".6f") == "0.000000" and cli._num(noise, "+.4g") == "+0"
-    assert cli._num(noise * 1e3 if abs(noise) > 1e-12 else 2e-9, ".3g") != "0"  # above the floor: printed
+    assert num(noise, ".3g") == "0" and num(noise, ".6f") == "0.000000" and num(noise, "+.4g") == "+0"
+    assert num(noise * 1e3 if abs(noise) > 1e-12 else 2e-9, ".3g") != "0"  # above the floor: printed
 
 
 @pytest.mark.parametrize("argv", [("fk", "500", "500", "500"), ("check", "700", "400", "400", "--tool", "50")])
@@ -268,3 +268,41 @@ def test_geometric_prints_the_step_used_and_why_it_differs_from_the_one_asked(ca
     exact = 2 * alpha1 / 80
     _, text, _ = run(capsys, *argv[:-1], "--dalpha", repr(exact), "--out", str(tmp_path / "b"))
     assert f"dalpha = {exact:.6g} deg," in text
+
+
+def test_one_module_per_command_and_nothing_else():
+    """verne_mb/cli/ holds a module per command of the table, named as the command, with its parser and run."""
+    import argparse
+    from pathlib import Path
+
+    names = [name for name, _ in cli.COMMANDS]
+    helpers = {"__init__", "options", "output"}
+    modules = {p.stem for p in Path(cli.__file__).parent.glob("*.py")} - helpers
+    assert modules == {name.replace("-", "_") for name in names}
+    for name in names:
+        module = cli.command_module(name)
+        parser = argparse.ArgumentParser()
+        module.add_arguments(parser)
+        assert callable(module.run)
+        defaults = {a.dest: a.default for a in parser._actions}
+        if "collisions" in defaults:  # coal everywhere but tolerance, whose help says why
+            expected = "paper" if name == "tolerance" else "coal"
+            assert defaults["collisions"] == expected, name
+
+
+def test_only_the_asked_command_is_imported():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from verne_mb import cli; cli.build_parser(['fk', '1', '2', '3']); "
+        "print(sorted(m for m in sys.modules if m.startswith('verne_mb.cli.')))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "['verne_mb.cli.fk', 'verne_mb.cli.options', 'verne_mb.cli.output']"
+
+
+def test_help_lists_every_command(capsys):
+    assert cli.main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert all(f"    {name}" in out for name, _ in cli.COMMANDS)

@@ -138,8 +138,12 @@ def test_module_map_equals_the_tree():
     documented = set()
     for cell in re.findall(r"^\| (.+?) \|", section, flags=re.M):
         documented |= set(re.findall(r"`([\w/]+\.py)`", cell))
-    tree = {str(p.relative_to(PACKAGE)) for p in PACKAGE.rglob("*.py")}
-    tree = {p for p in tree if not (p.endswith("__init__.py") and p != "__init__.py")}
+
+    def holds_code(path):  # a subpackage's __init__ with only its docstring is no module of its own
+        body = ast.parse(path.read_text()).body
+        return path.parent == PACKAGE or len(body) > 1
+
+    tree = {str(p.relative_to(PACKAGE)) for p in PACKAGE.rglob("*.py") if p.name != "__init__.py" or holds_code(p)}
     assert documented == tree
 
 

@@ -61,6 +61,11 @@ def write_bytes(path: str | Path, data: bytes) -> Path:
     return path
 
 
+def copy(src: str | Path, dst: str | Path) -> Path:
+    """Copy the file ``src`` to ``dst`` atomically (its bytes through :func:`write_bytes`); returns ``dst``."""
+    return write_bytes(dst, Path(src).read_bytes())
+
+
 def write_text(path: str | Path, text: str) -> Path:
     """Write UTF-8 ``text`` to ``path`` atomically."""
     return write_bytes(path, text.encode("utf-8"))

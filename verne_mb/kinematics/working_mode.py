@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 
+from verne_mb.exceptions import InputError
 from verne_mb.model.params import RODS
 
 #: Largest rotation of the platform from its home orientation (the angle of
@@ -87,3 +88,34 @@ def outside_mode_message(rod_vec: np.ndarray, R: np.ndarray) -> str:
             f"(at most {MAX_PLATFORM_ROTATION_DEG:g} deg)"
         )
     return "; ".join(why)
+
+
+def longest_tool_mm(p) -> float:
+    """The longest tool (mm) that fits between the hood and the table in some working-mode pose.
+
+    The paper's interference bounds (Eqs. 9a, 9b) need
+    ``(l_p2 + l_p1 + l_u) cos(alpha) < z_table - z_hood``, and the working mode
+    keeps ``|alpha|`` below :data:`MAX_PLATFORM_ROTATION_DEG`: with a longer
+    tool the workspace is empty.
+
+    Args:
+        p: the model (:class:`verne_mb.model.params.Params`, mm).
+    """
+    gap = p.z_table - p.z_hood
+    return gap / math.cos(math.radians(MAX_PLATFORM_ROTATION_DEG)) - p.l_p2 - p.l_p1
+
+
+def check_tool_fits(p, tool_mm: float) -> None:
+    """Refuse a tool that fits between the hood and the table in no working-mode pose (:func:`longest_tool_mm`).
+
+    Raises:
+        InputError: naming ``tool_mm``.
+    """
+    longest = longest_tool_mm(p)
+    if not tool_mm < longest:
+        raise InputError(
+            f"{tool_mm:g} mm does not fit between the hood and the table in any "
+            f"working-mode pose (the workspace is empty beyond {longest:.0f} mm)",
+            parameter="tool_mm",
+            value=tool_mm,
+        )

@@ -38,7 +38,6 @@ from verne_mb.geometric import method as geometric
 from verne_mb.kinematics import analytic, closure, inverse
 from verne_mb.model.params import Params
 from verne_mb.verdict.checker import Checker, judge_batch, solve_batch
-from verne_mb.verdict.constraints import constraint_names
 from verne_mb.workers import pool as worker_pool
 from verne_mb.workspace import sampling, volumes
 
@@ -196,23 +195,6 @@ def multibody_verdicts(
                 for j, i in enumerate(idx):
                     viol[m][start + i] = bv.violations(j)
     return {m: (feasible[m], viol[m]) for m in models}
-
-
-def multibody_inside(
-    checker: Checker,
-    P: np.ndarray,
-    tool_mm: float,
-    collisions: str,
-    ignore=(),
-    d_pu_mm: float = 0.0,
-    violations: bool = True,
-):
-    """The multibody verdict at task-space points (N, 3), mm, in one interference model.
-
-    :func:`multibody_verdicts` for one model. Returns (feasible, violations).
-    """
-    constraint_names(collisions)
-    return multibody_verdicts(checker, P, tool_mm, (collisions,), ignore, d_pu_mm, violations)[collisions]
 
 
 def _boundary_points(occ: volumes.Occupancy) -> np.ndarray:

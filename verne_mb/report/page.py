@@ -17,7 +17,6 @@ import datetime
 import html
 import importlib.metadata
 import math
-import shutil
 import subprocess
 import time
 from pathlib import Path
@@ -389,11 +388,11 @@ def build(
         report["tolerances"] = {k: tolerance[k] for k in _TOLERANCE_KEYS if k in tolerance}
         files.write_json(out / "tolerance.json", _plain(tolerance))
         for name, _ in fig_list:
-            shutil.copyfile(fig_dir / name, figs / name)
+            files.copy(fig_dir / name, figs / name)
         tol_list = [(n, c) for n, c in _TOLERANCE_CAPTIONS.items() if (tol_dir / n).is_file()]
         for name, _ in tol_list:
-            shutil.copyfile(tol_dir / name, figs / name)
-        shutil.copyfile(view_dir / "viewer.html", out / "viewer.html")
+            files.copy(tol_dir / name, figs / name)
+        files.copy(view_dir / "viewer.html", out / "viewer.html")
         meshes = _copy_meshes(run_dirs["coal"], out / "meshes")
         for m in MODELS:
             files.write_json(out / f"compare_{m}.json", _plain(comparisons[m]))
@@ -612,7 +611,7 @@ def _copy_geometric_figures(geo, geo_dir: Path, figs: Path):
         src = geo_dir / f
         if src.is_file():
             dst = figs / Path(f).name
-            shutil.copyfile(src, dst)
+            files.copy(src, dst)
             out.append((dst, _GEOMETRIC_CAPTIONS.get(dst.name, "A figure of the geometric method.")))
     return out
 
@@ -621,7 +620,7 @@ def _copy_meshes(run_dir: Path, dst: Path) -> list[str]:
     dst.mkdir(exist_ok=True)
     names = []
     for f in sorted((run_dir / "meshes").glob("*.stl")):
-        shutil.copyfile(f, dst / f.name)
+        files.copy(f, dst / f.name)
         names.append(f"meshes/{f.name}")
     return names
 

@@ -91,11 +91,6 @@ def digest(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
 
 
-def file_digest(path) -> str:
-    """A hex SHA-256 of a file's bytes."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
 #: The work of the stage being started by :meth:`Runner.start` (a forked worker inherits it).
 _PENDING: list = []
 

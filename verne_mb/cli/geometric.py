@@ -1,0 +1,79 @@
+"""``verne-mb geometric``: the paper's geometric method (Steps 1-15): workspace volumes, f1/f2 files.
+
+Its parser (:func:`add_arguments`) and its run (:func:`run`); the contract is ``docs/cli.md``.
+"""
+
+from __future__ import annotations
+
+import math
+
+from verne_mb.cli.options import add_tools, finite, tools_of
+from verne_mb.cli.output import (
+    EXIT_OK,
+    emit,
+    load_params,
+    num,
+)
+
+
+def add_arguments(parser) -> None:
+    """The arguments of ``verne-mb geometric`` (``--model`` and ``--json`` come with every command)."""
+    add_tools(parser)
+    parser.add_argument("--dz", metavar="MM", type=finite("--dz"), default=5.0, help="z step, mm (default 5)")
+    parser.add_argument(
+        "--dalpha",
+        metavar="DEG",
+        type=finite("--dalpha", "deg"),
+        default=0.1,
+        help="alpha step, degrees (default 0.1)",
+    )
+    parser.add_argument(
+        "--dt", metavar="MM", type=finite("--dt"), default=0.5, help="step along each half ellipse, mm (default 0.5)"
+    )
+    parser.add_argument(
+        "--f2-step",
+        metavar="MM",
+        type=finite("--f2-step"),
+        default=10.0,
+        help="x step of the f2 points, mm (default 10)",
+    )
+    parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    parser.add_argument("--out", metavar="DIR", default="out/geometric", help="output directory")
+
+
+def run(args) -> int:
+    """Run ``verne-mb geometric``; returns the exit status."""
+    from verne_mb.geometric import method as geometric
+
+    p = load_params(args)
+    tools = tools_of(args, p)
+    summary = geometric.run(
+        p,
+        tools,
+        args.out,
+        dz=args.dz,
+        dalpha_deg=args.dalpha,
+        dt_mm=args.dt,
+        f2_dx_mm=args.f2_step,
+        figures=not args.no_figures,
+    )
+    steps = summary["steps"]
+    # the scan divides each range into equal cells (midpoint rule), so a step is rounded down to tile it
+    dz_note = f" ({args.dz:g} mm asked, rounded down to tile the z range)"
+    dz_note = "" if math.isclose(steps["dz_mm"], args.dz) else dz_note
+    n_alpha = round(2 * summary["alpha1_deg"] / steps["dalpha_deg"])
+    dalpha_note = (
+        ""
+        if math.isclose(steps["dalpha_deg"], args.dalpha)
+        else f" ({args.dalpha:g} deg asked, rounded down so that {n_alpha} equal cells tile "
+        f"(-alpha1, alpha1), alpha1 = {num(summary['alpha1_deg'], '.4f')} deg)"
+    )
+    lines = [
+        f"geometric method: dz = {num(steps['dz_mm'], '.6g')} mm{dz_note}, "
+        f"dalpha = {num(steps['dalpha_deg'], '.6g')} deg{dalpha_note}, {num(summary['elapsed_s'], '.1f')} s",
+        "tool mm  point  volume m3",
+    ]
+    lines += [f"{num(r['tool_mm'], '7g')}  {r['point']:>5}  {num(r['volume_m3'], '.5f')}" for r in summary["results"]]
+    lines.append(f"written to {args.out}/summary.json (f1, f2 files and figures beside it)")
+    emit(args, summary, "\n".join(lines))
+    return EXIT_OK

@@ -1,0 +1,105 @@
+"""``verne-mb report``: the main job: sampling, geometric method, comparison, one HTML report.
+
+Its parser (:func:`add_arguments`) and its run (:func:`run`); the contract is ``docs/cli.md``.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from verne_mb.cli.options import add_tools, finite, step_and_tools
+from verne_mb.cli.output import (
+    EXIT_OK,
+    emit,
+    load_params,
+)
+
+
+def add_arguments(parser) -> None:
+    """The arguments of ``verne-mb report`` (``--model`` and ``--json`` come with every command)."""
+    parser.add_argument("--out", metavar="DIR", default="out/report", help="report directory (default out/report)")
+    parser.add_argument(
+        "--step",
+        metavar="MM",
+        type=finite("--step"),
+        default=20.0,
+        help="grid step of the forward sampling, mm (default 20; finer is slower)",
+    )
+    add_tools(parser)
+    parser.add_argument("--workers", metavar="N", type=int, default=None, help="worker processes (default: the cores)")
+    parser.add_argument(
+        "--cache",
+        metavar="DIR",
+        default=None,
+        help="folder of the stages' results, reused by a rerun with the same inputs (default <out>/.cache)",
+    )
+    parser.add_argument(
+        "--tolerances",
+        metavar="FILE",
+        default=None,
+        help="tolerance file of the manufacturing-tolerances section (default models/tolerances.toml)",
+    )
+
+
+def run(args) -> int:
+    """Run ``verne-mb report``; returns the exit status."""
+    from tqdm import tqdm
+
+    from verne_mb.model import tolerances
+    from verne_mb.report import page as report
+
+    p = load_params(args)
+    tools = step_and_tools(args, p)
+    tolerances.load(args.tolerances)  # a bad tolerance file is refused before anything runs
+    bar = None
+    terminal = sys.stderr.isatty()
+
+    def progress(event) -> None:
+        # a bar per stage on a terminal (the stage and its progress inside it); a log line per stage elsewhere
+        nonlocal bar
+        if event.kind == "start" and terminal:
+            if bar is not None:
+                bar.close()
+            bar = tqdm(desc=event.stage, file=sys.stderr, leave=False, bar_format="{desc} {elapsed}")
+        elif event.kind == "progress" and bar is not None and bar.desc == event.stage:
+            if bar.total != event.total:
+                bar.reset(total=event.total)
+                bar.bar_format = None
+            bar.update(event.done - bar.n)
+        elif event.kind == "end":
+            if bar is not None and bar.desc == event.stage:
+                bar.close()
+                bar = None
+            how = "reused from the cache" if event.from_cache else "computed"
+            sys.stderr.write(f"report: {event.stage} {how} in {event.seconds:.1f} s\n")
+
+    try:
+        rep = report.build(
+            p,
+            args.out,
+            step_mm=args.step,
+            tools=tools,
+            workers=args.workers,
+            progress=progress,
+            cache_dir=args.cache,
+            tolerances=tolerances.load(args.tolerances),
+        )
+    except KeyboardInterrupt:
+        sys.stderr.write(f"verne-mb: interrupted; rerun the same command to resume the sampling in {args.out}\n")
+        return 130
+    finally:
+        if bar is not None:
+            bar.close()
+    emit(
+        args,
+        {
+            "status": "ok",
+            "index": str(Path(args.out) / "index.html"),
+            "findings": rep["findings"],
+            "elapsed_s": rep["elapsed_s"],
+            "stages": rep["stages"],
+        },
+        f"{rep['findings']}\n\nwrote {Path(args.out) / 'index.html'} ({rep['elapsed_s']:.0f} s)",
+    )
+    return EXIT_OK

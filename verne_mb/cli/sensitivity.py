@@ -1,0 +1,58 @@
+"""``verne-mb sensitivity``: first-order sensitivity of the pose to the 48 geometric parameters at fixed strokes.
+
+Its parser (:func:`add_arguments`) and its run (:func:`run`); the contract is ``docs/cli.md``.
+"""
+
+from __future__ import annotations
+
+from verne_mb.cli.options import add_strokes
+from verne_mb.cli.output import (
+    EXIT_NOT_COMPUTED,
+    EXIT_OK,
+    emit,
+    load_machine,
+    num,
+)
+
+
+def add_arguments(parser) -> None:
+    """The arguments of ``verne-mb sensitivity`` (``--model`` and ``--json`` come with every command)."""
+    add_strokes(parser)
+
+
+def run(args) -> int:
+    """``verne-mb sensitivity``: d pose / d parameter at fixed strokes, on the multibody model."""
+    import numpy as np
+
+    from verne_mb.kinematics import closure, sensitivity
+    from verne_mb.model.tolerances import PARAMETER_UNITS, PARAMETERS
+
+    machine = load_machine(args)
+    res = closure.solve(machine, (args.rho1, args.rho2, args.rho3), sigma=True)
+    S = sensitivity.of_configurations(machine, res.q[None])[0] if res.ok else None
+    if S is not None and not np.all(np.isfinite(S)):
+        S = None  # a sensitivity that is not finite: the Jacobian is singular there
+    status = "singular" if res.ok and S is None else res.status
+    payload = {
+        "status": status,
+        "pose": res.pose.as_dict() if S is not None else None,
+        "parameters": list(PARAMETERS),
+        "outputs": list(sensitivity.OUTPUTS),
+        "matrix": S.tolist() if S is not None else None,
+    }
+    lines = [f"status     {status}" + (f"  ({res.message})" if res.message else "")]
+    if S is not None:
+        P = res.pose
+        lines.append(
+            f"pose       x = {num(P.x_mm, '.3f')} mm   y = {num(P.y_mm, '.3f')} mm   z = {num(P.z_mm, '.3f')} mm   "
+            f"alpha = {num(P.alpha_deg, '.4f')} deg   rot_y = {num(P.rot_y_deg, '.3g')} deg   "
+            f"rot_z = {num(P.rot_z_deg, '.3g')} deg"
+        )
+        lines.append("largest sensitivities per output (output unit per mm, or per deg for guideways):")
+        for row, output in zip(S, sensitivity.OUTPUTS):
+            top = np.argsort(-np.abs(row))[:4]
+            terms = "   ".join(f"{PARAMETERS[k]} {num(row[k], '+.4g')} /{PARAMETER_UNITS[k]}" for k in top)
+            lines.append(f"  {output:<10} {terms}")
+        lines.append("(--json gives the full 6 x 48 matrix)")
+    emit(args, payload, "\n".join(lines))
+    return EXIT_OK if S is not None else EXIT_NOT_COMPUTED

@@ -1,0 +1,91 @@
+"""``verne-mb snapshot``: a meshcat scene of the machine (and workspace) saved as one HTML file.
+
+Its parser (:func:`add_arguments`) and its run (:func:`run`); the contract is ``docs/cli.md``.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from verne_mb.cli.options import add_tool, finite
+from verne_mb.cli.output import (
+    EXIT_NOT_COMPUTED,
+    EXIT_OK,
+    emit,
+    load_params,
+)
+from verne_mb.exceptions import InputError
+
+
+def add_arguments(parser) -> None:
+    """The arguments of ``verne-mb snapshot`` (``--model`` and ``--json`` come with every command)."""
+    parser.add_argument(
+        "--rho",
+        metavar=("R1", "R2", "R3"),
+        nargs=3,
+        type=finite("--rho"),
+        help="slider positions, mm (default: the home pose)",
+    )
+    add_tool(parser, help="tool length, mm")
+    parser.add_argument("--workspace", metavar="DIR", help="a verne-mb sample output to show")
+    parser.add_argument("--infeasible", action="store_true", help="also show infeasible sampled poses")
+    parser.add_argument("--path", metavar="FILE", help="animate a path: rows of RHO1 RHO2 RHO3 (mm)")
+    parser.add_argument("--tip-path", metavar="FILE", help="animate a path of tool-tip points: rows of X Y Z (mm)")
+    parser.add_argument("--out", metavar="FILE.html", required=True, help="the HTML file to write")
+
+
+def run(args) -> int:
+    """Run ``verne-mb snapshot``; returns the exit status."""
+    import numpy as np
+
+    from verne_mb.kinematics import closure
+    from verne_mb.report import analysis, viewer
+    from verne_mb.verdict.checker import Checker
+
+    if args.workspace and not (Path(args.workspace) / "summary.json").is_file():
+        raise InputError(f"--workspace: {args.workspace} holds no verne-mb sample output (summary.json)")
+    p = load_params(args)
+    checker = Checker(closure.build(p))
+    path = None
+    if args.path:
+        path = _read_rows(args.path, "--path")
+    elif args.tip_path:
+        path = analysis.strokes_of_tool_tips(
+            checker.machine, _read_rows(args.tip_path, "--tip-path"), p.l_p1 + args.tool
+        )
+        if np.isnan(path).any():
+            bad = int(np.flatnonzero(np.isnan(path).any(axis=1))[0])
+            raise InputError(f"--tip-path: row {bad + 1} is out of reach")
+    try:
+        snap = viewer.snapshot(checker, args.rho, args.tool, args.workspace, path, args.out, infeasible=args.infeasible)
+    except ValueError as exc:
+        sys.stderr.write(f"verne-mb: {exc}\n")
+        return EXIT_NOT_COMPUTED
+    v = snap.verdict
+    payload = {
+        "status": v.fk.status,
+        "out": args.out,
+        "feasible": v.feasible,
+        "violations": v.violations,
+        "collisions": [list(c) for c in v.collisions],
+    }
+    emit(
+        args,
+        payload,
+        f"wrote {args.out}  (pose {v.fk.status}, "
+        f"{'feasible' if v.feasible else 'violations: ' + ', '.join(v.violations)})",
+    )
+    return EXIT_OK
+
+
+def _read_rows(path: str, option: str):
+    import numpy as np
+
+    try:
+        rows = np.loadtxt(path, delimiter="," if path.endswith(".csv") else None, ndmin=2)
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{option}: cannot read {path}: {exc}") from None
+    if rows.shape[1] != 3 or len(rows) < 2:
+        raise InputError(f"{option}: expected at least two rows of three numbers in {path}")
+    return rows
