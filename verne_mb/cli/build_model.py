@@ -1,20 +1,12 @@
-"""``verne-mb build-model``: generate the URDF, closures and MuJoCo model from the model file.
-
-Its parser (:func:`add_arguments`) and its run (:func:`run`); the contract is ``docs/cli.md``.
-"""
+"""``verne-mb build-model``: regenerate the URDF, the closures and the MuJoCo model, or check that they are current."""
 
 from __future__ import annotations
 
-from verne_mb.cli.output import (
-    EXIT_NOT_COMPUTED,
-    EXIT_OK,
-    emit,
-    load_params,
-)
+from verne_mb.cli.output import EXIT_NOT_COMPUTED, EXIT_OK, emit, load_params
 
 
 def add_arguments(parser) -> None:
-    """The arguments of ``verne-mb build-model`` (``--model`` and ``--json`` come with every command)."""
+    """Where to write, or only check the files on disk."""
     parser.add_argument(
         "--out",
         metavar="DIR",

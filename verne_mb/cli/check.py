@@ -1,23 +1,13 @@
-"""``verne-mb check``: every constraint for one slider triple: stroke, assembly, joints, interference.
-
-Its parser (:func:`add_arguments`) and its run (:func:`run`); the contract is ``docs/cli.md``.
-"""
+"""``verne-mb check``: every constraint of one slider triple, named, with the joint margins and the closest pair."""
 
 from __future__ import annotations
 
 from verne_mb.cli.options import add_collisions, add_strokes, add_tool
-from verne_mb.cli.output import (
-    EXIT_NOT_COMPUTED,
-    EXIT_OK,
-    emit,
-    load_params,
-    num,
-    pose_error_lines,
-)
+from verne_mb.cli.output import EXIT_NOT_COMPUTED, EXIT_OK, emit, load_params, num, pose_error_lines
 
 
 def add_arguments(parser) -> None:
-    """The arguments of ``verne-mb check`` (``--model`` and ``--json`` come with every command)."""
+    """The strokes, the tool length and the interference model."""
     add_strokes(parser)
     add_tool(parser)
     add_collisions(parser, help="interference model: coal shapes (default) or the paper's inequalities")

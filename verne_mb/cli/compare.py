@@ -1,33 +1,19 @@
-"""``verne-mb compare``: forward sampling against the geometric method: counts, IoU, causes.
-
-Its parser (:func:`add_arguments`) and its run (:func:`run`); the contract is ``docs/cli.md``.
-"""
+"""``verne-mb compare``: forward sampling against the geometric method: IoU, Hausdorff distance, causes."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from verne_mb.cli.options import add_collisions, add_tools, finite, step_and_tools
-from verne_mb.cli.output import (
-    EXIT_OK,
-    emit,
-    load_params,
-    progress_bar,
-)
+from verne_mb.cli.options import add_collisions, add_number, add_tools, step_and_tools
+from verne_mb.cli.output import EXIT_OK, emit, load_params, progress_bar
 from verne_mb.exceptions import InputError
 
 
 def add_arguments(parser) -> None:
-    """The arguments of ``verne-mb compare`` (``--model`` and ``--json`` come with every command)."""
+    """The tools, the interference model, the sampling step, workers and output."""
     add_tools(parser)
     add_collisions(parser, help="interference model of the forward sampling (default coal)")
-    parser.add_argument(
-        "--step",
-        metavar="MM",
-        type=finite("--step"),
-        default=20.0,
-        help="grid step of the forward sampling, mm (default 20)",
-    )
+    add_number(parser, "--step", 20.0, "grid step of the forward sampling, mm (default 20)")
     parser.add_argument(
         "--workers", metavar="N", type=int, default=None, help="worker processes of the sampling and the comparison"
     )

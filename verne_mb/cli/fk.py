@@ -1,24 +1,13 @@
-"""``verne-mb fk``: multibody forward kinematics: sliders -> pose.
-
-Its parser (:func:`add_arguments`) and its run (:func:`run`); the contract is ``docs/cli.md``.
-"""
+"""``verne-mb fk``: forward kinematics on the multibody model, sliders -> platform pose (mm, deg)."""
 
 from __future__ import annotations
 
 from verne_mb.cli.options import add_strokes
-from verne_mb.cli.output import (
-    EXIT_NOT_COMPUTED,
-    EXIT_OK,
-    emit,
-    load_machine,
-    num,
-    pose_error_lines,
-    residual,
-)
+from verne_mb.cli.output import EXIT_NOT_COMPUTED, EXIT_OK, emit, load_machine, num, pose_error_lines, residual
 
 
 def add_arguments(parser) -> None:
-    """The arguments of ``verne-mb fk`` (``--model`` and ``--json`` come with every command)."""
+    """The three strokes RHO1 RHO2 RHO3, mm."""
     add_strokes(parser)
 
 

@@ -1,42 +1,20 @@
-"""``verne-mb geometric``: the paper's geometric method (Steps 1-15): workspace volumes, f1/f2 files.
-
-Its parser (:func:`add_arguments`) and its run (:func:`run`); the contract is ``docs/cli.md``.
-"""
+"""``verne-mb geometric``: the paper's geometric method: volumes, the f1/f2 files, Figs. 13-15."""
 
 from __future__ import annotations
 
 import math
 
-from verne_mb.cli.options import add_tools, finite, tools_of
-from verne_mb.cli.output import (
-    EXIT_OK,
-    emit,
-    load_params,
-    num,
-)
+from verne_mb.cli.options import add_number, add_tools, tools_of
+from verne_mb.cli.output import EXIT_OK, emit, load_params, num
 
 
 def add_arguments(parser) -> None:
-    """The arguments of ``verne-mb geometric`` (``--model`` and ``--json`` come with every command)."""
+    """The tools and the steps of the scan (z, alpha, along the ellipses, f2)."""
     add_tools(parser)
-    parser.add_argument("--dz", metavar="MM", type=finite("--dz"), default=5.0, help="z step, mm (default 5)")
-    parser.add_argument(
-        "--dalpha",
-        metavar="DEG",
-        type=finite("--dalpha", "deg"),
-        default=0.1,
-        help="alpha step, degrees (default 0.1)",
-    )
-    parser.add_argument(
-        "--dt", metavar="MM", type=finite("--dt"), default=0.5, help="step along each half ellipse, mm (default 0.5)"
-    )
-    parser.add_argument(
-        "--f2-step",
-        metavar="MM",
-        type=finite("--f2-step"),
-        default=10.0,
-        help="x step of the f2 points, mm (default 10)",
-    )
+    add_number(parser, "--dz", 5.0, "z step, mm (default 5)")
+    add_number(parser, "--dalpha", 0.1, "alpha step, degrees (default 0.1)", metavar="DEG", unit="deg")
+    add_number(parser, "--dt", 0.5, "step along each half ellipse, mm (default 0.5)")
+    add_number(parser, "--f2-step", 10.0, "x step of the f2 points, mm (default 10)")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     parser.add_argument("--out", metavar="DIR", default="out/geometric", help="output directory")
 

@@ -1,22 +1,13 @@
-"""``verne-mb ik``: inverse kinematics of P in the working mode.
-
-Its parser (:func:`add_arguments`) and its run (:func:`run`); the contract is ``docs/cli.md``.
-"""
+"""``verne-mb ik``: the strokes of a point P, checked by forward kinematics (the library decides)."""
 
 from __future__ import annotations
 
 from verne_mb.cli.options import finite
-from verne_mb.cli.output import (
-    EXIT_NOT_COMPUTED,
-    EXIT_OK,
-    emit,
-    load_machine,
-    num,
-)
+from verne_mb.cli.output import EXIT_NOT_COMPUTED, EXIT_OK, emit, load_machine, num
 
 
 def add_arguments(parser) -> None:
-    """The arguments of ``verne-mb ik`` (``--model`` and ``--json`` come with every command)."""
+    """The point X Y Z of P, mm."""
     for name in ("X", "Y", "Z"):
         parser.add_argument(name.lower(), metavar=name, type=finite(name), help=f"P {name.lower()}, mm")
 

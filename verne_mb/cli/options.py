@@ -130,3 +130,8 @@ def step_and_tools(args, p) -> tuple[float, ...]:
     for t in tools:
         check_tool_fits(p, t)
     return tools
+
+
+def add_number(parser, flag: str, default, help: str, metavar: str = "MM", unit: str = "mm") -> None:
+    """A finite-number option ``flag`` (a length in mm unless ``unit`` says otherwise), e.g. ``--step MM``."""
+    parser.add_argument(flag, metavar=metavar, type=finite(flag, unit), default=default, help=help)

@@ -1,31 +1,18 @@
-"""``verne-mb report``: the main job: sampling, geometric method, comparison, one HTML report.
-
-Its parser (:func:`add_arguments`) and its run (:func:`run`); the contract is ``docs/cli.md``.
-"""
+"""``verne-mb report``: the main job: every stage, cached, and one HTML page."""
 
 from __future__ import annotations
 
 import sys
 from pathlib import Path
 
-from verne_mb.cli.options import add_tools, finite, step_and_tools
-from verne_mb.cli.output import (
-    EXIT_OK,
-    emit,
-    load_params,
-)
+from verne_mb.cli.options import add_number, add_tools, step_and_tools
+from verne_mb.cli.output import EXIT_OK, emit, load_params
 
 
 def add_arguments(parser) -> None:
-    """The arguments of ``verne-mb report`` (``--model`` and ``--json`` come with every command)."""
+    """The output, the sampling step, the tools, workers, the cache and the tolerance file."""
     parser.add_argument("--out", metavar="DIR", default="out/report", help="report directory (default out/report)")
-    parser.add_argument(
-        "--step",
-        metavar="MM",
-        type=finite("--step"),
-        default=20.0,
-        help="grid step of the forward sampling, mm (default 20; finer is slower)",
-    )
+    add_number(parser, "--step", 20.0, "grid step of the forward sampling, mm (default 20; finer is slower)")
     add_tools(parser)
     parser.add_argument("--workers", metavar="N", type=int, default=None, help="worker processes (default: the cores)")
     parser.add_argument(

@@ -1,25 +1,16 @@
-"""``verne-mb sample``: forward sampling of the strokes: reachable set of P and the tool tip.
-
-Its parser (:func:`add_arguments`) and its run (:func:`run`); the contract is ``docs/cli.md``.
-"""
+"""``verne-mb sample``: forward sampling of the stroke box: volumes, meshes, resumable runs."""
 
 from __future__ import annotations
 
 import sys
 from pathlib import Path
 
-from verne_mb.cli.options import add_collisions, add_tools, finite, tools_of
-from verne_mb.cli.output import (
-    EXIT_OK,
-    emit,
-    load_params,
-    num,
-    progress_bar,
-)
+from verne_mb.cli.options import add_collisions, add_number, add_tools, finite, tools_of
+from verne_mb.cli.output import EXIT_OK, emit, load_params, num, progress_bar
 
 
 def add_arguments(parser) -> None:
-    """The arguments of ``verne-mb sample`` (``--model`` and ``--json`` come with every command)."""
+    """The tools, the plan (grid or random), the interference model, workers, output and voxel size."""
     add_tools(parser)
     grid = parser.add_mutually_exclusive_group()
     grid.add_argument(
@@ -48,13 +39,7 @@ def add_arguments(parser) -> None:
         help="leave a constraint out of feasibility (still counted); repeatable",
     )
     parser.add_argument("--chunk-size", metavar="N", type=int, default=4096, help="samples per chunk")
-    parser.add_argument(
-        "--voxel",
-        metavar="MM",
-        type=finite("--voxel"),
-        default=8.0,
-        help="voxel size of the check volume estimate (default 8)",
-    )
+    add_number(parser, "--voxel", 8.0, "voxel size of the check volume estimate (default 8)")
 
 
 def run(args) -> int:

@@ -1,22 +1,13 @@
-"""``verne-mb sensitivity``: first-order sensitivity of the pose to the 48 geometric parameters at fixed strokes.
-
-Its parser (:func:`add_arguments`) and its run (:func:`run`); the contract is ``docs/cli.md``.
-"""
+"""``verne-mb sensitivity``: d pose / d parameter for the 48 geometric parameters at fixed strokes."""
 
 from __future__ import annotations
 
 from verne_mb.cli.options import add_strokes
-from verne_mb.cli.output import (
-    EXIT_NOT_COMPUTED,
-    EXIT_OK,
-    emit,
-    load_machine,
-    num,
-)
+from verne_mb.cli.output import EXIT_NOT_COMPUTED, EXIT_OK, emit, load_machine, num
 
 
 def add_arguments(parser) -> None:
-    """The arguments of ``verne-mb sensitivity`` (``--model`` and ``--json`` come with every command)."""
+    """The strokes RHO1 RHO2 RHO3 at which the pose is differentiated, mm."""
     add_strokes(parser)
 
 

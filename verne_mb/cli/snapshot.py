@@ -1,7 +1,4 @@
-"""``verne-mb snapshot``: a meshcat scene of the machine (and workspace) saved as one HTML file.
-
-Its parser (:func:`add_arguments`) and its run (:func:`run`); the contract is ``docs/cli.md``.
-"""
+"""``verne-mb snapshot``: a meshcat scene saved as one HTML file: a pose, a workspace, an animated path."""
 
 from __future__ import annotations
 
@@ -9,17 +6,12 @@ import sys
 from pathlib import Path
 
 from verne_mb.cli.options import add_tool, finite
-from verne_mb.cli.output import (
-    EXIT_NOT_COMPUTED,
-    EXIT_OK,
-    emit,
-    load_params,
-)
+from verne_mb.cli.output import EXIT_NOT_COMPUTED, EXIT_OK, emit, load_params
 from verne_mb.exceptions import InputError
 
 
 def add_arguments(parser) -> None:
-    """The arguments of ``verne-mb snapshot`` (``--model`` and ``--json`` come with every command)."""
+    """The pose (strokes and tool), the workspace to show, a path, the HTML file."""
     parser.add_argument(
         "--rho",
         metavar=("R1", "R2", "R3"),

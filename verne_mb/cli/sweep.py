@@ -1,24 +1,16 @@
-"""``verne-mb sweep``: design and tool-length sweeps on dask.distributed.
-
-Its parser (:func:`add_arguments`) and its run (:func:`run`); the contract is ``docs/cli.md``.
-"""
+"""``verne-mb sweep``: design and tool-length sweeps over model-file keys on dask.distributed."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 from verne_mb.cli.options import add_collisions, add_tools, finite, tools_of
-from verne_mb.cli.output import (
-    EXIT_OK,
-    emit,
-    load_params,
-    progress_bar,
-)
+from verne_mb.cli.output import EXIT_OK, emit, load_params, progress_bar
 from verne_mb.exceptions import InputError
 
 
 def add_arguments(parser) -> None:
-    """The arguments of ``verne-mb sweep`` (``--model`` and ``--json`` come with every command)."""
+    """The swept keys and values, the tools, the plan, the dask cluster and the output."""
     parser.add_argument(
         "--param",
         metavar="KEY=V1,V2,...",

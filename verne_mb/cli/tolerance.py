@@ -1,25 +1,16 @@
-"""``verne-mb tolerance``: manufacturing tolerances (linear study, worst case, synthesis, exact Monte Carlo).
-
-Its parser (:func:`add_arguments`) and its run (:func:`run`); the contract is ``docs/cli.md``.
-"""
+"""``verne-mb tolerance``: the manufacturing-tolerance study: linear model, worst case, synthesis, exact Monte Carlo."""
 
 from __future__ import annotations
 
 import sys
 
 from verne_mb.cli.options import add_collisions, finite
-from verne_mb.cli.output import (
-    EXIT_NOT_COMPUTED,
-    EXIT_OK,
-    emit,
-    load_params,
-    progress_bar,
-)
+from verne_mb.cli.output import EXIT_NOT_COMPUTED, EXIT_OK, emit, load_params, progress_bar
 from verne_mb.exceptions import InputError
 
 
 def add_arguments(parser) -> None:
-    """The arguments of ``verne-mb tolerance`` (``--model`` and ``--json`` come with every command)."""
+    """The tolerance file, the machines, the plan, targets, the dask cluster and the output."""
     parser.add_argument("--tolerances", metavar="FILE", help="tolerance file (default: models/tolerances.toml)")
     parser.add_argument("--machines", metavar="N", type=int, default=100, help="machines drawn (default 100)")
     tol_grid = parser.add_mutually_exclusive_group()
