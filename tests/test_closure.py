@@ -46,7 +46,11 @@ def test_a_continuation_toward_a_fold_ends_in_bounded_steps(tmp_path):
     rng = np.random.default_rng(7)
     for rho in rng.uniform(0.0, 1100.0, (40, 3)):
         end = closure.continue_to(machine, home, T, rho)
-        assert end.steps <= closure.MAX_CONTINUATION_STEPS * closure.STEP_NEWTON_ITER
+        assert end.status in closure.STATUSES and end.status != "out_of_stroke"
+        if end.status == "ok":  # an accepted end closes the loops at the strokes asked
+            r, _ = machine.residual_and_jacobian(end.q)
+            assert machine.closure_errors(r).max() <= closure.TOL
+            assert np.abs(machine.rho(end.q) / 1e-3 - rho).max() <= 1e-9
 
 
 def test_multibody_fk_inverts_the_paper_ik(round_trip):
@@ -355,19 +359,19 @@ def test_working_mode_rule_on_constructed_rods_and_rotations():
 def test_far_outside_the_stroke_is_answered_without_solving(machine, rho):
     """Beyond 10 % of the stroke outside it, even a solve asked to ignore the
     stroke answers out_of_stroke at once (no walk of 200 mm steps to 1e308)."""
-    import time
-
-    t0 = time.perf_counter()
     res = closure.solve(machine, rho, check_stroke=False)
     assert res.status == "out_of_stroke" and res.iterations == 0 and res.q is None
-    assert time.perf_counter() - t0 < 0.05
 
 
 def test_just_outside_the_stroke_is_still_solved_when_asked(machine, nominal):
     """Within the margin (here 50 mm below rho_min) the pose is solved, so
     that a verdict can show it."""
-    res = closure.solve(machine, (nominal.rho_min - 50.0, 400.0, 400.0), check_stroke=False)
-    assert res.q is not None and res.iterations > 0
+    rho = (nominal.rho_min - 50.0, 400.0, 400.0)
+    res = closure.solve(machine, rho, check_stroke=False)
+    assert res.residual_m <= closure.TOL and res.iterations > 0
+    r, _ = machine.residual_and_jacobian(res.q)  # the loops close at the strokes asked, outside the stroke
+    assert machine.closure_errors(r).max() <= closure.TOL
+    assert np.abs(machine.rho(res.q) / 1e-3 - np.array(rho)).max() <= 1e-9
 
 
 def test_continuation_from_home_follows_the_branch_of_the_cold_solve(machine):

@@ -209,6 +209,9 @@ def _mutate(raw, path, mutation):
     return raw
 
 
+#: Mutations no key of a model file accepts: the model must be refused (exit 2), not merely end in a status.
+NEVER_VALID = ("nan", "inf", "-inf", "unknown key")
+
 _TMP = Path(tempfile.mkdtemp(prefix="verne_hostile_"))
 
 
@@ -241,7 +244,9 @@ def test_the_test_writer_reproduces_the_nominal_model():
     ),
 )
 def test_any_model_file_mutation_ends_in_a_status_never_a_traceback(capsys, path, mutation, command):
-    _check_mutated_model(capsys, path, mutation, command)
+    code = _check_mutated_model(capsys, path, mutation, command)
+    if mutation in NEVER_VALID:
+        assert code == 2, (path, mutation, command)
 
 
 @pytest.mark.parametrize("mutation", ["nan", "inf", "huge", "string", "unknown key"])

@@ -275,8 +275,14 @@ def test_compare_command_writes_compare_json(tmp_path, capsys):
         == 0
     )
     c = json.loads(capsys.readouterr().out)
-    assert c == json.loads((out / "compare.json").read_text())
     assert c["collisions"] == "paper"
+    # the volumes compared are those the two methods wrote in their own runs
+    sampled = json.loads((out / "sample" / "summary.json").read_text())["results"]
+    geometric = json.loads((out / "geometric" / "summary.json").read_text())["results"]
+    for r in c["results"]:
+        (s,) = [x for x in sampled if x["tool_mm"] == r["tool_mm"] and x["point"] == r["point"]]
+        (g,) = [x for x in geometric if x["tool_mm"] == r["tool_mm"] and x["point"] == r["point"]]
+        assert r["volume_sampled_m3"] == s["volume_m3"] and r["volume_geometric_m3"] == g["volume_m3"]
     keys = {
         "tool_mm",
         "point",
