@@ -23,7 +23,7 @@ def round_trip(machine, nominal):
     return x, y, z, alpha, rho, results
 
 
-def test_a_continuation_toward_a_fold_ends_in_bounded_steps(tmp_path):
+def test_a_continuation_toward_a_fold_ends_in_a_status_closed_when_ok(tmp_path):
     """On a machine at the plausibility bound of every deviation (10 mm, 5 deg)
     the home branch folds inside the stroke box; a continuation that creeps
     toward the fold used to halve its step after every success without end.
