@@ -35,10 +35,10 @@ from pathlib import Path
 import numpy as np
 
 from verne_mb import files
-from verne_mb.kinematics.rotations import housing_rotation, quaternion_from_matrix, rot_x, rot_y
 from verne_mb.model import bodies, numbers
 from verne_mb.model.machine import Machine
 from verne_mb.model.params import RODS
+from verne_mb.rotations import housing_rotation, quaternion_from_matrix, rot_x, rot_y
 
 _MM = 1e-3
 #: Position actuators: stiffness (N/m) and the sliders' damping (N s/m), about critical for a 100 kg load.
@@ -252,6 +252,6 @@ def output_path(model_path: str | Path, out_dir: str | Path | None = None) -> Pa
 def write(machine: Machine, out_dir: str | Path | None = None) -> Path:
     """Write ``<stem>.xml`` beside the machine's model file (or into ``out_dir``); returns its path."""
     path = output_path(machine.params.source or "verne.toml", out_dir)
-    files.prepare_directory(path.parent, "--out")
+    files.prepare_directory(path.parent, "out_dir")
     files.write_text(path, mjcf_text(machine, path.stem))
     return path

@@ -68,9 +68,9 @@ from pathlib import Path
 import numpy as np
 
 from verne_mb import files
-from verne_mb.kinematics.rotations import housing_rotation, rpy_from_matrix
 from verne_mb.model import bodies, numbers
 from verne_mb.model.params import RODS, Params
+from verne_mb.rotations import housing_rotation, rpy_from_matrix
 
 #: Actuated joints, in the order rho1, rho2, rho3.
 ACTUATED_JOINTS = ("rho1", "rho2", "rho3")
@@ -269,7 +269,7 @@ def write(params: Params, out_dir: str | Path | None = None) -> tuple[Path, Path
         The paths of the URDF and of the closure file.
     """
     urdf_path, closures_path = output_paths(params.source or "verne.toml", out_dir)
-    files.prepare_directory(urdf_path.parent, "--out")
+    files.prepare_directory(urdf_path.parent, "out_dir")
     files.write_text(urdf_path, urdf_text(params, urdf_path.stem))
     files.write_text(closures_path, closures_text(params, urdf_path.name))
     return urdf_path, closures_path

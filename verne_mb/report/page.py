@@ -16,7 +16,6 @@ from __future__ import annotations
 import datetime
 import html
 import importlib.metadata
-import shutil
 import subprocess
 import time
 from pathlib import Path
@@ -27,6 +26,7 @@ import verne_mb
 from verne_mb import files, ties
 from verne_mb.geometric import method as geometric
 from verne_mb.kinematics import closure
+from verne_mb.kinematics.status import Status
 from verne_mb.model import symbols
 from verne_mb.model import tolerances as tl
 from verne_mb.model.params import Params
@@ -284,7 +284,7 @@ def build(
             (:class:`verne_mb.model.tolerances.Tolerances`; default ``models/tolerances.toml``).
     """
     t0 = time.perf_counter()
-    out = files.prepare_directory(out_dir, "--out")
+    out = files.prepare_directory(out_dir, "out_dir")
     figs = out / "figures"
     figs.mkdir(exist_ok=True)
     runner = Runner(Path(cache_dir) if cache_dir is not None else out / ".cache", progress)
@@ -297,9 +297,9 @@ def build(
         # -- the stages: name, inputs, work, the stages read --------------------------------
         run_dirs = {}
         summaries = {}
-        code_sampling = code_digest("model", "kinematics", "verdict", "workspace")
+        code_sampling = code_digest("model", "kinematics", "verdict", "workspace", "rotations.py")
         # the geometric method (one process) runs beside the sampling (its workers)
-        code_geometric = code_digest("geometric", "kinematics/rotations.py", "model/params.py")
+        code_geometric = code_digest("geometric", "rotations.py", "figures.py", "model/params.py")
         geo_stage = Stage("geometric", {"model": model, "tools": tools, "code": code_geometric}, None)
         geo_dir = runner.directory(geo_stage)
         geo_stage.run = lambda prog: geometric.run(p, tools, geo_dir)
@@ -314,7 +314,9 @@ def build(
                 "tolerances": tol.as_dict() | {"source": None},
                 "step_mm": section.STEP_MM,
                 "machines": section.MACHINES,
-                "code": code_digest("model", "kinematics", "verdict", "workspace", "tolerance"),
+                "code": code_digest(
+                    "model", "kinematics", "verdict", "workspace", "tolerance", "rotations.py", "figures.py"
+                ),
             },
             None,
         )
@@ -384,7 +386,10 @@ def build(
         tables = _tables(comparisons, summaries)
         fig_stage = Stage(
             "figures",
-            {"step_mm": step_mm, "code": code_digest("report/figures.py", "report/page.py", "report/analysis.py")},
+            {
+                "step_mm": step_mm,
+                "code": code_digest("figures.py", "report/figures.py", "report/page.py", "report/analysis.py"),
+            },
             None,
             after=("compare", "margins", "slice_scan", "geometric"),
         )
@@ -432,11 +437,11 @@ def build(
         report["tolerances"] = {k: tolerance[k] for k in _TOLERANCE_KEYS if k in tolerance}
         files.write_json(out / "tolerance.json", _plain(tolerance))
         for name, _ in fig_list:
-            shutil.copyfile(fig_dir / name, figs / name)
+            files.copy(fig_dir / name, figs / name)
         tol_list = [(n, c) for n, c in _TOLERANCE_CAPTIONS.items() if (tol_dir / n).is_file()]
         for name, _ in tol_list:
-            shutil.copyfile(tol_dir / name, figs / name)
-        shutil.copyfile(view_dir / "viewer.html", out / "viewer.html")
+            files.copy(tol_dir / name, figs / name)
+        files.copy(view_dir / "viewer.html", out / "viewer.html")
         meshes = _copy_meshes(run_dirs["coal"], out / "meshes")
         for m in MODELS:
             files.write_json(out / f"compare_{m}.json", _plain(comparisons[m]))
@@ -487,7 +492,7 @@ def _usable_stages(runner: Runner, p, coal_dir, tools, checker):
     "largest_box", "largest_cube"}`` per tool length, in order.
     """
     halves = {"usable_a": tools[0::2], "usable_b": tools[1::2]}
-    code = code_digest("workspace/usable.py", "verdict", "kinematics")
+    code = code_digest("workspace/usable.py", "verdict", "kinematics", "rotations.py")
 
     def stage(name):
         subset = halves[name]
@@ -655,7 +660,7 @@ def _copy_geometric_figures(geo, geo_dir: Path, figs: Path):
         src = geo_dir / f
         if src.is_file():
             dst = figs / Path(f).name
-            shutil.copyfile(src, dst)
+            files.copy(src, dst)
             out.append((dst, _GEOMETRIC_CAPTIONS.get(dst.name, "A figure of the geometric method.")))
     return out
 
@@ -664,7 +669,7 @@ def _copy_meshes(run_dir: Path, dst: Path) -> list[str]:
     dst.mkdir(exist_ok=True)
     names = []
     for f in sorted((run_dir / "meshes").glob("*.stl")):
-        shutil.copyfile(f, dst / f.name)
+        files.copy(f, dst / f.name)
         names.append(f"meshes/{f.name}")
     return names
 
@@ -699,15 +704,6 @@ def _number(v, spec: str) -> str:
 
 def _hausdorff(v) -> str:
     return "n/a" if v is None else f"{v:.0f}"
-
-
-_STATUS_MEANINGS = {
-    "ok": "the closures hold in the working mode",
-    "out_of_stroke": "a slider outside its stroke (not solved)",
-    "unassemblable": "no working-mode closure reachable from home",
-    "singular": "the closures hold but the passive Jacobian is singular (sigma_min below 1e-6)",
-    "not_converged": "the solver did not decide within its step budget",
-}
 
 
 def _figure_tag(src: str, caption: str = "") -> str:
@@ -817,13 +813,13 @@ def _page(report: dict, tolerance_html: str = "") -> str:
     for m in MODELS:
         st = smp["statuses"][m]
         n = smp["samples"][m]
-        for s in ("ok", "out_of_stroke", "unassemblable", "singular", "not_converged"):
+        for s in Status:
             extra = ""
             if s == "unassemblable" and isinstance(st.get("unassemblable_by_reason"), dict):
                 extra = " (" + ", ".join(f"{k}: {v}" for k, v in st["unassemblable_by_reason"].items()) + ")"
             status_rows += (
                 f"<tr><td>{m}</td><td>{s}</td><td>{st.get(s, 0)} / {n}</td>"
-                f'<td class="text">{e(_STATUS_MEANINGS[s] + extra)}</td></tr>'
+                f'<td class="text">{e(s.meaning + extra)}</td></tr>'
             )
     steps = report["geometric"]["steps"]
     step_rows = "".join(f"<tr><td>{e(str(k))}</td><td>{e(_value(v))}</td></tr>" for k, v in steps.items())

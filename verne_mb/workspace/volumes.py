@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.interpolate import RegularGridInterpolator
@@ -33,11 +32,9 @@ from scipy.spatial import cKDTree
 
 from verne_mb.exceptions import InputError
 from verne_mb.kinematics import analytic, inverse
-from verne_mb.kinematics.rotations import z_axes_from_rpy
 from verne_mb.model.params import Params
-
-if TYPE_CHECKING:  # sampling imports this module; the plan is only read here
-    from verne_mb.workspace.sampling import Plan
+from verne_mb.rotations import z_axes_from_rpy
+from verne_mb.workspace.plan import Plan
 
 _MM = 1e-3
 
@@ -52,11 +49,13 @@ def check_voxel(voxel_mm: float) -> float:
     """Return ``voxel_mm`` if it is a usable voxel size, else raise.
 
     Raises:
-        InputError: not within [MIN_VOXEL_MM, MAX_VOXEL_MM] (the message names ``--voxel``).
+        InputError: not within [MIN_VOXEL_MM, MAX_VOXEL_MM] (the message names ``voxel_mm``).
     """
     if not MIN_VOXEL_MM <= voxel_mm <= MAX_VOXEL_MM:
         raise InputError(
-            f"--voxel: expected a voxel size from {MIN_VOXEL_MM:g} to {MAX_VOXEL_MM:g} mm, got {voxel_mm:g}"
+            f"expected a voxel size from {MIN_VOXEL_MM:g} to {MAX_VOXEL_MM:g} mm, got {voxel_mm:g}",
+            parameter="voxel_mm",
+            value=voxel_mm,
         )
     return float(voxel_mm)
 
