@@ -214,3 +214,28 @@ def test_snapshot_command(tmp_path, capsys, nominal):
     )
     assert cli.main(["snapshot", "--workspace", str(tmp_path), "--out", str(tmp_path / "y.html")]) == 2
     assert "--workspace" in capsys.readouterr().err
+
+
+@pytest.mark.crossmachine
+def test_two_snapshots_of_one_pose_are_the_same_file(tmp_path):
+    """meshcat names objects by uuid1 (the clock and the MAC address); the page replaces them by a counter's,
+    so a snapshot is the same file on every run and machine, and each object still finds its geometry."""
+    a, b = tmp_path / "a.html", tmp_path / "b.html"
+    assert cli.main(["snapshot", "--rho", "400", "420", "420", "--out", str(a)]) == 0
+    assert cli.main(["snapshot", "--rho", "400", "420", "420", "--out", str(b)]) == 0
+    assert a.read_bytes() == b.read_bytes()
+    rec = viewer.SceneRecorder()
+    obj = {
+        "type": "set_object",
+        "path": "/x",
+        "object": {
+            "object": {
+                "uuid": "1a891846-fadd-11ee-8000-0242ac120002",
+                "geometry": "48581032-fade-11ee-8000-0242ac120002",
+            },
+            "geometries": [{"uuid": "48581032-fade-11ee-8000-0242ac120002"}],
+        },
+    }
+    stable = rec._stable(obj)
+    assert stable["object"]["object"]["geometry"] == stable["object"]["geometries"][0]["uuid"]
+    assert stable["object"]["object"]["uuid"] != stable["object"]["object"]["geometry"]

@@ -57,3 +57,37 @@ def argbest(
     with np.errstate(invalid="ignore"):  # inf - inf at an infinite best
         tied = np.flatnonzero(finite & ((v == best) | (gap <= atol + rtol * abs(best))))
     return int(min(tied, key=key)) if key is not None else int(tied[0])
+
+
+def ranked(values: Sequence[float] | np.ndarray, *, largest: bool = False, rtol: float = RELATIVE_TIE) -> np.ndarray:
+    """Indices that order ``values`` (smallest first, or ``largest`` first), ties broken by index.
+
+    Values that differ by less than ``rtol`` times the largest magnitude tie
+    (the machine's symmetries make many figures equal but for their last
+    bits); among tied values the lower index comes first, on every machine.
+
+    Returns:
+        The permutation (N,) of indices, as :func:`numpy.argsort` would give
+        without noise.
+    """
+    v = np.asarray(values, dtype=float)
+    if v.size == 0:
+        return np.zeros(0, dtype=int)
+    scale = float(np.nanmax(np.abs(v))) if np.isfinite(v).any() else 0.0
+    quantum = rtol * scale if scale > 0 else 1.0
+    with np.errstate(invalid="ignore"):
+        level = np.round(v / quantum)
+    level = np.where(np.isnan(level), np.inf, -level if largest else level)
+    return np.lexsort((np.arange(v.size), level))
+
+
+def sign(values: np.ndarray, *, rtol: float = RELATIVE_TIE) -> np.ndarray:
+    """``np.sign`` with noise read as zero: entries below ``rtol`` times the largest magnitude give 0.
+
+    A sensitivity that is zero by symmetry comes out as +-1e-17 and would
+    pick either sign by noise; a corner deviation then leaves that
+    parameter at its nominal value, as it does for an exact zero.
+    """
+    v = np.asarray(values, dtype=float)
+    floor = rtol * float(np.max(np.abs(v))) if v.size else 0.0
+    return np.where(np.abs(v) <= floor, 0.0, np.sign(v))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from verne_mb import ties
 from verne_mb.cli.options import add_strokes
 from verne_mb.cli.output import EXIT_NOT_COMPUTED, EXIT_OK, emit, load_machine, num
 
@@ -41,7 +42,7 @@ def run(args) -> int:
         )
         lines.append("largest sensitivities per output (output unit per mm, or per deg for guideways):")
         for row, output in zip(S, sensitivity.OUTPUTS):
-            top = np.argsort(-np.abs(row))[:4]
+            top = ties.ranked(np.abs(row), largest=True)[:4]  # symmetric parameters tie: by index
             terms = "   ".join(f"{PARAMETERS[k]} {num(row[k], '+.4g')} /{PARAMETER_UNITS[k]}" for k in top)
             lines.append(f"  {output:<10} {terms}")
         lines.append("(--json gives the full 6 x 48 matrix)")

@@ -96,6 +96,21 @@ MAX_DEVIATION_DEG = 5.0
 NOMINAL_MODEL = Path(__file__).resolve().parents[2] / "models" / "verne.toml"
 
 
+def shown_path(path) -> str | None:
+    """A model file's path as outputs write it (None stays None).
+
+    Relative to the project's root when inside it, so the same text wherever
+    the project is checked out; else as given.
+    """
+    if path is None:
+        return None
+    root = NOMINAL_MODEL.parents[1]
+    try:
+        return str(Path(path).resolve().relative_to(root))
+    except ValueError:
+        return str(path)
+
+
 def deviation_bound(key: str) -> tuple[float, str, int]:
     """The plausibility bound of a ``[deviations]`` key.
 

@@ -663,7 +663,7 @@ def compare_runs(
                         "only_geometric": len(pts["only_g"]),
                         "sampled_poses": pts["sampled"],
                         "geometric_points": pts["geometric"],
-                        "causes": dict(causes),
+                        "causes": dict(sorted(causes.items(), key=lambda kv: (-kv[1], kv[0]))),
                         "voxel_mm": VOXEL_MM,
                         **{k: v for k, v in g.items() if k not in ("iou", "hausdorff_mm")},
                     }

@@ -16,6 +16,7 @@ from __future__ import annotations
 import datetime
 import html
 import importlib.metadata
+import os
 import subprocess
 import time
 from pathlib import Path
@@ -252,8 +253,15 @@ def provenance() -> dict:
             versions[name] = importlib.metadata.version(name)
         except importlib.metadata.PackageNotFoundError:
             versions[name] = "not installed"
+    # SOURCE_DATE_EPOCH (the reproducible-builds convention): a fixed date, so two runs write the same page
+    epoch = os.environ.get("SOURCE_DATE_EPOCH", "")
+    when = (
+        datetime.datetime.fromtimestamp(int(epoch), datetime.UTC)
+        if epoch.isdigit()
+        else datetime.datetime.now(datetime.UTC)
+    )
     return {
-        "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "date": when.strftime("%Y-%m-%d %H:%M UTC"),
         "commit": (commit + (" (with local changes)" if dirty else "")) if commit else "unknown (not a git checkout)",
         "versions": versions,
     }

@@ -21,6 +21,8 @@ import base64
 import html
 import json
 import math
+import re
+import uuid
 from pathlib import Path
 
 import coal
@@ -63,6 +65,9 @@ COLOURS = {
 }
 
 
+_UUID = re.compile(r"[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}")
+
+
 class SceneRecorder:
     """A meshcat window that records drawing commands into a scene tree.
 
@@ -73,10 +78,27 @@ class SceneRecorder:
 
     def __init__(self):
         self.tree = SceneTree()
+        self._uuids: dict[str, str] = {}
+
+    def _stable(self, value):
+        """``value`` with meshcat's uuids (``uuid1``: the time and the MAC address) replaced by a counter's.
+
+        The same uuid maps to the same replacement, so an object still names its geometry and material; the
+        page is then the same file on every run and machine.
+        """
+        if isinstance(value, dict):
+            return {k: self._stable(v) for k, v in value.items()}
+        if isinstance(value, list):
+            return [self._stable(v) for v in value]
+        if isinstance(value, str) and _UUID.fullmatch(value):
+            if value not in self._uuids:
+                self._uuids[value] = str(uuid.UUID(int=len(self._uuids) + 1))
+            return self._uuids[value]
+        return value
 
     def send(self, command) -> None:
         """Record one meshcat command (what a server would forward to its viewers)."""
-        data = command.lower()
+        data = self._stable(command.lower())
         kind = data["type"]
         path = [part for part in data["path"].split("/") if part]
         packed = umsgpack.packb(data)

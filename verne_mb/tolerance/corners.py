@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from verne_mb import ties
 from verne_mb.exceptions import ModelFileError
 from verne_mb.kinematics import closure
 from verne_mb.kinematics.sensitivity import OUTPUTS
@@ -33,13 +34,13 @@ def position_corner(S: np.ndarray, bounds: np.ndarray, iterations: int = 20) -> 
     Sx = S[:3]
     best = None
     for axis in range(3):
-        delta = bounds * np.sign(Sx[axis])
+        delta = bounds * ties.sign(Sx[axis])
         for _ in range(iterations):
             v = Sx @ delta
             norm = np.linalg.norm(v)
             if norm == 0.0:
                 break
-            new = bounds * np.sign(Sx.T @ (v / norm))
+            new = bounds * ties.sign(Sx.T @ (v / norm))
             if np.array_equal(new, delta):
                 break
             delta = new
@@ -52,7 +53,7 @@ def corner(S: np.ndarray, bounds: np.ndarray, quantity: str) -> np.ndarray:
     """The corner deviation (48,) the linear model gives for ``quantity`` at a pose of sensitivity S (6, 48)."""
     if quantity == "position_mm":
         return position_corner(S, bounds)
-    return bounds * np.sign(S[OUTPUTS.index(quantity)])
+    return bounds * ties.sign(S[OUTPUTS.index(quantity)])
 
 
 def linear_value(S: np.ndarray, delta: np.ndarray, quantity: str) -> float:
@@ -107,7 +108,7 @@ def check(base: params.Params, machine, samples, bounds: np.ndarray, wc: np.ndar
     out = {}
     for i, q in enumerate(QUANTITIES):
         rows = []
-        for n in np.argsort(-wc[:, i], kind="stable")[:n_poses]:
+        for n in ties.ranked(wc[:, i], largest=True)[:n_poses]:  # z shifts tie exactly: by sample index
             S = samples.S[n]
             delta = corner(S, bounds, q)
             lin = abs(linear_value(S, delta, q))
@@ -154,7 +155,7 @@ def linearity(base: params.Params, machine, samples, bounds: np.ndarray) -> list
         one ``{"sigma_min", "quantile", "rho_mm", "scales": [{"scale", "linear_mm", "exact_mm", "ratio",
         "plausible"}]}`` per pose.
     """
-    order = np.argsort(samples.sigma_min, kind="stable")
+    order = ties.ranked(samples.sigma_min)
     own = tl.deviation_vector(base.deviations)
     out = []
     for quantile in LINEARITY_QUANTILES:

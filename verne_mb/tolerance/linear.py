@@ -102,7 +102,7 @@ def ranking(samples: Samples, bounds: np.ndarray, top: int = 10) -> dict:
     }
     ranked = {}
     for i, q in enumerate(QUANTITIES):
-        order = np.argsort(-cmax[i], kind="stable")[:top]
+        order = ties.ranked(cmax[i], largest=True)[:top]  # mirror-symmetric parameters tie: by index
         ranked[q] = [
             {
                 "parameter": PARAMETERS[k],
@@ -141,7 +141,8 @@ def where_largest(p: Params, samples: Samples, wc: np.ndarray) -> dict:
         stroke_gap = float(min((rho - p.rho_min).min(), (p.rho_max - rho).min()))
         alpha = float(samples.pose[n, 3])
         sigma = float(samples.sigma_min[n])
-        percentile = float(100.0 * np.searchsorted(sig_sorted, sigma, side="right") / len(sig_sorted))
+        # sigma_min ties along (1, 1, 1) lines of the grid (a pure z shift): count the ties in, within the tolerance
+        percentile = float(100.0 * np.sum(sig_sorted <= sigma * (1 + ties.RELATIVE_TIE)) / len(sig_sorted))
         margin = float(samples.joint_margin_deg[n])
         # relative closeness in [0, 1]: 0 on the singularity / boundary itself
         closeness = {

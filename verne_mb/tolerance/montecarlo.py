@@ -57,9 +57,21 @@ class MachineSpec:
     out: str
 
 
+def _canonical(value):
+    """``value`` with every float rounded to 12 significant digits (for digests that hold across machines)."""
+    if isinstance(value, float):
+        return float(f"{value:.12g}")
+    if isinstance(value, dict):
+        return {k: _canonical(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_canonical(v) for v in value]
+    return value
+
+
 def machine_dir(root: Path, name: str, raw: dict) -> Path:
     """The run directory of a machine: its name and a digest of its model, so that other draws never reuse it."""
-    digest = hashlib.sha256(json.dumps(raw, sort_keys=True).encode()).hexdigest()[:10]
+    # floats at 12 significant digits: bounds that differ in their last bits on another machine name the same folder
+    digest = hashlib.sha256(json.dumps(_canonical(raw), sort_keys=True).encode()).hexdigest()[:10]
     return root / f"{name}_{digest}"
 
 

@@ -13,6 +13,7 @@ import html as _html
 from collections.abc import Callable
 from pathlib import Path
 
+from verne_mb import ties
 from verne_mb.exceptions import InputError
 from verne_mb.model import tolerances as tl
 from verne_mb.model.params import Params
@@ -169,7 +170,8 @@ def html(result: dict, out_dir, img: Callable[[Path], str], source: str = "model
         + f" and by {len(mc['machines'])} machines drawn from them: {mc['exceeding_a_target']} exceed a target.</p>",
         "<table><tr><th>parameter</th><th>synthesised bound</th><th>tolerance file</th></tr>",
     ]
-    for k in sorted(syn["bounds"], key=lambda k: syn["bounds"][k])[:12]:
+    names = list(syn["bounds"])
+    for k in [names[i] for i in ties.ranked([syn["bounds"][n] for n in names])[:12]]:
         unit = "deg" if k.startswith("guideway") else "mm"
         parts.append(f"<tr><td>{k}</td><td>{syn['bounds'][k]:.3g} {unit}</td><td>{bounds[k]:g} {unit}</td></tr>")
     parts.append("</table><p>(the twelve tightest; every bound in <code>tolerance.json</code> beside this page)</p>")

@@ -25,6 +25,7 @@ import math
 import numpy as np
 from scipy.optimize import minimize
 
+from verne_mb import ties
 from verne_mb.model.tolerances import PARAMETER_LIMITS
 from verne_mb.tolerance import corners
 from verne_mb.tolerance.linear import QUANTITIES, contributions
@@ -123,7 +124,7 @@ def synthesize(S: np.ndarray, cost: np.ndarray, targets: dict | None = None, max
         excess = lhs / b - 1.0
         added = 0
         for j in range(m):
-            for n in np.argsort(-excess[:, j])[:8]:
+            for n in ties.ranked(excess[:, j], largest=True)[:8]:
                 if excess[n, j] > 1e-9 and (n, j) not in rows:
                     rows.add((int(n), j))
                     added += 1

@@ -284,7 +284,7 @@ def run(
         if jobs:
             _compute_on_dask(jobs, scheduler, cluster_size, done, total, progress)
         result = {
-            "base_model": base.source,
+            "base_model": params.shown_path(base.source),
             "swept": {k: v for k, v in swept},
             "collisions": collisions,
             "plan": plan.describe(),
