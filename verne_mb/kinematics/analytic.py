@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from verne_mb.kinematics import newton
 from verne_mb.model.params import RODS, Params
 
 
@@ -33,20 +34,138 @@ def alpha_rad_of_xy(x, y, p: Params, iterations: int = 45):
     2b; equivalently Eq. 5 with the sign rule of Eq. 15): the root of
     ``h(a) = 2 R1 sin a - sqrt(Q - (y + k)^2) + sqrt(Q - (y - k)^2)``,
     ``k = R1 cos a - r1``, ``Q = L1^2 - (x + D1 - d1)^2``, taken between 0 and
-    ``-sign(y) alpha1`` (Eq. 16), by bisection, then polished by Newton.
-    Near the reach of leg I there can be two such roots (the paper's
-    uniqueness holds inside the workspace); this returns the one of
-    smallest |alpha|.
+    ``-sign(y) alpha1`` (Eq. 16). Near the reach of leg I there can be two
+    such roots (the paper's uniqueness holds inside the workspace); this
+    returns the one of smallest |alpha|.
+
+    The root is found by batch Newton steps on ``h`` (:mod:`verne_mb.kinematics.newton`)
+    from the small-angle seed of Eq. 6, and is certified the only one in
+    the bracket: every root of ``h`` is a root of the cubic in ``cos a`` of
+    Eq. 6 (``(y^2 + R1^2 sin^2 a) m = Q R1^2 sin^2 a``,
+    ``m = R1^2 + r1^2 - 2 R1 r1 cos a``), whose two other roots follow by
+    deflation. Positions where Newton does not converge or the cubic has
+    another root in the bracket are solved by a scan of 32 steps, a
+    bisection of ``iterations`` steps and a Newton polish
+    (:func:`_alpha_rad_bracketed`): the same root either way, the cost that
+    of the few positions that need it.
+
+    Args:
+        x: P x, mm (broadcast with y).
+        y: P y, mm.
+        p: the model (its nominal geometry).
+        iterations: bisection steps of the bracketed fallback.
 
     Returns:
         (alpha, valid): alpha in rad (exactly 0 where y = 0) and a mask of
         the positions where such a root exists.
     """
-    with np.errstate(over="ignore", invalid="ignore"):  # huge x, y: no root, not a warning
-        return _alpha_rad_of_xy(x, y, p, iterations)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # huge x, y: no root, not a warning
+        x, y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+        shape = x.shape
+        x, y = x.ravel(), y.ravel()
+        a, valid, sure = _alpha_rad_newton(x, np.abs(y), p)
+        rest = np.flatnonzero(~sure)
+        if len(rest):
+            a_rest, valid_rest = _alpha_rad_bracketed(x[rest], y[rest], p, iterations)
+            a[rest], valid[rest] = np.abs(a_rest), valid_rest
+        alpha = np.where(y > 0, -a, a)
+        alpha = np.where(y == 0, 0.0, alpha)
+        return alpha.reshape(shape), valid.reshape(shape)
 
 
-def _alpha_rad_of_xy(x, y, p: Params, iterations: int):
+def _leg_one(p: Params, x, ay):
+    """Q (mm^2), the lower end a_lo of the bracket (rad) and the mask of positions where leg I can close."""
+    X = x + p.D1 - p.d1
+    Q = p.L1**2 - X**2
+    alpha1 = np.arccos(p.r1 / p.R1)
+    sq = np.sqrt(np.maximum(Q, 0.0))
+    k_max = sq - ay
+    cos_lo = np.clip((k_max + p.r1) / p.R1, -1.0, 1.0)
+    a_lo = np.where(k_max >= p.R1 - p.r1, 0.0, np.arccos(cos_lo))
+    valid = (Q > 0) & (k_max > 0) & (a_lo < alpha1)
+    return Q, np.where(valid, a_lo, 0.0), valid
+
+
+def _h(p: Params, a, ay, Q):
+    """h(a) of :func:`alpha_rad_of_xy` (mm) for |y| = ay >= 0, with dh/da (mm/rad) and dh/dy (1)."""
+    c, s = np.cos(a), np.sin(a)
+    k = p.R1 * c - p.r1
+    s1 = np.sqrt(np.maximum(Q - (ay + k) ** 2, 0.0))
+    s2 = np.sqrt(np.maximum(Q - (ay - k) ** 2, 0.0))
+    dk = -p.R1 * s
+    h = -2.0 * p.R1 * s - s1 + s2
+    dh_da = -2.0 * p.R1 * c + (ay + k) * dk / s1 + (ay - k) * dk / s2
+    dh_dy = (ay + k) / s1 - (ay - k) / s2
+    return h, dh_da, dh_dy
+
+
+def _seed(p: Params, ay, Q):
+    """Small-angle seed of |alpha| (rad): Eq. 6 with m at alpha = 0, ``sin^2 a = y^2 m / (R1^2 (Q - m))``."""
+    m0 = (p.R1 - p.r1) ** 2
+    s2 = ay**2 * m0 / (p.R1**2 * np.maximum(Q - m0, 1e-300))
+    return np.arcsin(np.sqrt(np.clip(s2, 0.0, 1.0)))
+
+
+def _only_root(p: Params, a, ay, Q, a_lo):
+    """True where ``a`` is the only root of h in [a_lo, alpha1] (see :func:`alpha_rad_of_xy`).
+
+    Every root of h is a root of the cubic of Eq. 6 in ``cos a``; deflated
+    by ``cos a``, its other two roots come from a quadratic. One of them in
+    the bracket is another root of h unless h is clearly not zero there
+    (a root of the other branch, ``z - rho1 < R1 sin a``, which h does not have).
+    """
+    A, B = p.R1**2 + p.r1**2, 2.0 * p.R1 * p.r1
+    c3, c2, c1 = -(p.R1**2) * B, -(p.R1**2) * (Q - A), B * (p.R1**2 + ay**2)
+    c = np.cos(a)
+    q2 = np.full_like(c, c3)
+    q1 = c2 + c * q2
+    q0 = c1 + c * q1
+    disc = q1**2 - 4.0 * q2 * q0
+    root = np.sqrt(np.maximum(disc, 0.0))
+    lo_c, hi_c = p.r1 / p.R1, np.cos(a_lo)
+    eps = 1e-9
+    clear = np.ones_like(c, dtype=bool)
+    for r in ((-q1 + root) / (2.0 * q2), (-q1 - root) / (2.0 * q2)):
+        inside = (disc >= 0.0) & (r >= lo_c - eps) & (r <= hi_c + eps)
+        if inside.any():
+            a_r = np.arccos(np.clip(r[inside], lo_c, 1.0))
+            h_r = _h(p, a_r, ay[inside], Q[inside])[0]
+            other = np.zeros_like(clear)
+            other[inside] = ~(np.abs(h_r) > 1e-6)  # NaN counts as another root: not certified
+            clear &= ~other
+    return clear
+
+
+def _alpha_rad_newton(x, ay, p: Params):
+    """|alpha| (rad) by batch Newton on h, its validity, and where it is certified (see alpha_rad_of_xy)."""
+    Q, a_lo, valid = _leg_one(p, x, ay)
+    alpha1 = np.arccos(p.r1 / p.R1)
+    h_lo = _h(p, a_lo, ay, Q)[0]
+    valid &= (h_lo >= 0.0) | (ay == 0.0)
+    a = np.zeros_like(x)
+    sure = ~valid | (ay == 0.0)
+    go = np.flatnonzero(~sure)
+    if len(go):
+        Qg, ayg, log = Q[go], ay[go], a_lo[go]
+
+        def residual(v, i):
+            h, dh, _ = _h(p, v[:, 0], ayg[i], Qg[i])
+            return h[:, None], dh[:, None, None]
+
+        def project(v, i):
+            return np.clip(v, log[i, None], alpha1)
+
+        seed = np.clip(_seed(p, ayg, Qg), log, alpha1)
+        res = newton.solve(residual, seed[:, None], ftol=1e-12, accept=1e-9, xtol=1e-15, project=project)
+        ag = res.x[:, 0]
+        ok = res.converged & (ag > log) & (ag < alpha1) & _only_root(p, ag, ayg, Qg, log)
+        a[go] = ag
+        sure[go] = ok
+    return a, valid, sure
+
+
+def _alpha_rad_bracketed(x, y, p: Params, iterations: int):
+    """Alpha (rad) and validity by a scan, bisection and Newton polish: the bracketed fallback of alpha_rad_of_xy."""
     x, y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
     X = x + p.D1 - p.d1
     Q = p.L1**2 - X**2
@@ -341,32 +460,133 @@ FIXED_POINT_TOL_MM = 1e-10
 def platform_of_tool_tip(U_mm, d_pu_mm: float, p: Params, iterations: int = 60):
     """The platform centre P of tool-tip points U: Eq. 17 solved for P.
 
-    alpha depends on P's x and y only (Eq. 5) and P_x = U_x, so
-    ``P_y = U_y + d_pu sin(alpha(P_x, P_y))`` is a fixed point in P_y (a
-    contraction: d_pu |d alpha / d y| is far below 1 on this machine), then
-    ``P_z = U_z - d_pu cos(alpha)``. This is the one place that maps a tool
-    tip back to P.
+    alpha depends on P's x and y only (Eq. 5) and P_x = U_x, P_y = U_y + d_pu
+    sin(alpha), so with ``a = |alpha|`` (``sign(P_y) = sign(U_y) = -sign(alpha)``,
+    Eq. 15) ``|P_y| = |U_y| - d_pu sin a`` and the closure of leg I
+    (``h`` of :func:`alpha_rad_of_xy`) is one equation in ``a``, solved by
+    batch Newton steps (:mod:`verne_mb.kinematics.newton`) from the
+    small-angle seed at ``|P_y| = |U_y|``; then ``P_z = U_z - d_pu cos(alpha)``.
+    Each root is certified as :func:`alpha_rad_of_xy` certifies its own (the
+    only root of the bracket at the P found); the points where it is not
+    are solved by the fixed point ``P_y = U_y + d_pu sin(alpha(P_x, P_y))``
+    (a contraction: d_pu |d alpha / d y| is far below 1 on this machine) of
+    :func:`_platform_of_tool_tip_fixed_point`. This is the one place that
+    maps a tool tip back to P.
 
     Args:
         U_mm: tool-tip points (N, 3), mm, world frame.
         d_pu_mm: distance P to tool tip along the platform z axis,
             ``l_p1 + l_u``, mm.
-        p: the model.
-        iterations: fixed-point iterations at most; they stop once no P_y
-            moves by more than :data:`FIXED_POINT_TOL_MM`.
+        p: the model (its nominal geometry).
+        iterations: fixed-point iterations at most of the fallback; they
+            stop once no P_y moves by more than :data:`FIXED_POINT_TOL_MM`.
 
     Returns:
         (P, alpha_deg, valid): P (N, 3) in mm, the tilt in degrees, and a mask
         of the points where leg I closes (NaN elsewhere).
     """
     U = np.asarray(U_mm, dtype=float).reshape(-1, 3)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        P, alpha, valid, sure = _platform_of_tool_tip_newton(U, float(d_pu_mm), p)
+        rest = np.flatnonzero(~sure)
+        if len(rest):
+            P[rest], alpha[rest], valid[rest] = _platform_of_tool_tip_fixed_point(U[rest], d_pu_mm, p, iterations)
+    P[~valid] = np.nan
+    return P, np.where(valid, np.degrees(alpha), np.nan), valid
+
+
+def _platform_of_tool_tip_newton(U, d: float, p: Params):
+    """P (N, 3) mm, alpha (rad), validity, and where certified: the Newton path of platform_of_tool_tip."""
+    N = len(U)
+    x, sy = U[:, 0], np.sign(U[:, 1])
+    uy = np.abs(U[:, 1])
+    alpha1 = np.arccos(p.r1 / p.R1)
+    P = np.full((N, 3), np.nan)
+    alpha = np.full(N, np.nan)
+    valid = np.zeros(N, dtype=bool)
+    sure = np.zeros(N, dtype=bool)
+    finite = np.all(np.isfinite(U), axis=1)
+    flat = finite & (uy == 0.0)  # alpha = 0, P_y = 0: decided by the validity at y = 0 alone
+    if flat.any():
+        valid[flat] = _leg_one(p, x[flat], 0.0 * x[flat])[2]
+        alpha[flat] = 0.0
+        P[flat] = np.c_[x[flat], 0.0 * x[flat], U[flat, 2] - d]
+        sure[flat] = True
+    go = np.flatnonzero(finite & (uy > 0.0))
+    if not len(go):
+        return P, alpha, valid, sure
+    xg, ug = x[go], uy[go]
+    Qg = _leg_one(p, xg, ug)[0]
+
+    def residual(v, i):
+        a = v[:, 0]
+        h, dh_da, dh_dy = _h(p, a, ug[i] - d * np.sin(a), Qg[i])
+        return h[:, None], (dh_da - dh_dy * d * np.cos(a))[:, None, None]
+
+    def project(v, i):
+        return np.clip(v, 0.0, alpha1)
+
+    seed = np.clip(_seed(p, ug, Qg), 0.0, alpha1)
+    res = newton.solve(residual, seed[:, None], ftol=1e-12, accept=1e-9, xtol=1e-15, project=project)
+    a = res.x[:, 0]
+    v = ug - d * np.sin(a)
+    Q, a_lo, ok = _leg_one(p, xg, v)
+    ok &= _h(p, a_lo, v, Q)[0] >= 0.0
+    ok &= res.converged & (v > 0.0) & (a > a_lo) & (a < alpha1) & _only_root(p, a, v, Q, a_lo)
+    sure[go], valid[go] = ok, ok
+    alpha[go] = -sy[go] * a
+    P[go] = np.c_[xg, sy[go] * v, U[go, 2] - d * np.cos(a)]
+    return P, alpha, valid, sure
+
+
+def ik_of_tool_tip(U_mm, d_pu_mm: float, p: Params):
+    """Inverse kinematics of tool-tip points on the ideal machine: Eq. 17 solved for P, then the closed form.
+
+    :func:`platform_of_tool_tip` then :func:`rho_of_pose` at its alpha (which
+    is :func:`ik`'s alpha at that P: the same certified root), so the leg-I
+    closure is solved once.
+
+    Args:
+        U_mm: tool-tip points (N, 3), mm, world frame.
+        d_pu_mm: distance P to tool tip along the platform z axis, mm (0: U is P).
+        p: the model (its nominal geometry).
+
+    Returns:
+        (rho, alpha_deg, P, valid): strokes (N, 3) mm, tilt (N,) degrees,
+        P (N, 3) mm (NaN where not valid) and the mask of points reachable in
+        the working mode, as :func:`ik` (strokes not checked).
+    """
+    U = np.asarray(U_mm, dtype=float).reshape(-1, 3)
+    if d_pu_mm:
+        P, alpha_deg, valid = platform_of_tool_tip(U, d_pu_mm, p)
+        rho = rho_of_pose(P[:, 0], P[:, 1], P[:, 2], np.radians(alpha_deg), p)
+        valid &= np.all(np.isfinite(rho), axis=-1)
+        rho = np.where(valid[:, None], rho, np.nan)
+        alpha_deg = np.where(valid, alpha_deg, np.nan)
+    else:
+        P = U.copy()
+        rho, alpha_deg, valid = ik(U[:, 0], U[:, 1], U[:, 2], p)
+    P[~valid] = np.nan
+    return rho, alpha_deg, P, valid
+
+
+#: Largest miss of Eq. 17 (mm) of a fallback fixed point still counted a solution: where the fixed point does not
+#: contract (near the reach of leg I) its last iterate can be far from any P of the tool tip.
+FIXED_POINT_MISS_MM = 1e-6
+
+
+def _platform_of_tool_tip_fixed_point(U, d_pu_mm: float, p: Params, iterations: int):
+    """P (N, 3) mm, alpha (rad) and validity by the fixed point in P_y: the fallback of platform_of_tool_tip.
+
+    The bracketed alpha (:func:`_alpha_rad_bracketed`) at every step; an end
+    point that misses Eq. 17 by more than :data:`FIXED_POINT_MISS_MM` is not valid.
+    """
     Py = U[:, 1].copy()
     for _ in range(iterations):
-        alpha, _ = alpha_rad_of_xy(U[:, 0], Py, p)
+        alpha, _ = _alpha_rad_bracketed(U[:, 0], Py, p, 45)
         Py, before = U[:, 1] + d_pu_mm * np.sin(alpha), Py
         if not np.any(np.abs(Py - before) > FIXED_POINT_TOL_MM):  # converged (NaN rows aside)
             break
-    alpha, valid = alpha_rad_of_xy(U[:, 0], Py, p)
-    P = np.c_[U[:, 0], Py, U[:, 2] - d_pu_mm * np.cos(alpha)]
-    P[~valid] = np.nan
-    return P, np.where(valid, np.degrees(alpha), np.nan), valid
+    alpha, valid = _alpha_rad_bracketed(U[:, 0], Py, p, 45)
+    valid &= np.abs(U[:, 1] + d_pu_mm * np.sin(alpha) - Py) <= FIXED_POINT_MISS_MM
+    return np.c_[U[:, 0], Py, U[:, 2] - d_pu_mm * np.cos(alpha)], alpha, valid

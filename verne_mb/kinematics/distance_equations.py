@@ -11,7 +11,9 @@ Six equations in nine numbers (P, the three angles, the three strokes):
 :func:`solve_pose` finds the pose for given strokes (forward kinematics),
 :func:`solve_strokes` the strokes and the rotation for a given P or tool tip
 (inverse kinematics). Both are Newton's method vectorised over N samples in
-numpy, started from the paper's closed form of the ideal machine.
+numpy (the batch Newton of :mod:`verne_mb.kinematics.newton`: each sample
+leaves the batch once converged), started from the paper's closed form of
+the ideal machine.
 
 These are fast predictors and task-space maps, not a decision: every pose
 that counts is accepted by the multibody model's closure residual. Lengths
@@ -22,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from verne_mb.kinematics import analytic
+from verne_mb.kinematics import analytic, newton
 from verne_mb.kinematics.closure import working_mode
 from verne_mb.model.params import RODS, Params
 
@@ -47,74 +49,138 @@ class Geometry:
         self.L = np.array([p.rod_length_built(r) for r in RODS])
 
 
+#: Per model (by identity): the model, its per-element geometry and its ideal machine, built once.
+_GEOMETRIES: dict[int, tuple[Params, Geometry, Params]] = {}
+
+
+def _geometry(p: Params) -> tuple[Geometry, Params]:
+    """The :class:`Geometry` and the ideal machine of ``p``, cached (models are immutable)."""
+    hit = _GEOMETRIES.get(id(p))
+    if hit is None or hit[0] is not p:
+        if len(_GEOMETRIES) >= 16:
+            _GEOMETRIES.clear()
+        hit = _GEOMETRIES[id(p)] = (p, Geometry(p), p.ideal())
+    return hit[1], hit[2]
+
+
 def _rotation(angles):
-    """R = Rz(c) Ry(b) Rx(a) (N, 3, 3) and its derivatives by a, b, c (3, N, 3, 3); angles (N, 3) rad."""
-    a, b, c = angles[:, 0], angles[:, 1], angles[:, 2]
-    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
-    N = len(a)
-    o, z = np.ones(N), np.zeros(N)
+    """R = Rz(c) Ry(b) Rx(a) (N, 3, 3) and the world axes (N, 3, 3) of its three angles; angles (N, 3) rad.
 
-    def mat(rows):
-        return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
-
-    Rx = mat([[o, z, z], [z, ca, -sa], [z, sa, ca]])
-    Ry = mat([[cb, z, sb], [z, o, z], [-sb, z, cb]])
-    Rz = mat([[cc, -sc, z], [sc, cc, z], [z, z, o]])
-    dRx = mat([[z, z, z], [z, -sa, -ca], [z, ca, -sa]])
-    dRy = mat([[-sb, z, cb], [z, z, z], [-cb, z, -sb]])
-    dRz = mat([[-sc, -cc, z], [cc, -sc, z], [z, z, z]])
-    R = Rz @ Ry @ Rx
-    return R, np.stack([Rz @ Ry @ dRx, Rz @ dRy @ Rx, dRz @ Ry @ Rx])
+    ``dR / d theta_t = [w_t]x R`` with ``w_a = R e_x``, ``w_b = Rz e_y``,
+    ``w_c = e_z`` (row t of the second array).
+    """
+    ca, cb, cc = np.cos(angles).T
+    sa, sb, sc = np.sin(angles).T
+    N = len(angles)
+    R = np.empty((N, 3, 3))
+    R[:, 0, 0], R[:, 0, 1], R[:, 0, 2] = cc * cb, cc * sb * sa - sc * ca, cc * sb * ca + sc * sa
+    R[:, 1, 0], R[:, 1, 1], R[:, 1, 2] = sc * cb, sc * sb * sa + cc * ca, sc * sb * ca - cc * sa
+    R[:, 2, 0], R[:, 2, 1], R[:, 2, 2] = -sb, cb * sa, cb * ca
+    W = np.zeros((N, 3, 3))
+    W[:, 0] = R[:, :, 0]
+    W[:, 1, 0], W[:, 1, 1] = -sc, cc
+    W[:, 2, 2] = 1.0
+    return R, W
 
 
 def _residual(g: Geometry, P, angles, rho, d_pu):
-    """D (N, 6, 3) = B - A of every rod, f (N, 6), R and dR, for P the point at distance d_pu below the platform."""
-    R, dR = _rotation(angles)
-    Pp = P - d_pu * R[:, :, 2]  # the platform origin of a point d_pu along the platform z axis
-    B = Pp[:, None, :] + np.einsum("nij,kj->nki", R, g.b)
-    A = g.A0[None] + rho[:, _SLIDER, None] * g.u[None]
-    d = B - A
-    f = np.einsum("nki,nki->nk", d, d) - g.L**2
-    return d, f, R, dR
+    """Rod vectors D = B - A (N, 3, 6) (components first), f (N, 6) mm^2, R, the angles' axes W and the levers.
+
+    P is the point at distance d_pu below the platform origin along its z
+    axis, mm; the levers (N, 3, 6) are ``B_ij - P = R (b_ij - d_pu e_z)``, mm.
+    """
+    R, W = _rotation(angles)
+    lever = R @ (g.b.T - np.array([[0.0], [0.0], [d_pu]]))
+    d = lever + (P[:, :, None] - g.A0.T[None])
+    d -= rho[:, _SLIDER][:, None, :] * g.u.T[None]
+    f = np.einsum("nik,nik->nk", d, d) - g.L**2
+    return d, f, R, W, lever
+
+
+_PAIRS = ((0, 1), (2, 3), (4, 5))  # the two rods of each slider
+
+
+def _strokes_step(f, J):
+    """Newton steps (M, 6) of the stroke unknowns, from the structure of J: rods 2i and 2i + 1 share slider i.
+
+    Row k of J is ``(c_k e_s(k), a_k)`` (its slider's column, the three angles).
+    Eliminating each slider's stroke from its two rows leaves a 3x3 system
+    in the angles (Cramer's rule), then each stroke follows from the row of
+    its pair with the larger ``|c_k|``. NaN where the system is singular.
+    """
+    c = J[:, np.arange(6), _SLIDER]
+    a = J[:, :, 3:]
+    A = np.empty((len(f), 3, 3))
+    r = np.empty((len(f), 3))
+    for i, (k1, k2) in enumerate(_PAIRS):
+        A[:, i] = c[:, k2, None] * a[:, k1] - c[:, k1, None] * a[:, k2]
+        r[:, i] = -(c[:, k2] * f[:, k1] - c[:, k1] * f[:, k2])
+    det = np.linalg.det(A)
+    with np.errstate(all="ignore"):
+        # Cramer: dtheta_j = det(A with column j replaced by r) / det(A)
+        dtheta = np.empty((len(f), 3))
+        for j in range(3):
+            Aj = A.copy()
+            Aj[:, :, j] = r
+            dtheta[:, j] = np.linalg.det(Aj)
+        dtheta /= det[:, None]
+        out = np.empty((len(f), 6))
+        out[:, 3:] = dtheta
+        for i, (k1, k2) in enumerate(_PAIRS):
+            k = np.where(np.abs(c[:, k1]) >= np.abs(c[:, k2]), k1, k2)
+            n = np.arange(len(f))
+            out[:, i] = (-f[n, k] - np.einsum("nj,nj->n", a[n, k], dtheta)) / c[n, k]
+    return out
+
+
+#: Newton stops a sample once its largest rod-length error is below this, mm (the floating-point floor is ~1e-13).
+STOP_MM = 1e-12
 
 
 def _newton(g: Geometry, P, angles, rho, d_pu, unknowns: str, iterations: int):
-    """Vectorised Newton on the six equations; ``unknowns`` "pose" (P, angles) or "strokes" (rho, angles)."""
+    """Batch Newton (:func:`verne_mb.kinematics.newton.solve`) on the six equations scaled to mm.
+
+    ``unknowns`` "pose" (P, angles) or "strokes" (rho, angles); each sample
+    stops once its rod-length errors are below :data:`STOP_MM` or its step is
+    below 1e-12 of its size.
+    """
     P, angles, rho = P.copy(), angles.copy(), rho.copy()
+    scale = 1.0 / (2.0 * g.L)
+
+    def residual(x, i):
+        if unknowns == "pose":
+            Pi, ri = x[:, :3], rho[i]
+        else:
+            Pi, ri = P[i], x[:, :3]
+        d, f, R, W, lever = _residual(g, Pi, x[:, 3:], ri, d_pu)
+        J = np.zeros((len(x), 6, 6))
+        # angles: d f / d theta_t = 2 d . (w_t x lever) = 2 w_t . (lever x d)
+        m = np.empty_like(d)  # lever x d, per rod
+        m[:, 0] = lever[:, 1] * d[:, 2] - lever[:, 2] * d[:, 1]
+        m[:, 1] = lever[:, 2] * d[:, 0] - lever[:, 0] * d[:, 2]
+        m[:, 2] = lever[:, 0] * d[:, 1] - lever[:, 1] * d[:, 0]
+        J[:, :, 3:] = 2.0 * np.swapaxes(W @ m, 1, 2)
+        if unknowns == "pose":
+            J[:, :, :3] = 2.0 * d.transpose(0, 2, 1)
+        else:
+            J[:, np.arange(6), _SLIDER] = -2.0 * (d * g.u.T[None]).sum(axis=1)
+        return f * scale, J * scale[None, :, None]
+
+    x0 = np.c_[P if unknowns == "pose" else rho, angles]
+    step = _strokes_step if unknowns == "strokes" else None
     active = np.all(np.isfinite(np.c_[P, angles, rho]), axis=1)
-    for _ in range(iterations):
-        if not active.any():
-            break
-        n = np.flatnonzero(active)
-        d, f, R, dR = _residual(g, P[n], angles[n], rho[n], d_pu)
-        J = np.empty((len(n), 6, 6))
-        # angles: d f / d theta = 2 d . (dR b - d_pu dR e_z)
-        lever = np.einsum("tnij,kj->tnki", dR, g.b) - d_pu * dR[:, :, None, :, 2]
-        J[:, :, 3:] = 2.0 * np.einsum("nki,tnki->nkt", d, lever)
-        if unknowns == "pose":
-            J[:, :, :3] = 2.0 * d
-        else:
-            J[:, :, :3] = 0.0
-            cols = -2.0 * np.einsum("nki,ki->nk", d, g.u)
-            J[:, np.arange(6), _SLIDER] = cols
-        with np.errstate(all="ignore"):
-            try:
-                step = np.linalg.solve(J, -f[..., None])[..., 0]
-            except np.linalg.LinAlgError:
-                step = np.full((len(n), 6), np.nan)
-        bad = ~np.all(np.isfinite(step), axis=1)
-        step[bad] = 0.0
-        if unknowns == "pose":
-            P[n] += step[:, :3]
-        else:
-            rho[n] += step[:, :3]
-        angles[n] += step[:, 3:]
-        small = np.abs(step).max(axis=1) < 1e-12 * (1.0 + np.abs(np.c_[P[n], rho[n]]).max(axis=1))
-        active[n[small | bad]] = False
-    d, f, R, _ = _residual(g, P, angles, rho, d_pu)
+    res = newton.solve(
+        residual, x0, ftol=STOP_MM, xtol=1e-12, accept=TOL_MM, max_steps=iterations, active=active, step=step
+    )
+    if unknowns == "pose":
+        P = res.x[:, :3]
+    else:
+        rho = res.x[:, :3]
+    angles = res.x[:, 3:]
+    d, f, R, _, _ = _residual(g, P, angles, rho, d_pu)
     with np.errstate(invalid="ignore"):
         error_mm = np.abs(f / (2.0 * g.L)).max(axis=1)
-        ok = (error_mm <= TOL_MM) & working_mode(d, R)
+        ok = (error_mm <= TOL_MM) & working_mode(d.transpose(0, 2, 1), R)
     return P, angles, rho, ok
 
 
@@ -133,9 +199,10 @@ def solve_pose(rho_mm, p: Params, iterations: int = 30):
         the sample is not ok (a predictor: the multibody model decides).
     """
     rho = np.asarray(rho_mm, dtype=float).reshape(-1, 3)
-    X, _ = analytic.fk(rho, p.ideal())
+    g, ideal = _geometry(p)
+    X, _ = analytic.fk(rho, ideal)
     angles = np.c_[np.radians(X[:, 3]), np.zeros((len(rho), 2))]
-    P, angles, _, ok = _newton(Geometry(p), X[:, :3], angles, rho, 0.0, "pose", iterations)
+    P, angles, _, ok = _newton(g, X[:, :3], angles, rho, 0.0, "pose", iterations)
     return np.c_[P, np.degrees(angles)], ok
 
 
@@ -156,10 +223,9 @@ def solve_strokes(points_mm, p: Params, d_pu_mm: float = 0.0, iterations: int = 
         (strokes not checked against the stroke range). NaN where not ok.
     """
     X = np.asarray(points_mm, dtype=float).reshape(-1, 3)
-    ideal = p.ideal()
-    P0 = analytic.platform_of_tool_tip(X, d_pu_mm, ideal)[0] if d_pu_mm else X
-    rho0, alpha_deg, _ = analytic.ik(P0[:, 0], P0[:, 1], P0[:, 2], ideal)
+    g, ideal = _geometry(p)
+    rho0, alpha_deg, _, _ = analytic.ik_of_tool_tip(X, d_pu_mm, ideal)
     angles = np.c_[np.radians(alpha_deg), np.zeros((len(X), 2))]
-    _, angles, rho, ok = _newton(Geometry(p), X, angles, rho0, d_pu_mm, "strokes", iterations)
+    _, angles, rho, ok = _newton(g, X, angles, rho0, d_pu_mm, "strokes", iterations)
     rho = np.where(ok[:, None], rho, np.nan)
     return rho, np.where(ok[:, None], np.degrees(angles), np.nan), ok

@@ -422,9 +422,5 @@ def strokes_of_many_points(p: Params, points_mm, d_pu_mm: float = 0.0) -> tuple[
     if p.deviated:
         rho, _, ok = distance_equations.solve_strokes(pts, p, d_pu_mm)
         return rho, ok
-    valid = np.ones(len(pts), dtype=bool)
-    if d_pu_mm:
-        pts, _, valid = analytic.platform_of_tool_tip(pts, d_pu_mm, p)
-    rho, _, ok = analytic.ik(pts[:, 0], pts[:, 1], pts[:, 2], p)
-    ok &= valid
-    return np.where(ok[:, None], rho, np.nan), ok
+    rho, _, _, ok = analytic.ik_of_tool_tip(pts, d_pu_mm, p)
+    return rho, ok
