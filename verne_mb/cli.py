@@ -95,6 +95,12 @@ def _build_parser() -> argparse.ArgumentParser:
     common.add_argument(
         "--json", action="store_true", default=argparse.SUPPRESS, help="print one JSON object on stdout"
     )
+    common.add_argument(
+        "--profile",
+        metavar="FILE",
+        default=argparse.SUPPRESS,
+        help="write a cProfile of this process to FILE (python -m pstats FILE; forked workers not included)",
+    )
     parser = _Parser(
         prog="verne-mb",
         parents=[common],
@@ -1129,8 +1135,17 @@ def main(argv: list[str] | None = None) -> int:
     if model is not None and Path(model).is_dir():
         sys.stderr.write(f"verne-mb: error: --model: {model} is a directory, not a model file\n")
         return EXIT_BAD_INPUT
+    profile = getattr(args, "profile", None)
     try:
-        return _COMMANDS[args.command](args)
+        if profile is None:
+            return _COMMANDS[args.command](args)
+        import cProfile
+
+        prof = cProfile.Profile()
+        try:
+            return prof.runcall(_COMMANDS[args.command], args)
+        finally:
+            prof.dump_stats(profile)
     except InputError as exc:
         sys.stderr.write(f"verne-mb: error: {exc}\n")
         return EXIT_BAD_INPUT

@@ -526,14 +526,56 @@ def _platform_of_tool_tip_newton(U, d: float, p: Params):
     def project(v, i):
         return np.clip(v, 0.0, alpha1)
 
-    seed = np.clip(_seed(p, ug, Qg), 0.0, alpha1)
-    res = newton.solve(residual, seed[:, None], ftol=1e-12, accept=1e-9, xtol=1e-15, project=project)
-    a = res.x[:, 0]
+    # Eq. 17 can have two solutions near the reach of leg I: where the small-angle seed's root is not the
+    # certified one, Newton starts again from eighths of alpha1 (only the points not yet certified)
+    ok = np.zeros(len(go), dtype=bool)
+    a = np.full(len(go), np.nan)
+    seeds = [np.clip(_seed(p, ug, Qg), 0.0, alpha1)] + [np.full(len(go), f * alpha1) for f in np.arange(1, 8) / 8.0]
+    for seed in seeds:
+        todo = np.flatnonzero(~ok)
+        if not len(todo):
+            break
+        res = newton.solve(
+            lambda v, i, todo=todo: residual(v, todo[i]),
+            seed[todo, None],
+            ftol=1e-12,
+            accept=1e-9,
+            xtol=1e-15,
+            project=lambda v, i, todo=todo: project(v, todo[i]),
+        )
+        at = res.x[:, 0]
+        v = ug[todo] - d * np.sin(at)
+        Q, a_lo, good = _leg_one(p, xg[todo], v)
+        good &= _h(p, a_lo, v, Q)[0] >= 0.0
+        good &= res.converged & (v > 0.0) & (at > a_lo) & (at < alpha1) & _only_root(p, at, v, Q, a_lo)
+        first = np.isnan(a[todo])
+        a[todo[good | first]] = at[good | first]
+        ok[todo[good]] = True
+    rest = np.flatnonzero(~ok)
+    if len(rest):  # a scan of H over [0, alpha1] and a bisection in each change of sign, first certified root kept
+        grid = np.linspace(0.0, alpha1, 65)
+        H = np.stack([residual(np.full((len(rest), 1), g), rest)[0][:, 0] for g in grid], axis=1)
+        for j in range(64):
+            todo = rest[~ok[rest] & (H[:, j] > 0.0) & (H[:, j + 1] <= 0.0)]
+            if not len(todo):
+                continue
+            lo, hi = np.full(len(todo), grid[j]), np.full(len(todo), grid[j + 1])
+            for _ in range(52):
+                mid = 0.5 * (lo + hi)
+                up = residual(mid[:, None], todo)[0][:, 0] > 0.0
+                lo, hi = np.where(up, mid, lo), np.where(up, hi, mid)
+            at = 0.5 * (lo + hi)
+            v = ug[todo] - d * np.sin(at)
+            Q, a_lo, good = _leg_one(p, xg[todo], v)
+            good &= _h(p, a_lo, v, Q)[0] >= 0.0
+            good &= (np.abs(residual(at[:, None], todo)[0][:, 0]) <= 1e-9) & (v > 0.0) & (at > a_lo) & (at < alpha1)
+            good &= _only_root(p, at, v, Q, a_lo)
+            a[todo[good]] = at[good]
+            ok[todo[good]] = True
     v = ug - d * np.sin(a)
-    Q, a_lo, ok = _leg_one(p, xg, v)
-    ok &= _h(p, a_lo, v, Q)[0] >= 0.0
-    ok &= res.converged & (v > 0.0) & (a > a_lo) & (a < alpha1) & _only_root(p, a, v, Q, a_lo)
     sure[go], valid[go] = ok, ok
+    # leg I closes at no P_y between |U_y| - d_pu and |U_y| (x beyond its reach, or y too far): not valid, no fallback
+    sure[go] |= (Qg <= 0.0) | (np.sqrt(np.maximum(Qg, 0.0)) <= ug - abs(d))
     alpha[go] = -sy[go] * a
     P[go] = np.c_[xg, sy[go] * v, U[go, 2] - d * np.cos(a)]
     return P, alpha, valid, sure
@@ -572,7 +614,7 @@ def ik_of_tool_tip(U_mm, d_pu_mm: float, p: Params):
 
 #: Largest miss of Eq. 17 (mm) of a fallback fixed point still counted a solution: where the fixed point does not
 #: contract (near the reach of leg I) its last iterate can be far from any P of the tool tip.
-FIXED_POINT_MISS_MM = 1e-6
+FIXED_POINT_MISS_MM = 1e-9
 
 
 def _platform_of_tool_tip_fixed_point(U, d_pu_mm: float, p: Params, iterations: int):

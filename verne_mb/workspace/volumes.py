@@ -157,6 +157,8 @@ class Occupancy:
 _LATTICE_MM = 32.0
 #: Voxels whose interpolated strokes lie within this (mm) of a change of verdict are solved exactly.
 _EXACT_BAND_MM = 2.0
+#: Most voxel centres solved exactly in one batch (the batch Newton holds about 2 kB per point: some 100 MB).
+_EXACT_BATCH = 50_000
 
 
 def _verdict_of_strokes(plan: Plan, feasible: np.ndarray, tree, rho: np.ndarray) -> np.ndarray:
@@ -172,6 +174,52 @@ def _verdict_of_strokes(plan: Plan, feasible: np.ndarray, tree, rho: np.ndarray)
         out[inside] = feasible[np.ravel_multi_index(ijk.T, (plan.n_per_axis,) * 3)]
     else:
         out[inside] = feasible[tree.query(r)[1]]
+    return out
+
+
+class _Sides:
+    """The feasible and the infeasible samples of a random plan, each in its own k-d tree (strokes, mm)."""
+
+    def __init__(self, plan: Plan, feasible: np.ndarray, rho: np.ndarray):
+        self.trees = {v: cKDTree(rho[feasible == v]) if np.any(feasible == v) else None for v in (True, False)}
+
+    def distance(self, rho: np.ndarray, verdict: bool, bound=np.inf) -> np.ndarray:
+        """Distance (M,), mm, from strokes (M, 3) to the nearest sample of ``verdict`` (inf: none within ``bound``)."""
+        tree = self.trees[verdict]
+        if tree is None or not len(rho):
+            return np.full(len(rho), np.inf)
+        return tree.query(rho, distance_upper_bound=bound)[0]
+
+
+def _may_change(plan: Plan, sides: _Sides | None, rho: np.ndarray, column: np.ndarray) -> np.ndarray:
+    """A superset of the strokes (M, 3) whose verdict a shift of :data:`_EXACT_BAND_MM` can change.
+
+    Grid plans: every voxel (their verdict is a look-up). Random plans: a
+    shift by b moves the nearest sample of either verdict by at most b, so
+    the verdict (that of the nearest sample, or not feasible outside the
+    stroke box) can change only where the nearest sample of the other
+    verdict is within 2 b of the nearest one, or within b of a face of the box.
+    """
+    if sides is None:
+        return np.ones(len(rho), dtype=bool)
+    b = _EXACT_BAND_MM
+    with np.errstate(invalid="ignore"):
+        face = np.any((np.abs(rho - plan.rho_min) <= b) | (np.abs(rho - plan.rho_max) <= b), axis=1)
+        inside = np.all((rho >= plan.rho_min) & (rho <= plan.rho_max), axis=1)
+    out = face.copy()
+    probe = np.flatnonzero(inside & ~face & np.all(np.isfinite(rho), axis=1))
+    for verdict in (True, False):
+        at = probe[column[probe] == verdict]
+        if len(at):
+            d_same = sides.distance(rho[at], verdict)
+            d_other = np.full(len(at), np.inf)
+            lower = 0.0
+            for upper in (4.0, 8.0, 16.0, 32.0, 64.0, np.inf):  # the bound prunes the search: one per bin
+                k = np.flatnonzero((d_same >= lower) & (d_same < upper))
+                lower = upper
+                if len(k):
+                    d_other[k] = sides.distance(rho[at[k]], not verdict, float(d_same[k].max()) + 2.0 * b + 1e-6)
+            out[at] = d_other - d_same <= 2.0 * b + 1e-9
     return out
 
 
@@ -244,8 +292,10 @@ def occupancy(
     (:func:`verne_mb.kinematics.inverse.strokes_of_many_points`), solved
     exactly on a 32 mm lattice and interpolated between (as an offset from
     the ideal closed form); every voxel whose interpolated strokes lie within
-    2 mm of a change of verdict is solved exactly. The grid spans the feasible
-    points plus three voxels on every side.
+    2 mm of a change of verdict is solved exactly, all of them together (in
+    batches of at most 50,000 points: one batch Newton per batch, whatever
+    the number of z layers). The grid spans the feasible points plus three
+    voxels on every side.
 
     Args:
         p: the model.
@@ -273,6 +323,8 @@ def occupancy(
     if p.deviated:
         approx, exact = _as_built_strokes(p, axes, point, d_pu_mm)
         shifts = _EXACT_BAND_MM * np.vstack([np.eye(3), -np.eye(3)])
+        sides = _Sides(plan, feasible, data["rho_mm"]) if plan.mode == "random" else None
+    unsure_cols, unsure_z = [], []
     for iz, z in enumerate(axes[2]):
         Z = np.full(len(X), z)
         if not p.deviated:
@@ -280,14 +332,23 @@ def occupancy(
         else:
             rho = approx(X, Y, columns, Z)
             column = _verdict_of_strokes(plan, feasible, tree, rho)
-            # near a change of verdict (or where the lattice does not cover the voxel), solve exactly
+            # near a change of verdict (or where the lattice does not cover the voxel): solved exactly below
             unsure = ~np.all(np.isfinite(rho), axis=1)
+            near = np.flatnonzero(_may_change(plan, sides, rho, column) & ~unsure)
             for s in shifts:
-                unsure |= _verdict_of_strokes(plan, feasible, tree, rho + s) != column
+                unsure[near] |= _verdict_of_strokes(plan, feasible, tree, rho[near] + s) != column[near]
             idx = np.flatnonzero(unsure)
-            if len(idx):
-                column[idx] = _verdict_of_strokes(plan, feasible, tree, exact(X[idx], Y[idx], Z[idx]))
+            unsure_cols.append(idx)
+            unsure_z.append(np.full(len(idx), iz))
         grid[:, :, iz] = column.reshape(len(axes[0]), len(axes[1]))
+    if p.deviated and unsure_cols:
+        cols, izs = np.concatenate(unsure_cols), np.concatenate(unsure_z)
+        # every voxel that needs an exact solve, together, in batches of at most _EXACT_BATCH points
+        for start in range(0, len(cols), _EXACT_BATCH):
+            c, k = cols[start : start + _EXACT_BATCH], izs[start : start + _EXACT_BATCH]
+            verdict = _verdict_of_strokes(plan, feasible, tree, exact(X[c], Y[c], axes[2][k]))
+            i, j = np.unravel_index(c, (len(axes[0]), len(axes[1])))
+            grid[i, j, k] = verdict
     return Occupancy(np.array([a[0] for a in axes]), voxel_mm, grid)
 
 

@@ -1,0 +1,175 @@
+"""The batch Newton and the inverse kinematics on it: the answers of the old solvers and of the multibody model.
+
+The solvers before issue 21 are frozen in ``tests/legacy_inverse.py`` (with
+their provenance). Their tool-tip fixed point stopped once no point moved by
+1e-10 mm, which leaves points with a slow contraction up to some 1e-8 mm
+from their fixed point; it is run here to 1e-13 mm (its own algorithm,
+iterated longer) so that the comparison measures the new solver, not the
+old one's stopping rule.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests import legacy_inverse as legacy
+from verne_mb.kinematics import analytic, closure, inverse, newton
+from verne_mb.model import params
+from verne_mb.workspace import volumes
+
+AS_BUILT = Path(__file__).resolve().parent.parent / "models" / "examples" / "verne_as_built.toml"
+
+
+@pytest.fixture(scope="module")
+def built() -> params.Params:
+    return params.load(AS_BUILT)
+
+
+@pytest.fixture
+def converged_legacy(monkeypatch):
+    """The frozen solvers with their fixed point run to 1e-13 mm (see the module docstring)."""
+    monkeypatch.setattr(legacy, "FIXED_POINT_TOL_MM", 1e-13)
+    return legacy
+
+
+def _tool_tips(p: params.Params, n: int, seed: int, d_pu: float) -> np.ndarray:
+    x, y, z, alpha, _ = analytic.random_poses(p.ideal(), n, seed, (-320, -300, 650), (280, 300, 1400))
+    return np.c_[analytic.tool_tip(x, y, z, alpha, d_pu)]
+
+
+def test_batch_newton_finds_each_root_and_stops_each_point_on_its_own():
+    c = np.array([4.0, 2.0, 1e6, 0.25, -1.0])
+
+    def residual(x, i):
+        return x**2 - c[i, None], 2.0 * x[:, :, None]
+
+    res = newton.solve(residual, np.ones((5, 1)), ftol=1e-12, max_steps=60)
+    ok = c > 0
+    assert np.array_equal(res.converged, ok)
+    np.testing.assert_allclose(res.x[ok, 0], np.sqrt(c[ok]), rtol=1e-14)
+    assert res.status[~ok][0] != newton.CONVERGED
+    assert res.steps[3] < res.steps[2]  # the far root takes more steps, the near one is not held back
+    assert res.evaluations == res.steps.max() + 1
+
+
+def test_damping_and_step_cap_converge_where_plain_newton_overshoots():
+    # arctan: plain Newton diverges from |x0| > 1.39; damped, or capped steps, reach 0
+    def residual(x, i):
+        return np.arctan(x), (1.0 / (1.0 + x**2))[:, :, None]
+
+    x0 = np.array([[0.5], [3.0], [-10.0]])
+    plain = newton.solve(residual, x0, ftol=1e-12)
+    assert plain.converged[0] and not plain.converged[1:].any()
+    for kwargs in ({"damping": True}, {"step_cap": 0.5}):
+        res = newton.solve(residual, x0, ftol=1e-12, max_steps=200, **kwargs)
+        assert res.converged.all(), kwargs
+        np.testing.assert_allclose(res.x[:, 0], 0.0, atol=1e-12)
+
+
+def test_batch_newton_least_squares_and_skipped_points():
+    # two equations, one unknown: x = 3 and 2 x = 6 (consistent); a NaN start is skipped
+    def residual(x, i):
+        return np.c_[x[:, 0] - 3.0, 2.0 * x[:, 0] - 6.0], np.tile([[[1.0], [2.0]]], (len(x), 1, 1))
+
+    res = newton.solve(residual, np.array([[0.0], [np.nan]]), ftol=1e-12, damping=True)
+    assert res.converged.tolist() == [True, False]
+    assert res.status[1] == newton.SKIPPED
+    assert res.x[0, 0] == pytest.approx(3.0, abs=1e-10)
+
+
+def test_alpha_equals_the_bracketed_root_of_the_old_solver(nominal):
+    rng = np.random.default_rng(7)
+    x, y = rng.uniform(-600, 600, 40_000), rng.uniform(-600, 600, 40_000)
+    y[:50] = 0.0
+    a_old, v_old = legacy.alpha_rad_of_xy(x, y, nominal)
+    a_new, v_new = analytic.alpha_rad_of_xy(x, y, nominal)
+    assert np.array_equal(v_old, v_new)
+    assert v_new.sum() > 20_000
+    np.testing.assert_allclose(a_new[v_new], a_old[v_new], rtol=0, atol=1e-12)
+    assert np.all(a_new[:50] == 0.0)
+
+
+@pytest.mark.parametrize("tool", [0.0, 100.0, 200.0])
+def test_tool_tip_to_platform_equals_the_pose_and_the_old_fixed_point(nominal, converged_legacy, tool):
+    d_pu = nominal.l_p1 + tool
+    x, y, z, alpha, _ = analytic.random_poses(nominal, 3000, 11, (-320, -300, 650), (280, 300, 1400))
+    U = np.c_[analytic.tool_tip(x, y, z, alpha, d_pu)]
+    P, a, v = analytic.platform_of_tool_tip(U, d_pu, nominal)
+    # the pose the tool tip was made from (unique in the working mode)
+    assert v.all()
+    np.testing.assert_allclose(P, np.c_[x, y, z], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a, alpha, rtol=0, atol=1e-9)
+    # the old fixed point, wherever it converged to a solution of Eq. 17 (near the reach of leg I it does not
+    # contract: there it found no P, or an end point off Eq. 17)
+    P_old, a_old, v_old = converged_legacy.platform_of_tool_tip(U, d_pu, nominal, iterations=3000)
+    back = np.c_[analytic.tool_tip(P_old[:, 0], P_old[:, 1], P_old[:, 2], a_old, d_pu)]
+    solved = v_old & np.all(np.abs(back - U) <= 1e-9, axis=1)
+    assert solved.mean() > 0.97
+    np.testing.assert_allclose(P[solved], P_old[solved], rtol=0, atol=1e-9)
+
+
+def test_tool_tip_to_platform_is_a_solution_wherever_it_is_valid(nominal):
+    # a wide box, with the reach of leg I in it: every valid answer satisfies Eq. 17 (the old fixed
+    # point did not contract there and returned, as valid, end points up to 220 mm off it)
+    rng = np.random.default_rng(3)
+    U = np.c_[rng.uniform(-600, 600, 20_000), rng.uniform(-600, 600, 20_000), rng.uniform(600, 1700, 20_000)]
+    for d_pu in (210.0, 350.0):
+        P, a, v = analytic.platform_of_tool_tip(U, d_pu, nominal)
+        assert v.sum() > 10_000
+        back = np.c_[analytic.tool_tip(P[v, 0], P[v, 1], P[v, 2], a[v], d_pu)]
+        np.testing.assert_allclose(back, U[v], rtol=0, atol=1e-9)
+        alpha_P, ok = analytic.alpha_rad_of_xy(P[v, 0], P[v, 1], nominal)
+        assert ok.all()
+        np.testing.assert_allclose(np.radians(a[v]), alpha_P, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("tool", [0.0, 200.0])
+def test_as_built_strokes_equal_the_old_solver(built, converged_legacy, tool):
+    d_pu = built.l_p1 + tool if tool else 0.0
+    U = _tool_tips(built, 3000, 5, d_pu)
+    rho_old, ok_old = converged_legacy.strokes_of_many_points(built, U, d_pu)
+    rho, ok = inverse.strokes_of_many_points(built, U, d_pu)
+    assert ok.mean() > 0.99 and not np.any(ok_old & ~ok)
+    np.testing.assert_allclose(rho[ok_old], rho_old[ok_old], rtol=0, atol=1e-9)
+    assert np.all(np.isnan(rho[~ok]))
+
+
+@pytest.mark.parametrize("model", ["nominal", "as_built"])
+def test_batch_strokes_equal_the_multibody_inverse_kinematics(nominal, built, model):
+    p = nominal if model == "nominal" else built
+    machine = closure.build(p)
+    d_pu = p.l_p1 + 100.0
+    U = _tool_tips(p, 12, 17, d_pu)
+    rho, ok = inverse.strokes_of_many_points(p, U, d_pu)
+    assert ok.all()
+    for u, r in zip(U, rho):
+        res = inverse.solve(machine, u, d_pu_mm=d_pu, walk=False)
+        assert res.solved, res.message
+        np.testing.assert_allclose(r, res.rho_mm, rtol=0, atol=1e-8)
+
+
+def test_shifted_verdicts_change_only_where_flagged(nominal):
+    # _may_change must flag every stroke triple whose verdict a shift of the exact band changes
+    rng = np.random.default_rng(2)
+    samples = rng.uniform(0.0, 1100.0, (800, 3))
+    feasible = rng.uniform(size=800) < 0.6
+
+    class Plan:  # the fields of a random plan that the verdict reads
+        mode, rho_min, rho_max = "random", 0.0, 1100.0
+
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(samples)
+    rho = rng.uniform(-20.0, 1120.0, (20_000, 3))
+    column = volumes._verdict_of_strokes(Plan, feasible, tree, rho)
+    changed = np.zeros(len(rho), dtype=bool)
+    b = volumes._EXACT_BAND_MM
+    for s in b * np.vstack([np.eye(3), -np.eye(3)]):
+        changed |= volumes._verdict_of_strokes(Plan, feasible, tree, rho + s) != column
+    flagged = volumes._may_change(Plan, volumes._Sides(Plan, feasible, samples), rho, column)
+    assert changed.any()
+    assert not np.any(changed & ~flagged)
+    assert flagged.mean() < 0.5  # a filter, not everything
