@@ -1,5 +1,11 @@
 """Seconds of ``verne-mb report`` at its defaults, per stage, cold and rerun; sizes of what it hands a reader.
 
+Prints the critical path (the longest stage: they run beside each other)
+and the CPU unit. For where the time goes inside a stage, profile the
+command: ``verne-mb report --profile report.prof`` then ``python -m pstats
+report.prof`` (forked stages are not in that file; profile a stage's function
+in one process for those).
+
 Runs the report twice on a fresh output folder (the second run must reuse
 every stage from the cache), prints each stage's time, the machine's load
 (the CPU may be shared), the size of ``index.html`` and of everything the
@@ -13,6 +19,8 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -24,6 +32,13 @@ from verne_mb.report import page
 def _load() -> str:
     one, five, fifteen = os.getloadavg()
     return f"load {one:.2f} {five:.2f} {fifteen:.2f} on {os.cpu_count()} cores"
+
+
+def _cpu_unit() -> float:
+    """Seconds of ``python -c "sum(range(10**8))"`` in a fresh interpreter (the CPU unit)."""
+    t = time.perf_counter()
+    subprocess.run([sys.executable, "-c", "sum(range(10**8))"], check=True)
+    return time.perf_counter() - t
 
 
 def _size_mb(folder: Path, skip: str = ".cache") -> float:
@@ -54,6 +69,10 @@ def main() -> None:
                 print(f"  {name:14s} {s['seconds']:7.1f} s wall {s['cpu_s']:7.1f} s CPU  {how}")
             cpu = sum(s["cpu_s"] for s in rep["stages"].values())
             print(f"  {'total':14s} {wall:7.1f} s wall {cpu:7.1f} s CPU  ({_load()})")
+            # the stages run beside each other: the longest one is the critical path of the command
+            longest = max(rep["stages"].items(), key=lambda kv: kv[1]["seconds"])
+            print(f"  critical path: {longest[0]} ({longest[1]['seconds']:.1f} s of {wall:.1f} s)")
+            print(f"  CPU unit now: {_cpu_unit():.2f} s; the command took {wall / _cpu_unit():.1f} units")
         page_mb = (out / "index.html").stat().st_size / 1e6
         print(f"index.html {page_mb:.2f} MB; handed to a reader {_size_mb(out):.1f} MB")
         print(f"cache {_size_mb(out / '.cache', skip='//'):.1f} MB")

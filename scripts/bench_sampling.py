@@ -12,6 +12,14 @@ average of the machine is printed before and after: other processes share
 the cores.
 
     python scripts/bench_sampling.py [--samples 1000000] [--workers N] [--model FILE ...] [--out DIR]
+
+With ``--commands``, instead: the whole command ``python -m verne_mb sample
+--samples N`` on the ideal machine and with ``--model`` of each deviated
+machine, side by side in one run (volumes, meshes and figures included),
+their wall times, the ratio as built / ideal (goal: at most 2) and the CPU
+unit (seconds of ``python -c "sum(range(10**8))"``) before and after.
+
+    python scripts/bench_sampling.py --commands --samples 1000
 """
 
 from __future__ import annotations
@@ -22,6 +30,8 @@ import io
 import os
 import pstats
 import shutil
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -72,6 +82,33 @@ def _profile_chunk(p: params.Params, plan: sampling.Plan) -> str:
     )
 
 
+def _cpu_unit() -> float:
+    """Seconds of ``python -c "sum(range(10**8))"`` in a fresh interpreter."""
+    t = time.perf_counter()
+    subprocess.run([sys.executable, "-c", "sum(range(10**8))"], check=True)
+    return time.perf_counter() - t
+
+
+def _commands(args, base: Path) -> None:
+    """Whole ``sample`` commands, ideal against each machine as built, side by side."""
+    paths = [Path(m) for m in args.model] or [
+        f for f in sorted(EXAMPLES.glob("*.toml")) if ".closures." not in f.name and params.load(f).deviated
+    ]
+    print(f"CPU unit before: {_cpu_unit():.2f} s; load {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    times = {}
+    for label, model in [("ideal", None)] + [(f"as built ({m.name})", m) for m in paths]:
+        cmd = [sys.executable, "-m", "verne_mb", "sample", "--samples", str(args.samples), "--out", str(base / label)]
+        cmd += ["--workers", str(args.workers)] + (["--model", str(model)] if model else [])
+        t = time.perf_counter()
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+        times[label] = time.perf_counter() - t
+        print(f"  {label:40s} {times[label]:7.1f} s  ({' '.join(cmd[2:])})")
+    for label, t in times.items():
+        if label != "ideal":
+            print(f"  {label}: {t / times['ideal']:.2f} x the ideal machine (goal <= 2)")
+    print(f"CPU unit after: {_cpu_unit():.2f} s; load {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+
+
 def main():
     """Run the benchmark and print samples/s, statuses and profiles."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -80,9 +117,15 @@ def main():
     ap.add_argument("--model", action="append", default=[], help="a deviated model file (default: models/examples)")
     ap.add_argument("--collisions", action="append", choices=("paper", "coal"), default=None)
     ap.add_argument("--no-profile", action="store_true")
+    ap.add_argument("--commands", action="store_true", help="whole sample commands, ideal beside as built")
     ap.add_argument("--out", default=None, help="keep the runs here (default: a temporary directory)")
     args = ap.parse_args()
     base = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_sampling_"))
+    if args.commands:
+        _commands(args, base)
+        if not args.out:
+            shutil.rmtree(base, ignore_errors=True)
+        return
     models = args.collisions or ["paper", "coal"]
     machines = _machines(args.model)
     t_all = time.perf_counter()
