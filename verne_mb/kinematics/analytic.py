@@ -44,7 +44,8 @@ def alpha_rad_of_xy(x, y, p: Params, iterations: int = 45):
     Eq. 6 (``(y^2 + R1^2 sin^2 a) m = Q R1^2 sin^2 a``,
     ``m = R1^2 + r1^2 - 2 R1 r1 cos a``), whose two other roots follow by
     deflation. Positions where Newton does not converge or the cubic has
-    another root in the bracket are solved by a scan of 32 steps, a
+    another root in the bracket, and those without a root (whose alpha is
+    the end of the bracket the search reaches, as before), are solved by a scan of 32 steps, a
     bisection of ``iterations`` steps and a Newton polish
     (:func:`_alpha_rad_bracketed`): the same root either way, the cost that
     of the few positions that need it.
@@ -64,7 +65,9 @@ def alpha_rad_of_xy(x, y, p: Params, iterations: int = 45):
         shape = x.shape
         x, y = x.ravel(), y.ravel()
         a, valid, sure = _alpha_rad_newton(x, np.abs(y), p)
-        rest = np.flatnonzero(~sure)
+        # not valid: the bracketed solve's alpha too (its limit of the bracket, as before), which finite
+        # differences over a grid that leaves the workspace read
+        rest = np.flatnonzero(~sure | ~valid)
         if len(rest):
             a_rest, valid_rest = _alpha_rad_bracketed(x[rest], y[rest], p, iterations)
             a[rest], valid[rest] = np.abs(a_rest), valid_rest

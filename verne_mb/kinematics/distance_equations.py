@@ -184,6 +184,83 @@ def _newton(g: Geometry, P, angles, rho, d_pu, unknowns: str, iterations: int):
     return P, angles, rho, ok
 
 
+def _rotation_and_derivatives(angles):
+    """R = Rz(c) Ry(b) Rx(a) (N, 3, 3) and its derivatives by a, b, c (3, N, 3, 3); angles (N, 3) rad."""
+    a, b, c = angles[:, 0], angles[:, 1], angles[:, 2]
+    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
+    N = len(a)
+    o, z = np.ones(N), np.zeros(N)
+
+    def mat(rows):
+        return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
+
+    Rx = mat([[o, z, z], [z, ca, -sa], [z, sa, ca]])
+    Ry = mat([[cb, z, sb], [z, o, z], [-sb, z, cb]])
+    Rz = mat([[cc, -sc, z], [sc, cc, z], [z, z, o]])
+    dRx = mat([[z, z, z], [z, -sa, -ca], [z, ca, -sa]])
+    dRy = mat([[-sb, z, cb], [z, z, z], [-cb, z, -sb]])
+    dRz = mat([[-sc, -cc, z], [cc, -sc, z], [z, z, z]])
+    R = Rz @ Ry @ Rx
+    return R, np.stack([Rz @ Ry @ dRx, Rz @ dRy @ Rx, dRz @ Ry @ Rx])
+
+
+def _residual_with_derivatives(g: Geometry, P, angles, rho, d_pu):
+    """D (N, 6, 3) = B - A of every rod, f (N, 6), R and dR, for P the point at distance d_pu below the platform."""
+    R, dR = _rotation_and_derivatives(angles)
+    Pp = P - d_pu * R[:, :, 2]  # the platform origin of a point d_pu along the platform z axis
+    B = Pp[:, None, :] + np.einsum("nij,kj->nki", R, g.b)
+    A = g.A0[None] + rho[:, _SLIDER, None] * g.u[None]
+    d = B - A
+    f = np.einsum("nki,nki->nk", d, d) - g.L**2
+    return d, f, R, dR
+
+
+def _newton_pose(g: Geometry, P, angles, rho, d_pu, unknowns: str, iterations: int):
+    """The forward solve's own vectorised Newton, as before issue 21, bit for bit.
+
+    The multibody forward kinematics starts from it, and ties at symmetric
+    poses (the closest of two mirror rods, a y that is zero) follow its last
+    bits. To be folded onto :mod:`verne_mb.kinematics.newton` with the other
+    solvers (issue 20).
+    """
+    P, angles, rho = P.copy(), angles.copy(), rho.copy()
+    active = np.all(np.isfinite(np.c_[P, angles, rho]), axis=1)
+    for _ in range(iterations):
+        if not active.any():
+            break
+        n = np.flatnonzero(active)
+        d, f, R, dR = _residual_with_derivatives(g, P[n], angles[n], rho[n], d_pu)
+        J = np.empty((len(n), 6, 6))
+        # angles: d f / d theta = 2 d . (dR b - d_pu dR e_z)
+        lever = np.einsum("tnij,kj->tnki", dR, g.b) - d_pu * dR[:, :, None, :, 2]
+        J[:, :, 3:] = 2.0 * np.einsum("nki,tnki->nkt", d, lever)
+        if unknowns == "pose":
+            J[:, :, :3] = 2.0 * d
+        else:
+            J[:, :, :3] = 0.0
+            cols = -2.0 * np.einsum("nki,ki->nk", d, g.u)
+            J[:, np.arange(6), _SLIDER] = cols
+        with np.errstate(all="ignore"):
+            try:
+                step = np.linalg.solve(J, -f[..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                step = np.full((len(n), 6), np.nan)
+        bad = ~np.all(np.isfinite(step), axis=1)
+        step[bad] = 0.0
+        if unknowns == "pose":
+            P[n] += step[:, :3]
+        else:
+            rho[n] += step[:, :3]
+        angles[n] += step[:, 3:]
+        small = np.abs(step).max(axis=1) < 1e-12 * (1.0 + np.abs(np.c_[P[n], rho[n]]).max(axis=1))
+        active[n[small | bad]] = False
+    d, f, R, _ = _residual_with_derivatives(g, P, angles, rho, d_pu)
+    with np.errstate(invalid="ignore"):
+        error_mm = np.abs(f / (2.0 * g.L)).max(axis=1)
+        ok = (error_mm <= TOL_MM) & working_mode(d, R)
+    return P, angles, rho, ok
+
+
 def solve_pose(rho_mm, p: Params, iterations: int = 30):
     """Forward kinematics of the machine as built, vectorised: strokes -> pose.
 
@@ -202,7 +279,7 @@ def solve_pose(rho_mm, p: Params, iterations: int = 30):
     g, ideal = _geometry(p)
     X, _ = analytic.fk(rho, ideal)
     angles = np.c_[np.radians(X[:, 3]), np.zeros((len(rho), 2))]
-    P, angles, _, ok = _newton(g, X[:, :3], angles, rho, 0.0, "pose", iterations)
+    P, angles, _, ok = _newton_pose(g, X[:, :3], angles, rho, 0.0, "pose", iterations)
     return np.c_[P, np.degrees(angles)], ok
 
 
