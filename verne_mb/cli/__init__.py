@@ -134,8 +134,17 @@ def main(argv: list[str] | None = None) -> int:
     if model is not None and Path(model).is_dir():
         sys.stderr.write(f"verne-mb: error: --model: {model} is a directory, not a model file\n")
         return EXIT_BAD_INPUT
+    profile = getattr(args, "profile", None)
     try:
-        return command_module(args.command).run(args)
+        if profile is None:
+            return command_module(args.command).run(args)
+        import cProfile
+
+        prof = cProfile.Profile()
+        try:
+            return prof.runcall(command_module(args.command).run, args)
+        finally:
+            prof.dump_stats(profile)
     except InputError as exc:
         sys.stderr.write(f"verne-mb: error: {input_error_message(exc)}\n")
         return EXIT_BAD_INPUT

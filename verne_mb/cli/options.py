@@ -89,6 +89,12 @@ def common() -> argparse.ArgumentParser:
     parent.add_argument(
         "--json", action="store_true", default=argparse.SUPPRESS, help="print one JSON object on stdout"
     )
+    parent.add_argument(
+        "--profile",
+        metavar="FILE",
+        default=argparse.SUPPRESS,
+        help="write a cProfile of this process to FILE (python -m pstats FILE; forked workers not included)",
+    )
     return parent
 
 
