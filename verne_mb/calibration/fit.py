@@ -1,0 +1,681 @@
+"""Identification: the deviations and the tracker frame that explain the measured target positions.
+
+Levenberg-Marquardt on the exact multibody model. Unknowns: the 48
+deviations ``theta`` (:data:`~verne_mb.calibration.measurement.PARAMETERS`,
+mm and deg) and, with positions in the tracker frame, the frame's six
+(:data:`~verne_mb.calibration.measurement.FRAME_PARAMETERS`). Each iteration
+builds the machine once (:func:`verne_mb.kinematics.closure.build`), solves
+every pose warm-started from the last accepted configurations, and takes the
+Jacobian analytically from the sensitivity analysis
+(:func:`verne_mb.calibration.measurement.jacobian`), no finite differences.
+
+Rank decision: the Jacobian's columns are scaled to unit norm and its
+singular values below :data:`RANK_TOL` times the largest are the
+unidentifiable directions (the tracker frame absorbs the machine's global
+position and orientation; with every target at P the platform's orientation
+is not seen at all). Every step is the least-squares step on the
+identifiable directions; along the unidentifiable ones the estimate is the
+least-norm one: the deviations' change from the input model, in
+:data:`PARAMETER_SCALE` units (mm, and for a guideway tilt the mm it moves a
+slider over 1000 mm), is the smallest that fits (the frame is not counted).
+
+Statistics (``calibration.json``): the noise estimate ``sqrt(SSR / (3 n -
+rank))``, chi-square with the stated sigma, the parameters' covariance
+``sigma^2 (J^T J)^+`` projected as the least-norm rule projects the
+estimate, the observability indices O1 to O5 of the column-scaled Jacobian,
+and the predicted accuracy of the targets over the feasible workspace.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import scipy.linalg
+import scipy.stats
+
+from verne_mb.calibration import data, measurement
+from verne_mb.calibration.measurement import FRAME_PARAMETERS, PARAMETER_UNITS, PARAMETERS, Frame
+from verne_mb.exceptions import InputError, VerneError
+from verne_mb.model import params
+from verne_mb.model import tolerances as tl
+
+#: Singular values of the column-scaled Jacobian below this fraction of the largest are unidentifiable directions.
+RANK_TOL = 1e-5
+#: Levenberg-Marquardt stops (converged) when a step moves every predicted coordinate by less than this, mm.
+STEP_TOL_MM = 1e-8
+#: ... or when an accepted step lowers the sum of squares by less than this fraction of it.
+COST_RTOL = 1e-9
+#: ... or when an accepted step lowers chi-square (SSR / sigma^2) by less than this: no statistic would change.
+CHI2_TOL = 1e-3
+#: ... or when the residual is this close to orthogonal to the identifiable directions (cosine).
+GRADIENT_RTOL = 1e-6
+MAX_ITER = 60
+#: The least-norm rule's unit of each parameter: 1 mm, and for a guideway tilt the degree that moves a slider
+#: by 1 mm over a 1000 mm stroke (1 deg counts as 17.45 mm).
+PARAMETER_SCALE = np.array([1000.0 * math.pi / 180.0 if u == "deg" else 1.0 for u in PARAMETER_UNITS])
+#: A row is an outlier when a coordinate of its residual exceeds this many sigma.
+OUTLIER_SIGMA = 5.0
+#: At most this fraction of the rows is set aside as outliers (the worst first), in one refit.
+OUTLIER_FRACTION = 0.1
+#: A model is adequate when the chi-square p-value is at least this.
+ADEQUATE_P = 0.01
+#: Random stroke triples drawn for the predicted accuracy over the feasible workspace (the feasible ones are kept).
+WORKSPACE_DRAWS = 1500
+POSITIONS_IN = ("tracker", "machine")
+
+
+@dataclass
+class _State:
+    """One point of the iteration: deviations, frame, the machine's poses and the residuals."""
+
+    theta: np.ndarray
+    frame: Frame
+    machine: object
+    solved: measurement.Solved
+    predicted: np.ndarray  # (N, 3) tracker frame
+    residual: np.ndarray  # (N, 3) measured - predicted
+
+    @property
+    def ssr(self) -> float:
+        return float((self.residual**2).sum())
+
+
+@dataclass
+class Calibration:
+    """The result of a fit (what ``calibration.json`` holds, and what the page and the model file need).
+
+    Attributes:
+        status: ``converged`` or ``not_converged``.
+        theta: the identified deviations (48,), mm and deg.
+        frame: the identified tracker frame.
+        report: the ``calibration.json`` object.
+        base: the input model.
+        machine: the identified machine.
+        rows: the rows used (outliers excluded).
+        workspace: the feasible workspace points (K, 3) of the predicted accuracy (P, mm) and the predicted
+            error there (K,), mm (largest over the targets).
+        residual_before: per row and axis (N, 3), nominal model with its best frame, mm.
+        residual_after: per row and axis (N, 3), identified model, mm.
+    """
+
+    status: str
+    theta: np.ndarray
+    frame: Frame
+    report: dict
+    base: params.Params
+    machine: object
+    rows: data.Rows
+    workspace: tuple[np.ndarray, np.ndarray] = field(default_factory=lambda: (np.zeros((0, 3)), np.zeros(0)))
+    residual_before: np.ndarray | None = None
+    residual_after: np.ndarray | None = None
+
+    @property
+    def converged(self) -> bool:
+        """The iteration converged."""
+        return self.status == "converged"
+
+
+def _evaluate(base, theta, frame, rows, poses, index, Q0, machine=None) -> _State | None:
+    machine = machine if machine is not None else measurement.try_build(base, theta)
+    if machine is None:
+        return None
+    solved = measurement.solve_poses(machine, poses, Q0)
+    if not solved.ok.all():
+        return None
+    p = measurement.positions(solved, index, rows.target_mm)
+    y = frame.apply(p)
+    return _State(np.array(theta, dtype=float), frame, machine, solved, y, rows.position_mm - y)
+
+
+def full_jacobian(state: _State, rows: data.Rows, index, with_frame: bool) -> np.ndarray:
+    """d (predicted tracker position) / d (deviations, frame) (3 N, 48 or 54)."""
+    Jm = measurement.jacobian(state.machine, state.solved, index, rows.target_mm)
+    Jm = np.einsum("ij,njp->nip", state.frame.R, Jm)
+    if with_frame:
+        Jf = measurement.frame_jacobian(state.frame, state.predicted)
+        Jm = np.concatenate([Jm, Jf], axis=2)
+    return Jm.reshape(3 * len(rows), -1)
+
+
+@dataclass(frozen=True)
+class Decomposition:
+    """The column-scaled Jacobian's SVD and what the rank decision makes of it.
+
+    Attributes:
+        D: the column scales (n,) (each column's norm; 1 for a zero column).
+        s: singular values (min(3N, n),) of J D^-1, largest first.
+        V: right singular vectors (n, n), scaled coordinates.
+        U: left singular vectors (3N, k).
+        rank: singular values above ``RANK_TOL * s[0]``.
+    """
+
+    D: np.ndarray
+    s: np.ndarray
+    V: np.ndarray
+    U: np.ndarray
+    rank: int
+
+    @property
+    def null(self) -> np.ndarray:
+        """The unidentifiable directions (n, n - rank), in the parameters' own units."""
+        return self.V[:, self.rank :] / self.D[:, None]
+
+    @property
+    def null_scaled(self) -> np.ndarray:
+        """The unidentifiable directions (n, n - rank), scaled coordinates, orthonormal."""
+        return self.V[:, self.rank :]
+
+
+def decompose(J: np.ndarray) -> Decomposition:
+    """The SVD of the column-scaled ``J`` (3N, n) and its rank (:data:`RANK_TOL`)."""
+    D = np.linalg.norm(J, axis=0)
+    D = np.where(D > 0, D, 1.0)
+    U, s, Vt = np.linalg.svd(J / D, full_matrices=True)
+    rank = int((s > RANK_TOL * s[0]).sum()) if len(s) and s[0] > 0 else 0
+    return Decomposition(D, s, Vt.T, U[:, : len(s)], rank)
+
+
+def observability(s: np.ndarray, rows: int) -> dict:
+    """The observability indices O1 to O5 of singular values ``s`` (the identifiable ones) of ``rows`` equations.
+
+    O1 = (s_1 ... s_r)^(1/r) / sqrt(rows) (Borm and Menq), O2 = s_min / s_max
+    (the inverse condition number, Driels and Pathre), O3 = s_min (Nahvi and
+    Hollerbach), O4 = s_min^2 / s_max (noise amplification), O5 = 1 / sum(1 / s_i).
+    """
+    s = np.asarray(s, dtype=float)
+    return {
+        "O1": float(np.exp(np.log(s).mean()) / math.sqrt(rows)),
+        "O2": float(s[-1] / s[0]),
+        "O3": float(s[-1]),
+        "O4": float(s[-1] ** 2 / s[0]),
+        "O5": float(1.0 / (1.0 / s).sum()),
+    }
+
+
+def _least_norm_weights(n: int) -> np.ndarray:
+    w = np.zeros(n)
+    w[: len(PARAMETERS)] = 1.0 / PARAMETER_SCALE
+    return w
+
+
+def _least_norm_shift(dec: Decomposition, x_minus_x0: np.ndarray) -> np.ndarray:
+    """The move along the unidentifiable directions that makes ``x - x0`` least-norm (weights of the rule)."""
+    N = dec.null
+    if not N.shape[1]:
+        return np.zeros_like(x_minus_x0)
+    w = _least_norm_weights(len(x_minus_x0))
+    c, *_ = np.linalg.lstsq(w[:, None] * N, -(w * x_minus_x0), rcond=None)
+    return N @ c
+
+
+def _check_inputs(base: params.Params, rows: data.Rows, positions_in: str, sigma_mm: float) -> None:
+    if positions_in not in POSITIONS_IN:
+        raise InputError(f"expected one of {', '.join(POSITIONS_IN)}, got {positions_in!r}", "positions_in", positions_in)
+    if not (math.isfinite(sigma_mm) and sigma_mm > 0):
+        raise InputError(f"expected a positive noise sigma in mm, got {sigma_mm!r}", "sigma_mm", sigma_mm)
+    if rows.position_mm is None:
+        raise InputError("the rows hold no measured positions", "measurements")
+    data.check_strokes(rows, base.rho_min, base.rho_max, "measurements")
+
+
+def _unassembled_error(rows: data.Rows, poses, index, solved, what: str) -> InputError:
+    bad = measurement.assembly_failures(solved)[0]
+    row = int(np.flatnonzero(index == bad)[0]) + 1
+    return InputError(
+        f"{rows.source or '<rows>'}: row {row}, columns {','.join(data.STROKE_COLUMNS)}: {what} does not assemble at "
+        f"rho = {', '.join(f'{r:g}' for r in poses[bad])} mm ({solved.status[bad]})",
+        parameter="measurements",
+        value=[float(r) for r in poses[bad]],
+    )
+
+
+def _iterate(base, rows, theta0, start: _State, with_frame: bool, max_iter: int, sigma_mm: float):
+    """Levenberg-Marquardt from ``start``; returns (state, converged, iterations)."""
+    poses, index = rows.poses()
+    state = start
+    lam = 1e-6
+    n = len(PARAMETERS) + (6 if with_frame else 0)
+    for it in range(1, max_iter + 1):
+        J = full_jacobian(state, rows, index, with_frame)
+        dec = decompose(J)
+        r = state.residual.reshape(-1)
+        Ur, sr, Vr = dec.U[:, : dec.rank], dec.s[: dec.rank], dec.V[:, : dec.rank]
+        g = Ur.T @ r
+        if float(np.abs(Ur @ g).max()) < STEP_TOL_MM or np.linalg.norm(g) <= GRADIENT_RTOL * np.linalg.norm(r):
+            return state, True, it  # stationary: the residual is orthogonal to every identifiable direction
+        accepted = False
+        while lam < 1e12:
+            dz = Vr @ (sr / (sr**2 + lam * sr[0] ** 2) * g)
+            step = dz / dec.D
+            x = np.concatenate([state.theta - theta0, np.zeros(6)])[:n]
+            step = step + _least_norm_shift(dec, x + step)
+            frame = state.frame.updated(step[48:]) if with_frame else state.frame
+            new = _evaluate(base, state.theta + step[:48], frame, rows, poses, index, state.solved.Q)
+            if new is not None and new.ssr <= state.ssr * (1 + 1e-14) + 1e-30:
+                accepted = True
+                break
+            lam *= 10.0
+        if not accepted:
+            return state, False, it
+        moved = float(np.abs(J @ step).max())
+        gain = state.ssr - new.ssr
+        state = new
+        lam = max(lam / 10.0, 1e-12)
+        if moved < STEP_TOL_MM or gain <= max(COST_RTOL * state.ssr, CHI2_TOL * sigma_mm**2):
+            return state, True, it
+    return state, False, max_iter
+
+
+#: Probe strokes around home (mm) for the rank the targets allow with plenty of poses.
+_PROBE = np.array([[a, b, c] for a in (-120, 0, 120) for b in (-120, 0, 120) for c in (-120, 0, 120)], dtype=float)
+
+
+def identifiable_count(machine, targets_mm: np.ndarray, frame: Frame, with_frame: bool) -> int:
+    """The number of identifiable parameters (frame counted) for these targets with plenty of poses.
+
+    The rank of the identification Jacobian at 27 stroke triples around the
+    home pose, every target at each: what the data could identify at best.
+    """
+    solved = measurement.solve_poses(machine, np.asarray(machine.params.home_rho) + _PROBE)
+    keep = np.flatnonzero(solved.ok)
+    solved = measurement.Solved(
+        solved.rho_mm[keep], solved.Q[keep], [solved.status[k] for k in keep], solved.P_mm[keep], solved.R[keep]
+    )
+    T = len(targets_mm)
+    index = np.repeat(np.arange(len(keep)), T)
+    tg = np.tile(targets_mm, (len(keep), 1))
+    Jm = np.einsum("ij,njp->nip", frame.R, measurement.jacobian(machine, solved, index, tg))
+    if with_frame:
+        y = frame.apply(measurement.positions(solved, index, tg))
+        Jm = np.concatenate([Jm, measurement.frame_jacobian(frame, y)], axis=2)
+    return decompose(Jm.reshape(3 * len(index), -1)).rank
+
+
+def _subset(rows: data.Rows, keep: np.ndarray) -> data.Rows:
+    return data.Rows(rows.rho_mm[keep], rows.target_mm[keep], rows.position_mm[keep], rows.source)
+
+
+def _stats(residual: np.ndarray) -> dict:
+    norms = np.linalg.norm(residual, axis=1)
+    return {
+        "rms_mm": float(math.sqrt((norms**2).mean())),
+        "max_mm": float(norms.max()),
+        "per_axis_rms_mm": [float(v) for v in np.sqrt((residual**2).mean(axis=0))],
+    }
+
+
+def fit(
+    base: params.Params,
+    rows: data.Rows,
+    *,
+    positions_in: str = "tracker",
+    sigma_mm: float = 0.010,
+    max_iter: int = MAX_ITER,
+    workspace_draws: int = WORKSPACE_DRAWS,
+    seed: int = 0,
+) -> Calibration:
+    """Identify the deviations (and the tracker frame) from measured target positions.
+
+    Args:
+        base: the input model (its own deviations are the starting point).
+        rows: the measurements (commanded strokes, targets in the platform
+            frame, measured positions, mm).
+        positions_in: ``tracker`` (the positions are in the tracker's unknown
+            frame, identified too) or ``machine`` (already in the machine frame).
+        sigma_mm: the measurement noise, sigma of one coordinate, mm.
+        max_iter: Levenberg-Marquardt iterations allowed.
+        workspace_draws: random stroke triples for the predicted accuracy (0: none).
+        seed: the seed of those draws.
+
+    Returns:
+        a :class:`Calibration` (``status`` ``not_converged`` is a result, not an error).
+
+    Raises:
+        InputError: bad rows (a stroke outside the stroke, a pose where the
+            input model does not assemble, fewer rows than identifiable
+            parameters), naming the row and column; a bad ``positions_in`` or ``sigma_mm``.
+    """
+    _check_inputs(base, rows, positions_in, sigma_mm)
+    with_frame = positions_in == "tracker"
+    theta0 = tl.deviation_vector(base.deviations)
+    machine0 = measurement.build(base, theta0)
+    poses, index = rows.poses()
+    solved0 = measurement.solve_poses(machine0, poses)
+    if not solved0.ok.all():
+        raise _unassembled_error(rows, poses, index, solved0, "the input model")
+    p0 = measurement.positions(solved0, index, rows.target_mm)
+    frame0 = measurement.registration(p0, rows.position_mm) if with_frame else Frame.identity()
+    targets = np.unique(rows.target_mm, axis=0)
+    needed = identifiable_count(machine0, targets, frame0, with_frame)
+    if len(rows) < needed:
+        raise InputError(
+            f"{rows.source or '<rows>'}: {len(rows)} rows, fewer than the {needed} identifiable parameters "
+            f"(frame included) of these targets",
+            parameter="measurements",
+            value=len(rows),
+        )
+    start = _evaluate(base, theta0, frame0, rows, poses, index, solved0.Q, machine0)
+    nominal = _stats(start.residual)
+    state, converged, iterations = _iterate(base, rows, theta0, start, with_frame, max_iter, sigma_mm)
+    outliers: list[dict] = []
+    used = np.arange(len(rows))
+    worst = np.abs(state.residual).max(axis=1)
+    flagged = np.flatnonzero(worst > OUTLIER_SIGMA * sigma_mm)
+    if len(flagged):
+        flagged = flagged[np.argsort(-worst[flagged])][: int(OUTLIER_FRACTION * len(rows))]
+    if len(flagged) and len(rows) - len(flagged) >= needed:
+        outliers = [
+            {
+                "row": int(k) + 1,
+                "rho_mm": [float(v) for v in rows.rho_mm[k]],
+                "target_mm": [float(v) for v in rows.target_mm[k]],
+                "residual_mm": [float(v) for v in state.residual[k]],
+            }
+            for k in sorted(flagged)
+        ]
+        used = np.setdiff1d(used, flagged)
+        rows = _subset(rows, used)
+        poses, index = rows.poses()
+        start2 = _evaluate(base, state.theta, state.frame, rows, poses, index, None)
+        if start2 is not None:
+            state, converged, more = _iterate(base, rows, theta0, start2, with_frame, max_iter, sigma_mm)
+            iterations += more
+        start = _evaluate(base, theta0, frame0, rows, poses, index, None, machine0)
+        frame_nom = measurement.registration(start.predicted @ frame0.R - frame0.R.T @ frame0.c, rows.position_mm)
+        start = _evaluate(base, theta0, frame_nom if with_frame else frame0, rows, poses, index, None, machine0)
+        nominal = _stats(start.residual)
+    J = full_jacobian(state, rows, index, with_frame)
+    dec = decompose(J)
+    report = _report(
+        base, rows, state, dec, nominal, converged, iterations, with_frame, sigma_mm, outliers, theta0, len(used)
+    )
+    cal = Calibration(
+        "converged" if converged else "not_converged",
+        state.theta,
+        state.frame,
+        report,
+        base,
+        state.machine,
+        rows,
+        residual_before=start.residual,
+        residual_after=state.residual,
+    )
+    cov = _covariance(dec, sigma_mm, len(PARAMETERS) + (6 if with_frame else 0))
+    if workspace_draws:
+        cal.workspace = predicted_accuracy(cal, cov, targets, workspace_draws, seed, with_frame)
+        _, err = cal.workspace
+        report["predicted_accuracy"] = (
+            {"rms_mm": float(np.sqrt((err**2).mean())), "p95_mm": float(np.percentile(err, 95)), "max_mm": float(err.max())}
+            | {"poses": int(len(err)), "rule": _ACCURACY_RULE}
+            if len(err)
+            else {"rms_mm": None, "p95_mm": None, "max_mm": None, "poses": 0, "rule": _ACCURACY_RULE}
+        )
+    return cal
+
+
+_ACCURACY_RULE = (
+    "per feasible pose (random strokes, every constraint, tool 0), the largest over the measured targets of "
+    "sqrt(trace(J C J^T)), J the target's Jacobian (deviations and frame), C the parameters' covariance"
+)
+
+
+def _covariance(dec: Decomposition, sigma_mm: float, n: int) -> np.ndarray:
+    """sigma^2 (J^T J)^+ in the parameters' units, projected as the least-norm rule projects the estimate."""
+    r = dec.rank
+    Vr = dec.V[:, :r] / dec.D[:, None]
+    C = sigma_mm**2 * (Vr / dec.s[:r] ** 2) @ Vr.T
+    N = dec.null
+    if N.shape[1]:
+        w = _least_norm_weights(n)
+        Pi = np.eye(n) - N @ np.linalg.pinv(w[:, None] * N) @ np.diag(w)
+        C = Pi @ C @ Pi.T
+    return C
+
+
+def predicted_accuracy(cal: Calibration, cov: np.ndarray, targets, draws: int, seed: int, with_frame: bool):
+    """The predicted error (mm) of the targets at feasible random poses of the identified machine.
+
+    Returns:
+        (P (K, 3) mm, error (K,) mm): the platform centres and, per pose, the
+        largest over ``targets`` of ``sqrt(trace(J C J^T))``.
+    """
+    from verne_mb.calibration.plan import feasible_strokes
+
+    rho, _ = feasible_strokes(cal.machine, draws, tool_mm=0.0, collisions="coal", seed=seed)
+    if not len(rho):
+        return np.zeros((0, 3)), np.zeros(0)
+    solved = measurement.solve_poses(cal.machine, rho)
+    keep = np.flatnonzero(solved.ok)
+    err = np.zeros(len(keep))
+    sub = measurement.Solved(
+        solved.rho_mm[keep], solved.Q[keep], [solved.status[k] for k in keep], solved.P_mm[keep], solved.R[keep]
+    )
+    for t in np.atleast_2d(targets):
+        index = np.arange(len(keep))
+        tg = np.tile(t, (len(keep), 1))
+        Jm = np.einsum("ij,njp->nip", cal.frame.R, measurement.jacobian(cal.machine, sub, index, tg))
+        if with_frame:
+            y = cal.frame.apply(measurement.positions(sub, index, tg))
+            Jm = np.concatenate([Jm, measurement.frame_jacobian(cal.frame, y)], axis=2)
+        var = np.einsum("nip,pq,niq->n", Jm, cov, Jm)
+        err = np.maximum(err, np.sqrt(np.maximum(var, 0.0)))
+    return sub.P_mm, err
+
+
+# -- the unidentifiable combinations in words ---------------------------------
+
+
+def _guideway_turn(base_theta: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """d(a, b) (3, 2) in degrees that turns each guideway axis u_i by the small rotation ``omega`` (rad)."""
+    out = np.zeros((3, 2))
+    for i in range(3):
+        a, b = np.radians(base_theta[42 + 2 * i : 44 + 2 * i])
+        u = np.array([math.sin(b), -math.sin(a) * math.cos(b), math.cos(a) * math.cos(b)])
+        du_da = np.array([0.0, -math.cos(a) * math.cos(b), -math.sin(a) * math.cos(b)])
+        du_db = np.array([math.cos(b), math.sin(a) * math.sin(b), -math.cos(a) * math.sin(b)])
+        d, *_ = np.linalg.lstsq(np.c_[du_da, du_db], np.cross(omega, u), rcond=None)
+        out[i] = np.degrees(d)
+    return out
+
+
+def named_combinations(p: params.Params, theta: np.ndarray, frame: Frame, with_frame: bool):
+    """Candidate unidentifiable combinations (vector in the parameters' units, sentence).
+
+    Each moves some deviations (and the frame) so that, to first order, the
+    measurements of the kind named do not change; which of them the data
+    leave unidentified is decided by the rank decision (:func:`describe_null`).
+    """
+    out = []
+    n = 48 + (6 if with_frame else 0)
+    A0 = np.array([p.base_joint_built(rod, 0.0) for rod in params.RODS])
+    B0 = np.array([p.platform_joint_built(rod) for rod in params.RODS])
+    axes = "xyz"
+    if with_frame:
+        for k in range(3):
+            v = np.zeros(n)
+            v[[3 * j + k for j in range(6)]] = 1.0
+            v[51:54] = -frame.R[:, k]
+            out.append((v, f"a translation of the whole machine along its {axes[k]} axis (every base joint centre "
+                        f"A_ij moved alike): the tracker frame's translation absorbs it"))
+        for k in range(3):
+            w = np.zeros(3)
+            w[k] = 1.0
+            v = np.zeros(n)
+            v[:18] = np.cross(w, A0).reshape(-1)
+            v[42:48] = _guideway_turn(theta, w).reshape(-1)
+            v[48:51] = -frame.R @ w
+            out.append((v, f"a rotation of the whole machine about its {axes[k]} axis through the origin (the base "
+                        f"joint centres turned, the guideways tilted with them): the tracker frame's rotation absorbs it"))
+    for k in range(3):
+        w = np.zeros(3)
+        w[k] = 1.0
+        v = np.zeros(n)
+        v[18:36] = np.cross(w, B0).reshape(-1)
+        out.append((v, f"a rotation of the platform joint centres b_ij about the platform frame's {axes[k]} axis: "
+                    f"it turns the platform about P without moving P, so targets at (or on a line through) P cannot "
+                    f"see it; measure targets away from P"))
+    return out
+
+
+#: A remaining unidentifiable direction is named a rod shift when it lies this close (scaled, unit norm) to their span.
+ROD_SHIFT_TOL = 0.05
+ROD_SHIFT_WORDS = (
+    "rods moved along x as a whole (A_ij and b_ij by the same amount, in these proportions): on a platform that turns "
+    "about x only, no rod's constraint changes; only the platform's small parasitic rotations about y and z see it"
+)
+
+
+def rod_shift_combinations(with_frame: bool) -> np.ndarray:
+    """The six rod shifts along x (n, 6): A_ij.x and b_ij.x of one rod moved together by 1 mm."""
+    n = 48 + (6 if with_frame else 0)
+    V = np.zeros((n, 6))
+    for j in range(6):
+        V[3 * j, j] = V[18 + 3 * j, j] = 1.0
+    return V
+
+
+def describe_null(dec: Decomposition, p: params.Params, theta, frame, with_frame: bool) -> list[dict]:
+    """The unidentifiable combinations in words: the named ones that the data leave unidentified, then the rest."""
+    Ns = dec.null_scaled
+    k = Ns.shape[1]
+    if not k:
+        return []
+    names = list(PARAMETERS) + (list(FRAME_PARAMETERS) if with_frame else [])
+    out, taken = [], np.zeros((Ns.shape[0], 0))
+    for v, words in named_combinations(p, theta, frame, with_frame):
+        vs = v * dec.D
+        vs = vs / np.linalg.norm(vs)
+        if np.linalg.norm(vs - Ns @ (Ns.T @ vs)) < 1e-6:
+            basis = np.c_[taken, vs]
+            if np.linalg.matrix_rank(basis, tol=1e-6) > taken.shape[1]:
+                taken = basis
+                out.append({"combination": words, "parameters": _terms(v, names)})
+    if taken.shape[1] < k:
+        rods = rod_shift_combinations(with_frame)
+        Q = np.linalg.qr(taken)[0] if taken.shape[1] else np.zeros((Ns.shape[0], 0))
+        rest = Ns - Q @ (Q.T @ Ns)
+        U, s, _ = np.linalg.svd(rest, full_matrices=False)
+        G = np.linalg.qr(np.c_[taken, rods * dec.D[:, None]])[0]
+        for j in range(k - taken.shape[1]):
+            u = U[:, j]
+            if np.linalg.norm(u - G @ (G.T @ u)) < ROD_SHIFT_TOL:
+                out.append({"combination": ROD_SHIFT_WORDS, "parameters": _terms(u / dec.D, names)})
+                taken = np.c_[taken, u]
+    if taken.shape[1] < k:
+        # what the named ones leave: the null space's part orthogonal to them
+        Q = np.linalg.qr(taken)[0] if taken.shape[1] else np.zeros((Ns.shape[0], 0))
+        rest = Ns - Q @ (Q.T @ Ns)
+        U, s, _ = np.linalg.svd(rest, full_matrices=False)
+        for j in range(k - taken.shape[1]):
+            v = U[:, j] / dec.D
+            out.append(
+                {
+                    "combination": "a combination found by the rank decision alone (no physical name): moving these "
+                    "deviations together in these proportions leaves every measurement unchanged",
+                    "parameters": _terms(v, names),
+                }
+            )
+    return out
+
+
+def _terms(v: np.ndarray, names: list[str]) -> dict:
+    v = v / np.abs(v).max()
+    return {names[i]: float(v[i]) for i in np.argsort(-np.abs(v)) if abs(v[i]) > 1e-3}
+
+
+def _report(base, rows, state, dec, nominal, converged, iterations, with_frame, sigma, outliers, theta0, n_rows):
+    n = len(PARAMETERS) + (6 if with_frame else 0)
+    rank = dec.rank
+    dof = 3 * len(rows) - rank
+    ssr = state.ssr
+    cov = _covariance(dec, sigma, n)
+    std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    Ns = dec.null_scaled
+    identifiable = np.abs(Ns).max(axis=1) < 1e-6 if Ns.shape[1] else np.ones(n, dtype=bool)
+    names = list(PARAMETERS) + (list(FRAME_PARAMETERS) if with_frame else [])
+    _, _, piv = scipy.linalg.qr(full_jacobian(state, rows, rows.poses()[1], with_frame) / dec.D, pivoting=True, mode="economic")
+    chi2 = ssr / sigma**2
+    p_value = float(scipy.stats.chi2.sf(chi2, dof)) if dof > 0 else 0.0
+    s_id = dec.s[:rank]
+    return {
+        "status": "converged" if converged else "not_converged",
+        "measurements": int(n_rows),
+        "poses": int(len(rows.poses()[0])),
+        "parameters": [
+            {
+                "name": name,
+                "unit": unit,
+                "estimate": float(state.theta[k]),
+                "std": float(std[k]),
+                "identifiable": bool(identifiable[k]),
+            }
+            for k, (name, unit) in enumerate(zip(PARAMETERS, PARAMETER_UNITS))
+        ],
+        "rank": int(rank),
+        "base_parameters": [names[i] for i in sorted(piv[:rank])],
+        "unidentifiable": describe_null(dec, state.machine.params, state.theta, state.frame, with_frame),
+        "condition_number": float(s_id[0] / s_id[-1]),
+        "observability": observability(s_id, 3 * len(rows)),
+        "tracker_from_machine": state.frame.matrix().tolist(),
+        "residual": _stats(state.residual),
+        "nominal_residual": nominal,
+        "noise_estimate_mm": float(math.sqrt(ssr / dof)) if dof > 0 else 0.0,
+        "chi2": {"value": float(chi2), "dof": int(dof), "p_value": p_value, "sigma_mm": float(sigma)},
+        "model_adequate": bool(p_value >= ADEQUATE_P),
+        "outliers": {
+            "rows": outliers,
+            "rule": f"a row whose residual has a coordinate beyond {OUTLIER_SIGMA:g} sigma ({OUTLIER_SIGMA * sigma:g} "
+            f"mm) after the first fit is set aside, at most {OUTLIER_FRACTION:.0%} of the rows (the worst first), "
+            "and the fit repeated once without them",
+        },
+        "predicted_accuracy": {"rms_mm": None, "p95_mm": None, "max_mm": None},
+        "positions_in": "tracker" if with_frame else "machine",
+        "iterations": int(iterations),
+        "least_norm_rule": (
+            "along the unidentifiable directions the deviations' change from the input model is the smallest in "
+            "mm (a guideway tilt counted as the mm it moves a slider over 1000 mm); the frame is not counted"
+        ),
+    }
+
+
+# -- the identified model file ------------------------------------------------
+
+_TABLE = re.compile(r"^\s*\[\s*([A-Za-z0-9_.\"' -]+?)\s*\]\s*(#.*)?$")
+
+
+def model_text(base: params.Params, theta: np.ndarray, note: str) -> str:
+    """The input model file's text with its ``[deviations]`` table replaced by ``theta`` (all 48 values).
+
+    Every other line is kept as written. Raises :class:`VerneError` when the
+    file's deviations are written in a way this cannot replace (not as a
+    ``[deviations]`` table).
+    """
+    text = Path(base.source).read_text(encoding="utf-8") if base.source else None
+    if text is None:
+        raise VerneError("the input model has no file to copy")
+    lines = text.splitlines()
+    kept, inside = [], False
+    for line in lines:
+        m = _TABLE.match(line)
+        if m:
+            inside = m.group(1).strip() == "deviations"
+        if not inside:
+            kept.append(line)
+    while kept and not kept[-1].strip():
+        kept.pop()
+    raw = tl.with_deviations(measurement.ideal_raw(base), theta)["deviations"]
+    table = [f"# {line}" for line in note.splitlines()] + ["[deviations]"]
+    for key in params.DEVIATION_KEYS:
+        value = raw[key]
+        table.append(f"{key} = " + (f"{value!r}" if not isinstance(value, list) else "[" + ", ".join(repr(float(c)) for c in value) + "]"))
+    out = "\n".join(kept) + "\n\n" + "\n".join(table) + "\n"
+    parsed = tomllib.loads(out)
+    rest = {k: v for k, v in parsed.items() if k != "deviations"}
+    if rest != measurement.ideal_raw(base):
+        raise VerneError(f"{base.source}: its deviations are not a plain [deviations] table; cannot rewrite it")
+    return out
