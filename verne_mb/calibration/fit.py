@@ -133,7 +133,7 @@ def _evaluate(base, theta, frame, rows, poses, index, Q0, machine=None) -> _Stat
 
 
 def full_jacobian(state: _State, rows: data.Rows, index, with_frame: bool) -> np.ndarray:
-    """d (predicted tracker position) / d (deviations, frame) (3 N, 48 or 54)."""
+    """D (predicted tracker position) / d (deviations, frame) (3 N, 48 or 54)."""
     Jm = measurement.jacobian(state.machine, state.solved, index, rows.target_mm)
     Jm = np.einsum("ij,njp->nip", state.frame.R, Jm)
     if with_frame:
@@ -215,7 +215,9 @@ def _least_norm_shift(dec: Decomposition, x_minus_x0: np.ndarray) -> np.ndarray:
 
 def _check_inputs(base: params.Params, rows: data.Rows, positions_in: str, sigma_mm: float) -> None:
     if positions_in not in POSITIONS_IN:
-        raise InputError(f"expected one of {', '.join(POSITIONS_IN)}, got {positions_in!r}", "positions_in", positions_in)
+        raise InputError(
+            f"expected one of {', '.join(POSITIONS_IN)}, got {positions_in!r}", "positions_in", positions_in
+        )
     if not (math.isfinite(sigma_mm) and sigma_mm > 0):
         raise InputError(f"expected a positive noise sigma in mm, got {sigma_mm!r}", "sigma_mm", sigma_mm)
     if rows.position_mm is None:
@@ -410,7 +412,11 @@ def fit(
         cal.workspace = predicted_accuracy(cal, cov, targets, workspace_draws, seed, with_frame)
         _, err = cal.workspace
         report["predicted_accuracy"] = (
-            {"rms_mm": float(np.sqrt((err**2).mean())), "p95_mm": float(np.percentile(err, 95)), "max_mm": float(err.max())}
+            {
+                "rms_mm": float(np.sqrt((err**2).mean())),
+                "p95_mm": float(np.percentile(err, 95)),
+                "max_mm": float(err.max()),
+            }
             | {"poses": int(len(err)), "rule": _ACCURACY_RULE}
             if len(err)
             else {"rms_mm": None, "p95_mm": None, "max_mm": None, "poses": 0, "rule": _ACCURACY_RULE}
@@ -500,8 +506,13 @@ def named_combinations(p: params.Params, theta: np.ndarray, frame: Frame, with_f
             v = np.zeros(n)
             v[[3 * j + k for j in range(6)]] = 1.0
             v[51:54] = -frame.R[:, k]
-            out.append((v, f"a translation of the whole machine along its {axes[k]} axis (every base joint centre "
-                        f"A_ij moved alike): the tracker frame's translation absorbs it"))
+            out.append(
+                (
+                    v,
+                    f"a translation of the whole machine along its {axes[k]} axis (every base joint centre "
+                    f"A_ij moved alike): the tracker frame's translation absorbs it",
+                )
+            )
         for k in range(3):
             w = np.zeros(3)
             w[k] = 1.0
@@ -509,16 +520,26 @@ def named_combinations(p: params.Params, theta: np.ndarray, frame: Frame, with_f
             v[:18] = np.cross(w, A0).reshape(-1)
             v[42:48] = _guideway_turn(theta, w).reshape(-1)
             v[48:51] = -frame.R @ w
-            out.append((v, f"a rotation of the whole machine about its {axes[k]} axis through the origin (the base "
-                        f"joint centres turned, the guideways tilted with them): the tracker frame's rotation absorbs it"))
+            out.append(
+                (
+                    v,
+                    f"a rotation of the whole machine about its {axes[k]} axis through the origin (the base "
+                    f"joint centres turned, the guideways tilted with them): the tracker frame's rotation absorbs it",
+                )
+            )
     for k in range(3):
         w = np.zeros(3)
         w[k] = 1.0
         v = np.zeros(n)
         v[18:36] = np.cross(w, B0).reshape(-1)
-        out.append((v, f"a rotation of the platform joint centres b_ij about the platform frame's {axes[k]} axis: "
-                    f"it turns the platform about P without moving P, so targets at (or on a line through) P cannot "
-                    f"see it; measure targets away from P"))
+        out.append(
+            (
+                v,
+                f"a rotation of the platform joint centres b_ij about the platform frame's {axes[k]} axis: "
+                f"it turns the platform about P without moving P, so targets at (or on a line through) P cannot "
+                f"see it; measure targets away from P",
+            )
+        )
     return out
 
 
@@ -598,7 +619,9 @@ def _report(base, rows, state, dec, nominal, converged, iterations, with_frame, 
     Ns = dec.null_scaled
     identifiable = np.abs(Ns).max(axis=1) < 1e-6 if Ns.shape[1] else np.ones(n, dtype=bool)
     names = list(PARAMETERS) + (list(FRAME_PARAMETERS) if with_frame else [])
-    _, _, piv = scipy.linalg.qr(full_jacobian(state, rows, rows.poses()[1], with_frame) / dec.D, pivoting=True, mode="economic")
+    _, _, piv = scipy.linalg.qr(
+        full_jacobian(state, rows, rows.poses()[1], with_frame) / dec.D, pivoting=True, mode="economic"
+    )
     chi2 = ssr / sigma**2
     p_value = float(scipy.stats.chi2.sf(chi2, dof)) if dof > 0 else 0.0
     s_id = dec.s[:rank]
@@ -672,7 +695,10 @@ def model_text(base: params.Params, theta: np.ndarray, note: str) -> str:
     table = [f"# {line}" for line in note.splitlines()] + ["[deviations]"]
     for key in params.DEVIATION_KEYS:
         value = raw[key]
-        table.append(f"{key} = " + (f"{value!r}" if not isinstance(value, list) else "[" + ", ".join(repr(float(c)) for c in value) + "]"))
+        table.append(
+            f"{key} = "
+            + (f"{value!r}" if not isinstance(value, list) else "[" + ", ".join(repr(float(c)) for c in value) + "]")
+        )
     out = "\n".join(kept) + "\n\n" + "\n".join(table) + "\n"
     parsed = tomllib.loads(out)
     rest = {k: v for k, v in parsed.items() if k != "deviations"}

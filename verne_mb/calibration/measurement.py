@@ -218,7 +218,7 @@ def positions(solved: Solved, pose_index: np.ndarray, target_mm: np.ndarray) -> 
 
 
 def jacobian(machine: Machine, solved: Solved, pose_index: np.ndarray, target_mm: np.ndarray) -> np.ndarray:
-    """d p / d theta (N, 3, 48) of the target positions (machine frame), mm per mm or per deg.
+    """D p / d theta (N, 3, 48) of the target positions (machine frame), mm per mm or per deg.
 
     From the sensitivity at each pose (implicit-function theorem on the
     closure Jacobian): ``dP/dtheta + omega x (R t)``.
@@ -233,7 +233,7 @@ def jacobian(machine: Machine, solved: Solved, pose_index: np.ndarray, target_mm
 
 
 def frame_jacobian(frame: Frame, y_mm: np.ndarray) -> np.ndarray:
-    """d y / d (frame parameters) (N, 3, 6) at predicted tracker positions ``y_mm`` (N, 3): mm/rad, mm/mm."""
+    """D y / d (frame parameters) (N, 3, 6) at predicted tracker positions ``y_mm`` (N, 3): mm/rad, mm/mm."""
     J = np.zeros((len(y_mm), 3, 6))
     J[:, :, :3] = -skew(np.asarray(y_mm) - frame.c)
     J[:, :, 3:] = np.eye(3)

@@ -124,7 +124,11 @@ def indices(blocks_subset: np.ndarray) -> dict:
     J = blocks_subset.reshape(-1, blocks_subset.shape[2])
     dec = fit.decompose(J)
     s = dec.s[: dec.rank]
-    return {"rank": int(dec.rank), "condition_number": float(s[0] / s[-1]), "observability": fit.observability(s, len(J))}
+    return {
+        "rank": int(dec.rank),
+        "condition_number": float(s[0] / s[-1]),
+        "observability": fit.observability(s, len(J)),
+    }
 
 
 def make_plan(

@@ -40,6 +40,7 @@ COMMANDS = (
         "tolerance",
         "manufacturing tolerances: linear study over the workspace, worst case, synthesis, exact Monte Carlo",
     ),
+    ("calibrate", "kinematic calibration: plan, fit, simulate (laser-tracker measurements)"),
     ("build-model", "generate the URDF, closures and MuJoCo model from the model file"),
 )
 
@@ -69,6 +70,15 @@ FLAGS = {
     "dalpha_deg": "--dalpha",
     "dt_mm": "--dt",
     "f2_dx_mm": "--f2-step",
+    "measurements": "MEASUREMENTS.csv",
+    "plan_csv": "--plan",
+    "targets_csv": "--targets",
+    "positions_in": "--positions-in",
+    "sigma_mm": "--sigma",
+    "noise_mm": "--noise",
+    "poses": "--poses",
+    "candidates": "--candidates",
+    "frame": "--frame",
 }
 
 

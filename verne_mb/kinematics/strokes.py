@@ -142,3 +142,48 @@ def _of_point_as_built(machine: Machine, point_mm) -> StrokesOfPoint:
         message = _mismatch(check, "forward kinematics from home at these strokes puts P ")
         status = "ok" if message is None else "multibody_mismatch"
     return StrokesOfPoint(status, rho, res.pose.alpha_deg, res.status == "ok", message, check, res)
+
+
+@dataclass(frozen=True)
+class StrokesOfTip:
+    """The strokes that put a point below P (the tool tip) at a point, checked by forward kinematics.
+
+    Attributes:
+        status: as :class:`StrokesOfPoint` (``ok``, ``unreachable``, ``out_of_stroke``,
+            ``multibody_mismatch``, ``not_converged``).
+        rho_mm: the strokes (mm; None when no pose was found).
+        error_mm: |U - point| of forward kinematics from home at those strokes (None when not assembled).
+        message: why the status is not ``ok``.
+        ik: the inverse solve.
+    """
+
+    status: str
+    rho_mm: tuple[float, float, float] | None
+    error_mm: float | None
+    message: str | None
+    ik: inverse.IKResult
+
+
+def of_tool_tip(machine: Machine, point_mm, d_pu_mm: float) -> StrokesOfTip:
+    """The strokes that put ``U = P + R (0, 0, d_pu_mm)`` at ``point_mm`` (mm, machine frame), on the multibody model.
+
+    The model's own inverse kinematics (:func:`verne_mb.kinematics.inverse.solve`),
+    then forward kinematics walked from home at the strokes found must put U
+    at the point within :data:`IK_MATCH_TOL_MM`.
+    """
+    res = inverse.solve(machine, tuple(float(v) for v in point_mm), d_pu_mm=d_pu_mm)
+    if not res.solved:
+        return StrokesOfTip(res.status, None, None, res.message, res)
+    rho = tuple(float(r) for r in res.rho_mm)
+    fk = closure.solve(machine, rho, check_stroke=False)
+    err = None
+    if fk.ok:
+        P, R = machine.platform_placement(fk.q)
+        U = P * 1e3 + R @ np.array([0.0, 0.0, d_pu_mm])
+        err = float(np.linalg.norm(U - np.asarray(point_mm, dtype=float)))
+    if res.status != "ok":
+        return StrokesOfTip(res.status, rho, err, res.message, res)
+    if err is None or err > IK_MATCH_TOL_MM:
+        where = f"{err:.3g} mm away" if err is not None else f"nowhere in the working mode ({fk.status})"
+        return StrokesOfTip("multibody_mismatch", rho, err, "forward kinematics at these strokes puts U " + where, res)
+    return StrokesOfTip("ok", rho, err, None, res)

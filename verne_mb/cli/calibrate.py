@@ -1,0 +1,133 @@
+"""``verne-mb calibrate plan|fit|simulate``: kinematic calibration from laser-tracker measurements."""
+
+from __future__ import annotations
+
+from verne_mb.cli.options import add_collisions, add_number, add_tool
+from verne_mb.cli.output import EXIT_NOT_COMPUTED, EXIT_OK, emit, load_params
+
+
+def add_arguments(parser) -> None:
+    """The sub-commands and their options (``docs/cli.md``)."""
+    sub = parser.add_subparsers(dest="action", metavar="ACTION", parser_class=type(parser))
+    sub.required = True
+    plan = sub.add_parser("plan", help="D-optimal measurement poses among feasible candidates")
+    plan.add_argument("--poses", type=int, default=30, help="distinct stroke triples (default 30)")
+    plan.add_argument("--targets", metavar="FILE", help="CSV target_x_mm,target_y_mm,target_z_mm (default one at P)")
+    plan.add_argument("--candidates", type=int, default=5000, help="stroke triples drawn (default 5000)")
+    add_tool(plan, "target holder length, judged as a tool, mm (default 0)")
+    add_collisions(plan)
+    plan.add_argument("--seed", type=int, default=0)
+    plan.add_argument("--out", required=True, metavar="plan.csv")
+    fit = sub.add_parser("fit", help="identify the deviations and the tracker frame from measurements")
+    fit.add_argument("measurements", metavar="MEASUREMENTS.csv")
+    fit.add_argument("--positions-in", choices=("tracker", "machine"), default="tracker")
+    add_number(fit, "--sigma", 0.010, "measurement noise, sigma of one coordinate, mm (default 0.010)")
+    fit.add_argument("--out", required=True, metavar="DIR")
+    sim = sub.add_parser("simulate", help="measurements of a known machine")
+    sim.add_argument("--truth", required=True, metavar="MODEL")
+    sim.add_argument("--plan", required=True, metavar="plan.csv")
+    add_number(sim, "--noise", 0.010, "sigma of each coordinate, mm (default 0.010)")
+    from verne_mb.cli.options import finite
+
+    sim.add_argument(
+        "--tracker",
+        nargs=6,
+        type=finite("--tracker"),
+        metavar=("X", "Y", "Z", "RX", "RY", "RZ"),
+        help="p_tracker = Rz(RZ) Ry(RY) Rx(RX) p_machine + (X, Y, Z), mm and degrees (default identity)",
+    )
+    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--out", required=True, metavar="meas.csv")
+
+
+def run(args) -> int:
+    """Run the sub-command asked for."""
+    return {"plan": _plan, "fit": _fit, "simulate": _simulate}[args.action](args)
+
+
+def _plan(args) -> int:
+    from pathlib import Path
+
+    from verne_mb import files
+    from verne_mb.calibration import data, plan
+    from verne_mb.kinematics import closure
+
+    p = load_params(args)
+    targets = data.read_targets(args.targets) if args.targets else None
+    rows, summary = plan.make_plan(
+        closure.build(p),
+        poses=args.poses,
+        targets=targets,
+        candidates=args.candidates,
+        tool_mm=args.tool,
+        collisions=args.collisions,
+        seed=args.seed,
+    )
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    files.write_text(out, data.csv_text(rows))
+    summary["out"] = str(out)
+    lines = [f"plan       {summary['poses']} poses x {len(summary['targets'])} targets -> {out}"]
+    lines.append(f"candidates {summary['candidates_feasible']} feasible of {summary['candidates_drawn']} drawn")
+    for key in ("plan", "random"):
+        s = summary[key]
+        o = s["observability"]
+        lines.append(
+            f"{key:<10} rank {s['rank']}  condition {s['condition_number']:.4g}  "
+            + "  ".join(f"{k} {v:.4g}" for k, v in o.items())
+        )
+    emit(args, summary, "\n".join(lines))
+    return EXIT_OK
+
+
+def _fit(args) -> int:
+    from pathlib import Path
+
+    from verne_mb import files
+    from verne_mb.calibration import data, fit, page
+
+    p = load_params(args)
+    rows = data.read_measurements(args.measurements)
+    cal = fit.fit(p, rows, positions_in=args.positions_in, sigma_mm=args.sigma)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    r = cal.report
+    files.write_json(out / "calibration.json", r)
+    if cal.converged:
+        note = (
+            f"Identified by verne-mb calibrate fit from {Path(args.measurements).name} ({r['measurements']} rows, "
+            f"rank {r['rank']}): every value of the 48 parameters; the unidentifiable directions set by the "
+            "least-norm rule (docs/calibration.md)."
+        )
+        files.write_text(out / "identified.toml", fit.model_text(p, cal.theta, note))
+    files.write_text(out / "index.html", page.html(cal))
+    lines = [
+        f"status     {r['status']}  ({r['iterations']} iterations, rank {r['rank']})",
+        f"residual   rms {r['residual']['rms_mm'] * 1e3:.2f} um  max {r['residual']['max_mm'] * 1e3:.2f} um   "
+        f"(nominal {r['nominal_residual']['rms_mm']:.4g} mm rms)",
+        f"noise      estimate {r['noise_estimate_mm'] * 1e3:.2f} um   "
+        f"chi2 {r['chi2']['value']:.1f} / {r['chi2']['dof']}"
+        f"  p = {r['chi2']['p_value']:.3g}   model_adequate {str(r['model_adequate']).lower()}",
+        f"written    {out}/calibration.json, identified.toml, index.html",
+    ]
+    emit(args, r, "\n".join(lines))
+    return EXIT_OK if cal.converged else EXIT_NOT_COMPUTED
+
+
+def _simulate(args) -> int:
+    from pathlib import Path
+
+    from verne_mb import files
+    from verne_mb.calibration import data, simulate
+    from verne_mb.calibration.measurement import Frame
+    from verne_mb.model import params
+
+    truth = params.load(args.truth)
+    plan = data.read_plan(args.plan)
+    frame = Frame.from_pose(*args.tracker) if args.tracker else Frame.identity()
+    rows = simulate.simulate(truth, plan, noise_mm=args.noise, frame=frame, seed=args.seed)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    files.write_text(out, data.csv_text(rows))
+    emit(args, {"status": "ok", "rows": len(rows), "out": str(out)}, f"simulated  {len(rows)} rows -> {out}")
+    return EXIT_OK
