@@ -96,7 +96,7 @@ def noise_free():
 
 @pytest.mark.xfail(
     strict=True,
-    reason="KNOWN GAP (issue 22): the rank decision (RANK_TOL 1e-5) drops weak rod-shift directions; held-out error floor about 5e-6 mm",
+    reason="KNOWN GAP (issue 22): weak rod-shift directions dropped by RANK_TOL; floor about 5e-6 mm",
 )
 def test_noise_free_fit_reproduces_the_truth_at_held_out_poses(noise_free):
     truth, cal = noise_free
@@ -117,7 +117,7 @@ def test_the_tracker_frame_is_recovered_from_a_far_rotated_start(noise_free):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="KNOWN GAP (issue 22): the named whole-machine rotations do not yet leave the exact measurements unchanged; not diagnosed",
+    reason="KNOWN GAP (issue 22): named whole-machine rotations move the exact measurements; not diagnosed",
 )
 def test_each_unidentifiable_combination_leaves_the_measurements_unchanged(noise_free):
     truth, cal = noise_free
@@ -162,10 +162,6 @@ def test_noise_estimate_within_20_percent_of_the_simulated_sigma(noisy):
     assert cal.report["model_adequate"]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="KNOWN GAP (issue 22): a 30 um, 16 mm pitch screw error is absorbed at 10 um noise; not diagnosed",
-)
 def test_periodic_ball_screw_error_makes_the_model_inadequate():
     truth, _ = _truth(10.0, seed=11)
     rho = _poses(40, 5)

@@ -450,9 +450,7 @@ def predicted_accuracy(cal: Calibration, cov: np.ndarray, targets, draws: int, s
         (P (K, 3) mm, error (K,) mm): the platform centres and, per pose, the
         largest over ``targets`` of ``sqrt(trace(J C J^T))``.
     """
-    from verne_mb.calibration.plan import feasible_strokes
-
-    rho, _ = feasible_strokes(cal.machine, draws, tool_mm=0.0, collisions="coal", seed=seed)
+    rho, _ = measurement.feasible_strokes(cal.machine, draws, tool_mm=0.0, collisions="coal", seed=seed)
     if not len(rho):
         return np.zeros((0, 3)), np.zeros(0)
     solved = measurement.solve_poses(cal.machine, rho)

@@ -34,6 +34,7 @@ from verne_mb.model import params
 from verne_mb.model import tolerances as tl
 from verne_mb.model.machine import Machine
 from verne_mb.rotations import rot_x, rot_y, rot_z, rpy_from_matrices
+from verne_mb.verdict.checker import Checker
 
 #: The 48 machine parameters, in the order of the sensitivity columns.
 PARAMETERS = tl.PARAMETERS
@@ -251,3 +252,28 @@ def try_build(base: params.Params, theta) -> Machine | None:
         return build(base, theta)
     except ModelFileError:
         return None
+
+
+#: Random stroke triples judged per batch.
+_BATCH = 2000
+
+
+def feasible_strokes(machine, draws: int, *, tool_mm: float = 0.0, collisions: str = "coal", seed: int = 0):
+    """Feasible stroke triples among ``draws`` drawn uniformly in the stroke box.
+
+    Returns:
+        (rho (K, 3) mm, Q (K, nq)): the feasible triples and their closed configurations.
+    """
+    p = machine.params
+    rng = np.random.default_rng(seed)
+    rho = rng.uniform(p.rho_min, p.rho_max, size=(int(draws), 3))
+    checker = Checker(machine)
+    keep_rho, keep_q = [], []
+    for lo in range(0, len(rho), _BATCH):
+        bv = checker.check_batch(rho[lo : lo + _BATCH], tool_mm, collisions)
+        ok = bv.feasible
+        keep_rho.append(rho[lo : lo + _BATCH][ok])
+        keep_q.append(bv.state.q[ok])
+    if not keep_rho:
+        return np.zeros((0, 3)), np.zeros((0, machine.model.nq))
+    return np.concatenate(keep_rho), np.concatenate(keep_q)

@@ -91,7 +91,7 @@ def html_text(cal) -> str:
         if adequate
         else "<p class='bad'><b>The model cannot explain the data</b> (chi-square p-value "
         f"{r['chi2']['p_value']:.3g} &lt; 0.01, noise estimate {r['noise_estimate_mm'] * 1e3:.1f} um against the "
-        f"stated {r['chi2']['sigma_mm'] * 1e3:.1f} um). What to do: check the stated sigma (--sigma) against the "
+        f"stated {r['chi2']['sigma_mm'] * 1e3:.1f} um). What to do: check the stated sigma against the "
         "tracker's specification; look at the residual plot for a pattern along one slider (a ball-screw or "
         "encoder error, thermal drift: effects outside the 48 geometric parameters); re-measure the rows "
         "flagged as outliers; check that the targets' coordinates in the platform frame are right.</p>"

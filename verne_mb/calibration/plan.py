@@ -18,33 +18,9 @@ import numpy as np
 from verne_mb.calibration import data, fit, measurement
 from verne_mb.calibration.measurement import Frame
 from verne_mb.exceptions import InputError
-from verne_mb.verdict.checker import Checker
 
 #: Exchange passes at most (each tries every plan pose against every candidate).
 MAX_PASSES = 20
-#: Random stroke triples judged per batch.
-_BATCH = 2000
-
-
-def feasible_strokes(machine, draws: int, *, tool_mm: float = 0.0, collisions: str = "coal", seed: int = 0):
-    """Feasible stroke triples among ``draws`` drawn uniformly in the stroke box.
-
-    Returns:
-        (rho (K, 3) mm, Q (K, nq)): the feasible triples and their closed configurations.
-    """
-    p = machine.params
-    rng = np.random.default_rng(seed)
-    rho = rng.uniform(p.rho_min, p.rho_max, size=(int(draws), 3))
-    checker = Checker(machine)
-    keep_rho, keep_q = [], []
-    for lo in range(0, len(rho), _BATCH):
-        bv = checker.check_batch(rho[lo : lo + _BATCH], tool_mm, collisions)
-        ok = bv.feasible
-        keep_rho.append(rho[lo : lo + _BATCH][ok])
-        keep_q.append(bv.state.q[ok])
-    if not keep_rho:
-        return np.zeros((0, 3)), np.zeros((0, machine.model.nq))
-    return np.concatenate(keep_rho), np.concatenate(keep_q)
 
 
 def candidate_blocks(machine, rho: np.ndarray, targets: np.ndarray) -> np.ndarray:
@@ -165,7 +141,7 @@ def make_plan(
     if candidates < 1:
         raise InputError(f"expected at least 1 candidate, got {candidates}", parameter="candidates", value=candidates)
     targets = np.zeros((1, 3)) if targets is None else np.atleast_2d(np.asarray(targets, dtype=float))
-    rho, _ = feasible_strokes(machine, candidates, tool_mm=tool_mm, collisions=collisions, seed=seed)
+    rho, _ = measurement.feasible_strokes(machine, candidates, tool_mm=tool_mm, collisions=collisions, seed=seed)
     blocks, ok = candidate_blocks(machine, rho, targets) if len(rho) else (np.zeros((0, 3, 54)), np.zeros(0, bool))
     rho, blocks = rho[ok], blocks[ok]
     chosen, logdet = d_optimal(blocks, poses, seed)
