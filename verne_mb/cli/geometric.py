@@ -52,6 +52,7 @@ def run(args) -> int:
         "tool mm  point  volume m3",
     ]
     lines += [f"{num(r['tool_mm'], '7g')}  {r['point']:>5}  {num(r['volume_m3'], '.5f')}" for r in summary["results"]]
-    lines.append(f"written to {args.out}/summary.json (f1, f2 files and figures beside it)")
+    beside = "f1, f2 files beside it" if args.no_figures else "f1, f2 files and figures beside it"
+    lines.append(f"written to {args.out}/summary.json ({beside})")
     emit(args, summary, "\n".join(lines))
     return EXIT_OK

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+import time
 
 EXIT_OK, EXIT_NOT_COMPUTED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -97,6 +98,18 @@ def pose_error_lines(p, rho, pose) -> tuple[dict, list[str]]:
         f"{fmt('position_error_homed_mm', 'mm')}   alpha - alpha_ideal = {fmt('alpha_error_deg', 'deg')}   "
         f"rot_y = {fmt('rot_y_deg', 'deg')}   rot_z = {fmt('rot_z_deg', 'deg')}   (against the ideal machine)"
     ]
+
+
+def stage_notice(label: str):
+    """A callback ``(stage name)`` that says on a terminal's stderr which stage a long command has reached."""
+    start = time.perf_counter()
+
+    def notice(name: str) -> None:
+        if sys.stderr.isatty():
+            sys.stderr.write(f"verne-mb {label}: {name} ({time.perf_counter() - start:.0f} s)\n")
+            sys.stderr.flush()
+
+    return notice
 
 
 def progress_bar(label: str):

@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 from verne_mb.cli.options import add_collisions, add_number, add_tools, finite, tools_of
-from verne_mb.cli.output import EXIT_OK, emit, load_params, num, progress_bar
+from verne_mb.cli.output import EXIT_OK, emit, load_params, num, progress_bar, stage_notice
 
 
 def add_arguments(parser) -> None:
@@ -62,6 +62,7 @@ def run(args) -> int:
             ignore=tuple(args.ignore),
             voxel_mm=args.voxel,
             progress=progress,
+            stage=stage_notice("sample"),
         )
     except KeyboardInterrupt:
         progress.close()
@@ -71,8 +72,9 @@ def run(args) -> int:
         return 130
     lines = [
         f"{summary['samples']} samples ({plan.mode}), {args.collisions} interference model, "
-        f"{summary['elapsed_s']:.1f} s"
-        + (f", {summary['samples_per_s']:.0f} samples/s" if summary["samples_per_s"] else ""),
+        f"{summary['elapsed_s']:.1f} s in all (sampling {summary['sampling_s']:.1f} s"
+        + (f", {summary['samples_per_s']:.0f} samples/s" if summary["samples_per_s"] else "")
+        + "; the rest: volumes, boundary correction, files)",
         "tool mm  point  volume m3   stderr m3   voxel m3   feasible",
     ]
     for r in summary["results"]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -41,10 +42,10 @@ def run(args) -> int:
     checker = Checker(closure.build(p))
     path = None
     if args.path:
-        path = _read_rows(args.path, "--path")
+        path = _read_rows(args.path, "--path", "RHO1 RHO2 RHO3 (mm)")
     elif args.tip_path:
         path = analysis.strokes_of_tool_tips(
-            checker.machine, _read_rows(args.tip_path, "--tip-path"), p.l_p1 + args.tool
+            checker.machine, _read_rows(args.tip_path, "--tip-path", "X Y Z (mm)"), p.l_p1 + args.tool
         )
         if np.isnan(path).any():
             bad = int(np.flatnonzero(np.isnan(path).any(axis=1))[0])
@@ -71,13 +72,31 @@ def run(args) -> int:
     return EXIT_OK
 
 
-def _read_rows(path: str, option: str):
+def _read_rows(path: str, option: str, columns: str):
+    """Rows of three numbers from a text file (separated by commas or spaces; blank and ``#`` lines skipped).
+
+    ``columns`` names the three numbers in messages (``"RHO1 RHO2 RHO3 (mm)"``).
+    """
     import numpy as np
 
     try:
-        rows = np.loadtxt(path, delimiter="," if path.endswith(".csv") else None, ndmin=2)
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{option}: cannot read {path}: {exc}") from None
-    if rows.shape[1] != 3 or len(rows) < 2:
-        raise InputError(f"{option}: expected at least two rows of three numbers in {path}")
-    return rows
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        reason = "not a text file" if isinstance(exc, UnicodeDecodeError) else (exc.strerror or str(exc))
+        raise InputError(f"{option}: cannot read {path}: {reason}") from None
+    rows = []
+    for n, line in enumerate(text.splitlines(), 1):
+        words = line.split("#", 1)[0].replace(",", " ").split()
+        if not words:
+            continue
+        try:
+            row = [float(w) for w in words]
+        except ValueError:
+            row = []
+        if len(row) != 3 or not all(math.isfinite(v) for v in row):
+            shown = line.strip() if len(line.strip()) <= 40 else line.strip()[:40] + "..."
+            raise InputError(f"{option}: line {n} of {path} is not three finite numbers {columns}: {shown!r}")
+        rows.append(row)
+    if len(rows) < 2:
+        raise InputError(f"{option}: {path} holds {len(rows)} row(s); a path needs at least two rows of {columns}")
+    return np.array(rows)
