@@ -94,17 +94,14 @@ def noise_free():
     return truth, cal
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="KNOWN GAP (issue 22): weak rod-shift directions dropped by RANK_TOL; floor about 5e-6 mm",
-)
 def test_noise_free_fit_reproduces_the_truth_at_held_out_poses(noise_free):
     truth, cal = noise_free
     assert cal.converged
     held = _poses(40, 99)
     want = _exact_positions(truth, held, TARGETS, FRAME)
     got = _exact_positions(params.from_dict(tl.with_deviations(BASE.raw, cal.theta)), held, TARGETS, cal.frame)
-    assert np.linalg.norm(want - got, axis=1).max() < 1e-6
+    err = np.linalg.norm(want - got, axis=1).max()
+    assert err < 1e-6
 
 
 def test_the_tracker_frame_is_recovered_from_a_far_rotated_start(noise_free):
@@ -115,10 +112,6 @@ def test_the_tracker_frame_is_recovered_from_a_far_rotated_start(noise_free):
     assert cal.report["tracker_from_machine"][3] == [0.0, 0.0, 0.0, 1.0]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="KNOWN GAP (issue 22): named whole-machine rotations move the exact measurements; not diagnosed",
-)
 def test_each_unidentifiable_combination_leaves_the_measurements_unchanged(noise_free):
     truth, cal = noise_free
     rho = np.unique(cal.rows.rho_mm, axis=0)[:8]
@@ -132,7 +125,17 @@ def test_each_unidentifiable_combination_leaves_the_measurements_unchanged(noise
         moved_frame = cal.frame.updated(step * v[48:])
         moved = _exact_positions(params.from_dict(tl.with_deviations(BASE.raw, moved_theta)), rho, TARGETS, moved_frame)
         # a move of 1 um along an identifiable direction shifts the points by about 1 um: these stay put
+        # (what is left is second order, about 1e-9 mm for a 1e-6 rad turn of the whole machine)
         assert np.abs(moved - base_pos).max() < 2e-5, item["combination"]
+        # and a ten times larger step moves them at most a hundred times more: second order, not first
+        big = 10 * step
+        moved10 = _exact_positions(
+            params.from_dict(tl.with_deviations(BASE.raw, cal.theta + big * v[:48])),
+            rho,
+            TARGETS,
+            cal.frame.updated(big * v[48:]),
+        )
+        assert np.abs(moved10 - base_pos).max() < max(100 * np.abs(moved - base_pos).max(), 2e-5), item["combination"]
 
 
 def test_rank_by_construction_with_targets_at_p_only():

@@ -7,7 +7,7 @@ The stages (``docs/calibration.md`` explains the method):
 * :mod:`~verne_mb.calibration.measurement`: the measurement model, the exact
   target positions of the multibody model and their identification Jacobian
   (from :mod:`verne_mb.kinematics.sensitivity`), the tracker frame;
-* :mod:`~verne_mb.calibration.fit`: Levenberg-Marquardt on the exact model,
+* :mod:`~verne_mb.calibration.fit`: Gauss-Newton on the exact model,
   the rank decision, statistics and the identified model file;
 * :mod:`~verne_mb.calibration.plan`: feasible candidate poses and the
   D-optimal exchange;

@@ -1,6 +1,7 @@
 """Identification: the deviations and the tracker frame that explain the measured target positions.
 
-Levenberg-Marquardt on the exact multibody model. Unknowns: the 48
+Gauss-Newton (damped only when a full step does not lower the sum of
+squares) on the exact multibody model. Unknowns: the 48
 deviations ``theta`` (:data:`~verne_mb.calibration.measurement.PARAMETERS`,
 mm and deg) and, with positions in the tracker frame, the frame's six
 (:data:`~verne_mb.calibration.measurement.FRAME_PARAMETERS`). Each iteration
@@ -8,16 +9,25 @@ builds the machine once (:func:`verne_mb.kinematics.closure.build`), solves
 every pose warm-started from the last accepted configurations, and takes the
 Jacobian analytically from the sensitivity analysis
 (:func:`verne_mb.calibration.measurement.jacobian`), no finite differences.
+BLAS runs on one thread (:func:`~verne_mb.calibration.measurement.one_blas_thread`).
 
 Rank decision: the Jacobian's columns are scaled to unit norm and its
 singular values below :data:`RANK_TOL` times the largest are the
 unidentifiable directions (the tracker frame absorbs the machine's global
 position and orientation; with every target at P the platform's orientation
-is not seen at all). Every step is the least-squares step on the
-identifiable directions; along the unidentifiable ones the estimate is the
+is not seen at all). The rank is first that of the ideal machine at the
+measured poses (:func:`structural_rank`): its symmetry makes the rods'
+shifts along x exactly null, and a deviated machine only weakly sees them
+(singular values 1e-6 to 1e-5 of the largest). Gauss-Newton runs on as many
+base parameters (a pivoted QR), the others held; then on the wider set of
+the deviated machine's own rank for at most :data:`WEAK_ITER` steps, kept
+only when it converges (noise-free data pin the weak directions, 10 um
+noise never does). Along the unidentifiable directions the estimate is the
 least-norm one: the deviations' change from the input model, in
 :data:`PARAMETER_SCALE` units (mm, and for a guideway tilt the mm it moves a
-slider over 1000 mm), is the smallest that fits (the frame is not counted).
+slider over 1000 mm), is the smallest that fits (the frame is not counted);
+the move there is null to first order, so the base parameters are polished
+after it.
 
 Statistics (``calibration.json``): the noise estimate ``sqrt(SSR / (3 n -
 rank))``, chi-square with the stated sigma, the parameters' covariance
@@ -45,8 +55,8 @@ from verne_mb.model import params
 from verne_mb.model import tolerances as tl
 
 #: Singular values of the column-scaled Jacobian below this fraction of the largest are unidentifiable directions.
-RANK_TOL = 1e-5
-#: Levenberg-Marquardt stops (converged) when a step moves every predicted coordinate by less than this, mm.
+RANK_TOL = 1e-7
+#: Gauss-Newton stops (converged) when a step moves every predicted coordinate by less than this, mm.
 STEP_TOL_MM = 1e-8
 #: ... or when an accepted step lowers the sum of squares by less than this fraction of it.
 COST_RTOL = 1e-9
@@ -55,6 +65,9 @@ CHI2_TOL = 1e-3
 #: ... or when the residual is this close to orthogonal to the identifiable directions (cosine).
 GRADIENT_RTOL = 1e-6
 MAX_ITER = 60
+#: Gauss-Newton steps allowed to identify the directions that are null on the ideal machine but weakly visible on
+#: the deviated one (:func:`structural_rank`): noise-free data pin them in two or three, 10 um noise never does.
+WEAK_ITER = 8
 #: The least-norm rule's unit of each parameter: 1 mm, and for a guideway tilt the degree that moves a slider
 #: by 1 mm over a 1000 mm stroke (1 deg counts as 17.45 mm).
 PARAMETER_SCALE = np.array([1000.0 * math.pi / 180.0 if u == "deg" else 1.0 for u in PARAMETER_UNITS])
@@ -171,12 +184,13 @@ class Decomposition:
         return self.V[:, self.rank :]
 
 
-def decompose(J: np.ndarray) -> Decomposition:
-    """The SVD of the column-scaled ``J`` (3N, n) and its rank (:data:`RANK_TOL`)."""
+def decompose(J: np.ndarray, rank: int | None = None) -> Decomposition:
+    """The SVD of the column-scaled ``J`` (3N, n) and its rank (:data:`RANK_TOL`, or ``rank`` when given, >= 0)."""
     D = np.linalg.norm(J, axis=0)
     D = np.where(D > 0, D, 1.0)
     U, s, Vt = np.linalg.svd(J / D, full_matrices=True)
-    rank = int((s > RANK_TOL * s[0]).sum()) if len(s) and s[0] > 0 else 0
+    if rank is None or rank < 0:
+        rank = int((s > RANK_TOL * s[0]).sum()) if len(s) and s[0] > 0 else 0
     return Decomposition(D, s, Vt.T, U[:, : len(s)], rank)
 
 
@@ -236,41 +250,115 @@ def _unassembled_error(rows: data.Rows, poses, index, solved, what: str) -> Inpu
     )
 
 
-def _iterate(base, rows, theta0, start: _State, with_frame: bool, max_iter: int, sigma_mm: float):
-    """Levenberg-Marquardt from ``start``; returns (state, converged, iterations)."""
+def _base_columns(dec: Decomposition, J: np.ndarray) -> np.ndarray:
+    """The ``rank`` columns of ``J`` a pivoted QR of the column-scaled ``J`` picks first (sorted)."""
+    _, _, piv = scipy.linalg.qr(J / dec.D, pivoting=True, mode="economic")
+    return np.sort(piv[: dec.rank])
+
+
+def _gauss_newton(base, rows, start: _State, cols: np.ndarray, with_frame: bool, max_iter: int, sigma_mm: float):
+    """Gauss-Newton on the columns ``cols`` (the others held), damped only when a full step does not lower the SSR.
+
+    Returns:
+        (state, converged, iterations).
+    """
     poses, index = rows.poses()
-    state = start
-    lam = 1e-6
     n = len(PARAMETERS) + (6 if with_frame else 0)
+    state = start
+    lam = 0.0
     for it in range(1, max_iter + 1):
-        J = full_jacobian(state, rows, index, with_frame)
-        dec = decompose(J)
+        J = full_jacobian(state, rows, index, with_frame)[:, cols]
+        D = np.linalg.norm(J, axis=0)
+        D = np.where(D > 0, D, 1.0)
+        U, s, Vt = np.linalg.svd(J / D, full_matrices=False)
         r = state.residual.reshape(-1)
-        Ur, sr, Vr = dec.U[:, : dec.rank], dec.s[: dec.rank], dec.V[:, : dec.rank]
-        g = Ur.T @ r
-        if float(np.abs(Ur @ g).max()) < STEP_TOL_MM or np.linalg.norm(g) <= GRADIENT_RTOL * np.linalg.norm(r):
+        g = U.T @ r
+        if float(np.abs(U @ g).max()) < STEP_TOL_MM or np.linalg.norm(g) <= GRADIENT_RTOL * np.linalg.norm(r):
             return state, True, it  # stationary: the residual is orthogonal to every identifiable direction
-        accepted = False
+        new = None
         while lam < 1e12:
-            dz = Vr @ (sr / (sr**2 + lam * sr[0] ** 2) * g)
-            step = dz / dec.D
-            x = np.concatenate([state.theta - theta0, np.zeros(6)])[:n]
-            step = step + _least_norm_shift(dec, x + step)
+            dz = Vt.T @ (s / (s**2 + lam * s[0] ** 2) * g)
+            step = np.zeros(n)
+            step[cols] = dz / D
             frame = state.frame.updated(step[48:]) if with_frame else state.frame
             new = _evaluate(base, state.theta + step[:48], frame, rows, poses, index, state.solved.Q)
             if new is not None and new.ssr <= state.ssr * (1 + 1e-14) + 1e-30:
-                accepted = True
                 break
-            lam *= 10.0
-        if not accepted:
+            new = None
+            lam = max(lam * 10.0, 1e-8)
+        if new is None:
             return state, False, it
-        moved = float(np.abs(J @ step).max())
+        moved = float(np.abs(J @ step[cols]).max())
         gain = state.ssr - new.ssr
         state = new
-        lam = max(lam / 10.0, 1e-12)
+        lam = lam / 10.0 if lam > 1e-7 else 0.0
         if moved < STEP_TOL_MM or gain <= max(COST_RTOL * state.ssr, CHI2_TOL * sigma_mm**2):
             return state, True, it
     return state, False, max_iter
+
+
+def structural_rank(base, rows: data.Rows, frame: Frame, with_frame: bool, ideal: _State | None = None) -> int:
+    """The rank (:data:`RANK_TOL`) of the column-scaled Jacobian of the ideal machine at these poses and targets.
+
+    The ideal machine (no deviations) is symmetric: some combinations (the
+    rods moved along x as a whole) are exactly null there. A deviated
+    machine breaks the symmetry a little, so they become weakly visible
+    (singular values about 1e-5 of the largest at ten times the tolerances,
+    mostly through second-order terms); counting them would make the rank
+    depend on the machine and the fit crawl along them. They are left to the
+    least-norm rule: ``ideal`` is the ideal machine's state when the caller
+    has it (None: solved here).
+    """
+    poses, index = rows.poses()
+    if ideal is None:
+        ideal = _evaluate(base, np.zeros(len(PARAMETERS)), frame, rows, poses, index, None)
+    if ideal is None:  # the ideal machine does not assemble at these poses: the input model's own rank
+        return -1
+    return decompose(full_jacobian(ideal, rows, index, with_frame)).rank
+
+
+def _iterate(base, rows, theta0, start: _State, with_frame: bool, max_iter: int, sigma_mm: float):
+    """The fit from ``start``: Gauss-Newton on the base parameters, then the least-norm rule.
+
+    Returns:
+        (state, converged, iterations, rank).
+
+    The base parameters (a pivoted QR of the column-scaled Jacobian at the
+    start, as many as the ideal machine's rank, :func:`structural_rank`) are iterated, the others held, so that no
+    step wanders along the unidentifiable directions. At convergence the
+    estimate is moved along those directions (the null space of the Jacobian
+    there) to the least-norm one, and Gauss-Newton polishes the base
+    parameters again: the move is null to first order only, so the
+    measurements change at second order (for the tracker frame's six,
+    rotations of tenths of a milliradian: well below a micrometre).
+    """
+    poses, index = rows.poses()
+    rank = structural_rank(base, rows, start.frame, with_frame, start if not np.any(theta0) else None)
+    J = full_jacobian(start, rows, index, with_frame)
+    cols = _base_columns(decompose(J, rank), J)
+    state, converged, its = _gauss_newton(base, rows, start, cols, with_frame, max_iter, sigma_mm)
+    if not converged:
+        return state, converged, its, rank
+    J = full_jacobian(state, rows, index, with_frame)
+    dec = decompose(J)  # the directions null here, to first order
+    if dec.rank > len(cols):  # weakly visible directions: identified only when the data pin them in a few steps
+        wide = _base_columns(dec, J)
+        more_state, ok, more = _gauss_newton(base, rows, state, wide, with_frame, WEAK_ITER, sigma_mm)
+        its += more
+        if ok and more_state.ssr <= state.ssr:
+            state, cols, rank = more_state, wide, dec.rank
+            dec = decompose(full_jacobian(state, rows, index, with_frame))
+    n = len(PARAMETERS) + (6 if with_frame else 0)
+    x = np.concatenate([state.theta - theta0, np.zeros(6)])[:n]
+    shift = _least_norm_shift(dec, x)
+    frame = state.frame.updated(shift[48:]) if with_frame else state.frame
+    moved = _evaluate(base, state.theta + shift[:48], frame, rows, poses, index, state.solved.Q)
+    if moved is None:
+        return state, converged, its, rank
+    polished, converged2, more = _gauss_newton(base, rows, moved, cols, with_frame, max(max_iter - its, 1), sigma_mm)
+    if not converged2 or polished.ssr > state.ssr + max(COST_RTOL * state.ssr, CHI2_TOL * sigma_mm**2):
+        return state, converged, its + more, rank  # the least-norm move costs fit: keep the fitted estimate
+    return polished, True, its + more, rank
 
 
 #: Probe strokes around home (mm) for the rank the targets allow with plenty of poses.
@@ -311,6 +399,7 @@ def _stats(residual: np.ndarray) -> dict:
     }
 
 
+@measurement.one_blas_thread
 def fit(
     base: params.Params,
     rows: data.Rows,
@@ -330,7 +419,7 @@ def fit(
         positions_in: ``tracker`` (the positions are in the tracker's unknown
             frame, identified too) or ``machine`` (already in the machine frame).
         sigma_mm: the measurement noise, sigma of one coordinate, mm.
-        max_iter: Levenberg-Marquardt iterations allowed.
+        max_iter: Gauss-Newton iterations allowed.
         workspace_draws: random stroke triples for the predicted accuracy (0: none).
         seed: the seed of those draws.
 
@@ -363,7 +452,7 @@ def fit(
         )
     start = _evaluate(base, theta0, frame0, rows, poses, index, solved0.Q, machine0)
     nominal = _stats(start.residual)
-    state, converged, iterations = _iterate(base, rows, theta0, start, with_frame, max_iter, sigma_mm)
+    state, converged, iterations, rank = _iterate(base, rows, theta0, start, with_frame, max_iter, sigma_mm)
     outliers: list[dict] = []
     used = np.arange(len(rows))
     worst = np.abs(state.residual).max(axis=1)
@@ -385,14 +474,14 @@ def fit(
         poses, index = rows.poses()
         start2 = _evaluate(base, state.theta, state.frame, rows, poses, index, None)
         if start2 is not None:
-            state, converged, more = _iterate(base, rows, theta0, start2, with_frame, max_iter, sigma_mm)
+            state, converged, more, rank = _iterate(base, rows, theta0, start2, with_frame, max_iter, sigma_mm)
             iterations += more
         start = _evaluate(base, theta0, frame0, rows, poses, index, None, machine0)
         frame_nom = measurement.registration(start.predicted @ frame0.R - frame0.R.T @ frame0.c, rows.position_mm)
         start = _evaluate(base, theta0, frame_nom if with_frame else frame0, rows, poses, index, None, machine0)
         nominal = _stats(start.residual)
     J = full_jacobian(state, rows, index, with_frame)
-    dec = decompose(J)
+    dec = decompose(J, rank)
     report = _report(
         base, rows, state, dec, nominal, converged, iterations, with_frame, sigma_mm, outliers, theta0, len(used)
     )
@@ -603,8 +692,14 @@ def describe_null(dec: Decomposition, p: params.Params, theta, frame, with_frame
 
 
 def _terms(v: np.ndarray, names: list[str]) -> dict:
+    """The combination's coefficients, largest first, scaled so that the largest is 1, every non-zero one kept.
+
+    Small coefficients are not rounded away: a frame rotation (rad) beside a
+    joint centre's move (mm) over a 1 m lever is 1e-3 of it, and dropping it
+    makes the combination no longer null.
+    """
     v = v / np.abs(v).max()
-    return {names[i]: float(v[i]) for i in np.argsort(-np.abs(v)) if abs(v[i]) > 1e-3}
+    return {names[i]: float(v[i]) for i in np.argsort(-np.abs(v), kind="stable") if abs(v[i]) > 1e-12}
 
 
 def _report(base, rows, state, dec, nominal, converged, iterations, with_frame, sigma, outliers, theta0, n_rows):

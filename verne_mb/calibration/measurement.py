@@ -23,10 +23,12 @@ the left, ``y = exp([delta]) R_T p + c_T + dc``: ``dy/d delta = -[y - c_T]x``,
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from verne_mb.exceptions import InputError, ModelFileError
 from verne_mb.kinematics import closure, sensitivity
@@ -44,6 +46,23 @@ FRAME_PARAMETERS = ("tracker.rx", "tracker.ry", "tracker.rz", "tracker.x", "trac
 FRAME_UNITS = ("rad", "rad", "rad", "mm", "mm", "mm")
 _MM = 1e-3
 _DEG = math.pi / 180.0
+
+
+def one_blas_thread(func):
+    """Run ``func`` with BLAS and LAPACK on one thread.
+
+    The calibration's matrices are small (hundreds of rows, 54 columns): on
+    two shared cores a threaded LAPACK spends its time waiting for the other
+    thread (measured: one SVD of 150 x 54 took 90 ms on two threads, 1.7 ms on
+    one), so a fit spent 20 of its 25 s in ten dozen SVDs.
+    """
+
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        with threadpool_limits(limits=1, user_api="blas"):
+            return func(*args, **kwargs)
+
+    return wrapper
 
 
 def skew(v: np.ndarray) -> np.ndarray:

@@ -107,6 +107,7 @@ def indices(blocks_subset: np.ndarray) -> dict:
     }
 
 
+@measurement.one_blas_thread
 def make_plan(
     machine,
     *,
