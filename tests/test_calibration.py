@@ -244,3 +244,34 @@ def test_unassembled_strokes_name_the_row(tmp_path):
     res = _run("calibrate", "fit", "m.csv", "--out", "o", cwd=tmp_path)
     assert res.returncode == 2
     assert "row 41, columns rho1_mm,rho2_mm,rho3_mm" in res.stderr
+
+
+def test_study_scores_each_machine_against_its_truth_and_resumes(tmp_path):
+    from verne_mb.calibration import study
+
+    tol = tl.load()
+    kwargs = dict(n_machines=2, scale=10.0, poses=16, targets=TARGETS, held_out=60, candidates=800, n_workers=1)
+    result = study.run(BASE, tol, tmp_path / "s", **kwargs)
+    assert result["status"] == "ok" and not result["invalid_machines"]
+    # the machines are the tolerance draws (as verne-mb tolerance draws them) times the scale
+    deltas = tol.draw(np.random.default_rng(0), 2) * 10.0
+    _, _, _, held = study.choose_poses(closure.build(BASE), 16, TARGETS, 800, "coal", 0, 60)
+    for m, delta in zip(result["machines"], deltas):
+        truth = params.from_dict(tl.with_deviations(BASE.raw, delta))
+        # the nominal error by another path: the exact solves of truth and model file, then a Kabsch fit in numpy
+        want, got = _exact_positions(truth, held, TARGETS), _exact_positions(BASE, held, TARGETS)
+        mw, mg = want.mean(0), got.mean(0)
+        U, _, Vt = np.linalg.svd((got - mg).T @ (want - mw))
+        R = Vt.T @ np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))]) @ U.T
+        err = np.linalg.norm(want - ((got - mg) @ R.T + mw), axis=1)
+        assert m["nominal"]["rms_mm"] == pytest.approx(np.sqrt((err**2).mean()), rel=1e-6)
+        assert m["nominal"]["poses"] == len(held)
+        # calibrated from 16 planned poses x 3 targets at 10 um noise: tens of times better than the model file
+        assert m["fits"]["planned"]["status"] == "converged"
+        assert m["nominal"]["rms_mm"] > 50 * m["planned"]["rms_mm"]
+    first = {p.parent.name: p.stat().st_mtime_ns for p in (tmp_path / "s" / "machines").glob("*/result.json")}
+    assert len(first) == 2
+    again = study.run(BASE, tol, tmp_path / "s", **kwargs)
+    assert {p.parent.name: p.stat().st_mtime_ns for p in (tmp_path / "s" / "machines").glob("*/result.json")} == first
+    assert again["distributions"] == result["distributions"]
+    assert (tmp_path / "s" / "study.png").stat().st_size > 0

@@ -12,6 +12,8 @@ The stages (``docs/calibration.md`` explains the method):
 * :mod:`~verne_mb.calibration.plan`: feasible candidate poses and the
   D-optimal exchange;
 * :mod:`~verne_mb.calibration.simulate`: measurements of a known machine;
+* :mod:`~verne_mb.calibration.study`: machines drawn from the tolerances,
+  each measured, fitted and scored at held-out poses against its truth;
 * :mod:`~verne_mb.calibration.page`: the page a metrology engineer reads.
 
 Millimetres and degrees in every file; the machine frame of the model (z

@@ -79,6 +79,7 @@ FLAGS = {
     "poses": "--poses",
     "candidates": "--candidates",
     "frame": "--frame",
+    "scale": "--scale",
 }
 
 

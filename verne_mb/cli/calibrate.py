@@ -1,8 +1,8 @@
-"""``verne-mb calibrate plan|fit|simulate``: kinematic calibration from laser-tracker measurements."""
+"""``verne-mb calibrate plan|fit|simulate|study``: kinematic calibration from laser-tracker measurements."""
 
 from __future__ import annotations
 
-from verne_mb.cli.options import add_collisions, add_number, add_tool
+from verne_mb.cli.options import add_collisions, add_number, add_tool, common
 from verne_mb.cli.output import EXIT_NOT_COMPUTED, EXIT_OK, emit, load_params
 
 
@@ -10,7 +10,8 @@ def add_arguments(parser) -> None:
     """The sub-commands and their options (``docs/cli.md``)."""
     sub = parser.add_subparsers(dest="action", metavar="ACTION", parser_class=type(parser))
     sub.required = True
-    plan = sub.add_parser("plan", help="D-optimal measurement poses among feasible candidates")
+    parent = common()  # --model and --json after the action too
+    plan = sub.add_parser("plan", parents=[parent], help="D-optimal measurement poses among feasible candidates")
     plan.add_argument("--poses", type=int, default=30, help="distinct stroke triples (default 30)")
     plan.add_argument("--targets", metavar="FILE", help="CSV target_x_mm,target_y_mm,target_z_mm (default one at P)")
     plan.add_argument("--candidates", type=int, default=5000, help="stroke triples drawn (default 5000)")
@@ -18,12 +19,14 @@ def add_arguments(parser) -> None:
     add_collisions(plan)
     plan.add_argument("--seed", type=int, default=0)
     plan.add_argument("--out", required=True, metavar="plan.csv")
-    fit = sub.add_parser("fit", help="identify the deviations and the tracker frame from measurements")
+    fit = sub.add_parser(
+        "fit", parents=[parent], help="identify the deviations and the tracker frame from measurements"
+    )
     fit.add_argument("measurements", metavar="MEASUREMENTS.csv")
     fit.add_argument("--positions-in", choices=("tracker", "machine"), default="tracker")
     add_number(fit, "--sigma", 0.010, "measurement noise, sigma of one coordinate, mm (default 0.010)")
     fit.add_argument("--out", required=True, metavar="DIR")
-    sim = sub.add_parser("simulate", help="measurements of a known machine")
+    sim = sub.add_parser("simulate", parents=[parent], help="measurements of a known machine")
     sim.add_argument("--truth", required=True, metavar="MODEL")
     sim.add_argument("--plan", required=True, metavar="plan.csv")
     add_number(sim, "--noise", 0.010, "sigma of each coordinate, mm (default 0.010)")
@@ -38,11 +41,27 @@ def add_arguments(parser) -> None:
     )
     sim.add_argument("--seed", type=int, default=0)
     sim.add_argument("--out", required=True, metavar="meas.csv")
+    study = sub.add_parser(
+        "study", parents=[parent], help="machines drawn from the tolerances, each planned, measured, fitted, scored"
+    )
+    study.add_argument("--machines", type=int, default=20, metavar="N", help="machines drawn (default 20)")
+    study.add_argument("--tolerances", metavar="FILE", help="tolerance file (default: models/tolerances.toml)")
+    add_number(study, "--scale", 10.0, "factor on the tolerance bounds (default 10)")
+    study.add_argument("--poses", type=int, default=30, metavar="N", help="planned poses, and as many random (30)")
+    add_number(study, "--noise", 0.010, "tracker noise, sigma of one coordinate, mm (default 0.010)")
+    study.add_argument("--targets", metavar="FILE", help="CSV target_x_mm,target_y_mm,target_z_mm (default one at P)")
+    study.add_argument("--held-out", type=int, default=1000, metavar="N", help="held-out feasible poses (1000)")
+    study.add_argument("--candidates", type=int, default=5000, metavar="N", help="stroke triples for the plan (5000)")
+    add_collisions(study)
+    study.add_argument("--seed", type=int, default=0)
+    study.add_argument("--scheduler", metavar="ADDRESS", help="an existing dask scheduler (default: a LocalCluster)")
+    study.add_argument("--workers", metavar="N", type=int, default=None, help="LocalCluster workers (default: cores)")
+    study.add_argument("--out", required=True, metavar="DIR", help="output directory (resumable)")
 
 
 def run(args) -> int:
     """Run the sub-command asked for."""
-    return {"plan": _plan, "fit": _fit, "simulate": _simulate}[args.action](args)
+    return {"plan": _plan, "fit": _fit, "simulate": _simulate, "study": _study}[args.action](args)
 
 
 def _plan(args) -> int:
@@ -131,3 +150,36 @@ def _simulate(args) -> int:
     files.write_text(out, data.csv_text(rows))
     emit(args, {"status": "ok", "rows": len(rows), "out": str(out)}, f"simulated  {len(rows)} rows -> {out}")
     return EXIT_OK
+
+
+def _study(args) -> int:
+    from verne_mb.calibration import data, study
+    from verne_mb.cli.output import progress_bar
+    from verne_mb.model import tolerances
+
+    p = load_params(args)
+    tol = tolerances.load(args.tolerances)
+    targets = data.read_targets(args.targets) if args.targets else None
+    bar = progress_bar("calibrating the machines")
+    try:
+        result = study.run(
+            p,
+            tol,
+            args.out,
+            n_machines=args.machines,
+            scale=args.scale,
+            poses=args.poses,
+            noise_mm=args.noise,
+            targets=targets,
+            held_out=args.held_out,
+            candidates=args.candidates,
+            collisions=args.collisions,
+            seed=args.seed,
+            scheduler=args.scheduler,
+            n_workers=args.workers,
+            progress=bar,
+        )
+    finally:
+        bar.close()
+    emit(args, result, "\n".join(study.text_summary(result, args.out)))
+    return EXIT_OK if result["status"] == "ok" else EXIT_NOT_COMPUTED
