@@ -442,43 +442,19 @@ def fit(
     p0 = measurement.positions(solved0, index, rows.target_mm)
     frame0 = measurement.registration(p0, rows.position_mm) if with_frame else Frame.identity()
     targets = np.unique(rows.target_mm, axis=0)
-    needed = identifiable_count(machine0, targets, frame0, with_frame)
-    if len(rows) < needed:
-        raise InputError(
-            f"{rows.source or '<rows>'}: {len(rows)} rows, fewer than the {needed} identifiable parameters "
-            f"(frame included) of these targets",
-            parameter="measurements",
-            value=len(rows),
-        )
+    needed = _check_enough_rows(rows, machine0, targets, frame0, with_frame)
     start = _evaluate(base, theta0, frame0, rows, poses, index, solved0.Q, machine0)
     nominal = _stats(start.residual)
     state, converged, iterations, rank = _iterate(base, rows, theta0, start, with_frame, max_iter, sigma_mm)
-    outliers: list[dict] = []
-    used = np.arange(len(rows))
-    worst = np.abs(state.residual).max(axis=1)
-    flagged = np.flatnonzero(worst > OUTLIER_SIGMA * sigma_mm)
-    if len(flagged):
-        flagged = flagged[np.argsort(-worst[flagged])][: int(OUTLIER_FRACTION * len(rows))]
-    if len(flagged) and len(rows) - len(flagged) >= needed:
-        outliers = [
-            {
-                "row": int(k) + 1,
-                "rho_mm": [float(v) for v in rows.rho_mm[k]],
-                "target_mm": [float(v) for v in rows.target_mm[k]],
-                "residual_mm": [float(v) for v in state.residual[k]],
-            }
-            for k in sorted(flagged)
-        ]
-        used = np.setdiff1d(used, flagged)
+    outliers, used = _outliers(rows, state, sigma_mm, needed)
+    if outliers:
         rows = _subset(rows, used)
         poses, index = rows.poses()
         start2 = _evaluate(base, state.theta, state.frame, rows, poses, index, None)
         if start2 is not None:
             state, converged, more, rank = _iterate(base, rows, theta0, start2, with_frame, max_iter, sigma_mm)
             iterations += more
-        start = _evaluate(base, theta0, frame0, rows, poses, index, None, machine0)
-        frame_nom = measurement.registration(start.predicted @ frame0.R - frame0.R.T @ frame0.c, rows.position_mm)
-        start = _evaluate(base, theta0, frame_nom if with_frame else frame0, rows, poses, index, None, machine0)
+        start = _nominal_without_outliers(base, theta0, frame0, rows, poses, index, machine0, with_frame)
         nominal = _stats(start.residual)
     J = full_jacobian(state, rows, index, with_frame)
     dec = decompose(J, rank)
@@ -496,21 +472,70 @@ def fit(
         residual_before=start.residual,
         residual_after=state.residual,
     )
-    cov = _covariance(dec, sigma_mm, len(PARAMETERS) + (6 if with_frame else 0))
     if workspace_draws:
+        cov = _covariance(dec, sigma_mm, len(PARAMETERS) + (6 if with_frame else 0))
         cal.workspace = predicted_accuracy(cal, cov, targets, workspace_draws, seed, with_frame)
-        _, err = cal.workspace
-        report["predicted_accuracy"] = (
-            {
-                "rms_mm": float(np.sqrt((err**2).mean())),
-                "p95_mm": float(np.percentile(err, 95)),
-                "max_mm": float(err.max()),
-            }
-            | {"poses": int(len(err)), "rule": _ACCURACY_RULE}
-            if len(err)
-            else {"rms_mm": None, "p95_mm": None, "max_mm": None, "poses": 0, "rule": _ACCURACY_RULE}
-        )
+        report["predicted_accuracy"] = _accuracy_summary(cal.workspace[1])
     return cal
+
+
+def _nominal_without_outliers(base, theta0, frame0: Frame, rows, poses, index, machine0, with_frame: bool):
+    """The input model's evaluation on the rows kept, in its best rigid frame on them (the nominal residual)."""
+    start = _evaluate(base, theta0, frame0, rows, poses, index, None, machine0)
+    frame_nom = measurement.registration(start.predicted @ frame0.R - frame0.R.T @ frame0.c, rows.position_mm)
+    return _evaluate(base, theta0, frame_nom if with_frame else frame0, rows, poses, index, None, machine0)
+
+
+def _check_enough_rows(rows: data.Rows, machine0, targets: np.ndarray, frame0: Frame, with_frame: bool) -> int:
+    """The number of identifiable parameters (frame included) of these targets; refuses fewer rows than that."""
+    needed = identifiable_count(machine0, targets, frame0, with_frame)
+    if len(rows) < needed:
+        raise InputError(
+            f"{rows.source or '<rows>'}: {len(rows)} rows, fewer than the {needed} identifiable parameters "
+            f"(frame included) of these targets",
+            parameter="measurements",
+            value=len(rows),
+        )
+    return needed
+
+
+def _outliers(rows: data.Rows, state, sigma_mm: float, needed: int) -> tuple[list[dict], np.ndarray]:
+    """The rows set aside as outliers, and the indices of the rows kept.
+
+    A row is set aside when its residual lies beyond :data:`OUTLIER_SIGMA`
+    sigma: the worst first, at most :data:`OUTLIER_FRACTION` of the rows, and
+    only while enough rows remain for the identifiable parameters.
+    """
+    used = np.arange(len(rows))
+    worst = np.abs(state.residual).max(axis=1)
+    flagged = np.flatnonzero(worst > OUTLIER_SIGMA * sigma_mm)
+    if len(flagged):
+        flagged = flagged[np.argsort(-worst[flagged])][: int(OUTLIER_FRACTION * len(rows))]
+    if not (len(flagged) and len(rows) - len(flagged) >= needed):
+        return [], used
+    outliers = [
+        {
+            "row": int(k) + 1,
+            "rho_mm": [float(v) for v in rows.rho_mm[k]],
+            "target_mm": [float(v) for v in rows.target_mm[k]],
+            "residual_mm": [float(v) for v in state.residual[k]],
+        }
+        for k in sorted(flagged)
+    ]
+    return outliers, np.setdiff1d(used, flagged)
+
+
+def _accuracy_summary(err: np.ndarray) -> dict:
+    """``predicted_accuracy`` of calibration.json from the predicted errors (mm) over the workspace's poses."""
+    if not len(err):
+        return {"rms_mm": None, "p95_mm": None, "max_mm": None, "poses": 0, "rule": _ACCURACY_RULE}
+    return {
+        "rms_mm": float(np.sqrt((err**2).mean())),
+        "p95_mm": float(np.percentile(err, 95)),
+        "max_mm": float(err.max()),
+        "poses": int(len(err)),
+        "rule": _ACCURACY_RULE,
+    }
 
 
 _ACCURACY_RULE = (

@@ -282,16 +282,9 @@ def run(
     Raises:
         InputError: a bad option, naming it.
     """
-    from verne_mb.tolerance import study as tolerance_study
     from verne_mb.workspace import sampling
 
-    if not 1 <= n_machines <= MAX_MACHINES:
-        raise InputError(f"expected 1 to {MAX_MACHINES} machines, got {n_machines}", "n_machines", n_machines)
-    for name, value in (("scale", scale), ("noise_mm", noise_mm)):
-        if not (math.isfinite(value) and value >= 0):
-            raise InputError(f"expected a finite number >= 0, got {value!r}", name, value)
-    if poses < 1 or held_out < 1:
-        raise InputError("expected at least one pose and one held-out pose", "poses", poses)
+    _check_options(n_machines, scale, noise_mm, poses, held_out)
     n_workers = sampling.check_workers(n_workers)
     targets = np.zeros((1, 3)) if targets is None else np.atleast_2d(np.asarray(targets, dtype=float))
     nominal = closure.build(base)
@@ -313,28 +306,7 @@ def run(
     deltas = tolerances.draw(np.random.default_rng(seed), n_machines) * scale
     with files.locked_directory(out_dir, "out_dir") as out:
         specs = montecarlo.specs(base, deltas, out / "machines")
-        results: dict[str, dict] = {}
-        done = 0
-        if progress:
-            progress(done, len(specs))
-        use_dask = n_workers > 1 or scheduler
-        with tolerance_study._dask(scheduler, n_workers) if use_dask else contextlib.nullcontext() as client:
-            if client is None:
-                for spec in specs:
-                    results[spec.name] = machine_task(spec, settings)
-                    done += 1
-                    if progress:
-                        progress(done, len(specs))
-            else:
-                from dask.distributed import as_completed
-
-                for future in as_completed(client.map(machine_task, specs, settings=settings, pure=False)):
-                    r = future.result()
-                    results[r["name"]] = r
-                    done += 1
-                    if progress:
-                        progress(done, len(specs))
-        machines = [results[s.name] for s in specs]
+        machines = _run_machines(specs, settings, scheduler, n_workers, progress)
         for m in machines:
             m.pop("digest", None)
         ok = [m for m in machines if "error" not in m]
@@ -351,14 +323,9 @@ def run(
                 "candidates": int(candidates),
                 "collisions": collisions,
                 "seed": int(seed),
-                "tracker": list(TRACKER),
-                "target_rms_mm": TARGET_RMS_MM,
-                "target_p95_mm": TARGET_P95_MM,
-            },
-            "rule": "held-out error: per held-out pose (feasible on the model file, where the truth and the "
-            "identified machine assemble) and target, the distance between the identified model's prediction in "
-            "its identified frame and the truth in the true frame; nominal: the model file in its best rigid "
-            "frame, registered on the held-out points themselves",
+            }
+            | _FIXED_SETTINGS,
+            "rule": _HELD_OUT_RULE,
             "plan": plan_summary,
             "distributions": distributions(ok),
             "invalid_machines": [{"name": m["name"], "error": m["error"]} for m in machines if "error" in m],
@@ -369,6 +336,55 @@ def run(
             plot(ok, out / "study.png")
         files.write_json(out / "study.json", result)
     return result
+
+
+#: The settings every study shares: the tracker's pose and the accuracy targets.
+_FIXED_SETTINGS = {"tracker": list(TRACKER), "target_rms_mm": TARGET_RMS_MM, "target_p95_mm": TARGET_P95_MM}
+_HELD_OUT_RULE = (
+    "held-out error: per held-out pose (feasible on the model file, where the truth and the "
+    "identified machine assemble) and target, the distance between the identified model's prediction in "
+    "its identified frame and the truth in the true frame; nominal: the model file in its best rigid "
+    "frame, registered on the held-out points themselves"
+)
+
+
+def _check_options(n_machines: int, scale: float, noise_mm: float, poses: int, held_out: int) -> None:
+    """Refuse a study option out of range, naming it."""
+    if not 1 <= n_machines <= MAX_MACHINES:
+        raise InputError(f"expected 1 to {MAX_MACHINES} machines, got {n_machines}", "n_machines", n_machines)
+    for name, value in (("scale", scale), ("noise_mm", noise_mm)):
+        if not (math.isfinite(value) and value >= 0):
+            raise InputError(f"expected a finite number >= 0, got {value!r}", name, value)
+    if poses < 1 or held_out < 1:
+        raise InputError("expected at least one pose and one held-out pose", "poses", poses)
+
+
+def _run_machines(specs, settings: dict, scheduler: str | None, n_workers: int, progress) -> list[dict]:
+    """Each machine's result (:func:`machine_task`), in the order of ``specs``: in this process, or on dask."""
+    from verne_mb.tolerance import study as tolerance_study
+
+    results: dict[str, dict] = {}
+    done = 0
+    if progress:
+        progress(done, len(specs))
+    use_dask = n_workers > 1 or scheduler
+    with tolerance_study._dask(scheduler, n_workers) if use_dask else contextlib.nullcontext() as client:
+        if client is None:
+            for spec in specs:
+                results[spec.name] = machine_task(spec, settings)
+                done += 1
+                if progress:
+                    progress(done, len(specs))
+        else:
+            from dask.distributed import as_completed
+
+            for future in as_completed(client.map(machine_task, specs, settings=settings, pure=False)):
+                r = future.result()
+                results[r["name"]] = r
+                done += 1
+                if progress:
+                    progress(done, len(specs))
+    return [results[s.name] for s in specs]
 
 
 def text_summary(result: dict, out_dir) -> list[str]:
