@@ -227,23 +227,22 @@ def _relative(path) -> str:
         return path.name
 
 
+def _git(*args: str) -> str:
+    """What ``git -C <repository> <args>`` prints, stripped (10 s at most).
+
+    Raises:
+        OSError, subprocess.SubprocessError: git cannot be run or takes longer.
+    """
+    return subprocess.run(
+        ["git", "-C", str(_REPO), *args], capture_output=True, text=True, timeout=10, check=False
+    ).stdout.strip()
+
+
 def provenance() -> dict:
     """The date, the commit of the repository (if any) and the package versions."""
     try:
-        commit = subprocess.run(
-            ["git", "-C", str(_REPO), "rev-parse", "--short=12", "HEAD"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=False,
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "-C", str(_REPO), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=False,
-        ).stdout.strip()
+        commit = _git("rev-parse", "--short=12", "HEAD")
+        dirty = _git("status", "--porcelain", "--untracked-files=no")
     except (OSError, subprocess.SubprocessError):
         commit, dirty = "", ""
     versions = {"verne_mb": verne_mb.__version__}
@@ -285,183 +284,334 @@ def build(
     """
     t0 = time.perf_counter()
     out = files.prepare_directory(out_dir, "out_dir")
-    figs = out / "figures"
-    figs.mkdir(exist_ok=True)
+    (out / "figures").mkdir(exist_ok=True)
     runner = Runner(Path(cache_dir) if cache_dir is not None else out / ".cache", progress)
     with runner:
         workers = sampling.check_workers(workers)
         tools = tuple(float(t) for t in (tools if tools is not None else p.tool_lengths))
         plan = sampling.Plan.make(p, step_mm=step_mm)
         model = _model_digest(p)
-
-        # -- the stages: name, inputs, work, the stages read --------------------------------
-        run_dirs = {}
-        summaries = {}
-        code_sampling = code_digest("model", "kinematics", "verdict", "workspace", "rotations.py")
-        # the geometric method (one process) runs beside the sampling (its workers)
-        code_geometric = code_digest("geometric", "rotations.py", "figures.py", "model/params.py")
-        geo_stage = Stage("geometric", {"model": model, "tools": tools, "code": code_geometric}, None)
-        geo_dir = runner.directory(geo_stage)
-        geo_stage.run = lambda prog: geometric.run(p, tools, geo_dir)
-        geo_stage.valid = lambda: all((geo_dir / f).is_file() for f in ("fig13_regions.png", "summary.json"))
-        geo_result = runner.start(geo_stage)
-        # the tolerance section samples its own coarse grid: it needs no other stage and runs beside them
-        tol = tolerances if tolerances is not None else tl.load()
-        tol_stage = Stage(
-            "tolerance",
-            {
-                "model": model,
-                "tolerances": tol.as_dict() | {"source": None},
-                "step_mm": section.STEP_MM,
-                "machines": section.MACHINES,
-                "code": code_digest(
-                    "model", "kinematics", "verdict", "workspace", "tolerance", "rotations.py", "figures.py"
-                ),
-            },
-            None,
-        )
-        tol_dir = runner.directory(tol_stage)
-        tol_stage.run = lambda prog: section.run(p, tol_dir, tol)
-        tol_stage.valid = lambda: (tol_dir / "tolerance.json").is_file()
-        tol_result = runner.start(tol_stage)
-        for m in MODELS:
-            inputs = {"model": model, "plan": plan.describe(), "tools": tools, "collisions": m, "code": code_sampling}
-            stage = Stage(f"sample_{m}", inputs, None)
-            run_dirs[m] = runner.directory(stage)
-            stage.run = lambda prog, m=m: sampling.run(p, plan, tools, m, run_dirs[m], workers=workers, progress=prog)
-            stage.valid = lambda m=m: (run_dirs[m] / "summary.json").is_file()
-            summaries[m] = runner.run(stage)
+        # the geometric method (one process) and the tolerance section run beside the sampling (its workers)
+        geo_dir, geo_result = _start_geometric(runner, p, tools, model)
+        tol, tol_dir, tol_result = _start_tolerance(runner, p, model, tolerances)
+        run_dirs, summaries = _run_sampling(runner, p, plan, tools, model, workers)
         geo = geo_result()
-        both = runner.run(
-            Stage(
-                "compare",
-                {
-                    "voxel_mm": compare.VOXEL_MM,
-                    "n_geometric": compare.N_GEOMETRIC,
-                    "tol_mm": compare.TOL_MM,
-                    "code": code_digest("report/compare.py"),
-                },
-                lambda prog: compare.compare_runs(p, run_dirs, geo, workers=workers, progress=prog),
-                after=("sample_paper", "sample_coal", "geometric"),
-            )
-        )
-        comparisons = {m: both[m][0] for m in MODELS}
-        disagreements = {m: both[m][1] for m in MODELS}
+        comparisons, disagreements = _run_compare(runner, p, run_dirs, geo, workers)
         names = {m: summaries[m]["constraints"] for m in MODELS}
-        loaded: dict = {}
-
-        def run_data(m):
-            """The loaded run of model m and its feasible samples for the first tool (loaded once, when needed)."""
-            if m not in loaded:
-                d = sampling.load(run_dirs[m])
-                loaded[m] = (d, volumes.feasible_mask(d, 0, names[m], ()))
-            return loaded[m]
-
+        run_data = _run_data_loader(run_dirs, names)
         checker = Checker(closure.build(p))
-        # the usable volume runs in two forked processes beside the margins and the figures
         usable_wait = _usable_stages(runner, p, run_dirs["coal"], tools, checker)
-        margins = runner.run(
-            Stage(
-                "margins",
-                {"n": 1500, "seed": 0, "code": code_digest("kinematics", "report/analysis.py")},
-                lambda prog: analysis.singularity_margins(checker.machine, *run_data("coal")),
-                after=("sample_coal",),
-            )
-        )
+        margins = _run_margins(runner, checker, run_data)
         gm = geometric.GeometricModel(p)
-        scan = runner.run(
-            Stage(
-                "slice_scan",
-                {
-                    "model": model,
-                    "tool": tools[0],
-                    "dz": 5.0,
-                    "dalpha_deg": 0.2,
-                    "dt_mm": 1.0,
-                    "code": code_geometric,
-                },
-                lambda prog: geometric.scan(gm, (tools[0],), dz=5.0, dalpha_deg=0.2, dt_mm=1.0),
-            )
-        )
+        scan = _run_slice_scan(runner, gm, model, tools[0])
         tables = _tables(comparisons, summaries)
-        fig_stage = Stage(
-            "figures",
-            {
-                "step_mm": step_mm,
-                "code": code_digest("figures.py", "report/figures.py", "report/page.py", "report/analysis.py"),
-            },
-            None,
-            after=("compare", "margins", "slice_scan", "geometric"),
-        )
-        fig_dir = runner.directory(fig_stage)
-
-        def draw(prog):
-            fig_dir.mkdir(parents=True, exist_ok=True)
-            made = _figures(p, fig_dir, tables, gm, scan, run_data, disagreements, tools, step_mm, names, margins)
-            made += _copy_geometric_figures(geo, geo_dir, fig_dir)
-            return [(f.name, caption) for f, caption in made]
-
-        fig_stage.run = draw
-        fig_stage.valid = lambda: fig_dir.is_dir() and any(fig_dir.glob("*.png"))
-        fig_list = runner.run(fig_stage)
+        drawn = (gm, scan, run_data, disagreements, names, margins)
+        fig_dir, fig_list = _run_figures(runner, p, tables, drawn, tools, step_mm, geo, geo_dir)
         usable_found = usable_wait()
-        code_viewer = code_digest("report/viewer.py", "report/page.py", "report/analysis.py", "report/figures.py")
-        view_stage = Stage(
-            "viewer",
-            {"points": VIEWER_POINTS, "model": model, "tool": tools[0], "code": code_viewer},
-            None,
-            after=("sample_coal", "usable_a", "usable_b"),
-        )
-        view_dir = runner.directory(view_stage)
-
-        def scene(prog):
-            snap = viewer.snapshot(checker, p.home_rho, tools[0])
-            snap.workspace(run_dirs["coal"], max_points=VIEWER_POINTS)
-            first = usable_found[0]
-            for kind in ("largest_box", "largest_cube"):
-                if first[kind].get("min_mm") is not None:
-                    snap.box(kind, first[kind]["min_mm"], first[kind]["max_mm"], viewer.COLOURS[kind])
-            view_dir.mkdir(parents=True, exist_ok=True)
-            snap.save(view_dir / "viewer.html", legend=viewer.legend_html(tools[0], "coal"))
-
-        view_stage.run = scene
-        view_stage.valid = lambda: (view_dir / "viewer.html").is_file()
-        runner.run(view_stage)
-
+        view_dir = _run_viewer(runner, checker, p, model, tools[0], run_dirs["coal"], usable_found[0])
         # -- what the reader gets: copies and the page (fast, every run) ------------------------
         t_page = time.perf_counter()
         tolerance = tol_result()
-        report = _report(p, plan, tools, summaries, geo, comparisons, tables, margins)
-        report["usable_volume"] = usable_found
-        report["headline"] = headline(usable_found)
-        report["tolerances"] = {k: tolerance[k] for k in _TOLERANCE_KEYS if k in tolerance}
-        files.write_json(out / "tolerance.json", _plain(tolerance))
-        for name, _ in fig_list:
-            files.copy(fig_dir / name, figs / name)
-        tol_list = [(n, c) for n, c in _TOLERANCE_CAPTIONS.items() if (tol_dir / n).is_file()]
-        for name, _ in tol_list:
-            files.copy(tol_dir / name, figs / name)
-        files.copy(view_dir / "viewer.html", out / "viewer.html")
-        meshes = _copy_meshes(run_dirs["coal"], out / "meshes")
-        for m in MODELS:
-            files.write_json(out / f"compare_{m}.json", _plain(comparisons[m]))
-        report["figures"] = [{"file": f"figures/{name}", "caption": c} for name, c in fig_list + tol_list]
-        report["meshes"] = meshes
+        report = _report(p, plan, tools, summaries, geo, comparisons, tables, margins, usable_found, tolerance)
+        _publish(out, report, tolerance, (fig_dir, fig_list, tol_dir), view_dir, run_dirs["coal"], comparisons)
         runner.times["page"] = (time.perf_counter() - t_page, False)
-        report["stages"] = {
-            k: {"seconds": round(s, 2), "cpu_s": round(runner.cpu.get(k, s), 2), "from_cache": c}
-            for k, (s, c) in runner.times.items()
-        }
-        report["elapsed_s"] = time.perf_counter() - t0
-        files.write_json(out / "report.json", _plain(report))
-        tolerance_html = section.html(
-            tolerance,
-            figs,
-            lambda path: _figure_tag(f"figures/{path.name}", _TOLERANCE_CAPTIONS.get(path.name, "")),
-            source=_relative(tol.source) or "models/tolerances.toml",
-        )
-        files.write_text(out / "index.html", _page(report, tolerance_html))
+        _write_report_json(out, report, runner, t0)
+        _write_page(out, report, tolerance, tol.source)
         return report
+
+
+#: The code the sampling stages and the geometric stages depend on (their cache keys).
+_SAMPLING_CODE = ("model", "kinematics", "verdict", "workspace", "rotations.py")
+_GEOMETRIC_CODE = ("geometric", "rotations.py", "figures.py", "model/params.py")
+
+
+def _start_geometric(runner: Runner, p: Params, tools: tuple, model: str):
+    """Start the geometric method's stage in its own process.
+
+    Args:
+        runner: the report's stage runner.
+        p: the model.
+        tools: tool lengths l_u, mm.
+        model: the model's digest (a cache key).
+
+    Returns:
+        ``(directory, wait)``: the stage's folder and a function that waits for its summary.
+    """
+    stage = Stage("geometric", {"model": model, "tools": tools, "code": code_digest(*_GEOMETRIC_CODE)}, None)
+    geo_dir = runner.directory(stage)
+    stage.run = lambda prog: geometric.run(p, tools, geo_dir)
+    stage.valid = lambda: all((geo_dir / f).is_file() for f in ("fig13_regions.png", "summary.json"))
+    return geo_dir, runner.start(stage)
+
+
+def _start_tolerance(runner: Runner, p: Params, model: str, tolerances: tl.Tolerances | None):
+    """Start the tolerance section's stage (its own coarse grid: it needs no other stage) in its own process.
+
+    Args:
+        runner: the report's stage runner.
+        p: the model.
+        model: the model's digest (a cache key).
+        tolerances: the tolerance file (default ``models/tolerances.toml``).
+
+    Returns:
+        ``(tolerances, directory, wait)``: the tolerance file used, the stage's folder and a function
+        that waits for the study's result.
+    """
+    tol = tolerances if tolerances is not None else tl.load()
+    stage = Stage(
+        "tolerance",
+        {
+            "model": model,
+            "tolerances": tol.as_dict() | {"source": None},
+            "step_mm": section.STEP_MM,
+            "machines": section.MACHINES,
+            "code": code_digest(
+                "model", "kinematics", "verdict", "workspace", "tolerance", "rotations.py", "figures.py"
+            ),
+        },
+        None,
+    )
+    tol_dir = runner.directory(stage)
+    stage.run = lambda prog: section.run(p, tol_dir, tol)
+    stage.valid = lambda: (tol_dir / "tolerance.json").is_file()
+    return tol, tol_dir, runner.start(stage)
+
+
+def _run_sampling(runner: Runner, p: Params, plan, tools: tuple, model: str, workers: int):
+    """Run the forward sampling of both interference models, one after the other.
+
+    Args:
+        runner: the report's stage runner.
+        p: the model.
+        plan: the sampling plan (:class:`verne_mb.workspace.sampling.Plan`).
+        tools: tool lengths l_u, mm.
+        model: the model's digest (a cache key).
+        workers: worker processes.
+
+    Returns:
+        ``(run_dirs, summaries)``: per interference model its run folder and its ``summary.json`` object.
+    """
+    run_dirs, summaries = {}, {}
+    code = code_digest(*_SAMPLING_CODE)
+    for m in MODELS:
+        inputs = {"model": model, "plan": plan.describe(), "tools": tools, "collisions": m, "code": code}
+        stage = Stage(f"sample_{m}", inputs, None)
+        run_dirs[m] = runner.directory(stage)
+        stage.run = lambda prog, m=m: sampling.run(p, plan, tools, m, run_dirs[m], workers=workers, progress=prog)
+        stage.valid = lambda m=m: (run_dirs[m] / "summary.json").is_file()
+        summaries[m] = runner.run(stage)
+    return run_dirs, summaries
+
+
+def _run_compare(runner: Runner, p: Params, run_dirs: dict, geo: dict, workers: int) -> tuple[dict, dict]:
+    """Run the comparison of both sampling runs with the geometric method.
+
+    Returns:
+        ``(comparisons, disagreements)``, each per interference model
+        (:func:`verne_mb.report.compare.compare_runs`).
+    """
+    both = runner.run(
+        Stage(
+            "compare",
+            {
+                "voxel_mm": compare.VOXEL_MM,
+                "n_geometric": compare.N_GEOMETRIC,
+                "tol_mm": compare.TOL_MM,
+                "code": code_digest("report/compare.py"),
+            },
+            lambda prog: compare.compare_runs(p, run_dirs, geo, workers=workers, progress=prog),
+            after=("sample_paper", "sample_coal", "geometric"),
+        )
+    )
+    return {m: both[m][0] for m in MODELS}, {m: both[m][1] for m in MODELS}
+
+
+def _run_data_loader(run_dirs: dict, names: dict):
+    """A function of an interference model giving its loaded run and the feasible mask of the first tool.
+
+    Each run is loaded once, when first needed.
+    """
+    loaded: dict = {}
+
+    def run_data(m):
+        """The loaded run of model m and its feasible samples for the first tool (loaded once, when needed)."""
+        if m not in loaded:
+            d = sampling.load(run_dirs[m])
+            loaded[m] = (d, volumes.feasible_mask(d, 0, names[m], ()))
+        return loaded[m]
+
+    return run_data
+
+
+def _run_margins(runner: Runner, checker: Checker, run_data):
+    """Run the singularity margins over the coal model's feasible samples (1500 of them for sigma_min)."""
+    return runner.run(
+        Stage(
+            "margins",
+            {"n": 1500, "seed": 0, "code": code_digest("kinematics", "report/analysis.py")},
+            lambda prog: analysis.singularity_margins(checker.machine, *run_data("coal")),
+            after=("sample_coal",),
+        )
+    )
+
+
+def _run_slice_scan(runner: Runner, gm, model: str, tool_mm: float):
+    """Run the geometric method's finer scan (5 mm in z, 0.2 deg, 1 mm) of the slice figure for one tool, mm."""
+    return runner.run(
+        Stage(
+            "slice_scan",
+            {
+                "model": model,
+                "tool": tool_mm,
+                "dz": 5.0,
+                "dalpha_deg": 0.2,
+                "dt_mm": 1.0,
+                "code": code_digest(*_GEOMETRIC_CODE),
+            },
+            lambda prog: geometric.scan(gm, (tool_mm,), dz=5.0, dalpha_deg=0.2, dt_mm=1.0),
+        )
+    )
+
+
+def _run_figures(runner: Runner, p: Params, tables: list, drawn: tuple, tools: tuple, step_mm: float, geo, geo_dir):
+    """Run the stage that draws the report's figures and copies the geometric method's.
+
+    Args:
+        runner: the report's stage runner.
+        p: the model.
+        tables: the rows of the volume table.
+        drawn: ``(gm, scan, run_data, disagreements, names, margins)``, what the figures show.
+        tools: tool lengths l_u, mm.
+        step_mm: grid step of the forward sampling, mm.
+        geo: the geometric method's summary.
+        geo_dir: the geometric stage's folder.
+
+    Returns:
+        ``(directory, [(file name, caption)])``.
+    """
+    gm, scan, run_data, disagreements, names, margins = drawn
+    stage = Stage(
+        "figures",
+        {
+            "step_mm": step_mm,
+            "code": code_digest("figures.py", "report/figures.py", "report/page.py", "report/analysis.py"),
+        },
+        None,
+        after=("compare", "margins", "slice_scan", "geometric"),
+    )
+    fig_dir = runner.directory(stage)
+
+    def draw(prog):
+        fig_dir.mkdir(parents=True, exist_ok=True)
+        made = _figures(p, fig_dir, tables, gm, scan, run_data, disagreements, tools, step_mm, names, margins)
+        made += _copy_geometric_figures(geo, geo_dir, fig_dir)
+        return [(f.name, caption) for f, caption in made]
+
+    stage.run = draw
+    stage.valid = lambda: fig_dir.is_dir() and any(fig_dir.glob("*.png"))
+    return fig_dir, runner.run(stage)
+
+
+def _run_viewer(runner: Runner, checker: Checker, p: Params, model: str, tool_mm: float, coal_dir, first: dict):
+    """Run the stage that writes the 3-D viewer: the machine at home, the coal workspace, the usable box and cube.
+
+    Args:
+        runner: the report's stage runner.
+        checker: the verdict of the model.
+        p: the model.
+        model: the model's digest (a cache key).
+        tool_mm: the tool length l_u drawn, mm.
+        coal_dir: the coal model's sampling run.
+        first: the usable volume of the first tool length (``largest_box``, ``largest_cube``).
+
+    Returns:
+        the stage's folder (it holds ``viewer.html``).
+    """
+    code_viewer = code_digest("report/viewer.py", "report/page.py", "report/analysis.py", "report/figures.py")
+    stage = Stage(
+        "viewer",
+        {"points": VIEWER_POINTS, "model": model, "tool": tool_mm, "code": code_viewer},
+        None,
+        after=("sample_coal", "usable_a", "usable_b"),
+    )
+    view_dir = runner.directory(stage)
+
+    def scene(prog):
+        snap = viewer.snapshot(checker, p.home_rho, tool_mm)
+        snap.workspace(coal_dir, max_points=VIEWER_POINTS)
+        for kind in ("largest_box", "largest_cube"):
+            if first[kind].get("min_mm") is not None:
+                snap.box(kind, first[kind]["min_mm"], first[kind]["max_mm"], viewer.COLOURS[kind])
+        view_dir.mkdir(parents=True, exist_ok=True)
+        snap.save(view_dir / "viewer.html", legend=viewer.legend_html(tool_mm, "coal"))
+
+    stage.run = scene
+    stage.valid = lambda: (view_dir / "viewer.html").is_file()
+    runner.run(stage)
+    return view_dir
+
+
+def _publish_figures(fig_dir: Path, fig_list: list, tol_dir: Path, figs: Path) -> list[dict]:
+    """Copy the report's and the tolerance section's figures into the page's ``figures/``.
+
+    Returns:
+        ``report.json``'s ``figures``: one ``{"file", "caption"}`` per figure, in the page's order.
+    """
+    for name, _ in fig_list:
+        files.copy(fig_dir / name, figs / name)
+    tol_list = [(n, c) for n, c in _TOLERANCE_CAPTIONS.items() if (tol_dir / n).is_file()]
+    for name, _ in tol_list:
+        files.copy(tol_dir / name, figs / name)
+    return [{"file": f"figures/{name}", "caption": c} for name, c in fig_list + tol_list]
+
+
+def _publish(out: Path, report: dict, tolerance: dict, figure_dirs: tuple, view_dir, coal_dir, comparisons) -> None:
+    """Write into the report folder what the page links: the study, figures, viewer, surfaces and comparisons.
+
+    Args:
+        out: the report folder.
+        report: ``report.json``'s object; its ``figures`` and ``meshes`` are set here.
+        tolerance: the tolerance study (written as ``tolerance.json``).
+        figure_dirs: ``(fig_dir, fig_list, tol_dir)``: the figures stage's folder and its
+            ``[(file name, caption)]``, and the tolerance stage's folder.
+        view_dir: the viewer stage's folder.
+        coal_dir: the coal model's sampling run (its workspace surfaces, STL in mm).
+        comparisons: per interference model its comparison (``compare_<model>.json``).
+    """
+    files.write_json(out / "tolerance.json", _plain(tolerance))
+    report["figures"] = _publish_figures(*figure_dirs, out / "figures")
+    files.copy(view_dir / "viewer.html", out / "viewer.html")
+    report["meshes"] = _copy_meshes(coal_dir, out / "meshes")
+    for m in MODELS:
+        files.write_json(out / f"compare_{m}.json", _plain(comparisons[m]))
+
+
+def _write_report_json(out: Path, report: dict, runner: Runner, t0: float) -> None:
+    """Write ``report.json`` with the stages' times (s, rounded to 0.01; from the cache or not) and the whole time.
+
+    Args:
+        out: the report folder.
+        report: ``report.json``'s object; its ``stages`` and ``elapsed_s`` are set here.
+        runner: the report's stage runner (its times).
+        t0: ``time.perf_counter()`` at the start of the run, s.
+    """
+    report["stages"] = {
+        k: {"seconds": round(s, 2), "cpu_s": round(runner.cpu.get(k, s), 2), "from_cache": c}
+        for k, (s, c) in runner.times.items()
+    }
+    report["elapsed_s"] = time.perf_counter() - t0
+    files.write_json(out / "report.json", _plain(report))
+
+
+def _write_page(out: Path, report: dict, tolerance: dict, tolerance_source) -> None:
+    """Write ``index.html``: the page of ``report`` with the tolerance section of ``tolerance`` in it."""
+    tolerance_html = section.html(
+        tolerance,
+        out / "figures",
+        lambda path: _figure_tag(f"figures/{path.name}", _TOLERANCE_CAPTIONS.get(path.name, "")),
+        source=_relative(tolerance_source) or "models/tolerances.toml",
+    )
+    files.write_text(out / "index.html", _page(report, tolerance_html))
 
 
 #: The tolerance section's figures and their captions.
@@ -549,7 +699,8 @@ def _tables(comparisons: dict, summaries: dict) -> list[dict]:
     return tables
 
 
-def _report(p, plan, tools, summaries, geo, comparisons, tables, margins) -> dict:
+def _report(p, plan, tools, summaries, geo, comparisons, tables, margins, usable_found, tolerance) -> dict:
+    """``report.json``'s object but for the figures, the meshes and the run's times."""
     parameters = {k: v for k, v in p.raw.items() if not isinstance(v, dict)}
     return {
         "title": "VERNE parallel module: multibody workspace against the paper's geometric method",
@@ -574,6 +725,9 @@ def _report(p, plan, tools, summaries, geo, comparisons, tables, margins) -> dic
         "compare": comparisons,
         "singularity_margins": margins.stats(),
         "findings": findings(tables, comparisons),
+        "usable_volume": usable_found,
+        "headline": headline(usable_found),
+        "tolerances": {k: tolerance[k] for k in _TOLERANCE_KEYS if k in tolerance},
     }
 
 
@@ -754,83 +908,27 @@ the verdict allows (docs/usable.md). The box and cube of the first tool length a
 
 
 def _page(report: dict, tolerance_html: str = "") -> str:
+    """The HTML page of ``report`` (``report.json``'s object), with the tolerance section ``tolerance_html``."""
+    tool0 = report["sampling"]["tools_mm"][0]
+    return (
+        _head_html(report)
+        + _volumes_html(report["volumes"])
+        + _viewer_html(tool0)
+        + f"""{_usable_html(report["usable_volume"]) if report.get("usable_volume") else ""}
+<h2>Figures</h2>{_figures_html(report["figures"])}
+{tolerance_html}
+"""
+        + _singularity_html(report["singularity_margins"], tool0)
+        + _sampling_html(report["sampling"], report["geometric"]["steps"])
+        + _model_html(report["model"])
+        + _provenance_html(report)
+    )
+
+
+def _head_html(report: dict) -> str:
+    """The page's head and style, its title, where it comes from, the headline and the findings."""
     e = html.escape
-    par = report["model"]["parameters_mm_deg"]
-    sym = report["model"]["symbols"]
-    par_rows = "".join(
-        f"<tr><td>{e(k)}</td><td>{e(_value(v))}</td><td>{e(sym[k]['unit'])}</td>"
-        f'<td class="text">{e(sym[k]["meaning"])}</td></tr>'
-        for k, v in par.items()
-        if k != "provenance"
-    )
-    other_rows = "".join(
-        f'<tr><td>{e(k)}</td><td>{e(s["unit"])}</td><td class="text">{e(s["meaning"])}</td></tr>'
-        for k, s in sym.items()
-        if k not in par
-    )
-    vol_rows = "".join(
-        f"<tr><td>{r['model']}</td><td>{r['tool_mm']:g}</td><td>{r['point']}</td>"
-        f"<td>{r['volume_sampled_m3']:.5f} &plusmn; {r['volume_stderr_m3']:.5f}</td>"
-        f"<td>{r['volume_geometric_m3']:.5f}</td><td>{r['difference_pct']:+.2f}%</td><td>{r['iou']:.4f}</td>"
-        f"<td>{r['voxels_both']} / {r['voxels_both'] + r['voxels_only_sampled'] + r['voxels_only_geometric']}</td>"
-        f"<td>{r['voxels_only_sampled']}</td><td>{r['voxels_only_geometric']}</td>"
-        f"<td>{_hausdorff(r['hausdorff_mm'])}</td></tr>"
-        for r in report["volumes"]
-    )
-    pose_rows = "".join(
-        f"<tr><td>{r['model']}</td><td>{r['tool_mm']:g}</td>"
-        f"<td>{r['agree_sampled']} / {r['sampled_poses']}</td><td>{r['only_sampled']}</td>"
-        f"<td>{r['agree_geometric']} / {r['geometric_points']}</td><td>{r['only_geometric']}</td>"
-        f'<td class="text">{e(", ".join(f"{k}: {v}" for k, v in r["causes"].items()) or "none")}</td></tr>'
-        for r in report["volumes"]
-        if r["point"] == "P"
-    )
-    meanings = "".join(f"<li><b>{e(k)}</b>: {e(v)}</li>" for k, v in compare.CAUSES.items())
-    figures_html = "".join(
-        f'<figure><img src="{e(f["file"])}" alt="{e(f["caption"][:80])}">'
-        f"<figcaption>Figure {i + 1}. {e(f['caption'])}</figcaption></figure>"
-        for i, f in enumerate(f for f in report["figures"] if Path(f["file"]).name not in _TOLERANCE_CAPTIONS)
-    )
-    sing = report["singularity_margins"]
-    smp = report["sampling"]
-    plan = smp["plan"]
-    plan_rows = "".join(
-        f'<tr><td class="text">{e(label)}</td><td>{e(str(value))}</td></tr>'
-        for label, value in (
-            ("interference models", "paper (the inequalities of the paper's section C) and coal (the real shapes)"),
-            ("plan", "a regular grid over the stroke box" if plan["mode"] == "grid" else "random samples"),
-            ("grid step of each slider", f"{plan.get('step_mm', float('nan')):g} mm"),
-            ("samples per slider", plan.get("n_per_axis", "")),
-            ("samples in all", f"{plan['samples']:,}"),
-            ("stroke range of each slider", f"{plan['rho_min']:g} to {plan['rho_max']:g} mm"),
-            ("tool lengths", ", ".join(f"{t:g}" for t in smp["tools_mm"]) + " mm"),
-            ("samples per chunk (files)", plan["chunk_size"]),
-            ("seed", plan["seed"]),
-            ("comparison voxel", f"{compare.VOXEL_MM:g} mm"),
-        )
-    )
-    status_rows = ""
-    for m in MODELS:
-        st = smp["statuses"][m]
-        n = smp["samples"][m]
-        for s in Status:
-            extra = ""
-            if s == "unassemblable" and isinstance(st.get("unassemblable_by_reason"), dict):
-                extra = " (" + ", ".join(f"{k}: {v}" for k, v in st["unassemblable_by_reason"].items()) + ")"
-            status_rows += (
-                f"<tr><td>{m}</td><td>{s}</td><td>{st.get(s, 0)} / {n}</td>"
-                f'<td class="text">{e(s.meaning + extra)}</td></tr>'
-            )
-    steps = report["geometric"]["steps"]
-    step_rows = "".join(f"<tr><td>{e(str(k))}</td><td>{e(_value(v))}</td></tr>" for k, v in steps.items())
     prov = report["provenance"]
-    version_rows = "".join(f"<tr><td>{e(k)}</td><td>{e(v)}</td></tr>" for k, v in prov["versions"].items())
-    stage_rows = "".join(
-        f"<tr><td>{e(k)}</td><td>{v['seconds']:.1f}</td><td>{'reused' if v['from_cache'] else 'computed'}</td></tr>"
-        for k, v in report.get("stages", {}).items()
-    )
-    coal_rows = [r for r in report["volumes"] if r["model"] == "coal"]
-    voxel = compare.VOXEL_MM
     return f"""<!DOCTYPE html>
 <html><head><meta charset="utf-8"><title>{e(report["title"])}</title>
 <style>
@@ -849,7 +947,42 @@ iframe {{ width: 100%; height: 640px; border: 1px solid #bbb; }}
 model file {e(report["model"]["source"])}. How to read every part of this page: docs/report.md.</p>
 {_headline_html(report.get("headline", ""))}
 <h2>Findings</h2><ul class="findings">{_findings_html(report["findings"])}</ul>
-<h2>Workspace volumes and agreement</h2>
+"""
+
+
+def _volume_rows(volumes: list[dict]) -> str:
+    """The rows of the volume table: volumes (m^3), their difference, IoU, voxel counts, Hausdorff distance (mm)."""
+    return "".join(
+        f"<tr><td>{r['model']}</td><td>{r['tool_mm']:g}</td><td>{r['point']}</td>"
+        f"<td>{r['volume_sampled_m3']:.5f} &plusmn; {r['volume_stderr_m3']:.5f}</td>"
+        f"<td>{r['volume_geometric_m3']:.5f}</td><td>{r['difference_pct']:+.2f}%</td><td>{r['iou']:.4f}</td>"
+        f"<td>{r['voxels_both']} / {r['voxels_both'] + r['voxels_only_sampled'] + r['voxels_only_geometric']}</td>"
+        f"<td>{r['voxels_only_sampled']}</td><td>{r['voxels_only_geometric']}</td>"
+        f"<td>{_hausdorff(r['hausdorff_mm'])}</td></tr>"
+        for r in volumes
+    )
+
+
+def _pose_rows(volumes: list[dict]) -> str:
+    """The rows of the pose table: per model and tool length (point P) the poses both methods agree on, the causes."""
+    e = html.escape
+    return "".join(
+        f"<tr><td>{r['model']}</td><td>{r['tool_mm']:g}</td>"
+        f"<td>{r['agree_sampled']} / {r['sampled_poses']}</td><td>{r['only_sampled']}</td>"
+        f"<td>{r['agree_geometric']} / {r['geometric_points']}</td><td>{r['only_geometric']}</td>"
+        f'<td class="text">{e(", ".join(f"{k}: {v}" for k, v in r["causes"].items()) or "none")}</td></tr>'
+        for r in volumes
+        if r["point"] == "P"
+    )
+
+
+def _volumes_html(volumes: list[dict]) -> str:
+    """The "Workspace volumes and agreement" section: the volume, Hausdorff and pose tables, the causes."""
+    e = html.escape
+    meanings = "".join(f"<li><b>{e(k)}</b>: {e(v)}</li>" for k, v in compare.CAUSES.items())
+    coal_rows = [r for r in volumes if r["model"] == "coal"]
+    voxel = compare.VOXEL_MM
+    return f"""<h2>Workspace volumes and agreement</h2>
 <p>Per interference model, tool length and point (P the platform centre, U the tool tip): the volume from forward
 sampling of the multibody model (change of variables over the feasible samples, corrected at the boundary of
 the feasible set; &plusmn; its uncertainty, which covers the remaining discretisation error: docs/sampling.md)
@@ -863,7 +996,7 @@ apart the two boundaries get at their worst place, where IoU says how much volum
 <table><tr><th>interference</th><th>tool mm</th><th>point</th><th>sampled m&sup3;</th><th>geometric m&sup3;</th>
 <th>difference</th><th>IoU</th><th>voxels both / either</th><th>only sampled</th><th>only geometric</th>
 <th>Hausdorff mm</th></tr>
-{vol_rows}</table>
+{_volume_rows(volumes)}</table>
 <p>Where the largest distance lies (coal model): {e(_hausdorff_sentence(coal_rows))}. Per row, the boundary
 voxel farthest from the other set's boundary, and what the multibody verdict fails midway to it:</p>
 <table><tr><th>tool mm</th><th>point</th><th>Hausdorff mm</th><th>on the boundary of</th><th>at x, y, z mm</th>
@@ -876,21 +1009,38 @@ uniform random sample of the geometric workspace is checked by the multibody ver
 multibody model": how many of those points). Each point in one set only is given a cause.</p>
 <table><tr><th>interference</th><th>tool mm</th><th>forward samples in geometric set</th><th>only sampled</th>
 <th>geometric points feasible in the multibody model</th><th>only geometric</th><th>causes</th></tr>
-{pose_rows}</table>
+{_pose_rows(volumes)}</table>
 <p>Causes of disagreement:</p><ul>{meanings}</ul>
-<h2>3-D viewer</h2><p>The machine at its home pose and the workspace of the coal model (tool
-{report["sampling"]["tools_mm"][0]:g} mm), z pointing up on the screen (the paper's z points down). Drag to turn,
+"""
+
+
+def _viewer_html(tool_mm: float) -> str:
+    """The "3-D viewer" section: the viewer of the coal model (tool length l_u in mm) and its legend."""
+    return f"""<h2>3-D viewer</h2><p>The machine at its home pose and the workspace of the coal model (tool
+{tool_mm:g} mm), z pointing up on the screen (the paper's z points down). Drag to turn,
 scroll to zoom; the control panel (top right) switches every layer on and off. The legend is in the viewer's
 corner; it is also in docs/report.md.</p>
 <iframe src="viewer.html" title="3-D viewer"></iframe>
 <p class="legend">{viewer.legend_inline()}</p>
-{_usable_html(report["usable_volume"]) if report.get("usable_volume") else ""}
-<h2>Figures</h2>{figures_html}
-{tolerance_html}
-<h2>Singularity margins</h2>
+"""
+
+
+def _figures_html(figure_list: list[dict]) -> str:
+    """The report's own numbered figures (the tolerance section shows its own)."""
+    e = html.escape
+    return "".join(
+        f'<figure><img src="{e(f["file"])}" alt="{e(f["caption"][:80])}">'
+        f"<figcaption>Figure {i + 1}. {e(f['caption'])}</figcaption></figure>"
+        for i, f in enumerate(f for f in figure_list if Path(f["file"]).name not in _TOLERANCE_CAPTIONS)
+    )
+
+
+def _singularity_html(sing: dict, tool_mm: float) -> str:
+    """The "Singularity margins" section: serial margin (deg) and sigma_min over the feasible samples."""
+    return f"""<h2>Singularity margins</h2>
 <p><b>Serial margin</b>: the smallest angle, over the six rods, between a rod and the horizontal; at 0 deg a rod
 is perpendicular to its guideway and the slider moves without moving the platform (serial singularity). Over the
-feasible samples (coal, tool {report["sampling"]["tools_mm"][0]:g} mm): minimum
+feasible samples (coal, tool {tool_mm:g} mm): minimum
 {_number(sing["serial_margin_deg_min"], ".2f")} deg, median
 {_number(sing["serial_margin_deg_median"], ".2f")} deg.</p>
 <p><b>sigma_min</b>: the smallest singular value of the passive closure Jacobian (the derivative of the six
@@ -900,19 +1050,97 @@ machine its scale is set by the rod length (0.7 m): about 0.02 at the home pose,
 workspace; below about 0.005 is worrying (next to a singularity), and the solver calls a pose singular below
 1e-6. On {sing["sigma_samples"]} feasible samples drawn at random: minimum {_number(sing["sigma_min_min"], ".4g")},
 median {_number(sing["sigma_min_median"], ".4g")}.</p>
-<h2>Sampling</h2>
-<table><tr><th>setting</th><th>value</th></tr>{plan_rows}</table>
+"""
+
+
+def _plan_rows(smp: dict) -> str:
+    """The rows of the sampling settings: plan, steps (mm), strokes (mm), tool lengths (mm), chunks, seed."""
+    e = html.escape
+    plan = smp["plan"]
+    return "".join(
+        f'<tr><td class="text">{e(label)}</td><td>{e(str(value))}</td></tr>'
+        for label, value in (
+            ("interference models", "paper (the inequalities of the paper's section C) and coal (the real shapes)"),
+            ("plan", "a regular grid over the stroke box" if plan["mode"] == "grid" else "random samples"),
+            ("grid step of each slider", f"{plan.get('step_mm', float('nan')):g} mm"),
+            ("samples per slider", plan.get("n_per_axis", "")),
+            ("samples in all", f"{plan['samples']:,}"),
+            ("stroke range of each slider", f"{plan['rho_min']:g} to {plan['rho_max']:g} mm"),
+            ("tool lengths", ", ".join(f"{t:g}" for t in smp["tools_mm"]) + " mm"),
+            ("samples per chunk (files)", plan["chunk_size"]),
+            ("seed", plan["seed"]),
+            ("comparison voxel", f"{compare.VOXEL_MM:g} mm"),
+        )
+    )
+
+
+def _status_rows(smp: dict) -> str:
+    """The rows of the solver statuses: per model and status its count over the samples and its meaning."""
+    e = html.escape
+    status_rows = ""
+    for m in MODELS:
+        st = smp["statuses"][m]
+        n = smp["samples"][m]
+        for s in Status:
+            extra = ""
+            if s == "unassemblable" and isinstance(st.get("unassemblable_by_reason"), dict):
+                extra = " (" + ", ".join(f"{k}: {v}" for k, v in st["unassemblable_by_reason"].items()) + ")"
+            status_rows += (
+                f"<tr><td>{m}</td><td>{s}</td><td>{st.get(s, 0)} / {n}</td>"
+                f'<td class="text">{e(s.meaning + extra)}</td></tr>'
+            )
+    return status_rows
+
+
+def _sampling_html(smp: dict, steps: dict) -> str:
+    """The "Sampling" section: the plan, the solver statuses, the geometric method's steps."""
+    e = html.escape
+    step_rows = "".join(f"<tr><td>{e(str(k))}</td><td>{e(_value(v))}</td></tr>" for k, v in steps.items())
+    return f"""<h2>Sampling</h2>
+<table><tr><th>setting</th><th>value</th></tr>{_plan_rows(smp)}</table>
 <p>Solver statuses of the samples (count / samples of the run):</p>
-<table><tr><th>interference</th><th>status</th><th>samples</th><th>meaning</th></tr>{status_rows}</table>
+<table><tr><th>interference</th><th>status</th><th>samples</th><th>meaning</th></tr>{_status_rows(smp)}</table>
 <p>Geometric method's steps:</p>
 <table><tr><th>step</th><th>value</th></tr>{step_rows}</table>
-<h2>Model</h2><p>{e(report["model"]["provenance"])}</p>
+"""
+
+
+def _model_html(model: dict) -> str:
+    """The "Model" section: the model's parameters (value, unit, meaning), then the report's other symbols."""
+    e = html.escape
+    par = model["parameters_mm_deg"]
+    sym = model["symbols"]
+    par_rows = "".join(
+        f"<tr><td>{e(k)}</td><td>{e(_value(v))}</td><td>{e(sym[k]['unit'])}</td>"
+        f'<td class="text">{e(sym[k]["meaning"])}</td></tr>'
+        for k, v in par.items()
+        if k != "provenance"
+    )
+    other_rows = "".join(
+        f'<tr><td>{e(k)}</td><td>{e(s["unit"])}</td><td class="text">{e(s["meaning"])}</td></tr>'
+        for k, s in sym.items()
+        if k not in par
+    )
+    return f"""<h2>Model</h2><p>{e(model["provenance"])}</p>
 <p>The paper's fixed frame: origin O, z pointing down. Joint A_ij is the ball joint of rod ij on its slider, B_ij
 on the platform (docs/model.md).</p>
 <table><tr><th>symbol</th><th>value</th><th>unit</th><th>meaning</th></tr>{par_rows}</table>
 <p>Other symbols of this report:</p>
 <table><tr><th>symbol</th><th>unit</th><th>meaning</th></tr>{other_rows}</table>
-<h2>Provenance and run</h2>
+"""
+
+
+def _provenance_html(report: dict) -> str:
+    """The "Provenance and run" section: package versions, the stages' times (s), the whole time (s); the page's end."""
+    e = html.escape
+    version_rows = "".join(
+        f"<tr><td>{e(k)}</td><td>{e(v)}</td></tr>" for k, v in report["provenance"]["versions"].items()
+    )
+    stage_rows = "".join(
+        f"<tr><td>{e(k)}</td><td>{v['seconds']:.1f}</td><td>{'reused' if v['from_cache'] else 'computed'}</td></tr>"
+        for k, v in report.get("stages", {}).items()
+    )
+    return f"""<h2>Provenance and run</h2>
 <table><tr><th>package</th><th>version</th></tr>{version_rows}</table>
 <p>Stages (a rerun with unchanged inputs reuses them from the cache folder):</p>
 <table><tr><th>stage</th><th>seconds</th><th>this run</th></tr>{stage_rows}</table>
