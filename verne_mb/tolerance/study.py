@@ -25,6 +25,7 @@ import contextlib
 import dataclasses
 import math
 import time
+import typing
 from pathlib import Path
 
 import numpy as np
@@ -226,6 +227,37 @@ def run(
     Raises:
         InputError: a bad option, naming it.
     """
+    targets = _checked_options(plan, n_machines, verify_machines, seed, targets)
+    n_workers = sampling.check_workers(n_workers)
+    ideal = _assembling_ideal(base)
+    with files.locked_directory(out_dir, "out_dir") as out:
+        t_start = time.perf_counter()
+        study = _StudyRun(base, ideal, tolerances, plan, collisions, seed, out, progress)
+        ref_spec = montecarlo.reference_spec(base, out)
+        specs = montecarlo.specs(base, tolerances.draw(np.random.default_rng(seed), n_machines), out / "machines")
+        with _dask(scheduler, n_workers) if n_workers > 1 or scheduler else contextlib.nullcontext() as client:
+            errors, ref = _sample_drawn_machines(study, client, ref_spec, specs)
+            lin = _linear_study(study, ref)
+            synth, verification = _synthesise(study, lin, targets)
+            verifying = _sample_verification_machines(study, client, verification, verify_machines)
+        result = _result(study, ref_spec, ref, (specs, errors), verifying, lin, synth, verification, targets)
+        if figures:
+            _write_figures(study, result, lin, small_figures)
+        result["timings"] = study.timings
+        result["elapsed_s"] = time.perf_counter() - t_start
+        files.write_json(out / RESULT_FILE, result)
+    return result
+
+
+def _checked_options(plan: sampling.Plan, n_machines: int, verify_machines: int, seed: int, targets) -> dict:
+    """Check the study's counts and seed against their ranges and its samples in all against the sampling limit.
+
+    Returns:
+        the synthesis targets (:func:`check_targets` of ``targets``, None: the defaults).
+
+    Raises:
+        InputError: a count, the seed or a target out of range, naming it.
+    """
     if not 1 <= n_machines <= MAX_MACHINES:
         raise InputError(
             f"expected a count from 1 to {MAX_MACHINES}, got {n_machines}", parameter="n_machines", value=n_machines
@@ -244,105 +276,195 @@ def run(
         raise InputError(
             f"{total:.3g} samples in all; at most {sampling.MAX_SAMPLES:.0e}", parameter="n_machines", value=n_machines
         )
-    n_workers = sampling.check_workers(n_workers)
+    return targets
+
+
+def _assembling_ideal(base: params.Params) -> params.Params:
+    """The ideal machine of ``base`` (without its deviations).
+
+    Raises:
+        InputError: the ideal machine does not assemble.
+    """
     ideal = base.ideal()
     try:
         closure.build(ideal)
     except ModelFileError as exc:
         raise InputError(f"the ideal machine of the model file does not assemble: {exc}") from None
-    timings: dict[str, float] = {}
+    return ideal
 
-    def stage(label):
-        t0 = time.perf_counter()
+
+@dataclasses.dataclass
+class _StudyRun:
+    """What every part of one study reads: the machines, the plan, where it writes; and the parts' times (s)."""
+
+    base: params.Params
+    ideal: params.Params
+    tolerances: tl.Tolerances
+    plan: sampling.Plan
+    collisions: str
+    seed: int
+    out: Path
+    progress: object
+    timings: dict[str, float] = dataclasses.field(default_factory=dict)
+
+    def reporter(self, label: str):
+        """A ``(done, total)`` callback that passes ``label`` on to ``progress`` (``(label, done, total)``)."""
 
         def report(done, all_):
-            if progress:
-                progress(label, done, all_)
+            if self.progress:
+                self.progress(label, done, all_)
 
-        return t0, report
+        return report
 
-    with files.locked_directory(out_dir, "out_dir") as out:
-        t_start = time.perf_counter()
-        root = out / "machines"
-        ref_spec = montecarlo.reference_spec(base, out)
-        deltas = tolerances.draw(np.random.default_rng(seed), n_machines)
-        specs = montecarlo.specs(base, deltas, root)
-        with _dask(scheduler, n_workers) if n_workers > 1 or scheduler else contextlib.nullcontext() as client:
-            t0, report = stage("sampling the machines")
-            errors, worker_s = montecarlo.compute([ref_spec] + specs, plan, collisions, client, report)
-            timings["sampling_s"] = time.perf_counter() - t0
-            timings.update({f"sampling_{k}_in_workers": v for k, v in worker_s.items()})
-            if errors.get("reference") is not None:
-                raise InputError(f"the reference machine cannot be sampled: {errors['reference']}")
-            t0 = time.perf_counter()
-            ref = montecarlo.load_reference(ref_spec, collisions)
-            timings["sensitivities_s"] = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            samples = reference_samples(ref)
-            if len(samples.S) == 0:
-                raise InputError("no sample of the reference machine is feasible; sample more", parameter="plan")
-            study = linear.summary(ideal, samples, tolerances.bounds)
-            machine = closure.build(ideal)
-            wc = linear.worst_case(samples.S, tolerances.bounds)
-            worst_checks = corners.check(ideal, machine, samples, tolerances.bounds, wc)
-            linearity = corners.linearity(ideal, machine, samples, tolerances.bounds)
-            timings["linear_and_corners_s"] = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            synth = synthesis.synthesize(samples.S, tolerances.cost, targets)
-            reachable = synth["status"] == "ok"
-            if reachable:
-                verified, checks, factor, passed = synthesis.verify(ideal, machine, samples, synth["bounds"], targets)
-            timings["synthesis_s"] = time.perf_counter() - t0
-            t0, report = stage("verifying the synthesised bounds")
-            vspecs, verrors = [], {}
-            if reachable and verify_machines:
-                synth_tol = dataclasses.replace(tolerances, bounds=verified)
-                draws = synth_tol.draw(np.random.default_rng([seed, 1]), verify_machines)
-                vspecs = montecarlo.specs(base, draws, out / "verify", prefix="v")
-                verrors = montecarlo.compute(vspecs, plan, collisions, client, report)[0]
-            timings["verification_sampling_s"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        machines, invalid = _results(specs, errors, ref, plan, collisions)
-        vmachines, vinvalid = _results(vspecs, verrors, ref, plan, collisions)
-        timings["results_s"] = time.perf_counter() - t0
-        ref_volume = float(plan.weight_m3 * ref.det.sum())
-        result = {
-            "model": Path(base.source).name if base.source else None,
-            "tolerances": tolerances.as_dict(),
-            "collisions": collisions,
-            "plan": plan.describe(),
-            "seed": seed,
-            "reference": {
-                "volume_m3": ref_volume,
-                "feasible_samples": int(ref.feasible.sum()),
-                "dir": Path(ref_spec.out).name,
-            },
-            "machines": machines,
-            "invalid_machines": invalid,
-            "distributions": montecarlo.distributions(machines),
-            "linear_vs_exact": _linear_agreement(machines),
-            "sensitivity": study,
-            "worst_case_check": worst_checks,
-            "linearity": linearity,
-            "synthesis": _synthesis_entry(
-                synth, targets, tolerances, verified, checks, factor, passed, vmachines, vinvalid
-            )
-            if reachable
-            else _unreachable_entry(synth, targets, tolerances),
-        }
-        if figures:
-            t0 = time.perf_counter()
-            from verne_mb.tolerance import figures as tfig
 
-            result["figures"] = [
-                str(path.relative_to(out))
-                for path in tfig.write_all(out, result, samples, wc, tolerances.bounds, small_figures)
-            ]
-            timings["figures_s"] = time.perf_counter() - t0
-        result["timings"] = timings
-        result["elapsed_s"] = time.perf_counter() - t_start
-        files.write_json(out / RESULT_FILE, result)
-    return result
+def _sample_drawn_machines(study: _StudyRun, client, ref_spec, specs) -> tuple[dict, montecarlo.Reference]:
+    """Sample the reference machine and the drawn ones; load the reference with its sensitivities.
+
+    Sets the timings ``sampling_s``, ``sampling_<key>_in_workers`` and ``sensitivities_s`` (s).
+
+    Returns:
+        ``(errors, reference)``: per machine name its error (None: sampled), and the reference's run.
+
+    Raises:
+        InputError: the reference machine cannot be sampled.
+    """
+    t0 = time.perf_counter()
+    report = study.reporter("sampling the machines")
+    errors, worker_s = montecarlo.compute([ref_spec] + specs, study.plan, study.collisions, client, report)
+    study.timings["sampling_s"] = time.perf_counter() - t0
+    study.timings.update({f"sampling_{k}_in_workers": v for k, v in worker_s.items()})
+    if errors.get("reference") is not None:
+        raise InputError(f"the reference machine cannot be sampled: {errors['reference']}")
+    t0 = time.perf_counter()
+    ref = montecarlo.load_reference(ref_spec, study.collisions)
+    study.timings["sensitivities_s"] = time.perf_counter() - t0
+    return errors, ref
+
+
+class _LinearStudy(typing.NamedTuple):
+    """The linear study of the reference machine and its exact corner checks."""
+
+    samples: linear.Samples
+    machine: object
+    summary: dict
+    worst_case: object
+    worst_case_check: dict
+    linearity: dict
+
+
+def _linear_study(study: _StudyRun, ref: montecarlo.Reference) -> _LinearStudy:
+    """The linear study of the tolerance bounds (mm, deg) over the reference's feasible samples, its corners.
+
+    Sets the timing ``linear_and_corners_s`` (s).
+
+    Raises:
+        InputError: no sample of the reference machine is feasible.
+    """
+    t0 = time.perf_counter()
+    ideal, bounds = study.ideal, study.tolerances.bounds
+    samples = reference_samples(ref)
+    if len(samples.S) == 0:
+        raise InputError("no sample of the reference machine is feasible; sample more", parameter="plan")
+    summary = linear.summary(ideal, samples, bounds)
+    machine = closure.build(ideal)
+    wc = linear.worst_case(samples.S, bounds)
+    worst_checks = corners.check(ideal, machine, samples, bounds, wc)
+    linearity = corners.linearity(ideal, machine, samples, bounds)
+    study.timings["linear_and_corners_s"] = time.perf_counter() - t0
+    return _LinearStudy(samples, machine, summary, wc, worst_checks, linearity)
+
+
+def _synthesise(study: _StudyRun, lin: _LinearStudy, targets: dict):
+    """The least-cost bounds meeting ``targets`` and their exact corner checks; sets the timing ``synthesis_s`` (s).
+
+    Returns:
+        ``(synth, verification)``: :func:`verne_mb.tolerance.synthesis.synthesize`'s result and
+        :func:`verne_mb.tolerance.synthesis.verify`'s ``(bounds, checks, factor, passed)``
+        (None when no bounds reach the targets).
+    """
+    t0 = time.perf_counter()
+    synth = synthesis.synthesize(lin.samples.S, study.tolerances.cost, targets)
+    verification = None
+    if synth["status"] == "ok":
+        verification = synthesis.verify(study.ideal, lin.machine, lin.samples, synth["bounds"], targets)
+    study.timings["synthesis_s"] = time.perf_counter() - t0
+    return synth, verification
+
+
+def _sample_verification_machines(study: _StudyRun, client, verification, n: int) -> tuple[list, dict]:
+    """Draw ``n`` machines from the synthesised bounds and sample them; sets ``verification_sampling_s`` (s).
+
+    Returns:
+        ``(specs, errors)``: the machines (none without synthesised bounds or with ``n`` 0) and per
+        machine name its error (None: sampled).
+    """
+    t0 = time.perf_counter()
+    report = study.reporter("verifying the synthesised bounds")
+    vspecs, verrors = [], {}
+    if verification is not None and n:
+        synth_tol = dataclasses.replace(study.tolerances, bounds=verification[0])
+        draws = synth_tol.draw(np.random.default_rng([study.seed, 1]), n)
+        vspecs = montecarlo.specs(study.base, draws, study.out / "verify", prefix="v")
+        verrors = montecarlo.compute(vspecs, study.plan, study.collisions, client, report)[0]
+    study.timings["verification_sampling_s"] = time.perf_counter() - t0
+    return vspecs, verrors
+
+
+def _result(study: _StudyRun, ref_spec, ref, drawn, verifying, lin, synth, verification, targets) -> dict:
+    """``tolerance.json``'s object but for the figures and the times; sets the timing ``results_s`` (s).
+
+    Args:
+        study: the study's run.
+        ref_spec: the reference machine.
+        ref: the reference's run.
+        drawn: ``(specs, errors)`` of the machines drawn from the tolerance file.
+        verifying: ``(specs, errors)`` of the machines drawn from the synthesised bounds.
+        lin: the linear study.
+        synth: the synthesis's result.
+        verification: the synthesised bounds' check (None: unreachable targets).
+        targets: the synthesis targets.
+    """
+    t0 = time.perf_counter()
+    plan, collisions, tolerances = study.plan, study.collisions, study.tolerances
+    machines, invalid = _results(*drawn, ref, plan, collisions)
+    vmachines, vinvalid = _results(*verifying, ref, plan, collisions)
+    study.timings["results_s"] = time.perf_counter() - t0
+    return {
+        "model": Path(study.base.source).name if study.base.source else None,
+        "tolerances": tolerances.as_dict(),
+        "collisions": collisions,
+        "plan": plan.describe(),
+        "seed": study.seed,
+        "reference": {
+            "volume_m3": float(plan.weight_m3 * ref.det.sum()),
+            "feasible_samples": int(ref.feasible.sum()),
+            "dir": Path(ref_spec.out).name,
+        },
+        "machines": machines,
+        "invalid_machines": invalid,
+        "distributions": montecarlo.distributions(machines),
+        "linear_vs_exact": _linear_agreement(machines),
+        "sensitivity": lin.summary,
+        "worst_case_check": lin.worst_case_check,
+        "linearity": lin.linearity,
+        "synthesis": _synthesis_entry(synth, targets, tolerances, *verification, vmachines, vinvalid)
+        if verification is not None
+        else _unreachable_entry(synth, targets, tolerances),
+    }
+
+
+def _write_figures(study: _StudyRun, result: dict, lin: _LinearStudy, small_figures: bool) -> None:
+    """Draw the study's figures into its folder; sets ``result["figures"]`` and the timing ``figures_s`` (s)."""
+    t0 = time.perf_counter()
+    from verne_mb.tolerance import figures as tfig
+
+    result["figures"] = [
+        str(path.relative_to(study.out))
+        for path in tfig.write_all(
+            study.out, result, lin.samples, lin.worst_case, study.tolerances.bounds, small_figures
+        )
+    ]
+    study.timings["figures_s"] = time.perf_counter() - t0
 
 
 def text_summary(result: dict, out) -> list[str]:
@@ -356,17 +478,9 @@ def text_summary(result: dict, out) -> list[str]:
         f"{result['tolerances']['distribution']} within the bounds"
     )
     d = result["distributions"]
-    names = {
-        "max_position_error_mm": ("largest |P - P_ideal|", "mm"),
-        "max_position_error_homed_mm": ("  after homing", "mm"),
-        "max_abs_alpha_error_deg": ("largest |alpha error|", "deg"),
-        "max_abs_rot_y_deg": ("largest |rot_y|", "deg"),
-        "max_abs_rot_z_deg": ("largest |rot_z|", "deg"),
-        "volume_change_m3": ("volume change", "m^3"),
-    }
     lines.append("over the machines (exact)          mean        p95        max     linear/exact")
     agreement = result["linear_vs_exact"]
-    for key, (label, unit) in names.items():
+    for key, (label, unit) in _DISTRIBUTION_LABELS.items():
         if key in d:
             s = d[key]
             ratio = agreement.get(key)
@@ -391,9 +505,7 @@ def text_summary(result: dict, out) -> list[str]:
     targets = ", ".join(f"{k} <= {v:g}" for k, v in syn["targets"].items())
     if syn["status"] != "ok":
         lines.append(f"synthesis for {targets}: {syn['status']}: {syn['message']}")
-        lines.append(
-            f"written to {Path(out) / RESULT_FILE}" + (" and the figures beside it" if result.get("figures") else "")
-        )
+        lines.append(_written_line(result, out))
         return lines
     tight = ", ".join(f"{k} {v:.3g}" for k, v in syn["per_class_tightest"].items())
     mc = syn["monte_carlo"]
@@ -404,10 +516,24 @@ def text_summary(result: dict, out) -> list[str]:
         + (f" after tightening by {syn['tightened_by']:.3f}" if syn["tightened_by"] < 1.0 else "")
         + f"; {mc['exceeding_a_target']} of {len(mc['machines'])} verification machines exceed a target"
     )
-    lines.append(
-        f"written to {Path(out) / RESULT_FILE}" + (" and the figures beside it" if result.get("figures") else "")
-    )
+    lines.append(_written_line(result, out))
     return lines
+
+
+#: The label and unit of each distribution over the machines in the text summary.
+_DISTRIBUTION_LABELS = {
+    "max_position_error_mm": ("largest |P - P_ideal|", "mm"),
+    "max_position_error_homed_mm": ("  after homing", "mm"),
+    "max_abs_alpha_error_deg": ("largest |alpha error|", "deg"),
+    "max_abs_rot_y_deg": ("largest |rot_y|", "deg"),
+    "max_abs_rot_z_deg": ("largest |rot_z|", "deg"),
+    "volume_change_m3": ("volume change", "m^3"),
+}
+
+
+def _written_line(result: dict, out) -> str:
+    """The text summary's last line: where ``tolerance.json`` (and the figures, if drawn) went."""
+    return f"written to {Path(out) / RESULT_FILE}" + (" and the figures beside it" if result.get("figures") else "")
 
 
 def _g(value) -> str:
