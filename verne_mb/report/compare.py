@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 import shapely
+from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from verne_mb import ties
@@ -285,14 +286,7 @@ def _edges(grid: np.ndarray) -> np.ndarray:
 
 def _face_neighbours(mask: np.ndarray) -> np.ndarray:
     """Voxels sharing a face with a voxel of ``mask`` (not the voxels of ``mask`` themselves)."""
-    out = np.zeros_like(mask)
-    out[1:] |= mask[:-1]
-    out[:-1] |= mask[1:]
-    out[:, 1:] |= mask[:, :-1]
-    out[:, :-1] |= mask[:, 1:]
-    out[:, :, 1:] |= mask[:, :, :-1]
-    out[:, :, :-1] |= mask[:, :, 1:]
-    return out & ~mask
+    return ndimage.binary_dilation(mask, ndimage.generate_binary_structure(mask.ndim, 1)) & ~mask
 
 
 def refine_occupancies(
@@ -333,12 +327,9 @@ def refine_occupancies(
     p = checker.machine.params
     to_P = None
     if point == "U" and not p.deviated:  # each column's tool tips back to P once (alpha depends on the column)
-        nx, ny = shape[:2]
-        X, Y = np.meshgrid(
-            origin_mm[0] + np.arange(nx) * voxel_mm, origin_mm[1] + np.arange(ny) * voxel_mm, indexing="ij"
-        )
-        Pc, _, _ = analytic.platform_of_tool_tip(np.c_[X.ravel(), Y.ravel(), np.zeros(X.size)], p.l_p1 + tool_mm, p)
-        to_P = Pc.reshape(nx, ny, 3)  # (x, P_y, P_z - U_z) per column; NaN where leg I does not close
+        if columns is None:
+            columns = tool_tip_columns(p, origin_mm, voxel_mm, shape, tool_mm)
+        to_P = columns.reshape(*shape[:2], 3)  # (x, P_y, P_z - U_z) per column; NaN where leg I does not close
     d_pu = p.l_p1 + tool_mm if point == "U" and to_P is None else 0.0
     while todo.any():
         idx = np.argwhere(todo)
@@ -575,6 +566,44 @@ def compare_runs(
         Per model, (the ``compare.json`` object (docs/cli.md), the
         disagreeing points per tool with their causes and the grids).
     """
+    runs, first = _load_runs(run_dirs)
+    tools = first["tools_mm"]
+    _set_context(p, runs, first, tol_mm, n_geometric)
+    jobs = [("grid", t, point) for t in range(len(tools)) for point in ("P", "U")]
+    jobs += [("points", t) for t in range(len(tools))]
+    try:
+        done = _run_jobs(jobs, workers, progress)
+    finally:
+        _CONTEXT.clear()
+    geo_vol = {(r["tool_mm"], r["point"]): r["volume_m3"] for r in geo_summary["results"]}
+    deviated = bool(getattr(p, "deviated", False))
+    out = {}
+    for m, run in runs.items():
+        results, disagreements = [], {}
+        for t, tool in enumerate(tools):
+            pts = done[("points", t)][m]
+            causes: dict[str, int] = {}
+            for cause in pts["causes_s"] + pts["causes_g"]:
+                causes[cause] = causes.get(cause, 0) + 1
+            disagreements[tool] = _disagreements(pts)
+            for point in ("P", "U"):
+                g = done[("grid", t, point)][m]
+                disagreements[tool]["grids"][point] = (g.pop("occupancy"), g.pop("geometric_occupancy"))
+                res_s = next(r for r in run["summary"]["results"] if r["tool_mm"] == tool and r["point"] == point)
+                results.append(_result_row(tool, point, res_s["volume_m3"], geo_vol.get((tool, point)), g, pts, causes))
+        out[m] = (_compare_json(m, tol_mm, deviated, results), disagreements)
+    return out
+
+
+def _load_runs(run_dirs: dict) -> tuple[dict, dict]:
+    """Read the sampling runs to compare: per model its signature, summary, constraint names, plan and data.
+
+    Returns:
+        ``(runs, first)``: per interference model its run, and the first run's signature (``run.json``).
+
+    Raises:
+        ValueError: the runs differ in their tools or ignored constraints.
+    """
     runs = {}
     for m, run_dir in run_dirs.items():
         run_dir = Path(run_dir)
@@ -592,7 +621,19 @@ def compare_runs(
     for m, run in runs.items():
         if run["sig"]["tools_mm"] != first["tools_mm"] or run["sig"]["ignore"] != first["ignore"]:
             raise ValueError(f"the {m} run has other tools or ignored constraints than the first run")
-    tools = first["tools_mm"]
+    return runs, first
+
+
+def _set_context(p: Params, runs: dict, first: dict, tol_mm: float, n_geometric: int) -> None:
+    """Set what the comparison's jobs read (:data:`_CONTEXT`, inherited by the forked workers).
+
+    Args:
+        p: the model.
+        runs: per interference model its loaded run (:func:`_load_runs`).
+        first: the first run's signature (its tools, mm, and ignored constraints).
+        tol_mm: width of the boundary band, mm.
+        n_geometric: random points of the geometric workspace to judge.
+    """
     gm = geometric.GeometricModel(p)
     # every job of a worker classifies the same range of tilts: keep all their joint regions (the model's own
     # cache empties itself past 20 000 regions, and a voxel grid needs about 24 000)
@@ -604,88 +645,94 @@ def compare_runs(
             "gm": gm,
             "checker": Checker(closure.build(p)),
             "runs": runs,
-            "tools": tools,
+            "tools": first["tools_mm"],
             "ignore": tuple(first["ignore"]),
             "tol_mm": tol_mm,
             "n_geometric": n_geometric,
         }
     )
-    jobs = [("grid", t, point) for t in range(len(tools)) for point in ("P", "U")]
-    jobs += [("points", t) for t in range(len(tools))]
+
+
+def _run_jobs(jobs: list, workers: int, progress) -> dict:
+    """Run the comparison's jobs (:func:`_run_job`) in this process or over ``workers`` forked processes.
+
+    Returns:
+        per job its result.
+    """
     done: dict = {}
-    try:
-        if workers <= 1:
-            for k, job in enumerate(jobs):
-                done[job] = _run_job(job)[1]
+    if workers <= 1:
+        for k, job in enumerate(jobs):
+            done[job] = _run_job(job)[1]
+            if progress:
+                progress(k + 1, len(jobs))
+    else:
+        with worker_pool(min(workers, len(jobs))) as pool:
+            for k, (job, result, _) in enumerate(pool.imap_unordered(_run_job, jobs)):
+                done[job] = result
                 if progress:
                     progress(k + 1, len(jobs))
-        else:
-            with worker_pool(min(workers, len(jobs))) as pool:
-                for k, (job, result, _) in enumerate(pool.imap_unordered(_run_job, jobs)):
-                    done[job] = result
-                    if progress:
-                        progress(k + 1, len(jobs))
-    finally:
-        _CONTEXT.clear()
-    geo_vol = {(r["tool_mm"], r["point"]): r["volume_m3"] for r in geo_summary["results"]}
-    deviated = bool(getattr(p, "deviated", False))
-    out = {}
-    for m, run in runs.items():
-        results, disagreements = [], {}
-        for t, tool in enumerate(tools):
-            pts = done[("points", t)][m]
-            causes: dict[str, int] = {}
-            for cause in pts["causes_s"] + pts["causes_g"]:
-                causes[cause] = causes.get(cause, 0) + 1
-            disagreements[tool] = {
-                "only_sampled": pts["only_s"],
-                "only_sampled_causes": np.array(pts["causes_s"]),
-                "only_geometric": pts["only_g"],
-                "only_geometric_causes": np.array(pts["causes_g"]),
-                "grids": {},
-            }
-            for point in ("P", "U"):
-                g = done[("grid", t, point)][m]
-                disagreements[tool]["grids"][point] = (g.pop("occupancy"), g.pop("geometric_occupancy"))
-                res_s = next(r for r in run["summary"]["results"] if r["tool_mm"] == tool and r["point"] == point)
-                results.append(
-                    {
-                        "tool_mm": tool,
-                        "point": point,
-                        "volume_sampled_m3": res_s["volume_m3"],
-                        "volume_geometric_m3": geo_vol.get((tool, point)),
-                        "iou": g["iou"],
-                        "hausdorff_mm": g["hausdorff_mm"],
-                        "agree": pts["agree_sampled"] + pts["agree_geometric"],
-                        "agree_sampled": pts["agree_sampled"],
-                        "agree_geometric": pts["agree_geometric"],
-                        "only_sampled": len(pts["only_s"]),
-                        "only_geometric": len(pts["only_g"]),
-                        "sampled_poses": pts["sampled"],
-                        "geometric_points": pts["geometric"],
-                        "causes": dict(causes),
-                        "voxel_mm": VOXEL_MM,
-                        **{k: v for k, v in g.items() if k not in ("iou", "hausdorff_mm")},
-                    }
-                )
-        out[m] = (
-            {
-                "collisions": m,
-                "tolerance_mm": tol_mm,
-                "machine": "as built" if deviated else "ideal",
-                "geometric_method": "ideal geometry (the paper's method has no per-element errors)",
-                "note": (
-                    "the multibody side is the machine as built, the geometric method the ideal machine: the "
-                    "difference between the two includes the effect of the manufacturing errors"
-                    if deviated
-                    else "both methods describe the same ideal machine"
-                ),
-                "cause_meanings": CAUSES,
-                "results": results,
-            },
-            disagreements,
-        )
-    return out
+    return done
+
+
+def _disagreements(pts: dict) -> dict:
+    """One tool's points in one set only (mm) with their causes; its ``grids`` are filled per point afterwards."""
+    return {
+        "only_sampled": pts["only_s"],
+        "only_sampled_causes": np.array(pts["causes_s"]),
+        "only_geometric": pts["only_g"],
+        "only_geometric_causes": np.array(pts["causes_g"]),
+        "grids": {},
+    }
+
+
+def _result_row(tool: float, point: str, volume_sampled, volume_geometric, g: dict, pts: dict, causes: dict) -> dict:
+    """One result of ``compare.json``: one tool length (mm) and point, volumes (m^3), IoU, Hausdorff (mm), counts.
+
+    Args:
+        tool: tool length l_u, mm.
+        point: ``"P"`` or ``"U"``.
+        volume_sampled: the sampled volume, m^3.
+        volume_geometric: the geometric method's volume, m^3 (None: not computed).
+        g: the grid job's result for this tool, point and model (its occupancies taken out).
+        pts: the points job's result for this tool and model.
+        causes: per cause its count.
+    """
+    return {
+        "tool_mm": tool,
+        "point": point,
+        "volume_sampled_m3": volume_sampled,
+        "volume_geometric_m3": volume_geometric,
+        "iou": g["iou"],
+        "hausdorff_mm": g["hausdorff_mm"],
+        "agree": pts["agree_sampled"] + pts["agree_geometric"],
+        "agree_sampled": pts["agree_sampled"],
+        "agree_geometric": pts["agree_geometric"],
+        "only_sampled": len(pts["only_s"]),
+        "only_geometric": len(pts["only_g"]),
+        "sampled_poses": pts["sampled"],
+        "geometric_points": pts["geometric"],
+        "causes": dict(sorted(causes.items(), key=lambda kv: (-kv[1], kv[0]))),
+        "voxel_mm": VOXEL_MM,
+        **{k: v for k, v in g.items() if k not in ("iou", "hausdorff_mm")},
+    }
+
+
+def _compare_json(collisions: str, tol_mm: float, deviated: bool, results: list[dict]) -> dict:
+    """The ``compare.json`` object of one interference model (docs/cli.md); ``tol_mm`` the boundary band, mm."""
+    return {
+        "collisions": collisions,
+        "tolerance_mm": tol_mm,
+        "machine": "as built" if deviated else "ideal",
+        "geometric_method": "ideal geometry (the paper's method has no per-element errors)",
+        "note": (
+            "the multibody side is the machine as built, the geometric method the ideal machine: the "
+            "difference between the two includes the effect of the manufacturing errors"
+            if deviated
+            else "both methods describe the same ideal machine"
+        ),
+        "cause_meanings": CAUSES,
+        "results": results,
+    }
 
 
 def compare_run(
