@@ -64,6 +64,15 @@ def _f(v, spec=".3g") -> str:
 def html(result: dict, out_dir, img: Callable[[Path], str], source: str = "models/tolerances.toml") -> str:
     """The section as an HTML fragment (``img(path)`` gives a figure's tag; ``source``: the tolerance file's name)."""
     out = Path(out_dir)
+    parts = _ranking_parts(result, out, img, source)
+    parts += _worst_case_parts(result, out, img)
+    parts += _monte_carlo_parts(result, out, img)
+    parts += _synthesis_parts(result)
+    return "\n".join(parts)
+
+
+def _ranking_parts(result: dict, out: Path, img: Callable[[Path], str], source: str) -> list[str]:
+    """The section's title, what it studies (the tolerance box: mm, guideways deg) and the ranking of the tolerances."""
     e = _html.escape
     tol = result["tolerances"]
     sens = result["sensitivity"]
@@ -91,7 +100,14 @@ def html(result: dict, out_dir, img: Callable[[Path], str], source: str = "model
         cells = "".join(f"<td>{e(r['parameter'])} {_f(r['max'])} {r['unit']}</td>" for r in sens["ranking"][q][:4])
         parts.append(f"<tr><td>{_LABEL[q]}</td>{cells}</tr>")
     parts.append("</table>")
-    parts += [
+    return parts
+
+
+def _worst_case_parts(result: dict, out: Path, img: Callable[[Path], str]) -> list[str]:
+    """The linearised worst case of each quantity (mm, deg), where it is largest, its exact corner check."""
+    e = _html.escape
+    sens = result["sensitivity"]
+    parts = [
         "<h3>Worst case over the workspace</h3>",
         "<p>The linearised worst case of each quantity over the tolerance box, sum over k of |S_k| t_k (for the "
         "position: sum of ||S_k,xyz|| t_k, an upper bound of |dP|), and where it is largest. sigma_min is the "
@@ -115,9 +131,14 @@ def html(result: dict, out_dir, img: Callable[[Path], str], source: str = "model
         "corner, below the bound).</p>"
     )
     parts.append(img(out / "tolerance_worst_case_maps.png"))
+    return parts
+
+
+def _monte_carlo_parts(result: dict, out: Path, img: Callable[[Path], str]) -> list[str]:
+    """The small Monte Carlo: the machines' largest errors (mm, deg), volume change (m^3), linear / exact."""
     d = result["distributions"]
     agree = result["linear_vs_exact"]
-    parts += [
+    parts = [
         "<h3>A small Monte Carlo</h3>",
         f"<p>{len(result['machines'])} machines drawn from the box, each sampled exactly (its own URDF, assembly "
         "map and verdict) on the same strokes; the reference is the ideal machine. Linear / exact: the linear "
@@ -143,14 +164,21 @@ def html(result: dict, out_dir, img: Callable[[Path], str], source: str = "model
     parts.append("</table>")
     if (out / "tolerance_histograms.png").exists():
         parts.append(img(out / "tolerance_histograms.png"))
+    return parts
+
+
+def _synthesis_parts(result: dict) -> list[str]:
+    """The least-cost bounds (mm, deg) meeting the targets, how they were checked, the twelve tightest, why."""
+    e = _html.escape
+    sens = result["sensitivity"]
+    bounds = result["tolerances"]["bounds"]
     syn = result["synthesis"]
     targets = ", ".join(f"{_LABEL[k]} {v:g} {QUANTITY_UNITS[k]}" for k, v in syn["targets"].items())
     if syn.get("status", "ok") != "ok":
-        parts += ["<h3>Tolerances that meet a target</h3>", f"<p>Targets: {e(targets)}: {e(syn['message'])}.</p>"]
-        return "\n".join(parts)
+        return ["<h3>Tolerances that meet a target</h3>", f"<p>Targets: {e(targets)}: {e(syn['message'])}.</p>"]
     tight = ", ".join(f"{k} {v:.3g}" for k, v in syn["per_class_tightest"].items())
     mc = syn["monte_carlo"]
-    parts += [
+    parts = [
         "<h3>Tolerances that meet a target</h3>",
         f"<p>Targets over the workspace: {e(targets)}. The bounds of least total cost (sum of cost / bound, "
         f"costs per class from the tolerance file) meeting them on the linear model at every sample: tightest "
@@ -174,7 +202,7 @@ def html(result: dict, out_dir, img: Callable[[Path], str], source: str = "model
         parts.append(f"<tr><td>{k}</td><td>{syn['bounds'][k]:.3g} {unit}</td><td>{bounds[k]:g} {unit}</td></tr>")
     parts.append("</table><p>(the twelve tightest; every bound in <code>tolerance.json</code> beside this page)</p>")
     parts.append(f"<p>{e(_why_so_tight(syn, sens, bounds))}</p>")
-    return "\n".join(parts)
+    return parts
 
 
 def _why_so_tight(syn: dict, sens: dict, bounds: dict) -> str:
