@@ -145,7 +145,6 @@ def urdf_text(params: Params, name: str = "verne", tool_mm: float = 0.0) -> str:
         tool_mm: a tool length l_u (mm) whose cylinder goes on link ``tool``;
             0 (the committed file): no tool shape.
     """
-    big = 1e3  # effort / velocity: unused, URDF requires them
     density = params.shapes["density"]
     shape_of = {s.link: s for s in bodies.shapes(params)}
     tool = bodies.tool_shape(params, tool_mm)
@@ -163,41 +162,9 @@ def urdf_text(params: Params, name: str = "verne", tool_mm: float = 0.0) -> str:
     out += [f'  <material name="{k}"><color rgba="{v}"/></material>' for k, v in bodies.RGBA.items()]
     out += ['  <link name="world"/>']
     for i in (1, 2, 3):
-        out += [
-            f'  <joint name="rho{i}" type="prismatic">',
-            f'    <parent link="world"/><child link="slider{i}"/>',
-            f'    <origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="{_vec(*params.guideway_axis(i))}"/>',
-            f'    <limit lower="{numbers.fixed(params.rho_min * _MM)}" upper="{numbers.fixed(params.rho_max * _MM)}"'
-            f' effort="{numbers.significant(big)}" velocity="{numbers.significant(big)}"/>',
-            "  </joint>",
-            *_link(f"slider{i}", shape_of[f"slider{i}"], density),
-        ]
-    half_pi = math.pi / 2
+        out += _slider_lines(params, i, shape_of, density)
     for rod in RODS:
-        x, y, z = params.base_joint_built(rod)  # A_ij(0), world axes (the slider frame's)
-        roll, pitch, yaw = _housing_rpy(params, "A" + rod)
-        big_text = numbers.significant(big)
-        lower, upper = numbers.fixed(-half_pi), numbers.fixed(half_pi)
-        limit = f'<limit lower="{lower}" upper="{upper}" effort="{big_text}" velocity="{big_text}"/>'
-        out += [
-            f'  <joint name="A{rod}_delta" type="revolute">',
-            f'    <parent link="slider{rod[0]}"/><child link="A{rod}_cross"/>',
-            f'    <origin xyz="{_vec(x * _MM, y * _MM, z * _MM)}" rpy="{_vec(roll, pitch, yaw)}"/>',
-            f'    <axis xyz="0 1 0"/>{limit}',
-            "  </joint>",
-            *_link(f"A{rod}_cross", None, density),
-            f'  <joint name="A{rod}_beta" type="revolute">',
-            f'    <parent link="A{rod}_cross"/><child link="rod{rod}"/>',
-            '    <origin xyz="0 0 0" rpy="0 0 0"/>',
-            f'    <axis xyz="1 0 0"/>{limit}',
-            "  </joint>",
-            *_link(f"rod{rod}", shape_of[f"rod{rod}"], density),
-            f'  <joint name="rod{rod}_tip_fixed" type="fixed">',
-            f'    <parent link="rod{rod}"/><child link="rod{rod}_tip"/>',
-            f'    <origin xyz="0 0 {numbers.fixed(params.rod_length_built(rod) * _MM)}" rpy="0 0 0"/>',
-            "  </joint>",
-            *_link(f"rod{rod}_tip", None, density, frame_only=True),
-        ]
+        out += _rod_lines(params, rod, shape_of, density)
     out += [
         '  <joint name="platform" type="floating">',
         '    <parent link="world"/><child link="platform"/>',
@@ -207,24 +174,69 @@ def urdf_text(params: Params, name: str = "verne", tool_mm: float = 0.0) -> str:
     ]
     for rod in RODS:
         bx, by, bz = params.platform_joint_built(rod)
-        roll, pitch, yaw = _housing_rpy(params, "B" + rod)
-        out += [
-            f'  <joint name="B{rod}_fixed" type="fixed">',
-            f'    <parent link="platform"/><child link="B{rod}"/>',
-            f'    <origin xyz="{_vec(bx * _MM, by * _MM, bz * _MM)}" rpy="{_vec(roll, pitch, yaw)}"/>',
-            "  </joint>",
-            f'  <link name="B{rod}"/>',
-        ]
+        rpy = _vec(*_housing_rpy(params, "B" + rod))
+        out += _fixed_joint(f"B{rod}_fixed", "platform", f"B{rod}", _vec(bx * _MM, by * _MM, bz * _MM), rpy)
+        out.append(f'  <link name="B{rod}"/>')
     for link in bodies.fixed_links(params):
-        out += [
-            f'  <joint name="{link.name}_fixed" type="fixed">',
-            f'    <parent link="{link.parent}"/><child link="{link.name}"/>',
-            f'    <origin xyz="{_vec(*link.xyz)}" rpy="{_vec(*rpy_from_matrix(link.R))}"/>',
-            "  </joint>",
-            *_link(link.name, shape_of.get(link.name), density),
-        ]
+        rpy = _vec(*rpy_from_matrix(link.R))
+        out += _fixed_joint(f"{link.name}_fixed", link.parent, link.name, _vec(*link.xyz), rpy)
+        out += _link(link.name, shape_of.get(link.name), density)
     out += ["</robot>", ""]
     return "\n".join(out)
+
+
+#: Effort (N) and velocity (m/s, rad/s) limits of the joints: unused, URDF requires them.
+_BIG = 1e3
+
+
+def _fixed_joint(name: str, parent: str, child: str, xyz: str, rpy: str) -> list[str]:
+    """A fixed joint of ``child`` on ``parent`` at ``xyz`` (m) and ``rpy`` (rad), both already written."""
+    return [
+        f'  <joint name="{name}" type="fixed">',
+        f'    <parent link="{parent}"/><child link="{child}"/>',
+        f'    <origin xyz="{xyz}" rpy="{rpy}"/>',
+        "  </joint>",
+    ]
+
+
+def _slider_lines(params: Params, i: int, shape_of: dict, density: float) -> list[str]:
+    """Slider ``i``: its prismatic joint along its guideway (stroke limits in m) and its link."""
+    return [
+        f'  <joint name="rho{i}" type="prismatic">',
+        f'    <parent link="world"/><child link="slider{i}"/>',
+        f'    <origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="{_vec(*params.guideway_axis(i))}"/>',
+        f'    <limit lower="{numbers.fixed(params.rho_min * _MM)}" upper="{numbers.fixed(params.rho_max * _MM)}"'
+        f' effort="{numbers.significant(_BIG)}" velocity="{numbers.significant(_BIG)}"/>',
+        "  </joint>",
+        *_link(f"slider{i}", shape_of[f"slider{i}"], density),
+    ]
+
+
+def _rod_lines(params: Params, rod: str, shape_of: dict, density: float) -> list[str]:
+    """Rod ``rod``: its universal joint at A_ij on its slider (two revolutes, +-pi/2 rad), the rod, its tip frame."""
+    half_pi = math.pi / 2
+    x, y, z = params.base_joint_built(rod)  # A_ij(0), world axes (the slider frame's)
+    roll, pitch, yaw = _housing_rpy(params, "A" + rod)
+    big_text = numbers.significant(_BIG)
+    lower, upper = numbers.fixed(-half_pi), numbers.fixed(half_pi)
+    limit = f'<limit lower="{lower}" upper="{upper}" effort="{big_text}" velocity="{big_text}"/>'
+    tip = f"0 0 {numbers.fixed(params.rod_length_built(rod) * _MM)}"
+    return [
+        f'  <joint name="A{rod}_delta" type="revolute">',
+        f'    <parent link="slider{rod[0]}"/><child link="A{rod}_cross"/>',
+        f'    <origin xyz="{_vec(x * _MM, y * _MM, z * _MM)}" rpy="{_vec(roll, pitch, yaw)}"/>',
+        f'    <axis xyz="0 1 0"/>{limit}',
+        "  </joint>",
+        *_link(f"A{rod}_cross", None, density),
+        f'  <joint name="A{rod}_beta" type="revolute">',
+        f'    <parent link="A{rod}_cross"/><child link="rod{rod}"/>',
+        '    <origin xyz="0 0 0" rpy="0 0 0"/>',
+        f'    <axis xyz="1 0 0"/>{limit}',
+        "  </joint>",
+        *_link(f"rod{rod}", shape_of[f"rod{rod}"], density),
+        *_fixed_joint(f"rod{rod}_tip_fixed", f"rod{rod}", f"rod{rod}_tip", tip, "0 0 0"),
+        *_link(f"rod{rod}_tip", None, density, frame_only=True),
+    ]
 
 
 def closures_text(params: Params, urdf_name: str = "verne.urdf") -> str:
