@@ -33,6 +33,7 @@ import io
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import shapely
@@ -323,19 +324,12 @@ def scan(
     """
     p = gm.p
     tools = tuple(float(t) for t in tools)
-    z_lo = p.z_hood + p.l_p2
-    z_hi = max(gm.z_range(t)[1] for t in tools)
-    nz = max(1, math.ceil((z_hi - z_lo) / dz - 1e-9))
-    z = z_lo + (np.arange(nz) + 0.5) * (z_hi - z_lo) / nz
-    dz = (z_hi - z_lo) / nz
-    na = max(2, math.ceil(2 * gm.alpha1 / math.radians(dalpha_deg) - 1e-9))
-    dal = 2 * gm.alpha1 / na
-    alpha = -gm.alpha1 + (np.arange(na) + 0.5) * dal
+    z, dz = _z_midpoints(gm, tools, dz)
+    alpha, dal = _alpha_midpoints(gm, dalpha_deg)
     z_cut = {t: gm.z_range(t)[1] for t in tools}
     vol = {(t, pt): 0.0 for t in tools for pt in ("P", "U")}
-    area = {t: np.zeros(nz) for t in tools}
+    area = {t: np.zeros(len(z)) for t in tools}
     f1 = {t: [] for t in tools}
-    h = 1e-6
     for a in alpha:
         c, a_x, beta = gm.ellipse(a)
         if not a_x > 0:
@@ -349,26 +343,10 @@ def scan(
         idx1 = np.flatnonzero(in1)
         x_all, y_all = x, y
         x, y, t = x[in1], y[in1], t[in1]
-        # d/dalpha of a and beta (smooth), for the Jacobians
-        _, a_p, b_p = gm.ellipse(a + h)
-        _, a_m, b_m = gm.ellipse(a - h)
-        da, db = (a_p - a_m) / (2 * h), (b_p - b_m) / (2 * h)
-        dy_dalpha_dx = db * a_x * np.sin(t) ** 2 + beta * da * np.cos(t) ** 2  # (dy/dalpha)|x dx/dt
+        dy_dalpha_dx = _dy_dalpha_dx(gm, a, a_x, beta, t)
         w_P = np.abs(dy_dalpha_dx) * (math.pi / n_t)
         dx_dt = a_x * np.sin(t)
-        # S2: the annuli, except inside I2 where they are full disks
-        keep = np.ones((nz, len(x)), dtype=bool)
-        lo2, hi2 = gm.I2(a)
-        outside = ~((z >= lo2) & (z <= hi2)) if shortcut else np.ones(nz, dtype=bool)
-        if outside.any():
-            zo = z[outside]
-            k = np.ones((len(zo), len(x)), dtype=bool)
-            for rod in STUDIED:
-                cx, cy = gm.centre(rod, a)
-                d2 = (x - cx) ** 2 + (y - cy) ** 2
-                r_in, r_out = gm.annulus_radii(rod, a, zo)
-                k &= (d2[None, :] >= (r_in**2)[:, None]) & (d2[None, :] <= (r_out**2)[:, None])
-            keep[outside] = k
+        keep = _in_S2(gm, a, x, y, z, shortcut)
         for tool in tools:
             d_pu = p.l_p1 + tool
             in_box = z < z_cut[tool]
@@ -379,16 +357,85 @@ def scan(
             area[tool] += sP * dal
             vol[(tool, "P")] += float(sP.sum()) * dal * dz
             vol[(tool, "U")] += float((kz @ w_U).sum()) * dal * dz
-            full = np.zeros(n_t, dtype=bool)
-            for iz in np.flatnonzero(kz.any(axis=1)):
-                full[:] = False
-                full[idx1[kz[iz]]] = True
-                for s, e in _runs(full):  # runs along the whole arc, gaps included
-                    f1[tool].append((z[iz], math.degrees(a), x_all[s], y_all[s], x_all[e], y_all[e]))
+            f1[tool] += _kept_arcs(kz, idx1, z, a, x_all, y_all)
     volume = {k: v * 1e-9 for k, v in vol.items()}
     return Workspace(
         tools, z, alpha, dz, dal, volume, area, {t: np.array(rows).reshape(-1, 6) for t, rows in f1.items()}
     )
+
+
+def _z_midpoints(gm: GeometricModel, tools: tuple, dz: float) -> tuple[np.ndarray, float]:
+    """The z midpoints (mm) over the box's z range for every tool, at most ``dz`` mm apart, and their step (mm)."""
+    p = gm.p
+    z_lo = p.z_hood + p.l_p2
+    z_hi = max(gm.z_range(t)[1] for t in tools)
+    nz = max(1, math.ceil((z_hi - z_lo) / dz - 1e-9))
+    z = z_lo + (np.arange(nz) + 0.5) * (z_hi - z_lo) / nz
+    return z, (z_hi - z_lo) / nz
+
+
+def _alpha_midpoints(gm: GeometricModel, dalpha_deg: float) -> tuple[np.ndarray, float]:
+    """The tilt midpoints over (-alpha1, alpha1), rad, at most ``dalpha_deg`` degrees apart, and their step (rad)."""
+    na = max(2, math.ceil(2 * gm.alpha1 / math.radians(dalpha_deg) - 1e-9))
+    dal = 2 * gm.alpha1 / na
+    return -gm.alpha1 + (np.arange(na) + 0.5) * dal, dal
+
+
+def _dy_dalpha_dx(gm: GeometricModel, a: float, a_x: float, beta: float, t: np.ndarray) -> np.ndarray:
+    """(dy/dalpha)|x dx/dt along the half ellipse of tilt ``a`` (rad) at parameters ``t`` (rad), mm^2 per rad.
+
+    The derivatives of the semi-axes in alpha (smooth) by central differences (1e-6 rad), for the Jacobians.
+    """
+    h = 1e-6
+    _, a_p, b_p = gm.ellipse(a + h)
+    _, a_m, b_m = gm.ellipse(a - h)
+    da, db = (a_p - a_m) / (2 * h), (b_p - b_m) / (2 * h)
+    return db * a_x * np.sin(t) ** 2 + beta * da * np.cos(t) ** 2
+
+
+def _in_S2(gm: GeometricModel, a: float, x: np.ndarray, y: np.ndarray, z: np.ndarray, shortcut: bool) -> np.ndarray:
+    """(nz, n) bool: the points (x, y) (mm) of tilt ``a`` (rad) in S2 at each height z (mm).
+
+    S2 is the annuli of the studied rods, except inside I2 where they are full disks (with ``shortcut``).
+    """
+    nz = len(z)
+    keep = np.ones((nz, len(x)), dtype=bool)
+    lo2, hi2 = gm.I2(a)
+    outside = ~((z >= lo2) & (z <= hi2)) if shortcut else np.ones(nz, dtype=bool)
+    if outside.any():
+        zo = z[outside]
+        k = np.ones((len(zo), len(x)), dtype=bool)
+        for rod in STUDIED:
+            cx, cy = gm.centre(rod, a)
+            d2 = (x - cx) ** 2 + (y - cy) ** 2
+            r_in, r_out = gm.annulus_radii(rod, a, zo)
+            k &= (d2[None, :] >= (r_in**2)[:, None]) & (d2[None, :] <= (r_out**2)[:, None])
+        keep[outside] = k
+    return keep
+
+
+def _kept_arcs(kz: np.ndarray, idx1: np.ndarray, z: np.ndarray, a: float, x_all, y_all) -> list[tuple]:
+    """The f1 rows of one tilt: per height, each run of kept points along the whole arc (gaps included).
+
+    Args:
+        kz: (nz, n) bool, the points of S1 kept at each height.
+        idx1: the indices of the points of S1 along the whole arc.
+        z: the heights, mm.
+        a: the tilt, rad.
+        x_all: the whole arc's points, x, mm.
+        y_all: the whole arc's points, y, mm.
+
+    Returns:
+        ``(z_mm, alpha_deg, x_start_mm, y_start_mm, x_end_mm, y_end_mm)`` per run.
+    """
+    rows = []
+    full = np.zeros(len(x_all), dtype=bool)
+    for iz in np.flatnonzero(kz.any(axis=1)):
+        full[:] = False
+        full[idx1[kz[iz]]] = True
+        for s, e in _runs(full):  # runs along the whole arc, gaps included
+            rows.append((z[iz], math.degrees(a), x_all[s], y_all[s], x_all[e], y_all[e]))
+    return rows
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -531,30 +578,15 @@ def run(
         InputError: a step that is not positive or a negative tool length,
             naming the argument.
     """
-    for name, v in (("dz", dz), ("dalpha_deg", dalpha_deg), ("dt_mm", dt_mm), ("f2_dx_mm", f2_dx_mm)):
-        if not v > 0:
-            raise InputError(f"expected a positive step, got {v:g}", parameter=name, value=v)
-    tools = tuple(float(t) for t in tools)
-    for t in tools:
-        if not t >= 0:
-            raise InputError(f"a tool length cannot be negative, got {t:g} mm", parameter="tools", value=t)
+    tools = _checked_steps_and_tools(tools, dz=dz, dalpha_deg=dalpha_deg, dt_mm=dt_mm, f2_dx_mm=f2_dx_mm)
     out = files.prepare_directory(out_dir, "out_dir")
     t0 = time.perf_counter()
     gm = GeometricModel(p)
     ws = scan(gm, tools, dz, dalpha_deg, dt_mm)
     elapsed = time.perf_counter() - t0
     results = []
-    header = "z_mm,alpha_deg,x_start_mm,y_start_mm,x_end_mm,y_end_mm"
     for tool in tools:
-        csv = io.StringIO()
-        np.savetxt(csv, ws.f1[tool], delimiter=",", header=header, comments="", fmt="%.6f")
-        files.write_text(out / f"f1_tool{tool:g}mm.csv", csv.getvalue())
-        pts = f2_points(gm, ws.f1[tool], f2_dx_mm)
-        files.write_npz(
-            out / f"f2_tool{tool:g}mm.npz",
-            {"points": pts.astype(np.float32), "columns": np.array(["x_mm", "y_mm", "z_mm", "alpha_deg"])},
-            compressed=True,
-        )
+        _write_f1_f2(gm, ws.f1[tool], tool, f2_dx_mm, out)
         for point in ("P", "U"):
             results.append({"tool_mm": tool, "point": point, "volume_m3": ws.volume[(tool, point)]})
     summary = {
@@ -577,3 +609,44 @@ def run(
         summary["figures"] = [str(f.name) for f in geometric_plots.all_figures(gm, ws, out)]
     files.write_json(out / "summary.json", summary)
     return summary
+
+
+def _checked_steps_and_tools(tools, **steps: float) -> tuple[float, ...]:
+    """The tool lengths (mm) as floats, after checking them (>= 0) and the ``steps`` (mm or deg, > 0).
+
+    Raises:
+        InputError: a step that is not positive or a negative tool length, naming the argument.
+    """
+    for name, v in steps.items():
+        if not v > 0:
+            raise InputError(f"expected a positive step, got {v:g}", parameter=name, value=v)
+    tools = tuple(float(t) for t in tools)
+    for t in tools:
+        if not t >= 0:
+            raise InputError(f"a tool length cannot be negative, got {t:g} mm", parameter="tools", value=t)
+    return tools
+
+
+def _write_f1_f2(gm: GeometricModel, f1: np.ndarray, tool: float, f2_dx_mm: float, out: Path) -> None:
+    """Write one tool length's kept arc bounds (``f1_tool<L>mm.csv``) and points along them (``f2_tool<L>mm.npz``).
+
+    Args:
+        gm: the geometric model.
+        f1: the kept arc bounds (n, 6): z, alpha, x, y of both ends (mm, deg).
+        tool: the tool length l_u, mm.
+        f2_dx_mm: x step of the f2 points, mm.
+        out: the output directory.
+    """
+    csv = io.StringIO()
+    np.savetxt(csv, f1, delimiter=",", header=_F1_HEADER, comments="", fmt="%.6f")
+    files.write_text(out / f"f1_tool{tool:g}mm.csv", csv.getvalue())
+    pts = f2_points(gm, f1, f2_dx_mm)
+    files.write_npz(
+        out / f"f2_tool{tool:g}mm.npz",
+        {"points": pts.astype(np.float32), "columns": np.array(["x_mm", "y_mm", "z_mm", "alpha_deg"])},
+        compressed=True,
+    )
+
+
+#: The columns of the f1 files.
+_F1_HEADER = "z_mm,alpha_deg,x_start_mm,y_start_mm,x_end_mm,y_end_mm"
