@@ -257,53 +257,89 @@ def run(
     """
     cluster_size = sampling.check_workers(n_workers)
     entries = variants(base, swept)
-    total_samples = len(entries) * plan.samples
-    if total_samples > sampling.MAX_SAMPLES:
-        raise InputError(
-            f"{len(entries)} variants of {plan.samples} samples make {total_samples:.3g}; "
-            f"at most {sampling.MAX_SAMPLES:.0e} in one sweep",
-            parameter="samples",
-            value=plan.samples,
-        )
+    _check_total_samples(len(entries), plan)
     with files.locked_directory(out_dir, "out_dir") as out:
         t0 = time.perf_counter()
-        runs: dict[int, sampling.PreparedRun] = {}  # entry number -> its prepared run
-        for i, e in enumerate(entries):
-            if e["error"] is None:
-                e["error"] = _home_check(e["raw"], base.source)
-            if e["error"] is not None:
-                continue
-            p = params.from_dict(e["raw"], source=base.source)
-            e["dir"] = _variant_dir(out, e["params"])
-            runs[i] = sampling.prepare(p, plan, tools, collisions, e["dir"])
-        jobs = [job for pr in runs.values() for job in pr.jobs]
-        total = plan.n_chunks * len(runs)
-        done = total - len(jobs)
-        if progress:
-            progress(done, total)
-        if jobs:
-            _compute_on_dask(jobs, scheduler, cluster_size, done, total, progress)
+        runs = _prepare_variants(entries, base.source, plan, tools, collisions, out)
+        _compute_missing_chunks(runs, plan, scheduler, cluster_size, progress)
         result = {
             "base_model": base.source,
             "swept": {k: v for k, v in swept},
             "collisions": collisions,
             "plan": plan.describe(),
             "tools_mm": [float(t) for t in tools],
-            "variants": [],
+            "variants": _variant_items(entries, runs, out, t0, n_workers or 0),
         }
-        for i, e in enumerate(entries):
-            item = {"params": e["params"], "valid": e["error"] is None}
-            if e["error"] is not None:
-                item["error"] = e["error"]
-            else:
-                summary = sampling.finish(runs[i], time.perf_counter() - t0, n_workers or 0, meshes=False)
-                item["results"] = summary["results"]
-                item["dir"] = str(e["dir"].relative_to(out))
-            result["variants"].append(item)
         result["sensitivity"] = sensitivity(base, swept, result["variants"])
         result["elapsed_s"] = time.perf_counter() - t0
         files.write_json(out / "sweep.json", result)
     return result
+
+
+def _check_total_samples(n_variants: int, plan: sampling.Plan) -> None:
+    """Refuse a sweep of more samples in all than :data:`verne_mb.workspace.sampling.MAX_SAMPLES`.
+
+    Raises:
+        InputError: too many samples (names ``samples``).
+    """
+    total_samples = n_variants * plan.samples
+    if total_samples > sampling.MAX_SAMPLES:
+        raise InputError(
+            f"{n_variants} variants of {plan.samples} samples make {total_samples:.3g}; "
+            f"at most {sampling.MAX_SAMPLES:.0e} in one sweep",
+            parameter="samples",
+            value=plan.samples,
+        )
+
+
+def _prepare_variants(entries: list[dict], source, plan, tools, collisions: str, out) -> dict:
+    """Check each variant at its home pose and prepare the run of each valid one in its own folder.
+
+    Sets each entry's ``error`` (the home check's, if any) and, for a valid one, its ``dir``.
+
+    Returns:
+        per entry number its prepared run (:func:`verne_mb.workspace.sampling.prepare`).
+    """
+    runs: dict[int, sampling.PreparedRun] = {}  # entry number -> its prepared run
+    for i, e in enumerate(entries):
+        if e["error"] is None:
+            e["error"] = _home_check(e["raw"], source)
+        if e["error"] is not None:
+            continue
+        p = params.from_dict(e["raw"], source=source)
+        e["dir"] = _variant_dir(out, e["params"])
+        runs[i] = sampling.prepare(p, plan, tools, collisions, e["dir"])
+    return runs
+
+
+def _compute_missing_chunks(runs: dict, plan, scheduler, cluster_size: int, progress) -> None:
+    """Compute on dask the chunks the prepared runs miss; ``progress`` is called with (finished, total) chunks."""
+    jobs = [job for pr in runs.values() for job in pr.jobs]
+    total = plan.n_chunks * len(runs)
+    done = total - len(jobs)
+    if progress:
+        progress(done, total)
+    if jobs:
+        _compute_on_dask(jobs, scheduler, cluster_size, done, total, progress)
+
+
+def _variant_items(entries: list[dict], runs: dict, out, t0: float, n_workers: int) -> list[dict]:
+    """``sweep.json``'s ``variants``: per variant its parameters and its error or its results and folder.
+
+    Each valid run is finished (:func:`verne_mb.workspace.sampling.finish`, no meshes) with the time
+    since ``t0`` (``time.perf_counter()``, s).
+    """
+    items = []
+    for i, e in enumerate(entries):
+        item = {"params": e["params"], "valid": e["error"] is None}
+        if e["error"] is not None:
+            item["error"] = e["error"]
+        else:
+            summary = sampling.finish(runs[i], time.perf_counter() - t0, n_workers, meshes=False)
+            item["results"] = summary["results"]
+            item["dir"] = str(e["dir"].relative_to(out))
+        items.append(item)
+    return items
 
 
 @contextlib.contextmanager
