@@ -107,21 +107,9 @@ def slice_figure(gm, ws, runs, disagreements, tool, heights, step_mm, path: Path
         sharey=True,
         squeeze=False,
     )
-    from verne_mb.geometric import method as geometric
-
-    # the geometric method's workspace in each slice, on a 4 mm grid of (x, y): its boundary is drawn
-    allP = np.vstack([runs[m][0]["pose"][runs[m][1], :3] for m in models])
-    xs = np.arange(allP[:, 0].min() - 40, allP[:, 0].max() + 40, 4.0)
-    ys = np.arange(allP[:, 1].min() - 40, allP[:, 1].max() + 40, 4.0)
-    X, Y = np.meshgrid(xs, ys)
-    zs_of = [ws.z[int(np.argmin(np.abs(ws.z - z0)))] for z0 in heights]
-    inside_of = {
-        zs: geometric.classify_columns(gm, X.ravel(), Y.ravel(), np.full((X.size, 1), zs), tool)[:, 0].reshape(X.shape)
-        for zs in set(zs_of)
-    }
+    X, Y, zs_of, inside_of = _geometric_slices(gm, ws, runs, models, heights, tool)
     for i, model in enumerate(models):
         data, feas = runs[model]
-        dis = disagreements[model][tool]
         for j, zs in enumerate(zs_of):
             ax = axes[i, j]
             if inside_of[zs].any():
@@ -130,19 +118,7 @@ def slice_figure(gm, ws, runs, disagreements, tool, heights, step_mm, path: Path
             P = data["pose"][feas, :3]
             near = np.abs(P[:, 2] - zs) <= step_mm / 2
             ax.scatter(P[near, 0], P[near, 1], s=3, color="tab:blue", label="forward samples")
-            for key, label in (("only_sampled", "only sampled"), ("only_geometric", "only geometric")):
-                pts, causes = dis[key], dis[key + "_causes"]
-                sel = np.abs(pts[:, 2] - zs) <= step_mm / 2 if len(pts) else np.zeros(0, bool)
-                for cause in np.unique(causes[sel]) if len(pts) else []:
-                    m = sel & (causes == cause)
-                    ax.scatter(
-                        pts[m, 0],
-                        pts[m, 1],
-                        s=9,
-                        marker="x" if key == "only_geometric" else "+",
-                        color=CAUSE_COLOURS.get(cause, "k"),
-                        label=f"{label}: {cause}",
-                    )
+            _draw_disagreements(ax, disagreements[model][tool], zs, step_mm)
             ax.set_title(f"{model} model, z = {zs:.0f} mm")
             ax.set_aspect("equal")
             ax.grid(alpha=0.3)
@@ -156,6 +132,52 @@ def slice_figure(gm, ws, runs, disagreements, tool, heights, step_mm, path: Path
     fig.suptitle(f"Slices of the workspace of P (tool {tool:g} mm): black line = geometric method's boundary")
     fig.tight_layout()
     return save(fig, path, 90)
+
+
+def _geometric_slices(gm, ws, runs, models, heights, tool):
+    """The geometric method's workspace in each slice, on a 4 mm grid of (x, y) around the feasible samples.
+
+    Args:
+        gm: the geometric model.
+        ws: its scan (its heights are the slices', the nearest to each of ``heights``).
+        runs: per model, (loaded sampling output, feasible mask).
+        models: the interference models.
+        heights: z of the slices, mm.
+        tool: tool length l_u, mm.
+
+    Returns:
+        ``(X, Y, zs_of, inside_of)``: the grid (mm), the scan height of each slice (mm) and per
+        height the (ny, nx) bool workspace.
+    """
+    from verne_mb.geometric import method as geometric
+
+    allP = np.vstack([runs[m][0]["pose"][runs[m][1], :3] for m in models])
+    xs = np.arange(allP[:, 0].min() - 40, allP[:, 0].max() + 40, 4.0)
+    ys = np.arange(allP[:, 1].min() - 40, allP[:, 1].max() + 40, 4.0)
+    X, Y = np.meshgrid(xs, ys)
+    zs_of = [ws.z[int(np.argmin(np.abs(ws.z - z0)))] for z0 in heights]
+    inside_of = {
+        zs: geometric.classify_columns(gm, X.ravel(), Y.ravel(), np.full((X.size, 1), zs), tool)[:, 0].reshape(X.shape)
+        for zs in set(zs_of)
+    }
+    return X, Y, zs_of, inside_of
+
+
+def _draw_disagreements(ax, dis: dict, zs: float, step_mm: float) -> None:
+    """Draw the points in one set only within half a sampling step (mm) of the slice z = ``zs`` (mm), by cause."""
+    for key, label in (("only_sampled", "only sampled"), ("only_geometric", "only geometric")):
+        pts, causes = dis[key], dis[key + "_causes"]
+        sel = np.abs(pts[:, 2] - zs) <= step_mm / 2 if len(pts) else np.zeros(0, bool)
+        for cause in np.unique(causes[sel]) if len(pts) else []:
+            m = sel & (causes == cause)
+            ax.scatter(
+                pts[m, 0],
+                pts[m, 1],
+                s=9,
+                marker="x" if key == "only_geometric" else "+",
+                color=CAUSE_COLOURS.get(cause, "k"),
+                label=f"{label}: {cause}",
+            )
 
 
 def binding_figure(data, feas, binding, path: Path, step_mm: float) -> Path:
