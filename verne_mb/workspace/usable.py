@@ -612,6 +612,63 @@ def _new_voxels(lo, hi, lo2, hi2) -> np.ndarray:
     return ijk[~inside]
 
 
+def _verification_lattice(lo, hi, k_face: int, k_inner: int) -> tuple[np.ndarray, np.ndarray]:
+    """The voxels (M, 3) verifying box ``lo..hi`` (indices): every ``k_face``-th on its faces, ``k_inner``-th inside.
+
+    Returns:
+        ``(ijk, on_face)``: the voxel indices and whether each lies on a face.
+    """
+    return _lattice(
+        [_axis_indices(lo[a], hi[a], k_face) for a in range(3)],
+        [_axis_indices(lo[a], hi[a], k_inner) for a in range(3)],
+    )
+
+
+def _grow_by_verified_layers(judged: _Judged, lo, hi, kind: str, k_face: int) -> tuple:
+    """Grow box ``lo..hi`` (voxel indices) one layer at a time while the verdict accepts the whole layer.
+
+    A new layer is judged on the grown box's face lattice (every ``k_face``-th voxel), as a face of it
+    would be; an accepted layer is marked inside ``judged.grid``.
+
+    Returns:
+        ``(lo, hi, layers)``: the grown box and the number of layers added.
+    """
+    layers = 0
+    grew = True
+    while grew:
+        grew = False
+        for lo2, hi2 in _grown_candidates(lo, hi, kind, judged.grid.shape):
+            layer = _new_voxels(lo, hi, lo2, hi2)
+            on_lattice = np.ones(len(layer), dtype=bool)
+            for a in range(3):
+                on_lattice &= np.isin(layer[:, a], _axis_indices(lo2[a], hi2[a], k_face))
+            if judged.all_feasible(layer[on_lattice]):
+                judged.grid[tuple(layer.T)] = True
+                lo, hi, grew = lo2, hi2, True
+                layers += 1
+                break
+    return lo, hi, layers
+
+
+def _verification_of(occ, ijk: np.ndarray, on_face: np.ndarray, feasible: np.ndarray, k_face: int, k_inner: int):
+    """The :class:`Verification` of a box from its lattice ``ijk`` (voxel indices) and the verdict there.
+
+    The spacings are ``k_face`` and ``k_inner`` voxels of ``occ`` (mm in the result), the failing points in mm.
+    """
+    v = float(occ.voxel_mm)
+    bad = ~feasible
+    return Verification(
+        int(on_face.sum()),
+        int((~on_face).sum()),
+        int((on_face & bad).sum()),
+        int((~on_face & bad).sum()),
+        {},
+        k_face * v,
+        k_inner * v,
+        occ.origin_mm + ijk[bad] * v,
+    )
+
+
 def _verified_search(judged: _Judged, kind: str, face_step_mm: float, interior_step_mm: float) -> Usable:
     """Search, verify, drop what fails, grow by verified layers; see :func:`usable_volume`."""
     occ = judged.occ
@@ -631,42 +688,17 @@ def _verified_search(judged: _Judged, kind: str, face_step_mm: float, interior_s
         lo, hi = found
         first = first or _box_of_indices(occ, lo, hi)
         for attempt in ("found", "grown"):
-            ijk, on_face = _lattice(
-                [_axis_indices(lo[a], hi[a], k_face) for a in range(3)],
-                [_axis_indices(lo[a], hi[a], k_inner) for a in range(3)],
-            )
+            ijk, on_face = _verification_lattice(lo, hi, k_face, k_inner)
             feasible = judged.judge(ijk)
             ok = bool(feasible.all())
             if not ok or attempt == "grown":
                 break
             # the occupancy may be pessimistic near the boundary: add every layer the verdict accepts whole
-            grew = True
-            while grew:
-                grew = False
-                for lo2, hi2 in _grown_candidates(lo, hi, kind, judged.grid.shape):
-                    layer = _new_voxels(lo, hi, lo2, hi2)
-                    # the new layer is judged on the grown box's face lattice, as a face of it would be
-                    on_lattice = np.ones(len(layer), dtype=bool)
-                    for a in range(3):
-                        on_lattice &= np.isin(layer[:, a], _axis_indices(lo2[a], hi2[a], k_face))
-                    if judged.all_feasible(layer[on_lattice]):
-                        judged.grid[tuple(layer.T)] = True
-                        lo, hi, grew = lo2, hi2, True
-                        grown += 1
-                        break
+            lo, hi, layers = _grow_by_verified_layers(judged, lo, hi, kind, k_face)
+            grown += layers
         box = _box_of_indices(occ, lo, hi)
         if ok or rounds >= MAX_ROUNDS:
-            bad = ~feasible
-            verification = Verification(
-                int(on_face.sum()),
-                int((~on_face).sum()),
-                int((on_face & bad).sum()),
-                int((~on_face & bad).sum()),
-                {},
-                k_face * v,
-                k_inner * v,
-                occ.origin_mm + ijk[bad] * v,
-            )
+            verification = _verification_of(occ, ijk, on_face, feasible, k_face, k_inner)
             break
         judged.grid[tuple(ijk[~feasible].T)] = False
         rounds += 1
