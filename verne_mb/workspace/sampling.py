@@ -375,18 +375,7 @@ def finish(
     summary = summarize(p, plan, data, run.tools, run.collisions, run.ignore, voxel_mm, grids, crossings)
     if meshes:
         stage("the surfaces")
-        # lazy: meshes loads trimesh and scikit-image (about 1 s), needed only by runs writing surfaces
-        from verne_mb.workspace import meshes as mesh_io
-
-        for (tool, point), occ in grids.items():
-            mesh = mesh_io.surface(occ)
-            path = mesh_io.write_stl(mesh, out / "meshes" / f"{point}_tool{tool:g}mm.stl")
-            res = next(r for r in summary["results"] if r["tool_mm"] == tool and r["point"] == point)
-            res["mesh"] = {
-                "stl": str(path.relative_to(out)),
-                "volume_m3": float(abs(mesh.volume)) * 1e-9,
-                "watertight": bool(mesh.is_watertight),
-            }
+        _write_surfaces(grids, summary["results"], out)
     computed = run.computed_samples
     summary.update(
         {
@@ -402,14 +391,41 @@ def finish(
     if p.deviated:
         stage("the pose errors")
         errors = pose_errors_of_run(p, data, run.tools, run.collisions, run.ignore)
-        t_min = int(np.argmin(run.tools))
-        feas = volumes.feasible_mask(data, t_min, constraint_names(run.collisions), run.ignore)
-        summary["pose_error"] = {"tool_mm": float(run.tools[t_min]), **pose_error.summary(errors, feas)}
+        summary["pose_error"] = _pose_error_entry(run, data, errors)
     stage("the feasible files")
     write_feasible(out, p, data, run.tools, run.collisions, run.ignore, plan, errors)
     summary["elapsed_s"] = elapsed + (time.perf_counter() - t_summary)
     files.write_json(out / "summary.json", summary)
     return summary
+
+
+def _write_surfaces(grids: dict, results: list[dict], out: Path) -> None:
+    """Write the STL surface (mm) of each occupancy grid and record it (volume in m^3) in its result.
+
+    Args:
+        grids: per (tool length l_u in mm, point) its occupancy.
+        results: the summary's results; each gets its ``mesh``.
+        out: the run's folder (the surfaces go to ``meshes/``).
+    """
+    # lazy: meshes loads trimesh and scikit-image (about 1 s), needed only by runs writing surfaces
+    from verne_mb.workspace import meshes as mesh_io
+
+    for (tool, point), occ in grids.items():
+        mesh = mesh_io.surface(occ)
+        path = mesh_io.write_stl(mesh, out / "meshes" / f"{point}_tool{tool:g}mm.stl")
+        res = next(r for r in results if r["tool_mm"] == tool and r["point"] == point)
+        res["mesh"] = {
+            "stl": str(path.relative_to(out)),
+            "volume_m3": float(abs(mesh.volume)) * 1e-9,
+            "watertight": bool(mesh.is_watertight),
+        }
+
+
+def _pose_error_entry(run: PreparedRun, data, errors) -> dict:
+    """The summary's ``pose_error``: the pose errors over the feasible samples of the shortest tool (mm, deg)."""
+    t_min = int(np.argmin(run.tools))
+    feas = volumes.feasible_mask(data, t_min, constraint_names(run.collisions), run.ignore)
+    return {"tool_mm": float(run.tools[t_min]), **pose_error.summary(errors, feas)}
 
 
 def boundary_crossings(run: PreparedRun, data, workers: int) -> list[boundary.Crossings] | None:
