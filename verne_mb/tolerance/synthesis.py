@@ -78,6 +78,39 @@ def _solve(A: np.ndarray, cost: np.ndarray, lower: np.ndarray, upper: np.ndarray
     return t / worst if worst > 1.0 else t
 
 
+def _unreachable(names, floor: np.ndarray) -> dict:
+    """:func:`synthesize`'s result when a target is below ``floor`` (per quantity, every bound at :data:`MIN_BOUND`)."""
+    return {
+        "status": "unreachable",
+        "bounds": None,
+        "cost": None,
+        "rows": 0,
+        "rounds": 0,
+        "converged": False,
+        "linear_max": None,
+        "floor": {q: float(f) for q, f in zip(names, floor)},
+    }
+
+
+def _add_violated_rows(rows: set, excess: np.ndarray) -> int:
+    """Add to ``rows`` the (sample, quantity) pairs among each quantity's 8 worst that exceed their target.
+
+    Args:
+        rows: the cutting planes kept, ``(sample, quantity)`` pairs; grown in place.
+        excess: (N, m) linearised error over target, minus 1 (> 0: exceeded).
+
+    Returns:
+        the number of rows added.
+    """
+    added = 0
+    for j in range(excess.shape[1]):
+        for n in np.argsort(-excess[:, j])[:8]:
+            if excess[n, j] > 1e-9 and (n, j) not in rows:
+                rows.add((int(n), j))
+                added += 1
+    return added
+
+
 def synthesize(S: np.ndarray, cost: np.ndarray, targets: dict | None = None, max_rounds: int = 30) -> dict:
     """The least-cost bounds meeting the targets on the linear model at every sample.
 
@@ -104,29 +137,14 @@ def synthesize(S: np.ndarray, cost: np.ndarray, targets: dict | None = None, max
     # the rows are >= 0: the smallest bounds give the smallest errors; beyond that no bound meets a target
     floor = (G @ lower).max(axis=0)
     if np.any(floor > b):
-        return {
-            "status": "unreachable",
-            "bounds": None,
-            "cost": None,
-            "rows": 0,
-            "rounds": 0,
-            "converged": False,
-            "linear_max": None,
-            "floor": {q: float(f) for q, f in zip(names, floor)},
-        }
+        return _unreachable(names, floor)
     # start: the largest uniform scaling of the upper bounds that meets every row
     t = upper * min(1.0, float(np.min(b / np.maximum((G @ upper).max(axis=0), 1e-300))))
     rows: set[tuple[int, int]] = set()
     converged = False
     for rounds in range(1, max_rounds + 1):
         lhs = G @ t  # (N, m)
-        excess = lhs / b - 1.0
-        added = 0
-        for j in range(m):
-            for n in np.argsort(-excess[:, j])[:8]:
-                if excess[n, j] > 1e-9 and (n, j) not in rows:
-                    rows.add((int(n), j))
-                    added += 1
+        added = _add_violated_rows(rows, lhs / b - 1.0)
         if rounds > 1 and added == 0:
             converged = True
             break
