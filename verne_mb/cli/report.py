@@ -31,36 +31,13 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     """Run ``verne-mb report``; returns the exit status."""
-    from tqdm import tqdm
-
     from verne_mb.model import tolerances
     from verne_mb.report import page as report
 
     p = load_params(args)
     tools = step_and_tools(args, p)
     tolerances.load(args.tolerances)  # a bad tolerance file is refused before anything runs
-    bar = None
-    terminal = sys.stderr.isatty()
-
-    def progress(event) -> None:
-        # a bar per stage on a terminal (the stage and its progress inside it); a log line per stage elsewhere
-        nonlocal bar
-        if event.kind == "start" and terminal:
-            if bar is not None:
-                bar.close()
-            bar = tqdm(desc=event.stage, file=sys.stderr, leave=False, bar_format="{desc} {elapsed}")
-        elif event.kind == "progress" and bar is not None and bar.desc == event.stage:
-            if bar.total != event.total:
-                bar.reset(total=event.total)
-                bar.bar_format = None
-            bar.update(event.done - bar.n)
-        elif event.kind == "end":
-            if bar is not None and bar.desc == event.stage:
-                bar.close()
-                bar = None
-            how = "reused from the cache" if event.from_cache else "computed"
-            sys.stderr.write(f"report: {event.stage} {how} in {event.seconds:.1f} s\n")
-
+    progress = _StageProgress(sys.stderr.isatty())
     try:
         rep = report.build(
             p,
@@ -76,8 +53,7 @@ def run(args) -> int:
         sys.stderr.write(f"verne-mb: interrupted; rerun the same command to resume the sampling in {args.out}\n")
         return 130
     finally:
-        if bar is not None:
-            bar.close()
+        progress.close()
     emit(
         args,
         {
@@ -92,3 +68,37 @@ def run(args) -> int:
         + f"{rep['findings']}\n\nwrote {Path(args.out) / 'index.html'} ({rep['elapsed_s']:.0f} s)",
     )
     return EXIT_OK
+
+
+class _StageProgress:
+    """The report's progress on stderr: a bar per stage on a terminal, a log line per finished stage (s) always."""
+
+    def __init__(self, terminal: bool):
+        self.terminal = terminal
+        self.bar = None
+
+    def __call__(self, event) -> None:
+        """Show one :class:`verne_mb.report.stages.Event`."""
+        from tqdm import tqdm
+
+        bar = self.bar
+        if event.kind == "start" and self.terminal:
+            if bar is not None:
+                bar.close()
+            self.bar = tqdm(desc=event.stage, file=sys.stderr, leave=False, bar_format="{desc} {elapsed}")
+        elif event.kind == "progress" and bar is not None and bar.desc == event.stage:
+            if bar.total != event.total:
+                bar.reset(total=event.total)
+                bar.bar_format = None
+            bar.update(event.done - bar.n)
+        elif event.kind == "end":
+            if bar is not None and bar.desc == event.stage:
+                bar.close()
+                self.bar = None
+            how = "reused from the cache" if event.from_cache else "computed"
+            sys.stderr.write(f"report: {event.stage} {how} in {event.seconds:.1f} s\n")
+
+    def close(self) -> None:
+        """Close the bar of the stage running, if any."""
+        if self.bar is not None:
+            self.bar.close()
