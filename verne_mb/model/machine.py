@@ -92,14 +92,7 @@ class Machine:
         #: rows of the platform's 6 coordinates (v, omega, platform frame) among the passive ones
         self.platform_rows = np.searchsorted(self.passive_v, model.idx_vs[self.platform_joint] + np.arange(6))
         self.closures = closures
-        self.constraints = []
-        for c in closures:
-            if c.type != "3D":
-                raise ModelBuildError(f"closure {c.name}: type {c.type!r} is not supported (3D only)")
-            f1, f2 = self.model.frames[self._frame(c.frame1)], self.model.frames[self._frame(c.frame2)]
-            self.constraints.append(
-                pin.PointAnchorConstraintModel(model, f1.parentJoint, f1.placement, f2.parentJoint, f2.placement)
-            )
+        self.constraints = [self._point_constraint(c) for c in closures]
         self.constraint_datas = [c.createData() for c in self.constraints]
         self._pairs = list(zip(self.constraints, self.constraint_datas))
         # Base-joint origins A_ij: the joint placement of A{ij}_beta (same point as A{ij}_delta).
@@ -115,11 +108,27 @@ class Machine:
         #: the configuration of the last residual evaluation (data and
         #: constraint datas hold its frames)
         self.evaluated_q: np.ndarray | None = None
-        # Constant geometry read off the model at the neutral configuration
-        # (the machine as built, whatever the URDF holds): base housing
-        # rotations (world), base joint centres A_ij(0) at rho = 0 (world),
-        # the guideway axes u_i (world), platform joint positions b_ij and
-        # housing rotations (platform frame).
+        self._read_constant_geometry(actuated)
+
+    def _point_constraint(self, c):
+        """The Pinocchio constraint of closure ``c``: its two frames' points coincide.
+
+        Raises:
+            ModelBuildError: a closure of another type than ``3D``.
+        """
+        if c.type != "3D":
+            raise ModelBuildError(f"closure {c.name}: type {c.type!r} is not supported (3D only)")
+        f1, f2 = self.model.frames[self._frame(c.frame1)], self.model.frames[self._frame(c.frame2)]
+        return pin.PointAnchorConstraintModel(self.model, f1.parentJoint, f1.placement, f2.parentJoint, f2.placement)
+
+    def _read_constant_geometry(self, actuated) -> None:
+        """Read the constant geometry off the model at the neutral configuration (m, world unless said).
+
+        The machine as built, whatever the URDF holds: base housing rotations,
+        base joint centres A_ij(0) at rho = 0, the guideway axes u_i, platform
+        joint positions b_ij and housing rotations (platform frame).
+        """
+        model = self.model
         q0 = pin.neutral(model)
         pin.framesForwardKinematics(model, self.data, q0)
         delta_ids = [self._joint(f"A{rod}_delta") for rod in RODS]
