@@ -174,6 +174,53 @@ def _bound(value: Any, key: str, source: str | None, limit: float, unit: str) ->
     return v
 
 
+def _per_key_bounds(bounds_raw: dict, source: str | None) -> dict[str, tuple[float, ...]]:
+    """The bounds of the ``[bounds]`` table given per key (``A11``, ``L22`` ...; mm or deg), not per class.
+
+    Raises:
+        ModelFileError: naming the first unknown key or out-of-range bound.
+    """
+    per_key: dict[str, tuple[float, ...]] = {}
+    for key, value in bounds_raw.items():
+        if key in CLASSES:
+            continue
+        try:
+            limit, unit, n = deviation_bound(key)
+        except KeyError:
+            _fail(source, f"bounds.{key}", "unknown key (expected A, B, L, guideway or a key such as A11, L22)")
+        if n == 1:
+            per_key[key] = (_bound(value, f"bounds.{key}", source, limit, unit),)
+        else:
+            if not isinstance(value, list) or len(value) != n:
+                _fail(source, f"bounds.{key}", f"expected a list of {n} bounds ({unit})")
+            per_key[key] = tuple(_bound(c, f"bounds.{key}[{i}]", source, limit, unit) for i, c in enumerate(value))
+    return per_key
+
+
+def _class_costs(cost_raw: dict, source: str | None) -> dict[str, float]:
+    """The relative cost of each class of the ``[cost]`` table (within :data:`COST_RANGE`).
+
+    Raises:
+        ModelFileError: naming the first unknown key, missing class or out-of-range cost.
+    """
+    class_cost: dict[str, float] = {}
+    for key in cost_raw:
+        if key not in CLASSES:
+            _fail(source, f"cost.{key}", "unknown key (expected A, B, L, guideway)")
+    for cls in CLASSES:
+        if cls not in cost_raw:
+            _fail(source, f"cost.{cls}", "missing class cost")
+        c = cost_raw[cls]
+        if isinstance(c, bool) or not isinstance(c, int | float) or not COST_RANGE[0] <= c <= COST_RANGE[1]:
+            _fail(
+                source,
+                f"cost.{cls}",
+                f"expected a relative cost from {COST_RANGE[0]:g} to {COST_RANGE[1]:g}, got {c!r}",
+            )
+        class_cost[cls] = float(c)
+    return class_cost
+
+
 def from_dict(raw: Any, source: str | None = None) -> Tolerances:
     """Validate a parsed tolerance file.
 
@@ -194,41 +241,14 @@ def from_dict(raw: Any, source: str | None = None) -> Tolerances:
         if not isinstance(raw[table], dict):
             _fail(source, table, "expected a table")
     bounds_raw, cost_raw = raw["bounds"], raw["cost"]
-    per_key: dict[str, tuple[float, ...]] = {}
-    for key, value in bounds_raw.items():
-        if key in CLASSES:
-            continue
-        try:
-            limit, unit, n = deviation_bound(key)
-        except KeyError:
-            _fail(source, f"bounds.{key}", "unknown key (expected A, B, L, guideway or a key such as A11, L22)")
-        if n == 1:
-            per_key[key] = (_bound(value, f"bounds.{key}", source, limit, unit),)
-        else:
-            if not isinstance(value, list) or len(value) != n:
-                _fail(source, f"bounds.{key}", f"expected a list of {n} bounds ({unit})")
-            per_key[key] = tuple(_bound(c, f"bounds.{key}[{i}]", source, limit, unit) for i, c in enumerate(value))
+    per_key = _per_key_bounds(bounds_raw, source)
     class_bound: dict[str, float] = {}
     for cls, keys in CLASSES.items():
         limit, unit, _ = deviation_bound(keys[0])
         if cls not in bounds_raw:
             _fail(source, f"bounds.{cls}", "missing class bound")
         class_bound[cls] = _bound(bounds_raw[cls], f"bounds.{cls}", source, limit, unit)
-    class_cost: dict[str, float] = {}
-    for key in cost_raw:
-        if key not in CLASSES:
-            _fail(source, f"cost.{key}", "unknown key (expected A, B, L, guideway)")
-    for cls in CLASSES:
-        if cls not in cost_raw:
-            _fail(source, f"cost.{cls}", "missing class cost")
-        c = cost_raw[cls]
-        if isinstance(c, bool) or not isinstance(c, int | float) or not COST_RANGE[0] <= c <= COST_RANGE[1]:
-            _fail(
-                source,
-                f"cost.{cls}",
-                f"expected a relative cost from {COST_RANGE[0]:g} to {COST_RANGE[1]:g}, got {c!r}",
-            )
-        class_cost[cls] = float(c)
+    class_cost = _class_costs(cost_raw, source)
     bounds = np.empty(len(PARAMETERS))
     for k, name in enumerate(PARAMETERS):
         key, comp = key_of(name)
