@@ -711,7 +711,7 @@ def _result_row(tool: float, point: str, volume_sampled, volume_geometric, g: di
         "only_geometric": len(pts["only_g"]),
         "sampled_poses": pts["sampled"],
         "geometric_points": pts["geometric"],
-        "causes": dict(sorted(causes.items(), key=lambda kv: (-kv[1], kv[0]))),
+        "causes": dict(causes),
         "voxel_mm": VOXEL_MM,
         **{k: v for k, v in g.items() if k not in ("iou", "hausdorff_mm")},
     }
