@@ -227,22 +227,23 @@ def _relative(path) -> str:
         return path.name
 
 
-def _git(*args: str) -> str:
-    """What ``git -C <repository> <args>`` prints, stripped (10 s at most).
+def _git(argv: list[str]) -> str:
+    """What the git command line ``argv`` prints when run in the repository, stripped (10 s at most).
 
     Raises:
         OSError, subprocess.SubprocessError: git cannot be run or takes longer.
     """
+    git, *args = argv
     return subprocess.run(
-        ["git", "-C", str(_REPO), *args], capture_output=True, text=True, timeout=10, check=False
+        [git, "-C", str(_REPO), *args], capture_output=True, text=True, timeout=10, check=False
     ).stdout.strip()
 
 
 def provenance() -> dict:
     """The date, the commit of the repository (if any) and the package versions."""
     try:
-        commit = _git("rev-parse", "--short=12", "HEAD")
-        dirty = _git("status", "--porcelain", "--untracked-files=no")
+        commit = _git(["git", "rev-parse", "--short=12", "HEAD"])
+        dirty = _git(["git", "status", "--porcelain", "--untracked-files=no"])
     except (OSError, subprocess.SubprocessError):
         commit, dirty = "", ""
     versions = {"verne_mb": verne_mb.__version__}
