@@ -49,6 +49,7 @@ def test_I2_shortcut_equals_the_general_S2(gm):
     assert fast.volume == slow.volume
 
 
+@pytest.mark.slow  # a convergence study, about 18 s
 def test_volume_converges_when_every_step_is_halved(gm):
     coarse = geometric.scan(gm, (0.0, 100.0, 200.0), dz=5.0, dalpha_deg=0.1, dt_mm=0.5)
     fine = geometric.scan(gm, (0.0, 100.0, 200.0), dz=2.5, dalpha_deg=0.05, dt_mm=0.25)

@@ -92,7 +92,10 @@ def test_alpha_equals_the_bracketed_root_of_the_old_solver(nominal):
     assert np.all(a_new[:50] == 0.0)
 
 
-@pytest.mark.parametrize("tool", [0.0, 100.0, 200.0])
+#: the longer tools (about 30 s each against the frozen solver) run with the slow studies
+@pytest.mark.parametrize(
+    "tool", [0.0, pytest.param(100.0, marks=pytest.mark.slow), pytest.param(200.0, marks=pytest.mark.slow)]
+)
 def test_tool_tip_to_platform_equals_the_pose_and_the_old_fixed_point(nominal, converged_legacy, tool):
     d_pu = nominal.l_p1 + tool
     x, y, z, alpha, _ = analytic.random_poses(nominal, 3000, 11, (-320, -300, 650), (280, 300, 1400))

@@ -68,6 +68,7 @@ def test_sweep_on_a_two_worker_cluster(cluster, nominal, tmp_path):
     assert json.loads((tmp_path / "sw" / "sweep.json").read_text())["variants"][0]["params"]
 
 
+@pytest.mark.slow  # a design study, about 20 s
 def test_sensitivity_to_the_rod_length_agrees_with_the_geometric_method(cluster, nominal, tmp_path):
     """dV/dL1 of the sweep (a least-squares line through L1 = 660, 700,
     740 mm, the same 12000 random samples for each) against the slope of the
@@ -160,6 +161,7 @@ def test_bad_deviation_sweep_keys_exit_2_naming_the_key(arg, key, words, capsys,
     assert len(err.strip().splitlines()) == 1 and not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow  # about 36 s; sampling's own kill-and-resume test runs by default
 def test_a_killed_sweep_resumes(tmp_path):
     args = [
         sys.executable,
