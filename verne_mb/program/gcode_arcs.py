@@ -1,0 +1,1 @@
+"""The circle of a G2/G3 block (being written)."""

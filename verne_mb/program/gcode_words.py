@@ -1,0 +1,1 @@
+"""One line of G-code into its words (being written)."""
