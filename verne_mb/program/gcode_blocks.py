@@ -52,6 +52,20 @@ class GCodeError(InputError):
         super().__init__(f"line {line}: {said}", parameter=None, value=word or None)
 
 
+class WordError(Exception):
+    """A word the dialect refuses, before the parser knows its line (it re-raises as :class:`GCodeError`).
+
+    Args:
+        word: the offending word as written, or ``""``.
+        reason: what is wrong with it.
+    """
+
+    def __init__(self, word: str, reason: str):
+        self.word = word
+        self.reason = reason
+        super().__init__(f"{word} {reason}" if word else reason)
+
+
 @dataclass(frozen=True)
 class Arc:
     """The circle of a G2/G3 block, in the program frame (mm, radians).
