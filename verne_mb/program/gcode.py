@@ -90,15 +90,23 @@ _OTHER_LETTERS = frozenset("FSTXYZACIJKRPQH")
 _AXES = "XYZAC"
 
 
-@dataclass
 class _Line:
-    """The words of one line sorted by meaning, and which of them something has read."""
+    """The words of one line sorted by meaning, and which of them something has read.
 
-    g: dict[str, tuple[str, Word]] = field(default_factory=dict)  # modal group -> (code, word)
-    m: dict[str, tuple[str, Word]] = field(default_factory=dict)
-    words: dict[str, Word] = field(default_factory=dict)  # letter -> word, the other letters
-    n: int | None = None
-    read: set[str] = field(default_factory=set)
+    Attributes:
+        g: modal group -> (code, word) of the line's G words; ``m`` the same of its M words.
+        words: letter -> word of the line's other words (N apart); ``read`` the letters read.
+        n: the N number, or None.
+    """
+
+    __slots__ = ("g", "m", "words", "n", "read")
+
+    def __init__(self):
+        self.g: dict[str, tuple[str, Word]] = {}
+        self.m: dict[str, tuple[str, Word]] = {}
+        self.words: dict[str, Word] = {}
+        self.n: int | None = None
+        self.read: set[str] = set()
 
     def code(self, group: str) -> str | None:
         """The code of ``group`` on this line (``"G20"``), or None."""
@@ -289,6 +297,8 @@ def _set_modes(state: _State, line: _Line) -> None:
         word = line.take(letter)
         if word is not None and word.value < 0:
             raise WordError(word.text, "is negative")
+    if len(line.g) <= ("motion" in line.g) and not line.m:
+        return  # the common line: nothing modal but its motion
     state.plane = line.code("plane") or state.plane
     if line.code("distance"):
         state.incremental = line.code("distance") == "G91"

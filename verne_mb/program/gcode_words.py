@@ -17,17 +17,18 @@ character that starts no word. What the words mean is the parser's business
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from verne_mb.program.gcode_blocks import WordError
 
-_CONTROL = re.compile(r"[\x00-\x08\x0a-\x1f\x7f]")
+_CONTROL = re.compile(r"[\x00-\x08\x0a-\x1f\x7f-\x9f]")  # C0 and C1 control characters, tab apart
 _NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)")
 _TOKEN = re.compile(r"([A-Za-z])([^A-Za-z]*)")
+_WELL_FORMED = re.compile(r"(?:[A-NP-Za-np-z][+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+))*")
+_WORD = re.compile(r"([A-Za-z])([+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+))")
 
 
-@dataclass(frozen=True)
-class Word:
+class Word(NamedTuple):
     """One word of a line.
 
     Attributes:
@@ -52,9 +53,13 @@ def split_words(text: str) -> list[Word]:
     """
     if _CONTROL.search(text):
         raise WordError("", "holds binary content (a NUL or control byte): not a text program")
-    code = "".join(strip_comments(text).split())
+    if "(" in text or ")" in text or ";" in text:
+        text = strip_comments(text)
+    code = "".join(text.split())
     if code == "%":
         return []
+    if _WELL_FORMED.fullmatch(code):  # the common case: every word well formed, no o-word
+        return [Word(m[1].upper(), float(m[2]), m[2], m[0]) for m in _WORD.finditer(code)]
     words = []
     position = 0
     while position < len(code):
