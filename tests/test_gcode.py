@@ -125,6 +125,16 @@ def test_work_offsets_other_than_g54_to_g59_are_refused_naming_the_argument():
         blocks("G0 X1", offsets={"G55": (0, 0)})
 
 
+def test_the_program_starts_where_it_is_told_and_g28_returns_there_standalone():
+    got = blocks("G91 G0 X1 A5\nG28\nX1", start=(10.0, 20.0, 30.0), start_ac=(0.0, 90.0))
+    assert got[0].start == (10.0, 20.0, 30.0) and got[0].start_ac == (0.0, 90.0)
+    assert got[0].end == (11.0, 20.0, 30.0) and got[0].end_ac == (5.0, 90.0)
+    assert got[2].start == (10.0, 20.0, 30.0) and got[2].start_ac == (0.0, 0.0)
+    with pytest.raises(InputError) as caught:
+        parse(["G0 X1"], start=(0.0, math.nan, 0.0))  # refused at the call, before any line
+    assert caught.value.parameter == "start"
+
+
 def test_a_line_of_axis_words_repeats_the_last_motion():
     got = blocks("G1 X1 F100\nY2\nZ3\nG0 X0\nY0")
     assert [b.motion for b in got] == ["G1", "G1", "G1", "G0", "G0"]

@@ -1,5 +1,11 @@
 """The G-code dialect of ``verne-mb program``: lines in, blocks out, streamed.
 
+Beyond the issue-23 contract (additions; nothing of it changed): ``parse`` also takes
+``start`` and ``start_ac`` (the modal position before the first line; the standalone G28 home
+is ``start``, the contract's (0, 0, 0) by default); a G28 sends the table to A = C = 0 and its
+block carries ``via_ac``; an ``Arc`` carries ``end_radius_mm`` too; ``GCodeError`` is built as
+``GCodeError(line, word, reason)``.
+
 ``parse(lines)`` reads a part program line by line (any iterable of str or
 bytes, e.g. an open file) and yields one :class:`Block` per line that moves or
 dwells, keeping the modal state a controller keeps; its memory does not grow
@@ -51,6 +57,7 @@ import math
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 
+from verne_mb.exceptions import InputError
 from verne_mb.program.gcode_arcs import OFFSET_LETTER, arc_from_centre, centre_from_radius
 from verne_mb.program.gcode_blocks import NAN3, PLANE_AXES, Arc, Block, GCodeError, WordError
 from verne_mb.program.gcode_words import Word, split_words
@@ -129,6 +136,7 @@ class _State:
 
     offsets: dict[str, tuple[float, float, float]]
     position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    home: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the standalone G28's home: the start
     table: tuple[float, float] = (0.0, 0.0)
     plane: str = "G17"
     inch: bool = False
@@ -152,10 +160,13 @@ def parse(
     *,
     offsets: Mapping[str, tuple[float, float, float]] | None = None,
     resolve: Callable[[str, Block], tuple[float, float, float]] | None = None,
+    start: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    start_ac: tuple[float, float] = (0.0, 0.0),
 ) -> Iterator[Block]:
     """The blocks of a part program, one per line that moves or dwells, in file order.
 
-    Streamed: a line is read, checked and its block yielded before the next is read.
+    Streamed: a line is read, checked and its block yielded before the next is read. The
+    arguments are checked at the call, the lines as they are read.
 
     Args:
         lines: the program's lines (str, or bytes decoded as UTF-8), newlines optional. For an
@@ -165,16 +176,28 @@ def parse(
         resolve: called as ``resolve(kind, block)`` with kind ``"G53"`` or ``"G28"`` for those
             blocks; answers the block's end point in the program frame (mm) so the modal
             position continues where the machine really is. Without it, G53 words are taken as
-            program coordinates and G28's home is the program frame's origin (0, 0, 0).
+            program coordinates and G28's home is ``start``.
+        start: the tool tip's position before the first line, program frame, mm (a checker gives
+            the home tool tip there).
+        start_ac: the table's (A, C) before the first line, degrees.
 
-    Yields:
-        Block: with its 1-based line number.
+    Returns:
+        An iterator of :class:`Block`, each with its 1-based line number.
 
     Raises:
-        GCodeError: on the first line the dialect refuses, ``line N: WORD reason``.
-        InputError: ``offsets`` names something other than G54-G59 or is not three numbers.
+        GCodeError: (while iterating) on the first line the dialect refuses, ``line N: WORD reason``.
+        InputError: ``offsets`` names something other than G54-G59, or ``offsets``, ``start``
+            or ``start_ac`` is not of finite numbers.
     """
     state = _State(offsets=_work_offsets(offsets))
+    state.position = _finite(start, 3, "start")
+    state.table = _finite(start_ac, 2, "start_ac")
+    state.home = state.position
+    return _blocks(state, lines, resolve)
+
+
+def _blocks(state: _State, lines: Iterable[str | bytes], resolve) -> Iterator[Block]:
+    """The generator behind :func:`parse`."""
     for number, text in _numbered(lines):
         try:
             block = _execute(state, number, text, split_words(text), resolve)
@@ -186,22 +209,25 @@ def parse(
             return
 
 
+def _finite(value, size: int, parameter: str) -> tuple[float, ...]:
+    """``value`` as a tuple of ``size`` finite floats, or an InputError naming ``parameter``."""
+    try:
+        numbers = tuple(float(c) for c in value)
+    except (TypeError, ValueError):
+        numbers = ()
+    if len(numbers) != size or not all(math.isfinite(c) for c in numbers):
+        raise InputError(f"must be {size} finite numbers", parameter=parameter, value=value)
+    return numbers
+
+
 def _work_offsets(offsets) -> dict[str, tuple[float, float, float]]:
     """G54-G59 -> (x, y, z) mm, zero where not given; refuses other names and non-finite values."""
-    from verne_mb.exceptions import InputError
-
     table = dict.fromkeys(WORK_OFFSETS, (0.0, 0.0, 0.0))
     for name, value in (offsets or {}).items():
         key = str(name).upper()
         if key not in table:
             raise InputError(f"names {name!r}: the work offsets are G54 to G59", parameter="offsets", value=name)
-        try:
-            xyz = tuple(float(c) for c in value)
-        except (TypeError, ValueError):
-            xyz = ()
-        if len(xyz) != 3 or not all(math.isfinite(c) for c in xyz):
-            raise InputError(f"{key} must be three finite numbers (mm)", parameter="offsets", value=value)
-        table[key] = xyz
+        table[key] = _finite(value, 3, "offsets")
     return table
 
 
@@ -436,7 +462,7 @@ def _home(state: _State, axes: dict[str, Word], head, resolve) -> Block:
     """A G28 block: through the named point (if any) to the home tool tip, the table to A = C = 0."""
     via, via_ac = _targets(state, axes) if axes else (None, None)
     block = Block(motion="G28", end=NAN3, end_ac=(0.0, 0.0), via=via, via_ac=via_ac, **head)
-    state.position = _resolved(resolve, "G28", block, (0.0, 0.0, 0.0))
+    state.position = _resolved(resolve, "G28", block, state.home)
     state.table = block.end_ac
     return block
 
