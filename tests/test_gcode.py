@@ -497,6 +497,16 @@ def test_binary_content_is_refused_naming_its_line(tmp_path):
         assert refusal_of(parse(binary_file)).line == 2
 
 
+def test_a_line_without_end_is_refused_without_reading_the_file_whole(tmp_path):
+    path = tmp_path / "no_newlines.nc"
+    path.write_bytes(b"G0 X1\n" + b"G1" * 1_000_000)  # 2 MB on one line
+    for mode in ("rb", "r"):
+        with open(path, mode) as lines:
+            error = refusal_of(parse(lines))
+            assert error.line == 2 and "longer than" in str(error)
+            assert lines.tell() < 200_000  # the reader stopped after a bounded piece of it
+
+
 def refusal_of(iterator):
     with pytest.raises(GCodeError) as caught:
         list(iterator)

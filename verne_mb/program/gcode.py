@@ -65,6 +65,8 @@ from verne_mb.program.gcode_words import Word, split_words
 __all__ = ["Arc", "Block", "GCodeError", "parse"]
 
 MM_PER_INCH = 25.4
+MAX_LINE_CHARS = 1 << 16  # a longer line is refused before it is read further
+NOT_TEXT = "the line is not text: undecodable bytes (a binary file?)"
 WORK_OFFSETS = ("G54", "G55", "G56", "G57", "G58", "G59")
 
 _G_GROUPS = {
@@ -233,7 +235,7 @@ def _work_offsets(offsets) -> dict[str, tuple[float, float, float]]:
 
 def _numbered(lines: Iterable[str | bytes]) -> Iterator[tuple[int, str]]:
     """(1-based line number, text without newline), refusing what does not decode as text."""
-    source = iter(lines)
+    source = _bounded(lines)
     number = 0
     while True:
         try:
@@ -241,15 +243,30 @@ def _numbered(lines: Iterable[str | bytes]) -> Iterator[tuple[int, str]]:
         except StopIteration:
             return
         except UnicodeDecodeError:
-            raise GCodeError(number + 1, "", "is not text: undecodable bytes (a binary file?)") from None
+            raise GCodeError(number + 1, "", NOT_TEXT) from None
         number += 1
         if isinstance(raw, bytes | bytearray):
             try:
                 raw = bytes(raw).decode("utf-8")
             except UnicodeDecodeError:
-                raise GCodeError(number, "", "is not text: undecodable bytes (a binary file?)") from None
+                raise GCodeError(number, "", NOT_TEXT) from None
         text = raw.rstrip("\r\n")
+        if len(text) > MAX_LINE_CHARS:
+            raise GCodeError(number, "", f"the line is longer than {MAX_LINE_CHARS} characters (not a part program?)")
         yield number, (text.removeprefix("\ufeff") if number == 1 else text)
+
+
+def _bounded(lines: Iterable[str | bytes]) -> Iterator[str | bytes]:
+    """The lines; from a file (``readline``) at most ``MAX_LINE_CHARS + 1`` at a time.
+
+    So a file without newlines is never read whole.
+    """
+    readline = getattr(lines, "readline", None)
+    if readline is None:
+        yield from lines
+        return
+    while raw := readline(MAX_LINE_CHARS + 1):
+        yield raw
 
 
 def _execute(state: _State, number: int, text: str, words: list[Word], resolve) -> Block | None:

@@ -52,7 +52,7 @@ def split_words(text: str) -> list[Word]:
             without a number, a malformed number, or a character that starts no word.
     """
     if _CONTROL.search(text):
-        raise WordError("", "holds binary content (a NUL or control byte): not a text program")
+        raise WordError("", "the line holds binary content (a NUL or control byte): not a text program")
     if "(" in text or ")" in text or ";" in text:
         text = strip_comments(text)
     code = "".join(text.split())
