@@ -314,6 +314,26 @@ def test_a_helix_moves_along_the_normal_linearly_in_the_angle():
     assert helix.length_mm() == pytest.approx(math.hypot(10 * math.pi / 2, 5))
 
 
+@pytest.mark.parametrize("plane", ["G17", "G18", "G19"])
+def test_a_helix_in_each_plane_rises_along_its_normal(plane):
+    """G3 from (u, v) = (10, 0) to (0, 10) about the origin, 5 along +n: middle = start turned by
+    45 deg about n, plus 2.5 n."""
+    (a, b), (i, j), normal = PLANES[plane]
+    letter = "XYZ"[normal.index(1)]
+    text = f"{plane} G0 {a}10\nG3 {a}0 {b}10 {letter}5 {i}-10 {j}0 F100"
+    helix = blocks(text)[1]
+    expected = rotate(_vec(plane, 10, 0), normal, math.pi / 4) + 2.5 * np.asarray(normal)
+    np.testing.assert_allclose(helix.point(0.5), expected, atol=1e-12)
+    np.testing.assert_allclose(helix.point(1.0), _vec(plane, 0, 10) + 5 * np.asarray(normal), atol=1e-12)
+
+
+def test_r_in_inches():
+    # (0,0) to (1,0) in, R.5 in: a half circle of 12.7 mm about (12.7, 0); G2 passes over the top
+    arc = blocks("G20 G0 X0 Y0\nG2 X1 Y0 R.5 F1")[1]
+    np.testing.assert_allclose(arc.arc.centre, (12.7, 0, 0), atol=1e-12)
+    np.testing.assert_allclose(arc.point(0.5), (12.7, 12.7, 0), atol=1e-12)
+
+
 def test_a_full_circle_and_its_turns():
     # end = start: a full turn; with P2 two. G2 from (10,0,0) about the origin descending 4:
     # at t = 1/4 a quarter of a turn (P1: clockwise to (0,-10)) or half a turn (P2: to (-10,0)).
