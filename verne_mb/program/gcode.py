@@ -18,7 +18,8 @@ The dialect (RS274/NGC with the words CAM posts write):
 
 * Motion, modal: G0 (rapid), G1 (feed), G2/G3 (arcs, see ``gcode_arcs``; P is
   the number of turns, default 1). A line with axis words and no motion code
-  repeats the last one; axis words before any motion code are refused. Axis
+  repeats the last one (its I/J/K or R are not modal: each arc line gives
+  its own); axis words before any motion code are refused. Axis
   words: X, Y, Z (length) and A, C (the table, degrees), each at most once per
   line; A and C move linearly with X, Y, Z.
 * Non-modal: G4 dwell, ``G4 P<seconds>`` (the RS274/NGC and LinuxCNC
@@ -26,7 +27,8 @@ The dialect (RS274/NGC with the words CAM posts write):
   ``G4 X<seconds>`` (Fanuc's), not both; G28: a rapid through the point its
   axis words give (distance mode as in force; axes not given stay) to the home
   tool tip, the table going to A = C = 0 on the way (the program's start
-  state); without axis words straight home. G53: the axis words of this one
+  state); without axis words straight home. Every axis goes home, not only
+  the named ones as in LinuxCNC, so ``G28 G91 Z0`` ends at home too. G53: the axis words of this one
   G0/G1 line are machine coordinates (refused under G91 and with arcs).
 * Modal states: G17/G18/G19, G20/G21 (inch or mm words; a G20/G21 applies to the
   whole of its line, F included), G90/G91, G90.1/G91.1 (I/J/K absolute or

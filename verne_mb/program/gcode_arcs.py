@@ -8,7 +8,7 @@ J, K), incremental from the start point (G91.1, the default) or absolute in the
 work coordinates (G90.1), or from R: on the chord's perpendicular bisector,
 on the side that makes the arc at most half a turn for R > 0 and more than half
 a turn for R < 0. The end point must lie on the circle of the start point
-within 0.002 mm (``END_TOLERANCE_MM``), as common controllers require; an R
+within 0.002 mm (``END_TOLERANCE_MM``, in mm under G20 too), as common controllers require; an R
 smaller than half the chord by more than that is refused, and one smaller by
 less is taken as half the chord (the centre at the chord's middle). A move
 along w makes a helix. Lengths in mm, angles in radians.
