@@ -102,6 +102,25 @@ BAD = [
     ("collision.margin", 1.0, "collision.margin", "unknown key"),
     ("shapes.rod_radius", float("inf"), "shapes.rod_radius", "finite"),
     ("provenance", _DELETE, "provenance", "missing"),
+    # the part program's keys (optional, but validated when given)
+    ("slider_speed_max", 0.0, "slider_speed_max", "positive speed in mm/s"),
+    ("slider_speed_max", "fast", "slider_speed_max", "expected a number"),
+    ("slider_speed_max", float("inf"), "slider_speed_max", "finite"),
+    ("rapid_feed", -12000.0, "rapid_feed", "positive speed in mm/min"),
+    ("rapid_feed", 1e12, "rapid_feed", "out of range"),
+    ("table.pivot", [0.0, 1550.0], "table.pivot", "expected 3"),
+    ("table.pivot", [0.0, "x", 1550.0], "table.pivot[1]", "expected a number"),
+    ("table.pivot", _DELETE, "table.pivot", "missing"),
+    ("table.a_range", [90.0, -30.0], "table.a_range", "min < max"),
+    ("table.a_range", [10.0, 90.0], "table.a_range", "contain 0"),
+    ("table.a_range", [-30.0, 1e4], "table.a_range[1]", "out of range"),
+    ("table.a_range", _DELETE, "table.a_range", "missing"),
+    ("table.c_range", [0.0, 0.0], "table.c_range", "min < max"),
+    ("table.c_range", [-180.0], "table.c_range", "expected 2"),
+    ("table.speed_max", 0.0, "table.speed_max", "positive speed in deg/s"),
+    ("table.speed_max", _DELETE, "table.speed_max", "missing"),
+    ("table.b_range", [0.0, 1.0], "table.b_range", "unknown key"),
+    ("table", 3.0, "table", "expected a table"),
 ]
 
 
@@ -200,3 +219,34 @@ def test_a_guideway_tilt_turns_the_slider_axis_by_rx_then_ry(nominal):
     assert p.guideway_axis(2) == pytest.approx([math.sin(b), -math.sin(a) * math.cos(b), math.cos(a) * math.cos(b)])
     assert p.guideway_axis(1).tolist() == [0.0, 0.0, 1.0] and p.deviated
     assert p.deviations.as_dict() == {"guideway2": [3.0, 4.0]}
+
+
+def test_the_nominal_model_gives_the_part_programs_designed_speeds_and_table(nominal):
+    # models/verne.toml gives every key of the part-program check (designed values, docs/model.md)
+    assert nominal.slider_speed_max == 250.0 and nominal.slider_speed_max >= 100.0
+    assert nominal.rapid_feed == 12000.0
+    t = nominal.table
+    assert t.pivot_mm == (0.0, 0.0, 1550.0) and t.a_range_deg == (-30.0, 90.0)
+    assert t.c_range_deg is None and t.speed_max_deg_s == 90.0
+    # the pivot on the table's axis, under its upper face (z down), inside the slab
+    assert nominal.z_table < t.pivot_mm[2] < nominal.z_table + nominal.shapes["table_thickness"]
+    assert t.pivot_mm[:2] == tuple(sum(nominal.shapes[k]) / 2 for k in ("table_x", "table_y"))
+
+
+def test_a_model_without_the_part_program_keys_loads_as_before(nominal):
+    """Every new key is optional: without them the model is the same machine,
+    with the speeds and the table absent (None)."""
+    raw = _raw()
+    for key in ("slider_speed_max", "rapid_feed", "table"):
+        del raw[key]
+    p = params.from_dict(raw, source=nominal.source)
+    assert (p.slider_speed_max, p.rapid_feed, p.table) == (None, None, None)
+    same = {f: getattr(nominal, f) for f in nominal.__dataclass_fields__ if f not in ("raw", "table")}
+    same.update(slider_speed_max=None, rapid_feed=None)
+    assert {f: getattr(p, f) for f in same} == same
+
+
+def test_a_c_range_is_read_when_given():
+    raw = _raw()
+    raw["table"]["c_range"] = [-200.0, 200.0]
+    assert params.from_dict(raw).table.c_range_deg == (-200.0, 200.0)

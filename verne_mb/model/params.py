@@ -56,7 +56,17 @@ BODIES: tuple[str, ...] = (
 _POSITIVE = ("r1", "R1", "L1", "r4", "R2", "L2", "L3", "e", "l_p1", "l_p2")
 _SIGNED = ("d1", "D1", "d2", "D2", "rho_min", "rho_max", "z_hood", "z_table")
 _SCALARS = _POSITIVE + _SIGNED
-_TOP_KEYS = _SCALARS + ("provenance", "tool_lengths", "home", "housings", "glk", "shapes", "collision", "deviations")
+#: The optional top-level speeds (the part-program check reads them): key -> (unit, upper bound).
+_SPEEDS = {"slider_speed_max": ("mm/s", 1e5), "rapid_feed": ("mm/min", 1e7)}
+_TOP_KEYS = (
+    _SCALARS
+    + tuple(_SPEEDS)
+    + ("provenance", "tool_lengths", "home", "housings", "glk", "shapes", "collision", "deviations", "table")
+)
+#: The keys of the optional ``[table]`` table (the tilting table).
+TABLE_KEYS: tuple[str, ...] = ("pivot", "a_range", "c_range", "speed_max")
+#: Largest table speed a model file may give, deg/s.
+MAX_TABLE_SPEED_DEG_S = 1e4
 _SHAPE_POSITIVE = (
     "rod_radius",
     "spindle_radius",
@@ -181,6 +191,30 @@ class Deviations:
 
 
 @dataclass(frozen=True)
+class Table:
+    """The ``[table]`` table: the tilting table's axes A (about x) and C (about z).
+
+    The table turns about its pivot: a point ``p`` of the table at A = C = 0
+    stands at ``pivot + Rx(A) Rz(C) (p - pivot)`` in the machine frame
+    (:func:`verne_mb.model.table.table_pose`).
+
+    Attributes:
+        pivot_mm: the pivot (x, y, z), mm, machine frame (z down): the point
+            where the A axis (along x) meets the C axis (the table's normal at
+            A = 0).
+        a_range_deg: (min, max) of A, degrees; contains 0.
+        c_range_deg: (min, max) of C, degrees, containing 0; None: C turns
+            without limit.
+        speed_max_deg_s: the largest speed of either axis, deg/s.
+    """
+
+    pivot_mm: tuple[float, float, float]
+    a_range_deg: tuple[float, float]
+    c_range_deg: tuple[float, float] | None
+    speed_max_deg_s: float
+
+
+@dataclass(frozen=True)
 class Params:
     """A validated VERNE model (mm, degrees, paper frame with z down).
 
@@ -190,6 +224,9 @@ class Params:
     INA GLK 3 limit curve; ``shapes`` the collision sizes;
     ``collision_pairs`` the body pairs checked by coal; ``deviations`` the
     ``[deviations]`` table (:class:`Deviations`, all zero when absent).
+    ``slider_speed_max`` (mm/s, every slider's limit), ``rapid_feed``
+    (mm/min, the tool tip's G0 speed) and ``table`` (:class:`Table`) are
+    optional: None when the model file does not give them.
 
     Two views of the geometry:
 
@@ -235,6 +272,9 @@ class Params:
     source: str | None = None
     raw: dict = field(default_factory=dict, repr=False, compare=False)
     deviations: Deviations = field(default_factory=Deviations)
+    slider_speed_max: float | None = None
+    rapid_feed: float | None = None
+    table: Table | None = None
 
     # -- the ideal machine (the paper's closed forms, the geometric method) --
     def rod_length(self, rod: str) -> float:
@@ -617,6 +657,44 @@ def _read_deviations(rd: _Reader, raw: dict, s: dict[str, float]) -> Deviations:
     )
 
 
+def _read_speeds(rd: _Reader, raw: dict) -> dict[str, float | None]:
+    """The optional ``slider_speed_max`` (mm/s) and ``rapid_feed`` (mm/min): positive, bounded; None when absent."""
+    out: dict[str, float | None] = {}
+    for key, (unit, limit) in _SPEEDS.items():
+        out[key] = None
+        if key in raw:
+            out[key] = rd.number(raw[key], key, limit=limit, unit=unit)
+            if out[key] <= 0.0:
+                rd.fail(key, f"must be a positive speed in {unit}, got {out[key]:g}")
+    return out
+
+
+def _read_axis_range(rd: _Reader, table: dict, key: str) -> tuple[float, float]:
+    """``[min, max]`` of one table axis, degrees: min < max, 0 within (the level table where programs start)."""
+    lo, hi = rd.numbers(table[key], f"table.{key}", 2, limit=MAX_ANGLE_DEG, unit="deg")
+    if not lo < hi:
+        rd.fail(f"table.{key}", f"expected [min, max] with min < max, got [{lo:g}, {hi:g}]")
+    if not lo <= 0.0 <= hi:
+        rd.fail(f"table.{key}", f"must contain 0 (the level table), got [{lo:g}, {hi:g}]")
+    return lo, hi
+
+
+def _read_table(rd: _Reader, raw: dict) -> Table | None:
+    """The optional ``[table]`` table (:class:`Table`); None when absent."""
+    if "table" not in raw:
+        return None
+    table = rd.table(raw, "table", "table", allowed=TABLE_KEYS)
+    pivot = rd.numbers(rd.require(table, "pivot", "table.pivot"), "table.pivot", 3)
+    a_range = _read_axis_range(rd, {"a_range": rd.require(table, "a_range", "table.a_range")}, "a_range")
+    c_range = _read_axis_range(rd, table, "c_range") if "c_range" in table else None
+    speed = rd.number(
+        rd.require(table, "speed_max", "table.speed_max"), "table.speed_max", MAX_TABLE_SPEED_DEG_S, "deg/s"
+    )
+    if speed <= 0.0:
+        rd.fail("table.speed_max", f"must be a positive speed in deg/s, got {speed:g}")
+    return Table(pivot, a_range, c_range, speed)  # type: ignore[arg-type]
+
+
 def from_dict(raw: dict, source: str | None = None) -> Params:
     """Validate a parsed model file (see :func:`load`), one table at a time.
 
@@ -637,6 +715,8 @@ def from_dict(raw: dict, source: str | None = None) -> Params:
     shapes = _read_shapes(rd, raw)
     pairs = _read_collision(rd, raw)
     deviations = _read_deviations(rd, raw, scalars)
+    speeds = _read_speeds(rd, raw)
+    table = _read_table(rd, raw)
     return Params(
         **scalars,
         tool_lengths=tools,
@@ -651,6 +731,8 @@ def from_dict(raw: dict, source: str | None = None) -> Params:
         source=source,
         raw=copy.deepcopy(raw),
         deviations=deviations,
+        table=table,
+        **speeds,
     )
 
 
