@@ -22,10 +22,6 @@
       <inertial pos="0 0 0" quat="1 0 0 0" mass="117.75" diaginertia="2.48845 2.48845 4.90625"/>
       <geom name="hood" pos="0 0 0" quat="1 0 0 0" material="hood" type="box" size="0.25 0.25 0.03"/>
     </body>
-    <body name="table" pos="0 0 1.55" quat="1 0 0 0">
-      <inertial pos="0 0 0" quat="1 0 0 0" mass="785.000000000001" diaginertia="66.0708333333334 66.0708333333334 130.833333333333"/>
-      <geom name="table" pos="0 0 0" quat="1 0 0 0" material="table" type="box" size="0.5 0.5 0.05"/>
-    </body>
     <body name="guideway1" pos="0.62 0 0.55" quat="1 0 0 0">
       <inertial pos="0 0 0" quat="1 0 0 0" mass="494.55" diaginertia="99.99801 93.14025 7.68201"/>
       <geom name="guideway1" pos="0 0 0" quat="1 0 0 0" material="guideway" type="box" size="0.05 0.21 0.75"/>
@@ -131,6 +127,15 @@
         <inertial pos="0 0 0" mass="0.001" diaginertia="1e-06 1e-06 1e-06"/>
       </body>
     </body>
+    <body name="table_tilt" pos="0 0 1.55">
+      <joint name="table_A" type="hinge" axis="1 0 0" ref="0" limited="true" range="-0.523598775598 1.570796326795" damping="50"/>
+      <inertial pos="0 0 0" mass="0.001" diaginertia="1e-06 1e-06 1e-06"/>
+      <body name="table">
+        <joint name="table_C" type="hinge" axis="0 0 1" ref="0" limited="false" damping="50"/>
+        <inertial pos="0 0 0" quat="1 0 0 0" mass="785.000000000001" diaginertia="66.0708333333334 66.0708333333334 130.833333333333"/>
+        <geom name="table" pos="0 0 0" quat="1 0 0 0" material="table" type="box" size="0.5 0.5 0.05"/>
+      </body>
+    </body>
   </worldbody>
   <equality>
     <connect name="B11" site1="rod11_tip" site2="B11" solref="0.002 1" solimp="0.9999 0.9999 0.001 0.5 2"/>
@@ -146,6 +151,6 @@
     <position name="rho3" joint="rho3" kp="1000000" ctrllimited="true" ctrlrange="0 1.1"/>
   </actuator>
   <keyframe>
-    <key name="home" qpos="0.4 -0.048548718722 -0.000015408945 -0.048548718722 0.000015408945 0.42 -0.047151646395 -0.000857927195 -0.047151646395 -0.000857927195 0.42 -0.047151646395 0.000857927195 -0.047151646395 0.000857927195 -0.02981995567 0 1.015401329899 1 0 0 0" ctrl="0.4 0.42 0.42"/>
+    <key name="home" qpos="0.4 -0.048548718722 -0.000015408945 -0.048548718722 0.000015408945 0.42 -0.047151646395 -0.000857927195 -0.047151646395 -0.000857927195 0.42 -0.047151646395 0.000857927195 -0.047151646395 0.000857927195 -0.02981995567 0 1.015401329899 1 0 0 0 0 0" ctrl="0.4 0.42 0.42"/>
   </keyframe>
 </mujoco>

@@ -67,7 +67,8 @@ def test_open_chain_frames_agree_with_pinocchio(model_and_yourdf):
     model, yourdf = model_and_yourdf
     m = Machine.from_params(model)
     rng = np.random.default_rng(7)
-    names = [n for n in yourdf.actuated_joint_names if n != "platform"]  # floating: not in update_cfg
+    # floating: not in update_cfg; the table's joints are not in the parallel module's q (locked at 0)
+    names = [n for n in yourdf.actuated_joint_names if n != "platform" and n not in urdf.TABLE_JOINTS]
     worst = 0.0
     for _ in range(50):
         cfg = {n: rng.uniform(0.0, 1.1) if n.startswith("rho") else rng.uniform(-0.8, 0.8) for n in names}
@@ -121,7 +122,13 @@ def test_pinocchio_reads_every_body_from_the_urdf_file_itself(model):
     as a rejected capsule would be), the bodies add frames but no joint."""
     path = str(urdf.output_paths(model)[0])
     m = pin.buildModelFromUrdf(path)
-    assert (m.nq, m.nv, m.njoints) == (22, 21, 17)
+    # 3 sliders, 12 universal-joint angles, the platform's free flyer (7 q, 6 v), and the table's
+    # A (revolute) and C (continuous: cos, sin in Pinocchio's q): the bodies add frames but no joint
+    assert (m.nq, m.nv, m.njoints) == (22 + 1 + 2, 21 + 2, 17 + 2)
+    assert [m.names[j] for j in (17, 18)] == ["table_A", "table_C"] and m.idx_qs[17] == 22  # after the module's
+    # the multibody model of the parallel module holds the table at A = C = 0: its q is without them
+    locked = Machine.from_files(params.load(model), path, urdf.output_paths(model)[1]).model
+    assert (locked.nq, locked.nv, locked.njoints) == (22, 21, 17)
     for kind in (pin.GeometryType.COLLISION, pin.GeometryType.VISUAL):
         g = pin.buildGeomFromUrdf(m, path, kind)
         links = [m.frames[o.parentFrame].name for o in g.geometryObjects]
@@ -179,7 +186,9 @@ def test_mujoco_loads_the_urdf_as_generated_with_its_bodies_and_nominal_masses(m
     mj = mujoco.MjModel.from_xml_path(str(path))
     names = {mj.body(i).name for i in range(mj.nbody)}
     assert SHAPED_LINKS | {f"rod{r}_tip" for r in params.RODS} | {f"B{r}" for r in params.RODS} | {"tool"} <= names
-    assert mj.jnt("platform").type == mujoco.mjtJoint.mjJNT_FREE and mj.nq == 22 and mj.nv == 21
+    # the module's 22 coordinates (21 velocities) and the table's two hinges
+    assert mj.jnt("platform").type == mujoco.mjtJoint.mjJNT_FREE and mj.nq == 22 + 2 and mj.nv == 21 + 2
+    assert mj.jnt("table_A").type == mj.jnt("table_C").type == mujoco.mjtJoint.mjJNT_HINGE
     raw, p = _toml(model), params.load(model)
     s, rho = raw["shapes"], raw["shapes"]["density"]
     r = s["rod_radius"] * 1e-3
@@ -234,3 +243,51 @@ def test_a_bad_density_exits_2_naming_the_key(tmp_path, capsys, nominal):
     assert cli.main(["fk", "400", "420", "420", "--model", str(path)]) == 2
     err = capsys.readouterr().err
     assert "'shapes.density'" in err and len(err.strip().splitlines()) == 1
+
+
+# -- the tilting table's joints -----------------------------------------------------------------------------
+
+
+def _rx(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _rz(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+@pytest.mark.parametrize("model", COMMITTED, ids=lambda p: p.stem)
+def test_the_urdf_turns_the_table_as_the_model_defines(model):
+    """yourdfpy (another URDF engine) reads the table's joints: A revolute
+    about x at the pivot with the a_range limits, C continuous about z; at
+    (A, C) a corner of the table's box stands at pivot + Rx(A) Rz(C) (p - pivot),
+    the rotation built here by hand."""
+    p = params.load(model)
+    u = yourdfpy.URDF.load(str(urdf.output_paths(model)[0]), load_meshes=False)
+    a_joint, c_joint = u.joint_map["table_A"], u.joint_map["table_C"]
+    assert a_joint.type == "revolute" and list(a_joint.axis) == [1, 0, 0]
+    assert (a_joint.limit.lower, a_joint.limit.upper) == pytest.approx(np.radians(p.table.a_range_deg), abs=1e-12)
+    assert c_joint.type == "continuous" and list(c_joint.axis) == [0, 0, 1] and p.table.c_range_deg is None
+    pivot = np.array(p.table.pivot_mm) * 1e-3
+    s = p.shapes
+    corner = np.array([s["table_x"][1], s["table_y"][0], p.z_table]) * 1e-3  # a corner of the upper face
+    u.update_cfg({"table_A": 0.0, "table_C": 0.0})
+    level = u.get_transform("table", "world")
+    for a_deg, c_deg in ((0.0, 0.0), (30.0, 0.0), (0.0, 45.0), (-20.0, 130.0), (90.0, -60.0)):
+        u.update_cfg({"table_A": np.radians(a_deg), "table_C": np.radians(c_deg)})
+        # the corner rides on link `table`: from the level table to the turned one
+        turned = (u.get_transform("table", "world") @ np.linalg.inv(level) @ np.r_[corner, 1.0])[:3]
+        expected = pivot + _rx(np.radians(a_deg)) @ _rz(np.radians(c_deg)) @ (corner - pivot)
+        assert turned == pytest.approx(expected, abs=1e-12), (a_deg, c_deg)
+
+
+def test_a_model_without_a_table_keeps_a_fixed_table(nominal):
+    """Without [table] the URDF is the one of before: the table's box on a
+    fixed link at its centre, no table joint."""
+    import dataclasses
+
+    text = urdf.urdf_text(dataclasses.replace(nominal, table=None))
+    assert "table_A" not in text and "table_C" not in text
+    assert '<joint name="table_fixed" type="fixed">' in text and 'xyz="0 0 1.55"' in text

@@ -7,6 +7,7 @@ import copy
 import json
 import math
 
+import coal
 import numpy as np
 import pytest
 
@@ -394,3 +395,150 @@ def test_coal_collide_agrees_with_coal_distance_pair_by_pair(checker, machine):
     assert checked > 10000
     v = checker.check((865.0, 725.0, 815.0), 0.0, "coal")
     assert ("spindle", "table") in v.collisions
+
+
+# -- the verdict under a tilted table (issue 23: Eq. 9a as the table stands at A, C) ------------------------
+
+
+def _turned_face(p, a_deg, c_deg):
+    """The table's upper face at A, C, built here by hand: a point on it and its downward normal (mm, z down).
+
+    A point q of the level table stands at pivot + Rx(A) Rz(C) (q - pivot) (docs/model.md).
+    """
+    M = _Rot("x", math.radians(a_deg)) @ _Rot("z", math.radians(c_deg))
+    pivot = np.array(p.table.pivot_mm)
+    return pivot + M @ (np.array([0.0, 0.0, p.z_table]) - pivot), M @ np.array([0.0, 0.0, 1.0])
+
+
+def _low_pose(p, y, clearance):
+    """Sliders of a pose whose tool tip (tool TOOL) hangs about ``clearance`` mm above the level table, near x = 0."""
+    rho, _, ok = analytic.ik(0.0, y, p.z_table - clearance - p.l_p1 - TOOL, p)
+    assert ok
+    return tuple(rho)
+
+
+@pytest.mark.parametrize("a_deg,c_deg", [(30.0, 0.0), (-30.0, 0.0), (20.0, 75.0), (0.0, 140.0), (60.0, -200.0)])
+def test_the_table_constraint_follows_the_turned_face(checker, nominal, a_deg, c_deg):
+    """Paper model: the tool tip's height above the table's upper face as it
+    stands at A, C, measured along the face's normal, against the face built
+    by hand (a rotation written out here, not the code's transform); the
+    constraint fails exactly where that height is not positive."""
+    p = nominal
+    for y, clearance in ((-150.0, 60.0), (-200.0, 20.0), (150.0, 40.0)):
+        rho = _low_pose(p, y, clearance)
+        v = checker.check(rho, TOOL, "paper", table_deg=(a_deg, c_deg))
+        level = checker.check(rho, TOOL, "paper")
+        pose = v.fk.pose
+        a = math.radians(pose.alpha_deg)
+        d_pu = p.l_p1 + TOOL
+        U = np.array([pose.x_mm, pose.y_mm - d_pu * math.sin(a), pose.z_mm + d_pu * math.cos(a)])  # Eq. 17
+        f, n = _turned_face(p, a_deg, c_deg)
+        height = float(n @ (f - U))  # > 0: the tip on the upper side of the face (z down)
+        assert v.margins["table"][0] == pytest.approx(height, abs=1e-9), (y, clearance)
+        assert ("table" in v.violations) == (height <= 0.0)
+        # every other constraint does not see the table
+        assert [c for c in v.violations if c != "table"] == [c for c in level.violations if c != "table"]
+    if c_deg and not a_deg:  # C alone turns the table in its own plane: the face does not move
+        assert v.margins["table"][0] == pytest.approx(level.margins["table"][0], abs=1e-9)
+
+
+def test_a_tilt_that_raises_the_face_under_the_tool_makes_the_table_fail(checker, nominal):
+    """The tool tip 60 mm above the level table at y = -165 mm: tilting A by
+    +30 deg raises that side of the table (z down) by more than 60 mm, and
+    -30 deg lowers it."""
+    rho = _low_pose(nominal, -150.0, 60.0)
+    assert "table" not in checker.check(rho, TOOL, "paper").violations
+    assert "table" in checker.check(rho, TOOL, "paper", table_deg=(30.0, 0.0)).violations
+    assert "table" not in checker.check(rho, TOOL, "paper", table_deg=(-30.0, 0.0)).violations
+
+
+def _rim_height(p, v, a_deg, c_deg):
+    """Height (mm) of the tool's lowest rim point above the turned face: the tool's end a disc of radius
+    tool_radius centred on U, its axis the platform z axis; its lowest rim point lies r sin(angle of the
+    axis to the face normal) nearer than the centre (hand geometry, the face far from the table's edges)."""
+    f, n = _turned_face(p, a_deg, c_deg)
+    w = _Rot("x", math.radians(v.fk.pose.alpha_deg)) @ np.array([0.0, 0.0, 1.0])  # R = Rx(alpha)
+    r = p.shapes["tool_radius"]
+    return float(n @ (f - v.tool_tip_mm)) - r * math.sqrt(max(0.0, 1.0 - float(n @ w) ** 2))
+
+
+@pytest.mark.parametrize(
+    "y,clearance,a_deg,hit_level,hit_turned",
+    [(-150.0, 60.0, 30.0, False, True), (-150.0, -5.0, -30.0, True, False)],
+    ids=["clear-then-hit", "hit-then-clear"],
+)
+def test_the_tables_collision_body_turns_with_the_table(
+    checker, nominal, machine, y, clearance, a_deg, hit_level, hit_turned
+):
+    """Coal model: the table's box turns about the pivot. A tool tip clear of
+    the level table hits the face tilted up under it, one dug into the level
+    table clears when the table tilts away; the coal distance of the tool to
+    the turned table is the hand-computed height of the tool's rim above the
+    turned face."""
+    p = nominal
+    rho = _low_pose(p, y, clearance)
+    level = checker.check(rho, TOOL, "coal")
+    turned = checker.check(rho, TOOL, "coal", table_deg=(a_deg, 0.0))
+    assert (("tool", "table") in level.collisions) == hit_level
+    assert (("tool", "table") in turned.collisions) == hit_turned
+    assert ("collision" in turned.violations) == bool(turned.collisions)
+    cm = checker.collision_model(TOOL)
+    for v, ang in ((level, 0.0), (turned, a_deg)):
+        d = cm.distance(machine, v.fk.q, "tool", "table", (ang, 0.0))
+        if d > 0.0:  # apart: coal's GJK distance, converged to its tolerance (gjk_tolerance 1e-6 m = 1e-3 mm)
+            assert d == pytest.approx(_rim_height(p, v, ang, 0.0), abs=coal.DistanceRequest().gjk_tolerance * 1e3), ang
+        else:
+            assert _rim_height(p, v, ang, 0.0) < 0.0
+    assert turned.table_deg == (a_deg, 0.0) and level.table_deg == (0.0, 0.0)
+
+
+def test_the_level_table_gives_the_verdicts_of_before(machine):
+    """table_deg (0, 0) and no table_deg are the same verdict, field for field
+    (the fixture tests/fixtures/verdicts.json keeps the verdicts of before).
+    Two checkers asked the same sequence: coal's distance queries start from
+    the previous query's guess, so a distance depends on the queries before it
+    in its last bits."""
+    a_checker, b_checker = Checker(machine), Checker(machine)
+    for rho in ((400.0, 420.0, 420.0), (1000.0, 700.0, 700.0), (300.0, 500.0, 450.0)):
+        for model in ("paper", "coal"):
+            a = a_checker.check(rho, TOOL, model).as_dict()
+            b = b_checker.check(rho, TOOL, model, table_deg=(0.0, 0.0)).as_dict()
+            assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+
+
+def test_batched_verdicts_under_per_point_table_angles_equal_one_at_a_time(checker, nominal):
+    """check_batch with one (A, C) per point agrees with check at each point's
+    angles, on both interference models, and a single pair applies to all."""
+    rho = np.array([_low_pose(nominal, y, c) for y, c in ((-150.0, 60.0), (-200.0, 20.0), (150.0, 40.0))] * 2)
+    ac = np.array([[30.0, 0.0], [0.0, 0.0], [-30.0, 45.0], [10.0, 200.0], [90.0, 0.0], [0.0, 0.0]])
+    for model in ("paper", "coal"):
+        bv = checker.check_batch(rho, TOOL, model, table_deg=ac)
+        for n in range(len(rho)):
+            assert bv.violations(n) == checker.check(tuple(rho[n]), TOOL, model, table_deg=tuple(ac[n])).violations
+        one = checker.check_batch(rho, TOOL, model, table_deg=(30.0, 0.0))
+        assert (
+            one.violated.tolist()
+            == checker.check_batch(rho, TOOL, model, table_deg=np.tile([30.0, 0.0], (6, 1))).violated.tolist()
+        )
+
+
+def test_a_turned_table_needs_a_table_and_good_angles(checker, nominal, machine):
+    """A model without [table] has no table axes: a non-zero angle is refused
+    naming table_deg (zero is the level table); so are angles of a wrong
+    shape or not finite."""
+    import dataclasses
+
+    from verne_mb.exceptions import InputError
+    from verne_mb.model.machine import Machine
+
+    bare = Checker(Machine.from_params(dataclasses.replace(nominal, table=None)))
+    bare.machine.home_q = machine.home_q
+    for bad in ((10.0, 0.0), (0.0, -5.0)):
+        with pytest.raises(InputError) as err:
+            bare.check((400.0, 420.0, 420.0), 0.0, "paper", table_deg=bad)
+        assert err.value.parameter == "table_deg"
+    assert bare.check((400.0, 420.0, 420.0), 0.0, "paper", table_deg=(0.0, 0.0)).feasible
+    for bad in ((1.0, 2.0, 3.0), (math.nan, 0.0), "level", np.zeros((3, 2))):
+        with pytest.raises(InputError) as err:
+            checker.check((400.0, 420.0, 420.0), 0.0, "paper", table_deg=bad)
+        assert err.value.parameter == "table_deg"

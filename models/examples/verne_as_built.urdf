@@ -267,15 +267,6 @@
     <visual name="hood_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.5 0.5 0.06"/></geometry><material name="hood"/></visual>
     <collision name="hood"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.5 0.5 0.06"/></geometry></collision>
   </link>
-  <joint name="table_fixed" type="fixed">
-    <parent link="world"/><child link="table"/>
-    <origin xyz="0 0 1.55" rpy="0 0 0"/>
-  </joint>
-  <link name="table">
-    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="785.000000000001"/><inertia ixx="66.0708333333334" ixy="0" ixz="0" iyy="66.0708333333334" iyz="0" izz="130.833333333333"/></inertial>
-    <visual name="table_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="1 1 0.1"/></geometry><material name="table"/></visual>
-    <collision name="table"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="1 1 0.1"/></geometry></collision>
-  </link>
   <joint name="guideway1_fixed" type="fixed">
     <parent link="world"/><child link="guideway1"/>
     <origin xyz="0.619712011091 -0.000191998981 0.55003654301" rpy="0.000349065898 -0.000523598744 -0.00000018277"/>
@@ -302,5 +293,21 @@
     <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="141.3"/><inertia ixx="26.66331" ixy="0" ixz="0" iyy="26.6115" iyz="0" izz="0.28731"/></inertial>
     <visual name="guideway3_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.1 0.12 1.5"/></geometry><material name="guideway"/></visual>
     <collision name="guideway3"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="0.1 0.12 1.5"/></geometry></collision>
+  </link>
+  <joint name="table_A" type="revolute">
+    <parent link="world"/><child link="table_tilt"/>
+    <origin xyz="0 0 1.55" rpy="0 0 0"/><axis xyz="1 0 0"/><limit lower="-0.523598775598" upper="1.570796326795" effort="1000" velocity="1.5707963267949"/>
+  </joint>
+  <link name="table_tilt">
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="1e-06" ixy="0" ixz="0" iyy="1e-06" iyz="0" izz="1e-06"/></inertial>
+  </link>
+  <joint name="table_C" type="continuous">
+    <parent link="table_tilt"/><child link="table"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/><limit effort="1000" velocity="1.5707963267949"/>
+  </joint>
+  <link name="table">
+    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="785.000000000001"/><inertia ixx="66.0708333333334" ixy="0" ixz="0" iyy="66.0708333333334" iyz="0" izz="130.833333333333"/></inertial>
+    <visual name="table_visual"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="1 1 0.1"/></geometry><material name="table"/></visual>
+    <collision name="table"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><box size="1 1 0.1"/></geometry></collision>
   </link>
 </robot>

@@ -22,10 +22,6 @@
       <inertial pos="0 0 0" quat="1 0 0 0" mass="117.75" diaginertia="2.48845 2.48845 4.90625"/>
       <geom name="hood" pos="0 0 0" quat="1 0 0 0" material="hood" type="box" size="0.25 0.25 0.03"/>
     </body>
-    <body name="table" pos="0 0 1.55" quat="1 0 0 0">
-      <inertial pos="0 0 0" quat="1 0 0 0" mass="785.000000000001" diaginertia="66.0708333333334 66.0708333333334 130.833333333333"/>
-      <geom name="table" pos="0 0 0" quat="1 0 0 0" material="table" type="box" size="0.5 0.5 0.05"/>
-    </body>
     <body name="guideway1" pos="0.619712011091 -0.000191998981 0.55003654301" quat="0.9999999505 0.000174532918 -0.000261799381 -0.000000045693">
       <inertial pos="0 0 0" quat="1 0 0 0" mass="494.55" diaginertia="99.99801 93.14025 7.68201"/>
       <geom name="guideway1" pos="0 0 0" quat="1 0 0 0" material="guideway" type="box" size="0.05 0.21 0.75"/>
@@ -131,6 +127,15 @@
         <inertial pos="0 0 0" mass="0.001" diaginertia="1e-06 1e-06 1e-06"/>
       </body>
     </body>
+    <body name="table_tilt" pos="0 0 1.55">
+      <joint name="table_A" type="hinge" axis="1 0 0" ref="0" limited="true" range="-0.523598775598 1.570796326795" damping="50"/>
+      <inertial pos="0 0 0" mass="0.001" diaginertia="1e-06 1e-06 1e-06"/>
+      <body name="table">
+        <joint name="table_C" type="hinge" axis="0 0 1" ref="0" limited="false" damping="50"/>
+        <inertial pos="0 0 0" quat="1 0 0 0" mass="785.000000000001" diaginertia="66.0708333333334 66.0708333333334 130.833333333333"/>
+        <geom name="table" pos="0 0 0" quat="1 0 0 0" material="table" type="box" size="0.5 0.5 0.05"/>
+      </body>
+    </body>
   </worldbody>
   <equality>
     <connect name="B11" site1="rod11_tip" site2="B11" solref="0.002 1" solimp="0.9999 0.9999 0.001 0.5 2"/>
@@ -146,6 +151,6 @@
     <position name="rho3" joint="rho3" kp="1000000" ctrllimited="true" ctrlrange="0 1.1"/>
   </actuator>
   <keyframe>
-    <key name="home" qpos="0.4 -0.047488759637 0.000228682274 -0.052271639711 0.000590837143 0.42 -0.050100966311 -0.005066727018 -0.049199654197 -0.004980572876 0.42 -0.048331891899 -0.004732036555 -0.047610470783 -0.002821019139 -0.03071270949 0.001319294926 1.015501677989 0.999989967696 0.002362765445 0.001204697047 -0.003609785632" ctrl="0.4 0.42 0.42"/>
+    <key name="home" qpos="0.4 -0.047488759637 0.000228682274 -0.052271639711 0.000590837143 0.42 -0.050100966311 -0.005066727018 -0.049199654197 -0.004980572876 0.42 -0.048331891899 -0.004732036555 -0.047610470783 -0.002821019139 -0.03071270949 0.001319294926 1.015501677989 0.999989967696 0.002362765445 0.001204697047 -0.003609785632 0 0" ctrl="0.4 0.42 0.42"/>
   </keyframe>
 </mujoco>

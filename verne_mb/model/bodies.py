@@ -22,10 +22,13 @@ Bodies (names as in the model file's ``[collision]`` pairs) and their links:
   platform frame, same axes): a cylinder of ``tool_radius``, z in [0, l_u].
   The tool length l_u is chosen at run time: the link is always there, its
   shape only when a length is asked (:func:`tool_shape`);
-* ``hood``, ``table`` (fixed links, world axes, origin the box centre): the
-  hood box x in ``hood_x``, y in ``hood_y``, z in
-  [z_hood - hood_thickness, z_hood]; the table box x in ``table_x``, y in
-  ``table_y``, z in [z_table, z_table + table_thickness] (held at zero tilt);
+* ``hood`` (a fixed link, world axes, origin the box centre): the hood box x
+  in ``hood_x``, y in ``hood_y``, z in [z_hood - hood_thickness, z_hood];
+* ``table``: the table box x in ``table_x``, y in ``table_y``, z in
+  [z_table, z_table + table_thickness] as it stands at A = C = 0. Without
+  ``[table]`` its link is fixed to the world at the box centre; with it the
+  link hangs on the table's joints (origin the pivot, world axes at
+  A = C = 0) and the box sits at ``centre - pivot`` in it (:func:`table_offset`);
 * ``guideway{i}`` (fixed links, origin the box centre, axes the guideway
   frame: z along the slider axis u_i): the box behind the joint plane of
   slider i, ``guideway_gap`` to ``guideway_gap + guideway_depth`` away from it
@@ -187,10 +190,30 @@ def _xyz(v) -> tuple[float, float, float]:
     return tuple(float(x) for x in v)  # type: ignore[return-value]
 
 
+def _table_box(p: Params) -> tuple[tuple[float, float, float], np.ndarray]:
+    """Side lengths and centre (m, machine frame, table at A = C = 0) of the table's box."""
+    s = p.shapes
+    return _interval_box(s["table_x"], s["table_y"], (p.z_table, p.z_table + s["table_thickness"]))
+
+
+def table_offset(p: Params) -> tuple[float, float, float]:
+    """Centre of the table's box in the frame of link ``table``, m.
+
+    Without ``[table]`` the link is fixed at the box centre: (0, 0, 0). With
+    it the link's origin is the pivot (the joints ``table_A``, ``table_C``
+    turn it there), so the centre sits at ``centre - pivot``, the table at
+    A = C = 0 in world axes.
+    """
+    if p.table is None:
+        return (0.0, 0.0, 0.0)
+    return _xyz(_table_box(p)[1] - np.asarray(p.table.pivot_mm) * _MM)
+
+
 def fixed_links(p: Params) -> list[FixedLink]:
     """The links fixed to the world or to the platform that carry a body, in the order they are written.
 
-    ``spindle`` and ``tool`` hang from ``platform``; ``hood``, ``table`` and
+    ``spindle`` and ``tool`` hang from ``platform``; ``hood``, ``table`` (only
+    when the model has no ``[table]``: else it hangs on its joints) and
     ``guideway{1,2,3}`` from ``world``, their origin at their box's centre.
     """
     s = p.shapes
@@ -201,8 +224,8 @@ def fixed_links(p: Params) -> list[FixedLink]:
     ]
     _, centre = _interval_box(s["hood_x"], s["hood_y"], (p.z_hood - s["hood_thickness"], p.z_hood))
     out.append(FixedLink("hood", "world", _xyz(centre), eye))
-    _, centre = _interval_box(s["table_x"], s["table_y"], (p.z_table, p.z_table + s["table_thickness"]))
-    out.append(FixedLink("table", "world", _xyz(centre), eye))
+    if p.table is None:  # a fixed table; else the table hangs on its joints (:func:`table_offset`)
+        out.append(FixedLink("table", "world", _xyz(_table_box(p)[1]), eye))
     for i in (1, 2, 3):
         guide, _ = slider_boxes(p, i)
         R, c = guideway_frame(p, i)
@@ -226,11 +249,9 @@ def shapes(p: Params) -> list[Shape]:
             "spindle", "spindle", "cylinder", (s["spindle_radius"] * _MM, p.l_p1 * _MM), (0, 0, p.l_p1 * _MM / 2), eye
         )
     )
-    for name, (x, y, z) in (
-        ("hood", (s["hood_x"], s["hood_y"], (p.z_hood - s["hood_thickness"], p.z_hood))),
-        ("table", (s["table_x"], s["table_y"], (p.z_table, p.z_table + s["table_thickness"]))),
-    ):
-        out.append(Shape(name, name, "box", _interval_box(x, y, z)[0], (0.0, 0.0, 0.0), eye))
+    hood = _interval_box(s["hood_x"], s["hood_y"], (p.z_hood - s["hood_thickness"], p.z_hood))[0]
+    out.append(Shape("hood", "hood", "box", hood, (0.0, 0.0, 0.0), eye))
+    out.append(Shape("table", "table", "box", _table_box(p)[0], table_offset(p), eye))
     for i in (1, 2, 3):
         guide, carriage = slider_boxes(p, i)
         R, c = guideway_frame(p, i)

@@ -8,7 +8,10 @@ Units inside: metres and radians (Pinocchio's), the paper's frame with z
 down. Configuration ``q`` (size ``model.nq``) holds the three slider
 coordinates ``rho_i`` (m), the twelve universal-joint angles
 ``delta_ij``, ``beta_ij`` (rad) and the platform's free-flyer pose
-``[x, y, z, qx, qy, qz, qw]``. A velocity or step vector ``v`` has size
+``[x, y, z, qx, qy, qz, qw]``. The tilting table's joints of the URDF
+(``table_A``, ``table_C``) are not in ``q``: the model holds the table at
+A = C = 0 (:func:`verne_mb.model.urdf.with_table_locked`); the verdict turns
+the table's body itself. A velocity or step vector ``v`` has size
 ``model.nv`` = 21: the sliders are *actuated*, the other 18 coordinates are
 *passive*.
 
@@ -76,9 +79,10 @@ class Machine:
     """
 
     def __init__(self, params: Params, urdf_xml: str, closures_text: str):
+        """Load ``urdf_xml`` with the table's joints (if any) held at A = C = 0 and the closures declared."""
         self.params = params
         try:
-            self.model = pin.buildModelFromXML(urdf_xml)
+            self.model = pin.buildModelFromXML(urdf.with_table_locked(urdf_xml))
         except (RuntimeError, ValueError) as exc:
             raise ModelBuildError(f"Pinocchio cannot read the URDF: {exc}") from None
         self.data = self.model.createData()

@@ -19,7 +19,10 @@ metres, radians), for MuJoCo:
   is the home pose, solved by the multibody model, so the model opens
   assembled at home (``qpos0``); the joint coordinates are Pinocchio's
   (``q`` of :mod:`verne_mb.model.machine`, the free joint's quaternion
-  written w first).
+  written w first);
+* with ``[table]``, the tilting table's hinges ``table_A`` (about x at the
+  pivot) and ``table_C`` (about the table's normal), last in ``qpos``, at
+  A = C = 0 in the keyframe; without actuators (set them in ``qpos``).
 
 Setting the strokes: put rho1, rho2, rho3 (m) into ``data.ctrl`` and step;
 the passive joints and the platform settle on the closures. Masses and
@@ -110,7 +113,8 @@ def mjcf_text(machine: Machine, name: str = "verne", tool_mm: float = 0.0) -> st
     angles = {rod: q[machine.universal_q[k]] for k, rod in enumerate(RODS)}
     out = _header_lines(params, name)
     for link in ("hood", "table", "guideway1", "guideway2", "guideway3"):
-        out += _fixed_body_lines(link, fixed[link], shape_of[link], density, "    ")
+        if link in fixed:  # the table is fixed only without [table]
+            out += _fixed_body_lines(link, fixed[link], shape_of[link], density, "    ")
     for i in (1, 2, 3):
         out += _slider_lines(params, i, rho_home[i - 1], shape_of, density)
         for rod in (r for r in RODS if int(r[0]) == i):
@@ -119,7 +123,10 @@ def mjcf_text(machine: Machine, name: str = "verne", tool_mm: float = 0.0) -> st
     out += _platform_lines(machine, q, shape_of, density)
     for link in ("spindle", "tool"):
         out += _fixed_body_lines(link, fixed[link], shape_of.get(link), density, "      ")
-    out += ["    </body>", "  </worldbody>"]
+    out.append("    </body>")
+    if params.table is not None:
+        out += _table_lines(params, shape_of["table"], density)
+    out.append("  </worldbody>")
     out += _equality_actuator_keyframe_lines(machine, q, rho_home)
     out += ["</mujoco>", ""]
     return "\n".join(out)
@@ -209,6 +216,39 @@ def _platform_lines(machine: Machine, q: np.ndarray, shape_of: dict, density: fl
     return out
 
 
+def _table_lines(params, shape: bodies.Shape, density: float) -> list[str]:
+    """The tilting table: hinge ``table_A`` about x at the pivot, then ``table_C`` about z (body ``table``).
+
+    The same joints as the URDF's (:func:`verne_mb.model.urdf.urdf_text`),
+    written after the platform so that their coordinates come last in
+    ``qpos``; limits from ``table.a_range``, ``c_range`` (rad; C unlimited
+    without a range); no actuator: they stay where ``qpos`` puts them (the
+    keyframe ``home``: A = C = 0).
+    """
+    t = params.table
+
+    def hinge(name: str, axis: str, deg_range) -> str:
+        limits = 'limited="false"'
+        if deg_range is not None:
+            limits = f'limited="true" range="{_vec(*np.radians(deg_range))}"'
+        return (
+            f'<joint name="{name}" type="hinge" axis="{axis}" ref="0" {limits}'
+            f' damping="{numbers.significant(PASSIVE_DAMPING)}"/>'
+        )
+
+    return [
+        f'    <body name="table_tilt" pos="{_vec(*(np.asarray(t.pivot_mm) * _MM))}">',
+        f"      {hinge('table_A', '1 0 0', t.a_range_deg)}",
+        f"      {_inertial(None, density)}",
+        '      <body name="table">',
+        f"        {hinge('table_C', '0 0 1', t.c_range_deg)}",
+        f"        {_inertial(shape, density)}",
+        *(f"        {g}" for g in _geom(shape)),
+        "      </body>",
+        "    </body>",
+    ]
+
+
 def _equality_actuator_keyframe_lines(machine: Machine, q: np.ndarray, rho_home: np.ndarray) -> list[str]:
     """The six closures B_ij, the three stroke actuators (m) and the home keyframe."""
     params = machine.params
@@ -225,7 +265,8 @@ def _equality_actuator_keyframe_lines(machine: Machine, q: np.ndarray, rho_home:
         for i in (1, 2, 3)
     ]
     out += ["  </actuator>", "  <keyframe>"]
-    out += [f'    <key name="home" qpos="{_vec(*mujoco_qpos(machine, q))}" ctrl="{_vec(*rho_home)}"/>', "  </keyframe>"]
+    qpos = [*mujoco_qpos(machine, q), *((0.0, 0.0) if params.table is not None else ())]  # the level table
+    out += [f'    <key name="home" qpos="{_vec(*qpos)}" ctrl="{_vec(*rho_home)}"/>', "  </keyframe>"]
     return out
 
 
@@ -246,7 +287,7 @@ def qpos_order(machine: Machine) -> np.ndarray:
     MuJoCo orders the joints as written (rho1, then the universal joints of
     its rods, ..., rho3 and its rods, then the platform's free joint,
     quaternion w first); Pinocchio puts the free flyer first (quaternion w
-    last).
+    last). The table's hinges, if any, follow (they are not in Pinocchio's ``q``).
     """
     model = machine.model
     order = []
@@ -263,9 +304,10 @@ def mujoco_qpos(machine: Machine, q) -> np.ndarray:
 
 
 def pinocchio_q(machine: Machine, qpos) -> np.ndarray:
-    """Pinocchio's configuration ``q`` of a MuJoCo ``qpos`` of this model."""
+    """Pinocchio's configuration ``q`` of a MuJoCo ``qpos`` of this model (the table's angles, last, left out)."""
+    order = qpos_order(machine)
     out = np.empty(machine.model.nq)
-    out[qpos_order(machine)] = np.asarray(qpos, dtype=float)
+    out[order] = np.asarray(qpos, dtype=float)[: len(order)]
     return out
 
 

@@ -46,7 +46,15 @@ bodies::
 
     platform +-- spindle_fixed  -> link spindle   (the platform frame)
              +-- tool_fixed     -> link tool      at (0, 0, l_p1): the spindle nose
-    world    +-- hood_fixed, table_fixed, guideway{i}_fixed -> links at their box centres
+    world    +-- hood_fixed, guideway{i}_fixed -> links at their box centres
+             +-- table_fixed -> link table at its box centre (a model without [table]), or
+             +-- table_A     revolute about x at the pivot -> link table_tilt
+                 +-- table_C revolute (continuous without c_range) about z -> link table
+
+With ``[table]`` the table's joints ``table_A``, ``table_C`` come last in
+Pinocchio's ``q``; :class:`verne_mb.model.machine.Machine` locks them at
+A = C = 0, so the parallel module's ``q`` is that of a model without them,
+and the verdict turns the table's body itself (:mod:`verne_mb.model.table`).
 
 URDF has no capsule that every parser reads (urdfdom rejects ``<capsule>``
 and drops the link's other collision elements with it): a rod is a cylinder
@@ -63,6 +71,7 @@ spindle nose).
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -181,6 +190,8 @@ def urdf_text(params: Params, name: str = "verne", tool_mm: float = 0.0) -> str:
         rpy = _vec(*rpy_from_matrix(link.R))
         out += _fixed_joint(f"{link.name}_fixed", link.parent, link.name, _vec(*link.xyz), rpy)
         out += _link(link.name, shape_of.get(link.name), density)
+    if params.table is not None:
+        out += _table_lines(params, shape_of["table"], density)
     out += ["</robot>", ""]
     return "\n".join(out)
 
@@ -237,6 +248,55 @@ def _rod_lines(params: Params, rod: str, shape_of: dict, density: float) -> list
         *_fixed_joint(f"rod{rod}_tip_fixed", f"rod{rod}", f"rod{rod}_tip", tip, "0 0 0"),
         *_link(f"rod{rod}_tip", None, density, frame_only=True),
     ]
+
+
+#: The table's joints, A then C (:mod:`verne_mb.model.table`); their names sort after every other
+#: joint's, so Pinocchio's URDF reader puts them last in ``q``.
+TABLE_JOINTS = ("table_A", "table_C")
+
+
+def _table_lines(params: Params, shape: bodies.Shape, density: float) -> list[str]:
+    """The tilting table: ``table_A`` about x at the pivot, then ``table_C`` about the turned z axis, link ``table``.
+
+    A point p of the level table then stands at ``pivot + Rx(A) Rz(C) (p - pivot)``
+    (:func:`verne_mb.model.table.table_pose`). Limits from ``table.a_range``,
+    ``c_range`` (rad; ``continuous`` without a C range), velocity
+    ``table.speed_max`` (rad/s).
+    """
+    t = params.table
+    big, speed = numbers.significant(_BIG), numbers.significant(math.radians(t.speed_max_deg_s))
+
+    def limit(r):
+        lo, hi = (numbers.fixed(math.radians(v)) for v in r)
+        return f'<limit lower="{lo}" upper="{hi}" effort="{big}" velocity="{speed}"/>'
+
+    c_type, c_limit = ("revolute", limit(t.c_range_deg)) if t.c_range_deg else ("continuous", "")
+    if not c_limit:
+        c_limit = f'<limit effort="{big}" velocity="{speed}"/>'
+    pivot = _vec(*(v * _MM for v in t.pivot_mm))
+    return [
+        '  <joint name="table_A" type="revolute">',
+        '    <parent link="world"/><child link="table_tilt"/>',
+        f'    <origin xyz="{pivot}" rpy="0 0 0"/><axis xyz="1 0 0"/>{limit(t.a_range_deg)}',
+        "  </joint>",
+        *_link("table_tilt", None, density),
+        f'  <joint name="table_C" type="{c_type}">',
+        '    <parent link="table_tilt"/><child link="table"/>',
+        f'    <origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/>{c_limit}',
+        "  </joint>",
+        *_link("table", shape, density),
+    ]
+
+
+def with_table_locked(xml: str) -> str:
+    """The URDF text ``xml`` with the table's joints made fixed: the table held at A = C = 0.
+
+    What the multibody model of the parallel module loads
+    (:class:`verne_mb.model.machine.Machine`): the same links and frames, and
+    the ``q`` of a model without a table. A text without the table's joints
+    is returned as it is.
+    """
+    return re.sub(r'(<joint name="table_[AC]" type=)"(?:revolute|continuous)"', r'\1"fixed"', xml)
 
 
 def closures_text(params: Params, urdf_name: str = "verne.urdf") -> str:

@@ -14,7 +14,7 @@ platform rotation, joint angles. Outputs in mm and degrees.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -23,6 +23,7 @@ from verne_mb.kinematics import closure
 from verne_mb.kinematics.status import Reason, Status
 from verne_mb.kinematics.working_mode import mode_reason, working_mode
 from verne_mb.model.machine import Machine
+from verne_mb.model.table import table_angles
 from verne_mb.rotations import matrices_from_quaternions, rpy_from_matrices
 from verne_mb.verdict import collision
 from verne_mb.verdict.constraints import Situation, constraint_names, constraints_of
@@ -42,7 +43,7 @@ def _check_tool(tool_mm: float) -> None:
         raise InputError(f"a tool length cannot be negative, got {tool_mm:g} mm", parameter="tool_mm", value=tool_mm)
 
 
-@dataclass
+@dataclass(frozen=True)
 class BatchState:
     """Many slider triples solved on the multibody model, with what every verdict reads off them (tool independent).
 
@@ -57,6 +58,11 @@ class BatchState:
         rod_vec: (N, 6, 3) A_ij -> B_ij, m, world.
         joints: (N, 12, 2) delta, beta (deg); margins: (N, 12) GLK margins (deg);
         inside: (N, 12) within the GLK limit; serial_margin: (N,) degrees.
+        reason: (N,) why a sample is ``unassemblable``: codes of
+            :class:`verne_mb.kinematics.status.Reason` (0 otherwise).
+        memo: a cache of what the verdicts derive from the batch and reuse
+            (the coal hits of the tool-free bodies, per table angle, (N,)
+            each), filled on first use; not part of the result.
     """
 
     rho: np.ndarray
@@ -72,13 +78,16 @@ class BatchState:
     margins: np.ndarray
     inside: np.ndarray
     serial_margin: np.ndarray
-    #: coal hits of the tool-free bodies, computed once for all tool lengths
-    base_hits: np.ndarray | None = None
-    #: (N,) why a sample is ``unassemblable``: codes of :class:`verne_mb.kinematics.status.Reason` (0 otherwise)
-    reason: np.ndarray | None = None
+    reason: np.ndarray
+    memo: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def take(self, idx: np.ndarray) -> BatchState:
+        """The samples ``idx`` (indices or a mask) of the batch, with what the memo holds of them."""
+        arrays = {f.name: getattr(self, f.name)[idx] for f in fields(self) if f.name != "memo"}
+        return BatchState(**arrays, memo={k: v[idx] for k, v in self.memo.items()})
 
 
-@dataclass
+@dataclass(frozen=True)
 class BatchVerdict:
     """Verdicts of N slider triples.
 
@@ -88,6 +97,7 @@ class BatchVerdict:
         names: the constraint names, in the order of the columns of ``violated``.
         violated: (N, len(names)) bool, True where that constraint fails.
         tool_tip: (N, 3) U (mm), Eq. 17 with the solved rotation; NaN where not assembled.
+        table_deg: (N, 2) the table's angles (A, C) each sample was judged at, degrees.
     """
 
     state: BatchState
@@ -95,6 +105,7 @@ class BatchVerdict:
     names: tuple[str, ...]
     violated: np.ndarray
     tool_tip: np.ndarray
+    table_deg: np.ndarray
 
     @property
     def feasible(self) -> np.ndarray:
@@ -106,7 +117,7 @@ class BatchVerdict:
         return [name for name, bad in zip(self.names, self.violated[n]) if bad]
 
 
-@dataclass
+@dataclass(frozen=True)
 class Verdict:
     """Every constraint for one slider triple (mm, degrees).
 
@@ -129,6 +140,8 @@ class Verdict:
             (parallel-singularity margin; m per unit step).
         serial_margin_deg: smallest angle of a rod to the plane normal to
             its guideway (the horizontal); 0 is a serial singularity.
+        table_deg: the table's angles (A, C) the pose was judged at, degrees
+            (not in :meth:`as_dict`: the check's JSON is the level table's).
     """
 
     fk: closure.FKResult
@@ -143,6 +156,7 @@ class Verdict:
     closest_pair: tuple[str, str] | None = None
     sigma_min: float = math.nan
     serial_margin_deg: float = math.nan
+    table_deg: tuple[float, float] = (0.0, 0.0)
 
     @property
     def computed(self) -> bool:
@@ -209,33 +223,41 @@ class Checker:
             self._coal[key] = collision.build(self.machine, key[0], only_with="tool")
         return self._coal[key]
 
-    def collision_hits(self, state: BatchState, tool_mm: float) -> np.ndarray:
+    def collision_hits(self, state: BatchState, tool_mm: float, table_deg=None) -> np.ndarray:
         """(N,) True where some pair of the coal model collides (assembled samples only).
 
-        The tool-free bodies are checked once per batch (cached in
-        ``state.base_hits``), the tool's pairs once per tool length.
+        ``table_deg``: the table's (A, C), degrees, one pair or (N, 2); None:
+        level. The tool-free bodies are checked once per batch and table
+        angles (kept in ``state.memo``), the tool's pairs once per tool length.
         """
         ok = state.closed
-        Q = state.q[ok]
-        if state.base_hits is None:
-            state.base_hits = self.collision_model(0.0).any_collision_batch(self.machine, Q)
-        hit_ok = state.base_hits.copy()
+        ac = table_angles(self.machine.params, table_deg, len(ok))
+        key = ("base_hits", ac.tobytes() if np.any(ac) else None)
+        if key not in state.memo:
+            hits = np.zeros(len(ok), dtype=bool)
+            hits[ok] = self.collision_model(0.0).any_collision_batch(self.machine, state.q[ok], ac[ok])
+            state.memo[key] = hits
+        hit = state.memo[key].copy()
         if tool_mm > 0.0:
-            hit_ok |= self.tool_collision_model(tool_mm).any_collision_batch(self.machine, Q)
-        hit = np.zeros(len(ok), dtype=bool)
-        hit[ok] = hit_ok
+            hit[ok] |= self.tool_collision_model(tool_mm).any_collision_batch(self.machine, state.q[ok], ac[ok])
         return hit
 
-    def min_distances(self, state: BatchState, tool_mm: float) -> np.ndarray:
-        """(N,) smallest signed distance (mm) over the coal pairs; NaN where not assembled."""
+    def min_distances(self, state: BatchState, tool_mm: float, table_deg=None) -> np.ndarray:
+        """(N,) smallest signed distance (mm) over the coal pairs, table at ``table_deg``; NaN where not assembled."""
         cm = self.collision_model(tool_mm)
+        ac = table_angles(self.machine.params, table_deg, len(state.closed))
         out = np.full(len(state.closed), np.nan)
         for n in np.flatnonzero(state.closed):
-            out[n] = cm.closest_pair(self.machine, state.q[n])[0]
+            out[n] = cm.closest_pair(self.machine, state.q[n], ac[n])[0]
         return out
 
     def check_batch(
-        self, rho_mm, tool_mm: float = 0.0, collisions: str = "coal", q0: np.ndarray | None = None
+        self,
+        rho_mm,
+        tool_mm: float = 0.0,
+        collisions: str = "coal",
+        q0: np.ndarray | None = None,
+        table_deg=None,
     ) -> BatchVerdict:
         """The verdicts of many slider triples (N, 3), mm, at once.
 
@@ -243,11 +265,14 @@ class Checker:
         its closure residual is evaluated on the multibody model and, where it
         exceeds the solver's stopping residual, solved by :func:`closure.solve`
         (see :func:`solve_batch`); then the registry judges them
-        (:func:`judge_batch`). No margins beyond the joints' and the serial one.
+        (:func:`judge_batch`), the table at ``table_deg`` ((A, C) degrees for
+        all, or (N, 2); None: level). No margins beyond the joints' and the
+        serial one.
         """
         constraint_names(collisions)
         _check_tool(tool_mm)
-        return judge_batch(self, solve_batch(self, rho_mm, q0), tool_mm, collisions)
+        ac = table_angles(self.machine.params, table_deg, len(np.asarray(rho_mm, dtype=float).reshape(-1, 3)))
+        return judge_batch(self, solve_batch(self, rho_mm, q0), tool_mm, collisions, ac)
 
     def check(
         self,
@@ -256,6 +281,7 @@ class Checker:
         collisions: str = "coal",
         q0: np.ndarray | None = None,
         margins: bool = True,
+        table_deg=None,
     ) -> Verdict:
         """Every constraint at sliders ``rho_mm`` (mm) with a tool of ``tool_mm``.
 
@@ -270,9 +296,12 @@ class Checker:
             q0: warm start for the closure solve.
             margins: also compute every constraint's margin, the singularity
                 margin sigma_min and the coal minimum distance (costlier).
+            table_deg: the table's angles (A, C), degrees; None: level
+                (a model without ``[table]`` allows only the level table).
         """
-        constraints = constraints_of(collisions)
+        constraints_of(collisions)
         _check_tool(tool_mm)
+        ac = table_angles(self.machine.params, table_deg, 1)
         fk = closure.solve(self.machine, rho_mm, q0, check_stroke=False, sigma=margins)
         rho = np.asarray(fk.rho_mm, dtype=float).reshape(1, 3)
         if fk.q is not None:
@@ -286,26 +315,44 @@ class Checker:
             residual = np.array([np.inf])
             R_rod = R_housing = np.full((6, 3, 3), np.nan)
         state = read_batch(self, rho, Q, np.array([fk.status], dtype="<U16"), residual, R_rod[None], R_housing[None])
-        bv = judge_batch(self, state, tool_mm, collisions)
-        v = Verdict(fk, float(tool_mm), collisions, violations=bv.violations(0))
-        situation = Situation(state, self.machine.params, float(tool_mm), self)
+        return _verdict_of_one(self, fk, judge_batch(self, state, tool_mm, collisions, ac), collisions, margins)
+
+
+def _verdict_of_one(
+    checker: Checker, fk: closure.FKResult, bv: BatchVerdict, collisions: str, margins: bool
+) -> Verdict:
+    """The :class:`Verdict` of a batch of one pose, judged (``bv``): its margins and collisions added."""
+    state, tool_mm, ac = bv.state, bv.tool_mm, bv.table_deg
+    table_deg = (float(ac[0, 0]), float(ac[0, 1]))
+    closed = bool(state.closed[0])
+    found: dict[str, tuple[float, str]] = {}
+    if margins:
+        situation = Situation(state, checker.machine.params, tool_mm, checker, ac)
+        for c in constraints_of(collisions):
+            if c.margin_unit is not None and (closed or not c.on_assembled):
+                found[c.name] = (float(c.margin(situation)[0]), c.margin_unit)
+    base = dict(violations=bv.violations(0), margins=found, table_deg=table_deg)
+    if not closed:
+        return Verdict(fk, tool_mm, collisions, **base)
+    pairs, d_min, closest = [], math.nan, None
+    if collisions == "coal":
+        cm = checker.collision_model(tool_mm)
+        pairs = cm.colliding_pairs(checker.machine, state.q[0], table_deg)
         if margins:
-            for c in constraints:
-                if c.margin_unit is not None and (state.closed[0] or not c.on_assembled):
-                    v.margins[c.name] = (float(c.margin(situation)[0]), c.margin_unit)
-        if not state.closed[0]:
-            return v
-        v.tool_tip_mm = bv.tool_tip[0]
-        v.joints = np.c_[state.joints[0], state.margins[0]]
-        v.serial_margin_deg = float(state.serial_margin[0])
-        if margins:
-            v.sigma_min = fk.sigma_min
-        if collisions == "coal":
-            cm = self.collision_model(tool_mm)
-            v.collisions = cm.colliding_pairs(self.machine, state.q[0])
-            if margins:
-                v.min_distance_mm, v.closest_pair = cm.closest_pair(self.machine, state.q[0])
-        return v
+            d_min, closest = cm.closest_pair(checker.machine, state.q[0], table_deg)
+    return Verdict(
+        fk,
+        tool_mm,
+        collisions,
+        **base,
+        tool_tip_mm=bv.tool_tip[0],
+        joints=np.c_[state.joints[0], state.margins[0]],
+        collisions=pairs,
+        min_distance_mm=d_min,
+        closest_pair=closest,
+        sigma_min=fk.sigma_min if margins else math.nan,
+        serial_margin_deg=float(state.serial_margin[0]),
+    )
 
 
 def solve_batch(
@@ -343,17 +390,10 @@ def solve_batch(
     m, p = checker.machine, checker.machine.params
     rho = np.asarray(rho_mm, dtype=float).reshape(-1, 3)
     N = len(rho)
-    if q0 is None:
-        Q, predicted = closure.closed_form_seed(m, rho)
-    else:
-        predicted = np.ones(N, dtype=bool)
-        Q = np.array(q0, dtype=float)
-    Q[:, m.rho_q] = rho * _MM
+    Q, predicted = _starts(m, rho, q0)
     status = np.full(N, "ok", dtype="<U16")
     reason = np.zeros(N, dtype=np.uint8)
     residual = np.full(N, np.inf)
-    R_rod = np.full((N, 6, 3, 3), np.nan)
-    R_housing = np.full((N, 6, 3, 3), np.nan)
     band = closure.STROKE_MARGIN * (p.rho_max - p.rho_min)  # beyond it, not solved (as closure.solve)
     far = ~np.all((rho >= p.rho_min - band) & (rho <= p.rho_max + band), axis=1)
     status[far] = "out_of_stroke"
@@ -370,13 +410,25 @@ def solve_batch(
     else:
         dropped = _follow_branch(m, seeds, rho, Q, predicted, far, status, reason, keep)
         residual[dropped] = np.inf  # kept by the shortcut, then not reached by the continuation
-        R_rod[dropped] = R_housing[dropped] = np.nan
     solved = np.isfinite(residual)
+    R_rod = np.full((N, 6, 3, 3), np.nan)
+    R_housing = np.full((N, 6, 3, 3), np.nan)
     R_rod[solved], R_housing[solved] = closure_frame_rotations_of(m, Q[solved])
-    state = read_batch(checker, rho, Q, status, residual, R_rod, R_housing)
-    mine = (state.status == "unassemblable") & (reason > 0)
-    state.reason[mine] = reason[mine]
-    return state
+    return read_batch(checker, rho, Q, status, residual, R_rod, R_housing, reason)
+
+
+def _starts(m: Machine, rho: np.ndarray, q0: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Where each solve of ``rho`` (N, 3), mm, starts: (Q (N, nq), predicted (N,)), the sliders set.
+
+    The closed-form predictor (``predicted``: it found a pose), or ``q0``.
+    """
+    if q0 is None:
+        Q, predicted = closure.closed_form_seed(m, rho)
+    else:
+        predicted = np.ones(len(rho), dtype=bool)
+        Q = np.array(q0, dtype=float)
+    Q[:, m.rho_q] = rho * _MM
+    return Q, predicted
 
 
 def _solve_each(m: Machine, rho, Q, far, status, max_iter, keep) -> None:
@@ -470,7 +522,7 @@ def _joint_ids(m: Machine, q_indices) -> list[int]:
     return [idx_qs.index(int(i)) for i in q_indices]
 
 
-def read_batch(checker: Checker, rho, Q, status, residual, R_rod, R_housing) -> BatchState:
+def read_batch(checker: Checker, rho, Q, status, residual, R_rod, R_housing, reason=None) -> BatchState:
     """What every constraint reads, off N solved configurations.
 
     Args:
@@ -482,6 +534,9 @@ def read_batch(checker: Checker, rho, Q, status, residual, R_rod, R_housing) -> 
         residual: (N,) largest closure distance, m (inf where not solved).
         R_rod: (N, 6, 3, 3) world rotations of the rod tip frames at Q (NaN where not solved).
         R_housing: (N, 6, 3, 3) world rotations of the platform housing frames at Q.
+        reason: (N,) the solver's own reasons of ``unassemblable`` samples
+            (codes of :class:`verne_mb.kinematics.status.Reason`); where
+            non-zero they replace the working-mode reason.
     """
     m = checker.machine
     # rods: A -> tip = R_rod @ l_k (the rod vector in tip-frame coordinates)
@@ -493,9 +548,12 @@ def read_batch(checker: Checker, rho, Q, status, residual, R_rod, R_housing) -> 
     status = status.copy()
     out_of_mode = (status == "ok") & ~closed
     status[out_of_mode] = "unassemblable"
-    reason = np.zeros(len(status), dtype=np.uint8)
+    why = np.zeros(len(status), dtype=np.uint8)
     for n in np.flatnonzero(out_of_mode & (residual <= closure.TOL)):
-        reason[n] = Reason(mode_reason(rod_vec[n], R[n])).code
+        why[n] = Reason(mode_reason(rod_vec[n], R[n])).code
+    if reason is not None:
+        mine = (status == "unassemblable") & (reason > 0)
+        why[mine] = reason[mine]
     nan = np.where(closed, 1.0, np.nan)
     alpha, rot_y, rot_z = rpy_from_matrices(R)
     pose = np.c_[P_m / _MM, np.degrees(alpha), np.degrees(rot_y), np.degrees(rot_z)] * nan[:, None]
@@ -508,16 +566,19 @@ def read_batch(checker: Checker, rho, Q, status, residual, R_rod, R_housing) -> 
     with np.errstate(invalid="ignore"):
         u = rod_vec / np.linalg.norm(rod_vec, axis=-1)[..., None]
         serial = np.degrees(np.arcsin(np.clip(u[..., 2], -1.0, 1.0))).min(axis=1) * nan
-    return BatchState(
-        rho, Q, closed, status, residual, P_m, R, pose, rod_vec, joints, margins, inside, serial, reason=reason
-    )
+    return BatchState(rho, Q, closed, status, residual, P_m, R, pose, rod_vec, joints, margins, inside, serial, why)
 
 
-def judge_batch(checker: Checker, state: BatchState, tool_mm: float, collisions: str) -> BatchVerdict:
-    """Every constraint of the registry for a solved batch with a tool of ``tool_mm`` (mm)."""
+def judge_batch(checker: Checker, state: BatchState, tool_mm: float, collisions: str, table_deg=None) -> BatchVerdict:
+    """Every constraint of the registry for a solved batch with a tool of ``tool_mm`` (mm).
+
+    ``table_deg``: the table's angles (A, C), degrees, one pair for all or
+    (N, 2); None: the level table (A = C = 0).
+    """
     constraints = constraints_of(collisions)
     _check_tool(tool_mm)
-    s = Situation(state, checker.machine.params, float(tool_mm), checker)
+    ac = table_angles(checker.machine.params, table_deg, len(state.closed))
+    s = Situation(state, checker.machine.params, float(tool_mm), checker, ac)
     violated = np.column_stack([c.violated(s) for c in constraints])
     tool_tip = (state.P_m / _MM + state.R[:, :, 2] * s.d_pu_mm) * np.where(state.closed, 1.0, np.nan)[:, None]
-    return BatchVerdict(state, float(tool_mm), tuple(c.name for c in constraints), violated, tool_tip)
+    return BatchVerdict(state, float(tool_mm), tuple(c.name for c in constraints), violated, tool_tip, ac)

@@ -14,6 +14,10 @@ one coal object named after it: a rod's cylinder and its two end spheres
 replaced by ``coal.Capsule`` of that radius and segment (the same solid,
 one shape for coal instead of three).
 
+The table's body turns with the table (:mod:`verne_mb.model.table`): the
+multibody model holds it at A = C = 0, and a query at table angles (A, C)
+moves its placement by the table's pose before coal checks it.
+
 The tool's length is chosen at run time: :func:`build` reads the URDF
 generated with that tool (its cylinder on link ``tool``, absent for
 l_u = 0). :func:`visual_model` loads the URDF's visual elements the same
@@ -34,6 +38,7 @@ from verne_mb import ties
 from verne_mb.exceptions import InputError, ModelBuildError
 from verne_mb.model import bodies, urdf
 from verne_mb.model.machine import Machine
+from verne_mb.model.table import table_angles, table_pose
 
 _MM = 1e-3
 #: How far (m) a rod's end sphere may sit from its cylinder's end and still make a capsule with it.
@@ -89,41 +94,64 @@ def _one_body(name: str, objects: list[pin.GeometryObject]) -> pin.GeometryObjec
     )
 
 
-@dataclass
+@dataclass(frozen=True)
 class CollisionModel:
     """A coal geometry model of the machine for one tool length.
+
+    The table's body turns with the table: at table angles (A, C) (degrees)
+    its placement is the level table's moved by
+    :func:`verne_mb.model.table.table_pose` (the multibody model holds the
+    table at A = C = 0). Every query takes ``table_deg``, the table's (A, C)
+    (degrees; default the level table, where the answer is the one of the
+    untouched placements).
 
     Attributes:
         tool_mm: the tool length l_u it was built for.
         geom_model, geom_data: Pinocchio's GeometryModel and its data.
         pairs: the (body, body) names of each collision pair, in order.
+        pool: Pinocchio's GeometryPool of the batched checks (one thread).
+        table: the geometry id of body ``table`` (None without it).
     """
 
     tool_mm: float
     geom_model: pin.GeometryModel
     geom_data: pin.GeometryData
     pairs: list[tuple[str, str]]
-    _pool: object = None
+    pool: pin.GeometryPool
+    table: int | None
 
-    def check(self, machine: Machine, q: np.ndarray, distances: bool = True):
-        """Colliding pairs (names) and the minimum distance (mm) over all pairs at ``q``.
+    def check(self, machine: Machine, q: np.ndarray, distances: bool = True, table_deg=(0.0, 0.0)):
+        """Colliding pairs (names) and the minimum distance (mm) over all pairs at ``q``, the table at ``table_deg``.
 
         Signed: negative for penetration (coal's convention).
         """
-        hits = self.colliding_pairs(machine, q)
-        d_min = self.closest_pair(machine, q)[0] if distances else float("nan")
+        hits = self.colliding_pairs(machine, q, table_deg)
+        d_min = self.closest_pair(machine, q, table_deg)[0] if distances else float("nan")
         return hits, d_min
 
-    def colliding_pairs(self, machine: Machine, q: np.ndarray) -> list[tuple[str, str]]:
-        """The (body, body) names of the pairs that intersect at ``q``."""
-        model, data = machine.model, machine.data
-        if not pin.computeCollisions(model, data, self.geom_model, self.geom_data, q, False):
+    def _place(self, machine: Machine, q: np.ndarray, table_deg) -> None:
+        """Place every object at ``q``, then the table's body at its angles (A, C), degrees."""
+        pin.updateGeometryPlacements(machine.model, machine.data, self.geom_model, self.geom_data, q)
+        if self.table is not None and _tilted(table_deg):
+            R, t = table_pose(machine.params, *table_deg)
+            self.geom_data.oMg[self.table] = pin.SE3(R, t * _MM) * self.geom_data.oMg[self.table]
+
+    def colliding_pairs(self, machine: Machine, q: np.ndarray, table_deg=(0.0, 0.0)) -> list[tuple[str, str]]:
+        """The (body, body) names of the pairs that intersect at ``q``, the table at ``table_deg`` (A, C), degrees."""
+        if _tilted(table_deg):
+            self._place(machine, q, table_deg)
+            hit = pin.computeCollisions(self.geom_model, self.geom_data, False)
+        else:
+            hit = pin.computeCollisions(machine.model, machine.data, self.geom_model, self.geom_data, q, False)
+        if not hit:
             return []
         results = self.geom_data.collisionResults
         return [self.pairs[k] for k in range(len(self.pairs)) if results[k].isCollision()]
 
-    def closest_pair(self, machine: Machine, q: np.ndarray) -> tuple[float, tuple[str, str] | None]:
-        """The smallest signed distance over the pairs at ``q`` and the pair that has it.
+    def closest_pair(
+        self, machine: Machine, q: np.ndarray, table_deg=(0.0, 0.0)
+    ) -> tuple[float, tuple[str, str] | None]:
+        """The smallest signed distance over the pairs at ``q`` (the table at ``table_deg``) and the pair that has it.
 
         Distance in mm, negative for penetration; (NaN, None) without pairs.
         Pairs within :data:`verne_mb.ties.DISTANCE_TIE_MM` of the smallest
@@ -132,33 +160,38 @@ class CollisionModel:
         """
         if not self.pairs:
             return float("nan"), None
-        pin.updateGeometryPlacements(machine.model, machine.data, self.geom_model, self.geom_data, q)
+        self._place(machine, q, table_deg)
         pin.computeDistances(self.geom_model, self.geom_data)
         d = np.array([r.min_distance for r in self.geom_data.distanceResults]) / _MM
         # symmetric pairs tie (rod11 and rod12 against guideway1): the first by name among those within the tie
         k = ties.argbest(d, atol=ties.DISTANCE_TIE_MM, key=lambda k: self.pairs[k])
         return float(d[k]), self.pairs[k]
 
-    def any_collision_batch(self, machine: Machine, Q: np.ndarray) -> np.ndarray:
+    def any_collision_batch(self, machine: Machine, Q: np.ndarray, table_deg=None) -> np.ndarray:
         """For configurations ``Q`` (N, nq): True where some pair collides.
 
-        One call into Pinocchio's batched collision check (a GeometryPool,
-        one thread: parallelism comes from the worker processes).
+        ``table_deg``: the table's (A, C) in degrees, one pair or (N, 2);
+        None: level. The configurations with a level table go in one call
+        into Pinocchio's batched collision check (the GeometryPool, one
+        thread: parallelism comes from the worker processes); those with a
+        turned table one by one, the table's body placed by
+        :func:`verne_mb.model.table.table_pose`.
         """
-        if self._pool is None:
-            self._pool = pin.GeometryPool(machine.model, self.geom_model, 1)
-            for gd in self._pool.getGeometryDatas():
-                _robust_requests(gd)
-        if len(Q) == 0:
-            return np.zeros(0, dtype=bool)
-        return np.asarray(
-            pin.computeCollisionsInParallel(1, self._pool, np.ascontiguousarray(np.asarray(Q, dtype=float).T), False),
-            dtype=bool,
-        )
+        Q = np.asarray(Q, dtype=float)
+        out = np.zeros(len(Q), dtype=bool)
+        ac = table_angles(machine.params, table_deg, len(Q))
+        turned = np.any(ac != 0.0, axis=1) if self.table is not None else np.zeros(len(Q), dtype=bool)
+        level = ~turned
+        if level.any():
+            out[level] = pin.computeCollisionsInParallel(1, self.pool, np.ascontiguousarray(Q[level].T), False)
+        for n in np.flatnonzero(turned):
+            self._place(machine, Q[n], ac[n])
+            out[n] = pin.computeCollisions(self.geom_model, self.geom_data, True)
+        return out
 
-    def distance(self, machine: Machine, q: np.ndarray, a: str, b: str) -> float:
-        """Distance (mm) between two named bodies at ``q`` (they need not be a pair)."""
-        pin.updateGeometryPlacements(machine.model, machine.data, self.geom_model, self.geom_data, q)
+    def distance(self, machine: Machine, q: np.ndarray, a: str, b: str, table_deg=(0.0, 0.0)) -> float:
+        """Distance (mm) between two named bodies at ``q``, the table at ``table_deg`` (they need not be a pair)."""
+        self._place(machine, q, table_deg)
         ga = self.geom_model.geometryObjects[self.geom_model.getGeometryId(a)]
         gb = self.geom_model.geometryObjects[self.geom_model.getGeometryId(b)]
         req, res = coal.DistanceRequest(), coal.DistanceResult()
@@ -171,6 +204,11 @@ class CollisionModel:
             res,
         )
         return res.min_distance / _MM
+
+
+def _tilted(table_deg) -> bool:
+    """The table angles (A, C) (degrees) turn the table: some angle is not zero."""
+    return table_deg is not None and bool(np.any(np.asarray(table_deg, dtype=float) != 0.0))
 
 
 def _robust_requests(geom_data: pin.GeometryData) -> None:
@@ -219,4 +257,8 @@ def build(machine: Machine, tool_mm: float, only_with: str | None = None) -> Col
             pairs.append((a, b))
     gd = pin.GeometryData(gm)
     _robust_requests(gd)
-    return CollisionModel(float(tool_mm), gm, gd, pairs)
+    pool = pin.GeometryPool(machine.model, gm, 1)
+    for pool_data in pool.getGeometryDatas():
+        _robust_requests(pool_data)
+    table = gm.getGeometryId("table") if "table" in by_body else None
+    return CollisionModel(float(tool_mm), gm, gd, pairs, pool, table)

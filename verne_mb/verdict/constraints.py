@@ -14,7 +14,9 @@ constraint means adding one class here and its entry in :data:`REGISTRY`.
 A constraint reads a :class:`Situation`: the solved batch (the readings of
 ``verdict.checker.BatchState``: sliders, assembly mask, pose, rod vectors,
 joint angles and GLK margins), the model, the tool length and, for the coal
-model, the checker's collision queries. Lengths in mm and angles in degrees
+model, the checker's collision queries and the table's angles (A, C): the
+``table`` constraint and the table's collision body follow the table as it
+stands (:mod:`verne_mb.model.table`). Lengths in mm and angles in degrees
 unless a name says otherwise; the machine's frame (z down).
 """
 
@@ -29,6 +31,7 @@ import numpy as np
 
 from verne_mb.exceptions import InputError
 from verne_mb.model.params import Params
+from verne_mb.model.table import table_pose
 
 _MM = 1e-3
 
@@ -36,7 +39,7 @@ _MM = 1e-3
 INTERFERENCE_MODELS = ("paper", "coal")
 
 
-@dataclass
+@dataclass(frozen=True)
 class Situation:
     """What every constraint reads for a batch of N solved slider triples.
 
@@ -46,12 +49,15 @@ class Situation:
         tool_mm: tool length l_u, mm.
         checker: the ``verdict.checker.Checker`` (collision queries of the
             coal model).
+        table_deg: (N, 2) the table's angles (A, C) at each sample, degrees
+            (:mod:`verne_mb.model.table`); None: the level table, A = C = 0.
     """
 
     state: Any
     params: Params
     tool_mm: float
     checker: Any = None
+    table_deg: np.ndarray | None = None
 
     @property
     def d_pu_mm(self) -> float:
@@ -72,6 +78,27 @@ class Situation:
     def rod_dx_mm(self) -> np.ndarray:
         """(N, 6) x_B - x_A of every rod, mm."""
         return self.state.rod_vec[..., 0] / _MM
+
+    @property
+    def face_shift_mm(self) -> np.ndarray:
+        """(N,) how far the table's upper face, turned to (A, C), has come down toward the tool tip, mm.
+
+        The face at A, C passes through ``pivot + M (f0 - pivot)``, ``f0`` a
+        point of the level face (z = z_table), with downward normal
+        ``n = M e_z``, ``M = Rx(A) Rz(C)`` (:func:`verne_mb.model.table.table_pose`).
+        The tool tip U (paper Eq. 17 with R = Rx(alpha)) lies above it by
+        ``n . (f - U) = z_table - z_U - (n - e_z) . (U - pivot)``; this is
+        the last term, ``(n - e_z) . (U - pivot)``: exactly 0 on the level
+        table, so that the paper's Eq. 9a is read unchanged there.
+        """
+        n = len(self.state.pose)
+        if self.table_deg is None or self.params.table is None or not np.any(self.table_deg):
+            return np.zeros(n)
+        R, _ = table_pose(self.params, self.table_deg[:, 0], self.table_deg[:, 1])
+        d = R[:, :, 2] - np.array([0.0, 0.0, 1.0])
+        a, pose = self.alpha_rad, self.state.pose
+        U = np.c_[pose[:, 0], pose[:, 1] - self.d_pu_mm * np.sin(a), pose[:, 2] + self.d_pu_mm * np.cos(a)]
+        return np.einsum("ni,ni->n", d, U - np.asarray(self.params.table.pivot_mm))
 
 
 class Constraint(ABC):
@@ -201,36 +228,50 @@ class SliderLeg(Constraint):
         return np.minimum((-dx[:, :2]).min(axis=1), dx[:, 2:].min(axis=1))
 
 
-class Hood(Constraint):
+class _Clearance(Constraint):
+    """A clearance of the paper's section C: a height below a bound (z down), ``low < high``."""
+
+    model = "paper"
+    margin_unit = "mm"
+
+    @abstractmethod
+    def _sides(self, s: Situation) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high), (N,) each, mm: the rule holds where ``low < high``."""
+
+    def _fails(self, s):
+        low, high = self._sides(s)
+        return ~(low < high)
+
+
+class Hood(_Clearance):
     """Paper Eq. 9b: the platform's top below the hood."""
 
     name = "hood"
     meaning = "the platform's top below the hood's lower face (paper Eq. 9b): z_P > z_hood + l_p2 cos(alpha)"
-    model = "paper"
-    margin_unit = "mm"
 
-    def _fails(self, s):
-        return ~(s.z_mm > s.params.z_hood + s.params.l_p2 * np.cos(s.alpha_rad))
+    def _sides(self, s):
+        return s.params.z_hood + s.params.l_p2 * np.cos(s.alpha_rad), s.z_mm
 
     def margin(self, s):
         """Height (mm) of the platform's top centre below the hood: z_P - z_hood - l_p2 cos(alpha)."""
         return s.z_mm - s.params.z_hood - s.params.l_p2 * np.cos(s.alpha_rad)
 
 
-class Table(Constraint):
-    """Paper Eq. 9a: the tool tip above the table."""
+class Table(_Clearance):
+    """Paper Eq. 9a: the tool tip above the table's upper face, as the table stands at A, C."""
 
     name = "table"
-    meaning = "the tool tip above the table (paper Eq. 9a): z_P + d_pu cos(alpha) < z_table"
-    model = "paper"
-    margin_unit = "mm"
+    meaning = (
+        "the tool tip above the table's upper face as the table stands at A, C (paper Eq. 9a; level: "
+        "z_P + d_pu cos(alpha) < z_table)"
+    )
 
-    def _fails(self, s):
-        return ~(s.z_mm + s.d_pu_mm * np.cos(s.alpha_rad) < s.params.z_table)
+    def _sides(self, s):
+        return s.z_mm + s.d_pu_mm * np.cos(s.alpha_rad) + s.face_shift_mm, s.params.z_table
 
     def margin(self, s):
-        """Height (mm) of the tool tip above the table: z_table - z_P - d_pu cos(alpha)."""
-        return s.params.z_table - s.z_mm - s.d_pu_mm * np.cos(s.alpha_rad)
+        """Height (mm) of the tool tip above the face along its normal: z_table - z_P - d_pu cos(alpha), level."""
+        return s.params.z_table - s.z_mm - s.d_pu_mm * np.cos(s.alpha_rad) - s.face_shift_mm
 
 
 class Collision(Constraint):
@@ -242,11 +283,11 @@ class Collision(Constraint):
     margin_unit = "mm"
 
     def _fails(self, s):
-        return s.checker.collision_hits(s.state, s.tool_mm)
+        return s.checker.collision_hits(s.state, s.tool_mm, s.table_deg)
 
     def margin(self, s):
         """Smallest signed coal distance (mm) over the collision pairs; negative for penetration."""
-        return s.checker.min_distances(s.state, s.tool_mm)
+        return s.checker.min_distances(s.state, s.tool_mm, s.table_deg)
 
 
 #: Every constraint, in the order of every report.

@@ -127,13 +127,7 @@ def _bisect(work: _Work, start: np.ndarray, axis: np.ndarray, tool: np.ndarray, 
 
 def _take(state: BatchState, idx: np.ndarray) -> BatchState:
     """The samples ``idx`` of a solved batch, with the coal hits of its tool-free bodies if they are computed."""
-    arrays = {f.name: getattr(state, f.name) for f in dataclasses.fields(state) if f.name != "base_hits"}
-    sub = BatchState(**{k: v[idx] if isinstance(v, np.ndarray) else v for k, v in arrays.items()})
-    if state.base_hits is not None:  # one entry per closed sample
-        hits = np.zeros(len(state.closed), dtype=bool)
-        hits[state.closed] = state.base_hits
-        sub.base_hits = hits[idx][state.closed[idx]]
-    return sub
+    return state.take(idx)
 
 
 def _bisect_block(block: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
