@@ -172,3 +172,28 @@ def test_a_hundred_random_triples_settle_where_verne_mb_says(engines):
     machine, m, d = engines
     statuses = [compare(machine, m, d, r) for r in _triples(machine.params, 120, 11)]
     assert statuses.count("ok") >= 50 and statuses.count("unassemblable") >= 10
+
+
+def test_the_mjcf_turns_the_table_about_its_pivot(engines):
+    """The table's hinges, last in qpos and at 0 in the keyframe: A about x
+    limited to a_range, C about z unlimited (no c_range); with qpos at (A, C)
+    MuJoCo puts the table's box centre at pivot + Rx(A) Rz(C) (centre - pivot)
+    and turns it by Rx(A) Rz(C), both built here by hand."""
+    machine, m, d = engines
+    t = machine.params.table
+    A, C = m.jnt("table_A"), m.jnt("table_C")
+    assert A.type == C.type == mujoco.mjtJoint.mjJNT_HINGE and A.limited[0] and not C.limited[0]
+    assert np.degrees(A.range) == pytest.approx(t.a_range_deg, abs=1e-9)
+    assert (A.qposadr[0], C.qposadr[0]) == (m.nq - 2, m.nq - 1)
+    assert m.key("home").qpos[-2:].tolist() == [0.0, 0.0]
+    mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
+    mujoco.mj_kinematics(m, d)
+    level = d.geom("table").xpos.copy()
+    pivot = np.array(t.pivot_mm) * 1e-3
+    a, c = math.radians(25.0), math.radians(-70.0)
+    d.qpos[-2:] = a, c
+    mujoco.mj_kinematics(m, d)
+    Rx = np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
+    Rz = np.array([[math.cos(c), -math.sin(c), 0], [math.sin(c), math.cos(c), 0], [0, 0, 1]])
+    assert d.geom("table").xpos == pytest.approx(pivot + Rx @ Rz @ (level - pivot), abs=1e-12)
+    assert d.geom("table").xmat.reshape(3, 3) == pytest.approx(Rx @ Rz, abs=1e-12)

@@ -542,3 +542,20 @@ def test_a_turned_table_needs_a_table_and_good_angles(checker, nominal, machine)
         with pytest.raises(InputError) as err:
             checker.check((400.0, 420.0, 420.0), 0.0, "paper", table_deg=bad)
         assert err.value.parameter == "table_deg"
+
+
+def test_table_pose_is_the_rotation_about_the_pivot_built_by_hand(nominal):
+    """table_pose(A, C) maps a point of the level table to pivot + Rx(A) Rz(C)
+    (p - pivot) (the rotations written out here), exactly the identity at
+    A = C = 0, and per point for arrays of angles."""
+    from verne_mb.model.table import table_pose
+
+    pivot = np.array(nominal.table.pivot_mm)
+    point = np.array([420.0, -310.0, nominal.z_table])
+    angles = [(0.0, 0.0), (30.0, 0.0), (0.0, 90.0), (-30.0, 45.0), (90.0, -135.0), (12.5, 720.0)]
+    R, t = table_pose(nominal, [a for a, _ in angles], [c for _, c in angles])
+    for k, (a, c) in enumerate(angles):
+        M = _Rot("x", math.radians(a)) @ _Rot("z", math.radians(c))
+        assert R[k] @ point + t[k] == pytest.approx(pivot + M @ (point - pivot), abs=1e-9)
+    R0, t0 = table_pose(nominal, 0.0, 0.0)
+    assert np.array_equal(R0, np.eye(3)) and np.array_equal(t0, np.zeros(3))

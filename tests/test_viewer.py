@@ -239,3 +239,30 @@ def test_two_snapshots_of_one_pose_are_the_same_file(tmp_path):
     stable = rec._stable(obj)
     assert stable["object"]["object"]["geometry"] == stable["object"]["geometries"][0]["uuid"]
     assert stable["object"]["object"]["uuid"] != stable["object"]["object"]["geometry"]
+
+
+def _table_transform(snap) -> np.ndarray:
+    """The table node's last placement in the scene (4 x 4, machine frame, m)."""
+    cmds = [c for c in _page_commands(snap.html()) if c["type"] == "set_transform"]
+    return [np.array(c["matrix"]).reshape(4, 4).T for c in cmds if c["path"] == "/meshcat/verne/machine/table"][-1]
+
+
+def test_the_table_is_drawn_turned_as_it_stands(machine, nominal):
+    """machine_at with the table's angles draws the table's box moved about
+    the pivot by Rx(A) Rz(C) (built here by hand) from where the level table
+    is drawn; the rest of the machine does not move."""
+    a, c = np.radians(30.0), np.radians(45.0)
+    Rx = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    Rz = np.array([[np.cos(c), -np.sin(c), 0], [np.sin(c), np.cos(c), 0], [0, 0, 1]])
+    pivot = np.array(nominal.table.pivot_mm) * 1e-3
+    move = np.eye(4)
+    move[:3, :3], move[:3, 3] = Rx @ Rz, pivot - Rx @ Rz @ pivot
+    level = viewer.Snapshot(Checker(machine)).machine_at(RHO)
+    turned = viewer.Snapshot(Checker(machine)).machine_at(RHO, (30.0, 45.0))
+    assert _table_transform(turned) == pytest.approx(move @ _table_transform(level), abs=1e-12)
+    assert turned.verdict.table_deg == (30.0, 45.0)
+    hood = [
+        [np.array(c["matrix"]) for c in _page_commands(s.html()) if c.get("path") == "/meshcat/verne/machine/hood"]
+        for s in (level, turned)
+    ]
+    assert np.array_equal(hood[0][-1], hood[1][-1])

@@ -39,6 +39,7 @@ from meshcat.servers.tree import SceneTree, find_node, walk
 from verne_mb import files
 from verne_mb.kinematics import closure
 from verne_mb.model.params import RODS
+from verne_mb.model.table import table_angles
 from verne_mb.report import analysis
 from verne_mb.report.figures import BINDING_COLOURS
 from verne_mb.verdict import collision
@@ -237,18 +238,23 @@ class Snapshot:
         self._first = {}
         for k, body in enumerate(self.visual_bodies):
             self._first.setdefault(body, k)
+        self._table = [k for k, body in enumerate(self.visual_bodies) if body == "table"]
         self.verdict = None
 
     # -- the machine ------------------------------------------------------------
-    def machine_at(self, rho_mm) -> Snapshot:
-        """Draw the machine at sliders ``rho_mm`` (mm), judged by the coal verdict."""
-        v = self.checker.check(rho_mm, self.tool_mm, "coal")
+    def machine_at(self, rho_mm, table_deg=None) -> Snapshot:
+        """Draw the machine at sliders ``rho_mm`` (mm), judged by the coal verdict.
+
+        ``table_deg``: the table's (A, C), degrees, drawn turned (None: level).
+        """
+        v = self.checker.check(rho_mm, self.tool_mm, "coal", table_deg=table_deg)
         self.verdict = v
         if not v.computed:
             raise ValueError(f"the machine does not assemble at rho = {list(rho_mm)}: {v.fk.message}")
         m, gm = self.machine, self.visual
         gd = pin.GeometryData(gm)
         pin.updateGeometryPlacements(m.model, m.data, gm, gd, v.fk.q)
+        collision.turn_table(m, gd, self._table, v.table_deg)
         hit = {name for pair in v.collisions for name in pair}
         parts: dict[str, int] = {}
         for k, (obj, body) in enumerate(zip(gm.geometryObjects, self.visual_bodies)):
@@ -321,18 +327,25 @@ class Snapshot:
         return self
 
     # -- animation --------------------------------------------------------------------
-    def animate(self, rho_path, fps: int = 10) -> Snapshot:
-        """Play a path of slider triples (N, 3), mm, as a meshcat animation."""
+    def animate(self, rho_path, fps: int = 10, table_path=None) -> Snapshot:
+        """Play a path of slider triples (N, 3), mm, as a meshcat animation.
+
+        ``table_path``: the table's (A, C) at each frame, degrees, (N, 2) or
+        one pair; None: level.
+        """
         m, gm = self.machine, self.visual
         gd = pin.GeometryData(gm)
         anim = Animation(default_framerate=fps)
         q = None
-        for i, rho in enumerate(np.asarray(rho_path, dtype=float)):
+        rho_path = np.asarray(rho_path, dtype=float).reshape(-1, 3)
+        tables = table_angles(m.params, table_path, len(rho_path))
+        for i, rho in enumerate(rho_path):
             res = closure.solve(m, rho, q)
             if not res.ok:
                 raise ValueError(f"animation frame {i}: rho = {list(rho)} does not assemble ({res.status})")
             q = res.q
             pin.updateGeometryPlacements(m.model, m.data, gm, gd, q)
+            collision.turn_table(m, gd, self._table, tables[i])
             A, B = m.rod_endpoints(q)
             with anim.at_frame(self.vis, i) as frame:
                 for body, k in self._first.items():
@@ -399,6 +412,7 @@ def snapshot(
     animation_rho=None,
     out=None,
     infeasible: bool = False,
+    table_deg=None,
 ) -> Snapshot:
     """The machine at ``rho_mm`` (mm; default: the home pose), as a scene.
 
@@ -410,12 +424,13 @@ def snapshot(
         animation_rho: slider triples (N, 3), mm, played as an animation.
         out: the HTML file to write, if given.
         infeasible: also draw the infeasible samples of P.
+        table_deg: the table's angles (A, C), degrees; None: level.
     """
     checker = params_or_checker
     if not isinstance(checker, Checker):
         checker = Checker(closure.build(params_or_checker))
     snap = Snapshot(checker, tool_mm)
-    snap.machine_at(rho_mm if rho_mm is not None else checker.machine.params.home_rho)
+    snap.machine_at(rho_mm if rho_mm is not None else checker.machine.params.home_rho, table_deg)
     if workspace_dir is not None:
         snap.workspace(workspace_dir, infeasible=infeasible)
     if animation_rho is not None:

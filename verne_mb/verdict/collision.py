@@ -132,9 +132,8 @@ class CollisionModel:
     def _place(self, machine: Machine, q: np.ndarray, table_deg) -> None:
         """Place every object at ``q``, then the table's body at its angles (A, C), degrees."""
         pin.updateGeometryPlacements(machine.model, machine.data, self.geom_model, self.geom_data, q)
-        if self.table is not None and _tilted(table_deg):
-            R, t = table_pose(machine.params, *table_deg)
-            self.geom_data.oMg[self.table] = pin.SE3(R, t * _MM) * self.geom_data.oMg[self.table]
+        if self.table is not None:
+            turn_table(machine, self.geom_data, [self.table], table_deg)
 
     def colliding_pairs(self, machine: Machine, q: np.ndarray, table_deg=(0.0, 0.0)) -> list[tuple[str, str]]:
         """The (body, body) names of the pairs that intersect at ``q``, the table at ``table_deg`` (A, C), degrees."""
@@ -204,6 +203,22 @@ class CollisionModel:
             res,
         )
         return res.min_distance / _MM
+
+
+def turn_table(machine: Machine, geom_data: pin.GeometryData, objects, table_deg) -> None:
+    """Move the placed ``objects`` (geometry ids of the table's body) from the level table to ``table_deg``.
+
+    The placements in ``geom_data`` are those of the multibody model (the
+    table at A = C = 0); each is moved by the table's pose at (A, C),
+    degrees (:func:`verne_mb.model.table.table_pose`). Nothing moves on the
+    level table.
+    """
+    if not _tilted(table_deg):
+        return
+    R, t = table_pose(machine.params, *table_deg)
+    pose = pin.SE3(R, t * _MM)
+    for k in objects:
+        geom_data.oMg[k] = pose * geom_data.oMg[k]
 
 
 def _tilted(table_deg) -> bool:
