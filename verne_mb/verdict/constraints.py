@@ -211,25 +211,8 @@ class GLKPlatform(_GLK):
     joints = slice(6, 12)
 
 
-class SliderLeg(Constraint):
-    """Paper Eq. 7: rods of leg I lean toward -x, rods of legs II, III toward +x."""
-
-    name = "slider_leg"
-    meaning = "no rod crosses its slider (paper Eq. 7): x_B - x_A < 0 for rods 11, 12, > 0 for 21 ... 32"
-    model = "paper"
-    margin_unit = "mm"
-
-    def _fails(self, s):
-        return ~(self.margin(s) > 0.0)
-
-    def margin(self, s):
-        """The smallest lean (mm) of a rod toward its allowed side: -dx for rods 11, 12, dx for the others."""
-        dx = s.rod_dx_mm
-        return np.minimum((-dx[:, :2]).min(axis=1), dx[:, 2:].min(axis=1))
-
-
 class _Clearance(Constraint):
-    """A clearance of the paper's section C: a height below a bound (z down), ``low < high``."""
+    """A rule of the paper's interference model (its section C): a length below a bound, ``low < high`` (mm)."""
 
     model = "paper"
     margin_unit = "mm"
@@ -241,6 +224,21 @@ class _Clearance(Constraint):
     def _fails(self, s):
         low, high = self._sides(s)
         return ~(low < high)
+
+
+class SliderLeg(_Clearance):
+    """Paper Eq. 7: rods of leg I lean toward -x, rods of legs II, III toward +x."""
+
+    name = "slider_leg"
+    meaning = "no rod crosses its slider (paper Eq. 7): x_B - x_A < 0 for rods 11, 12, > 0 for 21 ... 32"
+
+    def _sides(self, s):
+        return 0.0, self.margin(s)
+
+    def margin(self, s):
+        """The smallest lean (mm) of a rod toward its allowed side: -dx for rods 11, 12, dx for the others."""
+        dx = s.rod_dx_mm
+        return np.minimum((-dx[:, :2]).min(axis=1), dx[:, 2:].min(axis=1))
 
 
 class Hood(_Clearance):
