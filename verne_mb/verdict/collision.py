@@ -183,9 +183,16 @@ class CollisionModel:
         level = ~turned
         if level.any():
             out[level] = pin.computeCollisionsInParallel(1, self.pool, np.ascontiguousarray(Q[level].T), False)
-        for n in np.flatnonzero(turned):
-            self._place(machine, Q[n], ac[n])
-            out[n] = pin.computeCollisions(self.geom_model, self.geom_data, True)
+        if turned.any():
+            rows = np.flatnonzero(turned)
+            R, t = table_pose(machine.params, ac[rows, 0], ac[rows, 1])  # every pose at once
+            gm, gd, k = self.geom_model, self.geom_data, self.table
+            pin.updateGeometryPlacements(machine.model, machine.data, gm, gd, Q[rows[0]])
+            level_table = pin.SE3(gd.oMg[k])  # the level table's placement: it hangs on no moving joint
+            for n, Rn, tn in zip(rows, R, t * _MM):
+                pin.updateGeometryPlacements(machine.model, machine.data, gm, gd, Q[n])
+                gd.oMg[k] = pin.SE3(Rn, tn) * level_table
+                out[n] = pin.computeCollisions(gm, gd, True)
         return out
 
     def distance(self, machine: Machine, q: np.ndarray, a: str, b: str, table_deg=(0.0, 0.0)) -> float:
@@ -276,4 +283,6 @@ def build(machine: Machine, tool_mm: float, only_with: str | None = None) -> Col
     for pool_data in pool.getGeometryDatas():
         _robust_requests(pool_data)
     table = gm.getGeometryId("table") if "table" in by_body else None
+    if table is not None and gm.geometryObjects[table].parentJoint != 0:  # the batched checks rely on it
+        raise ModelBuildError("the table's body must hang on no moving joint of the multibody model")
     return CollisionModel(float(tool_mm), gm, gd, pairs, pool, table)
