@@ -172,13 +172,13 @@ def test_report_json_holds_every_table_of_the_page(report_dir):
 
 def test_every_number_of_the_model_file_has_a_meaning_and_a_unit():
     """Every top-level number (or list of numbers) of the nominal model file is in the symbol table,
-    as a length or an angle (the file is in mm and degrees)."""
+    as a length or an angle (the file is in mm and degrees), or a speed of them (the drives' limits)."""
     raw = tomllib.loads(params.NOMINAL_MODEL.read_text(encoding="utf-8"))
     scalars = [k for k, v in raw.items() if isinstance(v, int | float | list)]
     assert {"d1", "L1", "rho_max", "z_table", "tool_lengths"} <= set(scalars)
     for k in scalars:
         sym = symbols.describe(k)
-        assert sym.unit in ("mm", "deg") and sym.meaning, k
+        assert sym.unit in ("mm", "deg", "mm/s", "mm/min") and sym.meaning, k
 
 
 def test_page_is_self_contained(report_dir):

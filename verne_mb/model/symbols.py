@@ -51,6 +51,8 @@ SYMBOLS: dict[str, Symbol] = {
     "rho_min": Symbol("lowest value of every slider height rho_i (start of the stroke)", "mm"),
     "rho_max": Symbol("highest value of every slider height rho_i (end of the stroke)", "mm"),
     "rho_i": Symbol("height z of slider i (i = 1, 2, 3), that is of its base joint centres", "mm"),
+    "slider_speed_max": Symbol("largest speed of every slider along its guideway (designed value)", "mm/s"),
+    "rapid_feed": Symbol("speed of the tool tip in a rapid move (G0) of a part program (designed value)", "mm/min"),
     # -- interference --------------------------------------------------------------------
     "z_hood": Symbol("z of the hood's lower face; the platform's top must stay below it", "mm"),
     "l_p1": Symbol("length of the spindle nose below P, along the platform's z axis", "mm"),
