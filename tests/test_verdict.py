@@ -559,3 +559,23 @@ def test_table_pose_is_the_rotation_about_the_pivot_built_by_hand(nominal):
         assert R[k] @ point + t[k] == pytest.approx(pivot + M @ (point - pivot), abs=1e-9)
     R0, t0 = table_pose(nominal, 0.0, 0.0)
     assert np.array_equal(R0, np.eye(3)) and np.array_equal(t0, np.zeros(3))
+
+
+def test_a_batch_taken_apart_keeps_the_level_tables_hits_and_recomputes_a_turned_ones(checker, nominal):
+    """BatchState.take keeps the cached coal hits of the level table for the
+    samples taken; those of a turned table (keyed by the whole batch's
+    angles) are left out, so a permuted batch judged at the same rows of
+    angles is judged afresh, never with another sample's hits."""
+    rho = np.array([_low_pose(nominal, y, c) for y, c in ((-150.0, 60.0), (150.0, 40.0), (-200.0, 20.0))])
+    ac = np.array([[30.0, 0.0], [0.0, 0.0], [-30.0, 0.0]])
+    state = solve_batch(checker, rho)
+    hits = checker.collision_hits(state, TOOL, ac)
+    checker.collision_hits(state, TOOL)
+    flipped = state.take(np.array([2, 1, 0]))
+    assert list(flipped.memo) == [("base_hits", None)]
+    again = checker.collision_hits(flipped, TOOL, ac)  # the same rows of angles, other samples
+    expected = [
+        bool(checker.check(tuple(rho[n]), TOOL, "coal", table_deg=tuple(ac[k])).collisions)
+        for k, n in enumerate((2, 1, 0))
+    ]
+    assert again.tolist() == expected and hits[0] and not hits[2]

@@ -60,9 +60,11 @@ class BatchState:
         inside: (N, 12) within the GLK limit; serial_margin: (N,) degrees.
         reason: (N,) why a sample is ``unassemblable``: codes of
             :class:`verne_mb.kinematics.status.Reason` (0 otherwise).
-        memo: a cache of what the verdicts derive from the batch and reuse
-            (the coal hits of the tool-free bodies, per table angle, (N,)
-            each), filled on first use; not part of the result.
+        memo: a cache of what the verdicts derive from the batch and reuse,
+            filled on first use, not part of the result: the coal hits of the
+            tool-free bodies, (N,), keyed ``("base_hits", None)`` on the
+            level table and ``("base_hits", bytes of the (N, 2) angles)``
+            on a turned one.
     """
 
     rho: np.ndarray
@@ -82,9 +84,13 @@ class BatchState:
     memo: dict = field(default_factory=dict, repr=False, compare=False)
 
     def take(self, idx: np.ndarray) -> BatchState:
-        """The samples ``idx`` (indices or a mask) of the batch, with what the memo holds of them."""
+        """The samples ``idx`` (indices or a mask) of the batch, with what the memo holds of them on the level table.
+
+        The entries of a turned table are keyed by the whole batch's angles,
+        which the samples taken no longer match: they are left out.
+        """
         arrays = {f.name: getattr(self, f.name)[idx] for f in fields(self) if f.name != "memo"}
-        return BatchState(**arrays, memo={k: v[idx] for k, v in self.memo.items()})
+        return BatchState(**arrays, memo={k: v[idx] for k, v in self.memo.items() if k[1] is None})
 
 
 @dataclass(frozen=True)
