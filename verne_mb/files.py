@@ -204,3 +204,25 @@ def prepare_directory(directory: str | Path, parameter: str = "out_dir") -> Path
     if not os.access(directory, os.W_OK | os.X_OK):
         raise InputError(f"{directory} is not writable", parameter=parameter, value=str(directory))
     return directory
+
+
+@contextlib.contextmanager
+def streamed_text(path: str | Path) -> Iterator[io.TextIOBase]:
+    """A text file written as it goes, atomically: under its temporary name, moved onto ``path`` when complete.
+
+    For outputs too long to hold whole (a program's points): the caller
+    writes (appends) to the file yielded; a run that stops early (an error,
+    Ctrl-C) leaves no file at ``path`` and no temporary file.
+    """
+    path = Path(path)
+    tmp = _temporary(path)
+    try:
+        with open(tmp, "w", encoding="utf-8", newline="") as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise

@@ -41,6 +41,7 @@ COMMANDS = (
         "manufacturing tolerances: linear study over the workspace, worst case, synthesis, exact Monte Carlo",
     ),
     ("calibrate", "kinematic calibration: plan, fit, simulate (laser-tracker measurements)"),
+    ("program", "a part program (G-code) checked on the machine: first failure, slider speeds, tool-tip error"),
     ("build-model", "generate the URDF, closures and MuJoCo model from the model file"),
 )
 
@@ -80,6 +81,10 @@ FLAGS = {
     "candidates": "--candidates",
     "frame": "--frame",
     "scale": "--scale",
+    "setup": "--setup",
+    "controller": "--controller",
+    "chord_mm": "--chord",
+    "program_file": "FILE",
 }
 
 

@@ -1,0 +1,250 @@
+"""The check of a part program's points: the controller's strokes, the machine's verdict, the speeds.
+
+At every interpolated point (:mod:`verne_mb.program.path`) of a block:
+
+1. the **controller** (its own model: ``--controller``) computes the strokes
+   that put its tool tip U = P + R (0, 0, l_p1 + l_u) at the programmed
+   point of the machine frame: the closed form
+   (:func:`verne_mb.kinematics.analytic.ik_of_tool_tip`) on an ideal model,
+   the vectorised inverse kinematics of the machine as built
+   (:func:`verne_mb.kinematics.inverse.strokes_of_many_points`, seeded by the
+   closed form) on one as built; where it finds none, the point is
+   ``unreachable``;
+2. the **machine** (``--model``) is solved at those strokes on the multibody
+   model and judged by the full verdict
+   (:meth:`verne_mb.verdict.checker.Checker.check_batch`, with the table's
+   angles); the position error is |actual tool tip - programmed| (mm,
+   machine frame), 0 by definition when machine and controller are one model;
+3. the **speeds** come from the feed: t is proportional to time over a
+   block (:mod:`verne_mb.program.path`), so each slider's speed is
+   |d rho_i / dt| / T with T the block's duration (its program-frame length
+   over the feed; a table-only move: its turn sqrt(dA^2 + dC^2) over the feed
+   in degrees per minute), and the table's is max(|dA|, |dC|) / T. A G0 (and
+   G28) moves at ``rapid_feed``, slowed so that no slider and no table axis
+   exceeds its limit: it never fails on speed.
+
+At one point the first failing of :data:`ORDER_BEFORE`, the verdict's own
+order, then :data:`ORDER_AFTER` is named. Units: mm, mm/s, degrees, seconds.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from verne_mb.exceptions import InputError
+from verne_mb.kinematics import analytic, closure, distance_equations, inverse
+from verne_mb.program.path import BlockPath
+from verne_mb.verdict.checker import Checker
+
+#: The program's constraints named before the verdict's at one point, in their order.
+ORDER_BEFORE = ("table_range", "unreachable")
+#: The program's constraints named after the verdict's.
+ORDER_AFTER = ("table_speed", "slider_speed")
+#: The motions that move at the rapid feed, slowed to every speed limit.
+RAPID = ("G0", "G28")
+#: What each program constraint means (docs, page).
+MEANINGS = {
+    "table_range": "the table's A (or C) outside its range",
+    "unreachable": "the controller's inverse kinematics finds no strokes that put the tool tip there",
+    "table_speed": "a table axis faster than the table's speed_max at the programmed feed",
+    "slider_speed": "a slider faster than slider_speed_max at the programmed feed",
+}
+
+
+@dataclass(frozen=True)
+class Limits:
+    """The model's speed limits and table (mm/s, mm/min, deg, deg/s, mm)."""
+
+    slider_speed_max: float
+    rapid_feed: float
+    pivot_mm: np.ndarray
+    a_range_deg: tuple[float, float]
+    c_range_deg: tuple[float, float] | None
+    table_speed_max: float
+
+
+def limits_of(p) -> Limits:
+    """The program keys of model ``p``.
+
+    Raises:
+        InputError: (naming ``--model``) a key the check needs is not in the model file.
+    """
+    for key in ("slider_speed_max", "rapid_feed", "table"):
+        if getattr(p, key, None) is None:
+            raise InputError(
+                f"the model file gives no '{key}', which checking a program needs (see docs/model.md)",
+                parameter="p",
+                value=key,
+            )
+    t = p.table
+    return Limits(
+        float(p.slider_speed_max),
+        float(p.rapid_feed),
+        np.asarray(t.pivot_mm, dtype=float),
+        tuple(t.a_range_deg),
+        None if t.c_range_deg is None else tuple(t.c_range_deg),
+        float(t.speed_max_deg_s),
+    )
+
+
+@dataclass
+class PointResults:
+    """What the check found at the n points of one block.
+
+    Attributes:
+        rho_mm: (n, 3) the controller's strokes (NaN: unreachable).
+        tool_tip_mm: (n, 3) the machine's actual tool tip, machine frame (NaN where not assembled).
+        error_mm: (n,) |actual - programmed| tool tip, mm (NaN where not assembled).
+        slider_speed_mm_s: (n, 3) |d rho_i / dt|, mm/s. status: (n,) "ok" or the constraint named there.
+        duration_s: the block's duration. feed_limit: the largest feed keeping every speed limit
+            (mm/min, a table-only move deg/min; None: no limit reached, or a dwell).
+    """
+
+    rho_mm: np.ndarray
+    tool_tip_mm: np.ndarray
+    error_mm: np.ndarray
+    slider_speed_mm_s: np.ndarray
+    status: np.ndarray
+    duration_s: float
+    feed_limit: float | None
+
+
+def _accepts(method, name: str) -> bool:
+    try:
+        return name in inspect.signature(method).parameters
+    except (TypeError, ValueError):
+        return False
+
+
+class ProgramChecker:
+    """Checks the points of blocks on a machine driven by a controller (two models, perhaps one).
+
+    Args:
+        machine_params: the machine (``--model``). controller_params: the controller's model
+            (``--controller``; None: the machine's own).
+        tool_mm: tool length l_u, mm. collisions: ``"coal"`` or ``"paper"``.
+    """
+
+    def __init__(self, machine_params, controller_params=None, tool_mm: float = 0.0, collisions: str = "coal"):
+        self.machine = closure.build(machine_params)
+        self.checker = Checker(self.machine)
+        self.controller = machine_params if controller_params is None else controller_params
+        self.same_model = controller_params is None or controller_params == machine_params
+        self.limits = limits_of(machine_params)
+        self.tool_mm = float(tool_mm)
+        self.collisions = collisions
+        self.d_pu_mm = self.controller.l_p1 + self.tool_mm
+        self._table_kw = _accepts(self.checker.check_batch, "table_deg")
+
+    def home_tool_tip(self) -> np.ndarray:
+        """The controller's tool tip (3,), mm, machine frame, at the model's home strokes."""
+        rho = np.asarray(self.controller.home_rho, dtype=float).reshape(1, 3)
+        if self.controller.deviated:
+            pose, _ = distance_equations.solve_pose(rho, self.controller)
+            R = closure.matrices_from_rpy_deg(pose[:, 3:])
+            return pose[0, :3] + R[0, :, 2] * self.d_pu_mm
+        X, _ = analytic.fk(rho, self.controller)
+        return np.array(analytic.tool_tip(X[0, 0], X[0, 1], X[0, 2], X[0, 3], self.d_pu_mm), dtype=float)
+
+    def strokes(self, points_mm) -> tuple[np.ndarray, np.ndarray]:
+        """The controller's strokes (N, 3) of tool-tip points (N, 3), machine frame, and where it found them."""
+        return inverse.strokes_of_many_points(self.controller, points_mm, self.d_pu_mm)
+
+    def verdict(self, rho_mm, ac_deg):
+        """The machine's verdict at strokes (N, 3) with the table at (N, 2) degrees."""
+        if self._table_kw:
+            return self.checker.check_batch(rho_mm, self.tool_mm, self.collisions, table_deg=ac_deg)
+        return self.checker.check_batch(rho_mm, self.tool_mm, self.collisions)
+
+    def check(self, paths: list[BlockPath]) -> list[PointResults]:
+        """The results of many blocks' points, computed in one batch."""
+        U = np.concatenate([p.machine_mm for p in paths])
+        both = np.concatenate([np.concatenate([p.machine_minus_mm, p.machine_plus_mm]) for p in paths])
+        rho, ok = self.strokes(np.concatenate([U, both]))
+        rho_pt, ok_pt = rho[: len(U)], ok[: len(U)]
+        ac = np.concatenate([p.ac_deg for p in paths])
+        bad, names, tip = self._judged(rho_pt, ok_pt, ac)
+        err = np.linalg.norm(tip - U, axis=1) if not self.same_model else np.where(np.isfinite(tip[:, 0]), 0.0, np.nan)
+        out, at, at2 = [], 0, len(U)
+        for p in paths:
+            n = len(p)
+            sl = slice(at, at + n)
+            rm, rp = rho[at2 : at2 + n], rho[at2 + n : at2 + 2 * n]
+            out.append(self._block(p, rho_pt[sl], rm, rp, bad[sl], names, tip[sl], err[sl]))
+            at, at2 = at + n, at2 + 2 * n
+        return out
+
+    def _judged(self, rho, ok, ac) -> tuple[np.ndarray, tuple[str, ...], np.ndarray]:
+        """(N, K) failures of every constraint but the speeds, their names, and the actual tool tips (N, 3)."""
+        lim = self.limits
+        N = len(rho)
+        out_a = (ac[:, 0] < lim.a_range_deg[0]) | (ac[:, 0] > lim.a_range_deg[1])
+        if lim.c_range_deg is not None:
+            out_a |= (ac[:, 1] < lim.c_range_deg[0]) | (ac[:, 1] > lim.c_range_deg[1])
+        tip = np.full((N, 3), np.nan)
+        idx = np.flatnonzero(ok)
+        bv = self.verdict(rho[idx], ac[idx]) if len(idx) else None
+        vnames = bv.names if bv is not None else self._names()
+        verdict_bad = np.zeros((N, len(vnames)), dtype=bool)
+        if bv is not None:
+            verdict_bad[idx] = bv.violated
+            tip[idx] = bv.tool_tip
+        bad = np.column_stack([out_a, ~ok, verdict_bad])
+        return bad, ORDER_BEFORE + tuple(vnames), tip
+
+    def _names(self) -> tuple[str, ...]:
+        from verne_mb.verdict.constraints import constraint_names
+
+        return constraint_names(self.collisions)
+
+    def _block(self, p: BlockPath, rho, rho_m, rho_p, bad, names, tip, err) -> PointResults:
+        """One block's results from its points' strokes, failures and tool tips."""
+        dt = p.t_plus - p.t_minus
+        with np.errstate(invalid="ignore", divide="ignore"):
+            drho = np.abs(rho_p - rho_m) / np.where(dt > 0, dt, np.nan)[:, None]  # mm per unit t
+        drho = np.where(np.isfinite(drho), drho, 0.0)
+        dac = np.abs(p.dac_dt_deg).max()  # deg per unit t
+        T, limit = self._duration(p, float(drho.max(initial=0.0)), float(dac))
+        speed = drho / T if T > 0 else np.zeros_like(drho)
+        table_speed = dac / T if T > 0 else 0.0
+        rapid = p.block.motion in RAPID
+        lim = self.limits
+        over_table = np.full(len(p), not rapid and table_speed > lim.table_speed_max * (1 + 1e-12))
+        over_slider = ~rapid & (speed.max(axis=1) > lim.slider_speed_max * (1 + 1e-12))
+        full = np.column_stack([bad, over_table, over_slider])
+        all_names = np.array(names + ORDER_AFTER + ("ok",))
+        first = np.where(full.any(axis=1), full.argmax(axis=1), full.shape[1])
+        return PointResults(rho, tip, err, speed, all_names[first], T, limit)
+
+    def _duration(self, p: BlockPath, drho_max: float, dac_max: float) -> tuple[float, float | None]:
+        """The block's duration (s) and its feed limit (mm/min; deg/min for a table-only move)."""
+        lim, b = self.limits, p.block
+        if b.motion == "G4":
+            return float(b.dwell_s or 0.0), None
+        by_length = p.length_mm > 0.0
+        amount = p.length_mm if by_length else p.turn_deg  # mm, or degrees of a table-only move
+        if amount == 0.0:
+            return 0.0, None
+        # the shortest duration every limit allows (s) and the feed that reaches it
+        t_min = max(drho_max / lim.slider_speed_max, dac_max / lim.table_speed_max)
+        feed_limit = amount * 60.0 / t_min if t_min > 0.0 else None
+        if b.motion in RAPID:
+            rapid = amount / (lim.rapid_feed / 60.0) if by_length else amount / lim.table_speed_max
+            return max(rapid, t_min), feed_limit
+        return amount / (b.feed_mm_min / 60.0), feed_limit
+
+
+def first_failure(results: PointResults) -> int | None:
+    """Index of the block's first failing point, or None."""
+    bad = np.flatnonzero(results.status != "ok")
+    return int(bad[0]) if len(bad) else None
+
+
+def finite_or_none(x: float) -> float | None:
+    """A float, or None where not finite (JSON)."""
+    x = float(x)
+    return x if math.isfinite(x) else None

@@ -1,0 +1,184 @@
+"""The page of a checked program, ``index.html``: the machine following the path, the speeds, the error.
+
+One self-contained file (meshcat's script and the figures inlined, no
+network), like the snapshots of :mod:`verne_mb.report.viewer`: the machine
+animated along the program, the tool tip's path as points coloured by their
+status (green where every constraint holds, each failing constraint its own
+colour) with the first failure marked by a red sphere, and two figures (also
+written beside the page as PNG files): the sliders' speeds against their
+limit and the tool tip's position error, both along the program's
+machine-frame path length.
+
+The page keeps a bounded summary of the points (:class:`Recorder`): at most
+:data:`MAX_POINTS`, neighbours merged by pairs as the program grows (speeds
+and errors by their maximum, so no peak is lost; a status by its first
+failure). Units: mm, mm/s.
+"""
+
+from __future__ import annotations
+
+import base64
+import html as _html
+from pathlib import Path
+
+import numpy as np
+
+from verne_mb import figures
+
+#: Most points the page keeps (the plots' resolution).
+MAX_POINTS = 4000
+#: Most frames of the animation.
+MAX_FRAMES = 150
+#: Colours of the statuses on the path (RGB in [0, 1]); a constraint not listed is drawn in orange.
+STATUS_COLOURS = {
+    "ok": (0.17, 0.63, 0.17),
+    "slider_speed": (0.85, 0.65, 0.13),
+    "table_speed": (0.74, 0.74, 0.13),
+    "unreachable": (0.5, 0.0, 0.5),
+    "table_range": (0.55, 0.34, 0.29),
+    "collision": (0.84, 0.15, 0.16),
+}
+_OTHER = (1.0, 0.5, 0.05)
+
+
+class Recorder:
+    """The points of a program as the page needs them, bounded by :data:`MAX_POINTS` (see the module docstring)."""
+
+    def __init__(self, max_points: int = MAX_POINTS):
+        self.max_points = max_points
+        self.s0 = 0.0
+        self.cols: dict[str, list[np.ndarray]] = {k: [] for k in ("s", "xyz", "rho", "speed", "error", "status")}
+        self.n = 0
+
+    def add(self, rec) -> None:
+        """Keep one block's points (machine-frame path length counted along the whole program)."""
+        p, r = rec.path, rec.result
+        self.cols["s"].append(self.s0 + p.s_mm)
+        self.s0 += float(p.s_mm[-1])
+        self.cols["xyz"].append(p.machine_mm)
+        self.cols["rho"].append(r.rho_mm)
+        self.cols["speed"].append(r.slider_speed_mm_s)
+        self.cols["error"].append(r.error_mm)
+        self.cols["status"].append(np.asarray(r.status, dtype=object))
+        self.n += len(p)
+        while self.n > 2 * self.max_points:
+            self._halve()
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The kept points, one array per column."""
+        return {k: np.concatenate(v) if v else np.zeros(0) for k, v in self.cols.items()}
+
+    def _halve(self) -> None:
+        a = self.arrays()
+        n = len(a["s"]) // 2 * 2
+        pair = lambda x: x[:n].reshape((n // 2, 2) + x.shape[1:])  # noqa: E731
+        st = pair(a["status"])
+        merged = {
+            "s": pair(a["s"])[:, 0],
+            "xyz": pair(a["xyz"])[:, 0],
+            "rho": pair(a["rho"])[:, 0],
+            "speed": np.nanmax(pair(a["speed"]), axis=1),
+            "error": np.fmax(pair(a["error"])[:, 0], pair(a["error"])[:, 1]),
+            "status": np.where(st[:, 0] != "ok", st[:, 0], st[:, 1]),
+        }
+        for k in merged:
+            rest = a[k][n:]
+            self.cols[k] = [merged[k], rest] if len(rest) else [merged[k]]
+        self.n = sum(len(x) for x in self.cols["s"])
+
+    def write(self, path: Path, program, summary, args) -> Path:
+        """Write ``index.html`` (and the two PNG figures beside it)."""
+        path = Path(path)
+        a = self.arrays()
+        lim = program.checker.limits
+        speed_png = _speed_figure(a, lim.slider_speed_max, path.parent / "slider_speeds.png")
+        error_png = _error_figure(a, path.parent / "position_error.png")
+        scene = _scene(program, a, summary)
+        legend = _legend(summary, args, [speed_png, error_png])
+        from verne_mb import files
+
+        return files.write_text(path, scene.recorder.html(f"verne_mb: {_html.escape(str(args.file))}", legend))
+
+
+def _speed_figure(a, limit: float, path: Path) -> Path:
+    plt = figures.pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 2.6))
+    for i in range(3):
+        ax.plot(a["s"], a["speed"][:, i] if len(a["s"]) else [], lw=0.8, label=f"slider {i + 1}")
+    ax.axhline(limit, color="k", ls="--", lw=0.8, label="slider_speed_max")
+    ax.set_xlabel("path length along the program (machine frame), mm")
+    ax.set_ylabel("slider speed, mm/s")
+    ax.legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    return figures.save(fig, path, 90)
+
+
+def _error_figure(a, path: Path) -> Path:
+    plt = figures.pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 2.6))
+    ax.plot(a["s"], a["error"] * 1e3, lw=0.8, color="C3")
+    ax.set_xlabel("path length along the program (machine frame), mm")
+    ax.set_ylabel("|tool tip - programmed|, um")
+    fig.tight_layout()
+    return figures.save(fig, path, 90)
+
+
+def _legend(summary, args, pngs) -> str:
+    e = _html.escape
+    swatches = "".join(
+        f'<span style="background: rgb({int(255 * r)},{int(255 * g)},{int(255 * b)})"></span>{e(k)}'
+        for k, (r, g, b) in STATUS_COLOURS.items()
+    )
+    first = ""
+    if summary.first is not None:
+        f = summary.first.failure_dict()
+        first = (
+            f"<br>first failure (red sphere): line {f['line']}, {e(f['constraint'])} at s = {f['s_mm']:.3f} mm: "
+            f"<code>{e(summary.first.block.text.strip())}</code>"
+        )
+    imgs = "".join(
+        f'<br><img style="width: 100%" alt="{e(p.stem)}" src="data:image/png;base64,'
+        f'{base64.b64encode(p.read_bytes()).decode("ascii")}">'
+        for p in pngs
+    )
+    return (
+        f"<b>{e(str(args.file))}</b>: {e(summary.status)}, {summary.blocks} blocks, {summary.points} points, "
+        f"max slider speed {summary.max_slider_speed_mm_s:.1f} mm/s, max tool-tip error "
+        f"{summary.max_position_error_mm * 1e3:.3g} um{first}<br>{swatches}{imgs}"
+    )
+
+
+def _scene(program, a, summary):
+    """The meshcat scene: the machine animated along the path, the path coloured by status, the failure marked."""
+    import meshcat.geometry as mg
+    import meshcat.transformations as mtf
+
+    from verne_mb.report.viewer import Snapshot
+
+    snap = Snapshot(program.checker.checker, program.checker.tool_mm)
+    frames = _frames(a)
+    if len(frames):
+        snap.machine_at(frames[0])
+        if len(frames) > 1:
+            try:
+                snap.animate(frames, fps=10)
+            except ValueError:  # a frame the full solve does not assemble: the still machine only
+                pass
+    if len(a["s"]):
+        colours = np.array([STATUS_COLOURS.get(s, _OTHER) for s in a["status"]])
+        snap.root["program"]["path"].set_object(mg.PointCloud((a["xyz"] * 1e-3).T, colours.T, size=0.004))
+    if summary.first is not None:
+        k = summary.first.first_failure
+        node = snap.root["program"]["first_failure"]
+        node.set_object(mg.Sphere(0.01), mg.MeshLambertMaterial(color=0xE02020))
+        node.set_transform(mtf.translation_matrix(summary.first.path.machine_mm[k] * 1e-3))
+    return snap
+
+
+def _frames(a) -> np.ndarray:
+    """At most :data:`MAX_FRAMES` strokes (k, 3) along the path where the machine assembles."""
+    good = np.isin(a["status"], ["ok", "slider_speed", "table_speed", "table_range", "collision"])
+    rho = a["rho"][good & np.all(np.isfinite(a["rho"]), axis=1)] if len(a["s"]) else np.zeros((0, 3))
+    if len(rho) > MAX_FRAMES:
+        rho = rho[np.linspace(0, len(rho) - 1, MAX_FRAMES).round().astype(int)]
+    return rho

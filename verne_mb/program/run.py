@@ -1,0 +1,228 @@
+"""A part program streamed through the check: blocks in, one record per block out, in bounded memory.
+
+The blocks (:func:`verne_mb.program.gcode.parse`) are interpolated
+(:mod:`verne_mb.program.path`) and gathered into chunks of a few thousand
+points, each checked in one batch (:class:`verne_mb.program.check.ProgramChecker`);
+a record per block (:class:`BlockRecord`) comes out in program order as soon
+as its chunk is checked, so a program of any length holds at most one chunk
+(or its longest block) in memory. :class:`Summary` adds the records up.
+
+The program starts at the controller's tool tip at the model's home strokes
+with the table at A = C = 0 (the setup's ``[start]`` may say otherwise).
+G28's home is that same home tool tip; G53's words are the tool tip's
+coordinates in the machine frame (mm, z down), an axis not given keeping its
+machine-frame coordinate, the table as it stands.
+
+Units: mm, degrees, seconds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import itertools
+import math
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from verne_mb.program import frames
+from verne_mb.program.check import PointResults, ProgramChecker, finite_or_none, first_failure
+from verne_mb.program.path import BlockPath, Frame, dwell_path, interpolate
+
+#: Points gathered before a batch is checked.
+CHUNK_POINTS = 4000
+
+
+@dataclass
+class BlockRecord:
+    """One block with its points and what the check found there."""
+
+    block: object
+    path: BlockPath
+    result: PointResults
+
+    @property
+    def first_failure(self) -> int | None:
+        """Index of the first failing point, or None."""
+        return first_failure(self.result)
+
+    @property
+    def status(self) -> str:
+        """``ok`` or the constraint named at the first failing point."""
+        k = self.first_failure
+        return "ok" if k is None else str(self.result.status[k])
+
+    def as_dict(self) -> dict:
+        """The block's JSON object (``verne-mb program --json``'s ``blocks``)."""
+        b, r = self.block, self.result
+        err = r.error_mm
+        speed = r.slider_speed_mm_s
+        return {
+            "line": int(b.line),
+            "n": None if b.n is None else int(b.n),
+            "motion": b.motion,
+            "end_program_mm": [float(v) for v in self.path.program_mm[-1]],
+            "end_machine_mm": [float(v) for v in self.path.machine_mm[-1]],
+            "table_deg": [float(v) for v in self.path.ac_deg[-1]],
+            "points": len(self.path),
+            "status": self.status,
+            "max_slider_speed_mm_s": float(speed.max(initial=0.0)),
+            "end_position_error_mm": finite_or_none(err[-1]),
+            "max_position_error_mm": finite_or_none(np.nanmax(err)) if np.isfinite(err).any() else None,
+            "feed_limit_mm_min": None if r.feed_limit is None else finite_or_none(r.feed_limit),
+        }
+
+    def failure_dict(self) -> dict | None:
+        """The JSON ``first_failure`` object of this block (None when it passes)."""
+        k = self.first_failure
+        if k is None:
+            return None
+        b = self.block
+        return {
+            "line": int(b.line),
+            "n": None if b.n is None else int(b.n),
+            "constraint": self.status,
+            "program_mm": [float(v) for v in self.path.program_mm[k]],
+            "point_mm": [float(v) for v in self.path.machine_mm[k]],
+            "s_mm": float(self.path.s_mm[k]),
+        }
+
+
+@dataclass
+class Summary:
+    """The program's totals, added up record by record."""
+
+    blocks: int = 0
+    points: int = 0
+    failing_blocks: int = 0
+    max_slider_speed_mm_s: float = 0.0
+    max_position_error_mm: float = 0.0
+    machining_time_s: float = 0.0
+    first: BlockRecord | None = None
+    counts: dict[str, int] = field(default_factory=dict)
+
+    def add(self, rec: BlockRecord) -> None:
+        """Count one block's record."""
+        self.blocks += 1
+        self.points += len(rec.path)
+        self.machining_time_s += rec.result.duration_s
+        self.max_slider_speed_mm_s = max(self.max_slider_speed_mm_s, float(rec.result.slider_speed_mm_s.max()))
+        err = rec.result.error_mm
+        if np.isfinite(err).any():
+            self.max_position_error_mm = max(self.max_position_error_mm, float(np.nanmax(err)))
+        status = rec.status
+        if status != "ok":
+            self.failing_blocks += 1
+            self.counts[status] = self.counts.get(status, 0) + 1
+            if self.first is None:
+                self.first = rec
+
+    @property
+    def status(self) -> str:
+        """``ok`` or ``fails``."""
+        return "ok" if self.failing_blocks == 0 else "fails"
+
+    def as_dict(self) -> dict:
+        """The JSON ``summary`` object."""
+        return {
+            "blocks": self.blocks,
+            "points": self.points,
+            "max_slider_speed_mm_s": self.max_slider_speed_mm_s,
+            "max_position_error_mm": self.max_position_error_mm,
+            "machining_time_s": self.machining_time_s,
+        }
+
+
+class Program:
+    """A checker with its frames: where the program starts, how G28 and G53 resolve, the records of blocks.
+
+    Args:
+        checker: the point check (machine, controller, tool, interference model).
+        setup: the workpiece (:class:`verne_mb.program.frames.Setup`).
+        step_mm, chord_mm: the interpolation's step and an arc's chord tolerance, mm.
+    """
+
+    def __init__(self, checker: ProgramChecker, setup: frames.Setup, step_mm: float, chord_mm: float):
+        self.checker = checker
+        self.setup = setup
+        self.frame = Frame(setup, checker.limits.pivot_mm)
+        self.step_mm, self.chord_mm = float(step_mm), float(chord_mm)
+        self.home_mm = checker.home_tool_tip()
+
+    def start(self) -> tuple[np.ndarray, tuple[float, float]]:
+        """The program's start: the tool tip (program frame, mm) and the table (A, C), degrees."""
+        ac = self.setup.start_table_deg
+        if self.setup.start_mm is not None:
+            return np.array(self.setup.start_mm, dtype=float), ac
+        return frames.to_program(self.home_mm, [ac], self.setup, self.frame.pivot_mm)[0], ac
+
+    def resolve(self, kind: str, block) -> tuple[float, float, float]:
+        """The program-frame end of a G28 (the home tool tip) or of a G53 block (its machine coordinates)."""
+        ac = [np.asarray(block.end_ac, dtype=float)]
+        if kind == "G28":
+            return tuple(float(v) for v in frames.to_program(self.home_mm, ac, self.setup, self.frame.pivot_mm)[0])
+        here = self.frame.machine([block.start], [block.start_ac])[0]
+        words = np.asarray(block.end, dtype=float)
+        machine = np.where(np.isnan(words), here, words)
+        return tuple(float(v) for v in frames.to_program(machine, ac, self.setup, self.frame.pivot_mm)[0])
+
+    def blocks(self, lines: Iterable) -> Iterator:
+        """The blocks of a program's ``lines`` (str or bytes), parsed from the program's start.
+
+        Raises:
+            GCodeError: a line the dialect refuses (``line N: ...``).
+        """
+        from verne_mb.program.gcode import GCodeError, parse
+
+        start, ac = self.start()
+        kwargs = {"offsets": self.setup.offsets, "resolve": self.resolve}
+        if "start" in inspect.signature(parse).parameters:
+            yield from parse(lines, start=tuple(start), start_ac=tuple(ac), **kwargs)
+            return
+        # a parser that starts at the program's origin: one line first, moving to the start, not counted
+        word = start - np.asarray(self.setup.offsets.get("G54", (0.0, 0.0, 0.0)), dtype=float)
+        first = "G0 " + " ".join(f"{k}{v:.9f}" for k, v in zip("XYZAC", [*word, *ac]))
+        blocks = parse(itertools.chain([first], lines), **kwargs)
+        try:
+            next(blocks)
+            for b in blocks:
+                yield dataclasses.replace(b, line=b.line - 1)
+        except GCodeError as exc:
+            raise GCodeError(exc.line - 1, exc.word, exc.reason) from None
+
+    def path_of(self, block) -> BlockPath:
+        """The interpolated points of ``block`` (a G53 block's unresolved axes resolved first)."""
+        if block.motion == "G4":
+            return dwell_path(block, self.frame)
+        if np.isnan(np.asarray(block.end, dtype=float)).any():
+            block = dataclasses.replace(block, end=self.resolve("G28" if block.motion == "G28" else "G53", block))
+        return interpolate(block, self.frame, self.step_mm, self.chord_mm)
+
+    def records(self, blocks: Iterable, chunk_points: int = CHUNK_POINTS) -> Iterator[BlockRecord]:
+        """The record of every block, in order, checked in chunks of about ``chunk_points`` points."""
+        pending: list[BlockPath] = []
+        count = 0
+        for block in blocks:
+            path = self.path_of(block)
+            pending.append(path)
+            count += len(path)
+            if count >= chunk_points:
+                yield from self._flush(pending)
+                pending, count = [], 0
+        if pending:
+            yield from self._flush(pending)
+
+    def _flush(self, paths: list[BlockPath]) -> Iterator[BlockRecord]:
+        for path, result in zip(paths, self.checker.check(paths)):
+            yield BlockRecord(path.block, path, result)
+
+
+def duration_text(seconds: float) -> str:
+    """A duration as ``1 h 02 min 03 s`` (or minutes and seconds, or seconds)."""
+    s = int(math.floor(seconds + 0.5))
+    h, m, sec = s // 3600, (s // 60) % 60, s % 60
+    if h:
+        return f"{h} h {m:02d} min {sec:02d} s"
+    return f"{m} min {sec:02d} s" if m else f"{seconds:.1f} s"
