@@ -1,0 +1,328 @@
+"""The part-program check (``verne-mb program``) against paths that share no code with it.
+
+Each test names the physical property it checks: the first failing point of
+a line into an obstacle where a scan of the one-pose check finds it; an arc
+that leaves the workspace while its chord stays inside; slider speeds equal
+to finite differences of the closed-form inverse kinematics at the feed; the
+table's turn equal to a hand-built rotation; the error of a machine as built
+at block ends equal to an independent solve; the command's exit statuses,
+messages, streaming and interruption.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from verne_mb import cli
+from verne_mb.kinematics import closure, inverse
+from verne_mb.model import params
+from verne_mb.program import frames
+from verne_mb.program.check import ProgramChecker
+from verne_mb.program.run import Program, Summary
+from verne_mb.verdict.checker import Checker
+
+REPO = Path(__file__).resolve().parents[1]
+AS_BUILT = REPO / "models" / "examples" / "verne_as_built.toml"
+TOOL = 50.0
+
+
+@pytest.fixture(scope="module")
+def program(nominal):
+    """The nominal machine driven by its own model, default setup, 1 mm step."""
+    return Program(ProgramChecker(nominal, None, TOOL, "coal"), frames.load_setup(None, nominal.z_table), 1.0, 0.001)
+
+
+def check(program, text: str):
+    """The records of a program text and its summary."""
+    recs = list(program.records(program.blocks(text.splitlines())))
+    s = Summary()
+    for r in recs:
+        s.add(r)
+    return recs, s
+
+
+def machine_of(p, X):
+    """Program-frame points (N, 3) on the untilted table in the machine frame, by hand: origin + (X, -Y, -Z)."""
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    return np.array([0.0, 0.0, p.z_table]) + X * np.array([1.0, -1.0, -1.0])
+
+
+def feasible_by_check(p, checker, U, machine):
+    """The one-pose verdict at tool tip U (machine frame): multibody IK of the tool tip, then ``Checker.check``."""
+    ik = inverse.solve(machine, U, d_pu_mm=p.l_p1 + TOOL)
+    if not ik.solved:
+        return False
+    return checker.check(ik.rho_mm, TOOL, "coal", margins=False).feasible
+
+
+def test_first_failure_of_a_line_into_the_table_is_where_a_scan_of_check_finds_it(program, nominal, machine):
+    """A plunge from 5 mm above the table's face to 5 mm below it: the first failing point lies within one step
+    after the first infeasible point of a fine scan (0.01 mm) of the one-pose check along the same line."""
+    recs, s = check(program, "G90 G0 X20 Y-10 Z5\nG1 Z-5 F600\n")
+    assert recs[0].status == "ok"
+    plunge = recs[1]
+    assert plunge.status in ("table", "collision") and s.status == "fails"
+    s_fail = plunge.failure_dict()["s_mm"]
+    checker = Checker(machine)
+    Z = 5.0 - np.arange(0.0, 10.0 + 1e-9, 0.01)
+    U = machine_of(nominal, np.c_[np.full_like(Z, 20.0), np.full_like(Z, -10.0), Z])
+    lo, hi = 0, len(Z) - 1  # feasible at the top, not at the bottom: bisect the scan's first infeasible point
+    assert feasible_by_check(nominal, checker, U[lo], machine) and not feasible_by_check(nominal, checker, U[hi], machine)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (mid, hi) if feasible_by_check(nominal, checker, U[mid], machine) else (lo, mid)
+    s_scan = 5.0 - Z[hi]
+    assert s_scan - 0.01 <= s_fail < s_scan + 1.0  # the checker's points are 1 mm apart
+    assert plunge.path.program_mm[plunge.first_failure][2] <= 1e-9 + 0.0 + 0.01  # at (or just below) the face
+
+
+def test_an_arc_that_bulges_below_the_table_fails_while_its_chord_passes(program):
+    """In the ZX plane, a half circle of radius 20 mm from 2 mm above the face dips 18 mm below it: it fails; the
+    straight chord between the same ends stays 2 mm above the face and passes."""
+    chord, _ = check(program, "G90 G0 X-20 Y0 Z2\nG1 X20 F1200\n")
+    assert [r.status for r in chord] == ["ok", "ok"]
+    for arc_code in ("G2", "G3"):
+        recs, _ = check(program, f"G90 G18 G0 X-20 Y0 Z2\n{arc_code} X20 Z2 R20 F1200\n")
+        arc = recs[1]
+        low = arc.path.program_mm[:, 2].min()
+        if low < 0.0:  # the half circle that goes down
+            assert arc.status in ("table", "collision")
+            assert arc.path.program_mm[arc.first_failure][2] <= 0.01
+        else:  # the one that goes up stays in the workspace
+            assert arc.status == "ok" and low >= 2.0 - 1e-9
+
+
+def test_slider_speeds_equal_finite_differences_of_the_closed_form_ik(program, nominal):
+    """Along a diagonal G1 at 3000 mm/min, each slider's speed at each point is |d rho_i / ds| times the feed,
+    d rho / ds by central differences (h = 0.01 mm) of the closed-form IK of the tool tip, taken by hand."""
+    from verne_mb.kinematics import analytic
+
+    recs, _ = check(program, "G90 G0 X-40 Y-30 Z40\nG1 X40 Y30 Z10 F3000\n")
+    line = recs[1]
+    a, b = machine_of(nominal, [-40.0, -30.0, 40.0])[0], machine_of(nominal, [40.0, 30.0, 10.0])[0]
+    u = (b - a) / np.linalg.norm(b - a)
+    h = 0.01
+    U = a + line.path.s_mm[:, None] * u
+    rp = analytic.ik_of_tool_tip(U + h * u, nominal.l_p1 + TOOL, nominal)[0]
+    rm = analytic.ik_of_tool_tip(U - h * u, nominal.l_p1 + TOOL, nominal)[0]
+    expected = np.abs(rp - rm) / (2 * h) * 3000.0 / 60.0
+    inner = slice(1, -1)  # the end points take one-sided differences in the checker
+    assert np.allclose(line.result.slider_speed_mm_s[inner], expected[inner], rtol=1e-5, atol=1e-6)
+    assert line.as_dict()["max_slider_speed_mm_s"] == pytest.approx(line.result.slider_speed_mm_s.max())
+    # the feed limit is the feed at which the fastest slider just reaches the limit
+    limit = nominal.slider_speed_max
+    assert line.result.feed_limit == pytest.approx(3000.0 * limit / expected.max(), rel=1e-4)
+
+
+def test_a_feed_over_the_slider_limit_fails_as_slider_speed_and_its_feed_limit_passes(program, nominal):
+    """A G1 programmed five times faster than its feed limit fails as slider_speed; at 0.99 times its feed
+    limit the same line passes."""
+    recs, _ = check(program, "G90 G0 X-40 Y0 Z20\nG1 X40 F1000\n")
+    limit = recs[1].result.feed_limit
+    fast, _ = check(program, f"G90 G0 X-40 Y0 Z20\nG1 X40 F{5 * limit:.3f}\n")
+    assert fast[1].status == "slider_speed"
+    slow, _ = check(program, f"G90 G0 X-40 Y0 Z20\nG1 X40 F{0.99 * limit:.3f}\n")
+    assert slow[1].status == "ok"
+    assert slow[1].result.slider_speed_mm_s.max() <= nominal.slider_speed_max
+
+
+def test_a_rapid_is_slowed_to_the_slider_limit_and_never_fails_on_speed(program, nominal):
+    """A long G0 moves at rapid_feed unless a slider would exceed its limit: its fastest slider is at most at
+    the limit, and its duration at least its length over rapid_feed."""
+    recs, _ = check(program, "G90 G0 X-100 Y-100 Z150\nG0 X100 Y100 Z5\n")
+    g0 = recs[1]
+    assert g0.status == "ok"
+    assert g0.result.slider_speed_mm_s.max() <= nominal.slider_speed_max * (1 + 1e-9)
+    length = math.dist((-100, -100, 150), (100, 100, 5))
+    assert g0.result.duration_s >= length / (nominal.rapid_feed / 60.0) * (1 - 1e-12)
+
+
+def hand_rotation(a_deg: float, c_deg: float) -> np.ndarray:
+    a, c = math.radians(a_deg), math.radians(c_deg)
+    rx = np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
+    rz = np.array([[math.cos(c), -math.sin(c), 0], [math.sin(c), math.cos(c), 0], [0, 0, 1]])
+    return rx @ rz
+
+
+def test_the_table_turn_is_the_hand_built_rotation_about_the_pivot():
+    """pivot + Rx(A) Rz(C) (origin + (X, -Y, -Z) - pivot) for random points and angles; and one case by hand:
+    at A = 90 deg the point 10 mm above an origin 50 mm above the pivot (z down) swings to y = +60 mm."""
+    setup = frames.setup_of({"workpiece": {"origin": [3.0, -4.0, 1500.0]}}, 1500.0)
+    pivot = np.array([1.0, 2.0, 1550.0])
+    rng = np.random.default_rng(5)
+    X = rng.uniform(-100, 100, (20, 3))
+    ac = rng.uniform(-180, 180, (20, 2))
+    got = frames.to_machine(X, ac, setup, pivot)
+    for k in range(20):
+        p = np.array([3.0, -4.0, 1500.0]) + X[k] * [1, -1, -1]
+        assert np.allclose(got[k], pivot + hand_rotation(*ac[k]) @ (p - pivot), atol=1e-9)
+    assert np.allclose(frames.to_program(got, ac, setup, pivot), X, atol=1e-9)
+    s0 = frames.setup_of({}, 1500.0)
+    assert np.allclose(frames.to_machine([[0, 0, 10]], [[90, 0]], s0, [0, 0, 1550]), [[0, 60, 1550]], atol=1e-12)
+
+
+def test_a_block_that_tilts_the_table_ends_where_the_hand_built_rotation_puts_it(program, nominal):
+    """A G1 to X10 Y0 Z30 with A = 20, C = 30: its end in the machine frame is the hand-built turn of the
+    program point about the model's pivot; and its points are at most one step apart in the machine frame."""
+    recs, _ = check(program, "G90 G0 X0 Y0 Z30\nG1 X10 A20 C30 F2000\n")
+    end = recs[1].as_dict()["end_machine_mm"]
+    pivot = np.asarray(nominal.table.pivot_mm)
+    p = machine_of(nominal, [10.0, 0.0, 30.0])[0]
+    assert np.allclose(end, pivot + hand_rotation(20.0, 30.0) @ (p - pivot), atol=1e-9)
+    moves = np.linalg.norm(np.diff(recs[1].path.machine_mm, axis=0), axis=1)
+    assert moves.max() <= 1.0 + 1e-6 and recs[1].as_dict()["table_deg"] == [20.0, 30.0]
+
+
+def test_as_built_errors_at_block_ends_equal_an_independent_solve(nominal):
+    """The machine as built driven by the nominal controller: at each block end the tool tip's error equals that
+    of an independent path (the nominal multibody IK, then the as-built machine's cold forward solve); with the
+    as-built model as its own controller the error vanishes (what compensation leaves)."""
+    built = params.load(AS_BUILT)
+    prog = Program(ProgramChecker(built, nominal, TOOL, "paper"), frames.load_setup(None, built.z_table), 5.0, 0.01)
+    recs, s = check(prog, "G90 G0 X-30 Y20 Z40\nG1 X30 F2000\nG1 Y-20 Z20\n")
+    ideal, real = closure.build(nominal), closure.build(built)
+    for r in recs:
+        U = r.path.machine_mm[-1]
+        ik = inverse.solve(ideal, U, d_pu_mm=nominal.l_p1 + TOOL)
+        fk = closure.solve(real, ik.rho_mm)
+        P = np.array([fk.pose.x_mm, fk.pose.y_mm, fk.pose.z_mm])
+        R = closure.matrices_from_rpy_deg([fk.pose.alpha_deg, fk.pose.rot_y_deg, fk.pose.rot_z_deg])
+        expected = np.linalg.norm(P + R[:, 2] * (built.l_p1 + TOOL) - U)
+        assert expected > 1e-3  # the as-built machine really is off
+        assert r.as_dict()["end_position_error_mm"] == pytest.approx(expected, abs=1e-7)
+    same = Program(ProgramChecker(built, built, TOOL, "paper"), frames.load_setup(None, built.z_table), 5.0, 0.01)
+    recs, _ = check(same, "G90 G0 X-30 Y20 Z40\nG1 X30 F2000\n")
+    assert all(r.as_dict()["max_position_error_mm"] == 0.0 for r in recs)
+    diff = Program(ProgramChecker(built, params.load(AS_BUILT), TOOL, "paper"), same.setup, 5.0, 0.01)
+    assert diff.checker.same_model  # the same file: one model
+
+
+def test_a_setup_key_unknown_or_misshapen_is_refused_naming_it(nominal):
+    for raw, key in (
+        ({"workpiece": {"orign": [0, 0, 0]}}, "workpiece.orign"),
+        ({"offset": {}}, "offset"),
+        ({"offsets": {"G54": [1, 2]}}, "offsets.G54"),
+        ({"workpiece": {"stock_min": [0, 0, 0]}}, "workpiece.stock_max"),
+    ):
+        with pytest.raises(Exception) as exc:
+            frames.setup_of(raw, nominal.z_table)
+        assert f"'{key}'" in str(exc.value)
+
+
+# -- the command --------------------------------------------------------------------------------------------------
+
+
+def run_cli(capsys, *argv):
+    code = cli.main(list(argv))
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+@pytest.fixture
+def files(tmp_path):
+    good = tmp_path / "good.nc"
+    good.write_text("%\n(header)\nN10 G21 G90 G17\nN20 G0 X-20 Y-20 Z20\nN30 G1 Z5 F800\nN40 G1 X20\nM30\n%\n")
+    bad = tmp_path / "fails.nc"
+    bad.write_text("G21 G90\nN5 G0 X0 Y0 Z5\nN6 G1 Z-5 F600\nG1 Z5\n")
+    return tmp_path, good, bad
+
+
+def test_exit_0_when_every_block_passes_and_json_keys(capsys, files):
+    tmp, good, _ = files
+    code, out, err = run_cli(capsys, "program", str(good), "--tool", "50", "--json", "--out", str(tmp / "o"))
+    assert code == 0, err
+    data = json.loads(out)
+    assert set(data) == {"status", "first_failure", "blocks", "summary"}
+    assert data["status"] == "ok" and data["first_failure"] is None
+    assert [b["n"] for b in data["blocks"]] == [20, 30, 40] and [b["line"] for b in data["blocks"]] == [4, 5, 6]
+    keys = {"line", "n", "motion", "end_program_mm", "end_machine_mm", "table_deg", "points", "status"}
+    keys |= {"max_slider_speed_mm_s", "end_position_error_mm", "max_position_error_mm", "feed_limit_mm_min"}
+    assert set(data["blocks"][0]) == keys
+    assert set(data["summary"]) == {"blocks", "points", "max_slider_speed_mm_s", "max_position_error_mm"} | {
+        "machining_time_s"
+    }
+    assert data["blocks"][-1]["end_program_mm"] == [20.0, -20.0, 5.0]
+    assert json.loads((tmp / "o" / "program.json").read_text()) == data
+    rows = (tmp / "o" / "path.csv").read_text().splitlines()
+    assert len(rows) == 1 + data["summary"]["points"] == 1 + sum(b["points"] for b in data["blocks"])
+    assert (tmp / "o" / "index.html").stat().st_size > 0
+    assert "http://" not in (tmp / "o" / "index.html").read_text().split("<script>")[0]
+
+
+def test_exit_1_names_the_first_failing_block(capsys, files):
+    _, _, bad = files
+    code, out, _ = run_cli(capsys, "program", str(bad), "--tool", "50", "--json")
+    assert code == 1
+    data = json.loads(out)
+    f = data["first_failure"]
+    assert data["status"] == "fails" and f["line"] == 3 and f["n"] == 6 and f["constraint"] in ("table", "collision")
+    assert f["program_mm"][2] <= 0.01 and f["s_mm"] == pytest.approx(5.0 - f["program_mm"][2])
+    code, out, _ = run_cli(capsys, "program", str(bad), "--tool", "50")
+    assert code == 1 and "line 3 (N6): N6 G1 Z-5 F600" in out
+
+
+def test_exit_2_on_a_bad_line_wins_over_a_failing_block_before_it(capsys, files):
+    """A failing block on line 3 and a bad word on line 5: exit 2, one line `line 5: ...`, nothing printed."""
+    tmp, _, bad = files
+    worse = tmp / "worse.nc"
+    worse.write_text(bad.read_text() + "G81 X1 Y1 Z-1 R2\n")
+    code, out, err = run_cli(capsys, "program", str(worse), "--tool", "50", "--json")
+    assert code == 2 and out == ""
+    assert err.count("\n") == 1 and "line 5: " in err and "G81" in err
+
+
+@pytest.mark.parametrize(
+    "text, line",
+    [("G0 X1\nG1 X2\n", 2), ("G0 X1.2.3\n", 1), ("G0 X0 Y0\nG2 X10 Y0\n", 2), ("G0 X1 X2\n", 1)],
+)
+def test_exit_2_on_bad_programs_names_the_line(capsys, tmp_path, text, line):
+    f = tmp_path / "p.nc"
+    f.write_text(text)
+    code, out, err = run_cli(capsys, "program", str(f))
+    assert code == 2 and out == "" and f"line {line}: " in err and err.count("\n") == 1
+
+
+def test_exit_2_on_a_binary_file_a_setup_key_and_a_model_without_the_program_keys(capsys, tmp_path, files):
+    _, good, _ = files
+    binary = tmp_path / "b.nc"
+    binary.write_bytes(b"G0 X1\n\x89PNG\xff\xfe\x00\n")
+    code, _, err = run_cli(capsys, "program", str(binary))
+    assert code == 2 and "line 2: " in err
+    setup = tmp_path / "s.toml"
+    setup.write_text("[workpiece]\norigin = [0, 0, 1500]\nstok_min = [0, 0, 0]\n")
+    code, _, err = run_cli(capsys, "program", str(good), "--setup", str(setup))
+    assert code == 2 and "--setup" in err and "workpiece.stok_min" in err
+    text = (REPO / "models" / "verne.toml").read_text()
+    model = tmp_path / "m.toml"
+    model.write_text("\n".join(x for x in text.splitlines() if not x.startswith("slider_speed_max")))
+    code, _, err = run_cli(capsys, "program", str(good), "--model", str(model))
+    assert code == 2 and "--model" in err and "slider_speed_max" in err
+    for flag in ("--step", "--chord"):
+        code, _, err = run_cli(capsys, "program", str(good), flag, "0")
+        assert code == 2 and flag in err
+
+
+def test_blocks_stream_before_the_end_and_ctrl_c_exits_130_with_one_line(tmp_path):
+    """A long program: the JSON's blocks appear on stdout while it runs; SIGINT then ends it with status 130 and
+    one line on stderr, and no half-written file in --out."""
+    f = tmp_path / "long.nc"
+    f.write_text("G90 G0 X-50 Y0 Z20\nG1 F2000\n" + "".join(f"X{(-1) ** k * 50} Y{k * 0.01:.2f}\n" for k in range(20000)))
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    cmd = [sys.executable, "-m", "verne_mb", "program", str(f), "--json", "--out", str(tmp_path / "o")]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=str(REPO))
+    head = proc.stdout.read(len('{"blocks": [{'))
+    assert head == b'{"blocks": [{'  # a block written before the program ends
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130
+    assert err.decode().strip().count("\n") == 0 and "interrupted" in err.decode()
+    assert not (tmp_path / "o" / "path.csv").exists() and not list((tmp_path / "o").glob(".*.tmp"))
