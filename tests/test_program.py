@@ -76,7 +76,9 @@ def test_first_failure_of_a_line_into_the_table_is_where_a_scan_of_check_finds_i
     Z = 5.0 - np.arange(0.0, 10.0 + 1e-9, 0.01)
     U = machine_of(nominal, np.c_[np.full_like(Z, 20.0), np.full_like(Z, -10.0), Z])
     lo, hi = 0, len(Z) - 1  # feasible at the top, not at the bottom: bisect the scan's first infeasible point
-    assert feasible_by_check(nominal, checker, U[lo], machine) and not feasible_by_check(nominal, checker, U[hi], machine)
+    assert feasible_by_check(nominal, checker, U[lo], machine) and not feasible_by_check(
+        nominal, checker, U[hi], machine
+    )
     while hi - lo > 1:
         mid = (lo + hi) // 2
         lo, hi = (mid, hi) if feasible_by_check(nominal, checker, U[mid], machine) else (lo, mid)
@@ -103,7 +105,8 @@ def test_an_arc_that_bulges_below_the_table_fails_while_its_chord_passes(program
 
 def test_slider_speeds_equal_finite_differences_of_the_closed_form_ik(program, nominal):
     """Along a diagonal G1 at 3000 mm/min, each slider's speed at each point is |d rho_i / ds| times the feed,
-    d rho / ds by central differences (h = 0.01 mm) of the closed-form IK of the tool tip, taken by hand."""
+    d rho / ds by central differences (h = 0.01 mm) of the closed-form IK of the tool tip, taken by hand: equal
+    to 1e-5 of the speed limit (the checker's own difference, over 1e-3 mm, is good to about 1e-6 of it)."""
     from verne_mb.kinematics import analytic
 
     recs, _ = check(program, "G90 G0 X-40 Y-30 Z40\nG1 X40 Y30 Z10 F3000\n")
@@ -115,8 +118,8 @@ def test_slider_speeds_equal_finite_differences_of_the_closed_form_ik(program, n
     rp = analytic.ik_of_tool_tip(U + h * u, nominal.l_p1 + TOOL, nominal)[0]
     rm = analytic.ik_of_tool_tip(U - h * u, nominal.l_p1 + TOOL, nominal)[0]
     expected = np.abs(rp - rm) / (2 * h) * 3000.0 / 60.0
-    inner = slice(1, -1)  # the end points take one-sided differences in the checker
-    assert np.allclose(line.result.slider_speed_mm_s[inner], expected[inner], rtol=1e-5, atol=1e-6)
+    assert expected.max() > 40.0  # a real speed, a fair fraction of the limit
+    assert np.abs(line.result.slider_speed_mm_s - expected).max() <= 1e-5 * nominal.slider_speed_max
     assert line.as_dict()["max_slider_speed_mm_s"] == pytest.approx(line.result.slider_speed_mm_s.max())
     # the feed limit is the feed at which the fastest slider just reaches the limit
     limit = nominal.slider_speed_max
@@ -315,7 +318,9 @@ def test_blocks_stream_before_the_end_and_ctrl_c_exits_130_with_one_line(tmp_pat
     """A long program: the JSON's blocks appear on stdout while it runs; SIGINT then ends it with status 130 and
     one line on stderr, and no half-written file in --out."""
     f = tmp_path / "long.nc"
-    f.write_text("G90 G0 X-50 Y0 Z20\nG1 F2000\n" + "".join(f"X{(-1) ** k * 50} Y{k * 0.01:.2f}\n" for k in range(20000)))
+    f.write_text(
+        "G90 G0 X-50 Y0 Z20\nG1 F2000\n" + "".join(f"X{(-1) ** k * 50} Y{k * 0.01:.2f}\n" for k in range(20000))
+    )
     env = dict(os.environ, PYTHONPATH=str(REPO))
     cmd = [sys.executable, "-m", "verne_mb", "program", str(f), "--json", "--out", str(tmp_path / "o")]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=str(REPO))

@@ -6,10 +6,14 @@ At every interpolated point (:mod:`verne_mb.program.path`) of a block:
    that put its tool tip U = P + R (0, 0, l_p1 + l_u) at the programmed
    point of the machine frame: the closed form
    (:func:`verne_mb.kinematics.analytic.ik_of_tool_tip`) on an ideal model,
-   the vectorised inverse kinematics of the machine as built
-   (:func:`verne_mb.kinematics.inverse.strokes_of_many_points`, seeded by the
-   closed form) on one as built; where it finds none, the point is
-   ``unreachable``;
+   the vectorised inverse kinematics of the machine as built (its six
+   distance equations, :func:`verne_mb.kinematics.distance_equations.solve_strokes`,
+   seeded by the closed form: what
+   :func:`verne_mb.kinematics.inverse.strokes_of_many_points` answers, with
+   the pose) on one as built; where it finds none, the point is
+   ``unreachable``. When machine and controller are one model, the
+   controller's pose is the machine's: the multibody solve starts from it
+   exactly;
 2. the **machine** (``--model``) is solved at those strokes on the multibody
    model and judged by the full verdict
    (:meth:`verne_mb.verdict.checker.Checker.check_batch`, with the table's
@@ -36,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from verne_mb.exceptions import InputError
-from verne_mb.kinematics import analytic, closure, distance_equations, inverse
+from verne_mb.kinematics import analytic, closure, distance_equations
 from verne_mb.program.path import BlockPath
 from verne_mb.verdict.checker import Checker
 
@@ -150,35 +154,49 @@ class ProgramChecker:
         X, _ = analytic.fk(rho, self.controller)
         return np.array(analytic.tool_tip(X[0, 0], X[0, 1], X[0, 2], X[0, 3], self.d_pu_mm), dtype=float)
 
-    def strokes(self, points_mm) -> tuple[np.ndarray, np.ndarray]:
-        """The controller's strokes (N, 3) of tool-tip points (N, 3), machine frame, and where it found them."""
-        return inverse.strokes_of_many_points(self.controller, points_mm, self.d_pu_mm)
+    def strokes(self, points_mm) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The controller's strokes of tool-tip points (N, 3), machine frame, and its pose there.
 
-    def verdict(self, rho_mm, ac_deg):
-        """The machine's verdict at strokes (N, 3) with the table at (N, 2) degrees."""
+        Returns rho (N, 3) mm, where it found them (N,), and the platform's
+        P (N, 3) mm and R (N, 3, 3) (NaN where not found).
+        """
+        U = np.asarray(points_mm, dtype=float).reshape(-1, 3)
+        c = self.controller
+        if c.deviated:
+            rho, angles, ok = distance_equations.solve_strokes(U, c, self.d_pu_mm)
+            R = closure.matrices_from_rpy_deg(angles)
+        else:
+            rho, alpha, _, ok = analytic.ik_of_tool_tip(U, self.d_pu_mm, c)
+            R = closure.matrices_from_rpy_deg(np.c_[alpha, np.zeros((len(U), 2))])
+        return rho, ok, U - R[:, :, 2] * self.d_pu_mm, R
+
+    def verdict(self, rho_mm, ac_deg, q0=None):
+        """The machine's verdict at strokes (N, 3) with the table at (N, 2) degrees (``q0``: exact configurations)."""
         if self._table_kw:
-            return self.checker.check_batch(rho_mm, self.tool_mm, self.collisions, table_deg=ac_deg)
-        return self.checker.check_batch(rho_mm, self.tool_mm, self.collisions)
+            return self.checker.check_batch(rho_mm, self.tool_mm, self.collisions, q0=q0, table_deg=ac_deg)
+        return self.checker.check_batch(rho_mm, self.tool_mm, self.collisions, q0=q0)
 
     def check(self, paths: list[BlockPath]) -> list[PointResults]:
         """The results of many blocks' points, computed in one batch."""
         U = np.concatenate([p.machine_mm for p in paths])
-        both = np.concatenate([np.concatenate([p.machine_minus_mm, p.machine_plus_mm]) for p in paths])
-        rho, ok = self.strokes(np.concatenate([U, both]))
-        rho_pt, ok_pt = rho[: len(U)], ok[: len(U)]
+        n_pt = len(U)
+        rho, ok, P, R = self.strokes(np.concatenate([U] + [p.machine_next_mm for p in paths]))
+        rho_pt, ok_pt = rho[:n_pt], ok[:n_pt]
+        q0 = None
+        if self.same_model:  # the controller's pose is the machine's: its configuration, exact
+            q0 = self.machine.aim_rods(rho_pt * 1e-3, P[:n_pt] * 1e-3, R[:n_pt])
         ac = np.concatenate([p.ac_deg for p in paths])
-        bad, names, tip = self._judged(rho_pt, ok_pt, ac)
+        bad, names, tip = self._judged(rho_pt, ok_pt, ac, q0)
         err = np.linalg.norm(tip - U, axis=1) if not self.same_model else np.where(np.isfinite(tip[:, 0]), 0.0, np.nan)
-        out, at, at2 = [], 0, len(U)
+        out, at, at2 = [], 0, n_pt
         for p in paths:
             n = len(p)
             sl = slice(at, at + n)
-            rm, rp = rho[at2 : at2 + n], rho[at2 + n : at2 + 2 * n]
-            out.append(self._block(p, rho_pt[sl], rm, rp, bad[sl], names, tip[sl], err[sl]))
-            at, at2 = at + n, at2 + 2 * n
+            out.append(self._block(p, rho_pt[sl], rho[at2 : at2 + n], bad[sl], names, tip[sl], err[sl]))
+            at, at2 = at + n, at2 + n
         return out
 
-    def _judged(self, rho, ok, ac) -> tuple[np.ndarray, tuple[str, ...], np.ndarray]:
+    def _judged(self, rho, ok, ac, q0=None) -> tuple[np.ndarray, tuple[str, ...], np.ndarray]:
         """(N, K) failures of every constraint but the speeds, their names, and the actual tool tips (N, 3)."""
         lim = self.limits
         N = len(rho)
@@ -187,7 +205,7 @@ class ProgramChecker:
             out_a |= (ac[:, 1] < lim.c_range_deg[0]) | (ac[:, 1] > lim.c_range_deg[1])
         tip = np.full((N, 3), np.nan)
         idx = np.flatnonzero(ok)
-        bv = self.verdict(rho[idx], ac[idx]) if len(idx) else None
+        bv = self.verdict(rho[idx], ac[idx], None if q0 is None else q0[idx]) if len(idx) else None
         vnames = bv.names if bv is not None else self._names()
         verdict_bad = np.zeros((N, len(vnames)), dtype=bool)
         if bv is not None:
@@ -201,11 +219,11 @@ class ProgramChecker:
 
         return constraint_names(self.collisions)
 
-    def _block(self, p: BlockPath, rho, rho_m, rho_p, bad, names, tip, err) -> PointResults:
-        """One block's results from its points' strokes, failures and tool tips."""
-        dt = p.t_plus - p.t_minus
+    def _block(self, p: BlockPath, rho, rho_next, bad, names, tip, err) -> PointResults:
+        """One block's results from its points' strokes (and their neighbours'), failures and tool tips."""
+        dt = np.abs(p.t_next - p.t)
         with np.errstate(invalid="ignore", divide="ignore"):
-            drho = np.abs(rho_p - rho_m) / np.where(dt > 0, dt, np.nan)[:, None]  # mm per unit t
+            drho = np.abs(rho_next - rho) / np.where(dt > 0, dt, np.nan)[:, None]  # mm per unit t
         drho = np.where(np.isfinite(drho), drho, 0.0)
         dac = np.abs(p.dac_dt_deg).max()  # deg per unit t
         T, limit = self._duration(p, float(drho.max(initial=0.0)), float(dac))

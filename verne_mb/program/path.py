@@ -11,11 +11,10 @@ measured in the machine frame, on a polyline fine enough that s is exact on
 straight moves without a table turn and accurate to far below the step
 elsewhere.
 
-Each point also carries the derivative of its machine-frame position and of
-the table's angles with respect to t (central differences over a move of
-about :data:`DIFF_MM`), from which the checker takes the sliders' speeds:
-t is proportional to time at a constant feed (a block's program-frame path
-is uniform in t).
+Each point also carries a neighbour a move of about :data:`DIFF_MM` further
+along the block (before it at the block's end), from which the checker takes
+the sliders' speeds by a finite difference: t is proportional to time at a
+constant feed (a block's program-frame path is uniform in t).
 
 Units: mm, degrees; t has no unit.
 """
@@ -29,7 +28,7 @@ import numpy as np
 
 from verne_mb.program import frames
 
-#: The machine-frame move (mm) of the central differences of each point's derivatives.
+#: The machine-frame move (mm) of the finite difference of each point's derivatives.
 DIFF_MM = 1e-3
 #: Fine polyline segments per step of the s measurement (only where the machine path is not straight).
 _FINE_PER_STEP = 16
@@ -58,8 +57,8 @@ class BlockPath:
         t: (n,) block parameters. s_mm: (n,) machine-frame path length from the block's start, mm.
         program_mm: (n, 3) tool tip, program frame. ac_deg: (n, 2) table A, C.
         machine_mm: (n, 3) tool tip, machine frame.
-        t_minus, t_plus: (n,) the parameters of each point's central difference (one-sided at the ends).
-        machine_minus_mm, machine_plus_mm: (n, 3) the machine-frame tool tip there.
+        t_next: (n,) the parameter of each point's neighbour for the finite difference (t + dt, or t - dt at
+            the end). machine_next_mm: (n, 3) the machine-frame tool tip there.
         length_mm: the block's program-frame path length, mm.
         turn_deg: sqrt(dA^2 + dC^2) of the block, degrees.
         dac_dt_deg: (2,) dA/dt, dC/dt, degrees per unit t.
@@ -71,10 +70,8 @@ class BlockPath:
     program_mm: np.ndarray
     ac_deg: np.ndarray
     machine_mm: np.ndarray
-    t_minus: np.ndarray
-    t_plus: np.ndarray
-    machine_minus_mm: np.ndarray
-    machine_plus_mm: np.ndarray
+    t_next: np.ndarray
+    machine_next_mm: np.ndarray
     length_mm: float
     turn_deg: float
     dac_dt_deg: np.ndarray
@@ -161,11 +158,10 @@ def interpolate(block, frame: Frame, step_mm: float, chord_mm: float) -> BlockPa
     U = frame.machine(P, AC)
     total = max(float(s[-1]), 1e-300)
     dt = min(0.25, DIFF_MM / total) if s[-1] > 0.0 else 1e-6
-    tm, tp = np.maximum(t - dt, 0.0), np.minimum(t + dt, 1.0)
-    Um = frame.machine(*points_of(block, tm))
-    Up = frame.machine(*points_of(block, tp))
+    tn = np.where(t + dt <= 1.0, t + dt, t - dt)
+    Un = frame.machine(*points_of(block, tn))
     dac = np.asarray(block.end_ac, dtype=float) - np.asarray(block.start_ac, dtype=float)
-    return BlockPath(block, t, s, P, AC, U, tm, tp, Um, Up, float(block.length_mm()), _turn_deg(block), dac)
+    return BlockPath(block, t, s, P, AC, U, tn, Un, float(block.length_mm()), _turn_deg(block), dac)
 
 
 def dwell_path(block, frame: Frame) -> BlockPath:
@@ -174,4 +170,4 @@ def dwell_path(block, frame: Frame) -> BlockPath:
     P = np.asarray(block.start, dtype=float).reshape(1, 3)
     AC = np.asarray(block.start_ac, dtype=float).reshape(1, 2)
     U = frame.machine(P, AC)
-    return BlockPath(block, t, np.zeros(1), P, AC, U, t, t, U, U, 0.0, 0.0, np.zeros(2))
+    return BlockPath(block, t, np.zeros(1), P, AC, U, t, U, 0.0, 0.0, np.zeros(2))

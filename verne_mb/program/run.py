@@ -22,6 +22,7 @@ import dataclasses
 import inspect
 import itertools
 import math
+from collections import deque
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
@@ -30,6 +31,7 @@ import numpy as np
 from verne_mb.program import frames
 from verne_mb.program.check import PointResults, ProgramChecker, finite_or_none, first_failure
 from verne_mb.program.path import BlockPath, Frame, dwell_path, interpolate
+from verne_mb.workers import pool as worker_pool
 
 #: Points gathered before a batch is checked.
 CHUNK_POINTS = 4000
@@ -200,8 +202,33 @@ class Program:
             block = dataclasses.replace(block, end=self.resolve("G28" if block.motion == "G28" else "G53", block))
         return interpolate(block, self.frame, self.step_mm, self.chord_mm)
 
-    def records(self, blocks: Iterable, chunk_points: int = CHUNK_POINTS) -> Iterator[BlockRecord]:
-        """The record of every block, in order, checked in chunks of about ``chunk_points`` points."""
+    def records(self, blocks: Iterable, chunk_points: int = CHUNK_POINTS, workers: int = 1) -> Iterator[BlockRecord]:
+        """The record of every block, in order, checked in chunks of about ``chunk_points`` points.
+
+        With ``workers`` > 1 the chunks are checked by that many forked
+        processes, at most two chunks per worker in flight (bounded memory),
+        the records still in program order.
+        """
+        chunks = self._chunks(blocks, chunk_points)
+        if workers <= 1:
+            for paths in chunks:
+                yield from self._records(paths, self.checker.check(paths))
+            return
+        global _WORKER_CHECKER
+        _WORKER_CHECKER = self.checker  # the forked workers inherit it
+        with worker_pool(workers) as pool:
+            pending: deque = deque()
+            for paths in chunks:
+                pending.append((paths, pool.apply_async(_check_in_worker, (paths,))))
+                if len(pending) > 2 * workers:
+                    done, result = pending.popleft()
+                    yield from self._records(done, result.get())
+            while pending:
+                done, result = pending.popleft()
+                yield from self._records(done, result.get())
+
+    def _chunks(self, blocks: Iterable, chunk_points: int) -> Iterator[list[BlockPath]]:
+        """The blocks' paths gathered into lists of about ``chunk_points`` points (whole blocks)."""
         pending: list[BlockPath] = []
         count = 0
         for block in blocks:
@@ -209,14 +236,23 @@ class Program:
             pending.append(path)
             count += len(path)
             if count >= chunk_points:
-                yield from self._flush(pending)
+                yield pending
                 pending, count = [], 0
         if pending:
-            yield from self._flush(pending)
+            yield pending
 
-    def _flush(self, paths: list[BlockPath]) -> Iterator[BlockRecord]:
-        for path, result in zip(paths, self.checker.check(paths)):
+    @staticmethod
+    def _records(paths: list[BlockPath], results: list[PointResults]) -> Iterator[BlockRecord]:
+        for path, result in zip(paths, results):
             yield BlockRecord(path.block, path, result)
+
+
+#: The checker of a forked worker (set by the parent before the pool forks).
+_WORKER_CHECKER: ProgramChecker | None = None
+
+
+def _check_in_worker(paths: list[BlockPath]) -> list[PointResults]:
+    return _WORKER_CHECKER.check(paths)
 
 
 def duration_text(seconds: float) -> str:
