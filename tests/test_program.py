@@ -209,6 +209,21 @@ def test_as_built_errors_at_block_ends_equal_an_independent_solve(nominal):
     assert diff.checker.same_model  # the same file: one model
 
 
+@pytest.mark.parametrize("tool", [5.0, 20.0])
+def test_the_stock_stops_the_spindle_not_the_tool(nominal, tool):
+    """A plunge into a stock whose top is 60 mm above the table, above its centre (the platform level there):
+    the tool may enter it, the spindle's nose (l_u above the tool tip) may not: the first failure is a collision
+    where the tip is l_u below the top, to within the 1 mm step; without the stock the plunge passes."""
+    setup = frames.setup_of({"workpiece": {"stock_min": [-40, -40, 0], "stock_max": [40, 40, 60]}}, nominal.z_table)
+    prog = Program(ProgramChecker(nominal, None, tool, "coal"), setup, 1.0, 0.001)
+    recs, _ = check(prog, "G90 G0 X0 Y0 Z100\nG1 Z30 F1000\n")
+    f = recs[1].failure_dict()
+    assert f["constraint"] == "collision"
+    assert 60.0 - tool - 1.0 < f["program_mm"][2] <= 60.0 - tool + 1e-9
+    bare = Program(ProgramChecker(nominal, None, tool, "coal"), frames.load_setup(None, nominal.z_table), 1.0, 0.001)
+    assert [r.status for r in check(bare, "G90 G0 X0 Y0 Z100\nG1 Z30 F1000\n")[0]] == ["ok", "ok"]
+
+
 def test_a_setup_key_unknown_or_misshapen_is_refused_naming_it(nominal):
     for raw, key in (
         ({"workpiece": {"orign": [0, 0, 0]}}, "workpiece.orign"),

@@ -143,6 +143,8 @@ class ProgramChecker:
         self.collisions = collisions
         self.d_pu_mm = self.controller.l_p1 + self.tool_mm
         self._table_kw = _accepts(self.checker.check_batch, "table_deg")
+        #: the workpiece stock (:class:`verne_mb.program.stock.Stock`), an obstacle; None: no stock
+        self.stock = None
 
     def home_tool_tip(self) -> np.ndarray:
         """The controller's tool tip (3,), mm, machine frame, at the model's home strokes."""
@@ -211,8 +213,20 @@ class ProgramChecker:
         if bv is not None:
             verdict_bad[idx] = bv.violated
             tip[idx] = bv.tool_tip
+            if self.stock is not None:
+                vnames, verdict_bad = self._with_stock(bv, idx, ac, tuple(vnames), verdict_bad)
         bad = np.column_stack([out_a, ~ok, verdict_bad])
         return bad, ORDER_BEFORE + tuple(vnames), tip
+
+    def _with_stock(self, bv, idx, ac, vnames, verdict_bad):
+        """The verdict's failures with the stock's hits counted as ``collision`` (a column added if absent)."""
+        closed = bv.state.closed
+        hit = np.zeros(len(verdict_bad), dtype=bool)
+        hit[idx[closed]] = self.stock.hits(bv.state.q[closed], ac[idx[closed]])
+        if "collision" not in vnames:
+            return vnames + ("collision",), np.column_stack([verdict_bad, hit])
+        verdict_bad[:, vnames.index("collision")] |= hit
+        return vnames, verdict_bad
 
     def _names(self) -> tuple[str, ...]:
         from verne_mb.verdict.constraints import constraint_names

@@ -152,6 +152,10 @@ class Program:
         self.frame = Frame(setup, checker.limits.pivot_mm)
         self.step_mm, self.chord_mm = float(step_mm), float(chord_mm)
         self.home_mm = checker.home_tool_tip()
+        if setup.stock_min_mm is not None:
+            from verne_mb.program.stock import Stock
+
+            checker.stock = Stock(checker.checker, setup, self.frame.pivot_mm)
 
     def start(self) -> tuple[np.ndarray, tuple[float, float]]:
         """The program's start: the tool tip (program frame, mm) and the table (A, C), degrees."""
