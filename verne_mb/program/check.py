@@ -33,7 +33,6 @@ order, then :data:`ORDER_AFTER` is named. Units: mm, mm/s, degrees, seconds.
 
 from __future__ import annotations
 
-import inspect
 import math
 from dataclasses import dataclass
 
@@ -117,13 +116,6 @@ class PointResults:
     feed_limit: float | None
 
 
-def _accepts(method, name: str) -> bool:
-    try:
-        return name in inspect.signature(method).parameters
-    except (TypeError, ValueError):
-        return False
-
-
 class ProgramChecker:
     """Checks the points of blocks on a machine driven by a controller (two models, perhaps one).
 
@@ -142,7 +134,6 @@ class ProgramChecker:
         self.tool_mm = float(tool_mm)
         self.collisions = collisions
         self.d_pu_mm = self.controller.l_p1 + self.tool_mm
-        self._table_kw = _accepts(self.checker.check_batch, "table_deg")
         #: the workpiece stock (:class:`verne_mb.program.stock.Stock`), an obstacle; None: no stock
         self.stock = None
 
@@ -174,9 +165,7 @@ class ProgramChecker:
 
     def verdict(self, rho_mm, ac_deg, q0=None):
         """The machine's verdict at strokes (N, 3) with the table at (N, 2) degrees (``q0``: exact configurations)."""
-        if self._table_kw:
-            return self.checker.check_batch(rho_mm, self.tool_mm, self.collisions, q0=q0, table_deg=ac_deg)
-        return self.checker.check_batch(rho_mm, self.tool_mm, self.collisions, q0=q0)
+        return self.checker.check_batch(rho_mm, self.tool_mm, self.collisions, q0=q0, table_deg=ac_deg)
 
     def check(self, paths: list[BlockPath]) -> list[PointResults]:
         """The results of many blocks' points, computed in one batch."""

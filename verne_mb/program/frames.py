@@ -21,8 +21,8 @@ optional) places that frame on the table:
 The machine frame is z down; on the untilted table the program point lies at
 ``p = origin + (X, -Y, -Z)``, and with the table at A, C (degrees) at
 ``pivot + Rx(A) Rz(C) (p - pivot)``, ``pivot`` the table's pivot (mm,
-machine frame). Every function is vectorised over points (N, 3) and angles
-(N, 2).
+machine frame): the table's own turn (:mod:`verne_mb.model.table`).
+Every function is vectorised over points (N, 3) and angles (N, 2).
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from verne_mb.exceptions import InputError
+from verne_mb.model.table import table_rotation
 
 #: The program frame's axes in the machine frame: x along x, y and z reversed (Z up, machine z down).
 FLIP = np.array([1.0, -1.0, -1.0])
@@ -148,14 +149,9 @@ def load_setup(path: str | Path | None, z_table_mm: float) -> Setup:
 
 
 def table_rotations(ac_deg) -> np.ndarray:
-    """``Rx(A) Rz(C)`` (N, 3, 3) of table angles (N, 2), degrees: the table's turn in the machine frame."""
-    ac = np.radians(np.asarray(ac_deg, dtype=float).reshape(-1, 2))
-    ca, sa, cc, sc = np.cos(ac[:, 0]), np.sin(ac[:, 0]), np.cos(ac[:, 1]), np.sin(ac[:, 1])
-    R = np.zeros((len(ac), 3, 3))
-    R[:, 0, 0], R[:, 0, 1] = cc, -sc
-    R[:, 1, 0], R[:, 1, 1], R[:, 1, 2] = ca * sc, ca * cc, -sa
-    R[:, 2, 0], R[:, 2, 1], R[:, 2, 2] = sa * sc, sa * cc, ca
-    return R
+    """``Rx(A) Rz(C)`` (N, 3, 3) of table angles (N, 2), degrees (:func:`verne_mb.model.table.table_rotation`)."""
+    ac = np.asarray(ac_deg, dtype=float).reshape(-1, 2)
+    return table_rotation(ac[:, 0], ac[:, 1])
 
 
 def to_machine(points_mm, ac_deg, setup: Setup, pivot_mm) -> np.ndarray:
