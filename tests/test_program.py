@@ -185,6 +185,39 @@ def test_a_block_that_tilts_the_table_ends_where_the_hand_built_rotation_puts_it
     assert moves.max() <= 1.0 + 1e-6 and recs[1].as_dict()["table_deg"] == [20.0, 30.0]
 
 
+@pytest.mark.parametrize("a_deg", [20.0, -20.0])
+def test_on_a_tilted_table_the_vertical_tool_meets_the_face_at_its_rim(program, nominal, a_deg):
+    """With the table at A, the program's Z is the height above the turned face; the tool, vertical, of radius r,
+    meets the face first with the lowest point of its rim, at Z = r sin|A| (2.7 mm for r = 8, A = 20 deg): the
+    first failure of a plunge lies within one 1 mm step above that."""
+    recs, _ = check(program, f"G90 G0 X10 Y5 Z20 A{a_deg:g}\nG1 Z-3 F600\n")
+    f = recs[1].failure_dict()
+    rim = nominal.shapes["tool_radius"] * math.sin(math.radians(abs(a_deg)))
+    assert f["constraint"] in ("collision", "table") and rim - 1.0 < f["program_mm"][2] <= rim
+    assert recs[1].as_dict()["table_deg"] == [a_deg, 0.0]
+
+
+def test_table_range_and_table_speed_and_their_precedence(program, nominal):
+    """A beyond a_range fails as table_range, named before a plunge below the face at the same point; a table-only
+    move at F deg/min turns at F / 60 deg/s: over speed_max it fails as table_speed, below it passes, and its feed
+    limit is 60 speed_max unless a slider binds first."""
+    a_max = nominal.table.a_range_deg[1]
+    recs, _ = check(program, f"G90 G0 X0 Y0 Z-5 A{a_max + 5:g}\nG1 X1 F500\n")
+    assert recs[1].status == "table_range" and recs[1].first_failure == 0
+    # the verdict at that point, table turned, by the multibody IK and check_batch: it fails there too
+    U = recs[1].path.machine_mm[0]
+    ik = inverse.solve(program.checker.machine, U, d_pu_mm=nominal.l_p1 + TOOL)
+    assert ik.solved
+    bv = program.checker.checker.check_batch([ik.rho_mm], TOOL, "coal", table_deg=(a_max + 5, 0.0))
+    assert set(bv.violations(0)) & {"table", "collision"}
+    vmax = nominal.table.speed_max_deg_s
+    fast, _ = check(program, f"G90 G0 X0 Y0 Z20\nG1 A10 F{60 * vmax * 1.5:g}\n")
+    slow, _ = check(program, f"G90 G0 X0 Y0 Z20\nG1 A10 F{60 * vmax * 0.5:g}\n")
+    assert fast[1].status == "table_speed" and slow[1].status == "ok"
+    assert slow[1].result.duration_s == pytest.approx(10.0 / (0.5 * vmax))
+    assert slow[1].result.feed_limit <= 60 * vmax * (1 + 1e-9)
+
+
 def test_as_built_errors_at_block_ends_equal_an_independent_solve(nominal):
     """The machine as built driven by the nominal controller: at each block end the tool tip's error equals that
     of an independent path (the nominal multibody IK, then the as-built machine's cold forward solve); with the
