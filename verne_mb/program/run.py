@@ -19,8 +19,6 @@ Units: mm, degrees, seconds.
 from __future__ import annotations
 
 import dataclasses
-import inspect
-import itertools
 import math
 from collections import deque
 from collections.abc import Iterable, Iterator
@@ -180,23 +178,16 @@ class Program:
         Raises:
             GCodeError: a line the dialect refuses (``line N: ...``).
         """
-        from verne_mb.program.gcode import GCodeError, parse
+        from verne_mb.program.gcode import parse
 
         start, ac = self.start()
-        kwargs = {"offsets": self.setup.offsets, "resolve": self.resolve}
-        if "start" in inspect.signature(parse).parameters:
-            yield from parse(lines, start=tuple(start), start_ac=tuple(ac), **kwargs)
-            return
-        # a parser that starts at the program's origin: one line first, moving to the start, not counted
-        word = start - np.asarray(self.setup.offsets.get("G54", (0.0, 0.0, 0.0)), dtype=float)
-        first = "G0 " + " ".join(f"{k}{v:.9f}" for k, v in zip("XYZAC", [*word, *ac]))
-        blocks = parse(itertools.chain([first], lines), **kwargs)
-        try:
-            next(blocks)
-            for b in blocks:
-                yield dataclasses.replace(b, line=b.line - 1)
-        except GCodeError as exc:
-            raise GCodeError(exc.line - 1, exc.word, exc.reason) from None
+        yield from parse(
+            lines,
+            offsets=self.setup.offsets,
+            resolve=self.resolve,
+            start=tuple(float(v) for v in start),
+            start_ac=tuple(float(v) for v in ac),
+        )
 
     def path_of(self, block) -> BlockPath:
         """The interpolated points of ``block`` (a G53 block's unresolved axes resolved first)."""
