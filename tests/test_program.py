@@ -257,6 +257,18 @@ def test_the_stock_stops_the_spindle_not_the_tool(nominal, tool):
     assert [r.status for r in check(bare, "G90 G0 X0 Y0 Z100\nG1 Z30 F1000\n")[0]] == ["ok", "ok"]
 
 
+def test_g28_returns_to_the_home_strokes_and_g53_words_are_machine_coordinates(program, nominal):
+    """G28 ends where the sliders stand at the model's home strokes (the program's start); a G53 block ends at its
+    words in the machine frame, an axis not given keeping its machine coordinate."""
+    recs, _ = check(program, "G90 G0 X10 Y10 Z30\nG28 Z50\nG53 G0 X10 Z1300\n")
+    assert recs[1].block.motion == "G28"
+    assert np.allclose(recs[1].result.rho_mm[-1], nominal.home_rho, atol=1e-6)
+    via = np.linalg.norm(recs[1].path.program_mm - [10.0, 10.0, 50.0], axis=1).min()
+    assert via <= 0.5 + 1e-9  # through its intermediate point, within half a step
+    home_y = recs[1].path.machine_mm[-1, 1]
+    assert np.allclose(recs[2].as_dict()["end_machine_mm"], [10.0, home_y, 1300.0], atol=1e-9)
+
+
 def test_a_setup_key_unknown_or_misshapen_is_refused_naming_it(nominal):
     for raw, key in (
         ({"workpiece": {"orign": [0, 0, 0]}}, "workpiece.orign"),

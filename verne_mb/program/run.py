@@ -193,8 +193,10 @@ class Program:
         """The interpolated points of ``block`` (a G53 block's unresolved axes resolved first)."""
         if block.motion == "G4":
             return dwell_path(block, self.frame)
-        if np.isnan(np.asarray(block.end, dtype=float)).any():
-            block = dataclasses.replace(block, end=self.resolve("G28" if block.motion == "G28" else "G53", block))
+        if getattr(block, "machine_coordinates", False):  # its words are machine coordinates
+            block = dataclasses.replace(block, end=self.resolve("G53", block), machine_coordinates=False)
+        elif np.isnan(np.asarray(block.end, dtype=float)).any():  # G28's home, not resolved by the parser
+            block = dataclasses.replace(block, end=self.resolve("G28", block))
         return interpolate(block, self.frame, self.step_mm, self.chord_mm)
 
     def records(self, blocks: Iterable, chunk_points: int = CHUNK_POINTS, workers: int = 1) -> Iterator[BlockRecord]:
