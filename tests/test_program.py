@@ -269,6 +269,19 @@ def test_g28_returns_to_the_home_strokes_and_g53_words_are_machine_coordinates(p
     assert np.allclose(recs[2].as_dict()["end_machine_mm"], [10.0, home_y, 1300.0], atol=1e-9)
 
 
+def test_the_shipped_example_program_runs_on_the_nominal_machine(capsys):
+    """docs/programs.md's example: models/examples/part.nc with its setup passes on the nominal machine (16 blocks,
+    the pocket's plunge into the stock allowed to the tool), its last block back at the level table."""
+    ex = REPO / "models" / "examples"
+    code, out, err = run_cli(
+        capsys, "program", str(ex / "part.nc"), "--setup", str(ex / "part_setup.toml"), "--tool", "50", "--json"
+    )
+    data = json.loads(out)
+    assert code == 0, err
+    assert data["summary"]["blocks"] == 16 and data["blocks"][-1]["table_deg"] == [0.0, 0.0]
+    assert min(b["end_program_mm"][2] for b in data["blocks"]) == -2.0  # into the stock
+
+
 def test_a_setup_key_unknown_or_misshapen_is_refused_naming_it(nominal):
     for raw, key in (
         ({"workpiece": {"orign": [0, 0, 0]}}, "workpiece.orign"),

@@ -4,7 +4,8 @@ The JSON object of ``verne-mb program`` holds ``blocks`` (one object per
 block, written as each block is checked), then ``status``, ``first_failure``
 and ``summary`` (known at the end); it goes to a stream (stdout with
 ``--json``) and to ``program.json``. ``path.csv`` gets one row per
-interpolated point (:data:`CSV_COLUMNS`), appended block by block. Files are
+interpolated point (:data:`CSV_COLUMNS`: the machine's actual tool tip
+last), appended block by block. Files are
 written under a temporary name and moved onto theirs when complete
 (:func:`verne_mb.files.streamed_text`): an interrupted run leaves none.
 
@@ -41,6 +42,9 @@ CSV_COLUMNS = (
     "v2_mm_s",
     "v3_mm_s",
     "error_mm",
+    "tip_x_mm",
+    "tip_y_mm",
+    "tip_z_mm",
 )
 
 
@@ -105,7 +109,7 @@ def csv_rows(rec: BlockRecord) -> str:
     p, r, b = rec.path, rec.result, rec.block
     n = "" if b.n is None else str(int(b.n))
     cols = np.column_stack([p.s_mm, p.program_mm, p.ac_deg, p.machine_mm, r.rho_mm])
-    tail = np.column_stack([r.slider_speed_mm_s, r.error_mm])
+    tail = np.column_stack([r.slider_speed_mm_s, r.error_mm, r.tool_tip_mm])
     lines = []
     for k in range(len(p)):
         row = [str(int(b.line)), n] + [_cell(v) for v in cols[k]] + [str(r.status[k])] + [_cell(v) for v in tail[k]]

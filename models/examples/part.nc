@@ -1,0 +1,22 @@
+%
+(VERNE example: a 60 x 40 mm pocket contour with corner radii, then a face on a 30 deg tilt)
+N10 G21 G90 G17 G40 G49 G80 G94
+N20 T1 M6 (50 mm tool)
+N30 G54 G0 X-30. Y-10. Z20. S12000 M3
+N40 G1 Z-2. F600
+N50 X20. F1500
+N60 G3 X30. Y0. I0. J10.
+N70 G1 Y10.
+N80 G3 X20. Y20. R10.
+N90 G1 X-20.
+N100 G3 X-30. Y10. I0. J-10.
+N110 G1 Y0.
+N120 G3 X-20. Y-10. R10.
+N130 G0 Z20.
+N140 G0 A30.
+N150 G1 X-20. Y0. Z5. F1500
+N160 X20.
+N170 G0 Z40.
+N180 A0.
+M30
+%
