@@ -282,6 +282,22 @@ def test_the_shipped_example_program_runs_on_the_nominal_machine(capsys):
     assert min(b["end_program_mm"][2] for b in data["blocks"]) == -2.0  # into the stock
 
 
+def test_forked_workers_give_the_same_records_in_program_order(program):
+    """The same program checked in chunks of about 40 points on two forked workers and in this process: the same
+    blocks in the same order, the same statuses, speeds and strokes."""
+    text = "G90 G0 X-30 Y0 Z10\nG1 F2000\n" + "".join(
+        f"X{(-1) ** k * 30} Y{k}\nG1 Z{-1 if k == 5 else 10}\n" for k in range(8)
+    )
+    one = list(program.records(program.blocks(text.splitlines()), chunk_points=40))
+    two = list(program.records(program.blocks(text.splitlines()), chunk_points=40, workers=2))
+    assert [r.block.line for r in two] == [r.block.line for r in one] == [1] + list(range(3, 19))  # line 2: no motion
+    assert [r.status for r in two] == [r.status for r in one] and "ok" in [r.status for r in one]
+    assert any(r.status != "ok" for r in one)
+    for a, b in zip(one, two):
+        assert np.array_equal(a.result.slider_speed_mm_s, b.result.slider_speed_mm_s)
+        assert np.array_equal(a.result.rho_mm, b.result.rho_mm, equal_nan=True)
+
+
 def test_a_setup_key_unknown_or_misshapen_is_refused_naming_it(nominal):
     for raw, key in (
         ({"workpiece": {"orign": [0, 0, 0]}}, "workpiece.orign"),

@@ -86,6 +86,17 @@ def run(args) -> int:
     return EXIT_OK if summary.status == "ok" else EXIT_NOT_COMPUTED
 
 
+#: Blocks from which a program is checked on one forked worker per core (below, in this process).
+PARALLEL_BLOCKS = 100
+
+
+def _workers(blocks: int) -> int:
+    """The worker processes for a program of ``blocks`` blocks: one per core for a long program, else none."""
+    import os
+
+    return max(1, len(os.sched_getaffinity(0))) if blocks >= PARALLEL_BLOCKS else 1
+
+
 def _check(program, args, total: int, stack: contextlib.ExitStack):
     """Check every block, writing each out as it comes; the summary."""
     from verne_mb import files
@@ -103,7 +114,7 @@ def _check(program, args, total: int, stack: contextlib.ExitStack):
     stream = output.JsonStream(streams)
     summary = Summary()
     bar = progress_bar("checking blocks") if sys.stderr.isatty() else None
-    for rec in program.records(_blocks(program, args.file)):
+    for rec in program.records(_blocks(program, args.file), workers=_workers(total)):
         summary.add(rec)
         stream.block(rec)
         if csv is not None:
