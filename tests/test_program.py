@@ -346,8 +346,38 @@ def test_exit_0_when_every_block_passes_and_json_keys(capsys, files):
     assert json.loads((tmp / "o" / "program.json").read_text()) == data
     rows = (tmp / "o" / "path.csv").read_text().splitlines()
     assert len(rows) == 1 + data["summary"]["points"] == 1 + sum(b["points"] for b in data["blocks"])
-    assert (tmp / "o" / "index.html").stat().st_size > 0
-    assert "http://" not in (tmp / "o" / "index.html").read_text().split("<script>")[0]
+    assert_offline_page(tmp / "o" / "index.html", failure=False)
+
+
+def page_paths(html: str) -> set[str]:
+    """The scene paths the page's commands draw (decoded as the page's script decodes them)."""
+    import base64
+    import re
+
+    import umsgpack
+
+    block = re.search(r"var verne_commands = \[(.*?)\];", html, re.S).group(1)
+    return {umsgpack.unpackb(base64.b64decode(b))["path"] for b in re.findall(r'"([A-Za-z0-9+/=]+)"', block)}
+
+
+def assert_offline_page(path: Path, failure: bool) -> None:
+    """The page loads nothing from outside, draws the machine, the path and (if it fails) the first failure."""
+    import re
+
+    html = path.read_text()
+    assert not re.search(r"<script[^>]+src=", html, re.I) and not re.search(r"<link[^>]+href=", html, re.I)
+    assert set(re.findall(r"https?://[^\s\"'<>)]+", html)) <= {"http://www.w3.org/1999/xhtml"}
+    drawn = page_paths(html)
+    assert "/meshcat/verne/program/path" in drawn and any(p.startswith("/meshcat/verne/machine/") for p in drawn)
+    assert ("/meshcat/verne/program/first_failure" in drawn) == failure
+    assert html.count('src="data:image/png;base64,') == 2  # the speed and error figures, inlined
+
+
+def test_the_page_of_a_failing_program_marks_its_first_failure(capsys, files):
+    tmp, _, bad = files
+    code, _, _ = run_cli(capsys, "program", str(bad), "--tool", "50", "--out", str(tmp / "f"))
+    assert code == 1
+    assert_offline_page(tmp / "f" / "index.html", failure=True)
 
 
 def test_exit_1_names_the_first_failing_block(capsys, files):

@@ -47,7 +47,7 @@ class Recorder:
     def __init__(self, max_points: int = MAX_POINTS):
         self.max_points = max_points
         self.s0 = 0.0
-        self.cols: dict[str, list[np.ndarray]] = {k: [] for k in ("s", "xyz", "rho", "speed", "error", "status")}
+        self.cols: dict[str, list[np.ndarray]] = {k: [] for k in ("s", "xyz", "ac", "rho", "speed", "error", "status")}
         self.n = 0
 
     def add(self, rec) -> None:
@@ -56,6 +56,7 @@ class Recorder:
         self.cols["s"].append(self.s0 + p.s_mm)
         self.s0 += float(p.s_mm[-1])
         self.cols["xyz"].append(p.machine_mm)
+        self.cols["ac"].append(p.ac_deg)
         self.cols["rho"].append(r.rho_mm)
         self.cols["speed"].append(r.slider_speed_mm_s)
         self.cols["error"].append(r.error_mm)
@@ -76,6 +77,7 @@ class Recorder:
         merged = {
             "s": pair(a["s"])[:, 0],
             "xyz": pair(a["xyz"])[:, 0],
+            "ac": pair(a["ac"])[:, 0],
             "rho": pair(a["rho"])[:, 0],
             "speed": np.nanmax(pair(a["speed"]), axis=1),
             "error": np.fmax(pair(a["error"])[:, 0], pair(a["error"])[:, 1]),
@@ -156,12 +158,12 @@ def _scene(program, a, summary):
     from verne_mb.report.viewer import Snapshot
 
     snap = Snapshot(program.checker.checker, program.checker.tool_mm)
-    frames = _frames(a)
+    frames, tables = _frames(a)
     if len(frames):
-        snap.machine_at(frames[0])
+        snap.machine_at(frames[0], table_deg=tables[0])
         if len(frames) > 1:
             try:
-                snap.animate(frames, fps=10)
+                snap.animate(frames, fps=10, table_path=tables)
             except ValueError:  # a frame the full solve does not assemble: the still machine only
                 pass
     if len(a["s"]):
@@ -175,10 +177,12 @@ def _scene(program, a, summary):
     return snap
 
 
-def _frames(a) -> np.ndarray:
-    """At most :data:`MAX_FRAMES` strokes (k, 3) along the path where the machine assembles."""
+def _frames(a) -> tuple[np.ndarray, np.ndarray]:
+    """At most :data:`MAX_FRAMES` strokes (k, 3) along the path where the machine assembles, and the table's (k, 2)."""
+    if not len(a["s"]):
+        return np.zeros((0, 3)), np.zeros((0, 2))
     good = np.isin(a["status"], ["ok", "slider_speed", "table_speed", "table_range", "collision"])
-    rho = a["rho"][good & np.all(np.isfinite(a["rho"]), axis=1)] if len(a["s"]) else np.zeros((0, 3))
-    if len(rho) > MAX_FRAMES:
-        rho = rho[np.linspace(0, len(rho) - 1, MAX_FRAMES).round().astype(int)]
-    return rho
+    keep = np.flatnonzero(good & np.all(np.isfinite(a["rho"]), axis=1))
+    if len(keep) > MAX_FRAMES:
+        keep = keep[np.linspace(0, len(keep) - 1, MAX_FRAMES).round().astype(int)]
+    return a["rho"][keep], a["ac"][keep]
