@@ -130,6 +130,13 @@ def _check(program, args, total: int, stack: contextlib.ExitStack):
     return summary
 
 
+def _meaning(name: str) -> str:
+    """`` (what the constraint means)`` for the constraints a program adds, else nothing (the verdict's are known)."""
+    from verne_mb.program.check import MEANINGS
+
+    return f" ({MEANINGS[name]})" if name in MEANINGS else ""
+
+
 def _text(summary, args, program) -> list[str]:
     """The text answer: the verdict, the first failing block, the others counted, the totals."""
     s = summary
@@ -144,7 +151,8 @@ def _text(summary, args, program) -> list[str]:
         X, x = f["program_mm"], f["point_mm"]
         lines += [
             f"first fail  line {f['line']}{n}: {b.text.strip()}",
-            f"            {f['constraint']} at s = {num(f['s_mm'], '.3f')} mm into the block, program "
+            f"            {f['constraint']}{_meaning(f['constraint'])}",
+            f"            at s = {num(f['s_mm'], '.3f')} mm into the block, program "
             f"({', '.join(num(v, '.3f') for v in X)}) mm, machine ({', '.join(num(v, '.3f') for v in x)}) mm",
         ]
         rest = s.failing_blocks - 1
