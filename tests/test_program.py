@@ -450,3 +450,32 @@ def test_blocks_stream_before_the_end_and_ctrl_c_exits_130_with_one_line(tmp_pat
     assert proc.returncode == 130
     assert err.decode().strip().count("\n") == 0 and "interrupted" in err.decode()
     assert not (tmp_path / "o" / "path.csv").exists() and not list((tmp_path / "o").glob(".*.tmp"))
+
+
+def _peak_rss_kb(tmp_path: Path, name: str, lines) -> int:
+    """The peak resident memory (kB) of ``verne-mb program --json --out`` on a file of ``lines``, in its own process."""
+    f = tmp_path / f"{name}.nc"
+    with open(f, "w") as out:
+        out.writelines(lines)
+    code = (
+        "import resource, sys\nfrom verne_mb import cli\n"
+        f"code = cli.main(['program', {str(f)!r}, '--json', '--out', {str(tmp_path / name)!r}])\n"
+        "sys.stderr.write(f'{code} {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}')\n"
+    )
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=str(REPO))
+    status, rss = proc.stderr.strip().split()[-2:]
+    assert status == "0", proc.stderr
+    assert json.loads(proc.stdout)["summary"]["blocks"] == 1001
+    return int(rss)
+
+
+@pytest.mark.slow
+def test_a_million_lines_are_streamed_in_bounded_memory(tmp_path):
+    """A program of a million lines (a thousand moves among comment lines) peaks at the memory of the same thousand
+    moves alone, to within 20 MB: neither the file, nor its blocks, nor its points are held whole."""
+    head = ["G21 G90\n", "G0 X-20 Y0 Z20\n", "G1 F2000\n"]
+    moves = [f"X{(-1) ** k * 20} Y{k * 0.02:.2f}\n" for k in range(1000)]
+    small = _peak_rss_kb(tmp_path, "small", head + moves)
+    big = _peak_rss_kb(tmp_path, "big", head + [m + "(nothing moves here)\n" * 999 for m in moves])
+    assert big - small <= 20_000, (small, big)
