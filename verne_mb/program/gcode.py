@@ -18,7 +18,8 @@ The dialect (RS274/NGC with the words CAM posts write):
 
 * Motion, modal: G0 (rapid), G1 (feed), G2/G3 (arcs, see ``gcode_arcs``; P is
   the number of turns, default 1). A line with axis words and no motion code
-  repeats the last one; axis words before any motion code are refused. Axis
+  repeats the last one (its I/J/K or R are not modal: each arc line gives
+  its own); axis words before any motion code are refused. Axis
   words: X, Y, Z (length) and A, C (the table, degrees), each at most once per
   line; A and C move linearly with X, Y, Z.
 * Non-modal: G4 dwell, ``G4 P<seconds>`` (the RS274/NGC and LinuxCNC
@@ -26,7 +27,8 @@ The dialect (RS274/NGC with the words CAM posts write):
   ``G4 X<seconds>`` (Fanuc's), not both; G28: a rapid through the point its
   axis words give (distance mode as in force; axes not given stay) to the home
   tool tip, the table going to A = C = 0 on the way (the program's start
-  state); without axis words straight home. G53: the axis words of this one
+  state); without axis words straight home. Every axis goes home, not only
+  the named ones as in LinuxCNC, so ``G28 G91 Z0`` ends at home too. G53: the axis words of this one
   G0/G1 line are machine coordinates (refused under G91 and with arcs).
 * Modal states: G17/G18/G19, G20/G21 (inch or mm words; a G20/G21 applies to the
   whole of its line, F included), G90/G91, G90.1/G91.1 (I/J/K absolute or
@@ -65,6 +67,8 @@ from verne_mb.program.gcode_words import Word, split_words
 __all__ = ["Arc", "Block", "GCodeError", "parse"]
 
 MM_PER_INCH = 25.4
+MAX_LINE_CHARS = 1 << 16  # a longer line is refused before it is read further
+NOT_TEXT = "the line is not text: undecodable bytes (a binary file?)"
 WORK_OFFSETS = ("G54", "G55", "G56", "G57", "G58", "G59")
 
 _G_GROUPS = {
@@ -233,7 +237,7 @@ def _work_offsets(offsets) -> dict[str, tuple[float, float, float]]:
 
 def _numbered(lines: Iterable[str | bytes]) -> Iterator[tuple[int, str]]:
     """(1-based line number, text without newline), refusing what does not decode as text."""
-    source = iter(lines)
+    source = _bounded(lines)
     number = 0
     while True:
         try:
@@ -241,15 +245,30 @@ def _numbered(lines: Iterable[str | bytes]) -> Iterator[tuple[int, str]]:
         except StopIteration:
             return
         except UnicodeDecodeError:
-            raise GCodeError(number + 1, "", "is not text: undecodable bytes (a binary file?)") from None
+            raise GCodeError(number + 1, "", NOT_TEXT) from None
         number += 1
         if isinstance(raw, bytes | bytearray):
             try:
                 raw = bytes(raw).decode("utf-8")
             except UnicodeDecodeError:
-                raise GCodeError(number, "", "is not text: undecodable bytes (a binary file?)") from None
+                raise GCodeError(number, "", NOT_TEXT) from None
         text = raw.rstrip("\r\n")
+        if len(text) > MAX_LINE_CHARS:
+            raise GCodeError(number, "", f"the line is longer than {MAX_LINE_CHARS} characters (not a part program?)")
         yield number, (text.removeprefix("\ufeff") if number == 1 else text)
+
+
+def _bounded(lines: Iterable[str | bytes]) -> Iterator[str | bytes]:
+    """The lines; from a file (``readline``) at most ``MAX_LINE_CHARS + 1`` at a time.
+
+    So a file without newlines is never read whole.
+    """
+    readline = getattr(lines, "readline", None)
+    if readline is None:
+        yield from lines
+        return
+    while raw := readline(MAX_LINE_CHARS + 1):
+        yield raw
 
 
 def _execute(state: _State, number: int, text: str, words: list[Word], resolve) -> Block | None:
