@@ -11,6 +11,7 @@ messages, streaming and interruption.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -147,6 +148,28 @@ def test_a_rapid_is_slowed_to_the_slider_limit_and_never_fails_on_speed(program,
     assert g0.result.slider_speed_mm_s.max() <= nominal.slider_speed_max * (1 + 1e-9)
     length = math.dist((-100, -100, 150), (100, 100, 5))
     assert g0.result.duration_s >= length / (nominal.rapid_feed / 60.0) * (1 - 1e-12)
+
+
+def test_a_rapid_is_slowed_only_where_a_slider_would_exceed_its_limit(nominal):
+    """With the slider limit lowered to 150 mm/s (a stand-in limit), a diagonal G0 runs where it can at
+    rapid_feed and elsewhere just at the limit: each point's slider speeds are those of the same line at
+    F = rapid_feed (a G1, unslowed) scaled by min(1, limit / its fastest); the rapid takes longer than at the
+    rapid feed throughout, and the G1 fails as slider_speed."""
+    pc = ProgramChecker(nominal, None, TOOL, "coal")
+    pc.limits = dataclasses.replace(pc.limits, slider_speed_max=150.0)
+    prog = Program(pc, frames.load_setup(None, nominal.z_table), 1.0, 0.001)
+    rapid = nominal.rapid_feed
+    g0, _ = check(prog, "G90 G0 X-100 Y-60 Z20\nG0 X100 Y60 Z20\n")
+    g1, _ = check(prog, f"G90 G0 X-100 Y-60 Z20\nG1 X100 Y60 Z20 F{rapid:g}\n")
+    fast = g1[1].result.slider_speed_mm_s
+    assert g1[1].status == "slider_speed" and fast.max() > 150.0 > fast.max(axis=1).min()
+    expected = fast * np.minimum(1.0, 150.0 / fast.max(axis=1))[:, None]
+    assert np.allclose(g0[1].result.slider_speed_mm_s, expected, rtol=1e-9, atol=1e-9) and g0[1].status == "ok"
+    assert (
+        g0[1].result.duration_s
+        > g1[1].result.duration_s
+        == pytest.approx(math.dist((-100, -60), (100, 60)) / (rapid / 60))
+    )
 
 
 def hand_rotation(a_deg: float, c_deg: float) -> np.ndarray:

@@ -24,8 +24,8 @@ At every interpolated point (:mod:`verne_mb.program.path`) of a block:
    |d rho_i / dt| / T with T the block's duration (its program-frame length
    over the feed; a table-only move: its turn sqrt(dA^2 + dC^2) over the feed
    in degrees per minute), and the table's is max(|dA|, |dC|) / T. A G0 (and
-   G28) moves at ``rapid_feed``, slowed so that no slider and no table axis
-   exceeds its limit: it never fails on speed.
+   G28) moves at ``rapid_feed``, slowed where a slider or a table axis
+   would exceed its limit: it never fails on speed.
 
 At one point the first failing of :data:`ORDER_BEFORE`, the verdict's own
 order, then :data:`ORDER_AFTER` is named. Units: mm, mm/s, degrees, seconds.
@@ -228,18 +228,36 @@ class ProgramChecker:
         with np.errstate(invalid="ignore", divide="ignore"):
             drho = np.abs(rho_next - rho) / np.where(dt > 0, dt, np.nan)[:, None]  # mm per unit t
         drho = np.where(np.isfinite(drho), drho, 0.0)
-        dac = np.abs(p.dac_dt_deg).max()  # deg per unit t
-        T, limit = self._duration(p, float(drho.max(initial=0.0)), float(dac))
-        speed = drho / T if T > 0 else np.zeros_like(drho)
-        table_speed = dac / T if T > 0 else 0.0
+        dac = float(np.abs(p.dac_dt_deg).max())  # deg per unit t
         rapid = p.block.motion in RAPID
+        T, limit = self._duration(p, float(drho.max(initial=0.0)), dac)
+        rate = np.full(len(p), 1.0 / T if T > 0 else 0.0)  # unit t per second at each point
+        if rapid and T > 0:
+            rate, T = self._rapid_rate(p, drho, dac, T)
+        speed = drho * rate[:, None]
         lim = self.limits
-        over_table = np.full(len(p), not rapid and table_speed > lim.table_speed_max * (1 + 1e-12))
-        over_slider = ~rapid & (speed.max(axis=1) > lim.slider_speed_max * (1 + 1e-12))
+        over_table = (not rapid) & (dac * rate > lim.table_speed_max * (1 + 1e-12))
+        over_slider = (not rapid) & (speed.max(axis=1) > lim.slider_speed_max * (1 + 1e-12))
         full = np.column_stack([bad, over_table, over_slider])
         all_names = np.array(names + ORDER_AFTER + ("ok",))
         first = np.where(full.any(axis=1), full.argmax(axis=1), full.shape[1])
         return PointResults(rho, tip, err, speed, all_names[first], T, limit)
+
+    def _rapid_rate(self, p: BlockPath, drho, dac: float, T_rapid: float) -> tuple[np.ndarray, float]:
+        """A rapid slowed where it must: the rate (unit t per second) at each point and the block's duration (s).
+
+        At each point the rate of the rapid feed (``1 / T_rapid``, the block
+        at ``rapid_feed`` throughout), lowered where the fastest slider or a
+        table axis would exceed its limit; each stretch between two points
+        is run at the lower rate of its ends.
+        """
+        lim = self.limits
+        with np.errstate(divide="ignore"):
+            rate = np.minimum(lim.slider_speed_max / drho.max(axis=1), lim.table_speed_max / dac if dac else np.inf)
+        rate = np.minimum(rate, 1.0 / T_rapid)
+        if len(p) < 2:
+            return rate, T_rapid
+        return rate, float((np.diff(p.t) / np.minimum(rate[:-1], rate[1:])).sum())
 
     def _duration(self, p: BlockPath, drho_max: float, dac_max: float) -> tuple[float, float | None]:
         """The block's duration (s) and its feed limit (mm/min; deg/min for a table-only move)."""
@@ -253,9 +271,8 @@ class ProgramChecker:
         # the shortest duration every limit allows (s) and the feed that reaches it
         t_min = max(drho_max / lim.slider_speed_max, dac_max / lim.table_speed_max)
         feed_limit = amount * 60.0 / t_min if t_min > 0.0 else None
-        if b.motion in RAPID:
-            rapid = amount / (lim.rapid_feed / 60.0) if by_length else amount / lim.table_speed_max
-            return max(rapid, t_min), feed_limit
+        if b.motion in RAPID:  # at the rapid feed throughout (slowed where it must by _rapid_rate)
+            return (amount / (lim.rapid_feed / 60.0) if by_length else amount / lim.table_speed_max), feed_limit
         return amount / (b.feed_mm_min / 60.0), feed_limit
 
 
