@@ -321,6 +321,22 @@ def test_forked_workers_give_the_same_records_in_program_order(program):
         assert np.array_equal(a.result.rho_mm, b.result.rho_mm, equal_nan=True)
 
 
+def test_the_setup_places_the_start_the_origin_and_the_work_offsets(nominal):
+    """[start] program is the first block's start; G55's offset is added to the words under G55 (program frame);
+    an origin 10 mm above the table's face puts the program's Z = 0 there (machine z = z_table - 10)."""
+    raw = {
+        "workpiece": {"origin": [5.0, 0.0, nominal.z_table - 10.0]},
+        "offsets": {"G55": [20.0, -10.0, 0.0]},
+        "start": {"program": [0.0, 0.0, 50.0]},
+    }
+    prog = Program(ProgramChecker(nominal, None, TOOL, "coal"), frames.setup_of(raw, nominal.z_table), 1.0, 0.001)
+    recs, _ = check(prog, "G90 G0 X0 Y0 Z5\nG55 G0 X0 Y0 Z5\n")
+    assert recs[0].block.start == (0.0, 0.0, 50.0)
+    assert recs[0].as_dict()["end_machine_mm"] == pytest.approx([5.0, 0.0, nominal.z_table - 15.0])
+    assert recs[1].as_dict()["end_program_mm"] == pytest.approx([20.0, -10.0, 5.0])
+    assert recs[1].as_dict()["end_machine_mm"] == pytest.approx([25.0, 10.0, nominal.z_table - 15.0])
+
+
 def test_a_setup_key_unknown_or_misshapen_is_refused_naming_it(nominal):
     for raw, key in (
         ({"workpiece": {"orign": [0, 0, 0]}}, "workpiece.orign"),
