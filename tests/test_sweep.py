@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from verne_mb import cli
+from verne_mb.exceptions import InputError
 from verne_mb.geometric import method as geometric
 from verne_mb.model import params
 from verne_mb.workspace import sampling, sweep, volumes
@@ -117,6 +118,20 @@ def test_bad_sweep_keys_exit_2(capsys, tmp_path):
     for arg, words in (("bogus=1,2", "'bogus'"), ("L1=a,b", "numbers"), ("housings=1", "numeric")):
         assert _cli(["sweep", "--param", arg, "--samples", "100", "--out", str(tmp_path / "x")]) == 2
         assert words in capsys.readouterr().err
+
+
+def test_a_key_swept_twice_is_refused_by_the_library_naming_swept_and_by_the_cli_naming_param(
+    nominal, capsys, tmp_path
+):
+    """The same key twice would make two axes of one parameter: refused before anything runs, in Python as at the
+    command line (which names the option)."""
+    with pytest.raises(InputError) as exc:
+        sweep.variants(nominal, [("L1", [1000.0]), ("L1", [1010.0])])
+    assert exc.value.parameter == "swept" and exc.value.value == "L1"
+    argv = ["sweep", "--param", "L1=1000", "--param", "L1=1010", "--samples", "100", "--out", str(tmp_path / "x")]
+    assert _cli(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("verne-mb: error: --param: ") and "L1" in err
 
 
 def test_sweep_keys_reach_the_components_of_the_deviations(nominal):

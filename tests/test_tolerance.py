@@ -85,6 +85,7 @@ def test_cli_refuses_a_bad_tolerance_file_with_exit_2(tmp_path, capsys):
         (["--target", "position_mm=-1"], "--target"),
         (["--target", "speed=1"], "--target"),
         (["--target", "position_mm"], "--target"),
+        (["--target", "position_mm=0.1", "--target", "position_mm=0.2"], "--target"),
         (["--step", "0"], "--step"),
     ],
 )

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from verne_mb.cli.options import add_collisions, add_number, add_tool, common
-from verne_mb.cli.output import EXIT_NOT_COMPUTED, EXIT_OK, emit, load_params
+from verne_mb.cli.options import add_collisions, add_number, add_tool, common, finite
+from verne_mb.cli.output import EXIT_NOT_COMPUTED, EXIT_OK, emit, load_params, progress_bar
 
 
 def add_arguments(parser) -> None:
@@ -30,8 +30,6 @@ def add_arguments(parser) -> None:
     sim.add_argument("--truth", required=True, metavar="MODEL")
     sim.add_argument("--plan", required=True, metavar="plan.csv")
     add_number(sim, "--noise", 0.010, "sigma of each coordinate, mm (default 0.010)")
-    from verne_mb.cli.options import finite
-
     sim.add_argument(
         "--tracker",
         nargs=6,
@@ -64,6 +62,19 @@ def run(args) -> int:
     return {"plan": _plan, "fit": _fit, "simulate": _simulate, "study": _study}[args.action](args)
 
 
+def _plan_options(args) -> dict:
+    """What ``plan`` and ``study`` plan the poses with: the poses, targets, candidates, interference model, seed."""
+    from verne_mb.calibration import data
+
+    return {
+        "poses": args.poses,
+        "targets": data.read_targets(args.targets) if args.targets else None,
+        "candidates": args.candidates,
+        "collisions": args.collisions,
+        "seed": args.seed,
+    }
+
+
 def _plan(args) -> int:
     from pathlib import Path
 
@@ -72,16 +83,8 @@ def _plan(args) -> int:
     from verne_mb.kinematics import closure
 
     p = load_params(args)
-    targets = data.read_targets(args.targets) if args.targets else None
-    rows, summary = plan.make_plan(
-        closure.build(p),
-        poses=args.poses,
-        targets=targets,
-        candidates=args.candidates,
-        tool_mm=args.tool,
-        collisions=args.collisions,
-        seed=args.seed,
-    )
+    options = _plan_options(args)
+    rows, summary = plan.make_plan(closure.build(p), tool_mm=args.tool, **options)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     files.write_text(out, data.csv_text(rows))
@@ -153,32 +156,16 @@ def _simulate(args) -> int:
 
 
 def _study(args) -> int:
-    from verne_mb.calibration import data, study
-    from verne_mb.cli.output import progress_bar
+    from verne_mb.calibration import study
     from verne_mb.model import tolerances
 
     p = load_params(args)
     tol = tolerances.load(args.tolerances)
-    targets = data.read_targets(args.targets) if args.targets else None
+    machines = {"n_machines": args.machines, "scale": args.scale, "noise_mm": args.noise, "held_out": args.held_out}
+    cluster = {"scheduler": args.scheduler, "n_workers": args.workers}
     bar = progress_bar("calibrating the machines")
     try:
-        result = study.run(
-            p,
-            tol,
-            args.out,
-            n_machines=args.machines,
-            scale=args.scale,
-            poses=args.poses,
-            noise_mm=args.noise,
-            targets=targets,
-            held_out=args.held_out,
-            candidates=args.candidates,
-            collisions=args.collisions,
-            seed=args.seed,
-            scheduler=args.scheduler,
-            n_workers=args.workers,
-            progress=bar,
-        )
+        result = study.run(p, tol, args.out, **machines, **_plan_options(args), **cluster, progress=bar)
     finally:
         bar.close()
     emit(args, result, "\n".join(study.text_summary(result, args.out)))

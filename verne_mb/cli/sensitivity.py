@@ -16,15 +16,11 @@ def run(args) -> int:
     """``verne-mb sensitivity``: d pose / d parameter at fixed strokes, on the multibody model."""
     import numpy as np
 
-    from verne_mb.kinematics import closure, sensitivity
+    from verne_mb.kinematics import sensitivity
     from verne_mb.model.tolerances import PARAMETER_UNITS, PARAMETERS
 
-    machine = load_machine(args)
-    res = closure.solve(machine, (args.rho1, args.rho2, args.rho3), sigma=True)
-    S = sensitivity.of_configurations(machine, res.q[None])[0] if res.ok else None
-    if S is not None and not np.all(np.isfinite(S)):
-        S = None  # a sensitivity that is not finite: the Jacobian is singular there
-    status = "singular" if res.ok and S is None else res.status
+    found = sensitivity.at_strokes(load_machine(args), (args.rho1, args.rho2, args.rho3))
+    res, S, status = found.fk, found.matrix, found.status
     payload = {
         "status": status,
         "pose": res.pose.as_dict() if S is not None else None,

@@ -6,7 +6,6 @@ from pathlib import Path
 
 from verne_mb.cli.options import add_collisions, add_tools, finite, tools_of
 from verne_mb.cli.output import EXIT_OK, emit, load_params, progress_bar
-from verne_mb.exceptions import InputError
 
 
 def add_arguments(parser) -> None:
@@ -36,8 +35,6 @@ def run(args) -> int:
 
     p = load_params(args)
     swept = [sweep.parse_param(t) for t in args.param]
-    if len({k for k, _ in swept}) != len(swept):
-        raise InputError("--param: a key is given twice")
     tools = tools_of(args, p)
     samples = args.samples if args.samples is not None or args.step is not None else 100_000
     plan = sampling.Plan.make(p, step_mm=args.step, samples=samples, seed=args.seed, chunk_size=args.chunk_size)

@@ -97,11 +97,11 @@ def _parse_targets(texts) -> dict | None:
         key, sep, value = text.partition("=")
         key = key.strip()
         if key in out:
-            raise InputError(f"--target: {key} is given twice")
+            raise InputError(f"{key} is given twice", parameter="targets", value=text)
         try:
             out[key] = float(value) if sep else None
         except ValueError:
-            raise InputError(f"--target: expected QUANTITY=VALUE, got {text!r}") from None
+            out[key] = None
         if out[key] is None:
-            raise InputError(f"--target: expected QUANTITY=VALUE, got {text!r}")
+            raise InputError(f"expected QUANTITY=VALUE, got {text!r}", parameter="targets", value=text)
     return out

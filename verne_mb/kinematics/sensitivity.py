@@ -34,9 +34,11 @@ the deviation and near a singularity (where ``J_p`` is ill-conditioned).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
+from verne_mb.kinematics import closure
 from verne_mb.kinematics.closure import matrices_from_rpy_deg
 from verne_mb.model.machine import Machine
 from verne_mb.model.params import RODS
@@ -169,3 +171,30 @@ def of_poses(machine: Machine, rho_mm, pose, *, sigma: bool = False):
     pose = np.atleast_2d(np.asarray(pose, dtype=float))
     Q = machine.aim_rods(rho * _MM, pose[:, :3] * _MM, matrices_from_rpy_deg(pose[:, 3:]))
     return of_configurations(machine, Q, sigma=sigma)
+
+
+@dataclass(frozen=True)
+class AtStrokes:
+    """The sensitivity of the pose at one slider triple (what ``verne-mb sensitivity`` answers).
+
+    Attributes:
+        status: the forward solve's status, or ``singular`` when it closed but
+            the sensitivity is not finite (the passive closure Jacobian is
+            singular there).
+        fk: the forward solve (:class:`verne_mb.kinematics.closure.FKResult`).
+        matrix: (6, 48) sensitivity (:func:`of_configurations`), None unless ``status`` is ``ok``.
+    """
+
+    status: str
+    fk: closure.FKResult
+    matrix: np.ndarray | None
+
+
+def at_strokes(machine: Machine, rho_mm) -> AtStrokes:
+    """Solve the pose at strokes ``rho_mm`` (3,), mm, and its sensitivity to the 48 parameters there."""
+    res = closure.solve(machine, rho_mm, sigma=True)
+    S = of_configurations(machine, res.q[None])[0] if res.ok else None
+    if S is not None and not np.all(np.isfinite(S)):
+        S = None
+    status = "singular" if res.ok and S is None else res.status
+    return AtStrokes(status, res, S)

@@ -182,9 +182,13 @@ def variants(base: params.Params, swept: list[tuple[str, list[float]]]) -> list[
 
     Raises:
         InputError: a key that is not a numeric key of the model file, a
-            deviation value beyond its plausibility bound, or more than
-            :data:`MAX_VARIANTS` combinations (names ``swept``).
+            deviation value beyond its plausibility bound, a key given twice,
+            or more than :data:`MAX_VARIANTS` combinations (names ``swept``).
     """
+    keys = [key for key, _ in swept]
+    twice = next((key for key in keys if keys.count(key) > 1), None)
+    if twice is not None:
+        raise InputError(f"the key {twice} is given twice", parameter="swept", value=twice)
     count = math.prod(len(vals) for _, vals in swept)
     if count > MAX_VARIANTS:
         raise InputError(f"{count} combinations of values; at most {MAX_VARIANTS}", parameter="swept", value=count)
