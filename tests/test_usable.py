@@ -127,10 +127,10 @@ def test_a_small_box_around_a_feasible_pose_passes_and_the_same_box_stretched_be
     tool = 100.0
     U = _feasible_tip(nominal, tool)
     small = usable.Box(tuple(U - 20.0), tuple(U + 20.0))
-    ok = usable.verify(checker, small, tool, face_step_mm=10.0, interior_step_mm=20.0)
+    ok = usable.verify(usable.TipVerdict(checker, tool), small, face_step_mm=10.0, interior_step_mm=20.0)
     assert ok.ok and ok.face_points == 98 and ok.interior_points == 1
     stretched = usable.Box(small.min_mm, (small.max_mm[0], small.max_mm[1], small.max_mm[2] + 400.0))
-    bad = usable.verify(checker, stretched, tool, face_step_mm=10.0, interior_step_mm=20.0)
+    bad = usable.verify(usable.TipVerdict(checker, tool), stretched, face_step_mm=10.0, interior_step_mm=20.0)
     assert not bad.ok and bad.failed_face > 0 and bad.causes
     assert bad.failed_mm[:, 2].min() > small.max_mm[2]  # only beyond the box that passed
 
@@ -163,7 +163,7 @@ def test_the_search_drops_what_the_multibody_verdict_rejects_and_ends_on_a_box_t
     assert box.first.max_mm[2] == pytest.approx(U[2] + 420.0)
     assert box.rejected_points > 0 and box.verified and box.verification.ok
     assert box.box.volume_m3 < box.first.volume_m3 and box.box.max_mm[2] < nominal.z_table
-    assert usable.verify(checker, box.box, tool, face_step_mm=5.0, interior_step_mm=10.0).ok
+    assert usable.verify(usable.TipVerdict(checker, tool), box.box, face_step_mm=5.0, interior_step_mm=10.0).ok
     # the cube search starts from the grid the box's verification corrected: nothing left to reject
     assert cube.verified and cube.edge_mm == 40.0 and cube.rejected_points == 0
 
@@ -181,7 +181,7 @@ def test_a_pessimistic_occupancy_is_grown_by_layers_the_multibody_verdict_accept
     box, cube = res["largest_box"], res["largest_cube"]
     assert box.first.size_mm == (20.0, 20.0, 20.0) and box.grown_layers == 12 and box.verified  # two per face
     assert box.box.size_mm == (60.0, 60.0, 60.0) and cube.box.size_mm == (60.0, 60.0, 60.0)
-    assert usable.verify(checker, box.box, tool, face_step_mm=3.0, interior_step_mm=10.0).ok
+    assert usable.verify(usable.TipVerdict(checker, tool), box.box, face_step_mm=3.0, interior_step_mm=10.0).ok
 
 
 @pytest.fixture(scope="module")
@@ -206,7 +206,7 @@ def test_the_largest_box_of_a_sampled_workspace_passes_and_a_false_slab_is_verif
     res = usable.usable_volume(checker, occ, 100.0, face_step_mm=20.0, interior_step_mm=100.0)
     box = res["largest_box"]
     assert box.verified and box.verification.ok and res["largest_cube"].verified
-    assert usable.verify(checker, box.box, 100.0, face_step_mm=20.0, interior_step_mm=100.0).ok
+    assert usable.verify(usable.TipVerdict(checker, 100.0), box.box, face_step_mm=20.0, interior_step_mm=100.0).ok
     # a slab 200 mm deep under the box (larger z, towards the table), marked feasible
     G = occ.grid.copy()
     lo = np.rint((np.array(box.box.min_mm) - occ.origin_mm) / occ.voxel_mm).astype(int)
@@ -217,7 +217,7 @@ def test_the_largest_box_of_a_sampled_workspace_passes_and_a_false_slab_is_verif
     again = usable.usable_volume(checker, doctored, 100.0, face_step_mm=20.0, interior_step_mm=100.0)["largest_box"]
     assert again.first.volume_m3 > box.box.volume_m3 and again.rejected_points > 0
     assert again.verified and again.box.volume_m3 <= again.first.volume_m3
-    assert usable.verify(checker, again.box, 100.0, face_step_mm=20.0, interior_step_mm=100.0).ok
+    assert usable.verify(usable.TipVerdict(checker, 100.0), again.box, face_step_mm=20.0, interior_step_mm=100.0).ok
 
 
 def test_what_binds_a_box_is_read_one_voxel_beyond_each_face_and_names_the_table_below_it(checker, nominal):
@@ -227,11 +227,11 @@ def test_what_binds_a_box_is_read_one_voxel_beyond_each_face_and_names_the_table
     tool = 100.0
     U = _feasible_tip(nominal, tool)
     small = usable.Box(tuple(U - 20.0), tuple(U + 20.0))
-    faces = usable.beyond_faces(checker, small, tool, 5.0, "coal")
+    faces = usable.beyond_faces(usable.TipVerdict(checker, tool, "coal"), small, 5.0)
     assert list(faces) == list(usable.FACES)
     assert all(f["infeasible"] == 0 and f["points"] >= 4 for f in faces.values()), faces
     to_table = usable.Box(small.min_mm, (small.max_mm[0], small.max_mm[1], nominal.z_table - 2.0))
-    z_plus = usable.beyond_faces(checker, to_table, tool, 5.0, "coal")["z+"]
+    z_plus = usable.beyond_faces(usable.TipVerdict(checker, tool, "coal"), to_table, 5.0)["z+"]
     assert z_plus["infeasible"] == z_plus["points"] and z_plus["causes"], z_plus
     centre = np.array([U[0], U[1], nominal.z_table + 3.0])
     rho, ok = inverse_strokes(nominal, centre, tool)

@@ -282,7 +282,7 @@ class GeometricModel:
         return np.where(ok, alpha, np.where(on_segment, 0.0, np.nan))
 
 
-@dataclass
+@dataclass(frozen=True)
 class Workspace:
     """The result of a scan (Steps 5-15) for several tool lengths.
 

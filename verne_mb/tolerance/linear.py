@@ -57,7 +57,7 @@ def worst_case(S: np.ndarray, bounds: np.ndarray) -> np.ndarray:
     return contributions(S, bounds).sum(axis=2)
 
 
-@dataclass
+@dataclass(frozen=True)
 class Samples:
     """The feasible samples a linear study runs on.
 
@@ -78,12 +78,14 @@ class Samples:
     joint_margin_deg: np.ndarray
 
     def __post_init__(self):
+        """Drop the singular samples and normalise the weights (frozen: set once, here)."""
         finite = np.all(np.isfinite(self.S), axis=(1, 2))
         if not finite.all():  # singular samples carry no linear model
             for name in ("rho_mm", "pose", "S", "sigma_min", "weight", "joint_margin_deg"):
-                setattr(self, name, getattr(self, name)[finite])
+                object.__setattr__(self, name, getattr(self, name)[finite])
         total = self.weight.sum()
-        self.weight = self.weight / total if total > 0 else np.full(len(self.weight), 1.0 / max(len(self.weight), 1))
+        weight = self.weight / total if total > 0 else np.full(len(self.weight), 1.0 / max(len(self.weight), 1))
+        object.__setattr__(self, "weight", weight)
 
 
 def ranking(samples: Samples, bounds: np.ndarray, top: int = 10) -> dict:

@@ -158,7 +158,7 @@ def compute(all_specs: list[MachineSpec], plan, collisions, client, progress=Non
     return errors, seconds
 
 
-@dataclass
+@dataclass(frozen=True)
 class Reference:
     """The reference machine's run, and its linear model at every sample where it assembles.
 

@@ -35,7 +35,7 @@ STEPS = 5
 _POOL_MIN = 2000
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class Crossings:
     """The crossings of one tool length on a grid of ``n`` cells per slider.
 

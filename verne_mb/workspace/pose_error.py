@@ -33,7 +33,7 @@ from verne_mb.verdict.checker import Checker, solve_batch
 COLUMNS = ("position_error_mm", "position_error_homed_mm", "alpha_error_deg", "rot_y_deg", "rot_z_deg")
 
 
-@dataclass
+@dataclass(frozen=True)
 class PoseErrors:
     """Pose errors of N samples (NaN where either machine does not assemble).
 

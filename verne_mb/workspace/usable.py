@@ -45,7 +45,7 @@ import itertools
 import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -352,6 +352,35 @@ def verdict_at_tool_tips(
     return feasible, {k: v for k, v in counts.items() if v}
 
 
+@dataclass(frozen=True)
+class TipVerdict:
+    """The multibody verdict at tool-tip points of one tool length, interference model and ignored constraints.
+
+    Calling it on points (N, 3), mm, machine frame, gives
+    :func:`verdict_at_tool_tips` there: ``(feasible (N,), counts per cause)``.
+
+    Attributes:
+        checker: the multibody checker.
+        tool_mm: the tool length l_u, mm.
+        collisions: the interference model (``coal`` or ``paper``).
+        ignore: constraints left out of feasibility.
+    """
+
+    checker: Checker
+    tool_mm: float
+    collisions: str = "coal"
+    ignore: tuple[str, ...] = ()
+
+    def __call__(self, tips_mm) -> tuple[np.ndarray, dict[str, int]]:
+        """The verdict at tool-tip points (N, 3), mm."""
+        return verdict_at_tool_tips(self.checker, tips_mm, self.tool_mm, self.collisions, self.ignore)
+
+
+def _spaced(lo: float, hi: float, step: float) -> np.ndarray:
+    """Evenly spaced coordinates from ``lo`` to ``hi`` (both included, at least two), at most ``step`` apart, mm."""
+    return np.linspace(lo, hi, max(2, math.ceil((hi - lo) / step - 1e-9) + 1))
+
+
 def _axis_indices(lo: int, hi: int, step: int) -> np.ndarray:
     """lo, hi and the multiples of ``step`` between: at most ``step`` apart, the same for every box.
 
@@ -378,7 +407,7 @@ def _lattice(face_axes, inner_axes) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate([face, inside]), np.r_[np.ones(len(face), bool), np.zeros(len(inside), bool)]
 
 
-@dataclass
+@dataclass(frozen=True)
 class Verification:
     """The multibody verdict on a lattice of tool-tip points over a box.
 
@@ -422,29 +451,19 @@ class Verification:
 
 
 def verify(
-    checker: Checker,
-    box: Box,
-    tool_mm: float,
-    collisions: str = "coal",
-    ignore=(),
-    face_step_mm: float = FACE_STEP_MM,
-    interior_step_mm: float = INTERIOR_STEP_MM,
+    verdict: TipVerdict, box: Box, face_step_mm: float = FACE_STEP_MM, interior_step_mm: float = INTERIOR_STEP_MM
 ) -> Verification:
     """Judge a lattice of tool-tip points over ``box`` on the multibody model (any box, mm).
 
     Per axis the points are evenly spaced from one face to the other, at most
-    ``face_step_mm`` apart on the faces and ``interior_step_mm`` inside
-    (:func:`verdict_at_tool_tips`).
+    ``face_step_mm`` apart on the faces and ``interior_step_mm`` inside, and
+    judged by ``verdict``.
     """
-
-    def coords(a: int, step: float) -> np.ndarray:
-        lo, hi = box.min_mm[a], box.max_mm[a]
-        return np.linspace(lo, hi, max(2, math.ceil((hi - lo) / step - 1e-9) + 1))
-
     pts, on_face = _lattice(
-        [coords(a, face_step_mm) for a in range(3)], [coords(a, interior_step_mm) for a in range(3)]
+        [_spaced(box.min_mm[a], box.max_mm[a], face_step_mm) for a in range(3)],
+        [_spaced(box.min_mm[a], box.max_mm[a], interior_step_mm) for a in range(3)],
     )
-    feasible, causes = verdict_at_tool_tips(checker, pts, tool_mm, collisions, ignore)
+    feasible, causes = verdict(pts)
     return Verification(
         int(on_face.sum()),
         int((~on_face).sum()),
@@ -460,7 +479,7 @@ def verify(
 # -- search and verification together ---------------------------------------------
 
 
-@dataclass
+@dataclass(frozen=True)
 class Usable:
     """A verified largest box or cube of one tool length.
 
@@ -542,9 +561,8 @@ def _search(grid: np.ndarray, kind: str):
 class _Judged:
     """The verdicts known per voxel centre of an occupancy (0 unknown, 1 feasible, -1 not)."""
 
-    def __init__(self, checker: Checker, occ: volumes.Occupancy, tool_mm: float, collisions: str, ignore):
-        self.checker, self.occ, self.tool_mm = checker, occ, float(tool_mm)
-        self.collisions, self.ignore = collisions, tuple(ignore)
+    def __init__(self, verdict: TipVerdict, occ: volumes.Occupancy):
+        self.verdict, self.occ, self.tool_mm = verdict, occ, float(verdict.tool_mm)
         self.state = np.zeros(occ.grid.shape, dtype=np.int8)
         self.grid = occ.grid.copy()
         self.causes: dict[str, int] = {}
@@ -571,7 +589,7 @@ class _Judged:
         if len(todo):
             t0 = time.perf_counter()
             pts = self.occ.origin_mm + ijk[todo] * self.occ.voxel_mm
-            feasible, causes = verdict_at_tool_tips(self.checker, pts, self.tool_mm, self.collisions, self.ignore)
+            feasible, causes = self.verdict(pts)
             self.state[tuple(ijk[todo].T)] = np.where(feasible, 1, -1)
             self.judged += len(todo)
             self.rejected += int((~feasible).sum())
@@ -747,10 +765,11 @@ def usable_volume(
     Returns:
         ``{"largest_box": Usable, "largest_cube": Usable}``.
     """
-    judged = _Judged(checker, occ, tool_mm, collisions, ignore)
+    verdict = TipVerdict(checker, float(tool_mm), collisions, tuple(ignore))
+    judged = _Judged(verdict, occ)
     box = _verified_search(judged, "box", face_step_mm, interior_step_mm)
     if box.box is not None:
-        box.beyond_faces = beyond_faces(checker, box.box, tool_mm, float(occ.voxel_mm), collisions, ignore)
+        box = replace(box, beyond_faces=beyond_faces(verdict, box.box, float(occ.voxel_mm)))
     cube = _verified_search(judged, "cube", face_step_mm, interior_step_mm)
     return {"largest_box": box, "largest_cube": cube}
 
@@ -761,24 +780,13 @@ BEYOND_STEP_MM = 20.0
 FACES = ("x-", "x+", "y-", "y+", "z-", "z+")
 
 
-def beyond_faces(
-    checker: Checker,
-    box: Box,
-    tool_mm: float,
-    voxel_mm: float,
-    collisions: str = "coal",
-    ignore=(),
-    step_mm: float = BEYOND_STEP_MM,
-) -> dict[str, dict]:
+def beyond_faces(verdict: TipVerdict, box: Box, voxel_mm: float, step_mm: float = BEYOND_STEP_MM) -> dict[str, dict]:
     """What bounds a box: the full multibody verdict on a lattice one voxel beyond each of its six faces.
 
     Args:
-        checker: the multibody checker.
+        verdict: the verdict at tool-tip points (tool length, interference model, ignored constraints).
         box: the box (corners in mm, machine frame).
-        tool_mm: the tool length l_u, mm.
         voxel_mm: how far beyond each face the lattice lies, mm.
-        collisions: the interference model.
-        ignore: constraints left out of feasibility.
         step_mm: largest spacing of the lattice on each face, mm.
 
     Returns:
@@ -793,7 +801,7 @@ def beyond_faces(
         axes = [np.linspace(lo[b], hi[b], max(2, math.ceil((hi[b] - lo[b]) / step_mm) + 1)) for b in range(3)]
         axes[a] = np.array([hi[a] + voxel_mm if upper else lo[a] - voxel_mm])
         points = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-        feasible, counts = verdict_at_tool_tips(checker, points, tool_mm, collisions, ignore)
+        feasible, counts = verdict(points)
         out[face] = {"points": len(points), "infeasible": int((~feasible).sum()), "causes": counts}
     return out
 
