@@ -17,6 +17,21 @@ from verne_mb.kinematics import analytic
 pytestmark = pytest.mark.crossmachine
 
 
+def _rod_length_errors(p, point_mm, alpha_deg: float, rho_mm) -> np.ndarray:
+    """|A_ij(rho_i) B_ij| - L_ij (mm) of the six rods with P at ``point_mm`` and the platform turned by alpha about x.
+
+    The closures as the model file states them (the ideal machine: ``A_ij(rho) = (x_ij, y_ij, rho_i)``,
+    ``B_ij = P + Rx(alpha) b_ij``), written here without the solvers."""
+    a = np.radians(alpha_deg)
+    Rx = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(a), -np.sin(a)], [0.0, np.sin(a), np.cos(a)]])
+    out = []
+    for rod in ("11", "12", "21", "22", "31", "32"):
+        A = np.array([*p.base_joint_xy(rod), rho_mm[int(rod[0]) - 1]])
+        B = np.asarray(point_mm, dtype=float) + Rx @ p.platform_joint(rod)
+        out.append(np.linalg.norm(B - A) - p.rod_length(rod))
+    return np.array(out)
+
+
 def run(capsys, *argv):
     code = cli.main(list(argv))
     out = capsys.readouterr()
@@ -56,11 +71,14 @@ def test_fk_that_cannot_be_computed_exits_1_with_the_status(capsys, rho, status)
 
 
 def test_ik_round_trip_through_fk(capsys, nominal):
+    """The strokes ik gives close every rod at its length with P at the point (the closures written out here), and
+    the multibody forward kinematics at them (the fk command) puts P back at the point."""
     code, out, _ = run(capsys, "ik", "-50", "80", "1000", "--json")
     data = json.loads(out)
     assert code == 0 and data["status"] == "ok" and data["in_stroke"]
     assert data["multibody_error_mm"] <= 1e-6
     assert data["alpha_deg"] < 0  # y > 0 -> alpha < 0 (Eq. 15)
+    assert np.abs(_rod_length_errors(nominal, (-50.0, 80.0, 1000.0), data["alpha_deg"], data["rho_mm"])).max() <= 1e-6
     code, out, _ = run(capsys, "fk", *map(str, data["rho_mm"]), "--json")
     pose = json.loads(out)["pose"]
     # the multibody model, not the closed form ik used, puts P back at the point
@@ -121,7 +139,9 @@ def test_negative_numbers_are_values_not_options(capsys, first):
     ],
 )
 def test_far_outside_the_stroke_answers_at_once(capsys, argv):
-    """No walk of 200 mm steps towards 1e308: out_of_stroke, exit 1, quickly."""
+    """No walk of 200 mm steps towards 1e308 (hours): out_of_stroke, exit 1. The 5 s guard against such a hang is
+    more than 10 times the time of one call once the modules are imported (measured on 2 loaded cores)."""
+    run_safely(capsys, ["fk", "400", "420", "420"])  # the imports and the model, outside the guard
     t0 = time.perf_counter()
     code, out, err = run_safely(capsys, [*argv, "--json"])
     assert time.perf_counter() - t0 < 5.0
@@ -129,15 +149,14 @@ def test_far_outside_the_stroke_answers_at_once(capsys, argv):
 
 
 def test_ik_needing_a_stroke_outside_the_limits_is_out_of_stroke(capsys, nominal):
-    """The contract: a pose exists (the closed form), but needs strokes
-    outside [rho_min, rho_max]: exit 1 with the strokes it would need."""
+    """The contract: a pose exists, but needs strokes outside [rho_min, rho_max]: exit 1 with the strokes it would
+    need, which close every rod at its length with P at the point (the closures written out here, not the solver)."""
     z = 1750.0  # far down: the sliders would have to go below rho_max
-    rho, _, ok = analytic.ik(0.0, 0.0, z, nominal)
-    assert ok and rho.max() > nominal.rho_max
     code, out, _ = run(capsys, "ik", "0", "0", str(z), "--json")
     data = json.loads(out)
     assert code == 1 and data["status"] == "out_of_stroke" and not data["in_stroke"]
-    assert np.abs(np.array(data["rho_mm"]) - rho).max() <= 1e-9 and "rho" in data["message"]
+    assert max(data["rho_mm"]) > nominal.rho_max and "rho" in data["message"]
+    assert np.abs(_rod_length_errors(nominal, (0.0, 0.0, z), data["alpha_deg"], data["rho_mm"])).max() <= 1e-6
 
 
 def test_ik_reports_a_multibody_mismatch_with_the_distance(capsys, monkeypatch, nominal):
@@ -171,13 +190,18 @@ def test_a_model_path_that_is_not_a_model_file_says_what_it_is(capsys, model, wo
     assert len(err.strip().splitlines()) == 1
 
 
-def test_compare_refuses_a_tool_that_fits_nowhere_before_any_work(capsys, tmp_path):
+def test_compare_refuses_a_tool_that_fits_nowhere_before_any_work(capsys, tmp_path, monkeypatch):
     """With l_u = 999 mm the tool cannot fit between the hood and the table in
-    any working-mode pose; the refusal comes before the sampling starts."""
-    t0 = time.perf_counter()
+    any working-mode pose; the refusal comes before the sampling starts (which would fail this test)."""
+    from verne_mb.workspace import sampling
+
+    def no_sampling(*args, **kwargs):
+        pytest.fail("compare sampled before refusing the tool")
+
+    monkeypatch.setattr(sampling, "run", no_sampling)
     code, _, err = run_safely(capsys, ["compare", "--tool", "999", "--out", str(tmp_path / "c")])
     assert code == 2 and "--tool" in err and "999" in err and len(err.strip().splitlines()) == 1
-    assert time.perf_counter() - t0 < 5.0 and not (tmp_path / "c").exists()
+    assert not (tmp_path / "c").exists()
 
 
 def run_safely(capsys, argv):
@@ -284,16 +308,21 @@ def test_geometric_without_figures_does_not_promise_figures(capsys, tmp_path):
     assert not list(tmp_path.glob("*.png"))
 
 
-def test_the_printed_time_of_sample_covers_the_volumes_and_files_too(capsys, tmp_path):
-    """What the user waited for: the summary's elapsed_s includes the volumes and files after the sampling."""
-    import time
+def test_the_printed_time_of_sample_covers_the_volumes_and_files_too(capsys, tmp_path, monkeypatch):
+    """What the user waited for: the summary's elapsed_s includes the files written after the sampling (made to
+    take at least 0.5 s here, so that a total that left them out would fall short of sampling_s + 0.5 s)."""
+    from verne_mb.workspace import sampling
 
-    t0 = time.perf_counter()
+    write_feasible = sampling.write_feasible
+
+    def slow_write_feasible(*args, **kwargs):
+        time.sleep(0.5)
+        return write_feasible(*args, **kwargs)
+
+    monkeypatch.setattr(sampling, "write_feasible", slow_write_feasible)
     code, out, _ = run(capsys, "sample", "--samples", "200", "--tool", "0", "--out", str(tmp_path), "--json")
-    wall = time.perf_counter() - t0
     s = json.loads(out)
-    assert code == 0 and s["elapsed_s"] > s["sampling_s"] > 0
-    assert s["elapsed_s"] >= 0.5 * wall  # the rest of the command is loading the model
+    assert code == 0 and s["sampling_s"] > 0 and s["elapsed_s"] >= s["sampling_s"] + 0.5
 
 
 def test_one_module_per_command_and_nothing_else():
@@ -332,3 +361,18 @@ def test_help_lists_every_command(capsys):
     assert cli.main(["--help"]) == 0
     out = capsys.readouterr().out
     assert all(f"    {name}" in out for name, _ in cli.COMMANDS)
+
+
+@pytest.mark.parametrize("before", [True, False])
+def test_profile_before_or_after_the_command_writes_a_profile_pstats_reads(capsys, tmp_path, before):
+    """--profile FILE is a global option: before the command name too (its value is no command), the file a
+    cProfile dump that pstats loads, naming the command's run."""
+    import pstats
+
+    path = tmp_path / "fk.prof"
+    profile = ["--profile", str(path)]
+    argv = [*profile, "fk", "400", "420", "420"] if before else ["fk", "400", "420", "420", *profile]
+    code, out, _ = run(capsys, *argv)
+    assert code == 0 and out.startswith("status     ok")
+    stats = pstats.Stats(str(path))
+    assert any(name == "run" and file.endswith("cli/fk.py") for file, _, name in stats.stats)

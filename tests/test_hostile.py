@@ -3,7 +3,9 @@
 Whatever the arguments or the model file, ``verne-mb`` ends with exit status
 0, 1 or 2, without a traceback, within a bounded time; under ``--json`` it
 prints one JSON object with no NaN or infinity; a refusal (exit 2) is one
-line on stderr. Run in-process through ``verne_mb.cli.main``.
+line on stderr. Input that is malformed (judged here from the words and the
+mutation alone) gets exit 2 exactly, and well-formed arguments never do.
+Run in-process through ``verne_mb.cli.main``.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from hypothesis import strategies as st
 
 from verne_mb import cli
 from verne_mb.model import params
+from verne_mb.model.params import MAX_TOOL_LENGTH_MM as MAX_TOOL
 
 from .conftest import model_toml
 
@@ -98,6 +101,36 @@ NUMBERS = st.one_of(
 )
 
 
+#: The words drawn last that no command takes: an unknown option, a fourth number, an option without its value, a
+#: model path that is a directory.
+NEVER_ACCEPTED = ("--bogus", "extra", "--model", "--model=/", "--tool")
+
+
+def _number(word: str) -> float | None:
+    """The finite number a word states (Python's reading of it), else None."""
+    try:
+        value = float(word)
+    except ValueError:
+        return None
+    return value if math.isfinite(value) else None
+
+
+def must_be_refused(argv: list[str]) -> bool:
+    """The command line is malformed (docs/cli.md: exit 2): a number that is not a finite number, an interference
+    model that does not exist, a tool length outside [0, MAX_TOOL_LENGTH_MM], or a word of :data:`NEVER_ACCEPTED`
+    last. Decided from the words alone, without the parser."""
+    if argv[-1] in NEVER_ACCEPTED:
+        return True
+    if argv[0] != "build-model" and any(_number(w) is None for w in argv[1:4]):
+        return True
+    for option, value in zip(argv, argv[1:]):
+        if option == "--collisions" and value not in ("coal", "paper"):
+            return True
+        if option == "--tool" and not (0.0 <= (_number(value) if _number(value) is not None else -1.0) <= MAX_TOOL):
+            return True
+    return False
+
+
 @st.composite
 def commands(draw):
     command = draw(st.sampled_from(["fk", "ik", "check", "build-model"]))
@@ -113,14 +146,20 @@ def commands(draw):
     if draw(st.booleans()):
         argv.append("--json")
     if draw(st.integers(0, 9)) == 0:
-        argv.append(draw(st.sampled_from(["--bogus", "extra", "--model", "--model=/", "--tool"])))
+        argv.append(draw(st.sampled_from(NEVER_ACCEPTED)))
     return argv
 
 
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(argv=commands())
 def test_any_arguments_end_in_a_status_never_a_traceback(capsys, argv):
-    run_cli(capsys, argv)
+    """Malformed arguments are refused (exit 2, exactly); well-formed ones, however far out, get an answer or a
+    status (exit 0 or 1), never a refusal."""
+    code, _, err = run_cli(capsys, argv)
+    if must_be_refused(argv):
+        assert code == 2, (argv, code)
+    else:
+        assert code in (0, 1), (argv, code, err)
 
 
 @pytest.mark.parametrize(
@@ -209,8 +248,10 @@ def _mutate(raw, path, mutation):
     return raw
 
 
-#: Mutations no key of a model file accepts: the model must be refused (exit 2), not merely end in a status.
-NEVER_VALID = ("nan", "inf", "-inf", "unknown key")
+#: Mutations no key of a model file accepts: the model must be refused (exit 2), not merely end in a status. The
+#: model file has no true/false key, and no table of it has a key ``a``; the other mutations (a string, a zero, a
+#: one-number list, ...) are valid for some keys and may run (exit 0 or 1).
+NEVER_VALID = ("nan", "inf", "-inf", "unknown key", "bool", "table")
 
 _TMP = Path(tempfile.mkdtemp(prefix="verne_hostile_"))
 

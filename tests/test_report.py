@@ -275,8 +275,23 @@ def test_compare_command_writes_compare_json(tmp_path, capsys):
         cli.main(["compare", "--tool", "100", "--collisions", "paper", "--step", "50", "--out", str(out), "--json"])
         == 0
     )
-    c = json.loads(capsys.readouterr().out)
-    assert c["collisions"] == "paper"
+    printed = json.loads(capsys.readouterr().out)
+    c = json.loads((out / "compare.json").read_text())
+    assert c["collisions"] == printed["collisions"] == "paper"
+    for r in c["results"]:
+        # IoU is the voxels in both over the voxels in either (the definition, from the file's own counts)
+        either = r["voxels_sampled"] + r["voxels_geometric"] - r["voxels_both"]
+        assert r["iou"] == pytest.approx(r["voxels_both"] / either, rel=1e-12)
+        assert r["voxels_only_sampled"] == r["voxels_sampled"] - r["voxels_both"]
+        assert r["voxels_only_geometric"] == r["voxels_geometric"] - r["voxels_both"]
+        # every point is counted once, as agreeing or on one side only, and every disagreement has a cause
+        assert r["sampled_poses"] == r["agree_sampled"] + r["only_sampled"]
+        assert r["geometric_points"] == r["agree_geometric"] + r["only_geometric"]
+        assert r["agree"] == r["agree_sampled"] + r["agree_geometric"]
+        assert sum(r["causes"].values()) == r["only_sampled"] + r["only_geometric"]
+        # the Hausdorff distance is the distance between the two points it names
+        gap = np.linalg.norm(np.subtract(r["hausdorff_at_mm"], r["hausdorff_to_mm"]))
+        assert r["hausdorff_mm"] == pytest.approx(gap, abs=1e-9)
     # the volumes compared are those the two methods wrote in their own runs
     sampled = json.loads((out / "sample" / "summary.json").read_text())["results"]
     geometric = json.loads((out / "geometric" / "summary.json").read_text())["results"]

@@ -62,6 +62,7 @@ FLAGS = {
     "plan": "--samples",
     "swept": "--param",
     "p": "--model",
+    "base": "--model",
     "targets": "--target",
     "scheduler": "--scheduler",
     "n_machines": "--machines",
@@ -89,12 +90,12 @@ def command_module(name: str):
 
 
 def _asked_command(argv: list[str]) -> str | None:
-    """The command named in ``argv``: the first word that is not an option or the value of ``--model``."""
+    """The command named in ``argv``: the first word that is not an option or the value of ``--model``/``--profile``."""
     names = {name for name, _ in COMMANDS}
     i = 0
     while i < len(argv):
         word = argv[i]
-        if word == "--model":
+        if word in ("--model", "--profile"):
             i += 2
             continue
         if not word.startswith("-"):
@@ -150,12 +151,16 @@ def main(argv: list[str] | None = None) -> int:
         if profile is None:
             return command_module(args.command).run(args)
         import cProfile
+        import marshal
+
+        from verne_mb import files
 
         prof = cProfile.Profile()
         try:
             return prof.runcall(command_module(args.command).run, args)
         finally:
-            prof.dump_stats(profile)
+            prof.create_stats()  # what Profile.dump_stats writes, written atomically
+            files.write_bytes(profile, marshal.dumps(prof.stats))
     except InputError as exc:
         sys.stderr.write(f"verne-mb: error: {input_error_message(exc)}\n")
         return EXIT_BAD_INPUT

@@ -68,6 +68,7 @@ def run(args) -> int:
 def _compensated(args, machine) -> int:
     """``ik`` of the tool tip (``--tool``) and/or of a point in a calibration's tracker frame (``--frame``)."""
     import json
+    from pathlib import Path
 
     import numpy as np
 
@@ -78,7 +79,7 @@ def _compensated(args, machine) -> int:
     point = np.array([args.x, args.y, args.z], dtype=float)
     if args.frame:
         try:
-            T = json.loads(open(args.frame, encoding="utf-8").read())["tracker_from_machine"]
+            T = json.loads(Path(args.frame).read_text(encoding="utf-8"))["tracker_from_machine"]
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise InputError(f"cannot read tracker_from_machine from {args.frame}: {exc}", parameter="frame") from None
         point = Frame.from_matrix(T).inverse_apply(point[None])[0]

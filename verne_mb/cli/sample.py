@@ -88,13 +88,13 @@ def run(args) -> int:
         "statuses: " + ", ".join(f"{k} {v}" for k, v in st.items() if isinstance(v, int)) + (f" ({why})" if why else "")
     )
     if "pose_error" in summary:
-        lines += _pose_error_summary(summary, args.out, sampling)
+        lines += _pose_error_summary(summary, args.out)
     lines.append(f"written to {args.out}/summary.json")
     emit(args, summary, "\n".join(lines))
     return EXIT_OK
 
 
-def _pose_error_summary(summary: dict, out: str, sampling) -> list[str]:
+def _pose_error_summary(summary: dict, out: str) -> list[str]:
     """On a machine as built: the pose-error lines of ``sample`` and its map figure (``pose_error.png``)."""
     import numpy as np
 

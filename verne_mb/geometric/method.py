@@ -287,10 +287,13 @@ class Workspace:
     """The result of a scan (Steps 5-15) for several tool lengths.
 
     Attributes:
-        tools: tool lengths l_u, mm. z, alpha: the scan's midpoints (mm, rad).
-        volume: {(tool, "P" | "U"): m^3}. f1: per tool, rows (z, alpha_deg,
-        x_start, y_start, x_end, y_end) of the kept arcs (mm, deg).
-        area_P: {tool: slice areas (len(z),), mm^2}.
+        tools: tool lengths l_u, mm.
+        z: the scan's z midpoints, mm.
+        alpha: the scan's alpha midpoints, rad.
+        dz: the z step, mm.
+        dalpha: the alpha step, rad.
+        volume: {(tool, "P" | "U"): m^3}.
+        f1: per tool, rows (z, alpha_deg, x_start, y_start, x_end, y_end) of the kept arcs (mm, deg).
     """
 
     tools: tuple[float, ...]
@@ -299,7 +302,6 @@ class Workspace:
     dz: float
     dalpha: float
     volume: dict
-    area_P: dict
     f1: dict
 
 
@@ -328,7 +330,6 @@ def scan(
     alpha, dal = _alpha_midpoints(gm, dalpha_deg)
     z_cut = {t: gm.z_range(t)[1] for t in tools}
     vol = {(t, pt): 0.0 for t in tools for pt in ("P", "U")}
-    area = {t: np.zeros(len(z)) for t in tools}
     f1 = {t: [] for t in tools}
     for a in alpha:
         c, a_x, beta = gm.ellipse(a)
@@ -354,14 +355,11 @@ def scan(
             kz &= (z[:, None] + d_pu * math.cos(a)) <= p.z_table  # Step 13: z_U <= z_table
             w_U = np.abs(dy_dalpha_dx - d_pu * math.cos(a) * dx_dt) * (math.pi / n_t)
             sP = kz @ w_P
-            area[tool] += sP * dal
             vol[(tool, "P")] += float(sP.sum()) * dal * dz
             vol[(tool, "U")] += float((kz @ w_U).sum()) * dal * dz
             f1[tool] += _kept_arcs(kz, idx1, z, a, x_all, y_all)
     volume = {k: v * 1e-9 for k, v in vol.items()}
-    return Workspace(
-        tools, z, alpha, dz, dal, volume, area, {t: np.array(rows).reshape(-1, 6) for t, rows in f1.items()}
-    )
+    return Workspace(tools, z, alpha, dz, dal, volume, {t: np.array(rows).reshape(-1, 6) for t, rows in f1.items()})
 
 
 def _z_midpoints(gm: GeometricModel, tools: tuple, dz: float) -> tuple[np.ndarray, float]:

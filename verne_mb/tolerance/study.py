@@ -289,7 +289,9 @@ def _assembling_ideal(base: params.Params) -> params.Params:
     try:
         closure.build(ideal)
     except ModelFileError as exc:
-        raise InputError(f"the ideal machine of the model file does not assemble: {exc}") from None
+        raise InputError(
+            f"the ideal machine of the model file does not assemble: {exc}", parameter="base", value=base.source
+        ) from None
     return ideal
 
 
@@ -334,7 +336,9 @@ def _sample_drawn_machines(study: _StudyRun, client, ref_spec, specs) -> tuple[d
     study.timings["sampling_s"] = time.perf_counter() - t0
     study.timings.update({f"sampling_{k}_in_workers": v for k, v in worker_s.items()})
     if errors.get("reference") is not None:
-        raise InputError(f"the reference machine cannot be sampled: {errors['reference']}")
+        raise InputError(
+            f"the reference machine cannot be sampled: {errors['reference']}", parameter="base", value=study.base.source
+        )
     t0 = time.perf_counter()
     ref = montecarlo.load_reference(ref_spec, study.collisions)
     study.timings["sensitivities_s"] = time.perf_counter() - t0
