@@ -1,4 +1,4 @@
-"""Every file the project writes goes through here: atomically, never half written.
+"""Every file the project writes goes through here: atomically (all but the lock file), never half written.
 
 A file is first written under a temporary name unique to this process and
 this call (``.<name>.<pid>.<random>.tmp``, in the same directory), then moved
@@ -9,7 +9,10 @@ only a temporary file, which :func:`remove_stale_temporaries` deletes for its
 own process's names and for writers that no longer run.
 
 :class:`DirectoryLock` keeps a second live run out of a directory that a run
-is writing.
+is writing. Its ``.lock`` file is the one file written in place, not
+atomically: the lock is an ``flock`` on that very file, which must stay
+while it is held; what it holds (the holder's process id) is for a reader's
+information only and nothing reads it back.
 """
 
 from __future__ import annotations
