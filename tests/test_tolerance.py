@@ -200,14 +200,19 @@ def test_machines_drawn_with_zero_tolerances_are_the_reference_itself(small_stud
 
 
 def test_a_rerun_reuses_the_machines_runs_and_gives_the_same_numbers(small_study):
+    """A rerun on the same directory computes no chunk (none rewritten on disk, no worker time in chunks) and gives
+    the same numbers."""
     out, p, plan, first = small_study
+    chunks = {path: path.stat().st_mtime_ns for path in out.rglob("chunk_*.npz")}
+    assert chunks
     again = study.run(p, tl.load(), plan, 3, 0, "paper", out, n_workers=1, verify_machines=1, figures=False)
+    assert {path: path.stat().st_mtime_ns for path in out.rglob("chunk_*.npz")} == chunks
+    assert again["timings"]["sampling_chunks_s_in_workers"] == 0.0
 
     def strip(r):
         return json.dumps({k: v for k, v in r.items() if k not in ("timings", "elapsed_s", "figures")}, sort_keys=True)
 
     assert strip(again) == strip(first)
-    assert again["timings"]["sampling_s"] < first["timings"]["sampling_s"]
 
 
 def test_only_errors_of_the_parallelogram_legs_II_and_III_rank_for_the_parasitic_rotations(small_study):
