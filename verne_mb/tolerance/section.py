@@ -52,9 +52,9 @@ def run(p: Params, out_dir, tolerances: tl.Tolerances | None = None, *, step_mm:
             verify_machines=VERIFY_MACHINES,
             small_figures=True,
         )
-    except InputError as exc:  # its messages name the options of verne-mb tolerance, which report has not
+    except InputError as exc:  # its parameters are the study's own, which the report's caller did not give
         raise InputError(
-            f"the tolerance section's study on its {step_mm:g} mm grid failed: {exc}", parameter="p"
+            f"the tolerance section's study on its {step_mm:g} mm grid failed: {exc}", parameter="p", value=p.source
         ) from None
 
 

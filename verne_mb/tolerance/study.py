@@ -368,7 +368,9 @@ def _linear_study(study: _StudyRun, ref: montecarlo.Reference) -> _LinearStudy:
     ideal, bounds = study.ideal, study.tolerances.bounds
     samples = reference_samples(ref)
     if len(samples.S) == 0:
-        raise InputError("no sample of the reference machine is feasible; sample more", parameter="plan")
+        raise InputError(
+            "no sample of the reference machine is feasible; sample more", parameter="plan", value=study.plan.samples
+        )
     summary = linear.summary(ideal, samples, bounds)
     machine = closure.build(ideal)
     wc = linear.worst_case(samples.S, bounds)
