@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from verne_mb.cli.options import add_collisions, add_number, add_tool, common, finite
+from verne_mb.cli.options import add_cluster, add_collisions, add_number, add_tool, common, finite
 from verne_mb.cli.output import EXIT_NOT_COMPUTED, EXIT_OK, emit, load_params, progress_bar
 
 
@@ -52,8 +52,7 @@ def add_arguments(parser) -> None:
     study.add_argument("--candidates", type=int, default=5000, metavar="N", help="stroke triples for the plan (5000)")
     add_collisions(study)
     study.add_argument("--seed", type=int, default=0)
-    study.add_argument("--scheduler", metavar="ADDRESS", help="an existing dask scheduler (default: a LocalCluster)")
-    study.add_argument("--workers", metavar="N", type=int, default=None, help="LocalCluster workers (default: cores)")
+    add_cluster(study)
     study.add_argument("--out", required=True, metavar="DIR", help="output directory (resumable)")
 
 

@@ -141,3 +141,9 @@ def step_and_tools(args, p) -> tuple[float, ...]:
 def add_number(parser, flag: str, default, help: str, metavar: str = "MM", unit: str = "mm") -> None:
     """A finite-number option ``flag`` (a length in mm unless ``unit`` says otherwise), e.g. ``--step MM``."""
     parser.add_argument(flag, metavar=metavar, type=finite(flag, unit), default=default, help=help)
+
+
+def add_cluster(parser: argparse.ArgumentParser) -> None:
+    """``--scheduler ADDRESS`` and ``--workers N`` of the commands that run on dask (a LocalCluster by default)."""
+    parser.add_argument("--scheduler", metavar="ADDRESS", help="an existing dask scheduler (default: a LocalCluster)")
+    parser.add_argument("--workers", metavar="N", type=int, default=None, help="LocalCluster workers (default: cores)")

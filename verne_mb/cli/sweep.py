@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from verne_mb.cli.options import add_collisions, add_tools, finite, tools_of
+from verne_mb.cli.options import add_cluster, add_collisions, add_tools, finite, tools_of
 from verne_mb.cli.output import EXIT_OK, emit, load_params, progress_bar
 
 
@@ -23,8 +23,7 @@ def add_arguments(parser) -> None:
     sw_grid.add_argument("--samples", metavar="N", type=int, help="seeded random samples (default 100000)")
     parser.add_argument("--seed", metavar="S", type=int, default=0)
     add_collisions(parser)
-    parser.add_argument("--scheduler", metavar="ADDRESS", help="an existing dask scheduler (default: a LocalCluster)")
-    parser.add_argument("--workers", metavar="N", type=int, default=None, help="LocalCluster workers (default: cores)")
+    add_cluster(parser)
     parser.add_argument("--chunk-size", metavar="N", type=int, default=4096)
     parser.add_argument("--out", metavar="DIR", required=True, help="output directory (resumable)")
 

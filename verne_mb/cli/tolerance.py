@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from verne_mb.cli.options import add_collisions, finite
+from verne_mb.cli.options import add_cluster, add_collisions, finite
 from verne_mb.cli.output import EXIT_NOT_COMPUTED, EXIT_OK, emit, load_params, progress_bar
 from verne_mb.exceptions import InputError
 
@@ -33,8 +33,7 @@ def add_arguments(parser) -> None:
     parser.add_argument(
         "--verify-machines", metavar="N", type=int, default=20, help="machines drawn from the synthesised bounds"
     )
-    parser.add_argument("--scheduler", metavar="ADDRESS", help="an existing dask scheduler (default: a LocalCluster)")
-    parser.add_argument("--workers", metavar="N", type=int, default=None, help="LocalCluster workers (default: cores)")
+    add_cluster(parser)
     parser.add_argument("--chunk-size", metavar="N", type=int, default=4096)
     parser.add_argument("--out", metavar="DIR", default="out/tolerance", help="output directory (resumable)")
 
