@@ -57,12 +57,11 @@ def _assert_agree(S, fd):
     ],
 )
 def test_sensitivity_equals_central_differences_of_the_nonlinear_solve(model, rho):
+    """Through what ``verne-mb sensitivity`` answers (``at_strokes``): the matrix against central differences."""
     p = params.load(model)
-    m = closure.build(p)
-    res = closure.solve(m, rho)
-    assert res.ok
-    S = sensitivity.of_configurations(m, res.q[None])[0]
-    _assert_agree(S, _finite_differences(p, rho, res.q, range(len(tl.PARAMETERS))))
+    found = sensitivity.at_strokes(closure.build(p), rho)
+    assert found.status == "ok" and found.fk.ok
+    _assert_agree(found.matrix, _finite_differences(p, rho, found.fk.q, range(len(tl.PARAMETERS))))
 
 
 @pytest.mark.slow
@@ -135,6 +134,17 @@ def test_cli_sensitivity_json_has_exactly_the_documented_keys(capsys):
     assert out["parameters"][36:38] == ["L11", "L12"] and out["parameters"][-1] == "guideway3.b"
     assert len(out["parameters"]) == 48 and out["outputs"][3] == "alpha_deg"
     assert np.shape(out["matrix"]) == (6, 48)
+
+
+def test_a_sensitivity_that_is_not_finite_is_the_status_singular_in_python_and_at_the_command_line(capsys, monkeypatch):
+    """Where the pose closes but the implicit-function solve gives no finite matrix (simulated here), the answer is
+    ``singular``, the same from the library and the command (exit 1, no matrix)."""
+    monkeypatch.setattr(sensitivity, "of_configurations", lambda machine, Q, **kw: np.full((len(Q), 6, 48), np.nan))
+    found = sensitivity.at_strokes(closure.build(params.load()), (700.0, 650.0, 600.0))
+    assert found.fk.ok and found.status == "singular" and found.matrix is None
+    assert cli.main(["sensitivity", "700", "650", "600", "--json"]) == 1
+    out = json.loads(capsys.readouterr().out)
+    assert out["status"] == "singular" and out["matrix"] is None and out["pose"] is None
 
 
 def test_cli_sensitivity_where_no_pose_exists_is_a_status(capsys):
