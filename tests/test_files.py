@@ -2,7 +2,7 @@
 never a half-written file, temporary names unique per process, clean-up
 that spares live writers, a directory lock that a second process cannot
 take and that dies with its holder, output directories checked up front;
-and the workspace modules write no file any other way."""
+and no module of the package writes a file any other way."""
 
 from __future__ import annotations
 
@@ -127,43 +127,83 @@ def test_an_unusable_output_directory_is_refused_naming_the_option(tmp_path, mon
     assert [p.name for p in tmp_path.iterdir()] == ["FILE"]
 
 
-_WRITERS = {
-    "write_text",
-    "write_bytes",
-    "save",
-    "savez",
-    "savez_compressed",
-    "savetxt",
-    "tofile",
-    "dump",
-    "mkstemp",
-    "NamedTemporaryFile",
+#: Calls that write a file by a module's own name (``np.save``, ``json.dump``, ...), by the receiver's name.
+_MODULE_WRITERS = {
+    "np": {"save", "savez", "savez_compressed", "savetxt"},
+    "json": {"dump"},
+    "pickle": {"dump"},
+    "marshal": {"dump"},
+    "os": {"replace", "rename", "write"},
+    "shutil": {"copy", "copyfile", "copy2", "copytree", "move"},
+    "tempfile": {"mkstemp", "NamedTemporaryFile"},
 }
+#: Methods that write a file whatever their receiver (a Path, an array, a figure, a profile).
+_METHOD_WRITERS = {"write_text", "write_bytes", "tofile", "dump_stats", "to_csv", "savefig"}
 
 
-def test_the_workspace_modules_write_files_only_through_verne_mb_files():
-    """No open(), Path.write_*, numpy save, json.dump or rename in the
-    sampling, volumes, meshes and sweep modules: every file they write goes
-    through verne_mb.files (atomic, unique temporary names)."""
-    offences = []
-    for path in sorted(Path(workspace.__file__).parent.glob("*.py")):
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-            if not isinstance(node, ast.Call):
-                continue
-            f = node.func
-            if isinstance(f, ast.Name) and f.id == "open":
-                offences.append(f"{path.name}:{node.lineno} open()")
-            elif (
-                isinstance(f, ast.Attribute)
-                and f.attr in _WRITERS
-                and not (isinstance(f.value, ast.Name) and f.value.id == "files")
-            ):
-                offences.append(f"{path.name}:{node.lineno} .{f.attr}()")
-            elif (
-                isinstance(f, ast.Attribute)
-                and f.attr in ("replace", "rename")
-                and isinstance(f.value, ast.Name)
-                and f.value.id == "os"
-            ):
-                offences.append(f"{path.name}:{node.lineno} os.{f.attr}()")
+def _in_memory_buffers(tree) -> set[str]:
+    """Names bound to ``io.BytesIO()`` or ``io.StringIO()`` in a module: writing into them writes no file."""
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Assign) and isinstance(node.value, ast.Call):
+            f = node.value.func
+            if isinstance(f, ast.Attribute) and f.attr in ("BytesIO", "StringIO"):
+                names |= {t.id for t in node.targets if isinstance(t, ast.Name)}
+    return names
+
+
+def _write_mode(call: ast.Call) -> bool:
+    """An ``open(...)`` call whose mode writes (w, a, x or +)."""
+    mode = call.args[1] if len(call.args) > 1 else next((k.value for k in call.keywords if k.arg == "mode"), None)
+    return isinstance(mode, ast.Constant) and any(c in str(mode.value) for c in "wax+")
+
+
+def _offences(path: Path) -> list[str]:
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    buffers = _in_memory_buffers(tree)
+    out = []
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Call):
+            continue
+        f = node.func
+        into_buffer = bool(node.args) and isinstance(node.args[0], ast.Name) and node.args[0].id in buffers
+        if isinstance(f, ast.Name) and f.id == "open" and _write_mode(node):
+            out.append(f"{path.name}:{node.lineno} open()")
+        elif isinstance(f, ast.Attribute) and isinstance(f.value, ast.Name) and f.value.id in _MODULE_WRITERS:
+            if f.attr in _MODULE_WRITERS[f.value.id] and not into_buffer:
+                out.append(f"{path.name}:{node.lineno} {f.value.id}.{f.attr}()")
+        elif isinstance(f, ast.Attribute) and f.attr in _METHOD_WRITERS and not into_buffer:
+            if not (isinstance(f.value, ast.Name) and f.value.id == "files"):
+                out.append(f"{path.name}:{node.lineno} .{f.attr}()")
+    return out
+
+
+def test_the_package_writes_files_only_through_verne_mb_files():
+    """No file written by open(), Path.write_*, numpy or json dumps, a figure's savefig, a rename or a copy anywhere
+    in verne_mb but verne_mb/files.py (writing into an in-memory buffer is no file): every file goes through
+    verne_mb.files (atomic, unique temporary names), as files.py says; its lock file is the one written in place."""
+    root = Path(workspace.__file__).parents[1]
+    offences = [o for path in sorted(root.rglob("*.py")) if path.name != "files.py" for o in _offences(path)]
     assert not offences, offences
+    lock = [o for o in _offences(root / "files.py") if "os.write" in o]
+    assert len(lock) == 1 and "os.replace" in " ".join(_offences(root / "files.py"))
+
+
+def test_the_writer_check_sees_a_write_it_must_refuse(tmp_path):
+    """The check above can fail: a module writing a JSON file in place, a figure to a path, a copy, is caught."""
+    bad = tmp_path / "bad.py"
+    bad.write_text(
+        "import io, json, shutil\n"
+        "def f(fig, obj):\n"
+        "    json.dump(obj, open('x.json', 'w'))\n"
+        "    fig.savefig('x.png')\n"
+        "    shutil.copyfile('a', 'b')\n"
+        "    buf = io.BytesIO()\n"
+        "    fig.savefig(buf)\n"
+    )
+    assert sorted(o.split(" ", 1)[1] for o in _offences(bad)) == [
+        ".savefig()",
+        "json.dump()",
+        "open()",
+        "shutil.copyfile()",
+    ]
