@@ -4,9 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from verne_mb.cli.options import add_collisions, add_tools, finite, tools_of
+from verne_mb.cli.options import add_cluster, add_collisions, add_tools, finite, tools_of
 from verne_mb.cli.output import EXIT_OK, emit, load_params, progress_bar
-from verne_mb.exceptions import InputError
 
 
 def add_arguments(parser) -> None:
@@ -24,8 +23,7 @@ def add_arguments(parser) -> None:
     sw_grid.add_argument("--samples", metavar="N", type=int, help="seeded random samples (default 100000)")
     parser.add_argument("--seed", metavar="S", type=int, default=0)
     add_collisions(parser)
-    parser.add_argument("--scheduler", metavar="ADDRESS", help="an existing dask scheduler (default: a LocalCluster)")
-    parser.add_argument("--workers", metavar="N", type=int, default=None, help="LocalCluster workers (default: cores)")
+    add_cluster(parser)
     parser.add_argument("--chunk-size", metavar="N", type=int, default=4096)
     parser.add_argument("--out", metavar="DIR", required=True, help="output directory (resumable)")
 
@@ -36,8 +34,6 @@ def run(args) -> int:
 
     p = load_params(args)
     swept = [sweep.parse_param(t) for t in args.param]
-    if len({k for k, _ in swept}) != len(swept):
-        raise InputError("--param: a key is given twice")
     tools = tools_of(args, p)
     samples = args.samples if args.samples is not None or args.step is not None else 100_000
     plan = sampling.Plan.make(p, step_mm=args.step, samples=samples, seed=args.seed, chunk_size=args.chunk_size)
