@@ -275,3 +275,52 @@ def test_study_scores_each_machine_against_its_truth_and_resumes(tmp_path):
     assert {p.parent.name: p.stat().st_mtime_ns for p in (tmp_path / "s" / "machines").glob("*/result.json")} == first
     assert again["distributions"] == result["distributions"]
     assert (tmp_path / "s" / "study.png").stat().st_size > 0
+
+
+_PLAN_HEADER = ",".join(data.PLAN_COLUMNS)
+
+
+@pytest.mark.parametrize(
+    "argv, files, words",
+    [
+        (["simulate", "--truth", "missing.toml", "--plan", "p.csv", "--out", "m.csv"], {}, "--truth: missing.toml"),
+        (["simulate", "--truth", "bad.toml", "--plan", "p.csv", "--out", "m.csv"], {"bad.toml": "a = ["}, "--truth"),
+        (["simulate", "--plan", "missing.csv", "--out", "m.csv"], {}, "--plan: missing.csv: cannot read"),
+        (["simulate", "--plan", "p.csv", "--out", "m.csv"], {"p.csv": _PLAN_HEADER + "\n"}, "--plan: p.csv: no rows"),
+        (
+            ["simulate", "--plan", "p.csv", "--out", "m.csv"],
+            {"p.csv": _PLAN_HEADER + "\n400,420,420,0,0,0\n0,1100,1100,0,0,0\n"},
+            "--plan: p.csv: row 2, columns rho1_mm,rho2_mm,rho3_mm: the true machine does not assemble",
+        ),
+        (["simulate", "--plan", "p.csv", "--out", "."], {"p.csv": _PLAN_HEADER + "\n400,420,420,0,0,0\n"}, "--out"),
+        (["fit", "missing.csv", "--out", "o"], {}, "MEASUREMENTS.csv: missing.csv: cannot read"),
+        (
+            ["fit", "m.csv", "--out", "f"],
+            {"f": "", "m.csv": ",".join(data.MEASUREMENT_COLUMNS) + "\n1,2,3,0,0,0,1,2,3\n"},
+            "--out: f",
+        ),
+        (["plan", "--targets", "missing.csv", "--out", "p.csv"], {}, "--targets: missing.csv: cannot read"),
+        (
+            ["plan", "--targets", "t.csv", "--out", "p.csv"],
+            {"t.csv": "target_x_mm,target_y_mm,target_z_mm\n0,0,inf\n"},
+            "--targets: t.csv: row 1 (line 2), column target_z_mm: expected a finite number",
+        ),
+        (["plan", "--poses", "0", "--out", "p.csv"], {}, "--poses"),
+        (["plan", "--poses", "3", "--candidates", "30", "--out", "."], {}, "--out"),
+        (["study", "--tolerances", "missing.toml", "--out", "s"], {}, "--tolerances: missing.toml"),
+        (["study", "--held-out", "0", "--out", "s"], {}, "--held-out"),
+        (["study", "--out", "f"], {"f": ""}, "--out: f exists and is not a directory"),
+    ],
+)
+def test_every_calibrate_command_names_the_bad_input(tmp_path, monkeypatch, capsys, argv, files, words):
+    # in-process main(): the same exit status and message as the console script, without a new interpreter
+    from verne_mb.cli import main
+
+    for name, text in files.items():
+        (tmp_path / name).write_text(text)
+    monkeypatch.chdir(tmp_path)
+    if argv[0] == "simulate" and "--truth" not in argv:
+        argv = argv + ["--truth", str(params.NOMINAL_MODEL)]
+    assert main(["calibrate", *argv]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0], lines

@@ -286,6 +286,7 @@ def run(
 
     _check_options(n_machines, scale, noise_mm, poses, held_out)
     n_workers = sampling.check_workers(n_workers)
+    files.prepare_directory(out_dir, "out_dir")  # a bad --out is refused before the poses are chosen
     targets = np.zeros((1, 3)) if targets is None else np.atleast_2d(np.asarray(targets, dtype=float))
     nominal = closure.build(base)
     t0 = time.perf_counter()
@@ -355,8 +356,9 @@ def _check_options(n_machines: int, scale: float, noise_mm: float, poses: int, h
     for name, value in (("scale", scale), ("noise_mm", noise_mm)):
         if not (math.isfinite(value) and value >= 0):
             raise InputError(f"expected a finite number >= 0, got {value!r}", name, value)
-    if poses < 1 or held_out < 1:
-        raise InputError("expected at least one pose and one held-out pose", "poses", poses)
+    for name, value in (("poses", poses), ("held_out", held_out)):
+        if value < 1:
+            raise InputError(f"expected at least 1, got {value}", name, value)
 
 
 def _run_machines(specs, settings: dict, scheduler: str | None, n_workers: int, progress) -> list[dict]:

@@ -80,6 +80,9 @@ FLAGS = {
     "candidates": "--candidates",
     "frame": "--frame",
     "scale": "--scale",
+    "truth": "--truth",
+    "tolerances": "--tolerances",
+    "held_out": "--held-out",
 }
 
 

@@ -64,8 +64,31 @@ def run(args) -> int:
     return {"plan": _plan, "fit": _fit, "simulate": _simulate, "study": _study}[args.action](args)
 
 
-def _plan(args) -> int:
+def _read_file(load, path, parameter: str):
+    """``load(path)``, a bad file's :class:`ModelFileError` named by the option that gave it (``parameter``)."""
+    from verne_mb.exceptions import InputError, ModelFileError
+
+    try:
+        return load(path)
+    except ModelFileError as exc:
+        raise InputError(str(exc), parameter=parameter, value=str(path)) from None
+
+
+def _out_file(path: str):
+    """The output file of ``--out``, its directory created; refused (naming ``--out``) before any work."""
     from pathlib import Path
+
+    from verne_mb import files
+    from verne_mb.exceptions import InputError
+
+    out = Path(path)
+    if str(path).strip() == "" or out.is_dir():
+        raise InputError(f"expected a file name, got the directory {str(path)!r}", parameter="out_dir", value=path)
+    files.prepare_directory(out.parent, "out_dir")
+    return out
+
+
+def _plan(args) -> int:
 
     from verne_mb import files
     from verne_mb.calibration import data, plan
@@ -73,6 +96,7 @@ def _plan(args) -> int:
 
     p = load_params(args)
     targets = data.read_targets(args.targets) if args.targets else None
+    out = _out_file(args.out)
     rows, summary = plan.make_plan(
         closure.build(p),
         poses=args.poses,
@@ -82,8 +106,6 @@ def _plan(args) -> int:
         collisions=args.collisions,
         seed=args.seed,
     )
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     files.write_text(out, data.csv_text(rows))
     summary["out"] = str(out)
     lines = [f"plan       {summary['poses']} poses x {len(summary['targets'])} targets -> {out}"]
@@ -107,9 +129,8 @@ def _fit(args) -> int:
 
     p = load_params(args)
     rows = data.read_measurements(args.measurements)
+    out = files.prepare_directory(args.out, "out_dir")
     cal = fit.fit(p, rows, positions_in=args.positions_in, sigma_mm=args.sigma)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     r = cal.report
     files.write_json(out / "calibration.json", r)
     if cal.converged:
@@ -134,19 +155,17 @@ def _fit(args) -> int:
 
 
 def _simulate(args) -> int:
-    from pathlib import Path
 
     from verne_mb import files
     from verne_mb.calibration import data, simulate
     from verne_mb.calibration.measurement import Frame
     from verne_mb.model import params
 
-    truth = params.load(args.truth)
+    truth = _read_file(params.load, args.truth, "truth")
     plan = data.read_plan(args.plan)
+    out = _out_file(args.out)
     frame = Frame.from_pose(*args.tracker) if args.tracker else Frame.identity()
     rows = simulate.simulate(truth, plan, noise_mm=args.noise, frame=frame, seed=args.seed)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     files.write_text(out, data.csv_text(rows))
     emit(args, {"status": "ok", "rows": len(rows), "out": str(out)}, f"simulated  {len(rows)} rows -> {out}")
     return EXIT_OK
@@ -158,7 +177,7 @@ def _study(args) -> int:
     from verne_mb.model import tolerances
 
     p = load_params(args)
-    tol = tolerances.load(args.tolerances)
+    tol = _read_file(tolerances.load, args.tolerances, "tolerances")
     targets = data.read_targets(args.targets) if args.targets else None
     bar = progress_bar("calibrating the machines")
     try:
