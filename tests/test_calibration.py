@@ -229,29 +229,33 @@ def test_fit_writes_a_model_every_command_takes_and_ik_compensates(tmp_path, noi
         (",".join(data.MEASUREMENT_COLUMNS) + "\n400,420,420,0,0,0,1,2,3\n", "fewer than the"),
     ],
 )
-def test_bad_input_exits_2_with_one_line(tmp_path, text, words):
+def test_bad_input_exits_2_with_one_line(tmp_path, monkeypatch, capsys, text, words):
+    from verne_mb.cli import main
+
     (tmp_path / "m.csv").write_text(text)
-    res = _run("calibrate", "fit", "m.csv", "--out", "o", cwd=tmp_path)
-    assert res.returncode == 2
-    lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1 and words in lines[0], res.stderr
+    monkeypatch.chdir(tmp_path)
+    assert main(["calibrate", "fit", "m.csv", "--out", "o"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0], lines
 
 
-def test_unassembled_strokes_name_the_row(tmp_path):
+def test_unassembled_strokes_name_the_row(tmp_path, monkeypatch, capsys):
+    from verne_mb.cli import main
+
     rows = [",".join(data.MEASUREMENT_COLUMNS)] + [f"{400 + k},420,420,0,0,0,1,2,3" for k in range(40)]
     rows.append("0,1100,1100,0,0,0,1,2,3")
     (tmp_path / "m.csv").write_text("\n".join(rows) + "\n")
-    res = _run("calibrate", "fit", "m.csv", "--out", "o", cwd=tmp_path)
-    assert res.returncode == 2
-    assert "row 41, columns rho1_mm,rho2_mm,rho3_mm" in res.stderr
+    monkeypatch.chdir(tmp_path)
+    assert main(["calibrate", "fit", "m.csv", "--out", "o"]) == 2
+    assert "row 41, columns rho1_mm,rho2_mm,rho3_mm" in capsys.readouterr().err
 
 
 def test_study_scores_each_machine_against_its_truth_and_resumes(tmp_path):
     from verne_mb.calibration import study
 
     tol = tl.load()
-    kwargs = dict(n_machines=2, scale=10.0, poses=16, targets=TARGETS, held_out=60, candidates=800, n_workers=1)
-    result = study.run(BASE, tol, tmp_path / "s", **kwargs)
+    options = study.Options(n_machines=2, scale=10.0, poses=16, targets=TARGETS, held_out=60, candidates=800)
+    result = study.run(BASE, tol, tmp_path / "s", options, n_workers=1)
     assert result["status"] == "ok" and not result["invalid_machines"]
     # the machines are the tolerance draws (as verne-mb tolerance draws them) times the scale
     deltas = tol.draw(np.random.default_rng(0), 2) * 10.0
@@ -271,7 +275,7 @@ def test_study_scores_each_machine_against_its_truth_and_resumes(tmp_path):
         assert m["nominal"]["rms_mm"] > 50 * m["planned"]["rms_mm"]
     first = {p.parent.name: p.stat().st_mtime_ns for p in (tmp_path / "s" / "machines").glob("*/result.json")}
     assert len(first) == 2
-    again = study.run(BASE, tol, tmp_path / "s", **kwargs)
+    again = study.run(BASE, tol, tmp_path / "s", options, n_workers=1)
     assert {p.parent.name: p.stat().st_mtime_ns for p in (tmp_path / "s" / "machines").glob("*/result.json")} == first
     assert again["distributions"] == result["distributions"]
     assert (tmp_path / "s" / "study.png").stat().st_size > 0

@@ -86,6 +86,22 @@ def read_table(path: str | Path, columns: tuple[str, ...], parameter: str) -> np
     except (OSError, UnicodeDecodeError) as exc:
         _fail(parameter, source, f"cannot read: {getattr(exc, 'strerror', None) or exc}", source)
     reader = csv.reader(io.StringIO(text))
+    names = _header(reader, columns, parameter, source)
+    index = [names.index(c) for c in columns]
+    rows = []
+    for fields in reader:
+        if not fields or not any(f.strip() for f in fields):
+            continue
+        row = len(rows) + 1
+        where = f"row {row} (line {reader.line_num})"
+        if len(fields) != len(names):
+            _fail(parameter, source, f"{where}: expected {len(names)} values, got {len(fields)}", fields)
+        rows.append([_number(fields[k], f"{where}, column {c}", parameter, source) for c, k in zip(columns, index)])
+    return np.array(rows, dtype=float).reshape(-1, len(columns))
+
+
+def _header(reader, columns: tuple[str, ...], parameter: str, source: str) -> list[str]:
+    """The names of the header row (the first row that is not blank), checked against ``columns``."""
     header = None
     for header in reader:
         if header and any(h.strip() for h in header):
@@ -107,27 +123,19 @@ def read_table(path: str | Path, columns: tuple[str, ...], parameter: str) -> np
     for name in columns:
         if name not in seen:
             _fail(parameter, source, f"line {line_of_header}: missing column {name} (expected {','.join(columns)})")
-    index = [names.index(c) for c in columns]
-    rows = []
-    for fields in reader:
-        if not fields or not any(f.strip() for f in fields):
-            continue
-        row = len(rows) + 1
-        where = f"row {row} (line {reader.line_num})"
-        if len(fields) != len(names):
-            _fail(parameter, source, f"{where}: expected {len(names)} values, got {len(fields)}", fields)
-        values = []
-        for c, k in zip(columns, index):
-            text_value = fields[k].strip()
-            try:
-                v = float(text_value)
-            except ValueError:
-                _fail(parameter, source, f"{where}, column {c}: expected a number, got {text_value!r}", text_value)
-            if not math.isfinite(v):
-                _fail(parameter, source, f"{where}, column {c}: expected a finite number, got {text_value!r}", v)
-            values.append(v)
-        rows.append(values)
-    return np.array(rows, dtype=float).reshape(-1, len(columns))
+    return names
+
+
+def _number(field: str, where: str, parameter: str, source: str) -> float:
+    """The finite number a CSV field holds; ``where`` names its row and column for the error."""
+    text_value = field.strip()
+    try:
+        v = float(text_value)
+    except ValueError:
+        _fail(parameter, source, f"{where}: expected a number, got {text_value!r}", text_value)
+    if not math.isfinite(v):
+        _fail(parameter, source, f"{where}: expected a finite number, got {text_value!r}", v)
+    return v
 
 
 def read_plan(path: str | Path, parameter: str = "plan_csv") -> Rows:

@@ -82,7 +82,7 @@ WORKSPACE_DRAWS = 1500
 POSITIONS_IN = ("tracker", "machine")
 
 
-@dataclass
+@dataclass(frozen=True)
 class _State:
     """One point of the iteration: deviations, frame, the machine's poses and the residuals."""
 
@@ -98,7 +98,7 @@ class _State:
         return float((self.residual**2).sum())
 
 
-@dataclass
+@dataclass(frozen=True)
 class Calibration:
     """The result of a fit (what ``calibration.json`` holds, and what the page and the model file need).
 
@@ -435,52 +435,64 @@ def fit(
     with_frame = positions_in == "tracker"
     theta0 = tl.deviation_vector(base.deviations)
     machine0 = measurement.build(base, theta0)
+    start, needed = _start(base, rows, theta0, machine0, with_frame)
+    targets = np.unique(rows.target_mm, axis=0)
+    state, converged, iterations, rank = _iterate(base, rows, theta0, start, with_frame, max_iter, sigma_mm)
+    outliers, used = _outliers(rows, state, sigma_mm, needed)
+    if outliers:
+        rows = _subset(rows, used)
+        state, converged, more, rank = _refit(
+            base, rows, theta0, state, (converged, rank), with_frame, max_iter, sigma_mm
+        )
+        iterations += more
+        start = _nominal_without_outliers(base, theta0, start.frame, rows, machine0, with_frame)
+    dec = decompose(full_jacobian(state, rows, rows.poses()[1], with_frame), rank)
+    nominal = _stats(start.residual)
+    report = _report(base, rows, state, dec, nominal, converged, iterations, with_frame, sigma_mm, outliers, theta0)
+    workspace = (np.zeros((0, 3)), np.zeros(0))
+    if workspace_draws:
+        cov = _covariance(dec, sigma_mm, len(PARAMETERS) + (6 if with_frame else 0))
+        workspace = predicted_accuracy(state.machine, state.frame, cov, targets, workspace_draws, seed, with_frame)
+        report["predicted_accuracy"] = _accuracy_summary(workspace[1])
+    status = "converged" if converged else "not_converged"
+    return Calibration(
+        status, state.theta, state.frame, report, base, state.machine, rows, workspace, start.residual, state.residual
+    )
+
+
+def _start(base, rows: data.Rows, theta0, machine0, with_frame: bool) -> tuple[_State, int]:
+    """The input model's state on the rows, and the identifiable count the rows must reach.
+
+    With ``with_frame`` the frame is the rigid registration of the input model's prediction on the measured points.
+
+    Raises:
+        InputError: a pose where the input model does not assemble, or fewer rows than the identifiable count.
+    """
     poses, index = rows.poses()
     solved0 = measurement.solve_poses(machine0, poses)
     if not solved0.ok.all():
         raise _unassembled_error(rows, poses, index, solved0, "the input model")
     p0 = measurement.positions(solved0, index, rows.target_mm)
     frame0 = measurement.registration(p0, rows.position_mm) if with_frame else Frame.identity()
-    targets = np.unique(rows.target_mm, axis=0)
-    needed = _check_enough_rows(rows, machine0, targets, frame0, with_frame)
-    start = _evaluate(base, theta0, frame0, rows, poses, index, solved0.Q, machine0)
-    nominal = _stats(start.residual)
-    state, converged, iterations, rank = _iterate(base, rows, theta0, start, with_frame, max_iter, sigma_mm)
-    outliers, used = _outliers(rows, state, sigma_mm, needed)
-    if outliers:
-        rows = _subset(rows, used)
-        poses, index = rows.poses()
-        start2 = _evaluate(base, state.theta, state.frame, rows, poses, index, None)
-        if start2 is not None:
-            state, converged, more, rank = _iterate(base, rows, theta0, start2, with_frame, max_iter, sigma_mm)
-            iterations += more
-        start = _nominal_without_outliers(base, theta0, frame0, rows, poses, index, machine0, with_frame)
-        nominal = _stats(start.residual)
-    J = full_jacobian(state, rows, index, with_frame)
-    dec = decompose(J, rank)
-    report = _report(
-        base, rows, state, dec, nominal, converged, iterations, with_frame, sigma_mm, outliers, theta0, len(used)
-    )
-    cal = Calibration(
-        "converged" if converged else "not_converged",
-        state.theta,
-        state.frame,
-        report,
-        base,
-        state.machine,
-        rows,
-        residual_before=start.residual,
-        residual_after=state.residual,
-    )
-    if workspace_draws:
-        cov = _covariance(dec, sigma_mm, len(PARAMETERS) + (6 if with_frame else 0))
-        cal.workspace = predicted_accuracy(cal, cov, targets, workspace_draws, seed, with_frame)
-        report["predicted_accuracy"] = _accuracy_summary(cal.workspace[1])
-    return cal
+    needed = _check_enough_rows(rows, machine0, np.unique(rows.target_mm, axis=0), frame0, with_frame)
+    return _evaluate(base, theta0, frame0, rows, poses, index, solved0.Q, machine0), needed
 
 
-def _nominal_without_outliers(base, theta0, frame0: Frame, rows, poses, index, machine0, with_frame: bool):
+def _refit(base, rows, theta0, state: _State, fitted: tuple[bool, int], with_frame, max_iter, sigma_mm):
+    """The fit repeated on the rows kept, from ``state``; (state, converged, iterations, rank).
+
+    When the rows kept do not assemble from ``state``, ``state`` and the ``fitted`` (converged, rank) stand.
+    """
+    poses, index = rows.poses()
+    start = _evaluate(base, state.theta, state.frame, rows, poses, index, None)
+    if start is None:
+        return state, fitted[0], 0, fitted[1]
+    return _iterate(base, rows, theta0, start, with_frame, max_iter, sigma_mm)
+
+
+def _nominal_without_outliers(base, theta0, frame0: Frame, rows, machine0, with_frame: bool):
     """The input model's evaluation on the rows kept, in its best rigid frame on them (the nominal residual)."""
+    poses, index = rows.poses()
     start = _evaluate(base, theta0, frame0, rows, poses, index, None, machine0)
     frame_nom = measurement.registration(start.predicted @ frame0.R - frame0.R.T @ frame0.c, rows.position_mm)
     return _evaluate(base, theta0, frame_nom if with_frame else frame0, rows, poses, index, None, machine0)
@@ -557,17 +569,26 @@ def _covariance(dec: Decomposition, sigma_mm: float, n: int) -> np.ndarray:
     return C
 
 
-def predicted_accuracy(cal: Calibration, cov: np.ndarray, targets, draws: int, seed: int, with_frame: bool):
+def predicted_accuracy(machine, frame: Frame, cov: np.ndarray, targets, draws: int, seed: int, with_frame: bool):
     """The predicted error (mm) of the targets at feasible random poses of the identified machine.
+
+    Args:
+        machine: the identified machine.
+        frame: the identified tracker frame.
+        cov: the parameters' covariance (48 or 54 square), their units.
+        targets: targets (T, 3), mm, platform frame.
+        draws: random stroke triples drawn (the feasible ones are kept).
+        seed: their seed.
+        with_frame: ``cov`` counts the frame's six.
 
     Returns:
         (P (K, 3) mm, error (K,) mm): the platform centres and, per pose, the
         largest over ``targets`` of ``sqrt(trace(J C J^T))``.
     """
-    rho, _ = measurement.feasible_strokes(cal.machine, draws, tool_mm=0.0, collisions="coal", seed=seed)
+    rho, _ = measurement.feasible_strokes(machine, draws, tool_mm=0.0, collisions="coal", seed=seed)
     if not len(rho):
         return np.zeros((0, 3)), np.zeros(0)
-    solved = measurement.solve_poses(cal.machine, rho)
+    solved = measurement.solve_poses(machine, rho)
     keep = np.flatnonzero(solved.ok)
     err = np.zeros(len(keep))
     sub = measurement.Solved(
@@ -576,10 +597,10 @@ def predicted_accuracy(cal: Calibration, cov: np.ndarray, targets, draws: int, s
     for t in np.atleast_2d(targets):
         index = np.arange(len(keep))
         tg = np.tile(t, (len(keep), 1))
-        Jm = np.einsum("ij,njp->nip", cal.frame.R, measurement.jacobian(cal.machine, sub, index, tg))
+        Jm = np.einsum("ij,njp->nip", frame.R, measurement.jacobian(machine, sub, index, tg))
         if with_frame:
-            y = cal.frame.apply(measurement.positions(sub, index, tg))
-            Jm = np.concatenate([Jm, measurement.frame_jacobian(cal.frame, y)], axis=2)
+            y = frame.apply(measurement.positions(sub, index, tg))
+            Jm = np.concatenate([Jm, measurement.frame_jacobian(frame, y)], axis=2)
         var = np.einsum("nip,pq,niq->n", Jm, cov, Jm)
         err = np.maximum(err, np.sqrt(np.maximum(var, 0.0)))
     return sub.P_mm, err
@@ -601,57 +622,50 @@ def _guideway_turn(base_theta: np.ndarray, omega: np.ndarray) -> np.ndarray:
     return out
 
 
+_WHOLE_TRANSLATION = (
+    "a translation of the whole machine along its {axis} axis (every base joint centre "
+    "A_ij moved alike): the tracker frame's translation absorbs it"
+)
+_WHOLE_ROTATION = (
+    "a rotation of the whole machine about its {axis} axis through the origin (the base "
+    "joint centres turned, the guideways tilted with them): the tracker frame's rotation absorbs it"
+)
+_PLATFORM_ROTATION = (
+    "a rotation of the platform joint centres b_ij about the platform frame's {axis} axis: "
+    "it turns the platform about P without moving P, so targets at (or on a line through) P cannot "
+    "see it; measure targets away from P"
+)
+
+
 def named_combinations(p: params.Params, theta: np.ndarray, frame: Frame, with_frame: bool):
     """Candidate unidentifiable combinations (vector in the parameters' units, sentence).
 
     Each moves some deviations (and the frame) so that, to first order, the
     measurements of the kind named do not change; which of them the data
     leave unidentified is decided by the rank decision (:func:`describe_null`).
+    In this order: the whole machine's translations and rotations (absorbed
+    by the tracker frame, ``with_frame`` only), then the platform's rotations about P.
     """
-    out = []
     n = 48 + (6 if with_frame else 0)
     A0 = np.array([p.base_joint_built(rod, 0.0) for rod in params.RODS])
     B0 = np.array([p.platform_joint_built(rod) for rod in params.RODS])
-    axes = "xyz"
-    if with_frame:
-        for k in range(3):
-            v = np.zeros(n)
-            v[[3 * j + k for j in range(6)]] = 1.0
-            v[51:54] = -frame.R[:, k]
-            out.append(
-                (
-                    v,
-                    f"a translation of the whole machine along its {axes[k]} axis (every base joint centre "
-                    f"A_ij moved alike): the tracker frame's translation absorbs it",
-                )
-            )
-        for k in range(3):
+    out = []
+    kinds = [_WHOLE_TRANSLATION, _WHOLE_ROTATION] if with_frame else []
+    for words in kinds + [_PLATFORM_ROTATION]:
+        for k, axis in enumerate("xyz"):
             w = np.zeros(3)
             w[k] = 1.0
             v = np.zeros(n)
-            v[:18] = np.cross(w, A0).reshape(-1)
-            v[42:48] = _guideway_turn(theta, w).reshape(-1)
-            v[48:51] = -frame.R @ w
-            out.append(
-                (
-                    v,
-                    f"a rotation of the whole machine about its {axes[k]} axis through the origin (the base "
-                    f"joint centres turned, the guideways tilted with them): the tracker frame's rotation absorbs it",
-                )
-            )
-    for k in range(3):
-        w = np.zeros(3)
-        w[k] = 1.0
-        v = np.zeros(n)
-        v[18:36] = np.cross(w, B0).reshape(-1)
-        out.append(
-            (
-                v,
-                f"a rotation of the platform joint centres b_ij about the platform frame's {axes[k]} axis: "
-                f"it turns the platform about P without moving P, so targets at (or on a line through) P cannot "
-                f"see it; measure targets away from P",
-            )
-        )
+            if words is _WHOLE_TRANSLATION:
+                v[[3 * j + k for j in range(6)]] = 1.0
+                v[51:54] = -frame.R[:, k]
+            elif words is _WHOLE_ROTATION:
+                v[:18] = np.cross(w, A0).reshape(-1)
+                v[42:48] = _guideway_turn(theta, w).reshape(-1)
+                v[48:51] = -frame.R @ w
+            else:
+                v[18:36] = np.cross(w, B0).reshape(-1)
+            out.append((v, words.format(axis=axis)))
     return out
 
 
@@ -690,9 +704,7 @@ def describe_null(dec: Decomposition, p: params.Params, theta, frame, with_frame
                 out.append({"combination": words, "parameters": _terms(v, names)})
     if taken.shape[1] < k:
         rods = rod_shift_combinations(with_frame)
-        Q = np.linalg.qr(taken)[0] if taken.shape[1] else np.zeros((Ns.shape[0], 0))
-        rest = Ns - Q @ (Q.T @ Ns)
-        U, s, _ = np.linalg.svd(rest, full_matrices=False)
+        U = _rest_of_null(Ns, taken)
         G = np.linalg.qr(np.c_[taken, rods * dec.D[:, None]])[0]
         for j in range(k - taken.shape[1]):
             u = U[:, j]
@@ -700,10 +712,7 @@ def describe_null(dec: Decomposition, p: params.Params, theta, frame, with_frame
                 out.append({"combination": ROD_SHIFT_WORDS, "parameters": _terms(u / dec.D, names)})
                 taken = np.c_[taken, u]
     if taken.shape[1] < k:
-        # what the named ones leave: the null space's part orthogonal to them
-        Q = np.linalg.qr(taken)[0] if taken.shape[1] else np.zeros((Ns.shape[0], 0))
-        rest = Ns - Q @ (Q.T @ Ns)
-        U, s, _ = np.linalg.svd(rest, full_matrices=False)
+        U = _rest_of_null(Ns, taken)
         for j in range(k - taken.shape[1]):
             v = U[:, j] / dec.D
             out.append(
@@ -714,6 +723,12 @@ def describe_null(dec: Decomposition, p: params.Params, theta, frame, with_frame
                 }
             )
     return out
+
+
+def _rest_of_null(Ns: np.ndarray, taken: np.ndarray) -> np.ndarray:
+    """The left singular vectors of what the null space ``Ns`` leaves orthogonal to the combinations ``taken``."""
+    Q = np.linalg.qr(taken)[0] if taken.shape[1] else np.zeros((Ns.shape[0], 0))
+    return np.linalg.svd(Ns - Q @ (Q.T @ Ns), full_matrices=False)[0]
 
 
 def _terms(v: np.ndarray, names: list[str]) -> dict:
@@ -727,7 +742,7 @@ def _terms(v: np.ndarray, names: list[str]) -> dict:
     return {names[i]: float(v[i]) for i in np.argsort(-np.abs(v), kind="stable") if abs(v[i]) > 1e-12}
 
 
-def _report(base, rows, state, dec, nominal, converged, iterations, with_frame, sigma, outliers, theta0, n_rows):
+def _report(base, rows, state, dec, nominal, converged, iterations, with_frame, sigma, outliers, theta0):
     n = len(PARAMETERS) + (6 if with_frame else 0)
     rank = dec.rank
     dof = 3 * len(rows) - rank
@@ -745,7 +760,7 @@ def _report(base, rows, state, dec, nominal, converged, iterations, with_frame, 
     s_id = dec.s[:rank]
     return {
         "status": "converged" if converged else "not_converged",
-        "measurements": int(n_rows),
+        "measurements": int(len(rows)),
         "poses": int(len(rows.poses()[0])),
         "parameters": [
             {

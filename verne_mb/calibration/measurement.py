@@ -189,7 +189,7 @@ def build(base: params.Params, theta) -> Machine:
     return closure.build(params_of(base, theta))
 
 
-@dataclass
+@dataclass(frozen=True)
 class Solved:
     """The poses of a machine at distinct stroke triples.
 

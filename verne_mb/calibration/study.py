@@ -27,6 +27,7 @@ import hashlib
 import json
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -128,39 +129,50 @@ def machine_task(spec: montecarlo.MachineSpec, settings: dict) -> dict:
     else:
         targets = np.asarray(settings["targets"], dtype=float)
         held = np.asarray(settings["held_out"], dtype=float)
-        frame = Frame.from_pose(*TRACKER)
         seed = settings["seed"] + int(spec.name.lstrip("m") or 0)
         result["fits"] = {}
         for key in ("planned", "random"):
-            rho = np.asarray(settings[key], dtype=float)
-            rows = data.Rows(np.repeat(rho, len(targets), axis=0), np.tile(targets, (len(rho), 1)))
-            try:
-                meas = simulate.simulate(
-                    truth, rows, noise_mm=settings["noise_mm"], frame=frame, seed=seed, machine=truth_machine
-                )
-            except InputError as exc:  # the truth does not assemble at a planned pose
-                result["fits"][key] = {"status": "not_measured", "why": str(exc)}
-                continue
-            t1 = time.perf_counter()
-            try:
-                cal = fit.fit(base, meas, sigma_mm=max(settings["noise_mm"], 1e-6), workspace_draws=0)
-            except InputError as exc:
-                result["fits"][key] = {"status": "not_fitted", "why": str(exc)}
-                continue
-            result["fits"][key] = {
-                "status": cal.status,
-                "rank": cal.report["rank"],
-                "iterations": cal.report["iterations"],
-                "noise_estimate_mm": cal.report["noise_estimate_mm"],
-                "model_adequate": cal.report["model_adequate"],
-                "fit_s": time.perf_counter() - t1,
-            }
-            result[key] = score(cal, truth_machine, frame, held, targets)
+            result["fits"][key], scored = _fit_and_score(base, truth, truth_machine, settings, key, seed)
+            if scored is not None:
+                result[key] = scored
         result["nominal"] = nominal_score(closure.build(base), truth_machine, held, targets)
     result["seconds"] = time.perf_counter() - t0
     out.mkdir(parents=True, exist_ok=True)
     files.write_json(done, result)
     return result
+
+
+def _fit_and_score(base, truth, truth_machine, settings: dict, key: str, seed: int) -> tuple[dict, dict | None]:
+    """Measure the truth at the poses ``settings[key]`` (every target), fit ``base`` to it and score the fit.
+
+    Returns:
+        (the fit's entry of ``fits``, its held-out scores :func:`score` or None when not measured or not fitted).
+    """
+    targets = np.asarray(settings["targets"], dtype=float)
+    frame = Frame.from_pose(*TRACKER)
+    rho = np.asarray(settings[key], dtype=float)
+    rows = data.Rows(np.repeat(rho, len(targets), axis=0), np.tile(targets, (len(rho), 1)))
+    try:
+        meas = simulate.simulate(
+            truth, rows, noise_mm=settings["noise_mm"], frame=frame, seed=seed, machine=truth_machine
+        )
+    except InputError as exc:  # the truth does not assemble at a planned pose
+        return {"status": "not_measured", "why": str(exc)}, None
+    t1 = time.perf_counter()
+    try:
+        cal = fit.fit(base, meas, sigma_mm=max(settings["noise_mm"], 1e-6), workspace_draws=0)
+    except InputError as exc:
+        return {"status": "not_fitted", "why": str(exc)}, None
+    entry = {
+        "status": cal.status,
+        "rank": cal.report["rank"],
+        "iterations": cal.report["iterations"],
+        "noise_estimate_mm": cal.report["noise_estimate_mm"],
+        "model_adequate": cal.report["model_adequate"],
+        "fit_s": time.perf_counter() - t1,
+    }
+    held = np.asarray(settings["held_out"], dtype=float)
+    return entry, score(cal, truth_machine, frame, held, targets)
 
 
 def _summary(values) -> dict:
@@ -239,20 +251,63 @@ def choose_poses(nominal, poses: int, targets, candidates: int, collisions: str,
     return plan_rows, plan_summary, feasible[order[:poses]], feasible[order[poses : poses + held_out]]
 
 
+@dataclass(frozen=True, eq=False)
+class Options:
+    """The options of a study (checked when made).
+
+    Attributes:
+        n_machines: machines drawn.
+        scale: the factor on the tolerance bounds.
+        poses: planned poses, and as many random ones.
+        noise_mm: the tracker's noise, sigma of one coordinate, mm.
+        targets: targets (T, 3), mm, platform frame (None: one at P).
+        held_out: held-out feasible poses (strokes) for the scores.
+        candidates: stroke triples drawn for the plan.
+        collisions: ``coal`` or ``paper``, for the feasible poses.
+        seed: the seed of the draws, the plan, the random and held-out poses and the noise.
+
+    Raises:
+        InputError: an option out of range, naming it.
+    """
+
+    n_machines: int = 20
+    scale: float = 10.0
+    poses: int = 30
+    noise_mm: float = 0.010
+    targets: np.ndarray | None = None
+    held_out: int = 1000
+    candidates: int = 5000
+    collisions: str = "coal"
+    seed: int = 0
+
+    def __post_init__(self):
+        _check_options(self.n_machines, self.scale, self.noise_mm, self.poses, self.held_out)
+        t = np.zeros((1, 3)) if self.targets is None else np.atleast_2d(np.asarray(self.targets, dtype=float))
+        object.__setattr__(self, "targets", t)
+
+    def settings(self, tolerances: tl.Tolerances) -> dict:
+        """``study.json``'s ``settings`` (without the fixed ones)."""
+        tolerance_file = None if tolerances.source is None else Path(tolerances.source).name
+        return {
+            "machines": int(self.n_machines),
+            "tolerances": tolerance_file,
+            "scale": float(self.scale),
+            "poses": int(self.poses),
+            "targets_mm": self.targets.tolist(),
+            "noise_mm": float(self.noise_mm),
+            "held_out_poses": int(self.held_out),
+            "candidates": int(self.candidates),
+            "collisions": self.collisions,
+            "seed": int(self.seed),
+        }
+
+
 def run(
     base: params.Params,
     tolerances: tl.Tolerances,
     out_dir,
+    options: Options,
     *,
-    n_machines: int = 20,
-    scale: float = 10.0,
-    poses: int = 30,
-    noise_mm: float = 0.010,
-    targets: np.ndarray | None = None,
-    held_out: int = 1000,
-    candidates: int = 5000,
-    collisions: str = "coal",
-    seed: int = 0,
     scheduler: str | None = None,
     n_workers: int | None = None,
     progress=None,
@@ -263,15 +318,7 @@ def run(
         base: the model file (the machine one knows; the draws are added to its deviations).
         tolerances: the tolerance file.
         out_dir: the output directory (resumable).
-        n_machines: machines drawn.
-        scale: the factor on the tolerance bounds.
-        poses: planned poses, and as many random ones.
-        noise_mm: the tracker's noise, sigma of one coordinate, mm.
-        targets: targets (T, 3), mm, platform frame (default one at P).
-        held_out: held-out feasible poses (strokes) for the scores.
-        candidates: stroke triples drawn for the plan.
-        collisions: ``coal`` or ``paper``, for the feasible poses.
-        seed: the seed of the draws, the plan, the random and held-out poses and the noise.
+        options: the study's options.
         scheduler: a dask scheduler's address (default: a LocalCluster when more than one worker).
         n_workers: LocalCluster workers (default: the cores).
         progress: ``progress(done, total)``, called as machines finish.
@@ -280,20 +327,31 @@ def run(
         the ``study.json`` object.
 
     Raises:
-        InputError: a bad option, naming it.
+        InputError: a bad ``n_workers`` or ``out_dir``; too few feasible poses.
     """
     from verne_mb.workspace import sampling
 
-    _check_options(n_machines, scale, noise_mm, poses, held_out)
     n_workers = sampling.check_workers(n_workers)
     files.prepare_directory(out_dir, "out_dir")  # a bad --out is refused before the poses are chosen
-    targets = np.zeros((1, 3)) if targets is None else np.atleast_2d(np.asarray(targets, dtype=float))
-    nominal = closure.build(base)
+    o = options
     t0 = time.perf_counter()
     plan_rows, plan_summary, random, held = choose_poses(
-        nominal, poses, targets, candidates, collisions, seed, held_out
+        closure.build(base), o.poses, o.targets, o.candidates, o.collisions, o.seed, o.held_out
     )
-    planned = plan_rows.poses()[0]
+    settings = _task_settings(base, plan_rows.poses()[0], random, o.targets, held, o.noise_mm, o.seed)
+    deltas = tolerances.draw(np.random.default_rng(o.seed), o.n_machines) * o.scale
+    with files.locked_directory(out_dir, "out_dir") as out:
+        specs = montecarlo.specs(base, deltas, out / "machines")
+        machines = _run_machines(specs, settings, scheduler, n_workers, progress)
+        result = _study_json(machines, o.settings(tolerances), plan_summary, t0)
+        if result["machines"]:
+            plot(result["machines"], out / "study.png")
+        files.write_json(out / "study.json", result)
+    return result
+
+
+def _task_settings(base, planned, random, targets, held, noise_mm: float, seed: int) -> dict:
+    """What every machine's task needs (:func:`machine_task`), and its digest (a rerun reuses a result of the same)."""
     settings = {
         "base_raw": base.raw,
         "planned": planned.tolist(),
@@ -303,40 +361,24 @@ def run(
         "noise_mm": float(noise_mm),
         "seed": int(seed),
     }
-    settings["digest"] = _digest(settings)
-    deltas = tolerances.draw(np.random.default_rng(seed), n_machines) * scale
-    with files.locked_directory(out_dir, "out_dir") as out:
-        specs = montecarlo.specs(base, deltas, out / "machines")
-        machines = _run_machines(specs, settings, scheduler, n_workers, progress)
-        for m in machines:
-            m.pop("digest", None)
-        ok = [m for m in machines if "error" not in m]
-        result = {
-            "status": "ok" if ok else "no_machine",
-            "settings": {
-                "machines": int(n_machines),
-                "tolerances": None if tolerances.source is None else Path(tolerances.source).name,
-                "scale": float(scale),
-                "poses": int(poses),
-                "targets_mm": targets.tolist(),
-                "noise_mm": float(noise_mm),
-                "held_out_poses": int(len(held)),
-                "candidates": int(candidates),
-                "collisions": collisions,
-                "seed": int(seed),
-            }
-            | _FIXED_SETTINGS,
-            "rule": _HELD_OUT_RULE,
-            "plan": plan_summary,
-            "distributions": distributions(ok),
-            "invalid_machines": [{"name": m["name"], "error": m["error"]} for m in machines if "error" in m],
-            "machines": ok,
-            "elapsed_s": time.perf_counter() - t0,
-        }
-        if ok:
-            plot(ok, out / "study.png")
-        files.write_json(out / "study.json", result)
-    return result
+    return settings | {"digest": _digest(settings)}
+
+
+def _study_json(machines: list[dict], options: dict, plan_summary: dict, t0: float) -> dict:
+    """``study.json``: the settings, the plan, the distributions over the machines scored, the invalid ones."""
+    for m in machines:
+        m.pop("digest", None)
+    ok = [m for m in machines if "error" not in m]
+    return {
+        "status": "ok" if ok else "no_machine",
+        "settings": options | _FIXED_SETTINGS,
+        "rule": _HELD_OUT_RULE,
+        "plan": plan_summary,
+        "distributions": distributions(ok),
+        "invalid_machines": [{"name": m["name"], "error": m["error"]} for m in machines if "error" in m],
+        "machines": ok,
+        "elapsed_s": time.perf_counter() - t0,
+    }
 
 
 #: The settings every study shares: the tracker's pose and the accuracy targets.

@@ -179,25 +179,20 @@ def _study(args) -> int:
     p = load_params(args)
     tol = _read_file(tolerances.load, args.tolerances, "tolerances")
     targets = data.read_targets(args.targets) if args.targets else None
+    options = study.Options(
+        n_machines=args.machines,
+        scale=args.scale,
+        poses=args.poses,
+        noise_mm=args.noise,
+        targets=targets,
+        held_out=args.held_out,
+        candidates=args.candidates,
+        collisions=args.collisions,
+        seed=args.seed,
+    )
     bar = progress_bar("calibrating the machines")
     try:
-        result = study.run(
-            p,
-            tol,
-            args.out,
-            n_machines=args.machines,
-            scale=args.scale,
-            poses=args.poses,
-            noise_mm=args.noise,
-            targets=targets,
-            held_out=args.held_out,
-            candidates=args.candidates,
-            collisions=args.collisions,
-            seed=args.seed,
-            scheduler=args.scheduler,
-            n_workers=args.workers,
-            progress=bar,
-        )
+        result = study.run(p, tol, args.out, options, scheduler=args.scheduler, n_workers=args.workers, progress=bar)
     finally:
         bar.close()
     emit(args, result, "\n".join(study.text_summary(result, args.out)))
