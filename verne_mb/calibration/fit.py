@@ -188,7 +188,7 @@ def decompose(J: np.ndarray, rank: int | None = None) -> Decomposition:
     """The SVD of the column-scaled ``J`` (3N, n) and its rank (:data:`RANK_TOL`, or ``rank`` when given, >= 0)."""
     D = np.linalg.norm(J, axis=0)
     D = np.where(D > 0, D, 1.0)
-    U, s, Vt = np.linalg.svd(J / D, full_matrices=True)
+    U, s, Vt = np.linalg.svd(J / D, full_matrices=J.shape[0] < J.shape[1])  # V square: the null space too
     if rank is None or rank < 0:
         rank = int((s > RANK_TOL * s[0]).sum()) if len(s) and s[0] > 0 else 0
     return Decomposition(D, s, Vt.T, U[:, : len(s)], rank)

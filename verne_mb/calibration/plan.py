@@ -14,6 +14,7 @@ grows), each evaluated by the matrix determinant lemma.
 from __future__ import annotations
 
 import numpy as np
+import scipy.linalg
 
 from verne_mb.calibration import data, fit, measurement
 from verne_mb.calibration.measurement import Frame
@@ -40,11 +41,30 @@ def _logdet(M: np.ndarray) -> float:
     return value if sign > 0 else -np.inf
 
 
+def _gains(X: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """The gain log det(A + X_k^T X_k) - log det(A) of every block X_k (K, m, r), A (r, r) positive definite.
+
+    The matrix determinant lemma: ``det(A + X^T X) = det(A) det(I + X A^-1 X^T)``,
+    with ``X A^-1 X^T = Z^T Z``, ``Z = L^-1 X^T`` (``A = L L^T``): one
+    triangular solve for all candidates, then a small (m, m) determinant each.
+    """
+    K, m, r = X.shape
+    L = np.linalg.cholesky(A)
+    Z = scipy.linalg.solve_triangular(L, X.reshape(-1, r).T, lower=True, check_finite=False)
+    Z = Z.T.reshape(K, m, r)
+    G = Z @ Z.transpose(0, 2, 1)
+    G[:, np.arange(m), np.arange(m)] += 1.0
+    sign, value = np.linalg.slogdet(G)
+    return np.where(sign > 0, value, -np.inf)
+
+
 def d_optimal(blocks: np.ndarray, n: int, seed: int = 0) -> tuple[np.ndarray, float]:
     """Indices of ``n`` blocks (K, m, p) maximising log det of the information on the identifiable directions.
 
     Greedy forward selection, then Fedorov exchange passes (at most
-    :data:`MAX_PASSES`); returns the indices and the final log det.
+    :data:`MAX_PASSES`: each plan pose in turn swapped for the candidate that
+    most raises the determinant, when it does); every candidate's gain by
+    the matrix determinant lemma (:func:`_gains`). Returns the indices and the final log det.
     """
     K = len(blocks)
     if n > K:
@@ -54,15 +74,14 @@ def d_optimal(blocks: np.ndarray, n: int, seed: int = 0) -> tuple[np.ndarray, fl
     D = np.where(D > 0, D, 1.0)
     dec = fit.decompose(J)
     V = dec.V[:, : dec.rank]
-    X = np.einsum("kmp,pr->kmr", blocks / D, V)  # (K, m, r)
+    X = (blocks / D) @ V  # (K, m, r)
     r = X.shape[2]
-    eps = 1e-9 * np.einsum("kmr,kmr->", X, X) / K / r
+    eps = 1e-9 * float((X * X).sum()) / K / r
     M = eps * np.eye(r)
     chosen: list[int] = []
     free = np.ones(K, dtype=bool)
     for _ in range(n):
-        Minv = np.linalg.inv(M)
-        gain = np.linalg.slogdet(np.eye(X.shape[1]) + np.einsum("kmr,rs,kns->kmn", X, Minv, X))[1]
+        gain = _gains(X, M)
         gain[~free] = -np.inf
         k = int(np.argmax(gain))
         chosen.append(k)
@@ -70,17 +89,15 @@ def d_optimal(blocks: np.ndarray, n: int, seed: int = 0) -> tuple[np.ndarray, fl
         M = M + X[k].T @ X[k]
     M = M - eps * np.eye(r)
     best = _logdet(M)
-    I = np.eye(X.shape[1])
     for _ in range(MAX_PASSES):
         improved = False
         for pos in range(n):
             i = chosen[pos]
             Mi = M - X[i].T @ X[i]
             try:
-                Minv = np.linalg.inv(Mi + 1e-12 * np.trace(M) / r * np.eye(r))
+                gain = _gains(X, Mi + 1e-12 * np.trace(M) / r * np.eye(r))
             except np.linalg.LinAlgError:
                 continue
-            gain = np.linalg.slogdet(I + np.einsum("kmr,rs,kns->kmn", X, Minv, X))[1]
             gain[~free] = -np.inf
             j = int(np.argmax(gain))
             trial = Mi + X[j].T @ X[j]
