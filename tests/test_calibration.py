@@ -12,8 +12,7 @@
 """
 
 import json
-import subprocess
-import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -175,16 +174,15 @@ def test_periodic_ball_screw_error_makes_the_model_inadequate():
     assert not cal.report["model_adequate"]
 
 
-def _run(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "verne_mb", *map(str, args)], capture_output=True, text=True, cwd=cwd)
+def test_fit_writes_a_model_every_command_takes_and_ik_compensates(tmp_path, monkeypatch, capsys, noisy):
+    from verne_mb.cli import main
 
-
-def test_fit_writes_a_model_every_command_takes_and_ik_compensates(tmp_path, noisy):
     truth, rho, cal = noisy
     rows = simulate.simulate(truth, _plan(rho, TARGETS), noise_mm=0.0, frame=FRAME)
     (tmp_path / "meas.csv").write_text(data.csv_text(rows))
-    res = _run("calibrate", "fit", "meas.csv", "--out", "out", cwd=tmp_path)
-    assert res.returncode == 0, res.stderr
+    monkeypatch.chdir(tmp_path)
+    assert main(["calibrate", "fit", "meas.csv", "--out", "out"]) == 0, capsys.readouterr().err
+    capsys.readouterr()
     report = json.loads((tmp_path / "out" / "calibration.json").read_text())
     assert {p["name"] for p in report["parameters"]} == set(tl.PARAMETERS)
     assert report["status"] == "converged"
@@ -195,20 +193,9 @@ def test_fit_writes_a_model_every_command_takes_and_ik_compensates(tmp_path, noi
     m_truth = closure.build(truth)
     for point_machine in ([0.0, 0.0, 1150.0], [-60.0, 80.0, 1200.0]):
         y = FRAME.R @ np.array(point_machine) + FRAME.c
-        res = _run(
-            "ik",
-            *y,
-            "--tool",
-            tool,
-            "--model",
-            "out/identified.toml",
-            "--frame",
-            "out/calibration.json",
-            "--json",
-            cwd=tmp_path,
-        )
-        assert res.returncode == 0, res.stderr + res.stdout
-        strokes = json.loads(res.stdout)["rho_mm"]
+        argv = ["ik", *map(str, y), "--tool", str(tool), "--model", "out/identified.toml"]
+        assert main([*argv, "--frame", "out/calibration.json", "--json"]) == 0
+        strokes = json.loads(capsys.readouterr().out)["rho_mm"]
         fk = closure.solve(m_truth, strokes)
         P, R = m_truth.platform_placement(fk.q)
         U = P * 1e3 + R @ np.array([0.0, 0.0, BASE.l_p1 + tool])
@@ -250,6 +237,38 @@ def test_unassembled_strokes_name_the_row(tmp_path, monkeypatch, capsys):
     assert "row 41, columns rho1_mm,rho2_mm,rho3_mm" in capsys.readouterr().err
 
 
+def _nominal_rms_by_numpy(truth, held, targets):
+    """The model file's held-out RMS in its best rigid frame: the exact solves, then a Kabsch fit in numpy."""
+    want, got = _exact_positions(truth, held, targets), _exact_positions(BASE, held, targets)
+    mw, mg = want.mean(0), got.mean(0)
+    U, _, Vt = np.linalg.svd((got - mg).T @ (want - mw))
+    R = Vt.T @ np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))]) @ U.T
+    err = np.linalg.norm(want - ((got - mg) @ R.T + mw), axis=1)
+    return np.sqrt((err**2).mean())
+
+
+def test_a_study_machine_is_scored_against_its_truth_and_its_result_reused(tmp_path):
+    # the study's task for one machine on poses given here (the default run's counterpart of the study below)
+    from verne_mb.calibration import study
+    from verne_mb.tolerance import montecarlo
+
+    delta = tl.load().draw(np.random.default_rng(5), 1) * 10.0
+    spec = montecarlo.specs(BASE, delta, tmp_path / "machines")[0]
+    held = _poses(25, 98)
+    settings = study._task_settings(BASE, _poses(16, 21), _poses(16, 22), TARGETS, held, 0.010, 0)
+    result = study.machine_task(spec, settings)
+    truth = params.from_dict(tl.with_deviations(BASE.raw, delta[0]))
+    assert result["nominal"]["rms_mm"] == pytest.approx(_nominal_rms_by_numpy(truth, held, TARGETS), rel=1e-6)
+    for key in ("planned", "random"):
+        # calibrated from 16 poses x 3 targets at 10 um noise: tens of times better than the model file
+        assert result["fits"][key]["status"] == "converged"
+        assert result["nominal"]["rms_mm"] > 50 * result[key]["rms_mm"]
+    done = Path(spec.out) / "result.json"
+    first = done.stat().st_mtime_ns
+    assert study.machine_task(spec, settings) == json.loads(done.read_text()) and done.stat().st_mtime_ns == first
+
+
+@pytest.mark.slow  # a study: plan, random and held-out poses chosen on 800 candidates, two machines
 def test_study_scores_each_machine_against_its_truth_and_resumes(tmp_path):
     from verne_mb.calibration import study
 
@@ -263,12 +282,7 @@ def test_study_scores_each_machine_against_its_truth_and_resumes(tmp_path):
     for m, delta in zip(result["machines"], deltas):
         truth = params.from_dict(tl.with_deviations(BASE.raw, delta))
         # the nominal error by another path: the exact solves of truth and model file, then a Kabsch fit in numpy
-        want, got = _exact_positions(truth, held, TARGETS), _exact_positions(BASE, held, TARGETS)
-        mw, mg = want.mean(0), got.mean(0)
-        U, _, Vt = np.linalg.svd((got - mg).T @ (want - mw))
-        R = Vt.T @ np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))]) @ U.T
-        err = np.linalg.norm(want - ((got - mg) @ R.T + mw), axis=1)
-        assert m["nominal"]["rms_mm"] == pytest.approx(np.sqrt((err**2).mean()), rel=1e-6)
+        assert m["nominal"]["rms_mm"] == pytest.approx(_nominal_rms_by_numpy(truth, held, TARGETS), rel=1e-6)
         assert m["nominal"]["poses"] == len(held)
         # calibrated from 16 planned poses x 3 targets at 10 um noise: tens of times better than the model file
         assert m["fits"]["planned"]["status"] == "converged"
