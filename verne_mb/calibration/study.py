@@ -66,7 +66,16 @@ def _positions_at(machine, rho_mm: np.ndarray, targets: np.ndarray, Q0=None):
     return p, solved.ok, solved.Q
 
 
-def score(cal: fit.Calibration, truth_machine, frame: Frame, held_rho: np.ndarray, targets: np.ndarray) -> dict:
+def truth_at(truth_machine, held_rho: np.ndarray, targets: np.ndarray):
+    """What :func:`score` compares with: the true machine at the held-out strokes (K, 3), mm.
+
+    Returns:
+        (target positions (K, T, 3), mm, machine frame; which poses assemble (K,); configurations (K, nq)).
+    """
+    return _positions_at(truth_machine, held_rho, targets)
+
+
+def score(cal: fit.Calibration, truth_machine, frame: Frame, held_rho: np.ndarray, targets: np.ndarray, truth=None):
     """The identified model against the truth at the held-out poses (every target), mm.
 
     Args:
@@ -75,12 +84,13 @@ def score(cal: fit.Calibration, truth_machine, frame: Frame, held_rho: np.ndarra
         frame: the true tracker frame.
         held_rho: held-out strokes (K, 3), mm.
         targets: targets (T, 3), mm, platform frame.
+        truth: :func:`truth_at` of these, when already solved (None: solved here).
 
     Returns:
         ``rms_mm``, ``p95_mm``, ``max_mm`` over every held-out pose and target,
         ``poses`` scored (where both machines assemble).
     """
-    true_p, ok_t, Q = _positions_at(truth_machine, held_rho, targets)
+    true_p, ok_t, Q = truth if truth is not None else truth_at(truth_machine, held_rho, targets)
     id_p, ok_i, _ = _positions_at(cal.machine, held_rho, targets, Q)
     ok = ok_t & ok_i
     want = frame.apply(true_p[ok].reshape(-1, 3))
@@ -88,9 +98,12 @@ def score(cal: fit.Calibration, truth_machine, frame: Frame, held_rho: np.ndarra
     return _scores(np.linalg.norm(want - got, axis=1)) | {"poses": int(ok.sum())}
 
 
-def nominal_score(nominal_machine, truth_machine, held_rho: np.ndarray, targets: np.ndarray) -> dict:
-    """The input model in its best rigid frame (registered on these very points) against the truth, mm."""
-    true_p, ok_t, Q = _positions_at(truth_machine, held_rho, targets)
+def nominal_score(nominal_machine, truth_machine, held_rho: np.ndarray, targets: np.ndarray, truth=None) -> dict:
+    """The input model in its best rigid frame (registered on these very points) against the truth, mm.
+
+    ``truth``: :func:`truth_at` of these, when already solved (None: solved here).
+    """
+    true_p, ok_t, Q = truth if truth is not None else truth_at(truth_machine, held_rho, targets)
     nom_p, ok_n, _ = _positions_at(nominal_machine, held_rho, targets, Q)
     ok = ok_t & ok_n
     want, got = true_p[ok].reshape(-1, 3), nom_p[ok].reshape(-1, 3)
@@ -130,19 +143,22 @@ def machine_task(spec: montecarlo.MachineSpec, settings: dict) -> dict:
         targets = np.asarray(settings["targets"], dtype=float)
         held = np.asarray(settings["held_out"], dtype=float)
         seed = settings["seed"] + int(spec.name.lstrip("m") or 0)
+        at_held = truth_at(truth_machine, held, targets)
         result["fits"] = {}
         for key in ("planned", "random"):
-            result["fits"][key], scored = _fit_and_score(base, truth, truth_machine, settings, key, seed)
+            result["fits"][key], scored = _fit_and_score(base, truth, truth_machine, settings, key, seed, at_held)
             if scored is not None:
                 result[key] = scored
-        result["nominal"] = nominal_score(closure.build(base), truth_machine, held, targets)
+        result["nominal"] = nominal_score(closure.build(base), truth_machine, held, targets, at_held)
     result["seconds"] = time.perf_counter() - t0
     out.mkdir(parents=True, exist_ok=True)
     files.write_json(done, result)
     return result
 
 
-def _fit_and_score(base, truth, truth_machine, settings: dict, key: str, seed: int) -> tuple[dict, dict | None]:
+def _fit_and_score(
+    base, truth, truth_machine, settings: dict, key: str, seed: int, at_held
+) -> tuple[dict, dict | None]:
     """Measure the truth at the poses ``settings[key]`` (every target), fit ``base`` to it and score the fit.
 
     Returns:
@@ -172,7 +188,7 @@ def _fit_and_score(base, truth, truth_machine, settings: dict, key: str, seed: i
         "fit_s": time.perf_counter() - t1,
     }
     held = np.asarray(settings["held_out"], dtype=float)
-    return entry, score(cal, truth_machine, frame, held, targets)
+    return entry, score(cal, truth_machine, frame, held, targets, at_held)
 
 
 def _summary(values) -> dict:
