@@ -86,6 +86,9 @@ FLAGS = {
     "controller": "--controller",
     "chord_mm": "--chord",
     "program_file": "FILE",
+    "truth": "--truth",
+    "tolerances": "--tolerances",
+    "held_out": "--held-out",
 }
 
 

@@ -74,18 +74,39 @@ def _plan_options(args) -> dict:
     }
 
 
-def _plan(args) -> int:
+def _read_file(load, path, parameter: str):
+    """``load(path)``, a bad file's :class:`ModelFileError` named by the option that gave it (``parameter``)."""
+    from verne_mb.exceptions import InputError, ModelFileError
+
+    try:
+        return load(path)
+    except ModelFileError as exc:
+        raise InputError(str(exc), parameter=parameter, value=str(path)) from None
+
+
+def _out_file(path: str):
+    """The output file of ``--out``, its directory created; refused (naming ``--out``) before any work."""
     from pathlib import Path
 
+    from verne_mb import files
+    from verne_mb.exceptions import InputError
+
+    out = Path(path)
+    if str(path).strip() == "" or out.is_dir():
+        raise InputError(f"expected a file name, got the directory {str(path)!r}", parameter="out_dir", value=path)
+    files.prepare_directory(out.parent, "out_dir")
+    return out
+
+
+def _plan(args) -> int:
     from verne_mb import files
     from verne_mb.calibration import data, plan
     from verne_mb.kinematics import closure
 
     p = load_params(args)
     options = _plan_options(args)
+    out = _out_file(args.out)
     rows, summary = plan.make_plan(closure.build(p), tool_mm=args.tool, **options)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     files.write_text(out, data.csv_text(rows))
     summary["out"] = str(out)
     lines = [f"plan       {summary['poses']} poses x {len(summary['targets'])} targets -> {out}"]
@@ -109,9 +130,8 @@ def _fit(args) -> int:
 
     p = load_params(args)
     rows = data.read_measurements(args.measurements)
+    out = files.prepare_directory(args.out, "out_dir")
     cal = fit.fit(p, rows, positions_in=args.positions_in, sigma_mm=args.sigma)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     r = cal.report
     files.write_json(out / "calibration.json", r)
     if cal.converged:
@@ -136,19 +156,17 @@ def _fit(args) -> int:
 
 
 def _simulate(args) -> int:
-    from pathlib import Path
 
     from verne_mb import files
     from verne_mb.calibration import data, simulate
     from verne_mb.calibration.measurement import Frame
     from verne_mb.model import params
 
-    truth = params.load(args.truth)
+    truth = _read_file(params.load, args.truth, "truth")
     plan = data.read_plan(args.plan)
+    out = _out_file(args.out)
     frame = Frame.from_pose(*args.tracker) if args.tracker else Frame.identity()
     rows = simulate.simulate(truth, plan, noise_mm=args.noise, frame=frame, seed=args.seed)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     files.write_text(out, data.csv_text(rows))
     emit(args, {"status": "ok", "rows": len(rows), "out": str(out)}, f"simulated  {len(rows)} rows -> {out}")
     return EXIT_OK
@@ -159,12 +177,13 @@ def _study(args) -> int:
     from verne_mb.model import tolerances
 
     p = load_params(args)
-    tol = tolerances.load(args.tolerances)
-    machines = {"n_machines": args.machines, "scale": args.scale, "noise_mm": args.noise, "held_out": args.held_out}
-    cluster = {"scheduler": args.scheduler, "n_workers": args.workers}
+    tol = _read_file(tolerances.load, args.tolerances, "tolerances")
+    options = study.Options(
+        n_machines=args.machines, scale=args.scale, noise_mm=args.noise, held_out=args.held_out, **_plan_options(args)
+    )
     bar = progress_bar("calibrating the machines")
     try:
-        result = study.run(p, tol, args.out, **machines, **_plan_options(args), **cluster, progress=bar)
+        result = study.run(p, tol, args.out, options, scheduler=args.scheduler, n_workers=args.workers, progress=bar)
     finally:
         bar.close()
     emit(args, result, "\n".join(study.text_summary(result, args.out)))
