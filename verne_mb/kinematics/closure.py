@@ -37,6 +37,7 @@ import numpy as np
 from scipy.linalg.lapack import dgesv as _dgesv
 
 from verne_mb.exceptions import ModelFileError
+from verne_mb.kinematics import newton
 from verne_mb.kinematics.status import STATUSES, UNASSEMBLABLE_REASONS, Reason, Status  # noqa: F401 (re-exported)
 from verne_mb.kinematics.working_mode import (  # noqa: F401 (re-exported)
     MAX_PLATFORM_ROTATION_DEG,
@@ -223,6 +224,14 @@ def _outside_stroke(p: Params, rho_mm: tuple[float, float, float], check_stroke:
 
 
 def _walk_from_home(machine: Machine, rho_mm, home, tol, max_iter, sigma):
+    """Solve at ``rho_mm`` (mm) by sub-steps of at most :data:`WALK_STEP_MM` from the home pose.
+
+    A fixed schedule of equal sub-steps, not the adaptive
+    :class:`verne_mb.kinematics.newton.StepController`: a cold solve has no
+    tangent to predict with, each sub-step is a damped solve from the last,
+    and where one fails the target itself is solved from the last point
+    reached (the message says where the assembly was lost).
+    """
     rho_home = machine.rho(home) / _MM
     target = np.asarray(rho_mm, dtype=float)
     substeps = min(MAX_WALK_STEPS, max(1, math.ceil(np.abs(target - rho_home).max() / WALK_STEP_MM)))
@@ -249,55 +258,46 @@ def _walk_from_home(machine: Machine, rho_mm, home, tol, max_iter, sigma):
     return res
 
 
-def _newton(machine: Machine, rho_mm, q0, tol, max_iter, sigma) -> FKResult:
-    passive = machine.passive_v
-    nv = machine.model.nv
-    q = machine.with_rho(q0, np.asarray(rho_mm) * _MM)
-    r = machine.residual(q)
-    norm2 = float(r @ r)
-    if norm2 <= TOL_STOP**2:  # already closed (a good predictor): no Jacobian needed
-        return _finish(machine, rho_mm, q, r, None, 0, tol, sigma)
-    r, J = machine.residual_and_jacobian(q)
-    lam = 0.0
-    steps = 0
-    n_new = norm2
-    stalled = False
-    while steps < max_iter:
-        if norm2 <= TOL_STOP**2:
-            break
-        Jp = J[:, passive]
-        dvp = None
-        if lam == 0.0:
-            _, _, dvp, info = _dgesv(Jp, -r)
-            if info != 0:
-                dvp, lam = None, 1e-9
-        if dvp is None:
-            dvp = np.linalg.solve(Jp.T @ Jp + lam * np.eye(len(passive)), -(Jp.T @ r))
-        if norm2 > 1e-6:
-            # far from a solution, keep a step within one radian / one metre:
-            # beyond that the linearisation says nothing and the iterate may
-            # jump to another assembly mode
-            scale = np.abs(dvp).max()
-            if scale > 1.0:
-                dvp = dvp / scale
+def _closure_evaluator(machine: Machine):
+    """The callbacks of :func:`verne_mb.kinematics.newton.solve_point` on the closures, sliders fixed.
+
+    ``evaluate(q, jacobian)`` gives the residual (18,), m, and the whole
+    closure Jacobian (18, nv); ``retract(q, dv)`` moves the 18 passive
+    coordinates by ``dv`` (``pin.integrate``).
+    """
+    passive, nv = machine.passive_v, machine.model.nv
+
+    def evaluate(q, jacobian):
+        return machine.residual_and_jacobian(q) if jacobian else (machine.residual(q), None)
+
+    def retract(q, dvp):
         v = np.zeros(nv)
         v[passive] = dvp
-        q_new = machine.integrate(q, v)
-        r_new, J_new = machine.residual_and_jacobian(q_new)
-        steps += 1
-        n_new = float(r_new @ r_new)
-        if n_new < norm2:
-            q, r, J, norm2 = q_new, r_new, J_new, n_new
-            lam = 0.0 if lam < 1e-10 else lam * 0.1
-        else:
-            lam = max(lam * 10.0, 1e-9)
-            if lam > 1e6:
-                stalled = True
-                break
-    if steps and n_new >= norm2:
-        # the Machine's data hold the rejected point; make them q's again
-        r, J = machine.residual_and_jacobian(q)
-    return _finish(machine, rho_mm, q, r, J, steps, tol, sigma, stalled)
+        return machine.integrate(q, v)
+
+    return evaluate, retract
+
+
+def _newton(machine: Machine, rho_mm, q0, tol, max_iter, sigma) -> FKResult:
+    """Damped Newton on the closures from ``q0`` with the sliders at ``rho_mm`` (mm), then classified."""
+    evaluate, retract = _closure_evaluator(machine)
+    q = machine.with_rho(q0, np.asarray(rho_mm) * _MM)
+    # far from a solution (|r|^2 > 1e-6 m^2), a step is kept within one radian / one metre: beyond that the
+    # linearisation says nothing and the iterate may jump to another assembly mode
+    end = newton.solve_point(
+        evaluate,
+        q,
+        retract=retract,
+        stop=TOL_STOP,
+        max_steps=max_iter,
+        columns=machine.passive_v,
+        cap_above=1e-6,
+        jacobian_first=False,
+    )
+    r, J = end.f, end.J
+    if end.refused_last:  # the Machine's data hold the refused point; make them q's again
+        r, J = machine.residual_and_jacobian(end.x)
+    return _finish(machine, rho_mm, end.x, r, J, end.steps, tol, sigma, end.status == newton.STALLED)
 
 
 def _finish(machine: Machine, rho_mm, q, r, J, steps, tol, sigma, stalled=False) -> FKResult:
@@ -375,6 +375,12 @@ class Continuation:
     falls back to full Newton (:func:`solve`) and the linearization is
     refreshed at the new solution. Statuses and acceptance are those of
     :func:`solve`.
+
+    Its chord steps are not :func:`verne_mb.kinematics.newton.solve_point`:
+    they keep one factored Jacobian for many steps and evaluate no new one
+    (cheaper along a finely sampled path), and they give up after one step
+    that contracts too little instead of damping it; the fallback is the
+    one Newton.
     """
 
     def __init__(self, machine: Machine, start: FKResult, *, refresh_after: int = 3, max_chord: int = 8):
@@ -616,35 +622,24 @@ def newton_at(
     test and the tangent (the caller judges the batch at once).
     """
     passive = machine.passive_v
+    evaluate, retract = _closure_evaluator(machine)
     q = machine.with_rho(q_start, np.asarray(rho_mm, dtype=float) * _MM)
     # judged, a closed end needs its Jacobian (the tangent): evaluate both at once
-    r, J = machine.residual_and_jacobian(q) if judge else (machine.residual(q), None)
-    norm2 = float(r @ r)
-    steps = 0
-    stop2 = TOL_STOP**2
-    if norm2 > stop2:
-        if J is None:
-            r, J = machine.residual_and_jacobian(q)
-        nv = machine.model.nv
-        while norm2 > stop2 and steps < max_iter:
-            _, _, dvp, info = _dgesv(J[:, passive], -r)
-            if info != 0:
-                break
-            scale = np.abs(dvp).max()
-            if scale > 1.0:  # at most a radian / a metre: beyond, the linearisation says nothing
-                dvp = dvp / scale
-            v = np.zeros(nv)
-            v[passive] = dvp
-            q_new = machine.integrate(q, v)
-            r_new, J_new = machine.residual_and_jacobian(q_new)
-            steps += 1
-            n_new = float(r_new @ r_new)
-            if not n_new < norm2:
-                machine.residual_and_jacobian(q)  # the data hold q again
-                break
-            q, r, J, norm2 = q_new, r_new, J_new, n_new
+    end = newton.solve_point(
+        evaluate,
+        q,
+        retract=retract,
+        stop=TOL_STOP,
+        max_steps=max_iter,
+        damping=False,
+        columns=passive,
+        jacobian_first=judge,
+    )
+    q, r, J, steps = end.x, end.f, end.J, end.steps
+    if end.refused_last:
+        machine.residual_and_jacobian(q)  # the data hold q again
     err = float(machine.closure_errors(r).max())
-    if norm2 > stop2:
+    if not end.converged:
         status, reason = ("unassemblable", "no_closure") if err > NO_CLOSURE_RESIDUAL else ("not_converged", "")
         return Reached(status, reason, q, None, err, steps)
     if not judge:
@@ -692,30 +687,25 @@ def continue_to(machine: Machine, q_from: np.ndarray, tangent: np.ndarray, rho_m
     target = np.asarray(rho_mm, dtype=float)
     start = machine.rho(q_from) / _MM
     q, T = q_from, tangent
-    t, h = 0.0, 1.0
-    halvings, steps, tries = 0, 0, 0
+    path = newton.StepController(h_min=_H_MIN, max_halvings=STEP_HALVINGS, max_tries=MAX_CONTINUATION_STEPS)
+    steps = 0
     while True:
-        h = min(h, 1.0 - t)
-        last = t + h >= 1.0
-        rho_h = target if last else start + (t + h) * (target - start)
+        f, last = path.propose()
+        rho_h = target if last else start + f * (target - start)
         end = newton_at(machine, rho_h, tangent_step(machine, q, T, rho_h))
         steps += end.steps
         if end.status == "ok" or end.reason in ("rods_up", "platform_turned"):
             if end.status != "ok" or last:
                 end.steps = steps
                 return end
-            q, T, t = end.q, end.tangent, t + h
-            h, halvings = 2.0 * h, 0
-            tries += 1
-            if tries >= MAX_CONTINUATION_STEPS:
+            q, T = end.q, end.tangent
+            if not path.advance():
                 end.status, end.reason, end.steps = "not_converged", "", steps
                 return end
             continue
-        tries += 1
-        if halvings == STEP_HALVINGS or h <= _H_MIN or tries >= MAX_CONTINUATION_STEPS:
+        if not path.retreat():
             end.steps = steps
             return end
-        h, halvings = max(0.5 * h, _H_MIN), halvings + 1
 
 
 @dataclass

@@ -216,12 +216,15 @@ def _residual_with_derivatives(g: Geometry, P, angles, rho, d_pu):
 
 
 def _newton_pose(g: Geometry, P, angles, rho, d_pu, unknowns: str, iterations: int):
-    """The forward solve's own vectorised Newton, as before issue 21, bit for bit.
+    """The forward solve's own vectorised Newton (pose or strokes unknown), kept apart from the batch Newton.
 
-    The multibody forward kinematics starts from it, and ties at symmetric
-    poses (the closest of two mirror rods, a y that is zero) follow its last
-    bits. To be folded onto :mod:`verne_mb.kinematics.newton` with the other
-    solvers (issue 20).
+    Why it is not :func:`verne_mb.kinematics.newton.solve`: it has no
+    residual test (each sample steps until its step is below 1e-12 of its
+    position and strokes, the angles left out of that scale), its residual
+    is unscaled (mm^2), and a singular sample stops without a step. The
+    multibody forward kinematics starts from its answers, and ties at
+    symmetric poses (the closest of two mirror rods, a y that is zero)
+    follow their last bits, which the batch Newton's rules would move.
     """
     P, angles, rho = P.copy(), angles.copy(), rho.copy()
     active = np.all(np.isfinite(np.c_[P, angles, rho]), axis=1)

@@ -47,9 +47,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg.lapack import dgesv as _dgesv
 
-from verne_mb.kinematics import analytic, closure, distance_equations
+from verne_mb.kinematics import analytic, closure, distance_equations, newton
 from verne_mb.kinematics.closure import Pose
 from verne_mb.model.machine import Machine
 from verne_mb.model.params import Params
@@ -269,42 +268,22 @@ def _system(machine: Machine, q, target_m, d_pu_m):
 
 
 def _newton(machine: Machine, target_m: np.ndarray, d_pu_mm: float, q0: np.ndarray, max_iter: int) -> _Raw:
-    """Damped Newton on closures + point: 21 equations, 21 unknowns (any start)."""
+    """Damped Newton (:func:`verne_mb.kinematics.newton.solve_point`) on closures + point: 21 equations, 21 unknowns."""
     d_pu_m = d_pu_mm * _MM
-    q = np.array(q0, dtype=float)
-    F, JF = _system(machine, q, target_m, d_pu_m)
-    norm2 = float(F @ F)
-    lam, steps, stalled = 0.0, 0, False
-    n = JF.shape[1]
-    while steps < max_iter and norm2 > STOP_M**2:
-        dv = None
-        if lam == 0.0:
-            _, _, dv, info = _dgesv(JF, -F)
-            if info != 0:
-                dv, lam = None, 1e-9
-        if dv is None:
-            dv = np.linalg.solve(JF.T @ JF + lam * np.eye(n), -(JF.T @ F))
-        if norm2 > 1e-6:  # far from a solution: at most one radian / one metre a step
-            scale = np.abs(dv).max()
-            if scale > 1.0:
-                dv = dv / scale
-        q_new = machine.integrate(q, dv)
-        F_new, JF_new = _system(machine, q_new, target_m, d_pu_m)
-        steps += 1
-        n_new = float(F_new @ F_new)
-        if n_new < norm2:
-            q, F, JF, norm2 = q_new, F_new, JF_new, n_new
-            lam = 0.0 if lam < 1e-10 else lam * 0.1
-        else:
-            lam = max(lam * 10.0, 1e-9)
-            if lam > 1e6:
-                stalled = True
-                break
-    r, J = machine.residual_and_jacobian(q)  # the Machine's data back at q (rod vectors, pose)
-    e, Je = _point_rows(machine, q, target_m, d_pu_m)
-    F, JF = np.concatenate([r, e]), np.vstack([J, Je])
+
+    def evaluate(q, jacobian):
+        return _system(machine, q, target_m, d_pu_m)
+
+    # far from a solution (|F|^2 > 1e-6 m^2): at most one radian / one metre a step
+    end = newton.solve_point(
+        evaluate, np.array(q0, dtype=float), retract=machine.integrate, stop=STOP_M, max_steps=max_iter, cap_above=1e-6
+    )
+    q, F, JF = end.x, end.f, end.J
+    if end.refused_last:
+        F, JF = _system(machine, q, target_m, d_pu_m)  # the Machine's data back at q (rod vectors, pose)
     g = float(np.linalg.norm(JF.T @ F) / max(np.linalg.norm(JF) * np.linalg.norm(F), 1e-300))
-    return _Raw(q, float(machine.closure_errors(r).max()), float(np.linalg.norm(e)), steps, stalled, g)
+    closure_m = float(machine.closure_errors(F[:-3]).max())
+    return _Raw(q, closure_m, float(np.linalg.norm(F[-3:])), end.steps, end.status == newton.STALLED, g)
 
 
 def _classify(machine: Machine, raw: _Raw, target, d_pu_mm: float, seed: str) -> IKResult:
@@ -361,22 +340,25 @@ def _walk_from_home(machine: Machine, target, d_pu_mm: float, max_iter: int) -> 
     goal = np.asarray(target, dtype=float)
     distance = max(float(np.linalg.norm(goal - start)), 1e-300)
     longest = min(1.0, WALK_STEP_MM / distance)
-    q, f, h, steps, spent = home, 0.0, longest, 0, 0
-    last, lost = None, False
-    while f < 1.0 and steps < MAX_WALK_STEPS:
-        f_next = min(1.0, f + h)
+    path = newton.StepController(
+        h_max=longest, h_min=MIN_WALK_STEP_MM / distance, h_floor=0.0, max_tries=MAX_WALK_STEPS
+    )
+    q, spent, last, lost = home, 0, None, False
+    while path.t < 1.0 and path.tries < MAX_WALK_STEPS:
+        f_next, _ = path.propose()
         point = start + (goal - start) * f_next
         raw = _newton(machine, point * _MM, d_pu_mm, q, min(max_iter, WALK_ITER))
         spent += raw.iterations
-        steps += 1
         last = _classify(machine, raw, tuple(float(v) for v in point), d_pu_mm, "walk")
         if last.solved:
-            q, f, h = raw.q, f_next, min(2.0 * h, longest)
-        elif (f_next - f) * distance <= MIN_WALK_STEP_MM:
+            q = raw.q
+            path.advance()
+        elif path.h <= path.h_min:  # even the shortest sub-step fails: the home branch ends here
             lost = True
             break
         else:
-            h = 0.5 * (f_next - f)
+            path.retreat()
+    f, steps = path.t, path.tries
     if f >= 1.0 and last is not None:
         last.iterations = spent
         return last

@@ -41,9 +41,10 @@ is below ``xtol (1 + max |x|)`` with ``max |f| <= accept`` (the residual
 cannot get smaller in floating point). Units are the caller's: this module
 knows no frame and no unit.
 
-This is the one batch Newton of the package, meant to carry the scalar
-solvers of :mod:`verne_mb.kinematics.closure` and
-:mod:`verne_mb.kinematics.inverse` too (a single point is a batch of one).
+The same rules serve one point at a time in :func:`solve_point`, for the
+solves on the multibody model (:mod:`verne_mb.kinematics.closure`,
+:mod:`verne_mb.kinematics.inverse`), and :class:`StepController` is the one
+step controller of the continuations that carry a solution along a path.
 """
 
 from __future__ import annotations
@@ -52,6 +53,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg.lapack import dgesv as _dgesv
 
 #: Why each point stopped (:attr:`Result.status`).
 CONVERGED, MAX_STEPS, STALLED, SINGULAR, SKIPPED = 0, 1, 2, 3, 4
@@ -84,6 +86,17 @@ class Result:
     status: np.ndarray
     steps: np.ndarray
     evaluations: int
+
+
+def _capped(dx: np.ndarray, cap) -> np.ndarray:
+    """Steps (M, n) scaled down as a whole where some ``|dx_k|`` exceeds ``cap`` (scalar or (n,))."""
+    scale = np.max(np.abs(dx) / cap, axis=1)
+    return dx / np.maximum(scale, 1.0)[:, None]
+
+
+def _damping_after(lam, taken, lam0: float):
+    """The Levenberg-Marquardt damping after a step: divided by 10 when ``taken``, else times 10 (at least lam0)."""
+    return np.where(taken, np.where(lam < 1e-10, 0.0, lam * 0.1), np.maximum(lam * 10.0, lam0))
 
 
 def _inf_norm(a: np.ndarray) -> np.ndarray:
@@ -212,8 +225,7 @@ def solve(
             if not len(idx):
                 break
         if cap is not None:
-            scale = np.max(np.abs(dx) / cap, axis=1)
-            dx = dx / np.maximum(scale, 1.0)[:, None]
+            dx = _capped(dx, cap)
         x_old = x[idx]
         trial = x_old + dx
         if project is not None:
@@ -226,7 +238,7 @@ def solve(
         finite = np.all(np.isfinite(f_t), axis=1)
         if damping:
             take = finite & (norm_t < norm)
-            lam = np.where(take, np.where(lam < 1e-10, 0.0, lam * 0.1), np.maximum(lam * 10.0, lam0))
+            lam = _damping_after(lam, take, lam0)
         else:
             take = finite
         x[idx[take]] = trial[take]
@@ -242,3 +254,188 @@ def solve(
         keep = ~(small | lost)
         idx, f, J, norm, lam = idx[keep], f[keep], J[keep], norm[keep], lam[keep]
     return Result(x, f_out, converged, status, steps, evaluations)
+
+
+@dataclass(frozen=True)
+class PointResult:
+    """Outcome of :func:`solve_point` (one point).
+
+    Attributes:
+        x: the unknowns at the end (the last accepted step), caller's representation.
+        f: the residual there; J: its Jacobian (None when ``x`` met the stop
+            rule before a Jacobian was needed).
+        norm2: ``|f|^2``.
+        steps: the steps taken (refused ones included).
+        status: :data:`CONVERGED`, :data:`MAX_STEPS`, :data:`STALLED` or :data:`SINGULAR`.
+        refused_last: the last evaluation was of a refused trial point, not
+            of ``x`` (a caller whose callback leaves a state behind must
+            evaluate ``x`` again).
+    """
+
+    x: np.ndarray
+    f: np.ndarray
+    J: np.ndarray | None
+    norm2: float
+    steps: int
+    status: int
+    refused_last: bool
+
+    @property
+    def converged(self) -> bool:
+        """The point met the stop rule."""
+        return self.status == CONVERGED
+
+
+def _point_step(f: np.ndarray, Jc: np.ndarray, lam: float) -> np.ndarray | None:
+    """Newton step of a square ``Jc`` (LAPACK dgesv) at lam = 0, else the damped normal equations; None: singular."""
+    if lam == 0.0:
+        _, _, dx, info = _dgesv(Jc, -f)
+        return dx if info == 0 else None
+    return np.linalg.solve(Jc.T @ Jc + lam * np.eye(Jc.shape[1]), -(Jc.T @ f))
+
+
+def solve_point(
+    evaluate: Callable[[np.ndarray, bool], tuple[np.ndarray, np.ndarray | None]],
+    x0: np.ndarray,
+    *,
+    retract: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    stop: float,
+    max_steps: int,
+    damping: bool = True,
+    columns: np.ndarray | None = None,
+    cap_above: float = 0.0,
+    jacobian_first: bool = True,
+    lam0: float = 1e-9,
+    lam_max: float = 1e6,
+) -> PointResult:
+    """Solve one square system ``f(x) = 0`` by (damped) Newton steps on a manifold.
+
+    The rules of :func:`solve` for one point, where the residual cannot be
+    evaluated for a batch (Pinocchio evaluates one configuration per call):
+    the unknowns live on a manifold (a configuration with quaternions), so a
+    step ``dx`` in the tangent space is applied by ``retract(x, dx)``, and
+    the residual is judged by its Euclidean norm ``|f|`` (a stack of closure
+    distances and point errors in one unit, m), not its largest component.
+
+    Args:
+        evaluate: ``(x, jacobian) -> (f (m,), J (m, nv) or None)``; the
+            Jacobian is asked for only when ``jacobian`` is True.
+        x0: the start.
+        retract: ``(x, dx) -> x'`` the point moved by the tangent step ``dx``
+            (size ``len(columns)``, or nv).
+        stop: a point has converged once ``|f| <= stop``.
+        max_steps: steps allowed.
+        damping: True: Levenberg-Marquardt (a step that does not reduce
+            ``|f|`` is refused and the damping grows from ``lam0``; beyond
+            ``lam_max`` the point has stalled; a singular Jacobian switches
+            to damped steps). False: plain Newton, which stops at the first
+            refused step (stalled) or singular Jacobian.
+        columns: the Jacobian's columns that are unknowns (default all): J
+            may be returned whole (the caller keeps it) and stepped on these.
+        cap_above: steps are scaled down to ``max |dx| <= 1`` (a radian, a
+            metre: beyond, the linearisation says nothing) while ``|f|^2 >
+            cap_above``.
+        jacobian_first: evaluate the Jacobian at ``x0`` at once; False: the
+            residual first, so that a start that already meets ``stop``
+            costs no Jacobian.
+        lam0: the damping after the first refused step (or singular Jacobian).
+        lam_max: a point whose damping exceeds this has stalled.
+
+    Returns:
+        a :class:`PointResult`.
+    """
+    stop2 = stop**2
+    x, J = x0, None
+    if jacobian_first:
+        f, J = evaluate(x, True)
+    else:
+        f, _ = evaluate(x, False)
+    norm2 = float(f @ f)
+    if norm2 <= stop2:
+        return PointResult(x, f, J, norm2, 0, CONVERGED, False)
+    if J is None:
+        f, J = evaluate(x, True)
+    lam, steps, status, refused = 0.0, 0, MAX_STEPS, False
+    while steps < max_steps:
+        dx = _point_step(f, J if columns is None else J[:, columns], lam)
+        if dx is None:
+            if not damping:
+                status = SINGULAR
+                break
+            lam = lam0
+            dx = _point_step(f, J if columns is None else J[:, columns], lam)
+        if norm2 > cap_above:
+            dx = _capped(dx[None], 1.0)[0]
+        trial = retract(x, dx)
+        f_t, J_t = evaluate(trial, True)
+        steps += 1
+        norm_t = float(f_t @ f_t)
+        refused = not norm_t < norm2
+        if not refused:
+            x, f, J, norm2 = trial, f_t, J_t, norm_t
+        elif not damping:
+            status = STALLED
+            break
+        if damping:
+            lam = float(_damping_after(lam, not refused, lam0))
+            if lam > lam_max:
+                status = STALLED
+                break
+        if norm2 <= stop2:
+            status = CONVERGED
+            break
+    return PointResult(x, f, J, norm2, steps, status, refused)
+
+
+class StepController:
+    """The one step controller of a continuation: fractions of a path from 0 to 1.
+
+    A step of length ``h`` (a fraction of the path) is proposed; when the
+    caller's solve there succeeds the path advances and the next step doubles
+    (at most ``h_max``); when it fails the step is halved (never below
+    ``h_floor``). The path is given up after a failure once ``max_halvings``
+    halvings have failed in a row, or the failed step was ``h_min`` or
+    shorter, or ``max_tries`` steps (successes and failures) have been
+    taken; a success that spends the last try ends it too.
+
+    Attributes:
+        t: the fraction reached. h: the next step. tries: steps taken.
+    """
+
+    def __init__(
+        self,
+        *,
+        h_max: float = 1.0,
+        h_min: float = 0.0,
+        h_floor: float | None = None,
+        max_halvings: int | None = None,
+        max_tries: int = 64,
+    ):
+        self.t, self.h = 0.0, h_max
+        self.h_max, self.h_min = h_max, h_min
+        self.h_floor = h_min if h_floor is None else h_floor
+        self.max_halvings, self.max_tries = max_halvings, max_tries
+        self.halvings, self.tries = 0, 0
+        self._proposed = 0.0
+
+    def propose(self) -> tuple[float, bool]:
+        """The fraction to try next and whether it is the end of the path (then exactly 1)."""
+        self.h = min(self.h, 1.0 - self.t)
+        last = self.t + self.h >= 1.0
+        self._proposed = 1.0 if last else self.t + self.h
+        return self._proposed, last
+
+    def advance(self) -> bool:
+        """The proposed step succeeded: move on; False when the budget of tries is spent."""
+        self.t = self._proposed
+        self.h, self.halvings = min(2.0 * self.h, self.h_max), 0
+        self.tries += 1
+        return self.tries < self.max_tries
+
+    def retreat(self) -> bool:
+        """The proposed step failed: halve it; False when the path is given up."""
+        self.tries += 1
+        if self.halvings == self.max_halvings or self.h <= self.h_min or self.tries >= self.max_tries:
+            return False
+        self.h, self.halvings = max(0.5 * self.h, self.h_floor), self.halvings + 1
+        return True
