@@ -105,3 +105,14 @@ def z_axes_from_rpy(roll, pitch, yaw) -> np.ndarray:
     cp, sp = np.cos(pitch), np.sin(pitch)
     cy, sy = np.cos(yaw), np.sin(yaw)
     return np.stack([cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr], axis=-1)
+
+
+def matrices_from_rpy_deg(angles_deg) -> np.ndarray:
+    """R = Rz(rot_z) Ry(rot_y) Rx(alpha) (..., 3, 3) of angles (..., 3): alpha, rot_y, rot_z in degrees."""
+    a, b, c = (np.radians(np.asarray(angles_deg, dtype=float)[..., k]) for k in range(3))
+    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
+    R = np.empty(a.shape + (3, 3))
+    R[..., 0, 0], R[..., 0, 1], R[..., 0, 2] = cc * cb, cc * sb * sa - sc * ca, cc * sb * ca + sc * sa
+    R[..., 1, 0], R[..., 1, 1], R[..., 1, 2] = sc * cb, sc * sb * sa + cc * ca, sc * sb * ca - cc * sa
+    R[..., 2, 0], R[..., 2, 1], R[..., 2, 2] = -sb, cb * sa, cb * ca
+    return R

@@ -42,9 +42,18 @@ cannot get smaller in floating point). Units are the caller's: this module
 knows no frame and no unit.
 
 The same rules serve one point at a time in :func:`solve_point`, for the
-solves on the multibody model (:mod:`verne_mb.kinematics.closure`,
-:mod:`verne_mb.kinematics.inverse`), and :class:`StepController` is the one
-step controller of the continuations that carry a solution along a path.
+solves on the multibody model (:mod:`verne_mb.kinematics.forward`,
+:mod:`verne_mb.kinematics.continuation`, :mod:`verne_mb.kinematics.inverse`).
+It differs from a batch of one where that model requires: Pinocchio
+evaluates one configuration per call (no batch to gain), the unknowns live
+on a manifold (a configuration with quaternions: a tangent step ``dx`` is
+applied by the caller's ``retract(x, dx)``), the residual is judged by its
+Euclidean norm ``|f|`` (a stack of closure distances and point errors, m),
+undamped steps use LAPACK's dgesv, and the step cap (``max |dx| <= 1``)
+applies only while ``|f|^2`` exceeds a threshold. Without damping, its
+first refused step ends the solve (a caller with a better start halves its
+step instead). :class:`StepController` is the one step controller of the
+continuations that carry a solution along a path.
 """
 
 from __future__ import annotations
@@ -135,6 +144,100 @@ def _steps(f: np.ndarray, J: np.ndarray, lam: np.ndarray) -> np.ndarray:
     return out
 
 
+def _directions(f: np.ndarray, J: np.ndarray, lam: np.ndarray, step) -> np.ndarray:
+    """The steps (M, n) of :func:`solve`: ``step`` for the undamped rows when given, else :func:`_steps`."""
+    if step is None:
+        return _steps(f, J, lam)
+    dx = np.empty((len(f), J.shape[2]))
+    plain = lam == 0.0
+    with np.errstate(all="ignore"):
+        dx[plain] = step(f[plain], J[plain])
+    if not plain.all():
+        dx[~plain] = _steps(f[~plain], J[~plain], lam[~plain])
+    return dx
+
+
+class _Batch:
+    """The points of one :func:`solve` still iterating (``idx`` and their f, J, |f|, damping) and everyone's outcome."""
+
+    def __init__(self, x: np.ndarray, active: np.ndarray, residual):
+        N = len(x)
+        self.x, self.residual, self.evaluations = x, residual, 0
+        self.idx = np.flatnonzero(active)
+        self.status = np.where(active, MAX_STEPS, SKIPPED)
+        self.steps = np.zeros(N, dtype=int)
+        self.converged = np.zeros(N, dtype=bool)
+        self.f_out = np.full((N, 0), np.nan)
+        if len(self.idx):
+            self.f, self.J = self.evaluate(x[self.idx])
+            self.f_out = np.full((N, self.f.shape[1]), np.nan)
+            self.f_out[self.idx] = self.f
+            self.norm, self.lam = _inf_norm(self.f), np.zeros(len(self.idx))
+
+    def evaluate(self, x: np.ndarray):
+        """The callback at ``x`` (M, n) of the active points."""
+        with np.errstate(all="ignore"):
+            out = self.residual(x, self.idx)
+        self.evaluations += 1
+        return out
+
+    def keep(self, rows: np.ndarray) -> None:
+        """Keep only the active points of mask ``rows``."""
+        self.idx, self.f, self.J, self.norm, self.lam = (
+            a[rows] for a in (self.idx, self.f, self.J, self.norm, self.lam)
+        )
+
+    def mark(self, rows: np.ndarray, status: int) -> None:
+        """Set the status of the active points of mask ``rows``."""
+        self.status[self.idx[rows]] = status
+        if status == CONVERGED:
+            self.converged[self.idx[rows]] = True
+
+    def settle(self, ftol: float, max_steps: int) -> bool:
+        """Mark the converged points, drop them and those out of steps; False when none is left."""
+        done = self.norm <= ftol
+        self.mark(done, CONVERGED)
+        out = done | (self.steps[self.idx] >= max_steps)
+        if out.all():
+            return False
+        self.keep(~out)
+        return True
+
+    def directions(self, step) -> np.ndarray:
+        """The steps (M, n) of the active points; those with a singular system are marked and dropped."""
+        dx = _directions(self.f, self.J, self.lam, step)
+        bad = ~np.all(np.isfinite(dx), axis=1)
+        if bad.any():
+            self.mark(bad, SINGULAR)
+            self.keep(~bad)
+            dx = dx[~bad]
+        return dx
+
+    def take_steps(self, dx, project, damping: bool, lam0: float, lam_max: float, xtol: float, accept: float) -> None:
+        """Try the steps ``dx`` of the active points, keep those taken, and drop the points that stop."""
+        x_old = self.x[self.idx]
+        trial = x_old + dx
+        if project is not None:
+            trial = project(trial, self.idx)
+        f_t, J_t = self.evaluate(trial)
+        self.steps[self.idx] += 1
+        norm_t = _inf_norm(f_t)
+        finite = np.all(np.isfinite(f_t), axis=1)
+        take = finite & (norm_t < self.norm) if damping else finite
+        if damping:
+            self.lam = _damping_after(self.lam, take, lam0)
+        self.x[self.idx[take]] = trial[take]
+        self.f[take], self.J[take], self.norm[take] = f_t[take], J_t[take], norm_t[take]
+        self.f_out[self.idx[take]] = f_t[take]
+        small = take & (np.abs(trial - x_old).max(axis=1) <= xtol * (1.0 + np.abs(x_old).max(axis=1)))
+        small_ok = small & (self.norm <= accept)
+        self.mark(small_ok, CONVERGED)
+        self.mark(small & ~small_ok, STALLED)
+        lost = (self.lam > lam_max) if damping else ~finite
+        self.mark(lost & ~small, STALLED if damping else SINGULAR)
+        self.keep(~(small | lost))
+
+
 def solve(
     residual: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]],
     x0,
@@ -157,11 +260,10 @@ def solve(
         residual: the callback ``(x (M, n), index (M,)) -> (f (M, m), J (M, m, n))``.
         x0: (N, n) starting points (a good seed: Newton converges locally).
         ftol: a point has converged once ``max |f| <= ftol`` (the residual's unit).
-        xtol: relative step below which a point stops: ``max |dx| <= xtol (1 + max |x|)``.
-        accept: after such a small step, the largest ``max |f|`` still counted
-            as converged (default ``ftol``).
+        xtol: a point whose accepted step is below ``xtol (1 + max |x|)`` stops.
+        accept: ... converged then if ``max |f| <= accept`` (default ``ftol``).
         max_steps: steps allowed per point.
-        damping: Levenberg-Marquardt: refuse a step that does not reduce ``|f|``.
+        damping: Levenberg-Marquardt (module docstring); False: every finite step is taken.
         lam0: the damping after the first refused step.
         lam_max: a point whose damping exceeds this has stalled.
         step_cap: largest ``|dx_k|`` of a step (scalar or (n,)); longer steps are scaled down.
@@ -178,82 +280,17 @@ def solve(
     x = np.array(x0, dtype=float)
     if x.ndim != 2:
         raise ValueError(f"x0 must be (N, n), got shape {x.shape}")
-    N = len(x)
     accept = ftol if accept is None else accept
     if active is None:
         active = np.all(np.isfinite(x), axis=1)
-    idx = np.flatnonzero(active)
-    status = np.where(active, MAX_STEPS, SKIPPED)
-    steps = np.zeros(N, dtype=int)
-    converged = np.zeros(N, dtype=bool)
     cap = None if step_cap is None else np.broadcast_to(np.asarray(step_cap, dtype=float), (x.shape[1],))
-    f_out = None
-    evaluations = 0
-    if len(idx):
-        with np.errstate(all="ignore"):
-            f, J = residual(x[idx], idx)
-        evaluations += 1
-        f_out = np.full((N, f.shape[1]), np.nan)
-        f_out[idx] = f
-        norm = _inf_norm(f)
-        lam = np.zeros(len(idx))
-    else:
-        f_out = np.full((N, 0), np.nan)
-    while len(idx):
-        done = norm <= ftol
-        converged[idx[done]] = True
-        status[idx[done]] = CONVERGED
-        out = done | (steps[idx] >= max_steps)
-        if out.all():
+    b = _Batch(x, active, residual)
+    while len(b.idx) and b.settle(ftol, max_steps):
+        dx = b.directions(step)
+        if not len(b.idx):
             break
-        keep = ~out
-        idx, f, J, norm, lam = idx[keep], f[keep], J[keep], norm[keep], lam[keep]
-        if step is None:
-            dx = _steps(f, J, lam)
-        else:
-            dx = np.empty((len(idx), J.shape[2]))
-            plain = lam == 0.0
-            with np.errstate(all="ignore"):
-                dx[plain] = step(f[plain], J[plain])
-            if not plain.all():
-                dx[~plain] = _steps(f[~plain], J[~plain], lam[~plain])
-        bad = ~np.all(np.isfinite(dx), axis=1)
-        if bad.any():
-            status[idx[bad]] = SINGULAR
-            keep = ~bad
-            idx, f, J, norm, lam, dx = idx[keep], f[keep], J[keep], norm[keep], lam[keep], dx[keep]
-            if not len(idx):
-                break
-        if cap is not None:
-            dx = _capped(dx, cap)
-        x_old = x[idx]
-        trial = x_old + dx
-        if project is not None:
-            trial = project(trial, idx)
-        with np.errstate(all="ignore"):
-            f_t, J_t = residual(trial, idx)
-        evaluations += 1
-        steps[idx] += 1
-        norm_t = _inf_norm(f_t)
-        finite = np.all(np.isfinite(f_t), axis=1)
-        if damping:
-            take = finite & (norm_t < norm)
-            lam = _damping_after(lam, take, lam0)
-        else:
-            take = finite
-        x[idx[take]] = trial[take]
-        f[take], J[take], norm[take] = f_t[take], J_t[take], norm_t[take]
-        f_out[idx[take]] = f_t[take]
-        small = take & (np.abs(trial - x_old).max(axis=1) <= xtol * (1.0 + np.abs(x_old).max(axis=1)))
-        small_ok = small & (norm <= accept)
-        converged[idx[small_ok]] = True
-        status[idx[small_ok]] = CONVERGED
-        status[idx[small & ~small_ok]] = STALLED
-        lost = (lam > lam_max) if damping else ~finite
-        status[idx[lost & ~small]] = STALLED if damping else SINGULAR
-        keep = ~(small | lost)
-        idx, f, J, norm, lam = idx[keep], f[keep], J[keep], norm[keep], lam[keep]
-    return Result(x, f_out, converged, status, steps, evaluations)
+        b.take_steps(dx if cap is None else _capped(dx, cap), project, damping, lam0, lam_max, xtol, accept)
+    return Result(b.x, b.f_out, b.converged, b.status, b.steps, b.evaluations)
 
 
 @dataclass(frozen=True)
@@ -294,6 +331,15 @@ def _point_step(f: np.ndarray, Jc: np.ndarray, lam: float) -> np.ndarray | None:
     return np.linalg.solve(Jc.T @ Jc + lam * np.eye(Jc.shape[1]), -(Jc.T @ f))
 
 
+def _point_direction(f: np.ndarray, Jc: np.ndarray, lam: float, damping: bool, lam0: float):
+    """The step of :func:`solve_point` and the damping it used; (None, lam) when singular and undamped."""
+    dx = _point_step(f, Jc, lam)
+    if dx is None and damping:
+        lam = lam0
+        dx = _point_step(f, Jc, lam)
+    return dx, lam
+
+
 def solve_point(
     evaluate: Callable[[np.ndarray, bool], tuple[np.ndarray, np.ndarray | None]],
     x0: np.ndarray,
@@ -308,81 +354,48 @@ def solve_point(
     lam0: float = 1e-9,
     lam_max: float = 1e6,
 ) -> PointResult:
-    """Solve one square system ``f(x) = 0`` by (damped) Newton steps on a manifold.
-
-    The rules of :func:`solve` for one point, where the residual cannot be
-    evaluated for a batch (Pinocchio evaluates one configuration per call):
-    the unknowns live on a manifold (a configuration with quaternions), so a
-    step ``dx`` in the tangent space is applied by ``retract(x, dx)``, and
-    the residual is judged by its Euclidean norm ``|f|`` (a stack of closure
-    distances and point errors in one unit, m), not its largest component.
+    """Solve one square system ``f(x) = 0`` by (damped) Newton steps on a manifold (module docstring).
 
     Args:
-        evaluate: ``(x, jacobian) -> (f (m,), J (m, nv) or None)``; the
-            Jacobian is asked for only when ``jacobian`` is True.
+        evaluate: ``(x, jacobian) -> (f (m,), J (m, nv) or None)`` (J only asked for when ``jacobian``).
         x0: the start.
-        retract: ``(x, dx) -> x'`` the point moved by the tangent step ``dx``
-            (size ``len(columns)``, or nv).
-        stop: a point has converged once ``|f| <= stop``.
+        retract: ``(x, dx) -> x'``, ``x`` moved by the tangent step ``dx``.
+        stop: converged once ``|f| <= stop``.
         max_steps: steps allowed.
-        damping: True: Levenberg-Marquardt (a step that does not reduce
-            ``|f|`` is refused and the damping grows from ``lam0``; beyond
-            ``lam_max`` the point has stalled; a singular Jacobian switches
-            to damped steps). False: plain Newton, which stops at the first
-            refused step (stalled) or singular Jacobian.
-        columns: the Jacobian's columns that are unknowns (default all): J
-            may be returned whole (the caller keeps it) and stepped on these.
-        cap_above: steps are scaled down to ``max |dx| <= 1`` (a radian, a
-            metre: beyond, the linearisation says nothing) while ``|f|^2 >
-            cap_above``.
-        jacobian_first: evaluate the Jacobian at ``x0`` at once; False: the
-            residual first, so that a start that already meets ``stop``
-            costs no Jacobian.
-        lam0: the damping after the first refused step (or singular Jacobian).
+        damping: Levenberg-Marquardt (a singular Jacobian then switches to damped steps), or plain
+            Newton stopping at the first refused step or singular Jacobian.
+        lam0: the damping after the first refused step.
         lam_max: a point whose damping exceeds this has stalled.
+        columns: the Jacobian's columns that are unknowns (default all; the caller may keep J whole).
+        cap_above: steps scaled down to ``max |dx| <= 1`` (a radian, a metre) while ``|f|^2 > cap_above``.
+        jacobian_first: the Jacobian at ``x0`` at once; False: the residual first (a closed start costs none).
 
     Returns:
         a :class:`PointResult`.
     """
     stop2 = stop**2
-    x, J = x0, None
-    if jacobian_first:
-        f, J = evaluate(x, True)
-    else:
-        f, _ = evaluate(x, False)
-    norm2 = float(f @ f)
+    f, J = evaluate(x0, jacobian_first)
+    x, norm2 = x0, float(f @ f)
     if norm2 <= stop2:
         return PointResult(x, f, J, norm2, 0, CONVERGED, False)
     if J is None:
         f, J = evaluate(x, True)
     lam, steps, status, refused = 0.0, 0, MAX_STEPS, False
     while steps < max_steps:
-        dx = _point_step(f, J if columns is None else J[:, columns], lam)
+        dx, lam = _point_direction(f, J if columns is None else J[:, columns], lam, damping, lam0)
         if dx is None:
-            if not damping:
-                status = SINGULAR
-                break
-            lam = lam0
-            dx = _point_step(f, J if columns is None else J[:, columns], lam)
-        if norm2 > cap_above:
-            dx = _capped(dx[None], 1.0)[0]
-        trial = retract(x, dx)
+            status = SINGULAR
+            break
+        trial = retract(x, _capped(dx[None], 1.0)[0] if norm2 > cap_above else dx)
         f_t, J_t = evaluate(trial, True)
         steps += 1
         norm_t = float(f_t @ f_t)
         refused = not norm_t < norm2
         if not refused:
             x, f, J, norm2 = trial, f_t, J_t, norm_t
-        elif not damping:
-            status = STALLED
-            break
-        if damping:
-            lam = float(_damping_after(lam, not refused, lam0))
-            if lam > lam_max:
-                status = STALLED
-                break
-        if norm2 <= stop2:
-            status = CONVERGED
+        lam = float(_damping_after(lam, not refused, lam0)) if damping else lam
+        status = STALLED if (refused and not damping) or lam > lam_max else CONVERGED if norm2 <= stop2 else status
+        if status != MAX_STEPS:
             break
     return PointResult(x, f, J, norm2, steps, status, refused)
 

@@ -37,10 +37,9 @@ import math
 
 import numpy as np
 
-from verne_mb.kinematics.closure import matrices_from_rpy_deg
 from verne_mb.model.machine import Machine
 from verne_mb.model.params import RODS
-from verne_mb.rotations import matrices_from_quaternions, rpy_from_matrices
+from verne_mb.rotations import matrices_from_quaternions, matrices_from_rpy_deg, rpy_from_matrices
 
 _MM = 1e-3
 _DEG = math.pi / 180.0
