@@ -503,7 +503,6 @@ def _platform_of_tool_tip_newton(U, d: float, p: Params):
     N = len(U)
     x, sy = U[:, 0], np.sign(U[:, 1])
     uy = np.abs(U[:, 1])
-    alpha1 = np.arccos(p.r1 / p.R1)
     P = np.full((N, 3), np.nan)
     alpha = np.full(N, np.nan)
     valid = np.zeros(N, dtype=bool)
@@ -518,46 +517,80 @@ def _platform_of_tool_tip_newton(U, d: float, p: Params):
     go = np.flatnonzero(finite & (uy > 0.0))
     if not len(go):
         return P, alpha, valid, sure
-    xg, ug = x[go], uy[go]
-    Qg = _leg_one(p, xg, ug)[0]
-
-    def residual(v, i):
-        a = v[:, 0]
-        h, dh_da, dh_dy = _h(p, a, ug[i] - d * np.sin(a), Qg[i])
-        return h[:, None], (dh_da - dh_dy * d * np.cos(a))[:, None, None]
-
-    def project(v, i):
-        return np.clip(v, 0.0, alpha1)
-
-    # Eq. 17 can have two solutions near the reach of leg I: where the small-angle seed's root is not the
-    # certified one, Newton starts again from eighths of alpha1 (only the points not yet certified)
-    ok = np.zeros(len(go), dtype=bool)
-    a = np.full(len(go), np.nan)
-    seeds = [np.clip(_seed(p, ug, Qg), 0.0, alpha1)] + [np.full(len(go), f * alpha1) for f in np.arange(1, 8) / 8.0]
-    for seed in seeds:
-        todo = np.flatnonzero(~ok)
-        if not len(todo):
-            break
-        res = newton.solve(
-            lambda v, i, todo=todo: residual(v, todo[i]),
-            seed[todo, None],
-            ftol=1e-12,
-            accept=1e-9,
-            xtol=1e-15,
-            project=lambda v, i, todo=todo: project(v, todo[i]),
-        )
-        at = res.x[:, 0]
-        v = ug[todo] - d * np.sin(at)
-        Q, a_lo, good = _leg_one(p, xg[todo], v)
-        good &= _h(p, a_lo, v, Q)[0] >= 0.0
-        good &= res.converged & (v > 0.0) & (at > a_lo) & (at < alpha1) & _only_root(p, at, v, Q, a_lo)
-        first = np.isnan(a[todo])
-        a[todo[good | first]] = at[good | first]
-        ok[todo[good]] = True
+    eq = _ToolTipEquation(p, x[go], uy[go], d)
+    a, ok = eq.roots_by_newton()
     rest = np.flatnonzero(~ok)
-    if len(rest):  # a scan of H over [0, alpha1] and a bisection in each change of sign, first certified root kept
-        grid = np.linspace(0.0, alpha1, 65)
-        H = np.stack([residual(np.full((len(rest), 1), g), rest)[0][:, 0] for g in grid], axis=1)
+    if len(rest):
+        eq.roots_by_scan(rest, a, ok)
+    v = eq.uy - d * np.sin(a)
+    sure[go], valid[go] = ok, ok
+    # leg I closes at no P_y between |U_y| - d_pu and |U_y| (x beyond its reach, or y too far): not valid, no fallback
+    sure[go] |= (eq.Q <= 0.0) | (np.sqrt(np.maximum(eq.Q, 0.0)) <= eq.uy - abs(d))
+    alpha[go] = -sy[go] * a
+    P[go] = np.c_[eq.x, sy[go] * v, U[go, 2] - d * np.cos(a)]
+    return P, alpha, valid, sure
+
+
+class _ToolTipEquation:
+    """Eq. 17 with the leg-I closure as one equation ``H(a) = 0`` in ``a = |alpha|`` (rad), for points with U_y != 0.
+
+    ``|P_y| = |U_y| - d_pu sin a``; ``H(a) = h(a, |P_y|)`` of :func:`_h`.
+    Attributes: x, uy (M,) the points' U_x and |U_y|, mm; Q their leg-I
+    quantity at |P_y| = |U_y|; d the distance d_pu, mm.
+    """
+
+    def __init__(self, p: Params, x, uy, d: float):
+        self.p, self.x, self.uy, self.d = p, x, uy, d
+        self.Q = _leg_one(p, x, uy)[0]
+        self.alpha1 = np.arccos(p.r1 / p.R1)
+
+    def residual(self, v, i):
+        """H (M, 1) and dH/da (M, 1, 1) at a = v[:, 0] for the points ``i``."""
+        a = v[:, 0]
+        h, dh_da, dh_dy = _h(self.p, a, self.uy[i] - self.d * np.sin(a), self.Q[i])
+        return h[:, None], (dh_da - dh_dy * self.d * np.cos(a))[:, None, None]
+
+    def certified(self, i, at, converged):
+        """Where the roots ``at`` of points ``i`` are the only root of the bracket at the P they give."""
+        v = self.uy[i] - self.d * np.sin(at)
+        Q, a_lo, good = _leg_one(self.p, self.x[i], v)
+        good &= _h(self.p, a_lo, v, Q)[0] >= 0.0
+        return good & converged & (v > 0.0) & (at > a_lo) & (at < self.alpha1) & _only_root(self.p, at, v, Q, a_lo)
+
+    def roots_by_newton(self):
+        """Roots a (M,) and where certified: batch Newton from the small-angle seed, then from eighths of alpha1.
+
+        Eq. 17 can have two solutions near the reach of leg I: where the
+        small-angle seed's root is not the certified one, Newton starts again
+        (only the points not yet certified).
+        """
+        M, alpha1 = len(self.x), self.alpha1
+        ok, a = np.zeros(M, dtype=bool), np.full(M, np.nan)
+        seeds = [np.clip(_seed(self.p, self.uy, self.Q), 0.0, alpha1)]
+        seeds += [np.full(M, f * alpha1) for f in np.arange(1, 8) / 8.0]
+        for seed in seeds:
+            todo = np.flatnonzero(~ok)
+            if not len(todo):
+                break
+            res = newton.solve(
+                lambda v, i, todo=todo: self.residual(v, todo[i]),
+                seed[todo, None],
+                ftol=1e-12,
+                accept=1e-9,
+                xtol=1e-15,
+                project=lambda v, i: np.clip(v, 0.0, alpha1),
+            )
+            at = res.x[:, 0]
+            good = self.certified(todo, at, res.converged)
+            first = np.isnan(a[todo])
+            a[todo[good | first]] = at[good | first]
+            ok[todo[good]] = True
+        return a, ok
+
+    def roots_by_scan(self, rest, a, ok) -> None:
+        """A scan of H over [0, alpha1] and a bisection in each change of sign, first certified root kept (in place)."""
+        grid = np.linspace(0.0, self.alpha1, 65)
+        H = np.stack([self.residual(np.full((len(rest), 1), g), rest)[0][:, 0] for g in grid], axis=1)
         for j in range(64):
             todo = rest[~ok[rest] & (H[:, j] > 0.0) & (H[:, j + 1] <= 0.0)]
             if not len(todo):
@@ -565,23 +598,13 @@ def _platform_of_tool_tip_newton(U, d: float, p: Params):
             lo, hi = np.full(len(todo), grid[j]), np.full(len(todo), grid[j + 1])
             for _ in range(52):
                 mid = 0.5 * (lo + hi)
-                up = residual(mid[:, None], todo)[0][:, 0] > 0.0
+                up = self.residual(mid[:, None], todo)[0][:, 0] > 0.0
                 lo, hi = np.where(up, mid, lo), np.where(up, hi, mid)
             at = 0.5 * (lo + hi)
-            v = ug[todo] - d * np.sin(at)
-            Q, a_lo, good = _leg_one(p, xg[todo], v)
-            good &= _h(p, a_lo, v, Q)[0] >= 0.0
-            good &= (np.abs(residual(at[:, None], todo)[0][:, 0]) <= 1e-9) & (v > 0.0) & (at > a_lo) & (at < alpha1)
-            good &= _only_root(p, at, v, Q, a_lo)
+            closed = np.abs(self.residual(at[:, None], todo)[0][:, 0]) <= 1e-9
+            good = self.certified(todo, at, closed)
             a[todo[good]] = at[good]
             ok[todo[good]] = True
-    v = ug - d * np.sin(a)
-    sure[go], valid[go] = ok, ok
-    # leg I closes at no P_y between |U_y| - d_pu and |U_y| (x beyond its reach, or y too far): not valid, no fallback
-    sure[go] |= (Qg <= 0.0) | (np.sqrt(np.maximum(Qg, 0.0)) <= ug - abs(d))
-    alpha[go] = -sy[go] * a
-    P[go] = np.c_[xg, sy[go] * v, U[go, 2] - d * np.cos(a)]
-    return P, alpha, valid, sure
 
 
 def ik_of_tool_tip(U_mm, d_pu_mm: float, p: Params):

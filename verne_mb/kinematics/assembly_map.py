@@ -7,8 +7,9 @@ nearest assembled node. Sliders in mm, configurations in Pinocchio's m and rad.
 
 from __future__ import annotations
 
+import functools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -33,7 +34,7 @@ BRANCH_TOL_PER_M = 0.5
 BRANCH_TOL_ABS = 1e-4
 
 
-@dataclass
+@dataclass(frozen=True)
 class AssemblyMap:
     """The home branch decided on a coarse grid of the stroke box, for seeding every sample.
 
@@ -67,7 +68,6 @@ class AssemblyMap:
     nodes: np.ndarray
     q: np.ndarray
     tangent: np.ndarray
-    _tree: object = field(default=None, repr=False, compare=False)
 
     ARRAYS = ("status", "reason", "nodes", "q", "tangent")
 
@@ -87,15 +87,18 @@ class AssemblyMap:
         Ties are broken by the lower row (the k-d tree is built from the
         node rows in order), so the answer depends on the triple only.
         """
-        from scipy.spatial import cKDTree
-
         if len(self.nodes) == 0:
             k = len(rho_mm)
             return np.full(k, np.inf), np.zeros(k, dtype=np.int64)
-        if self._tree is None:
-            self._tree = cKDTree(self.rho_of(self.nodes))
         d, row = self._tree.query(np.asarray(rho_mm, dtype=float))
         return d, row.astype(np.int64)
+
+    @functools.cached_property
+    def _tree(self):
+        """The k-d tree of the assembled nodes' triples (built on first use)."""
+        from scipy.spatial import cKDTree
+
+        return cKDTree(self.rho_of(self.nodes))
 
     def node_at(self, rho_mm) -> np.ndarray:
         """Node index (k,) of triples (k, 3) that lie on a node (within 1e-9 mm), else -1."""
@@ -126,56 +129,84 @@ class AssemblyMap:
 
         Deterministic: the same machine and ``n`` give the same map.
         """
-        from scipy import ndimage
-
         p = machine.params
         span = p.rho_max - p.rho_min
         if n is None:
             n = max(1, math.ceil(span / MAP_STEP_MM - 1e-9))
         grid = cls(int(n), p.rho_min, span / n, *(np.zeros(0) for _ in cls.ARRAYS))
+        work = _MapWork(machine, grid.rho_of(np.arange(n**3)), int(n))
+        accepted = work.home_component()
+        work.grow(accepted)
+        nodes = np.flatnonzero(accepted)
+        q = np.array([work.q_all[k] for k in nodes]).reshape(-1, machine.model.nq)
+        tangent = np.array([work.t_all[k] for k in nodes]).reshape(-1, len(machine.passive_v), 3)
+        return cls(int(n), p.rho_min, span / n, work.status, work.reason, nodes, q, tangent)
+
+
+#: The six neighbours of a node, in the order they are tried.
+_OFFSETS = ((-1, 0, 0), (1, 0, 0), (0, -1, 0), (0, 1, 0), (0, 0, -1), (0, 0, 1))
+
+
+class _MapWork:
+    """An :class:`AssemblyMap` under construction: the nodes' statuses, reasons, and solved q and tangents."""
+
+    def __init__(self, machine: Machine, rho: np.ndarray, n: int):
+        self.machine, self.rho, self.n = machine, rho, n
         total = n**3
-        rho = grid.rho_of(np.arange(total))
-        status = np.full(total, STATUSES.index("unassemblable"), dtype=np.uint8)
-        reason = np.full(total, UNASSEMBLABLE_REASONS.index("not_reached"), dtype=np.uint8)
-        q_all: dict[int, np.ndarray] = {}
-        t_all: dict[int, np.ndarray] = {}
-        # 1. closed-form seeds, closed by Newton on the multibody model
+        self.status = np.full(total, STATUSES.index("unassemblable"), dtype=np.uint8)
+        self.reason = np.full(total, UNASSEMBLABLE_REASONS.index("not_reached"), dtype=np.uint8)
+        self.q_all: dict[int, np.ndarray] = {}
+        self.t_all: dict[int, np.ndarray] = {}
+
+    def record(self, end: Reached, k: int) -> None:
+        """Store the outcome ``end`` of node ``k``."""
+        _record(end, k, self.status, self.reason, self.q_all, self.t_all)
+
+    def home_component(self) -> np.ndarray:
+        """Rule 1: the nodes closed from the closed-form seed, connected to the node nearest home (mask)."""
+        from scipy import ndimage
+
+        machine, rho, n = self.machine, self.rho, self.n
+        total = n**3
         seeds, predicted = closed_form_seed(machine, rho)
         candidate = np.zeros(total, dtype=bool)
         for k in np.flatnonzero(predicted):
             end = newton_at(machine, rho[k], seeds[k])
             if end.status == "ok":
                 candidate[k] = True
-                q_all[k], t_all[k] = end.q, end.tangent
+                self.q_all[k], self.t_all[k] = end.q, end.tangent
         # the node nearest home, reached from the home configuration
-        home_rho = np.asarray(p.home_rho, dtype=float)
+        home_rho = np.asarray(machine.params.home_rho, dtype=float)
         k_home = int(np.argmin(np.linalg.norm(rho - home_rho, axis=1)))
         home = machine.home_q if machine.home_q is not None else machine.neutral()
         _, J = machine.residual_and_jacobian(home)
         T_home = np.linalg.solve(J[:, machine.passive_v], -J[:, machine.rho_v])
         end = continue_to(machine, home, T_home, rho[k_home])
-        _record(end, k_home, status, reason, q_all, t_all)
+        self.record(end, k_home)
         if end.status == "ok":
             candidate[k_home] = True
-        # 2. the component of home
         accepted = np.zeros(total, dtype=bool)
         if candidate[k_home]:
             labels, _ = ndimage.label(candidate.reshape((n,) * 3))
             accepted = labels.ravel() == labels.ravel()[k_home]
         for k in np.flatnonzero(candidate & ~accepted):  # assembled, but not (yet) known connected to home
-            q_all.pop(k), t_all.pop(k)
-        status[accepted] = STATUSES.index("ok")
-        reason[accepted] = 0
-        # 3. grow by continuation into the neighbours, pass after pass
+            self.q_all.pop(k), self.t_all.pop(k)
+        self.status[accepted] = STATUSES.index("ok")
+        self.reason[accepted] = 0
+        return accepted
+
+    def grow(self, accepted: np.ndarray) -> None:
+        """Rule 2: continuation into the neighbours, pass after pass, until no node is added (``accepted`` in place)."""
+        n, total = self.n, self.n**3
         shape = (n,) * 3
         tried = np.zeros((total, 6), dtype=bool)  # (node, direction of the neighbour tried from)
-        offsets = ((-1, 0, 0), (1, 0, 0), (0, -1, 0), (0, 1, 0), (0, 0, -1), (0, 0, 1))
-        while True:
+        ijk = np.stack(np.unravel_index(np.arange(total), shape), axis=1)
+        added = True
+        while added:
             sources = accepted.copy()
             added = False
-            ijk = np.stack(np.unravel_index(np.arange(total), shape), axis=1)
             for k in np.flatnonzero(~accepted & _has_accepted_neighbour(sources.reshape(shape)).ravel()):
-                for d, off in enumerate(offsets):
+                for d, off in enumerate(_OFFSETS):
                     nb = ijk[k] + off
                     if tried[k, d] or np.any(nb < 0) or np.any(nb >= n):
                         continue
@@ -183,18 +214,11 @@ class AssemblyMap:
                     if not sources[j]:
                         continue
                     tried[k, d] = True
-                    end = continue_to(machine, q_all[j], t_all[j], rho[k])
-                    _record(end, k, status, reason, q_all, t_all)
+                    end = continue_to(self.machine, self.q_all[j], self.t_all[j], self.rho[k])
+                    self.record(end, k)
                     if end.status == "ok":
                         accepted[k] = added = True
                         break
-            if not added:
-                break
-        nodes = np.flatnonzero(accepted)
-        nq = machine.model.nq
-        q = np.array([q_all[k] for k in nodes]).reshape(-1, nq)
-        tangent = np.array([t_all[k] for k in nodes]).reshape(-1, len(machine.passive_v), 3)
-        return cls(int(n), p.rho_min, span / n, status, reason, nodes, q, tangent)
 
 
 def _record(end: Reached, k: int, status, reason, q_all: dict, t_all: dict) -> None:

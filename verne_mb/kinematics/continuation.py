@@ -18,6 +18,7 @@ Units: mm for the sliders asked for, Pinocchio's m and rad in ``q``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -58,10 +59,8 @@ class Linearization:
 
 
 def _jacobian(machine: Machine, result: FKResult) -> np.ndarray:
-    """The closure Jacobian at ``result.q``, computed and kept if missing."""
-    if result.jacobian is None:
-        _, result.jacobian = machine.residual_and_jacobian(result.q)
-    return result.jacobian
+    """The closure Jacobian at ``result.q`` (evaluated when the result does not carry it)."""
+    return result.jacobian if result.jacobian is not None else machine.residual_and_jacobian(result.q)[1]
 
 
 def linearize(machine: Machine, result: FKResult) -> Linearization:
@@ -133,10 +132,11 @@ class Continuation:
         previous = math.inf
         result = None
         for steps in range(self.max_chord + 1):
-            r = machine.residual(q)
+            at = machine.evaluate(q)
+            r = at.residual
             norm2 = float(r @ r)
             if norm2 <= TOL_STOP**2:
-                result = classify_end(machine, rho_mm, q, r, None, steps, tol, sigma)
+                result = classify_end(machine, rho_mm, at, steps, tol, sigma)
                 break
             if steps == self.max_chord or norm2 > 0.01 * previous:
                 break
@@ -146,7 +146,7 @@ class Continuation:
             q = machine.integrate(q, v)
         if result is None:
             result = solve(machine, rho_mm, q, tol=tol, check_stroke=False, sigma=sigma)
-            result.iterations += steps
+            result = dataclasses.replace(result, iterations=result.iterations + steps)
         if result.ok:
             if result.iterations > self.refresh_after or result.jacobian is not None:
                 self.lin = linearize(machine, result)
@@ -172,7 +172,7 @@ MAX_CONTINUATION_STEPS = 64
 NO_CLOSURE_RESIDUAL = 1e-6
 
 
-@dataclass
+@dataclass(frozen=True)
 class Reached:
     """The end of a solve at one slider triple (:func:`newton_at`, :func:`continue_to`).
 
@@ -212,19 +212,20 @@ def newton_at(
     passive = machine.passive_v
     q = machine.with_rho(q_start, np.asarray(rho_mm, dtype=float) * _MM)
     # judged, a closed end needs its Jacobian (the tangent): evaluate both at once
-    end = solve_closures(machine, q, max_iter, damping=False, judge=judge)
-    q, r, J, steps = end.x, end.f, end.J, end.steps
-    err = float(machine.closure_errors(r).max())
+    end, at = solve_closures(machine, q, max_iter, damping=False, judge=judge)
+    at.hold()  # the Machine's data hold the end point (see Reached.q)
+    q, J, steps = at.q, at.jacobian, end.steps
+    err = at.closure_error_m()
     if not end.converged:
         status, reason = ("unassemblable", "no_closure") if err > NO_CLOSURE_RESIDUAL else ("not_converged", "")
         return Reached(status, reason, q, None, err, steps)
     if not judge:
         return Reached("ok", "", q, None, err, steps)
-    reason = mode_reason(machine.rod_vectors(), machine.platform_placement(q)[1])
+    reason = mode_reason(at.rod_vectors(), at.platform_rotation())
     if reason:
         return Reached("unassemblable", reason, q, None, err, steps)
     if J is None:
-        _, J = machine.residual_and_jacobian(q)
+        J = at.with_jacobian().jacobian
     Jp = J[:, passive]
     if steps > STEP_NEWTON_ITER // 2 and passive_sigma_min(machine, J) < SIGMA_TOL:
         return Reached("singular", "", q, None, err, steps)
@@ -272,13 +273,10 @@ def continue_to(machine: Machine, q_from: np.ndarray, tangent: np.ndarray, rho_m
         steps += end.steps
         if end.status == "ok" or end.reason in ("rods_up", "platform_turned"):
             if end.status != "ok" or last:
-                end.steps = steps
-                return end
+                return dataclasses.replace(end, steps=steps)
             q, T = end.q, end.tangent
             if not path.advance():
-                end.status, end.reason, end.steps = "not_converged", "", steps
-                return end
+                return dataclasses.replace(end, status="not_converged", reason="", steps=steps)
             continue
         if not path.retreat():
-            end.steps = steps
-            return end
+            return dataclasses.replace(end, steps=steps)

@@ -40,7 +40,7 @@ from scipy.linalg.lapack import dgesv as _dgesv
 from verne_mb.kinematics import newton
 from verne_mb.kinematics.working_mode import outside_mode_message as _outside_mode
 from verne_mb.kinematics.working_mode import working_mode
-from verne_mb.model.machine import Machine
+from verne_mb.model.machine import Configuration, Machine
 from verne_mb.model.params import Params
 from verne_mb.rotations import rpy_from_matrix
 
@@ -79,7 +79,7 @@ class Pose:
         return {k: float(getattr(self, k)) for k in ("x_mm", "y_mm", "z_mm", "alpha_deg", "rot_y_deg", "rot_z_deg")}
 
 
-@dataclass
+@dataclass(frozen=True)
 class FKResult:
     """Outcome of one constrained forward-kinematics solve.
 
@@ -196,7 +196,7 @@ def solve(
     result = _newton(machine, rho_mm, q0, tol, max_iter, sigma)
     if retry_home and result.status in ("unassemblable", "not_converged"):
         again = _walk_from_home(machine, rho_mm, home, tol, max_iter, sigma)
-        again.iterations += result.iterations
+        again = dataclasses.replace(again, iterations=again.iterations + result.iterations)
         if again.status == "ok" or result.status == "not_converged":
             result = again
     return result
@@ -244,12 +244,10 @@ def _walk_from_home(machine: Machine, rho_mm, home, tol, max_iter, sigma):
         res = _newton(machine, tuple(target), q, tol, max_iter, sigma)
         steps += res.iterations
         if not res.ok:
-            res.message += (
-                f" (walking the sliders from home, the assembly was lost near rho = "
-                f"{', '.join(f'{r:.1f}' for r in stop)} mm)"
-            )
-    res.iterations = steps
-    return res
+            near = ", ".join(f"{r:.1f}" for r in stop)
+            lost = f"walking the sliders from home, the assembly was lost near rho = {near} mm"
+            res = dataclasses.replace(res, message=f"{res.message} ({lost})")
+    return dataclasses.replace(res, iterations=steps)
 
 
 def solve_closures(machine: Machine, q: np.ndarray, max_steps: int, *, damping: bool, judge: bool = False):
@@ -262,11 +260,12 @@ def solve_closures(machine: Machine, q: np.ndarray, max_steps: int, *, damping: 
     iterate may jump to another assembly mode); without, plain Newton with
     that cap on every step, stopping at the first step that does not reduce
     the residual. ``judge``: the Jacobian is evaluated at the start (a
-    closed start then has it). The Machine's data hold the end point.
+    closed start then has it).
 
     Returns:
-        the :class:`verne_mb.kinematics.newton.PointResult` (``f`` the residual
-        (18,), m; ``J`` the whole closure Jacobian (18, nv)).
+        (end, configuration): the :class:`verne_mb.kinematics.newton.PointResult`
+        and the :class:`verne_mb.model.machine.Configuration` of its end point
+        (its residual (18,), m, and the whole closure Jacobian (18, nv), or None).
     """
     passive, nv = machine.passive_v, machine.model.nv
 
@@ -283,51 +282,43 @@ def solve_closures(machine: Machine, q: np.ndarray, max_steps: int, *, damping: 
         evaluate, q, retract=retract, stop=TOL_STOP, max_steps=max_steps, damping=damping, columns=passive,
         cap_above=cap_above, jacobian_first=judge,
     )  # fmt: skip
-    if end.refused_last:  # the data hold the refused point: make them the end point's again
-        f, J = machine.residual_and_jacobian(end.x)
-        end = dataclasses.replace(end, f=f, J=J, refused_last=False)
-    return end
+    return end, Configuration(machine, end.x, end.f, end.J)
 
 
 def _newton(machine: Machine, rho_mm, q0, tol, max_iter, sigma) -> FKResult:
     """Damped Newton on the closures from ``q0`` with the sliders at ``rho_mm`` (mm), then classified."""
     q = machine.with_rho(q0, np.asarray(rho_mm) * _MM)
-    end = solve_closures(machine, q, max_iter, damping=True)
-    return classify_end(machine, rho_mm, end.x, end.f, end.J, end.steps, tol, sigma, end.status == newton.STALLED)
+    end, at = solve_closures(machine, q, max_iter, damping=True)
+    return classify_end(machine, rho_mm, at, end.steps, tol, sigma, end.status == newton.STALLED)
 
 
-def classify_end(machine: Machine, rho_mm, q, r, J, steps, tol, sigma, stalled=False) -> FKResult:
-    """Classify the end point of a solve (the Machine's data must be at ``q``)."""
-    err = float(machine.closure_errors(r).max())
-    rod_vec = machine.rod_vectors()
-    _, R = machine.platform_placement(q)
+def classify_end(machine: Machine, rho_mm, at: Configuration, steps: int, tol, sigma, stalled=False) -> FKResult:
+    """Classify the end point ``at`` of a solve after ``steps`` steps (``stalled``: the damping ran out)."""
+    q, err = at.q, at.closure_error_m()
+    rod_vec, R = at.rod_vectors(), at.platform_rotation()
     in_mode = bool(working_mode(rod_vec, R))
     converged = err <= tol
     want_sigma = sigma if sigma is not None else (not converged or steps > 8)
-    if want_sigma and J is None:
-        r, J = machine.residual_and_jacobian(q)
+    if want_sigma:
+        at = at.with_jacobian()
+    J = at.jacobian
     smin = passive_sigma_min(machine, J) if want_sigma else math.nan
-    result = FKResult("ok", tuple(rho_mm), pose_of(machine, q), err, steps, q, in_mode, smin, "", J)
+    status, message = "ok", ""
     if converged:
         if smin < SIGMA_TOL:
-            result.status = "singular"
-            result.message = f"passive closure Jacobian singular (sigma_min = {smin:.3g})"
+            status, message = "singular", f"passive closure Jacobian singular (sigma_min = {smin:.3g})"
         elif not in_mode:
-            result.status = "unassemblable"
-            result.message = "assembles only outside the working mode: " + _outside_mode(rod_vec, R)
-        return result
-    Jp = J[:, machine.passive_v]
-    gradient_cos = float(np.linalg.norm(Jp.T @ r) / max(np.linalg.norm(Jp) * np.linalg.norm(r), 1e-300))
-    if err > 1e-6 and (stalled or gradient_cos < 1e-6):
-        result.status = "unassemblable"
-        result.message = f"the closures cannot be met: least-squares residual {err * 1e3:.3g} mm"
-    elif smin < SIGMA_TOL:
-        result.status = "singular"
-        result.message = f"passive closure Jacobian singular (sigma_min = {smin:.3g})"
+            status, message = "unassemblable", "assembles only outside the working mode: " + _outside_mode(rod_vec, R)
     else:
-        result.status = "not_converged"
-        result.message = f"residual {err:.3g} m after {steps} steps"
-    return result
+        r, Jp = at.residual, J[:, machine.passive_v]
+        gradient_cos = float(np.linalg.norm(Jp.T @ r) / max(np.linalg.norm(Jp) * np.linalg.norm(r), 1e-300))
+        if err > 1e-6 and (stalled or gradient_cos < 1e-6):
+            status, message = "unassemblable", f"the closures cannot be met: least-squares residual {err * 1e3:.3g} mm"
+        elif smin < SIGMA_TOL:
+            status, message = "singular", f"passive closure Jacobian singular (sigma_min = {smin:.3g})"
+        else:
+            status, message = "not_converged", f"residual {err:.3g} m after {steps} steps"
+    return FKResult(status, tuple(rho_mm), pose_of(machine, q), err, steps, q, in_mode, smin, message, J)
 
 
 def platform_tangent(machine: Machine, q: np.ndarray) -> np.ndarray:

@@ -43,6 +43,7 @@ few solves more. Units: mm and degrees in and out; Pinocchio's m and rad inside.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -50,7 +51,7 @@ import numpy as np
 
 from verne_mb.kinematics import analytic, closure, distance_equations, newton
 from verne_mb.kinematics.closure import Pose
-from verne_mb.model.machine import Machine
+from verne_mb.model.machine import Configuration, Machine
 from verne_mb.model.params import Params
 
 STATUSES = ("ok", "out_of_stroke", "unreachable", "not_converged")
@@ -70,7 +71,7 @@ MIN_WALK_STEP_MM = 0.01
 _MM = 1e-3
 
 
-@dataclass
+@dataclass(frozen=True)
 class IKResult:
     """Outcome of one inverse-kinematics solve on the multibody model.
 
@@ -191,7 +192,7 @@ def _solve_from(machine: Machine, target, d_pu_mm: float, q0, max_iter: int, wal
         )
     walked = _walk_from_home(machine, target, d_pu_mm, max_iter)
     if result is not None:
-        walked.iterations += result.iterations
+        walked = dataclasses.replace(walked, iterations=walked.iterations + result.iterations)
         if not walked.solved and result.status == "not_converged":
             return result
     return walked
@@ -235,11 +236,11 @@ def strokes_of_points(
     return rho, ok
 
 
-@dataclass
+@dataclass(frozen=True)
 class _Raw:
-    """A Newton end point before classification."""
+    """A Newton end point before classification: its configuration, closure and point errors (m)."""
 
-    q: np.ndarray
+    at: Configuration
     closure_m: float
     point_m: float
     iterations: int
@@ -278,52 +279,38 @@ def _newton(machine: Machine, target_m: np.ndarray, d_pu_mm: float, q0: np.ndarr
     end = newton.solve_point(
         evaluate, np.array(q0, dtype=float), retract=machine.integrate, stop=STOP_M, max_steps=max_iter, cap_above=1e-6
     )
-    q, F, JF = end.x, end.f, end.J
-    if end.refused_last:
-        F, JF = _system(machine, q, target_m, d_pu_m)  # the Machine's data back at q (rod vectors, pose)
+    F, JF = end.f, end.J
+    at = Configuration(machine, end.x, F[:-3], JF[:-3])
     g = float(np.linalg.norm(JF.T @ F) / max(np.linalg.norm(JF) * np.linalg.norm(F), 1e-300))
-    closure_m = float(machine.closure_errors(F[:-3]).max())
-    return _Raw(q, closure_m, float(np.linalg.norm(F[-3:])), end.steps, end.status == newton.STALLED, g)
+    return _Raw(at, at.closure_error_m(), float(np.linalg.norm(F[-3:])), end.steps, end.status == newton.STALLED, g)
 
 
 def _classify(machine: Machine, raw: _Raw, target, d_pu_mm: float, seed: str) -> IKResult:
-    """Status of a Newton end point (the Machine's data must be at ``raw.q``)."""
-    p = machine.params
-    res = IKResult(
-        "ok",
-        target,
-        d_pu_mm,
-        residual_m=raw.closure_m,
-        point_error_mm=raw.point_m / _MM,
-        iterations=raw.iterations,
-        q=raw.q,
-        seed=seed,
-    )
-    converged = raw.closure_m <= closure.TOL and res.point_error_mm <= POINT_TOL_MM
-    if converged:
-        _, R = machine.platform_placement(raw.q)
-        if not bool(closure.working_mode(machine.rod_vectors(), R)):
-            res.status = "unreachable"
-            res.message = "the point is reached only outside the working mode"
-            return res
-        res.rho_mm = tuple(float(r) for r in machine.rho(raw.q) / _MM)
-        res.pose = closure.pose_of(machine, raw.q)
-        bad = [f"rho{i + 1} = {r:g}" for i, r in enumerate(res.rho_mm) if not p.rho_min <= r <= p.rho_max]
-        if bad:
-            res.status = "out_of_stroke"
-            res.message = f"the point needs {', '.join(bad)} mm, outside the stroke [{p.rho_min:g}, {p.rho_max:g}] mm"
-        return res
-    worst = max(raw.closure_m, raw.point_m)
-    if worst > 1e-6 and (raw.stalled or raw.gradient_cos < 1e-6):
-        res.status = "unreachable"
-        res.message = f"no assembly reaches the point: least-squares residual {worst / _MM:.3g} mm"
+    """Status of a Newton end point."""
+    p, q = machine.params, raw.at.q
+    point_error_mm = raw.point_m / _MM
+    status, message, rho_mm, pose = "ok", "", None, None
+    if raw.closure_m <= closure.TOL and point_error_mm <= POINT_TOL_MM:
+        if not bool(closure.working_mode(raw.at.rod_vectors(), raw.at.platform_rotation())):
+            status, message = "unreachable", "the point is reached only outside the working mode"
+        else:
+            rho_mm = tuple(float(r) for r in machine.rho(q) / _MM)
+            pose = closure.pose_of(machine, q)
+            bad = [f"rho{i + 1} = {r:g}" for i, r in enumerate(rho_mm) if not p.rho_min <= r <= p.rho_max]
+            if bad:
+                status = "out_of_stroke"
+                message = f"the point needs {', '.join(bad)} mm, outside the stroke [{p.rho_min:g}, {p.rho_max:g}] mm"
+    elif max(raw.closure_m, raw.point_m) > 1e-6 and (raw.stalled or raw.gradient_cos < 1e-6):
+        worst = max(raw.closure_m, raw.point_m)
+        status, message = "unreachable", f"no assembly reaches the point: least-squares residual {worst / _MM:.3g} mm"
     else:
-        res.status = "not_converged"
-        res.message = (
-            f"closure residual {raw.closure_m:.3g} m, point {res.point_error_mm:.3g} mm off "
-            f"after {raw.iterations} steps"
+        status = "not_converged"
+        message = (
+            f"closure residual {raw.closure_m:.3g} m, point {point_error_mm:.3g} mm off after {raw.iterations} steps"
         )
-    return res
+    return IKResult(
+        status, target, d_pu_mm, rho_mm, pose, raw.closure_m, point_error_mm, raw.iterations, q, seed, message
+    )
 
 
 def _walk_from_home(machine: Machine, target, d_pu_mm: float, max_iter: int) -> IKResult:
@@ -351,7 +338,7 @@ def _walk_from_home(machine: Machine, target, d_pu_mm: float, max_iter: int) -> 
         spent += raw.iterations
         last = _classify(machine, raw, tuple(float(v) for v in point), d_pu_mm, "walk")
         if last.solved:
-            q = raw.q
+            q = raw.at.q
             path.advance()
         elif path.h <= path.h_min:  # even the shortest sub-step fails: the home branch ends here
             lost = True
@@ -360,8 +347,7 @@ def _walk_from_home(machine: Machine, target, d_pu_mm: float, max_iter: int) -> 
             path.retreat()
     f, steps = path.t, path.tries
     if f >= 1.0 and last is not None:
-        last.iterations = spent
-        return last
+        return dataclasses.replace(last, iterations=spent)
     reached = start + (goal - start) * f
     why = (
         "no working-mode assembly reaches the point: walking it from the home pose, the assembly was lost"

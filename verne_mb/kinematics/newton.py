@@ -75,7 +75,7 @@ STATUS_NAMES = {
 }
 
 
-@dataclass
+@dataclass(frozen=True)
 class Result:
     """Outcome of :func:`solve` for a batch of N points.
 

@@ -21,7 +21,7 @@ Jacobian is Pinocchio's constraint Jacobian, d residual / d v.
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -261,11 +261,20 @@ class Machine:
         """Per-closure distance (6,), m, from a stacked residual."""
         return np.linalg.norm(np.reshape(r, (-1, 3)), axis=1)
 
-    def rod_endpoints(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Base joint centres A_ij and rod tips (6, 3), m, world frame.
+    def evaluate(self, q: np.ndarray, jacobian: bool = False) -> Configuration:
+        """The :class:`Configuration` of ``q``: its closure residual (and Jacobian) evaluated now."""
+        if jacobian:
+            r, J = self.residual_and_jacobian(q)
+            return Configuration(self, q, r, J)
+        return Configuration(self, q, self.residual(q))
 
-        Call after :meth:`residual` or :meth:`residual_and_jacobian` at ``q``.
+    def rod_endpoints(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Base joint centres A_ij and rod tips (6, 3), m, world frame, at ``q``.
+
+        Evaluates the model at ``q`` unless its data already hold ``q``
+        (:meth:`ensure_evaluated`).
         """
+        self.ensure_evaluated(q)
         A = np.array([self.data.oMi[j].translation for j in self.base_joint_ids])
         tips = np.array([cd.oMc1.translation for cd in self.constraint_datas])
         return A, tips
@@ -301,3 +310,52 @@ class Machine:
         """World positions (len(frames), 3), m, of the given frame ids at ``q``."""
         pin.framesForwardKinematics(self.model, self.data, q)
         return np.array([self.data.oMf[f].translation for f in frames])
+
+
+@dataclass(frozen=True)
+class Configuration:
+    """A configuration ``q`` (m, rad) and the closure residual (and Jacobian) evaluated at it.
+
+    What is read off the multibody data (the rod vectors) is that of ``q``
+    by construction: the Machine's data hold one configuration at a time, so
+    they are evaluated at ``q`` again when another was evaluated since (the
+    same kind of evaluation, so the same numbers). Make one with
+    :meth:`Machine.evaluate`.
+
+    Attributes:
+        machine: the model it was evaluated on.
+        q: the configuration (size ``nq``).
+        residual: closure residual (18,), m.
+        jacobian: d residual / d v (18, nv), or None when not evaluated.
+    """
+
+    machine: Machine = field(repr=False, compare=False)
+    q: np.ndarray
+    residual: np.ndarray
+    jacobian: np.ndarray | None = field(default=None, repr=False)
+
+    def hold(self) -> Machine:
+        """The Machine, its data holding ``q`` (evaluated again only if another configuration was since)."""
+        m = self.machine
+        if m.evaluated_q is not self.q:
+            if self.jacobian is not None:
+                m.residual_and_jacobian(self.q)
+            else:
+                m.residual(self.q)
+        return m
+
+    def with_jacobian(self) -> Configuration:
+        """This configuration with its Jacobian (evaluated if missing)."""
+        return self if self.jacobian is not None else self.machine.evaluate(self.q, jacobian=True)
+
+    def closure_error_m(self) -> float:
+        """Largest closure distance at ``q``, m."""
+        return float(self.machine.closure_errors(self.residual).max())
+
+    def rod_vectors(self) -> np.ndarray:
+        """Rod vectors A_ij -> rod tip (6, 3), m, world frame, at ``q``."""
+        return self.hold().rod_vectors()
+
+    def platform_rotation(self) -> np.ndarray:
+        """The platform's rotation matrix (platform to world) at ``q``."""
+        return self.machine.platform_placement(self.q)[1]

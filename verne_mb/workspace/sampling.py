@@ -260,7 +260,7 @@ def run_signature(p: Params, plan: Plan, tools, collisions, ignore) -> dict:
     return signature
 
 
-@dataclass
+@dataclass(frozen=True)
 class PreparedRun:
     """A run directory checked and ready: the chunks still to compute.
 

@@ -130,7 +130,7 @@ def standard_error(plan: Plan, f: np.ndarray, rho: np.ndarray) -> float:
     return float(parts.std(ddof=1) / math.sqrt(8))
 
 
-@dataclass
+@dataclass(frozen=True)
 class Occupancy:
     """Task-space voxels classified feasible (see :func:`occupancy`).
 
@@ -314,33 +314,40 @@ def occupancy(
     if z_face is not None:
         lo[2] = z_face - math.ceil((z_face - lo[2]) / voxel_mm) * voxel_mm
     axes = [np.arange(a + voxel_mm / 2, b, voxel_mm) for a, b in zip(lo, hi)]
-    grid = np.zeros(tuple(len(a) for a in axes), dtype=bool)
     tree = cKDTree(data["rho_mm"]) if plan.mode == "random" else None
     X, Y = np.meshgrid(axes[0], axes[1], indexing="ij")
     X, Y = X.ravel(), Y.ravel()
     columns = _ideal_columns(p.ideal(), X, Y, point, d_pu_mm)
-    if p.deviated:
-        approx, exact = _as_built_strokes(p, axes, point, d_pu_mm)
-        shifts = _EXACT_BAND_MM * np.vstack([np.eye(3), -np.eye(3)])
-        sides = _Sides(plan, feasible, data["rho_mm"]) if plan.mode == "random" else None
+    if not p.deviated:
+        grid = np.zeros(tuple(len(a) for a in axes), dtype=bool)
+        for iz, z in enumerate(axes[2]):
+            rho = _ideal_strokes(p, X, columns, np.full(len(X), z))
+            grid[:, :, iz] = _verdict_of_strokes(plan, feasible, tree, rho).reshape(len(axes[0]), len(axes[1]))
+    else:
+        grid = _as_built_occupancy(p, plan, data, feasible, tree, axes, X, Y, columns, point, d_pu_mm)
+    return Occupancy(np.array([a[0] for a in axes]), voxel_mm, grid)
+
+
+def _as_built_occupancy(p: Params, plan: Plan, data, feasible, tree, axes, X, Y, columns, point: str, d_pu_mm: float):
+    """The occupancy grid of a machine as built (:func:`occupancy`): interpolated strokes, exact near a change."""
+    grid = np.zeros(tuple(len(a) for a in axes), dtype=bool)
+    approx, exact = _as_built_strokes(p, axes, point, d_pu_mm)
+    shifts = _EXACT_BAND_MM * np.vstack([np.eye(3), -np.eye(3)])
+    sides = _Sides(plan, feasible, data["rho_mm"]) if plan.mode == "random" else None
     unsure_cols, unsure_z = [], []
     for iz, z in enumerate(axes[2]):
-        Z = np.full(len(X), z)
-        if not p.deviated:
-            column = _verdict_of_strokes(plan, feasible, tree, _ideal_strokes(p, X, columns, Z))
-        else:
-            rho = approx(X, Y, columns, Z)
-            column = _verdict_of_strokes(plan, feasible, tree, rho)
-            # near a change of verdict (or where the lattice does not cover the voxel): solved exactly below
-            unsure = ~np.all(np.isfinite(rho), axis=1)
-            near = np.flatnonzero(_may_change(plan, sides, rho, column) & ~unsure)
-            for s in shifts:
-                unsure[near] |= _verdict_of_strokes(plan, feasible, tree, rho[near] + s) != column[near]
-            idx = np.flatnonzero(unsure)
-            unsure_cols.append(idx)
-            unsure_z.append(np.full(len(idx), iz))
+        rho = approx(X, Y, columns, np.full(len(X), z))
+        column = _verdict_of_strokes(plan, feasible, tree, rho)
+        # near a change of verdict (or where the lattice does not cover the voxel): solved exactly below
+        unsure = ~np.all(np.isfinite(rho), axis=1)
+        near = np.flatnonzero(_may_change(plan, sides, rho, column) & ~unsure)
+        for s in shifts:
+            unsure[near] |= _verdict_of_strokes(plan, feasible, tree, rho[near] + s) != column[near]
+        idx = np.flatnonzero(unsure)
+        unsure_cols.append(idx)
+        unsure_z.append(np.full(len(idx), iz))
         grid[:, :, iz] = column.reshape(len(axes[0]), len(axes[1]))
-    if p.deviated and unsure_cols:
+    if unsure_cols:
         cols, izs = np.concatenate(unsure_cols), np.concatenate(unsure_z)
         # every voxel that needs an exact solve, together, in batches of at most _EXACT_BATCH points
         for start in range(0, len(cols), _EXACT_BATCH):
@@ -348,7 +355,7 @@ def occupancy(
             verdict = _verdict_of_strokes(plan, feasible, tree, exact(X[c], Y[c], axes[2][k]))
             i, j = np.unravel_index(c, (len(axes[0]), len(axes[1])))
             grid[i, j, k] = verdict
-    return Occupancy(np.array([a[0] for a in axes]), voxel_mm, grid)
+    return grid
 
 
 #: Cells (per side of a cube) of the neighbourhood whose crossings give the boundary's normal.
@@ -436,7 +443,7 @@ def _lines(n: int, parity: int | None) -> tuple[np.ndarray, np.ndarray]:
     return sel, bounds
 
 
-@dataclass
+@dataclass(frozen=True)
 class _Cuts:
     """The crossings of one grid level, ready to weigh any integrand (see :func:`_cuts`).
 
@@ -464,6 +471,33 @@ class _Cuts:
     crossings: int
 
 
+def _sub_grid_crossings(T: np.ndarray, points: list, a: int) -> np.ndarray:
+    """Crossings along axis ``a`` of the sub-grid of fine cells ``points`` (3 index arrays), from the fine ones ``T``.
+
+    A sub-grid edge of one fine edge keeps its crossing; of two, the one
+    crossing of either half (``0.5 t`` or ``0.5 (1 + t)``), NaN when both or
+    neither cross. Fractions of the sub-grid edge from its lower cell.
+    """
+    n = T.shape[1]
+    Ts = np.full(tuple(len(sel) for sel in points), np.nan)
+    sel = points[a]
+    if len(sel) < 2:
+        return Ts
+    step = np.diff(sel)  # 1 or 2 fine edges
+    shape = [1, 1, 1]
+    shape[a] = len(step)
+    step = step.reshape(shape)
+    first = T[a][np.ix_(*[sel[:-1] if b == a else points[b] for b in range(3)])]
+    second = T[a][np.ix_(*[np.minimum(sel[:-1] + 1, n - 1) if b == a else points[b] for b in range(3)])]
+    one, two = np.isfinite(first), np.isfinite(second)
+    with np.errstate(invalid="ignore"):
+        ts = np.where(
+            step == 1, first, np.where(one & ~two, 0.5 * first, np.where(two & ~one, 0.5 * (1.0 + second), np.nan))
+        )
+    Ts[tuple(slice(0, len(sel) - 1) if b == a else slice(None) for b in range(3))] = ts
+    return Ts
+
+
 def _cuts(F: np.ndarray, T: np.ndarray, parity=None) -> _Cuts:
     """The geometry of the boundary correction on the fine grid (``parity`` None) or one of its 8 sub-grids.
 
@@ -482,23 +516,7 @@ def _cuts(F: np.ndarray, T: np.ndarray, parity=None) -> _Cuts:
     Fs = F[np.ix_(*points)]
     length = [np.diff(bounds) for _, bounds in lines]
     weight = length[0][:, None, None] * length[1][None, :, None] * length[2][None, None, :]
-    Ts = np.full((3,) + Fs.shape, np.nan)
-    for a in range(3):
-        sel = points[a]
-        if len(sel) < 2:
-            continue
-        step = np.diff(sel)  # 1 or 2 fine edges
-        shape = [1, 1, 1]
-        shape[a] = len(step)
-        step = step.reshape(shape)
-        first = T[a][np.ix_(*[sel[:-1] if b == a else points[b] for b in range(3)])]
-        second = T[a][np.ix_(*[np.minimum(sel[:-1] + 1, n - 1) if b == a else points[b] for b in range(3)])]
-        one, two = np.isfinite(first), np.isfinite(second)
-        with np.errstate(invalid="ignore"):
-            ts = np.where(
-                step == 1, first, np.where(one & ~two, 0.5 * first, np.where(two & ~one, 0.5 * (1.0 + second), np.nan))
-            )
-        Ts[a][tuple(slice(0, len(sel) - 1) if b == a else slice(None) for b in range(3))] = ts
+    Ts = np.stack([_sub_grid_crossings(T, points, a) for a in range(3)])
     edges = [np.nonzero(np.isfinite(Ts[a])) for a in range(3)]
     normals = _boundary_normals(Fs, Ts, edges, [sel + 0.5 for sel in points])
     end, behind, gap, d, ahead, back, factor = [], [], [], [], [], [], []
@@ -663,15 +681,9 @@ def _face_border(F: np.ndarray) -> list[np.ndarray]:
 
 
 def estimate(
-    p: Params,
-    plan: Plan,
-    data,
-    feasible: np.ndarray,
-    point: str,
-    d_pu_mm: float,
-    voxel_mm: float,
+    p: Params, plan: Plan, data, feasible: np.ndarray, point: str, d_pu_mm: float, voxel_mm: float,
     correction: BoundaryCorrection | None = None,
-) -> tuple[dict, Occupancy]:
+) -> tuple[dict, Occupancy]:  # fmt: skip
     """Both volume estimates of one point for one tool length.
 
     Args:
