@@ -398,3 +398,23 @@ def test_continuation_from_home_follows_the_branch_of_the_cold_solve(machine):
             assert (end.status, end.reason) == ("unassemblable", "rods_up"), (r, end.status, end.reason)
             seen["rods_up"] += 1
     assert seen["ok"] > 20 and seen["rods_up"] > 5, seen
+
+
+def test_a_configuration_reads_its_own_rod_vectors_after_another_evaluation(machine, nominal):
+    """The rod vectors of a Configuration are those of its q, whatever the Machine evaluated since;
+    rod_endpoints(q) evaluates at the q it is given."""
+    _, _, _, _, rho = random_working_poses(nominal, 2, seed=5)
+    a, b = (closure.solve(machine, r).q for r in rho)
+    at_a = machine.evaluate(a)
+    machine.residual(b)  # the data now hold b
+    rods_b = machine.rod_vectors()
+    A_b, tips_b = machine.rod_endpoints(b)
+    rods_a = at_a.rod_vectors()
+    machine.residual(a.copy())
+    np.testing.assert_array_equal(rods_a, machine.rod_vectors())
+    assert np.abs(rods_a - rods_b).max() > 1e-3  # two poses apart: the check can fail
+    machine.residual(b)
+    A_a, tips_a = machine.rod_endpoints(a)  # the data held b
+    machine.residual(a.copy())
+    np.testing.assert_array_equal(tips_a, np.array([cd.oMc1.translation for cd in machine.constraint_datas]))
+    np.testing.assert_allclose(tips_b - A_b, rods_b, rtol=0, atol=1e-12)  # two ways to the rod vectors, m

@@ -176,3 +176,87 @@ def test_shifted_verdicts_change_only_where_flagged(nominal):
     assert changed.any()
     assert not np.any(changed & ~flagged)
     assert flagged.mean() < 0.5  # a filter, not everything
+
+
+def test_an_exactly_singular_system_stops_only_its_own_point():
+    # x_k^2 = c_k componentwise (2 unknowns, one LAPACK stack); the second point starts on x = 0, where J = 0
+    c = np.array([[4.0, 9.0], [1.0, 1.0], [0.25, 16.0]])
+
+    def residual(x, i):
+        J = np.zeros((len(x), 2, 2))
+        J[:, 0, 0], J[:, 1, 1] = 2.0 * x[:, 0], 2.0 * x[:, 1]
+        return x**2 - c[i], J
+
+    res = newton.solve(residual, np.array([[1.0, 1.0], [0.0, 0.0], [1.0, 1.0]]), ftol=1e-12, max_steps=60)
+    assert res.status.tolist() == [newton.CONVERGED, newton.SINGULAR, newton.CONVERGED]
+    np.testing.assert_allclose(res.x[[0, 2]], np.sqrt(c[[0, 2]]), rtol=0, atol=1e-12)  # |x^2 - c| <= ftol
+
+
+def test_the_last_step_taken_without_evaluation_lands_on_the_same_root():
+    c = np.linspace(1.0, 50.0, 40)
+    evaluated = []
+
+    def residual(x, i):
+        evaluated.append(len(x))
+        return x**2 - c[i, None], 2.0 * x[:, :, None]
+
+    full = newton.solve(residual, np.ones((40, 1)), ftol=1e-13, max_steps=60)
+    n_full, evaluated[:] = sum(evaluated), []
+    short = newton.solve(residual, np.ones((40, 1)), ftol=1e-13, max_steps=60, final_ftol=1e-6)
+    assert full.converged.all() and short.converged.all()
+    # one Newton step from |x^2 - c| <= 1e-6 leaves about (1e-6)^2 / (2 x): rounding
+    np.testing.assert_allclose(short.x[:, 0], np.sqrt(c), rtol=0, atol=1e-13)
+    assert sum(evaluated) < n_full  # points whose residual reached 1e-6 spare their last evaluation
+
+
+def test_solve_point_on_a_circle_and_its_stops():
+    # the point of the unit circle with x = 0.3, the angle as unknown (a retraction that wraps it)
+    def evaluate(theta, jacobian):
+        f = np.array([np.cos(theta[0]) - 0.3])
+        return f, np.array([[-np.sin(theta[0])]]) if jacobian else None
+
+    def retract(theta, d):
+        return np.array([(theta[0] + d[0]) % (2 * np.pi)])
+
+    end = newton.solve_point(evaluate, np.array([1.0]), retract=retract, stop=1e-14, max_steps=20)
+    assert end.converged and end.x[0] == pytest.approx(np.arccos(0.3), abs=1e-13)
+    # plain Newton from theta = 0, where the Jacobian vanishes: stopped singular, not damped
+    end = newton.solve_point(evaluate, np.array([0.0]), retract=retract, stop=1e-14, max_steps=20, damping=False)
+    assert end.status == newton.SINGULAR and end.steps == 0
+    # damped from there: theta = 0 is a minimum of |f| (zero gradient), every damped step is refused: stalled
+    end = newton.solve_point(evaluate, np.array([0.0]), retract=retract, stop=1e-14, max_steps=200)
+    assert end.status == newton.STALLED and end.x[0] == 0.0 and end.refused_last
+    # plain Newton stops at its first refused step (from 3 rad it overshoots to where |f| grows)
+    end = newton.solve_point(evaluate, np.array([3.0]), retract=retract, stop=1e-14, max_steps=20, damping=False)
+    assert end.status in (newton.CONVERGED, newton.STALLED)
+    assert end.status == newton.CONVERGED or end.refused_last
+
+
+def test_the_step_controller_halves_doubles_ends_on_one_and_gives_up():
+    path = newton.StepController(h_min=0.25, max_halvings=2, max_tries=64)
+    seen = []
+    for ok in (False, True, True, True):  # 1 fails; 0.5 passes; then 0.5 (capped by the rest of the path) ends it
+        f, last = path.propose()
+        seen.append((f, last))
+        if ok:
+            path.advance()
+        else:
+            assert path.retreat()
+        if last and ok:
+            break
+    assert seen == [(1.0, True), (0.5, False), (1.0, True)]
+    assert path.t == 1.0
+    # every step failing: 1, 0.5, 0.25 tried, then given up (the failed step was h_min)
+    stuck = newton.StepController(h_min=0.25, max_halvings=5, max_tries=64)
+    tried, going = [], True
+    while going:
+        tried.append(stuck.propose()[0])
+        going = stuck.retreat()
+    assert tried == [1.0, 0.5, 0.25]
+    # the halving budget: with max_halvings = 1, 1 and 0.5 are tried
+    short = newton.StepController(h_min=0.0, max_halvings=1)
+    tried, going = [], True
+    while going:
+        tried.append(short.propose()[0])
+        going = short.retreat()
+    assert tried == [1.0, 0.5]

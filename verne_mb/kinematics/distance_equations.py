@@ -97,86 +97,59 @@ def _residual(g: Geometry, P, angles, rho, d_pu):
     return d, f, R, W, lever
 
 
-_PAIRS = ((0, 1), (2, 3), (4, 5))  # the two rods of each slider
-
-
-def _strokes_step(f, J):
-    """Newton steps (M, 6) of the stroke unknowns, from the structure of J: rods 2i and 2i + 1 share slider i.
-
-    Row k of J is ``(c_k e_s(k), a_k)`` (its slider's column, the three angles).
-    Eliminating each slider's stroke from its two rows leaves a 3x3 system
-    in the angles (Cramer's rule), then each stroke follows from the row of
-    its pair with the larger ``|c_k|``. NaN where the system is singular.
-    """
-    c = J[:, np.arange(6), _SLIDER]
-    a = J[:, :, 3:]
-    A = np.empty((len(f), 3, 3))
-    r = np.empty((len(f), 3))
-    for i, (k1, k2) in enumerate(_PAIRS):
-        A[:, i] = c[:, k2, None] * a[:, k1] - c[:, k1, None] * a[:, k2]
-        r[:, i] = -(c[:, k2] * f[:, k1] - c[:, k1] * f[:, k2])
-    det = np.linalg.det(A)
-    with np.errstate(all="ignore"):
-        # Cramer: dtheta_j = det(A with column j replaced by r) / det(A)
-        dtheta = np.empty((len(f), 3))
-        for j in range(3):
-            Aj = A.copy()
-            Aj[:, :, j] = r
-            dtheta[:, j] = np.linalg.det(Aj)
-        dtheta /= det[:, None]
-        out = np.empty((len(f), 6))
-        out[:, 3:] = dtheta
-        for i, (k1, k2) in enumerate(_PAIRS):
-            k = np.where(np.abs(c[:, k1]) >= np.abs(c[:, k2]), k1, k2)
-            n = np.arange(len(f))
-            out[:, i] = (-f[n, k] - np.einsum("nj,nj->n", a[n, k], dtheta)) / c[n, k]
-    return out
-
-
 #: Newton stops a sample once its largest rod-length error is below this, mm (the floating-point floor is ~1e-13).
 STOP_MM = 1e-12
+#: Rod-length error (mm) from which one more Newton step is the last, taken without a new evaluation: Newton
+#: converges quadratically here (an error e becomes about 4e-3 e^2 per mm, a few times that at worst), so after
+#: it the error is about 1e-14 mm, below STOP_MM; every end point is checked against TOL_MM.
+FINAL_MM = 1e-6
 
 
-def _newton(g: Geometry, P, angles, rho, d_pu, unknowns: str, iterations: int):
-    """Batch Newton (:func:`verne_mb.kinematics.newton.solve`) on the six equations scaled to mm.
+class _StrokesProblem:
+    """The six equations with the strokes and the angles unknown, P (or a tool tip) fixed: the Newton callback.
 
-    ``unknowns`` "pose" (P, angles) or "strokes" (rho, angles); each sample
-    stops once its rod-length errors are below :data:`STOP_MM` or its step is
-    below 1e-12 of its size.
+    Residuals scaled to rod-length errors (mm): ``f_ij / (2 L_ij)``.
     """
-    P, angles, rho = P.copy(), angles.copy(), rho.copy()
-    scale = 1.0 / (2.0 * g.L)
 
-    def residual(x, i):
-        if unknowns == "pose":
-            Pi, ri = x[:, :3], rho[i]
-        else:
-            Pi, ri = P[i], x[:, :3]
-        d, f, R, W, lever = _residual(g, Pi, x[:, 3:], ri, d_pu)
-        J = np.zeros((len(x), 6, 6))
-        # angles: d f / d theta_t = 2 d . (w_t x lever) = 2 w_t . (lever x d)
+    def __init__(self, g: Geometry, P: np.ndarray, d_pu: float):
+        self.P = P
+        self.lever0 = g.b.T - np.array([[0.0], [0.0], [d_pu]])  # (3, 6), platform frame
+        self.A0, self.u, self.L2 = g.A0.T[None], g.u.T[None], g.L**2
+        self.scale = 1.0 / (2.0 * g.L)
+        self.scale2 = 2.0 * self.scale
+        self.slider_columns = -2.0 * self.scale[:, None] * (_SLIDER[:, None] == np.arange(3))  # (6, 3)
+
+    def __call__(self, x, i):
+        """The residuals f (M, 6) and J (M, 6, 6) at unknowns x = (rho, angles) (M, 6) of the points ``i``."""
+        R, W = _rotation(x[:, 3:])
+        lever = R @ self.lever0
+        d = lever + (self.P[i][:, :, None] - self.A0) - x[:, _SLIDER][:, None, :] * self.u
+        f = np.einsum("nik,nik->nk", d, d) - self.L2
+        # angles: d f / d theta_t = 2 d . (w_t x lever) = 2 w_t . (lever x d); strokes: -2 d . u in the slider's column
         m = np.empty_like(d)  # lever x d, per rod
         m[:, 0] = lever[:, 1] * d[:, 2] - lever[:, 2] * d[:, 1]
         m[:, 1] = lever[:, 2] * d[:, 0] - lever[:, 0] * d[:, 2]
         m[:, 2] = lever[:, 0] * d[:, 1] - lever[:, 1] * d[:, 0]
-        J[:, :, 3:] = 2.0 * np.swapaxes(W @ m, 1, 2)
-        if unknowns == "pose":
-            J[:, :, :3] = 2.0 * d.transpose(0, 2, 1)
-        else:
-            J[:, np.arange(6), _SLIDER] = -2.0 * (d * g.u.T[None]).sum(axis=1)
-        return f * scale, J * scale[None, :, None]
+        J_angles = np.swapaxes(W @ m, 1, 2) * self.scale2[:, None]
+        J_strokes = np.einsum("nik,nik->nk", d, self.u)[:, :, None] * self.slider_columns
+        return f * self.scale, np.concatenate([J_strokes, J_angles], axis=2)
 
-    x0 = np.c_[P if unknowns == "pose" else rho, angles]
-    step = _strokes_step if unknowns == "strokes" else None
+
+def _newton(g: Geometry, P, angles, rho, d_pu, iterations: int):
+    """Batch Newton (:func:`verne_mb.kinematics.newton.solve`) on the six equations, strokes and angles unknown.
+
+    Each sample stops once its rod-length errors are below :data:`STOP_MM`,
+    its step is below 1e-12 of its size, or one step after its errors are
+    below :data:`FINAL_MM` (taken without a new evaluation); every end point is
+    then checked: rod lengths to :data:`TOL_MM`, the working mode.
+    """
+    x0 = np.c_[rho, angles]
     active = np.all(np.isfinite(np.c_[P, angles, rho]), axis=1)
     res = newton.solve(
-        residual, x0, ftol=STOP_MM, xtol=1e-12, accept=TOL_MM, max_steps=iterations, active=active, step=step
-    )
-    if unknowns == "pose":
-        P = res.x[:, :3]
-    else:
-        rho = res.x[:, :3]
-    angles = res.x[:, 3:]
+        _StrokesProblem(g, P, d_pu), x0, ftol=STOP_MM, xtol=1e-12, accept=TOL_MM, max_steps=iterations,
+        active=active, final_ftol=FINAL_MM,
+    )  # fmt: skip
+    rho, angles = res.x[:, :3], res.x[:, 3:]
     d, f, R, _, _ = _residual(g, P, angles, rho, d_pu)
     with np.errstate(invalid="ignore"):
         error_mm = np.abs(f / (2.0 * g.L)).max(axis=1)
@@ -306,6 +279,6 @@ def solve_strokes(points_mm, p: Params, d_pu_mm: float = 0.0, iterations: int = 
     g, ideal = _geometry(p)
     rho0, alpha_deg, _, _ = analytic.ik_of_tool_tip(X, d_pu_mm, ideal)
     angles = np.c_[np.radians(alpha_deg), np.zeros((len(X), 2))]
-    _, angles, rho, ok = _newton(g, X, angles, rho0, d_pu_mm, "strokes", iterations)
+    _, angles, rho, ok = _newton(g, X, angles, rho0, d_pu_mm, iterations)
     rho = np.where(ok[:, None], rho, np.nan)
     return rho, np.where(ok[:, None], np.degrees(angles), np.nan), ok

@@ -121,6 +121,11 @@ def _steps(f: np.ndarray, J: np.ndarray, lam: np.ndarray) -> np.ndarray:
         if n == 1 and m == 1:  # scalar problems: no LAPACK call
             denom = J[:, 0, 0] + lam / np.where(J[:, 0, 0] == 0.0, 1.0, J[:, 0, 0])
             return (-f[:, 0] / denom)[:, None]
+        if plain.all():  # one LAPACK call for the whole stack (non-finite rows come out NaN)
+            try:
+                return np.linalg.solve(J, -f[..., None])[..., 0]
+            except np.linalg.LinAlgError:  # an exactly singular system: the careful path below
+                pass
         for rows, normal in ((np.flatnonzero(plain), False), (np.flatnonzero(~plain), True)):
             if not len(rows):
                 continue
@@ -148,6 +153,8 @@ def _directions(f: np.ndarray, J: np.ndarray, lam: np.ndarray, step) -> np.ndarr
     """The steps (M, n) of :func:`solve`: ``step`` for the undamped rows when given, else :func:`_steps`."""
     if step is None:
         return _steps(f, J, lam)
+    if not lam.any():
+        return step(f, J)
     dx = np.empty((len(f), J.shape[2]))
     plain = lam == 0.0
     with np.errstate(all="ignore"):
@@ -160,9 +167,9 @@ def _directions(f: np.ndarray, J: np.ndarray, lam: np.ndarray, step) -> np.ndarr
 class _Batch:
     """The points of one :func:`solve` still iterating (``idx`` and their f, J, |f|, damping) and everyone's outcome."""
 
-    def __init__(self, x: np.ndarray, active: np.ndarray, residual):
+    def __init__(self, x: np.ndarray, active: np.ndarray, residual, final_ftol: float | None = None):
         N = len(x)
-        self.x, self.residual, self.evaluations = x, residual, 0
+        self.x, self.residual, self.evaluations, self.final_ftol = x, residual, 0, final_ftol
         self.idx = np.flatnonzero(active)
         self.status = np.where(active, MAX_STEPS, SKIPPED)
         self.steps = np.zeros(N, dtype=int)
@@ -175,20 +182,22 @@ class _Batch:
             self.norm, self.lam = _inf_norm(self.f), np.zeros(len(self.idx))
 
     def evaluate(self, x: np.ndarray):
-        """The callback at ``x`` (M, n) of the active points."""
-        with np.errstate(all="ignore"):
-            out = self.residual(x, self.idx)
+        """The callback at ``x`` (M, n) of the active points (floating-point warnings are off in :func:`solve`)."""
         self.evaluations += 1
-        return out
+        return self.residual(x, self.idx)
 
     def keep(self, rows: np.ndarray) -> None:
         """Keep only the active points of mask ``rows``."""
+        if rows.all():
+            return
         self.idx, self.f, self.J, self.norm, self.lam = (
             a[rows] for a in (self.idx, self.f, self.J, self.norm, self.lam)
         )
 
     def mark(self, rows: np.ndarray, status: int) -> None:
         """Set the status of the active points of mask ``rows``."""
+        if not rows.any():
+            return
         self.status[self.idx[rows]] = status
         if status == CONVERGED:
             self.converged[self.idx[rows]] = True
@@ -219,23 +228,44 @@ class _Batch:
         trial = x_old + dx
         if project is not None:
             trial = project(trial, self.idx)
+        if self.final_ftol is not None:
+            final = self.norm <= self.final_ftol
+            if final.any():  # taken without evaluating again (quadratic convergence), then stopped
+                self.x[self.idx[final]] = trial[final]
+                self.steps[self.idx[final]] += 1
+                self.mark(final, CONVERGED)
+                self.keep(~final)
+                x_old, trial = x_old[~final], trial[~final]
+                if not len(self.idx):
+                    return
         f_t, J_t = self.evaluate(trial)
-        self.steps[self.idx] += 1
+        idx = self.idx
+        self.steps[idx] += 1
         norm_t = _inf_norm(f_t)
-        finite = np.all(np.isfinite(f_t), axis=1)
-        take = finite & (norm_t < self.norm) if damping else finite
+        finite = np.isfinite(norm_t)  # max |f| is finite exactly where every component is
         if damping:
+            take = finite & (norm_t < self.norm)
             self.lam = _damping_after(self.lam, take, lam0)
-        self.x[self.idx[take]] = trial[take]
-        self.f[take], self.J[take], self.norm[take] = f_t[take], J_t[take], norm_t[take]
-        self.f_out[self.idx[take]] = f_t[take]
-        small = take & (np.abs(trial - x_old).max(axis=1) <= xtol * (1.0 + np.abs(x_old).max(axis=1)))
-        small_ok = small & (self.norm <= accept)
-        self.mark(small_ok, CONVERGED)
-        self.mark(small & ~small_ok, STALLED)
+        else:
+            take = finite
+        every = take.all()
+        if every:
+            self.x[idx], self.f, self.J, self.norm = trial, f_t, J_t, norm_t
+            self.f_out[idx] = f_t
+        else:
+            self.x[idx[take]] = trial[take]
+            self.f[take], self.J[take], self.norm[take] = f_t[take], J_t[take], norm_t[take]
+            self.f_out[idx[take]] = f_t[take]
+        small = np.abs(trial - x_old).max(axis=1) <= xtol * (1.0 + np.abs(x_old).max(axis=1))
+        if not every:
+            small &= take
         lost = (self.lam > lam_max) if damping else ~finite
-        self.mark(lost & ~small, STALLED if damping else SINGULAR)
-        self.keep(~(small | lost))
+        if small.any() or lost.any():
+            small_ok = small & (self.norm <= accept)
+            self.mark(small_ok, CONVERGED)
+            self.mark(small & ~small_ok, STALLED)
+            self.mark(lost & ~small, STALLED if damping else SINGULAR)
+            self.keep(~(small | lost))
 
 
 def solve(
@@ -253,6 +283,7 @@ def solve(
     project: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
     active=None,
     step: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+    final_ftol: float | None = None,
 ) -> Result:
     """Solve N independent systems ``f(x) = 0`` together by (damped) Newton steps.
 
@@ -273,6 +304,10 @@ def solve(
         step: the undamped Newton step ``(f (M, m), J (M, m, n)) -> dx (M, n)``
             (NaN rows where singular), for a Jacobian with a structure to
             exploit; default a batched LAPACK solve. Damped steps always use the default.
+        final_ftol: a point whose ``max |f|`` is at most this takes its next step and stops,
+            converged, without a new evaluation (its ``f`` is then the one before that step):
+            for a caller that checks every end point itself, where Newton converges
+            quadratically (``|f|`` after that step about ``C final_ftol^2``, below ``ftol``).
 
     Returns:
         a :class:`Result`.
@@ -284,12 +319,13 @@ def solve(
     if active is None:
         active = np.all(np.isfinite(x), axis=1)
     cap = None if step_cap is None else np.broadcast_to(np.asarray(step_cap, dtype=float), (x.shape[1],))
-    b = _Batch(x, active, residual)
-    while len(b.idx) and b.settle(ftol, max_steps):
-        dx = b.directions(step)
-        if not len(b.idx):
-            break
-        b.take_steps(dx if cap is None else _capped(dx, cap), project, damping, lam0, lam_max, xtol, accept)
+    with np.errstate(all="ignore"):
+        b = _Batch(x, active, residual, final_ftol)
+        while len(b.idx) and b.settle(ftol, max_steps):
+            dx = b.directions(step)
+            if not len(b.idx):
+                break
+            b.take_steps(dx if cap is None else _capped(dx, cap), project, damping, lam0, lam_max, xtol, accept)
     return Result(b.x, b.f_out, b.converged, b.status, b.steps, b.evaluations)
 
 
