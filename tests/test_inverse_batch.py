@@ -167,12 +167,17 @@ def test_shifted_verdicts_change_only_where_flagged(nominal):
 
     tree = cKDTree(samples)
     rho = rng.uniform(-20.0, 1120.0, (20_000, 3))
-    column = volumes._verdict_of_strokes(Plan, feasible, tree, rho)
+    column, nearest = volumes._verdict_of_strokes(Plan, feasible, tree, rho, distances=True)
+    sides = volumes._Sides(Plan, feasible, samples)
+    inside = np.isfinite(nearest)
+    for verdict in (True, False):  # the nearest sample is the nearest of its own verdict: the same distance
+        at = inside & (column == verdict)
+        np.testing.assert_array_equal(nearest[at], sides.distance(rho[at], verdict))
     changed = np.zeros(len(rho), dtype=bool)
     b = volumes._EXACT_BAND_MM
     for s in b * np.vstack([np.eye(3), -np.eye(3)]):
         changed |= volumes._verdict_of_strokes(Plan, feasible, tree, rho + s) != column
-    flagged = volumes._may_change(Plan, volumes._Sides(Plan, feasible, samples), rho, column)
+    flagged = volumes._may_change(Plan, sides, rho, column, nearest)
     assert changed.any()
     assert not np.any(changed & ~flagged)
     assert flagged.mean() < 0.5  # a filter, not everything

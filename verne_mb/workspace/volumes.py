@@ -160,20 +160,24 @@ _EXACT_BAND_MM = 2.0
 _EXACT_BATCH = 50_000
 
 
-def _verdict_of_strokes(plan: Plan, feasible: np.ndarray, tree, rho: np.ndarray) -> np.ndarray:
-    """The feasibility of the sample cell (grid) or nearest sample (random) of strokes (M, 3), mm."""
+def _verdict_of_strokes(plan: Plan, feasible: np.ndarray, tree, rho: np.ndarray, distances: bool = False):
+    """The feasibility of the sample cell (grid) or nearest sample (random) of strokes (M, 3), mm.
+
+    With ``distances``, also the distance (M,), mm, to that nearest sample
+    (random plans; inf outside the stroke box and for grid plans).
+    """
     with np.errstate(invalid="ignore"):
         inside = np.all((rho >= plan.rho_min) & (rho <= plan.rho_max), axis=1)
     out = np.zeros(len(rho), dtype=bool)
+    nearest = np.full(len(rho), np.inf)
     r = rho[inside]
-    if len(r) == 0:
-        return out
-    if plan.mode == "grid":
+    if len(r) and plan.mode == "grid":
         ijk = np.clip(((r - plan.rho_min) / plan.step_mm).astype(int), 0, plan.n_per_axis - 1)
         out[inside] = feasible[np.ravel_multi_index(ijk.T, (plan.n_per_axis,) * 3)]
-    else:
-        out[inside] = feasible[tree.query(r)[1]]
-    return out
+    elif len(r):
+        nearest[inside], k = tree.query(r)
+        out[inside] = feasible[k]
+    return (out, nearest) if distances else out
 
 
 class _Sides:
@@ -190,7 +194,7 @@ class _Sides:
         return tree.query(rho, distance_upper_bound=bound)[0]
 
 
-def _may_change(plan: Plan, sides: _Sides | None, rho: np.ndarray, column: np.ndarray) -> np.ndarray:
+def _may_change(plan: Plan, sides: _Sides | None, rho: np.ndarray, column: np.ndarray, nearest: np.ndarray):
     """A superset of the strokes (M, 3) whose verdict a shift of :data:`_EXACT_BAND_MM` can change.
 
     Grid plans: every voxel (their verdict is a look-up). Random plans: a
@@ -198,6 +202,7 @@ def _may_change(plan: Plan, sides: _Sides | None, rho: np.ndarray, column: np.nd
     the verdict (that of the nearest sample, or not feasible outside the
     stroke box) can change only where the nearest sample of the other
     verdict is within 2 b of the nearest one, or within b of a face of the box.
+    ``nearest``: the distance (M,), mm, to the nearest sample (whose verdict is ``column``).
     """
     if sides is None:
         return np.ones(len(rho), dtype=bool)
@@ -210,7 +215,7 @@ def _may_change(plan: Plan, sides: _Sides | None, rho: np.ndarray, column: np.nd
     for verdict in (True, False):
         at = probe[column[probe] == verdict]
         if len(at):
-            d_same = sides.distance(rho[at], verdict)
+            d_same = nearest[at]
             d_other = np.full(len(at), np.inf)
             lower = 0.0
             for upper in (4.0, 8.0, 16.0, 32.0, 64.0, np.inf):  # the bound prunes the search: one per bin
@@ -337,10 +342,10 @@ def _as_built_occupancy(p: Params, plan: Plan, data, feasible, tree, axes, X, Y,
     unsure_cols, unsure_z = [], []
     for iz, z in enumerate(axes[2]):
         rho = approx(X, Y, columns, np.full(len(X), z))
-        column = _verdict_of_strokes(plan, feasible, tree, rho)
+        column, nearest = _verdict_of_strokes(plan, feasible, tree, rho, distances=True)
         # near a change of verdict (or where the lattice does not cover the voxel): solved exactly below
         unsure = ~np.all(np.isfinite(rho), axis=1)
-        near = np.flatnonzero(_may_change(plan, sides, rho, column) & ~unsure)
+        near = np.flatnonzero(_may_change(plan, sides, rho, column, nearest) & ~unsure)
         for s in shifts:
             unsure[near] |= _verdict_of_strokes(plan, feasible, tree, rho[near] + s) != column[near]
         idx = np.flatnonzero(unsure)
