@@ -50,14 +50,18 @@ def tool_tips(p: params.Params, n: int, seed: int) -> tuple[np.ndarray, float]:
     return np.c_[analytic.tool_tip(x, y, z, alpha, d_pu)], d_pu
 
 
-def best(f, repeat: int) -> float:
-    """Least wall time of ``repeat`` calls of ``f``, s."""
-    times = []
+def best(f, repeat: int) -> tuple[float, float]:
+    """Least wall time and least process (CPU) time of ``repeat`` calls of ``f``, s.
+
+    On a shared machine the process time leaves out the waits for a core.
+    """
+    walls, cpus = [], []
     for _ in range(repeat):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         f()
-        times.append(time.perf_counter() - t)
-    return min(times)
+        walls.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - c)
+    return min(walls), min(cpus)
 
 
 def main() -> None:
@@ -82,9 +86,12 @@ def main() -> None:
         f(U[:10])  # warm up
         for n in (10, 1000, 10_000):
             pts = U[:n]
-            t = best(lambda pts=pts, f=f: f(pts), args.repeat if n < 10_000 else max(3, args.repeat // 2))
+            t, cpu = best(lambda pts=pts, f=f: f(pts), args.repeat if n < 10_000 else max(3, args.repeat // 2))
             figures[name, n] = t
-            print(f"  {name:34s} {n:6d} points: {t * 1e3:8.2f} ms  {n / t:10.0f} points/s")
+            print(
+                f"  {name:34s} {n:6d} points: {t * 1e3:8.2f} ms  {n / t:10.0f} points/s"
+                f"  (process time {cpu * 1e3:8.2f} ms, {n / max(cpu, 1e-9):10.0f} points/s)"
+            )
     unit_after = cpu_unit()
     unit = 0.5 * (unit_before + unit_after)
     print(f"CPU unit after: {unit_after:.2f} s; load {' '.join(f'{x:.2f}' for x in os.getloadavg())}")

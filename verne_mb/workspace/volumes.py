@@ -346,8 +346,10 @@ def _as_built_occupancy(p: Params, plan: Plan, data, feasible, tree, axes, X, Y,
         # near a change of verdict (or where the lattice does not cover the voxel): solved exactly below
         unsure = ~np.all(np.isfinite(rho), axis=1)
         near = np.flatnonzero(_may_change(plan, sides, rho, column, nearest) & ~unsure)
-        for s in shifts:
-            unsure[near] |= _verdict_of_strokes(plan, feasible, tree, rho[near] + s) != column[near]
+        if len(near):  # the six shifts of every near voxel in one query
+            moved = (rho[near][None] + shifts[:, None]).reshape(-1, 3)
+            changed = _verdict_of_strokes(plan, feasible, tree, moved).reshape(len(shifts), -1) != column[near]
+            unsure[near] |= changed.any(axis=0)
         idx = np.flatnonzero(unsure)
         unsure_cols.append(idx)
         unsure_z.append(np.full(len(idx), iz))
