@@ -36,9 +36,9 @@ Statuses (:data:`STATUSES`):
   working mode;
 * ``not_converged``: none of the above within the iteration budget.
 
-Cost (2-core machine of this project, as-built example model): one solve from
-the closed-form seed takes 3 to 5 Newton steps, about 0.3 ms; a walk costs a
-few solves more. Units: mm and degrees in and out; Pinocchio's m and rad inside.
+Cost: one solve from the closed-form seed takes 3 to 5 Newton steps (one
+multibody residual and Jacobian each); a walk costs a few solves more.
+Units: mm and degrees in and out; Pinocchio's m and rad inside.
 """
 
 from __future__ import annotations
@@ -204,8 +204,8 @@ def strokes_of_points(
     """The model's own inverse kinematics of many points: strokes and a mask.
 
     The seed is vectorised (:func:`seeds`), the Newton solves run one by one
-    (:func:`solve`), so this costs about 0.3 ms a point from a good seed (more
-    where a walk from home is needed; ``walk=False`` skips it and treats
+    (:func:`solve`), so this costs a few multibody evaluations a point from a
+    good seed (more where a walk from home is needed; ``walk=False`` skips it and treats
     the points the ideal closed form cannot reach as unreachable).
 
     Args:
