@@ -36,22 +36,22 @@ Statuses (:data:`STATUSES`):
   working mode;
 * ``not_converged``: none of the above within the iteration budget.
 
-Cost (2-core machine of this project, as-built example model): one solve from
-the closed-form seed takes 3 to 5 Newton steps, about 0.3 ms; a walk costs a
-few solves more. Units: mm and degrees in and out; Pinocchio's m and rad inside.
+Cost: one solve from the closed-form seed takes 3 to 5 Newton steps (one
+multibody residual and Jacobian each); a walk costs a few solves more.
+Units: mm and degrees in and out; Pinocchio's m and rad inside.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg.lapack import dgesv as _dgesv
 
-from verne_mb.kinematics import analytic, closure, distance_equations
+from verne_mb.kinematics import analytic, closure, distance_equations, newton
 from verne_mb.kinematics.closure import Pose
-from verne_mb.model.machine import Machine
+from verne_mb.model.machine import Configuration, Machine
 from verne_mb.model.params import Params
 
 STATUSES = ("ok", "out_of_stroke", "unreachable", "not_converged")
@@ -71,7 +71,7 @@ MIN_WALK_STEP_MM = 0.01
 _MM = 1e-3
 
 
-@dataclass
+@dataclass(frozen=True)
 class IKResult:
     """Outcome of one inverse-kinematics solve on the multibody model.
 
@@ -192,7 +192,7 @@ def _solve_from(machine: Machine, target, d_pu_mm: float, q0, max_iter: int, wal
         )
     walked = _walk_from_home(machine, target, d_pu_mm, max_iter)
     if result is not None:
-        walked.iterations += result.iterations
+        walked = dataclasses.replace(walked, iterations=walked.iterations + result.iterations)
         if not walked.solved and result.status == "not_converged":
             return result
     return walked
@@ -204,8 +204,8 @@ def strokes_of_points(
     """The model's own inverse kinematics of many points: strokes and a mask.
 
     The seed is vectorised (:func:`seeds`), the Newton solves run one by one
-    (:func:`solve`), so this costs about 0.3 ms a point from a good seed (more
-    where a walk from home is needed; ``walk=False`` skips it and treats
+    (:func:`solve`), so this costs a few multibody evaluations a point from a
+    good seed (more where a walk from home is needed; ``walk=False`` skips it and treats
     the points the ideal closed form cannot reach as unreachable).
 
     Args:
@@ -236,11 +236,11 @@ def strokes_of_points(
     return rho, ok
 
 
-@dataclass
+@dataclass(frozen=True)
 class _Raw:
-    """A Newton end point before classification."""
+    """A Newton end point before classification: its configuration, closure and point errors (m)."""
 
-    q: np.ndarray
+    at: Configuration
     closure_m: float
     point_m: float
     iterations: int
@@ -269,82 +269,48 @@ def _system(machine: Machine, q, target_m, d_pu_m):
 
 
 def _newton(machine: Machine, target_m: np.ndarray, d_pu_mm: float, q0: np.ndarray, max_iter: int) -> _Raw:
-    """Damped Newton on closures + point: 21 equations, 21 unknowns (any start)."""
+    """Damped Newton (:func:`verne_mb.kinematics.newton.solve_point`) on closures + point: 21 equations, 21 unknowns."""
     d_pu_m = d_pu_mm * _MM
-    q = np.array(q0, dtype=float)
-    F, JF = _system(machine, q, target_m, d_pu_m)
-    norm2 = float(F @ F)
-    lam, steps, stalled = 0.0, 0, False
-    n = JF.shape[1]
-    while steps < max_iter and norm2 > STOP_M**2:
-        dv = None
-        if lam == 0.0:
-            _, _, dv, info = _dgesv(JF, -F)
-            if info != 0:
-                dv, lam = None, 1e-9
-        if dv is None:
-            dv = np.linalg.solve(JF.T @ JF + lam * np.eye(n), -(JF.T @ F))
-        if norm2 > 1e-6:  # far from a solution: at most one radian / one metre a step
-            scale = np.abs(dv).max()
-            if scale > 1.0:
-                dv = dv / scale
-        q_new = machine.integrate(q, dv)
-        F_new, JF_new = _system(machine, q_new, target_m, d_pu_m)
-        steps += 1
-        n_new = float(F_new @ F_new)
-        if n_new < norm2:
-            q, F, JF, norm2 = q_new, F_new, JF_new, n_new
-            lam = 0.0 if lam < 1e-10 else lam * 0.1
-        else:
-            lam = max(lam * 10.0, 1e-9)
-            if lam > 1e6:
-                stalled = True
-                break
-    r, J = machine.residual_and_jacobian(q)  # the Machine's data back at q (rod vectors, pose)
-    e, Je = _point_rows(machine, q, target_m, d_pu_m)
-    F, JF = np.concatenate([r, e]), np.vstack([J, Je])
+
+    def evaluate(q, jacobian):
+        return _system(machine, q, target_m, d_pu_m)
+
+    # far from a solution (|F|^2 > 1e-6 m^2): at most one radian / one metre a step
+    end = newton.solve_point(
+        evaluate, np.array(q0, dtype=float), retract=machine.integrate, stop=STOP_M, max_steps=max_iter, cap_above=1e-6
+    )
+    F, JF = end.f, end.J
+    at = Configuration(machine, end.x, F[:-3], JF[:-3])
     g = float(np.linalg.norm(JF.T @ F) / max(np.linalg.norm(JF) * np.linalg.norm(F), 1e-300))
-    return _Raw(q, float(machine.closure_errors(r).max()), float(np.linalg.norm(e)), steps, stalled, g)
+    return _Raw(at, at.closure_error_m(), float(np.linalg.norm(F[-3:])), end.steps, end.status == newton.STALLED, g)
 
 
 def _classify(machine: Machine, raw: _Raw, target, d_pu_mm: float, seed: str) -> IKResult:
-    """Status of a Newton end point (the Machine's data must be at ``raw.q``)."""
-    p = machine.params
-    res = IKResult(
-        "ok",
-        target,
-        d_pu_mm,
-        residual_m=raw.closure_m,
-        point_error_mm=raw.point_m / _MM,
-        iterations=raw.iterations,
-        q=raw.q,
-        seed=seed,
-    )
-    converged = raw.closure_m <= closure.TOL and res.point_error_mm <= POINT_TOL_MM
-    if converged:
-        _, R = machine.platform_placement(raw.q)
-        if not bool(closure.working_mode(machine.rod_vectors(), R)):
-            res.status = "unreachable"
-            res.message = "the point is reached only outside the working mode"
-            return res
-        res.rho_mm = tuple(float(r) for r in machine.rho(raw.q) / _MM)
-        res.pose = closure.pose_of(machine, raw.q)
-        bad = [f"rho{i + 1} = {r:g}" for i, r in enumerate(res.rho_mm) if not p.rho_min <= r <= p.rho_max]
-        if bad:
-            res.status = "out_of_stroke"
-            res.message = f"the point needs {', '.join(bad)} mm, outside the stroke [{p.rho_min:g}, {p.rho_max:g}] mm"
-        return res
-    worst = max(raw.closure_m, raw.point_m)
-    if worst > 1e-6 and (raw.stalled or raw.gradient_cos < 1e-6):
-        res.status = "unreachable"
-        res.message = f"no assembly reaches the point: least-squares residual {worst / _MM:.3g} mm"
+    """Status of a Newton end point."""
+    p, q = machine.params, raw.at.q
+    point_error_mm = raw.point_m / _MM
+    status, message, rho_mm, pose = "ok", "", None, None
+    if raw.closure_m <= closure.TOL and point_error_mm <= POINT_TOL_MM:
+        if not bool(closure.working_mode(raw.at.rod_vectors(), raw.at.platform_rotation())):
+            status, message = "unreachable", "the point is reached only outside the working mode"
+        else:
+            rho_mm = tuple(float(r) for r in machine.rho(q) / _MM)
+            pose = closure.pose_of(machine, q)
+            bad = [f"rho{i + 1} = {r:g}" for i, r in enumerate(rho_mm) if not p.rho_min <= r <= p.rho_max]
+            if bad:
+                status = "out_of_stroke"
+                message = f"the point needs {', '.join(bad)} mm, outside the stroke [{p.rho_min:g}, {p.rho_max:g}] mm"
+    elif max(raw.closure_m, raw.point_m) > 1e-6 and (raw.stalled or raw.gradient_cos < 1e-6):
+        worst = max(raw.closure_m, raw.point_m)
+        status, message = "unreachable", f"no assembly reaches the point: least-squares residual {worst / _MM:.3g} mm"
     else:
-        res.status = "not_converged"
-        res.message = (
-            f"closure residual {raw.closure_m:.3g} m, point {res.point_error_mm:.3g} mm off "
-            f"after {raw.iterations} steps"
+        status = "not_converged"
+        message = (
+            f"closure residual {raw.closure_m:.3g} m, point {point_error_mm:.3g} mm off after {raw.iterations} steps"
         )
-    return res
+    return IKResult(
+        status, target, d_pu_mm, rho_mm, pose, raw.closure_m, point_error_mm, raw.iterations, q, seed, message
+    )
 
 
 def _walk_from_home(machine: Machine, target, d_pu_mm: float, max_iter: int) -> IKResult:
@@ -361,25 +327,27 @@ def _walk_from_home(machine: Machine, target, d_pu_mm: float, max_iter: int) -> 
     goal = np.asarray(target, dtype=float)
     distance = max(float(np.linalg.norm(goal - start)), 1e-300)
     longest = min(1.0, WALK_STEP_MM / distance)
-    q, f, h, steps, spent = home, 0.0, longest, 0, 0
-    last, lost = None, False
-    while f < 1.0 and steps < MAX_WALK_STEPS:
-        f_next = min(1.0, f + h)
+    path = newton.StepController(
+        h_max=longest, h_min=MIN_WALK_STEP_MM / distance, h_floor=0.0, max_tries=MAX_WALK_STEPS
+    )
+    q, spent, last, lost = home, 0, None, False
+    while path.t < 1.0 and path.tries < MAX_WALK_STEPS:
+        f_next, _ = path.propose()
         point = start + (goal - start) * f_next
         raw = _newton(machine, point * _MM, d_pu_mm, q, min(max_iter, WALK_ITER))
         spent += raw.iterations
-        steps += 1
         last = _classify(machine, raw, tuple(float(v) for v in point), d_pu_mm, "walk")
         if last.solved:
-            q, f, h = raw.q, f_next, min(2.0 * h, longest)
-        elif (f_next - f) * distance <= MIN_WALK_STEP_MM:
+            q = raw.at.q
+            path.advance()
+        elif path.h <= path.h_min:  # even the shortest sub-step fails: the home branch ends here
             lost = True
             break
         else:
-            h = 0.5 * (f_next - f)
+            path.retreat()
+    f, steps = path.t, path.tries
     if f >= 1.0 and last is not None:
-        last.iterations = spent
-        return last
+        return dataclasses.replace(last, iterations=spent)
     reached = start + (goal - start) * f
     why = (
         "no working-mode assembly reaches the point: walking it from the home pose, the assembly was lost"

@@ -41,9 +41,19 @@ is below ``xtol (1 + max |x|)`` with ``max |f| <= accept`` (the residual
 cannot get smaller in floating point). Units are the caller's: this module
 knows no frame and no unit.
 
-This is the one batch Newton of the package, meant to carry the scalar
-solvers of :mod:`verne_mb.kinematics.closure` and
-:mod:`verne_mb.kinematics.inverse` too (a single point is a batch of one).
+The same rules serve one point at a time in :func:`solve_point`, for the
+solves on the multibody model (:mod:`verne_mb.kinematics.forward`,
+:mod:`verne_mb.kinematics.continuation`, :mod:`verne_mb.kinematics.inverse`).
+It differs from a batch of one where that model requires: Pinocchio
+evaluates one configuration per call (no batch to gain), the unknowns live
+on a manifold (a configuration with quaternions: a tangent step ``dx`` is
+applied by the caller's ``retract(x, dx)``), the residual is judged by its
+Euclidean norm ``|f|`` (a stack of closure distances and point errors, m),
+undamped steps use LAPACK's dgesv, and the step cap (``max |dx| <= 1``)
+applies only while ``|f|^2`` exceeds a threshold. Without damping, its
+first refused step ends the solve (a caller with a better start halves its
+step instead). :class:`StepController` is the one step controller of the
+continuations that carry a solution along a path.
 """
 
 from __future__ import annotations
@@ -52,6 +62,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg.lapack import dgesv as _dgesv
 
 #: Why each point stopped (:attr:`Result.status`).
 CONVERGED, MAX_STEPS, STALLED, SINGULAR, SKIPPED = 0, 1, 2, 3, 4
@@ -64,7 +75,7 @@ STATUS_NAMES = {
 }
 
 
-@dataclass
+@dataclass(frozen=True)
 class Result:
     """Outcome of :func:`solve` for a batch of N points.
 
@@ -86,6 +97,17 @@ class Result:
     evaluations: int
 
 
+def _capped(dx: np.ndarray, cap) -> np.ndarray:
+    """Steps (M, n) scaled down as a whole where some ``|dx_k|`` exceeds ``cap`` (scalar or (n,))."""
+    scale = np.max(np.abs(dx) / cap, axis=1)
+    return dx / np.maximum(scale, 1.0)[:, None]
+
+
+def _damping_after(lam, taken, lam0: float):
+    """The Levenberg-Marquardt damping after a step: divided by 10 when ``taken``, else times 10 (at least lam0)."""
+    return np.where(taken, np.where(lam < 1e-10, 0.0, lam * 0.1), np.maximum(lam * 10.0, lam0))
+
+
 def _inf_norm(a: np.ndarray) -> np.ndarray:
     return np.abs(a).max(axis=1) if a.shape[1] else np.zeros(len(a))
 
@@ -99,6 +121,11 @@ def _steps(f: np.ndarray, J: np.ndarray, lam: np.ndarray) -> np.ndarray:
         if n == 1 and m == 1:  # scalar problems: no LAPACK call
             denom = J[:, 0, 0] + lam / np.where(J[:, 0, 0] == 0.0, 1.0, J[:, 0, 0])
             return (-f[:, 0] / denom)[:, None]
+        if plain.all():  # one LAPACK call for the whole stack (non-finite rows come out NaN)
+            try:
+                return np.linalg.solve(J, -f[..., None])[..., 0]
+            except np.linalg.LinAlgError:  # an exactly singular system: the careful path below
+                pass
         for rows, normal in ((np.flatnonzero(plain), False), (np.flatnonzero(~plain), True)):
             if not len(rows):
                 continue
@@ -122,6 +149,125 @@ def _steps(f: np.ndarray, J: np.ndarray, lam: np.ndarray) -> np.ndarray:
     return out
 
 
+def _directions(f: np.ndarray, J: np.ndarray, lam: np.ndarray, step) -> np.ndarray:
+    """The steps (M, n) of :func:`solve`: ``step`` for the undamped rows when given, else :func:`_steps`."""
+    if step is None:
+        return _steps(f, J, lam)
+    if not lam.any():
+        return step(f, J)
+    dx = np.empty((len(f), J.shape[2]))
+    plain = lam == 0.0
+    with np.errstate(all="ignore"):
+        dx[plain] = step(f[plain], J[plain])
+    if not plain.all():
+        dx[~plain] = _steps(f[~plain], J[~plain], lam[~plain])
+    return dx
+
+
+class _Batch:
+    """The points of one :func:`solve` still iterating (``idx`` and their f, J, |f|, damping) and everyone's outcome."""
+
+    def __init__(self, x: np.ndarray, active: np.ndarray, residual, final_ftol: float | None = None):
+        N = len(x)
+        self.x, self.residual, self.evaluations, self.final_ftol = x, residual, 0, final_ftol
+        self.idx = np.flatnonzero(active)
+        self.status = np.where(active, MAX_STEPS, SKIPPED)
+        self.steps = np.zeros(N, dtype=int)
+        self.converged = np.zeros(N, dtype=bool)
+        self.f_out = np.full((N, 0), np.nan)
+        if len(self.idx):
+            self.f, self.J = self.evaluate(x[self.idx])
+            self.f_out = np.full((N, self.f.shape[1]), np.nan)
+            self.f_out[self.idx] = self.f
+            self.norm, self.lam = _inf_norm(self.f), np.zeros(len(self.idx))
+
+    def evaluate(self, x: np.ndarray):
+        """The callback at ``x`` (M, n) of the active points (floating-point warnings are off in :func:`solve`)."""
+        self.evaluations += 1
+        return self.residual(x, self.idx)
+
+    def keep(self, rows: np.ndarray) -> None:
+        """Keep only the active points of mask ``rows``."""
+        if rows.all():
+            return
+        self.idx, self.f, self.J, self.norm, self.lam = (
+            a[rows] for a in (self.idx, self.f, self.J, self.norm, self.lam)
+        )
+
+    def mark(self, rows: np.ndarray, status: int) -> None:
+        """Set the status of the active points of mask ``rows``."""
+        if not rows.any():
+            return
+        self.status[self.idx[rows]] = status
+        if status == CONVERGED:
+            self.converged[self.idx[rows]] = True
+
+    def settle(self, ftol: float, max_steps: int) -> bool:
+        """Mark the converged points, drop them and those out of steps; False when none is left."""
+        done = self.norm <= ftol
+        self.mark(done, CONVERGED)
+        out = done | (self.steps[self.idx] >= max_steps)
+        if out.all():
+            return False
+        self.keep(~out)
+        return True
+
+    def directions(self, step) -> np.ndarray:
+        """The steps (M, n) of the active points; those with a singular system are marked and dropped."""
+        dx = _directions(self.f, self.J, self.lam, step)
+        bad = ~np.all(np.isfinite(dx), axis=1)
+        if bad.any():
+            self.mark(bad, SINGULAR)
+            self.keep(~bad)
+            dx = dx[~bad]
+        return dx
+
+    def take_steps(self, dx, project, damping: bool, lam0: float, lam_max: float, xtol: float, accept: float) -> None:
+        """Try the steps ``dx`` of the active points, keep those taken, and drop the points that stop."""
+        x_old = self.x[self.idx]
+        trial = x_old + dx
+        if project is not None:
+            trial = project(trial, self.idx)
+        if self.final_ftol is not None:
+            final = self.norm <= self.final_ftol
+            if final.any():  # taken without evaluating again (quadratic convergence), then stopped
+                self.x[self.idx[final]] = trial[final]
+                self.steps[self.idx[final]] += 1
+                self.mark(final, CONVERGED)
+                self.keep(~final)
+                x_old, trial = x_old[~final], trial[~final]
+                if not len(self.idx):
+                    return
+        f_t, J_t = self.evaluate(trial)
+        idx = self.idx
+        self.steps[idx] += 1
+        norm_t = _inf_norm(f_t)
+        finite = np.isfinite(norm_t)  # max |f| is finite exactly where every component is
+        if damping:
+            take = finite & (norm_t < self.norm)
+            self.lam = _damping_after(self.lam, take, lam0)
+        else:
+            take = finite
+        every = take.all()
+        if every:
+            self.x[idx], self.f, self.J, self.norm = trial, f_t, J_t, norm_t
+            self.f_out[idx] = f_t
+        else:
+            self.x[idx[take]] = trial[take]
+            self.f[take], self.J[take], self.norm[take] = f_t[take], J_t[take], norm_t[take]
+            self.f_out[idx[take]] = f_t[take]
+        small = np.abs(trial - x_old).max(axis=1) <= xtol * (1.0 + np.abs(x_old).max(axis=1))
+        if not every:
+            small &= take
+        lost = (self.lam > lam_max) if damping else ~finite
+        if small.any() or lost.any():
+            small_ok = small & (self.norm <= accept)
+            self.mark(small_ok, CONVERGED)
+            self.mark(small & ~small_ok, STALLED)
+            self.mark(lost & ~small, STALLED if damping else SINGULAR)
+            self.keep(~(small | lost))
+
+
 def solve(
     residual: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]],
     x0,
@@ -137,6 +283,7 @@ def solve(
     project: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
     active=None,
     step: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+    final_ftol: float | None = None,
 ) -> Result:
     """Solve N independent systems ``f(x) = 0`` together by (damped) Newton steps.
 
@@ -144,11 +291,10 @@ def solve(
         residual: the callback ``(x (M, n), index (M,)) -> (f (M, m), J (M, m, n))``.
         x0: (N, n) starting points (a good seed: Newton converges locally).
         ftol: a point has converged once ``max |f| <= ftol`` (the residual's unit).
-        xtol: relative step below which a point stops: ``max |dx| <= xtol (1 + max |x|)``.
-        accept: after such a small step, the largest ``max |f|`` still counted
-            as converged (default ``ftol``).
+        xtol: a point whose accepted step is below ``xtol (1 + max |x|)`` stops.
+        accept: ... converged then if ``max |f| <= accept`` (default ``ftol``).
         max_steps: steps allowed per point.
-        damping: Levenberg-Marquardt: refuse a step that does not reduce ``|f|``.
+        damping: Levenberg-Marquardt (module docstring); False: every finite step is taken.
         lam0: the damping after the first refused step.
         lam_max: a point whose damping exceeds this has stalled.
         step_cap: largest ``|dx_k|`` of a step (scalar or (n,)); longer steps are scaled down.
@@ -158,6 +304,10 @@ def solve(
         step: the undamped Newton step ``(f (M, m), J (M, m, n)) -> dx (M, n)``
             (NaN rows where singular), for a Jacobian with a structure to
             exploit; default a batched LAPACK solve. Damped steps always use the default.
+        final_ftol: a point whose ``max |f|`` is at most this takes its next step and stops,
+            converged, without a new evaluation (its ``f`` is then the one before that step):
+            for a caller that checks every end point itself, where Newton converges
+            quadratically (``|f|`` after that step about ``C final_ftol^2``, below ``ftol``).
 
     Returns:
         a :class:`Result`.
@@ -165,80 +315,176 @@ def solve(
     x = np.array(x0, dtype=float)
     if x.ndim != 2:
         raise ValueError(f"x0 must be (N, n), got shape {x.shape}")
-    N = len(x)
     accept = ftol if accept is None else accept
     if active is None:
         active = np.all(np.isfinite(x), axis=1)
-    idx = np.flatnonzero(active)
-    status = np.where(active, MAX_STEPS, SKIPPED)
-    steps = np.zeros(N, dtype=int)
-    converged = np.zeros(N, dtype=bool)
     cap = None if step_cap is None else np.broadcast_to(np.asarray(step_cap, dtype=float), (x.shape[1],))
-    f_out = None
-    evaluations = 0
-    if len(idx):
-        with np.errstate(all="ignore"):
-            f, J = residual(x[idx], idx)
-        evaluations += 1
-        f_out = np.full((N, f.shape[1]), np.nan)
-        f_out[idx] = f
-        norm = _inf_norm(f)
-        lam = np.zeros(len(idx))
-    else:
-        f_out = np.full((N, 0), np.nan)
-    while len(idx):
-        done = norm <= ftol
-        converged[idx[done]] = True
-        status[idx[done]] = CONVERGED
-        out = done | (steps[idx] >= max_steps)
-        if out.all():
-            break
-        keep = ~out
-        idx, f, J, norm, lam = idx[keep], f[keep], J[keep], norm[keep], lam[keep]
-        if step is None:
-            dx = _steps(f, J, lam)
-        else:
-            dx = np.empty((len(idx), J.shape[2]))
-            plain = lam == 0.0
-            with np.errstate(all="ignore"):
-                dx[plain] = step(f[plain], J[plain])
-            if not plain.all():
-                dx[~plain] = _steps(f[~plain], J[~plain], lam[~plain])
-        bad = ~np.all(np.isfinite(dx), axis=1)
-        if bad.any():
-            status[idx[bad]] = SINGULAR
-            keep = ~bad
-            idx, f, J, norm, lam, dx = idx[keep], f[keep], J[keep], norm[keep], lam[keep], dx[keep]
-            if not len(idx):
+    with np.errstate(all="ignore"):
+        b = _Batch(x, active, residual, final_ftol)
+        while len(b.idx) and b.settle(ftol, max_steps):
+            dx = b.directions(step)
+            if not len(b.idx):
                 break
-        if cap is not None:
-            scale = np.max(np.abs(dx) / cap, axis=1)
-            dx = dx / np.maximum(scale, 1.0)[:, None]
-        x_old = x[idx]
-        trial = x_old + dx
-        if project is not None:
-            trial = project(trial, idx)
-        with np.errstate(all="ignore"):
-            f_t, J_t = residual(trial, idx)
-        evaluations += 1
-        steps[idx] += 1
-        norm_t = _inf_norm(f_t)
-        finite = np.all(np.isfinite(f_t), axis=1)
-        if damping:
-            take = finite & (norm_t < norm)
-            lam = np.where(take, np.where(lam < 1e-10, 0.0, lam * 0.1), np.maximum(lam * 10.0, lam0))
-        else:
-            take = finite
-        x[idx[take]] = trial[take]
-        f[take], J[take], norm[take] = f_t[take], J_t[take], norm_t[take]
-        f_out[idx[take]] = f_t[take]
-        small = take & (np.abs(trial - x_old).max(axis=1) <= xtol * (1.0 + np.abs(x_old).max(axis=1)))
-        small_ok = small & (norm <= accept)
-        converged[idx[small_ok]] = True
-        status[idx[small_ok]] = CONVERGED
-        status[idx[small & ~small_ok]] = STALLED
-        lost = (lam > lam_max) if damping else ~finite
-        status[idx[lost & ~small]] = STALLED if damping else SINGULAR
-        keep = ~(small | lost)
-        idx, f, J, norm, lam = idx[keep], f[keep], J[keep], norm[keep], lam[keep]
-    return Result(x, f_out, converged, status, steps, evaluations)
+            b.take_steps(dx if cap is None else _capped(dx, cap), project, damping, lam0, lam_max, xtol, accept)
+    return Result(b.x, b.f_out, b.converged, b.status, b.steps, b.evaluations)
+
+
+@dataclass(frozen=True)
+class PointResult:
+    """Outcome of :func:`solve_point` (one point).
+
+    Attributes:
+        x: the unknowns at the end (the last accepted step), caller's representation.
+        f: the residual there; J: its Jacobian (None when ``x`` met the stop
+            rule before a Jacobian was needed).
+        norm2: ``|f|^2``.
+        steps: the steps taken (refused ones included).
+        status: :data:`CONVERGED`, :data:`MAX_STEPS`, :data:`STALLED` or :data:`SINGULAR`.
+        refused_last: the last evaluation was of a refused trial point, not
+            of ``x`` (a caller whose callback leaves a state behind must
+            evaluate ``x`` again).
+    """
+
+    x: np.ndarray
+    f: np.ndarray
+    J: np.ndarray | None
+    norm2: float
+    steps: int
+    status: int
+    refused_last: bool
+
+    @property
+    def converged(self) -> bool:
+        """The point met the stop rule."""
+        return self.status == CONVERGED
+
+
+def _point_step(f: np.ndarray, Jc: np.ndarray, lam: float) -> np.ndarray | None:
+    """Newton step of a square ``Jc`` (LAPACK dgesv) at lam = 0, else the damped normal equations; None: singular."""
+    if lam == 0.0:
+        _, _, dx, info = _dgesv(Jc, -f)
+        return dx if info == 0 else None
+    return np.linalg.solve(Jc.T @ Jc + lam * np.eye(Jc.shape[1]), -(Jc.T @ f))
+
+
+def _point_direction(f: np.ndarray, Jc: np.ndarray, lam: float, damping: bool, lam0: float):
+    """The step of :func:`solve_point` and the damping it used; (None, lam) when singular and undamped."""
+    dx = _point_step(f, Jc, lam)
+    if dx is None and damping:
+        lam = lam0
+        dx = _point_step(f, Jc, lam)
+    return dx, lam
+
+
+def solve_point(
+    evaluate: Callable[[np.ndarray, bool], tuple[np.ndarray, np.ndarray | None]],
+    x0: np.ndarray,
+    *,
+    retract: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    stop: float,
+    max_steps: int,
+    damping: bool = True,
+    columns: np.ndarray | None = None,
+    cap_above: float = 0.0,
+    jacobian_first: bool = True,
+    lam0: float = 1e-9,
+    lam_max: float = 1e6,
+) -> PointResult:
+    """Solve one square system ``f(x) = 0`` by (damped) Newton steps on a manifold (module docstring).
+
+    Args:
+        evaluate: ``(x, jacobian) -> (f (m,), J (m, nv) or None)`` (J only asked for when ``jacobian``).
+        x0: the start.
+        retract: ``(x, dx) -> x'``, ``x`` moved by the tangent step ``dx``.
+        stop: converged once ``|f| <= stop``.
+        max_steps: steps allowed.
+        damping: Levenberg-Marquardt (a singular Jacobian then switches to damped steps), or plain
+            Newton stopping at the first refused step or singular Jacobian.
+        lam0: the damping after the first refused step.
+        lam_max: a point whose damping exceeds this has stalled.
+        columns: the Jacobian's columns that are unknowns (default all; the caller may keep J whole).
+        cap_above: steps scaled down to ``max |dx| <= 1`` (a radian, a metre) while ``|f|^2 > cap_above``.
+        jacobian_first: the Jacobian at ``x0`` at once; False: the residual first (a closed start costs none).
+
+    Returns:
+        a :class:`PointResult`.
+    """
+    stop2 = stop**2
+    f, J = evaluate(x0, jacobian_first)
+    x, norm2 = x0, float(f @ f)
+    if norm2 <= stop2:
+        return PointResult(x, f, J, norm2, 0, CONVERGED, False)
+    if J is None:
+        f, J = evaluate(x, True)
+    lam, steps, status, refused = 0.0, 0, MAX_STEPS, False
+    while steps < max_steps:
+        dx, lam = _point_direction(f, J if columns is None else J[:, columns], lam, damping, lam0)
+        if dx is None:
+            status = SINGULAR
+            break
+        trial = retract(x, _capped(dx[None], 1.0)[0] if norm2 > cap_above else dx)
+        f_t, J_t = evaluate(trial, True)
+        steps += 1
+        norm_t = float(f_t @ f_t)
+        refused = not norm_t < norm2
+        if not refused:
+            x, f, J, norm2 = trial, f_t, J_t, norm_t
+        lam = float(_damping_after(lam, not refused, lam0)) if damping else lam
+        status = STALLED if (refused and not damping) or lam > lam_max else CONVERGED if norm2 <= stop2 else status
+        if status != MAX_STEPS:
+            break
+    return PointResult(x, f, J, norm2, steps, status, refused)
+
+
+class StepController:
+    """The one step controller of a continuation: fractions of a path from 0 to 1.
+
+    A step of length ``h`` (a fraction of the path) is proposed; when the
+    caller's solve there succeeds the path advances and the next step doubles
+    (at most ``h_max``); when it fails the step is halved (never below
+    ``h_floor``). The path is given up after a failure once ``max_halvings``
+    halvings have failed in a row, or the failed step was ``h_min`` or
+    shorter, or ``max_tries`` steps (successes and failures) have been
+    taken; a success that spends the last try ends it too.
+
+    Attributes:
+        t: the fraction reached. h: the next step. tries: steps taken.
+    """
+
+    def __init__(
+        self,
+        *,
+        h_max: float = 1.0,
+        h_min: float = 0.0,
+        h_floor: float | None = None,
+        max_halvings: int | None = None,
+        max_tries: int = 64,
+    ):
+        self.t, self.h = 0.0, h_max
+        self.h_max, self.h_min = h_max, h_min
+        self.h_floor = h_min if h_floor is None else h_floor
+        self.max_halvings, self.max_tries = max_halvings, max_tries
+        self.halvings, self.tries = 0, 0
+        self._proposed = 0.0
+
+    def propose(self) -> tuple[float, bool]:
+        """The fraction to try next and whether it is the end of the path (then exactly 1)."""
+        self.h = min(self.h, 1.0 - self.t)
+        last = self.t + self.h >= 1.0
+        self._proposed = 1.0 if last else self.t + self.h
+        return self._proposed, last
+
+    def advance(self) -> bool:
+        """The proposed step succeeded: move on; False when the budget of tries is spent."""
+        self.t = self._proposed
+        self.h, self.halvings = min(2.0 * self.h, self.h_max), 0
+        self.tries += 1
+        return self.tries < self.max_tries
+
+    def retreat(self) -> bool:
+        """The proposed step failed: halve it; False when the path is given up."""
+        self.tries += 1
+        if self.halvings == self.max_halvings or self.h <= self.h_min or self.tries >= self.max_tries:
+            return False
+        self.h, self.halvings = max(0.5 * self.h, self.h_floor), self.halvings + 1
+        return True
