@@ -39,6 +39,26 @@ def _temporary(path: Path) -> Path:
     return path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
 
 
+@contextlib.contextmanager
+def _replaced(path: str | Path, mode: str, **kwargs):
+    """An open file under ``path``'s temporary name, synced and moved onto ``path`` once the block ends.
+
+    A block that raises (an error, Ctrl-C) leaves no file at ``path`` and no temporary file.
+    """
+    path = Path(path)
+    tmp = _temporary(path)
+    try:
+        with open(tmp, mode, **kwargs) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+
+
 def write_bytes(path: str | Path, data: bytes) -> Path:
     """Write ``data`` to ``path`` atomically (temporary file, then rename).
 
@@ -49,19 +69,9 @@ def write_bytes(path: str | Path, data: bytes) -> Path:
     Returns:
         The path written.
     """
-    path = Path(path)
-    tmp = _temporary(path)
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
-    return path
+    with _replaced(path, "wb") as f:
+        f.write(data)
+    return Path(path)
 
 
 def copy(src: str | Path, dst: str | Path) -> Path:
@@ -217,15 +227,5 @@ def streamed_text(path: str | Path) -> Iterator[io.TextIOBase]:
     writes (appends) to the file yielded; a run that stops early (an error,
     Ctrl-C) leaves no file at ``path`` and no temporary file.
     """
-    path = Path(path)
-    tmp = _temporary(path)
-    try:
-        with open(tmp, "w", encoding="utf-8", newline="") as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
+    with _replaced(path, "w", encoding="utf-8", newline="") as f:
+        yield f
