@@ -6,6 +6,7 @@ right-hand rule, Rodrigues' formula), never read off the parser. Lengths in
 mm, angles in degrees or radians as named.
 """
 
+import io
 import math
 import tracemalloc
 from pathlib import Path
@@ -658,3 +659,75 @@ def test_block_is_frozen():
     assert isinstance(block, Block)
     with pytest.raises(AttributeError):
         block.line = 2
+
+
+# --- hostile inputs: every line answered by blocks or by one `line N:` refusal --------------------
+
+
+@pytest.mark.parametrize(
+    "text, word, reason",
+    [
+        ("G0 X1e308", "X1e308", "exponent notation"),  # no controller reads exponents: not a huge X
+        ("G0 x1E3", "x1E3", "exponent notation"),
+        ("G0 X1000001", "X1000001", "beyond 1000000"),
+        ("G0 X" + "9" * 400, "X999", "beyond 1000000"),  # float('9' * 400) is inf: refused, never infinite
+        ("G1 F100 X0\nG2 X0 I5 P1000000000", "P1000000000", "beyond 1000000"),
+        ("N" + "1" * 5000 + " G0 X1", "N111", "more than 12 digits"),
+    ],
+)
+def test_numbers_no_part_program_holds_are_refused_naming_the_word(text, word, reason):
+    caught = refusal(text)
+    assert caught.word.startswith(word) and reason in caught.reason
+    assert len(str(caught)) < 200  # one readable line, even for a 5000-digit word
+
+
+def test_an_o_program_number_alone_at_the_top_is_refused_saying_o_words_are_not_supported():
+    caught = refusal("O1234\nG0 X1")
+    assert caught.line == 1 and caught.word == "O1234"
+    assert "O program numbers" in caught.reason and "not supported" in caught.reason
+
+
+@pytest.mark.parametrize(
+    "text, count",
+    [
+        ("", 0),
+        ("(only a comment)\n; and another\n%\n", 0),
+        ("M30\n", 0),
+        ("\ufeffG0 X1 Y2\n", 1),  # a UTF-8 byte-order mark before the first word
+        ("G0\tX1\tY2\n", 1),
+        ("G0 X1\r\nG0 Y2\r\n", 2),
+        ("g21 g90\ng0 x1 y2 z3\ng1 x2 f100\nm30\n", 2),
+    ],
+)
+def test_empty_commented_bom_tab_crlf_and_lower_case_programs_parse(text, count):
+    got = list(parse(io.BytesIO(text.encode("utf-8"))))
+    assert len(got) == count
+    if count:
+        assert got[0].end[:2] == (1.0, 2.0) or got[0].end[0] == 1.0
+
+
+_SOUP_WORDS = st.sampled_from(list("GMXYZACIJKRFPNSTHOEQ#[(;% .-+\t")) | st.sampled_from(
+    ["G0", "G1", "G2", "G3", "G4", "G17", "G18", "G19", "G20", "G21", "G28", "G53", "G90", "G91", "M30", "G91.1"]
+)
+_SOUP_NUMBERS = st.floats(-1e7, 1e7, allow_nan=False).map(lambda x: f"{x:.4f}") | st.sampled_from(
+    ["0", "1.", ".5", "-0.", "1.2.3", "1e3", "", "5"]
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.lists(st.tuples(_SOUP_WORDS, _SOUP_NUMBERS), max_size=6), max_size=6))
+def test_a_soup_of_words_parses_to_finite_blocks_or_is_refused_on_its_line(soup):
+    """Random words, numbers and symbols: blocks of finite numbers, or a GCodeError naming a line of the file."""
+    lines = ["".join(w + n for w, n in line) for line in soup]
+    try:
+        got = list(parse(lines, start=(1.0, 2.0, 3.0)))
+    except GCodeError as refused:
+        assert 1 <= refused.line <= len(lines) and str(refused).startswith(f"line {refused.line}: ")
+        assert "\n" not in str(refused)
+        return
+    for b in got:
+        assert 1 <= b.line <= len(lines)
+        unresolved = b.motion == "G28" or b.machine_coordinates  # NaN ends: the machine's to resolve
+        finite = [*b.start, *b.start_ac, *b.end_ac] + ([] if unresolved else list(b.end))
+        assert all(math.isfinite(v) for v in finite)
+        assert unresolved or math.isfinite(b.length_mm())

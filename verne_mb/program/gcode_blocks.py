@@ -48,7 +48,8 @@ class GCodeError(InputError):
         self.line = line
         self.word = word
         self.reason = reason
-        said = f"{word} {reason}" if word else reason
+        shown = word if len(word) <= 40 else f"{word[:24]}...{word[-8:]}"  # one readable line
+        said = f"{shown} {reason}" if word else reason
         super().__init__(f"line {line}: {said}", parameter=None, value=word or None)
 
 
