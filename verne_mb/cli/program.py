@@ -78,7 +78,7 @@ def _blocks(program, path: str):
 def run(args) -> int:
     """Run ``verne-mb program``; returns the exit status."""
     program = _program(args)
-    total = sum(1 for _ in _blocks(program, args.file))  # the whole file parsed: exit 2 before any output
+    total = sum(1 for _ in program.sized(_blocks(program, args.file)))  # all parsed: exit 2 before any output
     with contextlib.ExitStack() as stack:
         summary = _check(program, args, total, stack)
     if not getattr(args, "json", False):

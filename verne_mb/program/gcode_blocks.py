@@ -189,13 +189,20 @@ class Block:
             return (
                 np.array([0.0, 0.5, 1.0]) if (self.motion == "G28" and self.via is not None) else np.array([0.0, 1.0])
             )
+        return np.linspace(0.0, 1.0, self.chord_count(chord_mm) + 1)
+
+    def chord_count(self, chord_mm: float) -> int:
+        """The number of polyline segments :meth:`chord_params` gives (1 off an arc, 0 for G4)."""
+        if self.motion == "G4":
+            return 0
+        if self.arc is None:
+            return 2 if (self.motion == "G28" and self.via is not None) else 1
         if not chord_mm > 0:
             raise InputError("must be a positive length (mm)", parameter="chord_mm", value=chord_mm)
         r = max(self.arc.radius_mm, self.arc.end_radius_mm)
         step = 2.0 * math.acos(max(-1.0, 1.0 - chord_mm / r)) if r > 0 else math.pi
         step = min(step, 0.5 * math.pi)
-        n = max(1, math.ceil(abs(self.arc.sweep_rad) / step - 1e-12))
-        return np.linspace(0.0, 1.0, n + 1)
+        return max(1, math.ceil(abs(self.arc.sweep_rad) / step - 1e-12))
 
 
 def _lerp(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:

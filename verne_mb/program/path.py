@@ -92,6 +92,27 @@ def points_of(block, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return P, AC
 
 
+def point_bound(block, frame: Frame, step_mm: float, chord_mm: float) -> float:
+    """An upper bound of the number of points :func:`interpolate` gives ``block``, no array built.
+
+    The machine-frame path is at most the program-frame length plus the table's turn (radians,
+    |dA| + |dC| per leg) times the largest distance of the path from the pivot, which is at most
+    that of the program origin plus the block's start plus its length.
+    """
+    length = float(block.length_mm())
+    legs = (
+        [block.start_ac, block.end_ac]
+        if getattr(block, "via_ac", None) is None
+        else [block.start_ac, block.via_ac, block.end_ac]
+    )
+    ac = np.asarray(legs, dtype=float)
+    turn = math.radians(float(np.abs(np.diff(ac, axis=0)).sum()))
+    origin = frame.machine(np.zeros((1, 3)), np.zeros((1, 2)))[0] - frame.pivot_mm
+    reach = float(np.linalg.norm(origin) + np.linalg.norm(np.asarray(block.start, dtype=float)) + length)
+    machine = length + turn * reach
+    return machine / step_mm + 2.0 + block.chord_count(chord_mm)
+
+
 def _turns(block) -> bool:
     """The table turns during the block."""
     return bool(np.any(np.asarray(block.start_ac, dtype=float) != np.asarray(block.end_ac, dtype=float)))

@@ -28,11 +28,13 @@ import numpy as np
 
 from verne_mb.program import frames
 from verne_mb.program.check import PointResults, ProgramChecker, finite_or_none, first_failure
-from verne_mb.program.path import BlockPath, Frame, dwell_path, interpolate
+from verne_mb.program.path import BlockPath, Frame, dwell_path, interpolate, point_bound
 from verne_mb.workers import pool as worker_pool
 
 #: Points gathered before a batch is checked.
 CHUNK_POINTS = 4000
+#: Most points of one block (its path is held whole): a longer one is refused before any block is checked.
+MAX_BLOCK_POINTS = 200_000
 
 
 @dataclass
@@ -189,15 +191,41 @@ class Program:
             start_ac=tuple(float(v) for v in ac),
         )
 
+    def _resolved(self, block):
+        """``block`` with a G53 block's machine coordinates and G28's home resolved to program-frame ends."""
+        if getattr(block, "machine_coordinates", False):  # its words are machine coordinates
+            return dataclasses.replace(block, end=self.resolve("G53", block), machine_coordinates=False)
+        if np.isnan(np.asarray(block.end, dtype=float)).any():  # G28's home, not resolved by the parser
+            return dataclasses.replace(block, end=self.resolve("G28", block))
+        return block
+
+    def sized(self, blocks: Iterable) -> Iterator:
+        """The ``blocks``, each refused (``line N: ...``) when it would take more than ``MAX_BLOCK_POINTS`` points.
+
+        So a block too long for the step fails with the parse, before any block is checked.
+
+        Raises:
+            GCodeError: a block of more than ``MAX_BLOCK_POINTS`` points.
+        """
+        from verne_mb.program.gcode import GCodeError
+
+        for block in blocks:
+            if block.motion != "G4":
+                bound = point_bound(self._resolved(block), self.frame, self.step_mm, self.chord_mm)
+                if not bound <= MAX_BLOCK_POINTS:
+                    raise GCodeError(
+                        block.line,
+                        "",
+                        f"the block would take up to {bound:.3g} points at a step of {self.step_mm:g} mm "
+                        f"(at most {MAX_BLOCK_POINTS}: split the block or take a longer step)",
+                    )
+            yield block
+
     def path_of(self, block) -> BlockPath:
         """The interpolated points of ``block`` (a G53 block's unresolved axes resolved first)."""
         if block.motion == "G4":
             return dwell_path(block, self.frame)
-        if getattr(block, "machine_coordinates", False):  # its words are machine coordinates
-            block = dataclasses.replace(block, end=self.resolve("G53", block), machine_coordinates=False)
-        elif np.isnan(np.asarray(block.end, dtype=float)).any():  # G28's home, not resolved by the parser
-            block = dataclasses.replace(block, end=self.resolve("G28", block))
-        return interpolate(block, self.frame, self.step_mm, self.chord_mm)
+        return interpolate(self._resolved(block), self.frame, self.step_mm, self.chord_mm)
 
     def records(self, blocks: Iterable, chunk_points: int = CHUNK_POINTS, workers: int = 1) -> Iterator[BlockRecord]:
         """The record of every block, in order, checked in chunks of about ``chunk_points`` points.
