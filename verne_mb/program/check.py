@@ -47,6 +47,8 @@ from verne_mb.verdict.checker import Checker
 ORDER_BEFORE = ("table_range", "unreachable")
 #: The program's constraints named after the verdict's.
 ORDER_AFTER = ("table_speed", "slider_speed")
+#: Most points judged in one call of the verdict (its memory grows with the batch: about 16 kB a point).
+BATCH_POINTS = 4000
 #: The motions that move at the rapid feed, slowed to every speed limit.
 RAPID = ("G0", "G28")
 #: What each program constraint means (docs, page).
@@ -168,24 +170,33 @@ class ProgramChecker:
         return self.checker.check_batch(rho_mm, self.tool_mm, self.collisions, q0=q0, table_deg=ac_deg)
 
     def check(self, paths: list[BlockPath]) -> list[PointResults]:
-        """The results of many blocks' points, computed in one batch."""
+        """The results of many blocks' points, computed in batches of at most :data:`BATCH_POINTS`."""
         U = np.concatenate([p.machine_mm for p in paths])
-        n_pt = len(U)
-        rho, ok, P, R = self.strokes(np.concatenate([U] + [p.machine_next_mm for p in paths]))
-        rho_pt, ok_pt = rho[:n_pt], ok[:n_pt]
+        U_next = np.concatenate([p.machine_next_mm for p in paths])
+        ac = np.concatenate([p.ac_deg for p in paths])
+        pieces = [
+            self._points(U[k : k + BATCH_POINTS], U_next[k : k + BATCH_POINTS], ac[k : k + BATCH_POINTS])
+            for k in range(0, len(U), BATCH_POINTS)
+        ]
+        names = pieces[0][3]
+        rho, rho_next, bad, tip = (np.concatenate([piece[i] for piece in pieces]) for i in (0, 1, 2, 4))
+        err = np.linalg.norm(tip - U, axis=1) if not self.same_model else np.where(np.isfinite(tip[:, 0]), 0.0, np.nan)
+        out, at = [], 0
+        for p in paths:
+            sl = slice(at, at + len(p))
+            out.append(self._block(p, rho[sl], rho_next[sl], bad[sl], names, tip[sl], err[sl]))
+            at += len(p)
+        return out
+
+    def _points(self, U, U_next, ac):
+        """One batch of points (machine frame, mm) and their neighbours: strokes of both, failures, names, tips."""
+        n = len(U)
+        rho, ok, P, R = self.strokes(np.concatenate([U, U_next]))
         q0 = None
         if self.same_model:  # the controller's pose is the machine's: its configuration, exact
-            q0 = self.machine.aim_rods(rho_pt * 1e-3, P[:n_pt] * 1e-3, R[:n_pt])
-        ac = np.concatenate([p.ac_deg for p in paths])
-        bad, names, tip = self._judged(rho_pt, ok_pt, ac, q0)
-        err = np.linalg.norm(tip - U, axis=1) if not self.same_model else np.where(np.isfinite(tip[:, 0]), 0.0, np.nan)
-        out, at, at2 = [], 0, n_pt
-        for p in paths:
-            n = len(p)
-            sl = slice(at, at + n)
-            out.append(self._block(p, rho_pt[sl], rho[at2 : at2 + n], bad[sl], names, tip[sl], err[sl]))
-            at, at2 = at + n, at2 + n
-        return out
+            q0 = self.machine.aim_rods(rho[:n] * 1e-3, P[:n] * 1e-3, R[:n])
+        bad, names, tip = self._judged(rho[:n], ok[:n], ac, q0)
+        return rho[:n], rho[n:], bad, names, tip
 
     def _judged(self, rho, ok, ac, q0=None) -> tuple[np.ndarray, tuple[str, ...], np.ndarray]:
         """(N, K) failures of every constraint but the speeds, their names, and the actual tool tips (N, 3)."""
@@ -197,7 +208,9 @@ class ProgramChecker:
         tip = np.full((N, 3), np.nan)
         idx = np.flatnonzero(ok)
         bv = self.verdict(rho[idx], ac[idx], None if q0 is None else q0[idx]) if len(idx) else None
-        vnames = bv.names if bv is not None else self._names()
+        vnames = tuple(bv.names if bv is not None else self._names())
+        if bv is None and self.stock is not None and "collision" not in vnames:
+            vnames += ("collision",)  # the column the stock adds, as on a batch with solved points
         verdict_bad = np.zeros((N, len(vnames)), dtype=bool)
         if bv is not None:
             verdict_bad[idx] = bv.violated
