@@ -156,8 +156,10 @@ def _text(summary, args, program) -> list[str]:
             f"({', '.join(num(v, '.3f') for v in X)}) mm, machine ({', '.join(num(v, '.3f') for v in x)}) mm",
         ]
         rest = s.failing_blocks - 1
-        counts = ", ".join(f"{k} {v}" for k, v in sorted(s.counts.items()))
-        lines.append(f"            {rest} more failing block{'s' if rest != 1 else ''} (by constraint: {counts})")
+        others = dict(s.counts, **{f["constraint"]: s.counts[f["constraint"]] - 1})
+        counts = ", ".join(f"{k} {v}" for k, v in sorted(others.items()) if v)
+        more = f"{rest} more failing block{'s' if rest != 1 else ''}"
+        lines.append(f"            {more} (by constraint: {counts})" if rest else f"            {more}")
     lim = program.checker.limits
     lines += [
         f"sliders     max speed {num(s.max_slider_speed_mm_s, '.1f')} mm/s (limit {num(lim.slider_speed_max, 'g')})",
