@@ -97,6 +97,27 @@ def _workers(blocks: int) -> int:
     return max(1, len(os.sched_getaffinity(0))) if blocks >= PARALLEL_BLOCKS else 1
 
 
+@contextlib.contextmanager
+def _exclusive(directory: Path):
+    """Hold ``directory`` for this run (an advisory lock on it): a second run on it at once is refused."""
+    import fcntl
+    import os
+
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise InputError(
+                f"{directory} is being written by another run (wait for it, or choose another directory)",
+                parameter="out_dir",
+                value=str(directory),
+            ) from None
+        yield
+    finally:
+        os.close(fd)
+
+
 def _check(program, args, total: int, stack: contextlib.ExitStack):
     """Check every block, writing each out as it comes; the summary."""
     from verne_mb import files
@@ -107,6 +128,7 @@ def _check(program, args, total: int, stack: contextlib.ExitStack):
     streams, csv, recorder = [sys.stdout if getattr(args, "json", False) else None], None, None
     if args.out is not None:
         out = files.prepare_directory(args.out)
+        stack.enter_context(_exclusive(out))
         streams.append(stack.enter_context(files.streamed_text(out / "program.json")))
         csv = stack.enter_context(files.streamed_text(out / "path.csv"))
         csv.write(output.csv_header())
