@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from verne_mb import cli
 from verne_mb.kinematics import closure, inverse
@@ -518,3 +520,173 @@ def test_a_million_lines_are_streamed_in_bounded_memory(tmp_path):
     small = _peak_rss_kb(tmp_path, "small", head + moves)
     big = _peak_rss_kb(tmp_path, "big", head + [m + "(nothing moves here)\n" * 999 for m in moves])
     assert big - small <= 20_000, (small, big)
+
+
+# --- hostile inputs to the command --------------------------------------------------------------------------------
+
+
+def test_a_block_too_long_for_the_step_is_refused_with_its_line_before_any_output(capsys, tmp_path):
+    """At a 2 um step a 500 mm line would take 250,000 points, more than a block may hold (200,000): exit 2 with
+    its `line N:`, before any block is checked or printed; the 315 mm rapid from home (157,500) is not refused."""
+    f = tmp_path / "p.nc"
+    f.write_text("G90 G0 X-20 Y0 Z20\nG0 X0\nG1 X500 F600\nG0 X0\n")
+    code, out, err = run_cli(capsys, "program", str(f), "--step", "0.002", "--json")
+    assert code == 2 and out == "" and err.count("\n") == 1
+    assert "line 3: " in err and "points" in err
+
+
+def test_the_point_bound_holds_for_lines_turns_arcs_and_g28(program):
+    """No block takes more points than ``point_bound`` says: the bound the command refuses long blocks by."""
+    from verne_mb.program.path import point_bound
+
+    text = "G90 G0 X0 Y0 Z20\nG1 X40 Y10 F500\nG1 A30 C45 F900\nX-20 A-10 C200\nG2 X-20 Y10 I0 J5 P3\nG28 X10 Y10 Z30\n"
+    for block in program.blocks(text.splitlines()):
+        got = len(program.path_of(block))
+        assert got <= point_bound(program._resolved(block), program.frame, program.step_mm, program.chord_mm), block
+
+
+def test_a_batch_cut_in_pieces_judges_every_point_as_in_one_piece(nominal, monkeypatch):
+    """The verdict judged 7 points at a time gives the same records as in one batch: the points are independent."""
+    from verne_mb.program import check as check_module
+
+    setup = frames.Setup(
+        origin_mm=np.array([0.0, 0.0, nominal.z_table]), stock_min_mm=np.array([-5.0, -5.0, -10.0]),
+        stock_max_mm=np.array([5.0, 5.0, 0.0]),
+    )  # fmt: skip
+    text = "G90 G0 X-20 Y0 Z10\nG1 Z-1 F600\nX20\nG0 Z20\nG1 A20 F900\nG3 X0 Y-20 R20\n"
+
+    def records(batch):
+        monkeypatch.setattr(check_module, "BATCH_POINTS", batch)
+        prog = Program(ProgramChecker(nominal, None, TOOL, "coal"), setup, 2.0, 0.01)
+        return [r.as_dict() for r in prog.records(prog.blocks(text.splitlines()))]
+
+    whole = records(100_000)
+    assert any(b["status"] != "ok" for b in whole)  # the stock is hit: a failure to find in pieces too
+    assert records(7) == whole
+
+
+def test_the_text_counts_the_failing_blocks_after_the_first_by_constraint(capsys, tmp_path):
+    f = tmp_path / "p.nc"
+    f.write_text("G90 G0 X0 Y0 Z5\nG1 Z-5 F600\n")
+    code, out, _ = run_cli(capsys, "program", str(f), "--tool", "50")
+    assert code == 1 and "0 more failing blocks\n" in out and "by constraint" not in out
+    f.write_text("G90 G0 X0 Y0 Z5\nG1 Z-5 F600\nG1 Z5\nG1 Z-5\n")
+    code, out, _ = run_cli(capsys, "program", str(f), "--tool", "50")
+    first = json.loads(run_cli(capsys, "program", str(f), "--tool", "50", "--json")[1])
+    statuses = [b["status"] for b in first["blocks"] if b["status"] != "ok"]
+    rest = {k: statuses[1:].count(k) for k in sorted(set(statuses[1:]))}
+    counted = ", ".join(f"{k} {v}" for k, v in rest.items())
+    assert f"{len(statuses) - 1} more failing blocks (by constraint: {counted})" in out
+
+
+def test_a_second_run_on_an_out_directory_in_use_is_refused(capsys, files):
+    """While a run holds --out, another on the same directory answers exit 2 naming --out, writing nothing."""
+    import fcntl
+
+    tmp, good, _ = files
+    out_dir = tmp / "busy"
+    out_dir.mkdir()
+    fd = os.open(out_dir, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # as the first run holds it
+        code, out, err = run_cli(capsys, "program", str(good), "--tool", "50", "--json", "--out", str(out_dir))
+    finally:
+        os.close(fd)
+    assert code == 2 and out == "" and "--out" in err and "another run" in err and err.count("\n") == 1
+    assert list(out_dir.iterdir()) == []
+
+
+def _no_nonfinite(text: str) -> dict:
+    def refuse(name):
+        raise AssertionError(f"{name} in the JSON")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+@pytest.mark.parametrize(
+    "text, status",
+    [
+        ("", 0),
+        ("(only comments)\n;\n%\n", 0),
+        ("M30\n", 0),
+        ("\ufeffG0 X0 Y0 Z20\r\nG0\tX1\r\n", 0),
+        ("G90 G0 X5000 Y5000 Z-5000\n", 1),  # a rapid far out of any workspace: the point where it leaves
+        ("G0 A-31\n", 1),  # A beyond a_range
+    ],
+)
+def test_empty_comment_only_single_m30_and_far_programs_give_a_result_with_finite_json(capsys, tmp_path, text, status):
+    f = tmp_path / "p.nc"
+    f.write_bytes(text.encode("utf-8"))
+    code, out, err = run_cli(capsys, "program", str(f), "--json", "--step", "20")
+    assert code == status, err
+    data = _no_nonfinite(out)
+    assert data["summary"]["blocks"] == len(data["blocks"])
+    if status == 1:
+        assert set(data["first_failure"]) == {"line", "n", "constraint", "program_mm", "point_mm", "s_mm"}
+
+
+def test_a_far_rapid_fails_where_it_leaves_and_a_beyond_range_fails_as_table_range(capsys, tmp_path):
+    f = tmp_path / "p.nc"
+    f.write_text("G0 A-31\n")
+    data = json.loads(run_cli(capsys, "program", str(f), "--json")[1])
+    assert data["first_failure"]["constraint"] == "table_range"
+    assert data["blocks"][0]["table_deg"] == [-31.0, 0.0]
+
+
+@pytest.mark.parametrize(
+    "argv, named",
+    [
+        (["--step", "-1"], "--step"),
+        (["--step", "nan"], "--step"),
+        (["--chord", "0"], "--chord"),
+        (["--tool", "-1"], "--tool"),
+        (["--tool", "1e9"], "--tool"),
+        (["--collisions", "both"], "--collisions"),
+        (["--setup", "/nonexistent/setup.toml"], "--setup"),
+        (["--controller", "/nonexistent/m.toml"], "--controller"),
+    ],
+)
+def test_a_wrong_option_is_one_line_naming_it(capsys, files, argv, named):
+    _, good, _ = files
+    code, out, err = run_cli(capsys, "program", str(good), *argv)
+    assert code == 2 and out == "" and named in err and err.strip().count("\n") == 0
+
+
+def test_a_directory_or_a_missing_file_as_the_program_is_one_line(capsys, tmp_path):
+    for path in (tmp_path, tmp_path / "missing.nc"):
+        code, out, err = run_cli(capsys, "program", str(path))
+        assert code == 2 and out == "" and "FILE" in err and err.strip().count("\n") == 0
+
+
+def test_setup_files_bad_toml_unknown_keys_or_words_are_one_line_naming_the_key(capsys, files):
+    tmp, good, _ = files
+    for body, named in [
+        ("[workpiece\n", "TOML"),
+        ("[workpiece]\norigin = [0, 0, 1500]\ncolour = 1\n", "workpiece.colour"),
+        ("[workpiece]\norigin = ['a', 0, 1500]\n", "workpiece.origin"),
+        ("[fixture]\n", "fixture"),
+    ]:
+        s = tmp / "s.toml"
+        s.write_text(body)
+        code, out, err = run_cli(capsys, "program", str(good), "--setup", str(s))
+        assert code == 2 and out == "" and named in err and "--setup" in err and err.strip().count("\n") == 0
+
+
+_FUZZ_WORDS = st.sampled_from(["G0", "G1", "G2", "G3", "G4", "G91", "G90", "G28", "M30", "F", "X", "Y", "Z", "A"])
+_FUZZ_LINE = st.lists(
+    st.tuples(_FUZZ_WORDS, st.sampled_from(["", "0", "5", "-5", "20", "600", "1.2.3", ".5"])), max_size=4
+).map(lambda ws: " ".join(w + n if len(w) == 1 else w for w, n in ws))
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=list(HealthCheck))
+@given(st.lists(_FUZZ_LINE, max_size=5))
+def test_the_command_answers_any_word_soup_with_0_1_or_2_and_no_traceback(capsys, tmp_path_factory, lines):
+    """Random short programs through the whole command: a result (0 or 1, finite JSON) or one line (2)."""
+    f = tmp_path_factory.mktemp("soup") / "p.nc"
+    f.write_text("G90 G0 X0 Y0 Z20\n" + "\n".join(lines) + "\n")
+    code, out, err = run_cli(capsys, "program", str(f), "--json", "--step", "10", "--tool", "50")
+    assert code in (0, 1, 2)
+    if code == 2:
+        assert out == "" and err.strip().count("\n") == 0 and err.startswith("verne-mb")
+    else:
+        assert _no_nonfinite(out)["status"] == ("ok" if code == 0 else "fails")
