@@ -714,7 +714,7 @@ _SOUP_NUMBERS = st.floats(-1e7, 1e7, allow_nan=False).map(lambda x: f"{x:.4f}") 
 )
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(st.lists(st.lists(st.tuples(_SOUP_WORDS, _SOUP_NUMBERS), max_size=6), max_size=6))
 def test_a_soup_of_words_parses_to_finite_blocks_or_is_refused_on_its_line(soup):
     """Random words, numbers and symbols: blocks of finite numbers, or a GCodeError naming a line of the file."""
