@@ -537,12 +537,14 @@ def test_a_block_too_long_for_the_step_is_refused_with_its_line_before_any_outpu
 
 def test_the_point_bound_holds_for_lines_turns_arcs_and_g28(program):
     """No block takes more points than ``point_bound`` says: the bound the command refuses long blocks by."""
-    from verne_mb.program.path import point_bound
+    from verne_mb.program.path import origin_reach_mm, point_bound
 
     text = "G90 G0 X0 Y0 Z20\nG1 X40 Y10 F500\nG1 A30 C45 F900\nX-20 A-10 C200\nG2 X-20 Y10 I0 J5 P3\nG28 X10 Y10 Z30\n"
     for block in program.blocks(text.splitlines()):
         got = len(program.path_of(block))
-        assert got <= point_bound(program._resolved(block), program.frame, program.step_mm, program.chord_mm), block
+        assert got <= point_bound(
+            program._resolved(block), origin_reach_mm(program.frame), program.step_mm, program.chord_mm
+        ), block
 
 
 def test_a_batch_cut_in_pieces_judges_every_point_as_in_one_piece(nominal, monkeypatch):

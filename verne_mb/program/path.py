@@ -92,24 +92,26 @@ def points_of(block, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return P, AC
 
 
-def point_bound(block, frame: Frame, step_mm: float, chord_mm: float) -> float:
+def origin_reach_mm(frame: Frame) -> float:
+    """The distance of the program frame's origin (table at A = C = 0) from the table's pivot, mm."""
+    return float(np.linalg.norm(frame.machine(np.zeros((1, 3)), np.zeros((1, 2)))[0] - frame.pivot_mm))
+
+
+def point_bound(block, reach_mm: float, step_mm: float, chord_mm: float) -> float:
     """An upper bound of the number of points :func:`interpolate` gives ``block``, no array built.
 
     The machine-frame path is at most the program-frame length plus the table's turn (radians,
     |dA| + |dC| per leg) times the largest distance of the path from the pivot, which is at most
-    that of the program origin plus the block's start plus its length.
+    ``reach_mm`` (:func:`origin_reach_mm`) plus the block's start's distance from the program
+    origin plus its length.
     """
-    length = float(block.length_mm())
-    legs = (
-        [block.start_ac, block.end_ac]
-        if getattr(block, "via_ac", None) is None
-        else [block.start_ac, block.via_ac, block.end_ac]
-    )
-    ac = np.asarray(legs, dtype=float)
-    turn = math.radians(float(np.abs(np.diff(ac, axis=0)).sum()))
-    origin = frame.machine(np.zeros((1, 3)), np.zeros((1, 2)))[0] - frame.pivot_mm
-    reach = float(np.linalg.norm(origin) + np.linalg.norm(np.asarray(block.start, dtype=float)) + length)
-    machine = length + turn * reach
+    straight = getattr(block, "arc", None) is None and getattr(block, "via", None) is None
+    length = math.dist(block.start, block.end) if straight else float(block.length_mm())  # the former: faster
+    legs = [block.start_ac, block.end_ac] if getattr(block, "via_ac", None) is None else [
+        block.start_ac, block.via_ac, block.end_ac
+    ]  # fmt: skip
+    turn = math.radians(sum(abs(b[0] - a[0]) + abs(b[1] - a[1]) for a, b in zip(legs, legs[1:])))
+    machine = length + (turn * (reach_mm + math.hypot(*block.start) + length) if turn else 0.0)
     return machine / step_mm + 2.0 + block.chord_count(chord_mm)
 
 

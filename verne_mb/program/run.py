@@ -28,7 +28,7 @@ import numpy as np
 
 from verne_mb.program import frames
 from verne_mb.program.check import PointResults, ProgramChecker, finite_or_none, first_failure
-from verne_mb.program.path import BlockPath, Frame, dwell_path, interpolate, point_bound
+from verne_mb.program.path import BlockPath, Frame, dwell_path, interpolate, origin_reach_mm, point_bound
 from verne_mb.workers import pool as worker_pool
 
 #: Points gathered before a batch is checked.
@@ -195,7 +195,7 @@ class Program:
         """``block`` with a G53 block's machine coordinates and G28's home resolved to program-frame ends."""
         if getattr(block, "machine_coordinates", False):  # its words are machine coordinates
             return dataclasses.replace(block, end=self.resolve("G53", block), machine_coordinates=False)
-        if np.isnan(np.asarray(block.end, dtype=float)).any():  # G28's home, not resolved by the parser
+        if any(map(math.isnan, block.end)):  # G28's home, not resolved by the parser
             return dataclasses.replace(block, end=self.resolve("G28", block))
         return block
 
@@ -209,9 +209,10 @@ class Program:
         """
         from verne_mb.program.gcode import GCodeError
 
+        reach = origin_reach_mm(self.frame)
         for block in blocks:
             if block.motion != "G4":
-                bound = point_bound(self._resolved(block), self.frame, self.step_mm, self.chord_mm)
+                bound = point_bound(self._resolved(block), reach, self.step_mm, self.chord_mm)
                 if not bound <= MAX_BLOCK_POINTS:
                     raise GCodeError(
                         block.line,
