@@ -731,3 +731,11 @@ def test_a_soup_of_words_parses_to_finite_blocks_or_is_refused_on_its_line(soup)
         finite = [*b.start, *b.start_ac, *b.end_ac] + ([] if unresolved else list(b.end))
         assert all(math.isfinite(v) for v in finite)
         assert unresolved or math.isfinite(b.length_mm())
+
+
+@pytest.mark.parametrize(
+    "text, reader", [("G1 X1 I5 F100", "G2/G3"), ("G0 X1 R5", "G2/G3"), ("G0 H1", "G43"), ("G0 X1 Q1", "G64")]
+)
+def test_a_word_nothing_on_its_line_reads_is_refused_saying_what_reads_it(text, reader):
+    caught = refusal(text)
+    assert "no meaning on this line" in caught.reason and reader in caught.reason

@@ -98,6 +98,14 @@ _M_GROUPS = {
     **dict.fromkeys(("M8", "M9"), "coolant"),
 }
 _OTHER_LETTERS = frozenset("FSTXYZACIJKRPQH")
+#: What reads each letter that can be left unread, for the refusal of one that nothing on its line reads.
+_READ_BY = {
+    **dict.fromkeys("IJK", " (I, J, K are an arc's centre: G2/G3 in the plane's axes)"),
+    "R": " (R is an arc's radius: G2/G3)",
+    "P": " (P is read by G4, G64 and G2/G3)",
+    "Q": " (Q is read by G64)",
+    "H": " (H is read by G43)",
+}
 _AXES = "XYZAC"
 
 
@@ -278,7 +286,7 @@ def _execute(state: _State, number: int, text: str, words: list[Word], resolve) 
     block = _move(state, line, number, text, resolve)
     left = line.unread()
     if left is not None:
-        raise WordError(left.text, "has no meaning on this line")
+        raise WordError(left.text, f"has no meaning on this line{_READ_BY.get(left.letter, '')}")
     if line.m.get("stopping", ("",))[0] in ("M2", "M30"):
         state.ended = True
     return block
