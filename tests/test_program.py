@@ -692,3 +692,11 @@ def test_the_command_answers_any_word_soup_with_0_1_or_2_and_no_traceback(capsys
         assert out == "" and err.strip().count("\n") == 0 and err.startswith("verne-mb")
     else:
         assert _no_nonfinite(out)["status"] == ("ok" if code == 0 else "fails")
+
+
+def test_the_text_gives_long_machining_times_in_hours_and_minutes():
+    from verne_mb.program.run import duration_text
+
+    assert duration_text(13.74) == "13.7 s"
+    assert duration_text(61.4) == "1 min 01 s"
+    assert duration_text(3600 + 2 * 60 + 3) == "1 h 02 min 03 s"

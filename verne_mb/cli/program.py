@@ -161,9 +161,11 @@ def _meaning(name: str) -> str:
 
 def _text(summary, args, program) -> list[str]:
     """The text answer: the verdict, the first failing block, the others counted, the totals."""
+    from verne_mb.program.run import duration_text
+
     s = summary
     lines = [
-        f"program     {args.file}: {s.blocks} blocks, {s.points} points (step {num(args.step, 'g')} mm, "
+        f"program     {args.file}: {s.blocks} block{'s' if s.blocks != 1 else ''}, {s.points} points (step {num(args.step, 'g')} mm, "
         f"tool {num(args.tool, 'g')} mm, {args.collisions} interference model)",
         f"status      {s.status}",
     ]
@@ -186,7 +188,7 @@ def _text(summary, args, program) -> list[str]:
     lines += [
         f"sliders     max speed {num(s.max_slider_speed_mm_s, '.1f')} mm/s (limit {num(lim.slider_speed_max, 'g')})",
         f"accuracy    max |tool tip - programmed| {num(s.max_position_error_mm, '.4g')} mm",
-        f"time        {s.machining_time_s:.1f} s",
+        f"time        {duration_text(s.machining_time_s)}",
     ]
     if args.out is not None:
         lines.append(f"written to  {args.out}/program.json, path.csv, index.html")
