@@ -165,7 +165,8 @@ def _text(summary, args, program) -> list[str]:
 
     s = summary
     lines = [
-        f"program     {args.file}: {s.blocks} block{'s' if s.blocks != 1 else ''}, {s.points} points (step {num(args.step, 'g')} mm, "
+        f"program     {args.file}: {s.blocks} block{'s' if s.blocks != 1 else ''}, {s.points} points "
+        f"(step {num(args.step, 'g')} mm, "
         f"tool {num(args.tool, 'g')} mm, {args.collisions} interference model)",
         f"status      {s.status}",
     ]
