@@ -47,8 +47,9 @@ from verne_mb.verdict.checker import Checker
 ORDER_BEFORE = ("table_range", "unreachable")
 #: The program's constraints named after the verdict's.
 ORDER_AFTER = ("table_speed", "slider_speed")
-#: Most points judged in one call of the verdict (its memory grows with the batch: about 16 kB a point).
-BATCH_POINTS = 4000
+#: Most points judged in one call of the verdict (its memory grows with the batch: about 16 kB a point); twice
+#: the run's chunk, so that only a long block is cut.
+BATCH_POINTS = 8000
 #: The motions that move at the rapid feed, slowed to every speed limit.
 RAPID = ("G0", "G28")
 #: What each program constraint means (docs, page).
