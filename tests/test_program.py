@@ -700,3 +700,20 @@ def test_the_text_gives_long_machining_times_in_hours_and_minutes():
     assert duration_text(13.74) == "13.7 s"
     assert duration_text(61.4) == "1 min 01 s"
     assert duration_text(3600 + 2 * 60 + 3) == "1 h 02 min 03 s"
+
+
+def test_a_reader_that_leaves_the_json_stream_ends_the_run_quietly_with_141(tmp_path):
+    """``verne-mb program --json | head -c 13``: the run stops with 128 + SIGPIPE and nothing on stderr (no
+    traceback), and leaves no file in --out (the run did not finish)."""
+    f = tmp_path / "long.nc"
+    f.write_text(
+        "G90 G0 X-50 Y0 Z20\nG1 F2000\n" + "".join(f"X{(-1) ** k * 50} Y{k * 0.01:.2f}\n" for k in range(3000))
+    )
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    cmd = [sys.executable, "-m", "verne_mb", "program", str(f), "--json", "--step", "5", "--out", str(tmp_path / "o")]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=str(REPO))
+    assert proc.stdout.read(13) == b'{"blocks": [{'
+    proc.stdout.close()  # as head does once it has its bytes
+    err = proc.stderr.read()
+    assert proc.wait(timeout=120) == 141 and err == b""
+    assert not (tmp_path / "o" / "program.json").exists() and not list((tmp_path / "o").glob(".*.tmp"))
