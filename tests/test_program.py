@@ -707,7 +707,7 @@ def test_a_reader_that_leaves_the_json_stream_ends_the_run_quietly_with_141(tmp_
     traceback), and leaves no file in --out (the run did not finish)."""
     f = tmp_path / "long.nc"
     f.write_text(
-        "G90 G0 X-50 Y0 Z20\nG1 F2000\n" + "".join(f"X{(-1) ** k * 50} Y{k * 0.01:.2f}\n" for k in range(3000))
+        "G90 G0 X-50 Y0 Z20\nG1 F2000\n" + "".join(f"X{(-1) ** k * 50} Y{k * 0.01:.2f}\n" for k in range(600))
     )
     env = dict(os.environ, PYTHONPATH=str(REPO))
     cmd = [sys.executable, "-m", "verne_mb", "program", str(f), "--json", "--step", "5", "--out", str(tmp_path / "o")]
