@@ -706,9 +706,7 @@ def test_a_reader_that_leaves_the_json_stream_ends_the_run_quietly_with_141(tmp_
     """``verne-mb program --json | head -c 13``: the run stops at its next block with 128 + SIGPIPE and nothing on stderr (no
     traceback), and leaves no file in --out (the run did not finish)."""
     f = tmp_path / "long.nc"
-    f.write_text(
-        "G90 G0 X-50 Y0 Z20\nG1 F2000\n" + "".join(f"X{(-1) ** k * 50} Y{k * 0.01:.2f}\n" for k in range(60))
-    )
+    f.write_text("G90 G0 X-50 Y0 Z20\nG1 F2000\n" + "".join(f"X{(-1) ** k * 50} Y{k * 0.01:.2f}\n" for k in range(60)))
     env = dict(os.environ, PYTHONPATH=str(REPO))
     cmd = [sys.executable, "-m", "verne_mb", "program", str(f), "--json", "--step", "5", "--out", str(tmp_path / "o")]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=str(REPO))
