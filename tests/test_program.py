@@ -703,8 +703,8 @@ def test_the_text_gives_long_machining_times_in_hours_and_minutes():
 
 
 def test_a_reader_that_leaves_the_json_stream_ends_the_run_quietly_with_141(tmp_path):
-    """``verne-mb program --json | head -c 13``: the run stops at its next block with 128 + SIGPIPE and nothing on stderr (no
-    traceback), and leaves no file in --out (the run did not finish)."""
+    """``verne-mb program --json | head -c 13``: the run stops at its next block with 128 + SIGPIPE and nothing
+    on stderr (no traceback), and leaves no file in --out (the run did not finish)."""
     f = tmp_path / "long.nc"
     f.write_text("G90 G0 X-50 Y0 Z20\nG1 F2000\n" + "".join(f"X{(-1) ** k * 50} Y{k * 0.01:.2f}\n" for k in range(60)))
     env = dict(os.environ, PYTHONPATH=str(REPO))
@@ -715,3 +715,12 @@ def test_a_reader_that_leaves_the_json_stream_ends_the_run_quietly_with_141(tmp_
     err = proc.stderr.read()
     assert proc.wait(timeout=120) == 141 and err == b""
     assert not (tmp_path / "o" / "program.json").exists() and not list((tmp_path / "o").glob(".*.tmp"))
+
+
+@pytest.mark.parametrize("chord", ["1e-300", "1e-17"])
+def test_a_chord_tolerance_too_fine_for_any_arc_is_refused_naming_the_arc(capsys, tmp_path, chord):
+    """1 - chord / r rounds to 1 there (acos gave 0 and the count divided by it): the arc's line is refused."""
+    f = tmp_path / "p.nc"
+    f.write_text("G90 G0 X0 Y0 Z20\nG2 X0 Y0 I5 J0 F500\n")
+    code, out, err = run_cli(capsys, "program", str(f), "--chord", chord)
+    assert code == 2 and out == "" and "line 2: " in err and "chord tolerance" in err and err.count("\n") == 1

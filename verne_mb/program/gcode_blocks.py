@@ -200,7 +200,11 @@ class Block:
         if not chord_mm > 0:
             raise InputError("must be a positive length (mm)", parameter="chord_mm", value=chord_mm)
         r = max(self.arc.radius_mm, self.arc.end_radius_mm)
-        step = 2.0 * math.acos(max(-1.0, 1.0 - chord_mm / r)) if r > 0 else math.pi
+        x = chord_mm / r if r > 0 else 2.0
+        half = math.acos(max(-1.0, 1.0 - x))
+        if half == 0.0:  # 1 - x rounds to 1: acos(1 - x) = sqrt(2 x) to first order, never 0 for a positive x
+            half = math.sqrt(2.0 * x)
+        step = 2.0 * half
         step = min(step, 0.5 * math.pi)
         return max(1, math.ceil(abs(self.arc.sweep_rad) / step - 1e-12))
 

@@ -214,13 +214,16 @@ class Program:
             if block.motion != "G4":
                 bound = point_bound(self._resolved(block), reach, self.step_mm, self.chord_mm)
                 if not bound <= MAX_BLOCK_POINTS:
-                    raise GCodeError(
-                        block.line,
-                        "",
-                        f"the block would take up to {bound:.3g} points at a step of {self.step_mm:g} mm "
-                        f"(at most {MAX_BLOCK_POINTS}: split the block or take a longer step)",
-                    )
+                    raise GCodeError(block.line, "", self._too_many(block, bound))
             yield block
+
+    def _too_many(self, block, bound: float) -> str:
+        """Why ``block`` is refused: up to ``bound`` points, more than a block may take."""
+        chord = f" and a chord tolerance of {self.chord_mm:g} mm" if block.arc is not None else ""
+        return (
+            f"the block would take up to {bound:.3g} points at a step of {self.step_mm:g} mm{chord} "
+            f"(at most {MAX_BLOCK_POINTS}: split the block, or take a longer step{' or chord' if chord else ''})"
+        )
 
     def path_of(self, block) -> BlockPath:
         """The interpolated points of ``block`` (a G53 block's unresolved axes resolved first)."""
