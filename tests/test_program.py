@@ -349,6 +349,9 @@ def test_a_setup_key_unknown_or_misshapen_is_refused_naming_it(nominal):
         with pytest.raises(Exception) as exc:
             frames.setup_of(raw, nominal.z_table)
         assert f"'{key}'" in str(exc.value)
+    with pytest.raises(Exception) as exc:  # corners the wrong way round: named in plain numbers
+        frames.setup_of({"workpiece": {"stock_min": [10, 0, 0], "stock_max": [0, 5, 5]}}, nominal.z_table)
+    assert "[10.0, 0.0, 0.0] and [0.0, 5.0, 5.0]" in str(exc.value)
 
 
 # -- the command --------------------------------------------------------------------------------------------------

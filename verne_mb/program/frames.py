@@ -134,7 +134,9 @@ def setup_of(raw: dict, z_table_mm: float, source: str | None = None) -> Setup:
     if "stock_min" in wp:
         lo, hi = _vector(wp["stock_min"], "workpiece.stock_min"), _vector(wp["stock_max"], "workpiece.stock_max")
         if not np.all(lo < hi):
-            raise _fail("workpiece.stock_max", f"must exceed stock_min on every axis, got {list(lo)} and {list(hi)}")
+            raise _fail(
+                "workpiece.stock_max", f"must exceed stock_min on every axis, got {lo.tolist()} and {hi.tolist()}"
+            )
     offsets = {k: tuple(float(v) for v in _vector(off[k], f"offsets.{k}")) for k in OFFSETS if k in off}
     start = _vector(st["program"], "start.program") if "program" in st else None
     table = tuple(float(v) for v in _vector(st["table"], "start.table", 2)) if "table" in st else (0.0, 0.0)
