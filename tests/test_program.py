@@ -661,6 +661,10 @@ def test_a_directory_or_a_missing_file_as_the_program_is_one_line(capsys, tmp_pa
     for path in (tmp_path, tmp_path / "missing.nc"):
         code, out, err = run_cli(capsys, "program", str(path))
         assert code == 2 and out == "" and "FILE" in err and err.strip().count("\n") == 0
+    program = tmp_path / "p.nc"
+    program.write_text("G0 X1\n")
+    code, out, err = run_cli(capsys, "program", str(program), "--controller", str(tmp_path))
+    assert code == 2 and "--controller" in err and "is a directory" in err
 
 
 def test_setup_files_bad_toml_unknown_keys_or_words_are_one_line_naming_the_key(capsys, files):

@@ -60,7 +60,8 @@ def _program(args):
     controller = None
     if args.controller is not None:
         if not Path(args.controller).is_file():
-            raise InputError(f"no such file: {args.controller}", parameter="controller", value=args.controller)
+            why = "is a directory, not a model file" if Path(args.controller).is_dir() else "no such file"
+            raise InputError(f"{args.controller}: {why}", parameter="controller", value=args.controller)
         controller = params.load(args.controller)
     _positive(args.step, "step_mm")
     _positive(args.chord, "chord_mm")
