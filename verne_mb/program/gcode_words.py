@@ -123,9 +123,7 @@ def _bounded(word: Word) -> Word:
 def _word(text: str, letter: str, number: str) -> Word:
     """The word ``letter number``, or the reason it is refused."""
     if letter in "Oo":
-        raise WordError(
-            text, "is not supported (O program numbers and o-words: remove the line, the dialect has no subprograms)"
-        )
+        raise WordError(text, "is not supported (O program numbers and o-words)")
     _refuse_parameters(text)
     if not number:
         raise WordError(text, "has no number")
