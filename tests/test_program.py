@@ -147,7 +147,7 @@ def test_a_rapid_is_slowed_to_the_slider_limit_and_never_fails_on_speed(program,
     recs, _ = check(program, "G90 G0 X-100 Y-100 Z150\nG0 X100 Y100 Z5\n")
     g0 = recs[1]
     assert g0.status == "ok"
-    assert g0.result.slider_speed_mm_s.max() <= nominal.slider_speed_max * (1 + 1e-9)
+    assert g0.result.slider_speed_mm_s.max() <= nominal.slider_speed_max  # not an ulp above it
     length = math.dist((-100, -100, 150), (100, 100, 5))
     assert g0.result.duration_s >= length / (nominal.rapid_feed / 60.0) * (1 - 1e-12)
 

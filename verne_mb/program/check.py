@@ -249,6 +249,8 @@ class ProgramChecker:
         if rapid and T > 0:
             rate, T = self._rapid_rate(p, drho, dac, T)
         speed = drho * rate[:, None]
+        if rapid:  # slowed to the limit: at most the limit, not an ulp above it by rounding
+            speed = np.minimum(speed, self.limits.slider_speed_max)
         lim = self.limits
         over_table = (not rapid) & (dac * rate > lim.table_speed_max * (1 + 1e-12))
         over_slider = (not rapid) & (speed.max(axis=1) > lim.slider_speed_max * (1 + 1e-12))
