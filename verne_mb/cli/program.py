@@ -60,7 +60,8 @@ def _program(args):
     controller = None
     if args.controller is not None:
         if not Path(args.controller).is_file():
-            raise InputError(f"no such file: {args.controller}", parameter="controller", value=args.controller)
+            why = "is a directory, not a model file" if Path(args.controller).is_dir() else "no such file"
+            raise InputError(f"{args.controller}: {why}", parameter="controller", value=args.controller)
         controller = params.load(args.controller)
     _positive(args.step, "step_mm")
     _positive(args.chord, "chord_mm")
@@ -78,12 +79,23 @@ def _blocks(program, path: str):
 def run(args) -> int:
     """Run ``verne-mb program``; returns the exit status."""
     program = _program(args)
-    total = sum(1 for _ in _blocks(program, args.file))  # the whole file parsed: exit 2 before any output
-    with contextlib.ExitStack() as stack:
-        summary = _check(program, args, total, stack)
-    if not getattr(args, "json", False):
-        sys.stdout.write("\n".join(_text(summary, args, program)) + "\n")
+    total = sum(1 for _ in program.sized(_blocks(program, args.file)))  # all parsed: exit 2 before any output
+    try:
+        with contextlib.ExitStack() as stack:
+            summary = _check(program, args, total, stack)
+        if not getattr(args, "json", False):
+            sys.stdout.write("\n".join(_text(summary, args, program)) + "\n")
+            sys.stdout.flush()
+    except BrokenPipeError:  # the reader left (``| head``): stop quietly, --out's files discarded, as a pipe's writer
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit's flush
+        return EXIT_BROKEN_PIPE
     return EXIT_OK if summary.status == "ok" else EXIT_NOT_COMPUTED
+
+
+#: The exit status when stdout's reader has gone: 128 + SIGPIPE, as a shell reports a writer the pipe ended.
+EXIT_BROKEN_PIPE = 141
 
 
 #: Blocks from which a program is checked on one forked worker per core (below, in this process).
@@ -97,6 +109,27 @@ def _workers(blocks: int) -> int:
     return max(1, len(os.sched_getaffinity(0))) if blocks >= PARALLEL_BLOCKS else 1
 
 
+@contextlib.contextmanager
+def _exclusive(directory: Path):
+    """Hold ``directory`` for this run (an advisory lock on it): a second run on it at once is refused."""
+    import fcntl
+    import os
+
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise InputError(
+                f"{directory} is being written by another run (wait for it, or choose another directory)",
+                parameter="out_dir",
+                value=str(directory),
+            ) from None
+        yield
+    finally:
+        os.close(fd)
+
+
 def _check(program, args, total: int, stack: contextlib.ExitStack):
     """Check every block, writing each out as it comes; the summary."""
     from verne_mb import files
@@ -107,6 +140,7 @@ def _check(program, args, total: int, stack: contextlib.ExitStack):
     streams, csv, recorder = [sys.stdout if getattr(args, "json", False) else None], None, None
     if args.out is not None:
         out = files.prepare_directory(args.out)
+        stack.enter_context(_exclusive(out))
         streams.append(stack.enter_context(files.streamed_text(out / "program.json")))
         csv = stack.enter_context(files.streamed_text(out / "path.csv"))
         csv.write(output.csv_header())
@@ -139,9 +173,12 @@ def _meaning(name: str) -> str:
 
 def _text(summary, args, program) -> list[str]:
     """The text answer: the verdict, the first failing block, the others counted, the totals."""
+    from verne_mb.program.run import duration_text
+
     s = summary
     lines = [
-        f"program     {args.file}: {s.blocks} blocks, {s.points} points (step {num(args.step, 'g')} mm, "
+        f"program     {args.file}: {s.blocks} block{'s' if s.blocks != 1 else ''}, {s.points} points "
+        f"(step {num(args.step, 'g')} mm, "
         f"tool {num(args.tool, 'g')} mm, {args.collisions} interference model)",
         f"status      {s.status}",
     ]
@@ -156,13 +193,15 @@ def _text(summary, args, program) -> list[str]:
             f"({', '.join(num(v, '.3f') for v in X)}) mm, machine ({', '.join(num(v, '.3f') for v in x)}) mm",
         ]
         rest = s.failing_blocks - 1
-        counts = ", ".join(f"{k} {v}" for k, v in sorted(s.counts.items()))
-        lines.append(f"            {rest} more failing block{'s' if rest != 1 else ''} (by constraint: {counts})")
+        others = dict(s.counts, **{f["constraint"]: s.counts[f["constraint"]] - 1})
+        counts = ", ".join(f"{k} {v}" for k, v in sorted(others.items()) if v)
+        more = f"{rest} more failing block{'s' if rest != 1 else ''}"
+        lines.append(f"            {more} (by constraint: {counts})" if rest else f"            {more}")
     lim = program.checker.limits
     lines += [
         f"sliders     max speed {num(s.max_slider_speed_mm_s, '.1f')} mm/s (limit {num(lim.slider_speed_max, 'g')})",
         f"accuracy    max |tool tip - programmed| {num(s.max_position_error_mm, '.4g')} mm",
-        f"time        {s.machining_time_s:.1f} s",
+        f"time        {duration_text(s.machining_time_s)}",
     ]
     if args.out is not None:
         lines.append(f"written to  {args.out}/program.json, path.csv, index.html")
