@@ -4,6 +4,8 @@ units (mm, degrees) and exit statuses 0 / 1 / 2."""
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -376,3 +378,16 @@ def test_profile_before_or_after_the_command_writes_a_profile_pstats_reads(capsy
     assert code == 0 and out.startswith("status     ok")
     stats = pstats.Stats(str(path))
     assert any(name == "run" and file.endswith("cli/fk.py") for file, _, name in stats.stats)
+
+
+def test_a_reader_that_leaves_early_ends_any_command_quietly_with_141():
+    """`verne-mb ... | head`: the reader closes its end before the answer is written; no traceback, exit 141."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "verne_mb", "fk", "400", "420", "420", "--json"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    proc.stdout.close()  # the reader is gone before the command writes
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141, err
+    assert "Traceback" not in err and "Exception ignored" not in err, err

@@ -16,11 +16,18 @@ one-line message naming the argument or key and no traceback.
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 from pathlib import Path
 
 from verne_mb.cli.options import Parser, common
-from verne_mb.cli.output import EXIT_BAD_INPUT, EXIT_NOT_COMPUTED, EXIT_OK  # noqa: F401 (re-exported)
+from verne_mb.cli.output import (  # noqa: F401 (re-exported)
+    EXIT_BAD_INPUT,
+    EXIT_BROKEN_PIPE,
+    EXIT_INTERRUPTED,
+    EXIT_NOT_COMPUTED,
+    EXIT_OK,
+)
 from verne_mb.exceptions import InputError, VerneError
 
 #: Every command, with the line ``verne-mb --help`` lists it by; its module is
@@ -154,21 +161,10 @@ def main(argv: list[str] | None = None) -> int:
     if model is not None and Path(model).is_dir():
         sys.stderr.write(f"verne-mb: error: --model: {model} is a directory, not a model file\n")
         return EXIT_BAD_INPUT
-    profile = getattr(args, "profile", None)
     try:
-        if profile is None:
-            return command_module(args.command).run(args)
-        import cProfile
-        import marshal
-
-        from verne_mb import files
-
-        prof = cProfile.Profile()
-        try:
-            return prof.runcall(command_module(args.command).run, args)
-        finally:
-            prof.create_stats()  # what Profile.dump_stats writes, written atomically
-            files.write_bytes(profile, marshal.dumps(prof.stats))
+        status = _run(args)
+        sys.stdout.flush()  # a reader gone (``| head``) is found here, not in the interpreter's exit
+        return status
     except InputError as exc:
         sys.stderr.write(f"verne-mb: error: {input_error_message(exc)}\n")
         return EXIT_BAD_INPUT
@@ -177,7 +173,28 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_NOT_COMPUTED
     except KeyboardInterrupt:
         sys.stderr.write("verne-mb: interrupted\n")
-        return 130
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:  # the reader left (``| head``): stop quietly, as a pipe's writer does
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit's flush
+        return EXIT_BROKEN_PIPE
+
+
+def _run(args) -> int:
+    """The command's run, under cProfile when ``--profile FILE`` was given (the stats written atomically)."""
+    profile = getattr(args, "profile", None)
+    if profile is None:
+        return command_module(args.command).run(args)
+    import cProfile
+    import marshal
+
+    from verne_mb import files
+
+    prof = cProfile.Profile()
+    try:
+        return prof.runcall(command_module(args.command).run, args)
+    finally:
+        prof.create_stats()  # what Profile.dump_stats writes, written atomically
+        files.write_bytes(profile, marshal.dumps(prof.stats))
 
 
 def entry_point() -> None:

@@ -13,6 +13,10 @@ import sys
 import time
 
 EXIT_OK, EXIT_NOT_COMPUTED, EXIT_BAD_INPUT = 0, 1, 2
+#: The exit status when stdout's reader has gone (``| head``): 128 + SIGPIPE, as a shell reports it.
+EXIT_BROKEN_PIPE = 141
+#: The exit status of a run stopped by Ctrl-C: 128 + SIGINT.
+EXIT_INTERRUPTED = 130
 
 
 def json_safe(obj):

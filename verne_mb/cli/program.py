@@ -80,22 +80,12 @@ def run(args) -> int:
     """Run ``verne-mb program``; returns the exit status."""
     program = _program(args)
     total = sum(1 for _ in program.sized(_blocks(program, args.file)))  # all parsed: exit 2 before any output
-    try:
-        with contextlib.ExitStack() as stack:
-            summary = _check(program, args, total, stack)
-        if not getattr(args, "json", False):
-            sys.stdout.write("\n".join(_text(summary, args, program)) + "\n")
-            sys.stdout.flush()
-    except BrokenPipeError:  # the reader left (``| head``): stop quietly, --out's files discarded, as a pipe's writer
-        import os
-
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit's flush
-        return EXIT_BROKEN_PIPE
+    with contextlib.ExitStack() as stack:  # a broken pipe (``| head``) unwinds it: --out's files discarded
+        summary = _check(program, args, total, stack)
+    if not getattr(args, "json", False):
+        sys.stdout.write("\n".join(_text(summary, args, program)) + "\n")
+        sys.stdout.flush()
     return EXIT_OK if summary.status == "ok" else EXIT_NOT_COMPUTED
-
-
-#: The exit status when stdout's reader has gone: 128 + SIGPIPE, as a shell reports a writer the pipe ended.
-EXIT_BROKEN_PIPE = 141
 
 
 #: Blocks from which a program is checked on one forked worker per core (below, in this process).
