@@ -391,3 +391,19 @@ def test_a_reader_that_leaves_early_ends_any_command_quietly_with_141():
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=120) == 141, err
     assert "Traceback" not in err and "Exception ignored" not in err, err
+
+
+@pytest.mark.parametrize("option", ["--model", "--controller"])
+def test_a_model_file_that_is_not_text_is_named_by_its_option(tmp_path, option, capsys):
+    """A binary file given as a model: exit 2, one line naming the option and the file, no "key '<file>'"."""
+    binary = tmp_path / "model.toml"
+    binary.write_bytes(b"\x00\xd0\xff binary")
+    program = tmp_path / "p.nc"
+    program.write_text("G0 X0 Y0 Z10\n")
+    argv = ["program", str(program), option, str(binary)] if option == "--controller" else ["fk", "400", "420", "420"]
+    if option == "--model":
+        argv += ["--model", str(binary)]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"verne-mb: error: {option}: {binary}: is not UTF-8 text"), err
+    assert len(err.splitlines()) == 1 and "<file>" not in err

@@ -49,6 +49,10 @@ class InputError(VerneError):
         return " / ".join(name_of(p) for p in self.parameters) + ": " + self.detail
 
 
+#: The key of a :class:`ModelFileError` about the file as a whole (unreadable, not text, not TOML).
+FILE_KEY = "<file>"
+
+
 class ModelFileError(InputError):
     """A model file (``verne.toml``) failed validation.
 
@@ -61,7 +65,8 @@ class ModelFileError(InputError):
         self.key = key
         self.path = path
         where = f"{path}: " if path else ""
-        super().__init__(f"{where}key '{key}': {message}")
+        what = "" if key == FILE_KEY else f"key '{key}': "
+        super().__init__(f"{where}{what}{message}")
 
 
 class ModelBuildError(VerneError):

@@ -55,6 +55,7 @@ COMMANDS = (
 #: The option of each library argument an :class:`InputError` may name: the
 #: one place where Python names become flags.
 FLAGS = {
+    "model": "--model",
     "tool_mm": "--tool",
     "tools": "--tool",
     "collisions": "--collisions",

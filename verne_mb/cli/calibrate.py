@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from verne_mb.cli.options import add_cluster, add_collisions, add_number, add_tool, common, finite
-from verne_mb.cli.output import EXIT_NOT_COMPUTED, EXIT_OK, emit, load_params, progress_bar
+from verne_mb.cli.output import EXIT_NOT_COMPUTED, EXIT_OK, emit, load_params, progress_bar, read_file
 
 
 def add_arguments(parser) -> None:
@@ -72,16 +72,6 @@ def _plan_options(args) -> dict:
         "collisions": args.collisions,
         "seed": args.seed,
     }
-
-
-def _read_file(load, path, parameter: str):
-    """``load(path)``, a bad file's :class:`ModelFileError` named by the option that gave it (``parameter``)."""
-    from verne_mb.exceptions import InputError, ModelFileError
-
-    try:
-        return load(path)
-    except ModelFileError as exc:
-        raise InputError(str(exc), parameter=parameter, value=str(path)) from None
 
 
 def _out_file(path: str):
@@ -162,7 +152,7 @@ def _simulate(args) -> int:
     from verne_mb.calibration.measurement import Frame
     from verne_mb.model import params
 
-    truth = _read_file(params.load, args.truth, "truth")
+    truth = read_file(params.load, args.truth, "truth")
     plan = data.read_plan(args.plan)
     out = _out_file(args.out)
     frame = Frame.from_pose(*args.tracker) if args.tracker else Frame.identity()
@@ -177,7 +167,7 @@ def _study(args) -> int:
     from verne_mb.model import tolerances
 
     p = load_params(args)
-    tol = _read_file(tolerances.load, args.tolerances, "tolerances")
+    tol = read_file(tolerances.load, args.tolerances, "tolerances")
     options = study.Options(
         n_machines=args.machines, scale=args.scale, noise_mm=args.noise, held_out=args.held_out, **_plan_options(args)
     )

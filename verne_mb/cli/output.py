@@ -66,11 +66,21 @@ def emit(args, payload: dict, text: str) -> None:
         sys.stdout.write(text.rstrip() + "\n")
 
 
+def read_file(load, path, parameter: str):
+    """``load(path)``, a bad file's :class:`ModelFileError` named by the option that gave it (``parameter``)."""
+    from verne_mb.exceptions import InputError, ModelFileError
+
+    try:
+        return load(path)
+    except ModelFileError as exc:
+        raise InputError(str(exc), parameter=parameter, value=str(path)) from None
+
+
 def load_params(args):
-    """The model of ``--model`` (default: the nominal one), validated."""
+    """The model of ``--model`` (default: the nominal one), validated; a bad file is named by ``--model``."""
     from verne_mb.model import params
 
-    return params.load(getattr(args, "model", None))
+    return read_file(params.load, getattr(args, "model", None), "model")
 
 
 def load_machine(args):

@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from verne_mb.cli.options import add_collisions, add_number, add_tool
-from verne_mb.cli.output import EXIT_NOT_COMPUTED, EXIT_OK, load_params, num
+from verne_mb.cli.output import EXIT_NOT_COMPUTED, EXIT_OK, load_params, num, read_file
 from verne_mb.exceptions import InputError
 
 
@@ -62,7 +62,7 @@ def _program(args):
         if not Path(args.controller).is_file():
             why = "is a directory, not a model file" if Path(args.controller).is_dir() else "no such file"
             raise InputError(f"{args.controller}: {why}", parameter="controller", value=args.controller)
-        controller = params.load(args.controller)
+        controller = read_file(params.load, args.controller, "controller")
     _positive(args.step, "step_mm")
     _positive(args.chord, "chord_mm")
     check_tool_fits(p, args.tool)

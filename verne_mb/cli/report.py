@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 from verne_mb.cli.options import add_number, add_tools, step_and_tools
-from verne_mb.cli.output import EXIT_OK, emit, load_params
+from verne_mb.cli.output import EXIT_OK, emit, load_params, read_file
 
 
 def add_arguments(parser) -> None:
@@ -36,7 +36,7 @@ def run(args) -> int:
 
     p = load_params(args)
     tools = step_and_tools(args, p)
-    tolerances.load(args.tolerances)  # a bad tolerance file is refused before anything runs
+    read_file(tolerances.load, args.tolerances, "tolerances")  # a bad tolerance file is refused before anything runs
     progress = _StageProgress(sys.stderr.isatty())
     try:
         rep = report.build(
@@ -47,7 +47,7 @@ def run(args) -> int:
             workers=args.workers,
             progress=progress,
             cache_dir=args.cache,
-            tolerances=tolerances.load(args.tolerances),
+            tolerances=read_file(tolerances.load, args.tolerances, "tolerances"),
         )
     except KeyboardInterrupt:
         sys.stderr.write(f"verne-mb: interrupted; rerun the same command to resume the sampling in {args.out}\n")

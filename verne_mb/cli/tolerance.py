@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 
 from verne_mb.cli.options import add_cluster, add_collisions, finite
-from verne_mb.cli.output import EXIT_NOT_COMPUTED, EXIT_OK, emit, load_params, progress_bar
+from verne_mb.cli.output import EXIT_NOT_COMPUTED, EXIT_OK, emit, load_params, progress_bar, read_file
 from verne_mb.exceptions import InputError
 
 
@@ -45,7 +45,7 @@ def run(args) -> int:
     from verne_mb.workspace import sampling
 
     p = load_params(args)
-    tol = tolerances.load(args.tolerances)
+    tol = read_file(tolerances.load, args.tolerances, "tolerances")
     samples = args.samples if args.samples is not None or args.step is not None else 100_000
     plan = sampling.Plan.make(p, step_mm=args.step, samples=samples, seed=args.seed, chunk_size=args.chunk_size)
     bars: dict = {}

@@ -37,7 +37,7 @@ from typing import Any, NoReturn
 
 import numpy as np
 
-from verne_mb.exceptions import ModelFileError
+from verne_mb.exceptions import FILE_KEY, ModelFileError
 
 #: The six rods, named ij: leg i (= slider i), rod j.
 RODS: tuple[str, ...] = ("11", "12", "21", "22", "31", "32")
@@ -371,11 +371,11 @@ def load(path: str | Path | None = None) -> Params:
     """
     path = Path(path) if path is not None else NOMINAL_MODEL
     if path.is_dir():
-        raise ModelFileError("<file>", "is a directory, not a model file", str(path))
+        raise ModelFileError(FILE_KEY, "is a directory, not a model file", str(path))
     try:
         data = path.read_bytes()
     except OSError as exc:
-        raise ModelFileError("<file>", f"cannot read: {exc.strerror}", str(path)) from None
+        raise ModelFileError(FILE_KEY, f"cannot read: {exc.strerror}", str(path)) from None
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -385,9 +385,9 @@ def load(path: str | Path | None = None) -> Params:
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ModelFileError("<file>", f"not valid TOML: {exc}", str(path)) from None
+        raise ModelFileError(FILE_KEY, f"not valid TOML: {exc}", str(path)) from None
     if not raw:
-        raise ModelFileError("<file>", "is not a model file (empty)", str(path))
+        raise ModelFileError(FILE_KEY, "is not a model file (empty)", str(path))
     return from_dict(raw, source=str(path))
 
 
@@ -703,7 +703,7 @@ def from_dict(raw: dict, source: str | None = None) -> Params:
     """
     rd = _Reader(source)
     if not isinstance(raw, dict):
-        rd.fail("<file>", "expected a table at the top level")
+        rd.fail(FILE_KEY, "expected a table at the top level")
     rd.only(raw, _TOP_KEYS, "")
     scalars = _read_scalars(rd, raw)
     _check_geometry(rd, scalars)

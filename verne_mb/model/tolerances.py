@@ -39,7 +39,7 @@ from typing import Any, NoReturn
 
 import numpy as np
 
-from verne_mb.exceptions import ModelFileError
+from verne_mb.exceptions import FILE_KEY, ModelFileError
 from verne_mb.model.params import (
     BASE_JOINTS,
     GUIDEWAY_KEYS,
@@ -228,7 +228,7 @@ def from_dict(raw: Any, source: str | None = None) -> Tolerances:
         ModelFileError: naming the first offending key (``bounds.A11[2]``, ``cost.L`` ...).
     """
     if not isinstance(raw, dict):
-        _fail(source, "<file>", "expected a table at the top level")
+        _fail(source, FILE_KEY, "expected a table at the top level")
     for key in raw:
         if key not in ("distribution", "bounds", "cost"):
             _fail(source, key, "unknown key (expected distribution, [bounds], [cost])")
@@ -268,9 +268,9 @@ def load(path: str | Path | None = None) -> Tolerances:
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
-        _fail(source, "<file>", f"cannot read it: {exc.strerror if isinstance(exc, OSError) else exc}")
+        _fail(source, FILE_KEY, f"cannot read it: {exc.strerror if isinstance(exc, OSError) else exc}")
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        _fail(source, "<file>", f"not valid TOML: {exc}")
+        _fail(source, FILE_KEY, f"not valid TOML: {exc}")
     return from_dict(raw, source)
