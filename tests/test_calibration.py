@@ -28,12 +28,12 @@ TARGETS = np.array([[0.0, 0.0, 150.0], [120.0, 0.0, 160.0], [-100.0, 90.0, 160.0
 _RNG = np.random.default_rng(7)
 
 
-def _poses(n, seed):
+def _poses(n, seed, low=250.0, high=850.0):
     rng = np.random.default_rng(seed)
     out = []
     m = closure.build(BASE)
     while len(out) < n:
-        rho = rng.uniform(250, 850, 3)
+        rho = rng.uniform(low, high, 3)
         if closure.solve(m, rho).ok:
             out.append(rho)
     return np.array(out)
@@ -162,6 +162,27 @@ def test_noise_estimate_within_20_percent_of_the_simulated_sigma(noisy):
     assert cal.converged
     assert abs(cal.report["noise_estimate_mm"] - 0.010) < 0.2 * 0.010
     assert cal.report["model_adequate"]
+
+
+def test_targets_at_p_only_with_10_um_noise_converge_and_predict_within_the_noise():
+    # every target at P in a small measuring volume (strokes 400-700 mm), a machine at ten times the tolerances:
+    # some base-joint combinations are seen so weakly that 10 um noise leaves them unknown to millimetres; a fit
+    # that iterates them drifts there against the model file's 10 mm plausibility bound (this case did not
+    # converge in 60 iterations with every direction above the relative rank tolerance iterated)
+    truth, _ = _truth(10.0, seed=5)
+    rho = _poses(50, 6, 400.0, 700.0)
+    rows = simulate.simulate(truth, _plan(rho, np.zeros((1, 3))), noise_mm=0.010, frame=FRAME, seed=5)
+    cal = fit.fit(BASE, rows, sigma_mm=0.010, workspace_draws=0)
+    assert cal.converged
+    # the point that matters: P at held-out strokes of the same volume, solved on the truth and on the identified
+    # model independently, within the 15 um rms (10 um noise is 17 um rms in 3-D per measurement)
+    held = _poses(40, 98, 400.0, 700.0)
+    want = _exact_positions(truth, held, np.zeros((1, 3)), FRAME)
+    got = _exact_positions(params.from_dict(tl.with_deviations(BASE.raw, cal.theta)), held, np.zeros((1, 3)), cal.frame)
+    assert np.sqrt((np.linalg.norm(want - got, axis=1) ** 2).mean()) < 0.015
+    # no drift along what the noise cannot see: the truth's deviations are 0.5 mm at most, and the fit that
+    # iterated every direction ended at 7 mm (60 iterations) or at the 10 mm bound (converged after 125)
+    assert np.abs(cal.theta[:42]).max() < 3.0
 
 
 def test_periodic_ball_screw_error_makes_the_model_inadequate():

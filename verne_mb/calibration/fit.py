@@ -18,12 +18,17 @@ position and orientation; with every target at P the platform's orientation
 is not seen at all). The rank is first that of the ideal machine at the
 measured poses (:func:`structural_rank`): its symmetry makes the rods'
 shifts along x exactly null, and a deviated machine only weakly sees them
-(singular values 1e-6 to 1e-5 of the largest). Gauss-Newton runs on as many
-base parameters (a pivoted QR), the others held; then on the wider set of
-the deviated machine's own rank for at most :data:`WEAK_ITER` steps, kept
-only when it converges (noise-free data pin the weak directions, 10 um
-noise never does). Along the unidentifiable directions the estimate is the
-least-norm one: the deviations' change from the input model, in
+(singular values 1e-6 to 1e-5 of the largest). Of those directions, largest
+first, the noise keeps the ones before the first whose predicted 1-sigma
+uncertainty exceeds :data:`STD_BOUND_MM` (:func:`noise_rank`): iterating a
+direction the noise cannot pin drifts the estimate to millimetres, against
+the model file's plausibility bound. Gauss-Newton runs on as many base
+parameters (a pivoted QR), the others held at the input model's values;
+then, when the residual shows less noise than stated, on the wider set that
+noise pins (the weakly visible directions too) for at most
+:data:`WEAK_ITER` steps, kept only when it converges (noise-free data pin
+them in two or three). Along the exactly null directions the estimate is
+the least-norm one: the deviations' change from the input model, in
 :data:`PARAMETER_SCALE` units (mm, and for a guideway tilt the mm it moves a
 slider over 1000 mm), is the smallest that fits (the frame is not counted);
 the move there is null to first order, so the base parameters are polished
@@ -56,6 +61,11 @@ from verne_mb.model import tolerances as tl
 
 #: Singular values of the column-scaled Jacobian below this fraction of the largest are unidentifiable directions.
 RANK_TOL = 1e-7
+#: A direction of the column-scaled Jacobian whose predicted 1-sigma uncertainty, given the noise and measured in
+#: the least-norm rule's units (:data:`PARAMETER_SCALE`, the frame not counted), exceeds this is unidentifiable
+#: (mm): a third of the model file's plausibility bound on a deviation, so that the estimate's 3-sigma range stays
+#: inside the plausible one (iterating such directions drifts the estimate against the bound).
+STD_BOUND_MM = params.MAX_DEVIATION_MM / 3.0
 #: Gauss-Newton stops (converged) when a step moves every predicted coordinate by less than this, mm.
 STEP_TOL_MM = 1e-8
 #: ... or when an accepted step lowers the sum of squares by less than this fraction of it.
@@ -250,6 +260,28 @@ def _unassembled_error(rows: data.Rows, poses, index, solved, what: str) -> Inpu
     )
 
 
+def direction_std(dec: Decomposition, sigma_mm: float) -> np.ndarray:
+    """The predicted 1-sigma uncertainty (mm, least-norm rule's units) along each singular direction of ``dec``.
+
+    Along the right singular vector ``v_i`` (scaled coordinates) the
+    estimate's coefficient has the standard deviation ``sigma / s_i``; the
+    parameters move by ``v_i / D`` per unit coefficient, measured as the
+    least-norm rule measures them (mm, a guideway tilt as the mm it moves a
+    slider over 1000 mm, the frame not counted). Zero singular values give inf.
+    """
+    w = _least_norm_weights(len(dec.D))
+    size = np.linalg.norm(w[:, None] * dec.V[:, : len(dec.s)] / dec.D[:, None], axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(dec.s > 0, sigma_mm * size / np.where(dec.s > 0, dec.s, 1.0), np.inf)
+
+
+def noise_rank(dec: Decomposition, sigma_mm: float) -> int:
+    """How many leading directions of ``dec`` (at most its rank) come before one whose std exceeds the bound."""
+    std = direction_std(dec, sigma_mm)[: dec.rank]
+    over = np.flatnonzero(std > STD_BOUND_MM)
+    return int(over[0]) if len(over) else dec.rank
+
+
 def _base_columns(dec: Decomposition, J: np.ndarray) -> np.ndarray:
     """The ``rank`` columns of ``J`` a pivoted QR of the column-scaled ``J`` picks first (sorted)."""
     _, _, piv = scipy.linalg.qr(J / dec.D, pivoting=True, mode="economic")
@@ -324,10 +356,11 @@ def _iterate(base, rows, theta0, start: _State, with_frame: bool, max_iter: int,
         (state, converged, iterations, rank).
 
     The base parameters (a pivoted QR of the column-scaled Jacobian at the
-    start, as many as the ideal machine's rank, :func:`structural_rank`) are iterated, the others held, so that no
-    step wanders along the unidentifiable directions. At convergence the
-    estimate is moved along those directions (the null space of the Jacobian
-    there) to the least-norm one, and Gauss-Newton polishes the base
+    start, as many as the ideal machine's rank, :func:`structural_rank`, leaves
+    and the stated noise pins, :func:`noise_rank`) are iterated, the others
+    held, so that no step wanders along the unidentifiable directions. At
+    convergence the estimate is moved along the directions null there (to
+    first order) to the least-norm one, and Gauss-Newton polishes the base
     parameters again: the move is null to first order only, so the
     measurements change at second order (for the tracker frame's six,
     rotations of tenths of a milliradian: well below a micrometre).
@@ -335,18 +368,22 @@ def _iterate(base, rows, theta0, start: _State, with_frame: bool, max_iter: int,
     poses, index = rows.poses()
     rank = structural_rank(base, rows, start.frame, with_frame, start if not np.any(theta0) else None)
     J = full_jacobian(start, rows, index, with_frame)
-    cols = _base_columns(decompose(J, rank), J)
+    pinned = noise_rank(decompose(J, rank), sigma_mm)  # the directions the stated noise pins
+    cols = _base_columns(decompose(J, pinned), J)
     state, converged, its = _gauss_newton(base, rows, start, cols, with_frame, max_iter, sigma_mm)
     if not converged:
-        return state, converged, its, rank
+        return state, converged, its, pinned
+    rank = pinned
     J = full_jacobian(state, rows, index, with_frame)
     dec = decompose(J)  # the directions null here, to first order
-    if dec.rank > len(cols):  # weakly visible directions: identified only when the data pin them in a few steps
-        wide = _base_columns(dec, J)
+    quieter = min(sigma_mm, math.sqrt(state.ssr / max(3 * len(rows) - pinned, 1)))  # the data may beat the claim
+    wide_rank = noise_rank(dec, quieter)
+    if wide_rank > len(cols):  # more directions pinned by the noise the data show: kept when they converge quickly
+        wide = _base_columns(decompose(J, wide_rank), J)
         more_state, ok, more = _gauss_newton(base, rows, state, wide, with_frame, WEAK_ITER, sigma_mm)
         its += more
         if ok and more_state.ssr <= state.ssr:
-            state, cols, rank = more_state, wide, dec.rank
+            state, cols, rank = more_state, wide, wide_rank
             dec = decompose(full_jacobian(state, rows, index, with_frame))
     n = len(PARAMETERS) + (6 if with_frame else 0)
     x = np.concatenate([state.theta - theta0, np.zeros(6)])[:n]
@@ -713,16 +750,23 @@ def describe_null(dec: Decomposition, p: params.Params, theta, frame, with_frame
                 taken = np.c_[taken, u]
     if taken.shape[1] < k:
         U = _rest_of_null(Ns, taken)
+        seen = np.linalg.norm(dec.s[:, None] * (dec.V[:, : len(dec.s)].T @ U), axis=0) > RANK_TOL * dec.s[0]
         for j in range(k - taken.shape[1]):
-            v = U[:, j] / dec.D
-            out.append(
-                {
-                    "combination": "a combination found by the rank decision alone (no physical name): moving these "
-                    "deviations together in these proportions leaves every measurement unchanged",
-                    "parameters": _terms(v, names),
-                }
-            )
+            words = NOISE_WORDS.format(bound=STD_BOUND_MM) if seen[j] else NULL_WORDS
+            out.append({"combination": words, "parameters": _terms(U[:, j] / dec.D, names)})
     return out
+
+
+NULL_WORDS = (
+    "a combination found by the rank decision alone (no physical name): moving these "
+    "deviations together in these proportions leaves every measurement unchanged"
+)
+NOISE_WORDS = (
+    "a combination these poses and targets see so weakly that the stated noise leaves it unknown to more than "
+    "{bound:.3g} mm (1 sigma): moving these deviations together in these proportions changes the measurements by "
+    "less than the noise; held at the input model's values (measure more or farther-spread poses, or targets away "
+    "from P, to identify it)"
+)
 
 
 def _rest_of_null(Ns: np.ndarray, taken: np.ndarray) -> np.ndarray:
@@ -792,11 +836,23 @@ def _report(base, rows, state, dec, nominal, converged, iterations, with_frame, 
         "predicted_accuracy": {"rms_mm": None, "p95_mm": None, "max_mm": None},
         "positions_in": "tracker" if with_frame else "machine",
         "iterations": int(iterations),
+        "rank_rule": RANK_RULE,
         "least_norm_rule": (
             "along the unidentifiable directions the deviations' change from the input model is the smallest in "
             "mm (a guideway tilt counted as the mm it moves a slider over 1000 mm); the frame is not counted"
         ),
     }
+
+
+RANK_RULE = (
+    f"rank = the identifiable directions, counted on the column-scaled Jacobian (frame included): its singular "
+    f"directions above {RANK_TOL:g} of the largest (the ideal machine's count at these poses), largest first, up to "
+    f"the first whose predicted 1-sigma uncertainty sigma / s_i, in the least-norm rule's units, exceeds "
+    f"{STD_BOUND_MM:.3g} mm (a third of the plausibility bound on a deviation); sigma is the stated noise, or the "
+    f"noise estimate when the data show less (more directions then kept only when they converge in {WEAK_ITER} steps); "
+    f"base_parameters = that many columns a pivoted QR picks, the ones iterated, the others held at the input model's "
+    f"values and then moved along the exactly null directions to the least-norm solution"
+)
 
 
 # -- the identified model file ------------------------------------------------
