@@ -741,8 +741,9 @@ def describe_null(dec: Decomposition, p: params.Params, theta, frame, with_frame
                 out.append({"combination": words, "parameters": _terms(v, names)})
     if taken.shape[1] < k:
         rods = rod_shift_combinations(with_frame)
-        U = _rest_of_null(Ns, taken)
+        U = _rest_of_null(Ns, taken)[:, : k - taken.shape[1]]
         G = np.linalg.qr(np.c_[taken, rods * dec.D[:, None]])[0]
+        U = U @ np.linalg.svd(G.T @ U)[2].T  # the rest's basis turned to face the rod shifts, nearest first
         for j in range(k - taken.shape[1]):
             u = U[:, j]
             if np.linalg.norm(u - G @ (G.T @ u)) < ROD_SHIFT_TOL:
