@@ -7,6 +7,8 @@
 * the unidentifiable combinations checked by moving along each one and
   re-solving the exact model;
 * the noise estimate against the sigma the test itself drew;
+* with 10 um noise and every target at P, the combinations the fit holds moved
+  on the exact model: they shift the measured points by less than the noise;
 * a periodic ball-screw error the 48 parameters cannot express;
 * compensation: the strokes ``ik --frame`` gives, solved forward on the truth.
 """
@@ -183,6 +185,26 @@ def test_targets_at_p_only_with_10_um_noise_converge_and_predict_within_the_nois
     # no drift along what the noise cannot see: the truth's deviations are 0.5 mm at most, and the fit that
     # iterated every direction ended at 7 mm (60 iterations) or at the 10 mm bound (converged after 125)
     assert np.abs(cal.theta[:42]).max() < 3.0
+    # what it holds at the model file's values is what the noise hides: a move of a third of the 10 mm
+    # plausibility bound (mm; a guideway tilt as the mm it moves a slider over 1000 mm) along each such
+    # combination shifts the measured points by less than the noise (rms per coordinate), a rod length by far more
+    names = list(tl.PARAMETERS) + list(measurement.FRAME_PARAMETERS)
+    mm = np.array([1000.0 * np.pi / 180.0 if n.startswith("guideway") else 1.0 for n in tl.PARAMETERS])
+    identified = params.from_dict(tl.with_deviations(BASE.raw, cal.theta))
+    at_p = np.zeros((1, 3))
+    fitted = _exact_positions(identified, rho, at_p, cal.frame)
+    hidden = [u for u in cal.report["unidentifiable"] if "stated noise leaves it unknown" in u["combination"]]
+    assert hidden
+    for item in hidden:
+        v = np.array([item["parameters"].get(n, 0.0) for n in names])
+        step = (10.0 / 3.0) / np.linalg.norm(v[:48] * mm)
+        moved_model = params.from_dict(tl.with_deviations(BASE.raw, cal.theta + step * v[:48]))
+        moved = _exact_positions(moved_model, rho, at_p, cal.frame.updated(step * v[48:]))
+        assert np.sqrt(((moved - fitted) ** 2).mean()) < 0.010
+    longer = cal.theta.copy()
+    longer[list(tl.PARAMETERS).index("L11")] += 10.0 / 3.0
+    moved = _exact_positions(params.from_dict(tl.with_deviations(BASE.raw, longer)), rho, at_p, cal.frame)
+    assert np.sqrt(((moved - fitted) ** 2).mean()) > 10 * 0.010
 
 
 def test_periodic_ball_screw_error_makes_the_model_inadequate():
