@@ -141,7 +141,10 @@ def machine_figures(base, nominal, delta, k, poses: dict, held, args) -> dict:
         entry = {"fit_s": time.perf_counter() - t}
         if cal is not None:
             at = truth3 if len(targets) == 3 else truth1
-            entry |= study.score(cal, tm, frame, held, targets, at) | {"rank": cal.report["rank"]}
+            entry |= study.score(cal, tm, frame, held, targets, at) | {
+                "rank": cal.report["rank"],
+                "iterations": cal.report["iterations"],
+            }
             if name == "planned 30 x 3":
                 out["compensation"] = compensation(cal, tm, held[: args.points], args.tool)
         else:
@@ -168,10 +171,12 @@ def summarise(results: list[dict], names: list[str]) -> None:
         rms = np.array([s["rms_mm"] for s in good]) * 1e3
         p95 = np.array([s["p95_mm"] for s in good]) * 1e3
         n_in = sum(within(s) for s in scored)
+        its = [s["iterations"] for s in good if "iterations" in s]
+        its_text = f", iterations max {max(its)}" if its else ""
         print(
             f"  {name:<16} rms median {np.median(rms):8.2f} um  max {rms.max():8.2f}   p95 median "
             f"{np.median(p95):8.2f} um  max {p95.max():8.2f}   within 15/30 um: {n_in}/{len(scored)} "
-            f"= {100 * n_in / len(scored):.1f}%  ({len(scored) - len(good)} not fitted)"
+            f"= {100 * n_in / len(scored):.1f}%  ({len(scored) - len(good)} not fitted{its_text})"
         )
     for ref in (f"random {RANDOM_POSES} x 3", f"random {RANDOM_POSES} x 1"):
         ref_med = np.median([r["fits"][ref]["rms_mm"] for r in ok if "rms_mm" in r["fits"][ref]])
