@@ -226,6 +226,24 @@ def timings(base, nominal, args, unit: float) -> None:
     )
 
 
+def scheme_poses(nominal, args) -> tuple[dict, np.ndarray]:
+    """The fitted schemes' (strokes, targets) by name, and the held-out strokes."""
+    with threadpool_limits(limits=1, user_api="blas"):
+        cand, _ = measurement.feasible_strokes(nominal, 5000, collisions="coal", seed=args.seed)
+        blocks, ok = plan.candidate_blocks(nominal, cand, TARGETS3)
+        cand, blocks = cand[ok], blocks[ok]
+        planned = {n: cand[plan.d_optimal(blocks, n, args.seed)[0]] for n in FEWEST}
+    feasible, _ = measurement.feasible_strokes(
+        nominal, 8 * (args.held_out + RANDOM_POSES), collisions="coal", seed=args.seed + 7
+    )
+    order = np.random.default_rng(args.seed + 2).permutation(len(feasible))
+    random50 = feasible[order[:RANDOM_POSES]]
+    held = feasible[order[RANDOM_POSES : RANDOM_POSES + args.held_out]]
+    poses = {f"planned {n} x 3": (planned[n], TARGETS3) for n in FEWEST}
+    poses |= {f"random {RANDOM_POSES} x 1": (random50, AT_P), f"random {RANDOM_POSES} x 3": (random50, TARGETS3)}
+    return poses, held
+
+
 def main() -> None:
     """Run the benchmark and print its figures."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -248,19 +266,7 @@ def main() -> None:
     if not args.no_timings:
         timings(base, nominal, args, unit)
 
-    with threadpool_limits(limits=1, user_api="blas"):
-        cand, _ = measurement.feasible_strokes(nominal, 5000, collisions="coal", seed=args.seed)
-        blocks, ok = plan.candidate_blocks(nominal, cand, TARGETS3)
-        cand, blocks = cand[ok], blocks[ok]
-        planned = {n: cand[plan.d_optimal(blocks, n, args.seed)[0]] for n in FEWEST}
-    feasible, _ = measurement.feasible_strokes(
-        nominal, 8 * (args.held_out + RANDOM_POSES), collisions="coal", seed=args.seed + 7
-    )
-    order = np.random.default_rng(args.seed + 2).permutation(len(feasible))
-    random50 = feasible[order[:RANDOM_POSES]]
-    held = feasible[order[RANDOM_POSES : RANDOM_POSES + args.held_out]]
-    poses = {f"planned {n} x 3": (planned[n], TARGETS3) for n in FEWEST}
-    poses |= {f"random {RANDOM_POSES} x 1": (random50, AT_P), f"random {RANDOM_POSES} x 3": (random50, TARGETS3)}
+    poses, held = scheme_poses(nominal, args)
     settings = {k: [v[0].tolist(), v[1].tolist()] for k, v in poses.items()}
     settings |= {"held": held.tolist(), "seed": args.seed, "tool": args.tool, "points": args.points}
     digest = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:12]
