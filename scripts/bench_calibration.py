@@ -141,7 +141,10 @@ def machine_figures(base, nominal, delta, k, poses: dict, held, args) -> dict:
         entry = {"fit_s": time.perf_counter() - t}
         if cal is not None:
             at = truth3 if len(targets) == 3 else truth1
-            entry |= study.score(cal, tm, frame, held, targets, at) | {"rank": cal.report["rank"]}
+            entry |= study.score(cal, tm, frame, held, targets, at) | {
+                "rank": cal.report["rank"],
+                "iterations": cal.report["iterations"],
+            }
             if name == "planned 30 x 3":
                 out["compensation"] = compensation(cal, tm, held[: args.points], args.tool)
         else:
@@ -168,10 +171,12 @@ def summarise(results: list[dict], names: list[str]) -> None:
         rms = np.array([s["rms_mm"] for s in good]) * 1e3
         p95 = np.array([s["p95_mm"] for s in good]) * 1e3
         n_in = sum(within(s) for s in scored)
+        its = [s["iterations"] for s in good if "iterations" in s]
+        its_text = f", iterations max {max(its)}" if its else ""
         print(
             f"  {name:<16} rms median {np.median(rms):8.2f} um  max {rms.max():8.2f}   p95 median "
             f"{np.median(p95):8.2f} um  max {p95.max():8.2f}   within 15/30 um: {n_in}/{len(scored)} "
-            f"= {100 * n_in / len(scored):.1f}%  ({len(scored) - len(good)} not fitted)"
+            f"= {100 * n_in / len(scored):.1f}%  ({len(scored) - len(good)} not fitted{its_text})"
         )
     for ref in (f"random {RANDOM_POSES} x 3", f"random {RANDOM_POSES} x 1"):
         ref_med = np.median([r["fits"][ref]["rms_mm"] for r in ok if "rms_mm" in r["fits"][ref]])
@@ -221,6 +226,24 @@ def timings(base, nominal, args, unit: float) -> None:
     )
 
 
+def scheme_poses(nominal, args) -> tuple[dict, np.ndarray]:
+    """The fitted schemes' (strokes, targets) by name, and the held-out strokes."""
+    with threadpool_limits(limits=1, user_api="blas"):
+        cand, _ = measurement.feasible_strokes(nominal, 5000, collisions="coal", seed=args.seed)
+        blocks, ok = plan.candidate_blocks(nominal, cand, TARGETS3)
+        cand, blocks = cand[ok], blocks[ok]
+        planned = {n: cand[plan.d_optimal(blocks, n, args.seed)[0]] for n in FEWEST}
+    feasible, _ = measurement.feasible_strokes(
+        nominal, 8 * (args.held_out + RANDOM_POSES), collisions="coal", seed=args.seed + 7
+    )
+    order = np.random.default_rng(args.seed + 2).permutation(len(feasible))
+    random50 = feasible[order[:RANDOM_POSES]]
+    held = feasible[order[RANDOM_POSES : RANDOM_POSES + args.held_out]]
+    poses = {f"planned {n} x 3": (planned[n], TARGETS3) for n in FEWEST}
+    poses |= {f"random {RANDOM_POSES} x 1": (random50, AT_P), f"random {RANDOM_POSES} x 3": (random50, TARGETS3)}
+    return poses, held
+
+
 def main() -> None:
     """Run the benchmark and print its figures."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -243,19 +266,7 @@ def main() -> None:
     if not args.no_timings:
         timings(base, nominal, args, unit)
 
-    with threadpool_limits(limits=1, user_api="blas"):
-        cand, _ = measurement.feasible_strokes(nominal, 5000, collisions="coal", seed=args.seed)
-        blocks, ok = plan.candidate_blocks(nominal, cand, TARGETS3)
-        cand, blocks = cand[ok], blocks[ok]
-        planned = {n: cand[plan.d_optimal(blocks, n, args.seed)[0]] for n in FEWEST}
-    feasible, _ = measurement.feasible_strokes(
-        nominal, 8 * (args.held_out + RANDOM_POSES), collisions="coal", seed=args.seed + 7
-    )
-    order = np.random.default_rng(args.seed + 2).permutation(len(feasible))
-    random50 = feasible[order[:RANDOM_POSES]]
-    held = feasible[order[RANDOM_POSES : RANDOM_POSES + args.held_out]]
-    poses = {f"planned {n} x 3": (planned[n], TARGETS3) for n in FEWEST}
-    poses |= {f"random {RANDOM_POSES} x 1": (random50, AT_P), f"random {RANDOM_POSES} x 3": (random50, TARGETS3)}
+    poses, held = scheme_poses(nominal, args)
     settings = {k: [v[0].tolist(), v[1].tolist()] for k, v in poses.items()}
     settings |= {"held": held.tolist(), "seed": args.seed, "tool": args.tool, "points": args.points}
     digest = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:12]
