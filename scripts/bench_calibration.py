@@ -143,7 +143,7 @@ def machine_figures(base, nominal, delta, k, poses: dict, held, args) -> dict:
             at = truth3 if len(targets) == 3 else truth1
             entry |= study.score(cal, tm, frame, held, targets, at) | {
                 "rank": cal.report["rank"],
-                "iterations": cal.report["iterations"],
+                "iterations": cal.iterations,
             }
             if name == "planned 30 x 3":
                 out["compensation"] = compensation(cal, tm, held[: args.points], args.tool)

@@ -217,6 +217,28 @@ def test_periodic_ball_screw_error_makes_the_model_inadequate():
     assert not cal.report["model_adequate"]
 
 
+#: calibration.json's keys, as the command-line interface (docs/cli.md) lists them.
+CALIBRATION_KEYS = (
+    "status",
+    "measurements",
+    "poses",
+    "parameters",
+    "rank",
+    "base_parameters",
+    "unidentifiable",
+    "condition_number",
+    "observability",
+    "tracker_from_machine",
+    "residual",
+    "nominal_residual",
+    "noise_estimate_mm",
+    "chi2",
+    "model_adequate",
+    "outliers",
+    "predicted_accuracy",
+)
+
+
 def test_fit_writes_a_model_every_command_takes_and_ik_compensates(tmp_path, monkeypatch, capsys, noisy):
     from verne_mb.cli import main
 
@@ -227,7 +249,13 @@ def test_fit_writes_a_model_every_command_takes_and_ik_compensates(tmp_path, mon
     assert main(["calibrate", "fit", "meas.csv", "--out", "out"]) == 0, capsys.readouterr().err
     capsys.readouterr()
     report = json.loads((tmp_path / "out" / "calibration.json").read_text())
+    assert set(report) == set(CALIBRATION_KEYS)  # the interface lists exactly these
+    assert set(report["chi2"]) == {"value", "dof", "p_value"}
+    for key in ("residual", "nominal_residual"):
+        assert set(report[key]) == {"rms_mm", "max_mm", "per_axis_rms_mm"}
+    assert {"rms_mm", "p95_mm", "max_mm"} <= set(report["predicted_accuracy"])
     assert {p["name"] for p in report["parameters"]} == set(tl.PARAMETERS)
+    assert all(set(p) == {"name", "unit", "estimate", "std", "identifiable"} for p in report["parameters"])
     assert report["status"] == "converged"
     identified = params.load(tmp_path / "out" / "identified.toml")
     assert {k: v for k, v in identified.raw.items() if k != "deviations"} == BASE.raw

@@ -124,6 +124,8 @@ class Calibration:
             error there (K,), mm (largest over the targets).
         residual_before: per row and axis (N, 3), nominal model with its best frame, mm.
         residual_after: per row and axis (N, 3), identified model, mm.
+        iterations: Gauss-Newton iterations taken (the refit after outliers included).
+        positions_in: ``tracker`` (the frame identified too) or ``machine``.
     """
 
     status: str
@@ -136,6 +138,8 @@ class Calibration:
     workspace: tuple[np.ndarray, np.ndarray] = field(default_factory=lambda: (np.zeros((0, 3)), np.zeros(0)))
     residual_before: np.ndarray | None = None
     residual_after: np.ndarray | None = None
+    iterations: int = 0
+    positions_in: str = "tracker"
 
     @property
     def converged(self) -> bool:
@@ -493,7 +497,18 @@ def fit(
         report["predicted_accuracy"] = _accuracy_summary(workspace[1])
     status = "converged" if converged else "not_converged"
     return Calibration(
-        status, state.theta, state.frame, report, base, state.machine, rows, workspace, start.residual, state.residual
+        status,
+        state.theta,
+        state.frame,
+        report,
+        base,
+        state.machine,
+        rows,
+        workspace,
+        start.residual,
+        state.residual,
+        iterations=int(iterations),
+        positions_in="tracker" if with_frame else "machine",
     )
 
 
@@ -826,7 +841,7 @@ def _report(base, rows, state, dec, nominal, converged, iterations, with_frame, 
         "residual": _stats(state.residual),
         "nominal_residual": nominal,
         "noise_estimate_mm": float(math.sqrt(ssr / dof)) if dof > 0 else 0.0,
-        "chi2": {"value": float(chi2), "dof": int(dof), "p_value": p_value, "sigma_mm": float(sigma)},
+        "chi2": {"value": float(chi2), "dof": int(dof), "p_value": p_value},
         "model_adequate": bool(p_value >= ADEQUATE_P),
         "outliers": {
             "rows": outliers,
@@ -835,16 +850,16 @@ def _report(base, rows, state, dec, nominal, converged, iterations, with_frame, 
             "and the fit repeated once without them",
         },
         "predicted_accuracy": {"rms_mm": None, "p95_mm": None, "max_mm": None},
-        "positions_in": "tracker" if with_frame else "machine",
-        "iterations": int(iterations),
-        "rank_rule": RANK_RULE,
-        "least_norm_rule": (
-            "along the unidentifiable directions the deviations' change from the input model is the smallest in "
-            "mm (a guideway tilt counted as the mm it moves a slider over 1000 mm); the frame is not counted"
-        ),
     }
 
 
+#: How the deviations are set along the unidentifiable directions (stated on the page and in the docs).
+LEAST_NORM_RULE = (
+    "along the unidentifiable directions the deviations' change from the input model is the smallest in "
+    "mm (a guideway tilt counted as the mm it moves a slider over 1000 mm); the frame is not counted"
+)
+
+#: How the rank is counted (stated on the page and in the docs).
 RANK_RULE = (
     f"rank = the identifiable directions, counted on the column-scaled Jacobian (frame included): its singular "
     f"directions above {RANK_TOL:g} of the largest (the ideal machine's count at these poses), largest first, up to "

@@ -14,6 +14,8 @@ import io
 
 import numpy as np
 
+from verne_mb.calibration import fit
+
 
 def _png(fig) -> str:
     buf = io.BytesIO()
@@ -105,15 +107,16 @@ def html_text(cal) -> str:
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>verne_mb calibration</title>
 <style>body{{font-family:sans-serif;max-width:1100px;margin:auto}}td{{padding:0 8px}}.bad{{color:#a00}}</style></head>
 <body><h1>Kinematic calibration</h1>
-<p>Status <b>{e(r["status"])}</b> after {r["iterations"]} iterations; {r["measurements"]} measurements at
-{r["poses"]} poses; positions in the {e(r["positions_in"])} frame; rank {r["rank"]} (frame included).</p>
+<p>Status <b>{e(r["status"])}</b> after {cal.iterations} iterations; {r["measurements"]} measurements at
+{r["poses"]} poses; positions in the {e(cal.positions_in)} frame; rank {r["rank"]} (frame included).</p>
+<p>How the rank is counted: {e(fit.RANK_RULE)}.</p>
 <p>Residual rms {r["residual"]["rms_mm"] * 1e3:.2f} um (max {r["residual"]["max_mm"] * 1e3:.2f} um), against
 {r["nominal_residual"]["rms_mm"] * 1e3:.1f} um for the input model with its best frame.
 Noise estimate {r["noise_estimate_mm"] * 1e3:.2f} um; predicted accuracy over the workspace: {pa_text}.</p>
 <h2>Is the model adequate?</h2>{advice}
 <h2>Figures</h2>{figs}
 <h2>What the measurements cannot identify</h2><p>Each combination below leaves every measurement unchanged;
-its value is set by the least-norm rule ({e(r["least_norm_rule"])}).</p><ul>{null}</ul>
+its value is set by the least-norm rule ({e(fit.LEAST_NORM_RULE)}).</p><ul>{null}</ul>
 <h2>Parameters</h2><table><tr><th>name</th><th>estimate</th><th>std</th><th>identifiable</th></tr>{rows}</table>
 </body></html>
 """

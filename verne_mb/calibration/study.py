@@ -182,7 +182,7 @@ def _fit_and_score(
     entry = {
         "status": cal.status,
         "rank": cal.report["rank"],
-        "iterations": cal.report["iterations"],
+        "iterations": cal.iterations,
         "noise_estimate_mm": cal.report["noise_estimate_mm"],
         "model_adequate": cal.report["model_adequate"],
         "fit_s": time.perf_counter() - t1,

@@ -133,7 +133,7 @@ def _fit(args) -> int:
         files.write_text(out / "identified.toml", fit.model_text(p, cal.theta, note))
     files.write_text(out / "index.html", page.html(cal))
     lines = [
-        f"status     {r['status']}  ({r['iterations']} iterations, rank {r['rank']})",
+        f"status     {r['status']}  ({cal.iterations} iterations, rank {r['rank']})",
         f"residual   rms {r['residual']['rms_mm'] * 1e3:.2f} um  max {r['residual']['max_mm'] * 1e3:.2f} um   "
         f"(nominal {r['nominal_residual']['rms_mm']:.4g} mm rms)",
         f"noise      estimate {r['noise_estimate_mm'] * 1e3:.2f} um   "
