@@ -1,23 +1,35 @@
-"""Seconds of ``verne-mb report`` at its defaults, per stage, cold and rerun; sizes of what it hands a reader.
+"""Seconds of ``verne-mb report`` at its defaults, cold and rerun: each stage's wall and CPU time, the critical path.
 
-Prints the critical path (the longest stage: they run beside each other)
-and the CPU unit. For where the time goes inside a stage, profile the
-command: ``verne-mb report --profile report.prof`` then ``python -m pstats
-report.prof`` (forked stages are not in that file; profile a stage's function
-in one process for those).
+Runs the command twice on a fresh output folder (the second run must reuse
+every stage from the cache), each in a process of its own as a user would,
+and prints per stage when it started (s after the report's start), its own
+wall time, its CPU seconds (user + sys of the processes that did its work:
+on a shared machine the wall time says less), whether it was computed or
+reused, and ``*`` on the critical path: the chain of stages the run waited
+for (the stages run beside each other; see
+:meth:`verne_mb.report.stages.Runner.critical_path`). Then the command's
+whole wall time and CPU seconds (every process it started), the machine's
+load and the CPU unit (seconds of ``python -c "sum(range(10**8))"``),
+measured before and after each run, and the sizes of what the report hands
+a reader.
 
-Runs the report twice on a fresh output folder (the second run must reuse
-every stage from the cache), prints each stage's time, the machine's load
-(the CPU may be shared), the size of ``index.html`` and of everything the
-report hands a reader (the output folder without its ``.cache``).
+``--profile FILE`` instead runs the report once, cold, with every stage in
+this one process (``one_process``, one worker), under cProfile: ``FILE``
+then holds all the work (``python -m pstats FILE``), and the 25 functions of
+most cumulative CPU time are printed. ``verne-mb report --profile FILE`` does
+the same from the command line.
 
-    python scripts/bench_report.py [--out DIR] [--step MM] [--tool MM ...]
+    python scripts/bench_report.py [--out DIR] [--step MM] [--tool MM ...] [--profile FILE]
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
+import json
 import os
+import pstats
+import resource
 import shutil
 import subprocess
 import sys
@@ -25,8 +37,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from verne_mb.model import params
-from verne_mb.report import page
+_REPO = Path(__file__).resolve().parents[1]
 
 
 def _load() -> str:
@@ -41,6 +52,11 @@ def _cpu_unit() -> float:
     return time.perf_counter() - t
 
 
+def _children_cpu() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
 def _size_mb(folder: Path, skip: str = ".cache") -> float:
     total = 0
     for f in folder.rglob("*"):
@@ -49,30 +65,65 @@ def _size_mb(folder: Path, skip: str = ".cache") -> float:
     return total / 1e6
 
 
+def _options(args) -> list[str]:
+    return ["--step", str(args.step)] + [a for t in args.tool or [] for a in ("--tool", str(t))]
+
+
+def _run(label: str, out: Path, args) -> None:
+    """One ``verne-mb report`` in its own process; prints its stages, critical path and times."""
+    unit_before = _cpu_unit()
+    print(f"{label}: {_load()}; CPU unit before {unit_before:.2f} s")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(_REPO), os.environ.get("PYTHONPATH")]))}
+    c0, t0 = _children_cpu(), time.perf_counter()
+    cmd = [sys.executable, "-m", "verne_mb", "report", "--out", str(out), "--json", *_options(args)]
+    subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    wall, cpu = time.perf_counter() - t0, _children_cpu() - c0
+    stages = json.loads((out / "report.json").read_text())["stages"]
+    print(f"  {'stage':14s} {'start s':>8s} {'wall s':>8s} {'CPU s':>8s}")
+    for name, s in sorted(stages.items(), key=lambda kv: kv[1]["start_s"]):
+        how = "reused" if s["from_cache"] else "computed"
+        mark = "*" if s["critical"] else " "
+        print(f"{mark} {name:14s} {s['start_s']:8.1f} {s['seconds']:8.1f} {s['cpu_s']:8.1f}  {how}")
+    path = [(k, s) for k, s in sorted(stages.items(), key=lambda kv: kv[1]["start_s"]) if s["critical"]]
+    chain = " -> ".join(f"{k} {s['seconds']:.1f} s" for k, s in path)
+    print(f"  critical path: {chain} (= {sum(s['seconds'] for _, s in path):.1f} s)")
+    unit_after = _cpu_unit()
+    unit = 0.5 * (unit_before + unit_after)
+    print(
+        f"  the command: {wall:.1f} s wall, {cpu:.1f} s CPU (user + sys, all its processes); "
+        f"CPU unit after {unit_after:.2f} s: {wall / unit:.1f} units wall, {cpu / unit:.1f} units CPU ({_load()})"
+    )
+
+
+def _profile(out: Path, args, file: str) -> None:
+    """The report once, cold, every stage in this process, under cProfile (CPU time) written to ``file``."""
+    from verne_mb.model import params
+    from verne_mb.report import page
+
+    p = params.load()
+    prof = cProfile.Profile(time.process_time)
+    t0 = time.perf_counter()
+    prof.runcall(page.build, p, out, step_mm=args.step, tools=args.tool, workers=1, one_process=True)
+    prof.dump_stats(file)
+    print(f"profile of the whole report in one process ({time.perf_counter() - t0:.1f} s wall): {file}")
+    pstats.Stats(file).sort_stats("cumulative").print_stats(25)
+
+
 def main() -> None:
     """Run the benchmark and print its figures."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=None, help="output folder (default: a new temporary one, removed after)")
     ap.add_argument("--step", type=float, default=20.0)
     ap.add_argument("--tool", type=float, action="append", default=None)
+    ap.add_argument("--profile", metavar="FILE", default=None, help="profile one cold run in one process instead")
     args = ap.parse_args()
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_report_"))
-    p = params.load()
     try:
+        if args.profile:
+            _profile(out, args, args.profile)
+            return
         for label in ("cold", "rerun"):
-            print(f"{label}: {_load()}")
-            t0 = time.perf_counter()
-            rep = page.build(p, out, step_mm=args.step, tools=args.tool)
-            wall = time.perf_counter() - t0
-            for name, s in rep["stages"].items():
-                how = "reused" if s["from_cache"] else "computed"
-                print(f"  {name:14s} {s['seconds']:7.1f} s wall {s['cpu_s']:7.1f} s CPU  {how}")
-            cpu = sum(s["cpu_s"] for s in rep["stages"].values())
-            print(f"  {'total':14s} {wall:7.1f} s wall {cpu:7.1f} s CPU  ({_load()})")
-            # the stages run beside each other: the longest one is the critical path of the command
-            longest = max(rep["stages"].items(), key=lambda kv: kv[1]["seconds"])
-            print(f"  critical path: {longest[0]} ({longest[1]['seconds']:.1f} s of {wall:.1f} s)")
-            print(f"  CPU unit now: {_cpu_unit():.2f} s; the command took {wall / _cpu_unit():.1f} units")
+            _run(label, out, args)
         page_mb = (out / "index.html").stat().st_size / 1e6
         print(f"index.html {page_mb:.2f} MB; handed to a reader {_size_mb(out):.1f} MB")
         print(f"cache {_size_mb(out / '.cache', skip='//'):.1f} MB")

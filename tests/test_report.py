@@ -9,7 +9,9 @@ from __future__ import annotations
 import html
 import json
 import math
+import os
 import re
+import time
 import tomllib
 from pathlib import Path
 
@@ -229,6 +231,21 @@ def test_rerun_with_unchanged_inputs_reuses_every_stage(report_dir):
     assert [r["iou"] for r in after["volumes"]] == [r["iou"] for r in before["volumes"]]
 
 
+def test_stage_times_are_their_own_work_and_the_critical_path_ends_at_the_page(report_dir):
+    """Each stage's seconds lie within the run (its own work, not the wait for it), its CPU seconds are
+    counted, and the critical path is a chain in time that ends with the page."""
+    rep = json.loads((report_dir / "report.json").read_text())
+    stages = rep["stages"]
+    for name, s in stages.items():
+        assert {"seconds", "cpu_s", "start_s", "from_cache", "critical"} <= set(s), name
+        assert 0 <= s["start_s"] and s["start_s"] + s["seconds"] <= rep["elapsed_s"] + 0.05, (name, s)
+        assert s["cpu_s"] >= 0, (name, s)
+    path = sorted((s["start_s"], k) for k, s in stages.items() if s["critical"])
+    assert path and path[-1][1] == "page"
+    for (t_a, a), (t_b, b) in zip(path, path[1:]):  # each begins when the one before it has ended
+        assert t_a + stages[a]["seconds"] <= t_b + 0.06, (a, b)
+
+
 def test_refined_forward_set_is_the_multibody_verdict_on_its_boundary(report_run, nominal, machine):
     """Voxels on the boundary of the refined forward set, checked again one by one by the full cold solve
     (Checker.check, the closed-form inverse kinematics first), have the verdict the grid gives them."""
@@ -322,6 +339,61 @@ def test_stage_runner_recomputes_only_what_depends_on_a_changed_input(tmp_path):
     run({"x": 2}, {"y": 2})
     assert calls == ["a", "b", "b", "a", "b"]
     assert len(list((tmp_path / "cache").glob("*.pkl.gz"))) == 2  # one result kept per stage
+
+
+def _sleeping_stage(name, seconds, after=()):
+    from verne_mb.report.stages import Stage
+
+    return Stage(name, {"s": seconds}, lambda prog: time.sleep(seconds) or os.getpid(), after=after, cached=False)
+
+
+def test_critical_path_holds_a_forked_stage_only_when_the_run_waited_for_it(tmp_path):
+    """A forked stage still working when the main process waits for it is on the critical path; one that
+    had ended by then ran beside it. With inline stages everything runs in this process, once."""
+    from verne_mb.report.stages import Runner
+
+    with Runner(tmp_path / "a") as r:  # the main process waits for the long forked stage
+        wait = r.start(_sleeping_stage("long", 1.5))
+        r.run(_sleeping_stage("short", 0.0))
+        assert wait() != os.getpid() and wait() == wait()  # another process; waited for once
+        r.run(_sleeping_stage("last", 0.0))
+    assert r.critical_path() == ["long", "last"]
+    with Runner(tmp_path / "b") as r:  # the forked stage ends while the main process works
+        wait = r.start(_sleeping_stage("quick", 0.0))
+        r.run(_sleeping_stage("slow", 1.5))
+        wait()
+        r.run(_sleeping_stage("last", 0.0))
+    assert r.critical_path() == ["slow", "last"]
+    r = Runner(tmp_path / "c", inline=True)
+    wait = r.start(_sleeping_stage("inline", 0.0))
+    assert wait() == os.getpid() and wait() == os.getpid() and [s[1] for s in r.steps] == ["inline"]
+
+
+def test_slices_of_the_geometric_workspace_are_its_classifier_at_each_point(nominal):
+    """The slice figure's geometric workspace (all heights classified per column at once) against the
+    pointwise classifier of the geometric method at random points of the grid."""
+    from types import SimpleNamespace
+
+    from verne_mb.geometric import method as geometric
+    from verne_mb.report import figures
+
+    gm = geometric.GeometricModel(nominal)
+    rng = np.random.default_rng(5)
+    # a window about the workspace's edge at large x (the grid reaches 40 mm beyond the samples)
+    pose = np.c_[rng.uniform(170, 230, 200), rng.uniform(-30, 30, 200), rng.uniform(700, 1100, 200)]
+    runs = {"paper": ({"pose": pose}, np.ones(200, bool))}
+    heights = figures.slice_heights(gm, 0.0)
+    X, Y, zs_of, inside_of = figures.geometric_slices(
+        gm, SimpleNamespace(z=np.arange(600, 1400, 5.0)), runs, heights, 0
+    )
+    assert len(zs_of) == 3 and all(abs(z - h) <= 2.5 for z, h in zip(zs_of, heights))
+    counts = []
+    for zs in set(zs_of):
+        k = rng.choice(X.size, 600, replace=False)
+        inside, _ = geometric.classify(gm, X.ravel()[k], Y.ravel()[k], np.full(len(k), zs), 0.0)
+        assert (inside == inside_of[zs].ravel()[k]).all(), zs
+        counts.append(inside.sum())
+    assert 0 < sum(counts) < 600 * len(counts)  # points on both sides of the boundary were checked
 
 
 def test_place_of_the_largest_coal_distance_is_a_collision_the_paper_does_not_see(report_dir, nominal, machine):

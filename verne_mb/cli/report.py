@@ -38,16 +38,19 @@ def run(args) -> int:
     tools = step_and_tools(args, p)
     tolerances.load(args.tolerances)  # a bad tolerance file is refused before anything runs
     progress = _StageProgress(sys.stderr.isatty())
+    # with --profile every stage runs in this process (one worker unless --workers), so the profile holds it all
+    profiled = getattr(args, "profile", None) is not None
     try:
         rep = report.build(
             p,
             args.out,
             step_mm=args.step,
             tools=tools,
-            workers=args.workers,
+            workers=args.workers if args.workers is not None or not profiled else 1,
             progress=progress,
             cache_dir=args.cache,
             tolerances=tolerances.load(args.tolerances),
+            one_process=profiled,
         )
     except KeyboardInterrupt:
         sys.stderr.write(f"verne-mb: interrupted; rerun the same command to resume the sampling in {args.out}\n")

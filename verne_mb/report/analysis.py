@@ -59,7 +59,7 @@ def binding_constraints(data, t: int, feasible: np.ndarray, names, stroke=None) 
     return out
 
 
-@dataclass
+@dataclass(frozen=True)
 class SingularityMargins:
     """Distances to the two kinds of singularity over a workspace.
 

@@ -735,29 +735,13 @@ def _compare_json(collisions: str, tol_mm: float, deviated: bool, results: list[
     }
 
 
-def compare_run(
-    p: Params,
-    run_dir,
-    geo_summary: dict,
-    collisions: str,
-    *,
-    n_geometric: int = N_GEOMETRIC,
-    tol_mm: float = TOL_MM,
-    workers: int = 1,
-    progress=None,
-) -> tuple[dict, dict]:
+def compare_run(p: Params, run_dir, geo_summary: dict, collisions: str, **options) -> tuple[dict, dict]:
     """Compare one ``verne-mb sample`` output with the geometric method (:func:`compare_runs` for one run).
 
-    Returns the ``compare.json`` object (docs/cli.md) with, per result,
-    the counts, volumes, IoU, Hausdorff distance (``None`` when a set is
-    empty) and causes, and the disagreeing points.
+    ``options`` are :func:`compare_runs`'s (``n_geometric``, ``tol_mm``,
+    ``workers``, ``progress``). Returns the ``compare.json`` object
+    (docs/cli.md) with, per result, the counts, volumes, IoU, Hausdorff
+    distance (``None`` when a set is empty) and causes, and the disagreeing
+    points.
     """
-    return compare_runs(
-        p,
-        {collisions: run_dir},
-        geo_summary,
-        n_geometric=n_geometric,
-        tol_mm=tol_mm,
-        workers=workers,
-        progress=progress,
-    )[collisions]
+    return compare_runs(p, {collisions: run_dir}, geo_summary, **options)[collisions]

@@ -12,7 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
+from verne_mb import files
 from verne_mb.figures import pyplot, save
+from verne_mb.report import analysis
 
 #: Colours (r, g, b in [0, 1]) of the binding constraints, in the figures and the 3-D viewer.
 BINDING_COLOURS = {
@@ -78,7 +80,19 @@ def volume_figure(tables, path: Path) -> Path:
     return save(fig, path, 100)
 
 
-def slice_figure(gm, ws, runs, disagreements, tool, heights, step_mm, path: Path, models) -> Path:
+def slice_heights(gm, tool_mm: float) -> tuple[float, float, float]:
+    """The heights z (mm) of the slice figure: about the interval I2 of leg I at alpha = 0 (below, middle, beyond).
+
+    Args:
+        gm: the geometric model (:class:`verne_mb.geometric.method.GeometricModel`).
+        tool_mm: tool length l_u, mm.
+    """
+    lo, hi = gm.I2(0.0)
+    z_lo, z_hi = gm.z_range(tool_mm)
+    return (max(z_lo + 20, lo - 30), 0.5 * (lo + hi), min(hi + 120, z_hi - 20))
+
+
+def slice_figure(slices, runs, disagreements, tool, step_mm, path: Path) -> Path:
     """Horizontal slices z = const of the workspace of P, one row per interference model.
 
     Each slice shows the feasible forward samples, the boundary of the
@@ -86,28 +100,25 @@ def slice_figure(gm, ws, runs, disagreements, tool, heights, step_mm, path: Path
     and the disagreeing points coloured by cause.
 
     Args:
-        gm: the geometric model (:class:`verne_mb.geometric.method.GeometricModel`).
-        ws: a scan of it holding ``tool`` (:func:`verne_mb.geometric.method.scan`): its heights are the
-            slices' (the nearest to each of ``heights``).
-        runs: per model, (loaded sampling output, feasible mask).
+        slices: the geometric method's workspace in each slice (:func:`geometric_slices`).
+        runs: per interference model, one row each: (loaded sampling output, feasible mask).
         disagreements: per model and tool, the points in one set only and
-            their causes (from :func:`verne_mb.report.compare.compare_run`).
+            their causes (from :func:`verne_mb.report.compare.compare_runs`).
         tool: tool length l_u, mm.
-        heights: z of the slices, mm (the nearest scan height is drawn).
         step_mm: sampling step, mm: samples within half of it of a slice are drawn.
         path: the PNG to write.
-        models: the interference models, one row each.
     """
     plt = pyplot()
+    models = tuple(runs)
+    X, Y, zs_of, inside_of = slices
     fig, axes = plt.subplots(
         len(models),
-        len(heights),
-        figsize=(5 * len(heights), 4.6 * len(models)),
+        len(zs_of),
+        figsize=(5 * len(zs_of), 4.6 * len(models)),
         sharex=True,
         sharey=True,
         squeeze=False,
     )
-    X, Y, zs_of, inside_of = _geometric_slices(gm, ws, runs, models, heights, tool)
     for i, model in enumerate(models):
         data, feas = runs[model]
         for j, zs in enumerate(zs_of):
@@ -134,15 +145,14 @@ def slice_figure(gm, ws, runs, disagreements, tool, heights, step_mm, path: Path
     return save(fig, path, 90)
 
 
-def _geometric_slices(gm, ws, runs, models, heights, tool):
+def geometric_slices(gm, ws, runs, heights, tool):
     """The geometric method's workspace in each slice, on a 4 mm grid of (x, y) around the feasible samples.
 
     Args:
         gm: the geometric model.
         ws: its scan (its heights are the slices', the nearest to each of ``heights``).
-        runs: per model, (loaded sampling output, feasible mask).
-        models: the interference models.
-        heights: z of the slices, mm.
+        runs: per interference model, (loaded sampling output, feasible mask).
+        heights: z of the slices, mm (:func:`slice_heights`).
         tool: tool length l_u, mm.
 
     Returns:
@@ -151,15 +161,15 @@ def _geometric_slices(gm, ws, runs, models, heights, tool):
     """
     from verne_mb.geometric import method as geometric
 
-    allP = np.vstack([runs[m][0]["pose"][runs[m][1], :3] for m in models])
+    allP = np.vstack([data["pose"][feas, :3] for data, feas in runs.values()])
     xs = np.arange(allP[:, 0].min() - 40, allP[:, 0].max() + 40, 4.0)
     ys = np.arange(allP[:, 1].min() - 40, allP[:, 1].max() + 40, 4.0)
     X, Y = np.meshgrid(xs, ys)
     zs_of = [ws.z[int(np.argmin(np.abs(ws.z - z0)))] for z0 in heights]
-    inside_of = {
-        zs: geometric.classify_columns(gm, X.ravel(), Y.ravel(), np.full((X.size, 1), zs), tool)[:, 0].reshape(X.shape)
-        for zs in set(zs_of)
-    }
+    levels = sorted(set(zs_of))
+    # every height in one call: alpha and S1 depend on the column (x, y) only, so they are found once
+    inside = geometric.classify_columns(gm, X.ravel(), Y.ravel(), np.tile(levels, (X.size, 1)), tool)
+    inside_of = {zs: inside[:, k].reshape(X.shape) for k, zs in enumerate(levels)}
     return X, Y, zs_of, inside_of
 
 
@@ -295,3 +305,82 @@ def pose_error_figure(pose: np.ndarray, errors: dict[str, np.ndarray], path: Pat
         fig.colorbar(sc, ax=list(axes[r]), label=label, shrink=0.9)
     fig.suptitle("Machine as built against the ideal machine, at the same strokes")
     return save(fig, path, 90)
+
+
+#: The captions of the report's own figures, per file; ``{tool:g}`` is the first tool length, mm.
+CAPTIONS = {
+    "volumes.png": "Workspace volume (m^3) against the tool length l_u (mm); left the platform centre P, right the "
+    "tool tip U. Circles: forward sampling of the multibody model with the paper's interference inequalities; "
+    "squares: the same with the real shapes checked by coal; dashed: the paper's geometric method. "
+    "The paper model and the geometric method should coincide; the gap to the coal curve is the "
+    "workspace the real shapes take away.",
+    "slices.png": "Horizontal slices z = const of the workspace of P (tool {tool:g} mm; top row paper model, "
+    "bottom row coal), seen from above in the paper's frame (x right, y up). Blue dots: feasible forward "
+    "samples within half a sampling step of the slice; black line: the boundary of the geometric "
+    "method's workspace in that slice; crosses and pluses: points in one set only, coloured by their "
+    "cause (legend). Where blue fills the black outline the two methods agree.",
+    "binding.png": "Which constraint bounds the workspace where (coal model, tool {tool:g} mm): each feasible sample "
+    "of P coloured by the constraint its nearest infeasible neighbour (in slider space) fails. Left, the "
+    "middle horizontal slice seen from above; right, the vertical section y = 0 (z down). The colours "
+    "name the constraint that a move outward would violate first.",
+    "singularity.png": "Distance to singularities over the feasible samples (coal model, tool {tool:g} mm). Left: "
+    "histogram of the serial margin, the smallest angle of a rod to the horizontal (0 deg = serial singularity). "
+    "Right: sigma_min of the passive closure Jacobian at 1500 random feasible samples, seen along y (projected on "
+    "the x-z plane, z down; colour bar): about 0.01 to 0.03 is normal on this machine, below 0.005 would be "
+    "worrying (0 = parallel singularity).",
+}
+
+
+def report_figures(p, figs: Path, tables, slices, runs, disagreements, tools, step_mm: float, names, margins):
+    """Draw the report's own figures into the folder ``figs``; returns ``[(path, caption)]`` in the page's order.
+
+    Args:
+        p: the model.
+        figs: the folder of the PNG files.
+        tables: the rows of the report's volume table.
+        slices: the geometric method's workspace in the slices of the first tool (:func:`geometric_slices`).
+        runs: per interference model (one row of the slices each; ``coal`` in the binding and singularity
+            figures), its loaded sampling run and its feasible mask for the first tool.
+        disagreements: per model and tool, the points in one set only (:func:`slice_figure`).
+        tools: tool lengths l_u, mm (the figures but the volumes show the first).
+        step_mm: the sampling step, mm.
+        names: per model, the constraint names of its run.
+        margins: the singularity margins of the coal run (:func:`verne_mb.report.analysis.singularity_margins`).
+    """
+    data, feasible = runs["coal"]
+    binding = analysis.binding_constraints(data, 0, feasible, names["coal"], (p.rho_min, p.rho_max))
+    drawn = [
+        volume_figure(tables, figs / "volumes.png"),
+        slice_figure(slices, runs, disagreements, tools[0], step_mm, figs / "slices.png"),
+        binding_figure(data, feasible, binding, figs / "binding.png", step_mm),
+        singularity_figure(data, margins, figs / "singularity.png"),
+    ]
+    return [(path, CAPTIONS[path.name].format(tool=tools[0])) for path in drawn]
+
+
+#: The captions of the geometric method's figures the report shows, per file.
+GEOMETRIC_CAPTIONS = {
+    "fig13_regions.png": "The paper's Fig. 13 redrawn (geometric method, one tilt alpha = 5 deg): where P may lie in a "
+    "horizontal plane as allowed by (a) the ball-joint limits at the base joints A_ij, (b) those at the platform "
+    "joints B_ij, one closed curve per studied rod (11, 12, 21, 31; P must be inside each), and (c) all of them "
+    "together. x, y in mm in the paper's frame.",
+    "fig14_s1.png": "The paper's Fig. 14 redrawn (alpha = 5 deg). Left: every region P must lie in at that tilt, "
+    "per rod its reachable disk (dotted), its base and platform joint regions (solid, dashed) and the box of "
+    "Eqs. 7, 8 (dash-dot); right: their intersection S1 (black) and the half ellipse of leg I (Eq. 6, purple) "
+    "on which P lies at that tilt: the workspace at this alpha is where the two meet.",
+    "fig15_arcs.png": "The paper's Fig. 15 redrawn: the places of P at two heights z (mm), each a set of arcs "
+    "of leg I's half ellipses kept by the scan, one arc per tilt alpha (blue: alpha < 0, y > 0; red: alpha > 0, "
+    "y < 0; the darker, the larger |alpha|). The arcs fill the slice of the geometric workspace.",
+}
+
+
+def copy_geometric(geo: dict, geo_dir: Path, figs: Path) -> list[tuple[Path, str]]:
+    """Copy the geometric method's figures (``geo``: its summary, in ``geo_dir``) into ``figs``, with their captions."""
+    out = []
+    for f in geo.get("figures", []):
+        src = geo_dir / f
+        if src.is_file():
+            dst = figs / Path(f).name
+            files.copy(src, dst)
+            out.append((dst, GEOMETRIC_CAPTIONS.get(dst.name, "A figure of the geometric method.")))
+    return out

@@ -19,6 +19,7 @@ import importlib.metadata
 import os
 import subprocess
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +33,7 @@ from verne_mb.model import symbols
 from verne_mb.model import tolerances as tl
 from verne_mb.model.params import Params
 from verne_mb.report import analysis, compare, figures, viewer
-from verne_mb.report.stages import Runner, Stage, code_digest, digest
+from verne_mb.report.stages import Event, Runner, Stage, code_digest, digest
 from verne_mb.tolerance import section
 from verne_mb.verdict.checker import Checker
 from verne_mb.verdict.constraints import REGISTRY
@@ -272,11 +273,12 @@ def build(
     out_dir,
     *,
     step_mm: float = 20.0,
-    tools=None,
-    workers=None,
-    progress=None,
-    cache_dir=None,
-    tolerances=None,
+    tools: Sequence[float] | None = None,
+    workers: int | None = None,
+    progress: Callable[[Event], None] | None = None,
+    cache_dir: str | Path | None = None,
+    tolerances: tl.Tolerances | None = None,
+    one_process: bool = False,
 ) -> dict:
     """Run the stages and write the report; returns ``report.json``'s object.
 
@@ -290,43 +292,48 @@ def build(
         cache_dir: the cache folder (default ``<out_dir>/.cache``).
         tolerances: the tolerance file of the "Manufacturing tolerances" section
             (:class:`verne_mb.model.tolerances.Tolerances`; default ``models/tolerances.toml``).
+        one_process: run every stage in this process (with ``workers=1`` a profile then holds all the work).
     """
     t0 = time.perf_counter()
-    out = files.prepare_directory(out_dir, "out_dir")
-    (out / "figures").mkdir(exist_ok=True)
-    runner = Runner(Path(cache_dir) if cache_dir is not None else out / ".cache", progress)
+    out, runner = _prepare(out_dir, cache_dir, progress, one_process)
     with runner:
         workers = sampling.check_workers(workers)
         tools = tuple(float(t) for t in (tools if tools is not None else p.tool_lengths))
         plan = sampling.Plan.make(p, step_mm=step_mm)
         model = _model_digest(p)
-        # the geometric method (one process) and the tolerance section run beside the sampling (its workers)
+        # the longest stages first: the geometric method (one process) and the tolerance section beside the
+        # sampling (its workers), then the usable volume and the slices beside the comparison (its workers)
         geo_dir, geo_result = _start_geometric(runner, p, tools, model)
         tol, tol_dir, tol_result = _start_tolerance(runner, p, model, tolerances)
         run_dirs, summaries = _run_sampling(runner, p, plan, tools, model, workers)
-        geo = geo_result()
-        comparisons, disagreements = _run_compare(runner, p, run_dirs, geo, workers)
         names = {m: summaries[m]["constraints"] for m in MODELS}
         run_data = _run_data_loader(run_dirs, names)
         checker = Checker(closure.build(p))
         usable_wait = _usable_stages(runner, p, run_dirs["coal"], tools, checker)
+        slices_wait = _start_slices(runner, geometric.GeometricModel(p), model, tools[0], run_data)
+        geo = geo_result()
+        comparisons, disagreements = _run_compare(runner, p, run_dirs, geo, workers)
         margins = _run_margins(runner, checker, run_data)
-        gm = geometric.GeometricModel(p)
-        scan = _run_slice_scan(runner, gm, model, tools[0])
         tables = _tables(comparisons, summaries)
-        drawn = (gm, scan, run_data, disagreements, names, margins)
+        drawn = (slices_wait(), run_data, disagreements, names, margins)
         fig_dir, fig_list = _run_figures(runner, p, tables, drawn, tools, step_mm, geo, geo_dir)
         usable_found = usable_wait()
         view_dir = _run_viewer(runner, checker, p, model, tools[0], run_dirs["coal"], usable_found[0])
         # -- what the reader gets: copies and the page (fast, every run) ------------------------
-        t_page = time.perf_counter()
         tolerance = tol_result()
-        report = _report(p, plan, tools, summaries, geo, comparisons, tables, margins, usable_found, tolerance)
-        _publish(out, report, tolerance, (fig_dir, fig_list, tol_dir), view_dir, run_dirs["coal"], comparisons)
-        runner.times["page"] = (time.perf_counter() - t_page, False)
+        with runner.timed("page"):
+            report = _report(p, plan, tools, summaries, geo, comparisons, tables, margins, usable_found, tolerance)
+            _publish(out, report, tolerance, (fig_dir, fig_list, tol_dir), view_dir, run_dirs["coal"], comparisons)
         _write_report_json(out, report, runner, t0)
         _write_page(out, report, tolerance, tol.source)
         return report
+
+
+def _prepare(out_dir, cache_dir, progress, one_process: bool) -> tuple[Path, Runner]:
+    """The report folder (with its ``figures/``) and the stage runner (:func:`build`'s arguments)."""
+    out = files.prepare_directory(out_dir, "out_dir")
+    (out / "figures").mkdir(exist_ok=True)
+    return out, Runner(Path(cache_dir) if cache_dir is not None else out / ".cache", progress, inline=one_process)
 
 
 #: The code the sampling stages and the geometric stages depend on (their cache keys).
@@ -464,22 +471,24 @@ def _run_margins(runner: Runner, checker: Checker, run_data):
     )
 
 
-def _run_slice_scan(runner: Runner, gm, model: str, tool_mm: float):
-    """Run the geometric method's finer scan (5 mm in z, 0.2 deg, 1 mm) of the slice figure for one tool, mm."""
-    return runner.run(
-        Stage(
-            "slice_scan",
-            {
-                "model": model,
-                "tool": tool_mm,
-                "dz": 5.0,
-                "dalpha_deg": 0.2,
-                "dt_mm": 1.0,
-                "code": code_digest(*_GEOMETRIC_CODE),
-            },
-            lambda prog: geometric.scan(gm, (tool_mm,), dz=5.0, dalpha_deg=0.2, dt_mm=1.0),
-        )
-    )
+def _start_slices(runner: Runner, gm, model: str, tool_mm: float, run_data):
+    """Start the geometric method's slices of the slice figure for one tool length l_u (mm), in its own process.
+
+    Its finer scan (5 mm in z, 0.2 deg, 1 mm) gives the heights; the workspace in each slice is classified
+    on a 4 mm grid around the feasible samples (:func:`verne_mb.report.figures.geometric_slices`).
+
+    Returns:
+        a function that waits for the slices.
+    """
+
+    def slices(prog):
+        scan = geometric.scan(gm, (tool_mm,), dz=5.0, dalpha_deg=0.2, dt_mm=1.0)
+        runs = {m: run_data(m) for m in MODELS}
+        return figures.geometric_slices(gm, scan, runs, figures.slice_heights(gm, tool_mm), tool_mm)
+
+    code = code_digest(*_GEOMETRIC_CODE, "report/figures.py")
+    inputs = {"model": model, "tool": tool_mm, "dz": 5.0, "dalpha_deg": 0.2, "dt_mm": 1.0, "code": code}
+    return runner.start(Stage("slices", inputs, slices, after=tuple(f"sample_{m}" for m in MODELS)))
 
 
 def _run_figures(runner: Runner, p: Params, tables: list, drawn: tuple, tools: tuple, step_mm: float, geo, geo_dir):
@@ -489,7 +498,7 @@ def _run_figures(runner: Runner, p: Params, tables: list, drawn: tuple, tools: t
         runner: the report's stage runner.
         p: the model.
         tables: the rows of the volume table.
-        drawn: ``(gm, scan, run_data, disagreements, names, margins)``, what the figures show.
+        drawn: ``(slices, run_data, disagreements, names, margins)``, what the figures show.
         tools: tool lengths l_u, mm.
         step_mm: grid step of the forward sampling, mm.
         geo: the geometric method's summary.
@@ -498,22 +507,24 @@ def _run_figures(runner: Runner, p: Params, tables: list, drawn: tuple, tools: t
     Returns:
         ``(directory, [(file name, caption)])``.
     """
-    gm, scan, run_data, disagreements, names, margins = drawn
+    slices, run_data, disagreements, names, margins = drawn
     stage = Stage(
         "figures",
         {
             "step_mm": step_mm,
-            "code": code_digest("figures.py", "report/figures.py", "report/page.py", "report/analysis.py"),
+            "tables": digest(_plain(tables)),  # what the page computed from the stages (the volume figure's rows)
+            "code": code_digest("figures.py", "report/figures.py", "report/analysis.py"),
         },
         None,
-        after=("compare", "margins", "slice_scan", "geometric"),
+        after=("compare", "margins", "slices", "geometric"),
     )
     fig_dir = runner.directory(stage)
 
     def draw(prog):
         fig_dir.mkdir(parents=True, exist_ok=True)
-        made = _figures(p, fig_dir, tables, gm, scan, run_data, disagreements, tools, step_mm, names, margins)
-        made += _copy_geometric_figures(geo, geo_dir, fig_dir)
+        runs = {m: run_data(m) for m in MODELS}
+        made = figures.report_figures(p, fig_dir, tables, slices, runs, disagreements, tools, step_mm, names, margins)
+        made += figures.copy_geometric(geo, geo_dir, fig_dir)
         return [(f.name, caption) for f, caption in made]
 
     stage.run = draw
@@ -536,7 +547,7 @@ def _run_viewer(runner: Runner, checker: Checker, p: Params, model: str, tool_mm
     Returns:
         the stage's folder (it holds ``viewer.html``).
     """
-    code_viewer = code_digest("report/viewer.py", "report/page.py", "report/analysis.py", "report/figures.py")
+    code_viewer = code_digest("report/viewer.py", "report/analysis.py", "report/figures.py")
     stage = Stage(
         "viewer",
         {"points": VIEWER_POINTS, "model": model, "tool": tool_mm, "code": code_viewer},
@@ -545,16 +556,9 @@ def _run_viewer(runner: Runner, checker: Checker, p: Params, model: str, tool_mm
     )
     view_dir = runner.directory(stage)
 
-    def scene(prog):
-        snap = viewer.snapshot(checker, p.home_rho, tool_mm)
-        snap.workspace(coal_dir, max_points=VIEWER_POINTS)
-        for kind in ("largest_box", "largest_cube"):
-            if first[kind].get("min_mm") is not None:
-                snap.box(kind, first[kind]["min_mm"], first[kind]["max_mm"], viewer.COLOURS[kind])
-        view_dir.mkdir(parents=True, exist_ok=True)
-        snap.save(view_dir / "viewer.html", legend=viewer.legend_html(tool_mm, "coal"))
-
-    stage.run = scene
+    stage.run = lambda prog: viewer.report_scene(
+        checker, p.home_rho, tool_mm, coal_dir, first, view_dir / "viewer.html", VIEWER_POINTS
+    )
     stage.valid = lambda: (view_dir / "viewer.html").is_file()
     runner.run(stage)
     return view_dir
@@ -604,8 +608,15 @@ def _write_report_json(out: Path, report: dict, runner: Runner, t0: float) -> No
         runner: the report's stage runner (its times).
         t0: ``time.perf_counter()`` at the start of the run, s.
     """
+    critical = set(runner.critical_path())
     report["stages"] = {
-        k: {"seconds": round(s, 2), "cpu_s": round(runner.cpu.get(k, s), 2), "from_cache": c}
+        k: {
+            "seconds": round(s, 2),
+            "cpu_s": round(runner.cpu[k], 2),
+            "start_s": round(runner.spans[k][0], 2),
+            "from_cache": c,
+            "critical": k in critical,
+        }
         for k, (s, c) in runner.times.items()
     }
     report["elapsed_s"] = time.perf_counter() - t0
@@ -738,94 +749,6 @@ def _report(p, plan, tools, summaries, geo, comparisons, tables, margins, usable
         "headline": headline(usable_found),
         "tolerances": {k: tolerance[k] for k in _TOLERANCE_KEYS if k in tolerance},
     }
-
-
-def _figures(p, figs, tables, gm, scan, run_data, disagreements, tools, step_mm, names, margins):
-    """Draw the report's own figures into ``figs``; returns [(path, caption)].
-
-    ``run_data(model)`` gives a loaded sampling run and its feasible mask for the first tool.
-    """
-    data0 = {m: run_data(m)[0] for m in MODELS}
-    feas0 = {m: run_data(m)[1] for m in MODELS}
-    lo, hi = gm.I2(0.0)
-    z_lo, z_hi = gm.z_range(tools[0])
-    heights = (max(z_lo + 20, lo - 30), 0.5 * (lo + hi), min(hi + 120, z_hi - 20))
-    out_list = [
-        (
-            figures.volume_figure(tables, figs / "volumes.png"),
-            "Workspace volume (m^3) against the tool length l_u (mm); left the platform centre P, right the tool "
-            "tip U. Circles: forward sampling of the multibody model with the paper's interference inequalities; "
-            "squares: the same with the real shapes checked by coal; dashed: the paper's geometric method. "
-            "The paper model and the geometric method should coincide; the gap to the coal curve is the "
-            "workspace the real shapes take away.",
-        ),
-        (
-            figures.slice_figure(
-                gm,
-                scan,
-                {m: (data0[m], feas0[m]) for m in MODELS},
-                disagreements,
-                tools[0],
-                heights,
-                step_mm,
-                figs / "slices.png",
-                MODELS,
-            ),
-            f"Horizontal slices z = const of the workspace of P (tool {tools[0]:g} mm; top row paper model, "
-            "bottom row coal), seen from above in the paper's frame (x right, y up). Blue dots: feasible forward "
-            "samples within half a sampling step of the slice; black line: the boundary of the geometric "
-            "method's workspace in that slice; crosses and pluses: points in one set only, coloured by their "
-            "cause (legend). Where blue fills the black outline the two methods agree.",
-        ),
-    ]
-    binding = analysis.binding_constraints(data0["coal"], 0, feas0["coal"], names["coal"], (p.rho_min, p.rho_max))
-    out_list.append(
-        (
-            figures.binding_figure(data0["coal"], feas0["coal"], binding, figs / "binding.png", step_mm),
-            f"Which constraint bounds the workspace where (coal model, tool {tools[0]:g} mm): each feasible sample "
-            "of P coloured by the constraint its nearest infeasible neighbour (in slider space) fails. Left, the "
-            "middle horizontal slice seen from above; right, the vertical section y = 0 (z down). The colours "
-            "name the constraint that a move outward would violate first.",
-        )
-    )
-    margins_fig = figures.singularity_figure(data0["coal"], margins, figs / "singularity.png")
-    out_list.append(
-        (
-            margins_fig,
-            f"Distance to singularities over the feasible samples (coal model, tool {tools[0]:g} mm). Left: histogram "
-            "of the serial margin, the smallest angle of a rod to the horizontal (0 deg = serial singularity). Right: "
-            "sigma_min of the passive closure Jacobian at 1500 random feasible samples, seen along y (projected on "
-            "the x-z plane, z down; colour bar): about 0.01 to 0.03 is normal on this machine, below 0.005 would be "
-            "worrying (0 = parallel singularity).",
-        )
-    )
-    return out_list
-
-
-_GEOMETRIC_CAPTIONS = {
-    "fig13_regions.png": "The paper's Fig. 13 redrawn (geometric method, one tilt alpha = 5 deg): where P may lie in a "
-    "horizontal plane as allowed by (a) the ball-joint limits at the base joints A_ij, (b) those at the platform "
-    "joints B_ij, one closed curve per studied rod (11, 12, 21, 31; P must be inside each), and (c) all of them "
-    "together. x, y in mm in the paper's frame.",
-    "fig14_s1.png": "The paper's Fig. 14 redrawn (alpha = 5 deg). Left: every region P must lie in at that tilt, "
-    "per rod its reachable disk (dotted), its base and platform joint regions (solid, dashed) and the box of "
-    "Eqs. 7, 8 (dash-dot); right: their intersection S1 (black) and the half ellipse of leg I (Eq. 6, purple) "
-    "on which P lies at that tilt: the workspace at this alpha is where the two meet.",
-    "fig15_arcs.png": "The paper's Fig. 15 redrawn: the places of P at two heights z (mm), each a set of arcs "
-    "of leg I's half ellipses kept by the scan, one arc per tilt alpha (blue: alpha < 0, y > 0; red: alpha > 0, "
-    "y < 0; the darker, the larger |alpha|). The arcs fill the slice of the geometric workspace.",
-}
-
-
-def _copy_geometric_figures(geo, geo_dir: Path, figs: Path):
-    out = []
-    for f in geo.get("figures", []):
-        src = geo_dir / f
-        if src.is_file():
-            dst = figs / Path(f).name
-            files.copy(src, dst)
-            out.append((dst, _GEOMETRIC_CAPTIONS.get(dst.name, "A figure of the geometric method.")))
-    return out
 
 
 def _copy_meshes(run_dir: Path, dst: Path) -> list[str]:

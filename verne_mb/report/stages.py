@@ -19,14 +19,21 @@ Adding a stage is a few lines in :func:`verne_mb.report.page.build`::
 
 The runner reports what it does through ``on_event(event)``
 (:class:`Event`): a stage starting, its progress (done, total), its end with
-the seconds it took and whether the result came from the cache.
+the seconds it took and whether the result came from the cache. It keeps
+each stage's own seconds, CPU seconds and place on the run's time line
+(:attr:`Runner.spans`), and what this process did one thing after another
+(run a stage, wait for a forked one): :meth:`Runner.critical_path` names the
+stages whose time the whole run waited for.
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import gzip
 import hashlib
 import json
+import math
 import multiprocessing
 import pickle
 import resource
@@ -65,7 +72,7 @@ class Stage:
     valid: Callable[[], bool] | None = None
 
 
-@dataclass
+@dataclass(frozen=True)
 class Event:
     """What the runner reports: ``kind`` is ``start``, ``progress`` or ``end``.
 
@@ -96,9 +103,10 @@ _PENDING: list = []
 
 
 def _call_pending():
+    """Run the pending stage in a forked worker: its result, CPU seconds and the end of its work (perf_counter)."""
     result = _PENDING[-1](lambda done, total: None)
-    own = resource.getrusage(resource.RUSAGE_SELF)
-    return result, own.ru_utime + own.ru_stime
+    # the worker starts with no CPU time of its own (fork): all of it, and its own workers', is the stage's
+    return result, _cpu_seconds(), time.perf_counter()
 
 
 def _cpu_seconds() -> float:
@@ -128,18 +136,28 @@ class Runner:
     Attributes:
         cache: the cache folder (created).
         on_event: called with every :class:`Event`.
+        inline: run the stages :meth:`start` would fork in this process, when waited for (one process
+            holds all the work: for a profile of the whole run).
         keys: per stage run, its key.
-        times: per stage run, (seconds, from the cache).
-        cpu: per stage run, the CPU seconds of this process and of its finished
-            worker processes (on a shared machine the wall time says less).
+        times: per stage run, (seconds of its own work, from the cache).
+        cpu: per stage run, the CPU seconds of its work: of this process and its finished worker
+            processes, or of its forked process (on a shared machine the wall time says less).
+        spans: per stage run, (start, end) of its own work, s after the runner was made.
+        steps: what this process did, in order: ``("run", name)`` for a stage it ran (or read from the
+            cache), ``("wait", name, start, end)`` for the time (s after the runner was made) it
+            waited for a forked stage.
     """
 
     cache: Path
     on_event: Callable[[Event], None] | None = None
+    inline: bool = False
     keys: dict = field(default_factory=dict)
     times: dict = field(default_factory=dict)
     cpu: dict = field(default_factory=dict)
+    spans: dict = field(default_factory=dict)
+    steps: list = field(default_factory=list)
     _pools: list = field(default_factory=list, repr=False)
+    _origin: float = field(default_factory=time.perf_counter, repr=False)
 
     def __post_init__(self):
         self.cache = files.prepare_directory(self.cache, "cache")
@@ -191,19 +209,25 @@ class Runner:
             else:
                 old.unlink(missing_ok=True)
 
-    def _done(self, stage: Stage, result, from_cache: bool, t0: float, c0: float, cpu: float | None = None):
+    def record(self, name: str, span: tuple[float, float], from_cache: bool, cpu: float) -> None:
+        """Keep a step's own time: ``span`` (start, end) as :func:`time.perf_counter` values, its CPU seconds."""
+        start, end = span[0] - self._origin, span[1] - self._origin
+        self.times[name] = (end - start, from_cache)
+        self.spans[name] = (start, end)
+        self.cpu[name] = cpu
+
+    def _done(self, stage: Stage, result, from_cache: bool, span: tuple[float, float], cpu: float):
         if not from_cache and stage.cached:
             files.write_bytes(self.path(stage), gzip.compress(pickle.dumps(result, protocol=5), compresslevel=3))
         self.keys[stage.name] = self.key(stage)
-        seconds = time.perf_counter() - t0
-        self.times[stage.name] = (seconds, from_cache)
-        self.cpu[stage.name] = _cpu_seconds() - c0 if cpu is None else cpu
-        self._emit(Event(stage.name, "end", seconds=seconds, from_cache=from_cache))
+        self.record(stage.name, (span[0], time.perf_counter() if from_cache else span[1]), from_cache, cpu)
+        self._emit(Event(stage.name, "end", seconds=self.times[stage.name][0], from_cache=from_cache))
         return result
 
     def run(self, stage: Stage):
         """The stage's result: from the cache if its key matches, else computed (and kept)."""
         t0, c0 = time.perf_counter(), _cpu_seconds()
+        self.steps.append(("run", stage.name))
         self._emit(Event(stage.name, "start"))
         from_cache, result = self._cached(stage)
         if not from_cache:
@@ -213,7 +237,7 @@ class Runner:
 
             self._drop_others(stage)
             result = stage.run(progress)
-        return self._done(stage, result, from_cache, t0, c0)
+        return self._done(stage, result, from_cache, (t0, time.perf_counter()), _cpu_seconds() - c0)
 
     def start(self, stage: Stage) -> Callable[[], Any]:
         """Begin a stage in a forked process, beside what runs next; returns a function that waits for its result.
@@ -222,14 +246,18 @@ class Runner:
         stages keep the cores busy. From the cache, nothing is started.
         Progress inside the stage is not reported; its end is, when waited for.
         The process leaves Ctrl-C to this one (:mod:`verne_mb.workers`);
-        :meth:`stop` ends the processes still running.
+        :meth:`stop` ends the processes still running. With :attr:`inline`
+        the stage runs in this process when waited for.
         """
+        self.key(stage)  # the stages it reads have run
+        if self.inline:
+            return functools.cache(lambda: self.run(stage))
         t0, c0 = time.perf_counter(), _cpu_seconds()
         self._emit(Event(stage.name, "start"))
-        self.key(stage)  # the stages it reads have run
         from_cache, result = self._cached(stage)
         if from_cache:
-            self._done(stage, result, True, t0, c0)
+            self.steps.append(("run", stage.name))
+            self._done(stage, result, True, (t0, time.perf_counter()), _cpu_seconds() - c0)
             return lambda: result
         self._drop_others(stage)
         _PENDING.append(stage.run)
@@ -238,9 +266,11 @@ class Runner:
         self._pools.append(pool)
         future = pool.apply_async(_call_pending)
 
+        @functools.cache  # waited for once; later calls give the same result
         def wait():
+            t_wait = time.perf_counter()
             try:
-                value, cpu = future.get()
+                value, cpu, end = future.get()
                 pool.close()
                 pool.join()
             finally:
@@ -248,9 +278,45 @@ class Runner:
                     _PENDING.remove(stage.run)
                 if pool in self._pools:
                     self._pools.remove(pool)
-            return self._done(stage, value, False, t0, c0, cpu)
+            self.steps.append(("wait", stage.name, t_wait - self._origin, time.perf_counter() - self._origin))
+            # from the start asked for (the process's start-up is the stage's time too) to the end of its work
+            return self._done(stage, value, False, (t0, end), cpu)
 
         return wait
+
+    @contextlib.contextmanager
+    def timed(self, name: str):
+        """Time work of this process that is no stage (the page, redone every run) as a step named ``name``."""
+        t0, c0 = time.perf_counter(), _cpu_seconds()
+        self.steps.append(("run", name))
+        yield
+        self.record(name, (t0, time.perf_counter()), False, _cpu_seconds() - c0)
+
+    def critical_path(self, last: str | None = None, slack_s: float = 0.05) -> list[str]:
+        """The stages the whole run waited for, first to last: the chain of work that set its wall time.
+
+        Walking back from ``last`` (default: the last step of this process): a
+        stage this process ran is on the path; a forked stage whose work
+        ended more than ``slack_s`` seconds after this process began to wait
+        for it is on it too, and the walk goes on from where that stage
+        began. A forked stage that had ended when waited for is not: it ran
+        beside the path.
+        """
+        steps = list(self.steps)
+        if last is not None:
+            steps = steps[: next(i for i, s in enumerate(steps) if s[1] == last) + 1]
+        path: list[str] = []
+        t = math.inf
+        for step in reversed(steps):
+            name = step[1]
+            if step[0] == "run":
+                if self.spans[name][1] <= t + slack_s:
+                    path.append(name)
+                    t = self.spans[name][0]
+            elif self.spans[name][1] > step[2] + slack_s and step[3] <= t + slack_s:
+                path.append(name)
+                t = self.spans[name][0]
+        return path[::-1]
 
     def __enter__(self) -> Runner:
         return self

@@ -423,3 +423,29 @@ def snapshot(
     if out is not None:
         snap.save(out)
     return snap
+
+
+def report_scene(checker, rho_mm, tool_mm: float, run_dir, boxes: dict, path, max_points: int, model: str = "coal"):
+    """The report's 3-D viewer written to ``path``: the machine, the workspace of a run, the usable box and cube.
+
+    Args:
+        checker: the verdict of the model.
+        rho_mm: the slider triple of the machine drawn, mm (the home pose in the report).
+        tool_mm: tool length l_u, mm.
+        run_dir: the ``verne-mb sample`` output of interference model ``model`` whose workspace is drawn.
+        boxes: ``largest_box`` and ``largest_cube`` (``min_mm``, ``max_mm``: corners, mm, machine frame)
+            of the tool length; one without corners is not drawn.
+        path: the HTML file.
+        max_points: points of each workspace cloud (a random subset of the feasible samples).
+        model: the interference model of ``run_dir``, named in the legend.
+
+    Returns:
+        ``path``.
+    """
+    snap = snapshot(checker, rho_mm, tool_mm)
+    snap.workspace(run_dir, max_points=max_points)
+    for kind in ("largest_box", "largest_cube"):
+        if boxes[kind].get("min_mm") is not None:
+            snap.box(kind, boxes[kind]["min_mm"], boxes[kind]["max_mm"], COLOURS[kind])
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    return snap.save(Path(path), legend=legend_html(tool_mm, model))
