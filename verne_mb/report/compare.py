@@ -383,6 +383,34 @@ class _KeptCache(dict):
         """Keep everything."""
 
 
+#: The alpha bin of the geometric classifier (deg; :func:`verne_mb.geometric.method.classify`'s default).
+ALPHA_BIN_DEG = 0.005
+
+
+def shared_geometric_model(p: Params, points_mm: np.ndarray, margin: float = 0.1) -> geometric.GeometricModel:
+    """A geometric model whose platform joint regions are built, once, for the tilts of the points' workspace.
+
+    Every alpha bin (of :data:`ALPHA_BIN_DEG`) between the smallest and the
+    largest tilt of the points P (N, 3+), mm, widened by ``margin`` of that
+    range on each side, gets its regions, kept for the model's lifetime.
+    Worker processes forked from this one inherit them, where each would
+    build them again (the regions of one bin are the same whoever builds
+    them: this changes no answer, only who pays).
+    """
+    gm = geometric.GeometricModel(p)
+    gm._platform_cache = _KeptCache()
+    alpha = gm.alpha_of(points_mm[:, 0], points_mm[:, 1])
+    alpha = alpha[np.isfinite(alpha)]
+    if len(alpha):
+        step = math.radians(ALPHA_BIN_DEG)
+        lo, hi = np.round(np.array([alpha.min(), alpha.max()]) / step).astype(np.int64)
+        wide = int(np.ceil(margin * (hi - lo)))
+        for b in np.arange(lo - wide, hi + wide + 1, dtype=np.int64):
+            for rod in geometric.STUDIED:
+                gm.platform_shape(rod, b * step)  # the key the classifier's bins look up
+    return gm
+
+
 #: What a forked worker of :func:`compare_runs` reads (inherited from the parent at the fork).
 _CONTEXT: dict = {}
 
@@ -543,6 +571,7 @@ def compare_runs(
     tol_mm: float = TOL_MM,
     workers: int = 1,
     progress=None,
+    gm: geometric.GeometricModel | None = None,
 ) -> dict:
     """Compare ``verne-mb sample`` outputs (one per interference model) with the geometric method.
 
@@ -559,8 +588,8 @@ def compare_runs(
         :func:`refine_occupancies`), their IoU, voxel counts and Hausdorff
         distance with its place.
 
-    The jobs (one per tool for (a) and (b), one per tool and point for (c))
-    run over ``workers`` forked processes.
+    The jobs (one per tool for (a) and (b), one per tool and point for (c)) run over ``workers``
+    forked processes; ``gm``: the geometric model to classify with (default one of ``p``).
 
     Returns:
         Per model, (the ``compare.json`` object (docs/cli.md), the
@@ -568,7 +597,7 @@ def compare_runs(
     """
     runs, first = _load_runs(run_dirs)
     tools = first["tools_mm"]
-    _set_context(p, runs, first, tol_mm, n_geometric)
+    _set_context(p, runs, first, tol_mm, n_geometric, gm)
     jobs = [("grid", t, point) for t in range(len(tools)) for point in ("P", "U")]
     jobs += [("points", t) for t in range(len(tools))]
     try:
@@ -624,7 +653,7 @@ def _load_runs(run_dirs: dict) -> tuple[dict, dict]:
     return runs, first
 
 
-def _set_context(p: Params, runs: dict, first: dict, tol_mm: float, n_geometric: int) -> None:
+def _set_context(p: Params, runs: dict, first: dict, tol_mm: float, n_geometric: int, gm=None) -> None:
     """Set what the comparison's jobs read (:data:`_CONTEXT`, inherited by the forked workers).
 
     Args:
@@ -633,11 +662,13 @@ def _set_context(p: Params, runs: dict, first: dict, tol_mm: float, n_geometric:
         first: the first run's signature (its tools, mm, and ignored constraints).
         tol_mm: width of the boundary band, mm.
         n_geometric: random points of the geometric workspace to judge.
+        gm: the geometric model (default a new one).
     """
-    gm = geometric.GeometricModel(p)
-    # every job of a worker classifies the same range of tilts: keep all their joint regions (the model's own
-    # cache empties itself past 20 000 regions, and a voxel grid needs about 24 000)
-    gm._platform_cache = _KeptCache()
+    if gm is None:
+        gm = geometric.GeometricModel(p)
+        # every job of a worker classifies the same range of tilts: keep all their joint regions (the model's own
+        # cache empties itself past 20 000 regions, and a voxel grid needs about 24 000)
+        gm._platform_cache = _KeptCache()
     _CONTEXT.clear()
     _CONTEXT.update(
         {

@@ -14,6 +14,7 @@ mm, volumes in m^3, angles in degrees.
 from __future__ import annotations
 
 import datetime
+import functools
 import html
 import importlib.metadata
 import os
@@ -302,7 +303,8 @@ def build(
         plan = sampling.Plan.make(p, step_mm=step_mm)
         model = _model_digest(p)
         # the longest stages first: the geometric method (one process) and the tolerance section beside the
-        # sampling (its workers), then the usable volume and the slices beside the comparison (its workers)
+        # sampling (its workers), then the usable volume beside the comparison (its workers); the comparison
+        # and the slices share one geometric model (its regions built once, in this process: gm)
         geo_dir, geo_result = _start_geometric(runner, p, tools, model)
         tol, tol_dir, tol_result = _start_tolerance(runner, p, model, tolerances)
         run_dirs, summaries = _run_sampling(runner, p, plan, tools, model, workers)
@@ -310,12 +312,12 @@ def build(
         run_data = _run_data_loader(run_dirs, names)
         checker = Checker(closure.build(p))
         usable_wait = _usable_stages(runner, p, run_dirs["coal"], tools, checker)
-        slices_wait = _start_slices(runner, geometric.GeometricModel(p), model, tools[0], run_data)
+        gm = functools.cache(lambda: compare.shared_geometric_model(p, _feasible_poses(run_data)))
         geo = geo_result()
-        comparisons, disagreements = _run_compare(runner, p, run_dirs, geo, workers)
+        comparisons, disagreements = _run_compare(runner, p, run_dirs, geo, workers, gm)
         margins = _run_margins(runner, checker, run_data)
         tables = _tables(comparisons, summaries)
-        drawn = (slices_wait(), run_data, disagreements, names, margins)
+        drawn = (_run_slices(runner, gm, model, tools[0], run_data), run_data, disagreements, names, margins)
         fig_dir, fig_list = _run_figures(runner, p, tables, drawn, tools, step_mm, geo, geo_dir)
         usable_found = usable_wait()
         view_dir = _run_viewer(runner, checker, p, model, tools[0], run_dirs["coal"], usable_found[0])
@@ -419,8 +421,8 @@ def _run_sampling(runner: Runner, p: Params, plan, tools: tuple, model: str, wor
     return run_dirs, summaries
 
 
-def _run_compare(runner: Runner, p: Params, run_dirs: dict, geo: dict, workers: int) -> tuple[dict, dict]:
-    """Run the comparison of both sampling runs with the geometric method.
+def _run_compare(runner: Runner, p: Params, run_dirs: dict, geo: dict, workers: int, gm) -> tuple[dict, dict]:
+    """Run the comparison of both sampling runs with the geometric method (its model ``gm()``).
 
     Returns:
         ``(comparisons, disagreements)``, each per interference model
@@ -435,7 +437,7 @@ def _run_compare(runner: Runner, p: Params, run_dirs: dict, geo: dict, workers: 
                 "tol_mm": compare.TOL_MM,
                 "code": code_digest("report/compare.py"),
             },
-            lambda prog: compare.compare_runs(p, run_dirs, geo, workers=workers, progress=prog),
+            lambda prog: compare.compare_runs(p, run_dirs, geo, workers=workers, progress=prog, gm=gm()),
             after=("sample_paper", "sample_coal", "geometric"),
         )
     )
@@ -471,24 +473,27 @@ def _run_margins(runner: Runner, checker: Checker, run_data):
     )
 
 
-def _start_slices(runner: Runner, gm, model: str, tool_mm: float, run_data):
-    """Start the geometric method's slices of the slice figure for one tool length l_u (mm), in its own process.
+def _feasible_poses(run_data) -> np.ndarray:
+    """The poses (N, 6: mm, deg) of the samples feasible in some interference model, first tool."""
+    return np.vstack([run_data(m)[0]["pose"][run_data(m)[1]] for m in MODELS])
+
+
+def _run_slices(runner: Runner, gm, model: str, tool_mm: float, run_data):
+    """Run the geometric method's slices of the slice figure for one tool length l_u, mm.
 
     Its finer scan (5 mm in z, 0.2 deg, 1 mm) gives the heights; the workspace in each slice is classified
-    on a 4 mm grid around the feasible samples (:func:`verne_mb.report.figures.geometric_slices`).
-
-    Returns:
-        a function that waits for the slices.
+    on a 4 mm grid around the feasible samples (:func:`verne_mb.report.figures.geometric_slices`), with the
+    geometric model ``gm()`` (the comparison's, whose regions are built).
     """
 
     def slices(prog):
-        scan = geometric.scan(gm, (tool_mm,), dz=5.0, dalpha_deg=0.2, dt_mm=1.0)
+        scan = geometric.scan(gm(), (tool_mm,), dz=5.0, dalpha_deg=0.2, dt_mm=1.0)
         runs = {m: run_data(m) for m in MODELS}
-        return figures.geometric_slices(gm, scan, runs, figures.slice_heights(gm, tool_mm), tool_mm)
+        return figures.geometric_slices(gm(), scan, runs, figures.slice_heights(gm(), tool_mm), tool_mm)
 
     code = code_digest(*_GEOMETRIC_CODE, "report/figures.py")
     inputs = {"model": model, "tool": tool_mm, "dz": 5.0, "dalpha_deg": 0.2, "dt_mm": 1.0, "code": code}
-    return runner.start(Stage("slices", inputs, slices, after=tuple(f"sample_{m}" for m in MODELS)))
+    return runner.run(Stage("slices", inputs, slices, after=tuple(f"sample_{m}" for m in MODELS)))
 
 
 def _run_figures(runner: Runner, p: Params, tables: list, drawn: tuple, tools: tuple, step_mm: float, geo, geo_dir):
