@@ -221,16 +221,6 @@ def test_every_figure_has_a_caption_that_is_not_its_file_name(report_dir):
         assert html.escape(f["caption"]) in page
 
 
-def test_rerun_with_unchanged_inputs_reuses_every_stage(report_dir):
-    """The same command again computes no stage: each comes from the cache with the same numbers."""
-    before = json.loads((report_dir / "report.json").read_text())
-    assert cli.main(["report", "--tool", "0", "--tool", "200", "--out", str(report_dir)]) == 0
-    after = json.loads((report_dir / "report.json").read_text())
-    stages = {k: v for k, v in after["stages"].items() if k != "page"}
-    assert stages and all(v["from_cache"] for v in stages.values()), stages
-    assert [r["iou"] for r in after["volumes"]] == [r["iou"] for r in before["volumes"]]
-
-
 def test_stage_times_are_their_own_work_and_the_critical_path_ends_at_the_page(report_dir):
     """Each stage's seconds lie within the run (its own work, not the wait for it), its CPU seconds are
     counted, and the critical path is a chain in time that ends with the page."""
@@ -240,10 +230,21 @@ def test_stage_times_are_their_own_work_and_the_critical_path_ends_at_the_page(r
         assert {"seconds", "cpu_s", "start_s", "from_cache", "critical"} <= set(s), name
         assert 0 <= s["start_s"] and s["start_s"] + s["seconds"] <= rep["elapsed_s"] + 0.05, (name, s)
         assert s["cpu_s"] >= 0, (name, s)
-    path = sorted((s["start_s"], k) for k, s in stages.items() if s["critical"])
-    assert path and path[-1][1] == "page"
-    for (t_a, a), (t_b, b) in zip(path, path[1:]):  # each begins when the one before it has ended
-        assert t_a + stages[a]["seconds"] <= t_b + 0.06, (a, b)
+    # by start (ties, in stages of a rerun read from the cache: in the order they ended)
+    path = sorted((k for k, s in stages.items() if s["critical"]), key=lambda k: stages[k]["start_s"])
+    assert path and path[-1] == "page", path
+    for a, b in zip(path, path[1:]):  # each begins when the one before it has ended
+        assert stages[a]["start_s"] + stages[a]["seconds"] <= stages[b]["start_s"] + 0.06, (a, b)
+
+
+def test_rerun_with_unchanged_inputs_reuses_every_stage(report_dir):
+    """The same command again computes no stage: each comes from the cache with the same numbers."""
+    before = json.loads((report_dir / "report.json").read_text())
+    assert cli.main(["report", "--tool", "0", "--tool", "200", "--out", str(report_dir)]) == 0
+    after = json.loads((report_dir / "report.json").read_text())
+    stages = {k: v for k, v in after["stages"].items() if k != "page"}
+    assert stages and all(v["from_cache"] for v in stages.values()), stages
+    assert [r["iou"] for r in after["volumes"]] == [r["iou"] for r in before["volumes"]]
 
 
 def test_refined_forward_set_is_the_multibody_verdict_on_its_boundary(report_run, nominal, machine):
