@@ -93,7 +93,8 @@ def common() -> argparse.ArgumentParser:
         "--profile",
         metavar="FILE",
         default=argparse.SUPPRESS,
-        help="write a cProfile of this process to FILE (python -m pstats FILE; forked workers not included)",
+        help="write a cProfile of this process to FILE (python -m pstats FILE; forked sampling workers not "
+        "included; report runs all its stages in this process then)",
     )
     return parent
 
