@@ -16,7 +16,9 @@ the cores.
 With ``--commands``, instead: the whole command ``python -m verne_mb sample
 --samples N`` on the ideal machine and with ``--model`` of each deviated
 machine, side by side in one run (volumes, meshes and figures included),
-their wall times, the ratio as built / ideal (goal: at most 2) and the CPU
+their wall times and CPU seconds (user + system of the command and its
+workers), the ratios as built / ideal (goal: at most 2 in CPU seconds,
+which other processes on the machine move less than wall time) and the CPU
 unit (seconds of ``python -c "sum(range(10**8))"``) before and after.
 
     python scripts/bench_sampling.py --commands --samples 1000
@@ -29,6 +31,7 @@ import cProfile
 import io
 import os
 import pstats
+import resource
 import shutil
 import subprocess
 import sys
@@ -91,21 +94,25 @@ def _cpu_unit() -> float:
 
 def _commands(args, base: Path) -> None:
     """Whole ``sample`` commands, ideal against each machine as built, side by side."""
-    paths = [Path(m) for m in args.model] or [
-        f for f in sorted(EXAMPLES.glob("*.toml")) if ".closures." not in f.name and params.load(f).deviated
-    ]
+    paths = [Path(m) for m in args.model] or [EXAMPLES / "verne_as_built.toml"]
     print(f"CPU unit before: {_cpu_unit():.2f} s; load {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
-    times = {}
+    times, cpus = {}, {}
     for label, model in [("ideal", None)] + [(f"as built ({m.name})", m) for m in paths]:
         cmd = [sys.executable, "-m", "verne_mb", "sample", "--samples", str(args.samples), "--out", str(base / label)]
         cmd += ["--workers", str(args.workers)] + (["--model", str(model)] if model else [])
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t = time.perf_counter()
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
         times[label] = time.perf_counter() - t
-        print(f"  {label:40s} {times[label]:7.1f} s  ({' '.join(cmd[2:])})")
-    for label, t in times.items():
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)  # the command and its workers, once they ended
+        cpus[label] = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+        print(f"  {label:40s} wall {times[label]:7.1f} s, CPU {cpus[label]:7.1f} s  ({' '.join(cmd[2:])})")
+    for label in times:
         if label != "ideal":
-            print(f"  {label}: {t / times['ideal']:.2f} x the ideal machine (goal <= 2)")
+            print(
+                f"  {label}: {cpus[label] / cpus['ideal']:.2f} x the ideal machine in CPU seconds (goal <= 2), "
+                f"{times[label] / times['ideal']:.2f} x in wall time"
+            )
     print(f"CPU unit after: {_cpu_unit():.2f} s; load {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 

@@ -167,7 +167,7 @@ def test_shifted_verdicts_change_only_where_flagged(nominal):
 
     tree = cKDTree(samples)
     rho = rng.uniform(-20.0, 1120.0, (20_000, 3))
-    column, nearest = volumes._verdict_of_strokes(Plan, feasible, tree, rho, distances=True)
+    column, nearest, index = volumes._verdict_of_strokes(Plan, feasible, tree, rho, distances=True)
     sides = volumes._Sides(Plan, feasible, samples)
     inside = np.isfinite(nearest)
     for verdict in (True, False):  # the nearest sample is the nearest of its own verdict: the same distance
@@ -181,6 +181,30 @@ def test_shifted_verdicts_change_only_where_flagged(nominal):
     assert changed.any()
     assert not np.any(changed & ~flagged)
     assert flagged.mean() < 0.5  # a filter, not everything
+    # the triangle inequality through the nearest sample skips searches, never changes a flag
+    np.testing.assert_array_equal(volumes._may_change(Plan, sides, rho, column, nearest, index), flagged)
+    inside = index >= 0
+    np.testing.assert_array_equal(feasible[index[inside]], column[inside])
+    np.testing.assert_allclose(np.linalg.norm(samples[index[inside]] - rho[inside], axis=1), nearest[inside])
+
+
+def test_layer_interpolation_equals_scipy_trilinear():
+    # the offsets of a machine as built, interpolated layer by layer, are the trilinear interpolation of the lattice
+    from scipy.interpolate import RegularGridInterpolator
+
+    rng = np.random.default_rng(5)
+    lattice = [np.arange(-40.0, 100.0, 32.0), np.arange(10.0, 150.0, 32.0), np.arange(500.0, 640.0, 32.0)]
+    values = rng.normal(size=tuple(len(a) for a in lattice) + (3,))
+    values[1, 2, 3, 0] = np.nan  # a lattice node out of reach: NaN in every cell around it
+    axes = [np.arange(-8.0, 60.0, 8.0), np.arange(42.0, 118.0, 8.0), np.arange(532.0, 600.0, 8.0)]
+    field = volumes._LayerField(lattice, values, axes)
+    reference = RegularGridInterpolator(lattice, values, bounds_error=False)
+    X, Y = (a.ravel() for a in np.meshgrid(axes[0], axes[1], indexing="ij"))
+    for z in axes[2]:
+        expected = reference(np.c_[X, Y, np.full(len(X), z)])
+        got = field.layer(float(z))
+        np.testing.assert_array_equal(np.isnan(got), np.isnan(expected))
+        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
 
 
 def test_an_exactly_singular_system_stops_only_its_own_point():

@@ -26,7 +26,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import RegularGridInterpolator
 from scipy.ndimage import maximum_filter, uniform_filter
 from scipy.spatial import cKDTree
 
@@ -164,20 +163,20 @@ def _verdict_of_strokes(plan: Plan, feasible: np.ndarray, tree, rho: np.ndarray,
     """The feasibility of the sample cell (grid) or nearest sample (random) of strokes (M, 3), mm.
 
     With ``distances``, also the distance (M,), mm, to that nearest sample
-    (random plans; inf outside the stroke box and for grid plans).
+    and its index (random plans; inf and -1 outside the stroke box and for grid plans).
     """
     with np.errstate(invalid="ignore"):
         inside = np.all((rho >= plan.rho_min) & (rho <= plan.rho_max), axis=1)
     out = np.zeros(len(rho), dtype=bool)
-    nearest = np.full(len(rho), np.inf)
+    nearest, index = np.full(len(rho), np.inf), np.full(len(rho), -1)
     r = rho[inside]
     if len(r) and plan.mode == "grid":
         ijk = np.clip(((r - plan.rho_min) / plan.step_mm).astype(int), 0, plan.n_per_axis - 1)
         out[inside] = feasible[np.ravel_multi_index(ijk.T, (plan.n_per_axis,) * 3)]
     elif len(r):
         nearest[inside], k = tree.query(r)
-        out[inside] = feasible[k]
-    return (out, nearest) if distances else out
+        out[inside], index[inside] = feasible[k], k
+    return (out, nearest, index) if distances else out
 
 
 class _Sides:
@@ -185,6 +184,10 @@ class _Sides:
 
     def __init__(self, plan: Plan, feasible: np.ndarray, rho: np.ndarray):
         self.trees = {v: cKDTree(rho[feasible == v]) if np.any(feasible == v) else None for v in (True, False)}
+        #: per sample, the distance (mm) to the nearest sample of the other verdict (inf: none)
+        self.gap = np.full(len(rho), np.inf)
+        for v in (True, False):
+            self.gap[feasible == v] = self.distance(rho[feasible == v], not v)
 
     def distance(self, rho: np.ndarray, verdict: bool, bound=np.inf) -> np.ndarray:
         """Distance (M,), mm, from strokes (M, 3) to the nearest sample of ``verdict`` (inf: none within ``bound``)."""
@@ -194,7 +197,7 @@ class _Sides:
         return tree.query(rho, distance_upper_bound=bound)[0]
 
 
-def _may_change(plan: Plan, sides: _Sides | None, rho: np.ndarray, column: np.ndarray, nearest: np.ndarray):
+def _may_change(plan: Plan, sides: _Sides | None, rho: np.ndarray, column: np.ndarray, nearest: np.ndarray, index=None):
     """A superset of the strokes (M, 3) whose verdict a shift of :data:`_EXACT_BAND_MM` can change.
 
     Grid plans: every voxel (their verdict is a look-up). Random plans: a
@@ -202,7 +205,10 @@ def _may_change(plan: Plan, sides: _Sides | None, rho: np.ndarray, column: np.nd
     the verdict (that of the nearest sample, or not feasible outside the
     stroke box) can change only where the nearest sample of the other
     verdict is within 2 b of the nearest one, or within b of a face of the box.
-    ``nearest``: the distance (M,), mm, to the nearest sample (whose verdict is ``column``).
+    ``nearest``: the distance (M,), mm, to the nearest sample (whose verdict is ``column``);
+    ``index``, if given, that sample's index: where its own distance to the
+    other verdict exceeds ``2 nearest + 2 b``, the triangle inequality puts
+    the other verdict farther than ``nearest + 2 b`` without a search.
     """
     if sides is None:
         return np.ones(len(rho), dtype=bool)
@@ -214,6 +220,8 @@ def _may_change(plan: Plan, sides: _Sides | None, rho: np.ndarray, column: np.nd
     probe = np.flatnonzero(inside & ~face & np.all(np.isfinite(rho), axis=1))
     for verdict in (True, False):
         at = probe[column[probe] == verdict]
+        if index is not None:
+            at = at[sides.gap[index[at]] <= 2.0 * nearest[at] + 2.0 * b + 1e-6]
         if len(at):
             d_same = nearest[at]
             d_other = np.full(len(at), np.inf)
@@ -250,13 +258,45 @@ def _ideal_strokes(p: Params, X, columns, Z) -> np.ndarray:
     return np.where(ok[:, None], rho, np.nan)
 
 
+class _LayerField:
+    """A field on a lattice (offsets (Lx, Ly, Lz, 3), mm), trilinear at the voxel centres of one layer.
+
+    The voxel columns (x, y) are the same in every layer: their lattice
+    cells and weights are found once, and a layer costs one interpolation
+    in z of the lattice's planes and a bilinear one in x and y. NaN where
+    any corner of the cell is NaN.
+    """
+
+    def __init__(self, lattice, values: np.ndarray, axes):
+        self.z, self.values = lattice[2], values
+        self.cells = [self._cell(lattice[a], axes[a]) for a in range(2)]
+
+    @staticmethod
+    def _cell(nodes: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The lower node index of each of ``x`` and its weight toward the upper node."""
+        i = np.clip(np.searchsorted(nodes, x, side="right") - 1, 0, len(nodes) - 2)
+        return i, (x - nodes[i]) / (nodes[i + 1] - nodes[i])
+
+    def layer(self, z: float) -> np.ndarray:
+        """The field (nx * ny, 3) at the voxel centres of the layer at height ``z``, mm, x-major."""
+        (k,), (wz,) = self._cell(self.z, np.array([z]))
+        plane = (1.0 - wz) * self.values[:, :, k] + wz * self.values[:, :, k + 1]
+        (i, wx), (j, wy) = self.cells
+        wx, wy = wx[:, None, None], wy[None, :, None]
+        low = (1.0 - wy) * plane[i][:, j] + wy * plane[i][:, j + 1]
+        high = (1.0 - wy) * plane[i + 1][:, j] + wy * plane[i + 1][:, j + 1]
+        return ((1.0 - wx) * low + wx * high).reshape(-1, 3)
+
+
 def _as_built_strokes(p: Params, axes, point: str, d_pu_mm: float):
     """A map voxel centres -> strokes of the machine as built, on the voxel grid ``axes``.
 
     The strokes are solved exactly (the six distance equations) on a lattice
     of :data:`_LATTICE_MM`; at a voxel the ideal closed form plus the lattice
-    offset, trilinearly interpolated. Returns ``(approx, exact)``: the
-    interpolated strokes of given centres and a function giving the exact ones.
+    offset, trilinearly interpolated. Returns ``(approx, exact)``:
+    ``approx(X, Y, columns, Z)`` the interpolated strokes of the voxel
+    centres of one layer (X, Y every column of the grid, x-major; Z their
+    height) and ``exact(X, Y, Z)`` the exact strokes of any centres.
     """
     d = d_pu_mm if point == "U" else 0.0
     ideal = p.ideal()
@@ -265,10 +305,10 @@ def _as_built_strokes(p: Params, axes, point: str, d_pu_mm: float):
     built, ok = inverse.strokes_of_many_points(p, L, d)
     ideal_L = _ideal_strokes(ideal, L[:, 0], _ideal_columns(ideal, L[:, 0], L[:, 1], point, d), L[:, 2])
     offset = np.where(ok[:, None], built - ideal_L, np.nan)
-    field = RegularGridInterpolator(lattice, offset.reshape(*[len(a) for a in lattice], 3), bounds_error=False)
+    field = _LayerField(lattice, offset.reshape(*[len(a) for a in lattice], 3), axes)
 
     def approx(X, Y, columns, Z):
-        return _ideal_strokes(ideal, X, columns, Z) + field(np.c_[X, Y, Z])
+        return _ideal_strokes(ideal, X, columns, Z) + field.layer(float(Z[0]))
 
     def exact(X, Y, Z):
         return inverse.strokes_of_many_points(p, np.c_[X, Y, Z], d)[0]
@@ -342,10 +382,10 @@ def _as_built_occupancy(p: Params, plan: Plan, data, feasible, tree, axes, X, Y,
     unsure_cols, unsure_z = [], []
     for iz, z in enumerate(axes[2]):
         rho = approx(X, Y, columns, np.full(len(X), z))
-        column, nearest = _verdict_of_strokes(plan, feasible, tree, rho, distances=True)
+        column, nearest, index = _verdict_of_strokes(plan, feasible, tree, rho, distances=True)
         # near a change of verdict (or where the lattice does not cover the voxel): solved exactly below
         unsure = ~np.all(np.isfinite(rho), axis=1)
-        near = np.flatnonzero(_may_change(plan, sides, rho, column, nearest) & ~unsure)
+        near = np.flatnonzero(_may_change(plan, sides, rho, column, nearest, index) & ~unsure)
         if len(near):  # the six shifts of every near voxel in one query
             moved = (rho[near][None] + shifts[:, None]).reshape(-1, 3)
             changed = _verdict_of_strokes(plan, feasible, tree, moved).reshape(len(shifts), -1) != column[near]
