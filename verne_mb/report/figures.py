@@ -275,9 +275,8 @@ def pose_error_figure(pose: np.ndarray, errors: dict[str, np.ndarray], path: Pat
     )
     ok = np.isfinite(errors["position_error_mm"]) & np.all(np.isfinite(pose[:, :3]), axis=1)
     z = pose[ok, 2]
-    fig, axes = plt.subplots(
-        len(rows), n_slices, figsize=(4.2 * n_slices, 3.6 * len(rows)), squeeze=False, layout="constrained"
-    )
+    fig, axes = plt.subplots(len(rows), n_slices, figsize=(4.2 * n_slices, 3.6 * len(rows)), squeeze=False)
+    fig.subplots_adjust(left=0.07, right=0.97, bottom=0.06, top=0.92, wspace=0.3, hspace=0.3)  # fixed: no solver
     if len(z) == 0:
         fig.suptitle("no feasible sample assembles on both machines")
         return save(fig, path, 90)
