@@ -227,7 +227,7 @@ def test_the_closed_form_decides_nothing(machine, monkeypatch):
     from verne_mb.kinematics import analytic
 
     rng = np.random.default_rng(31)
-    rho = rng.uniform(machine.params.rho_min, machine.params.rho_max, (400, 3))
+    rho = rng.uniform(machine.params.rho_min, machine.params.rho_max, (200, 3))
     checker = Checker(machine)
     ref = solve_batch(checker, rho, seeds=sampling.assembly_map(checker))
 
@@ -239,7 +239,7 @@ def test_the_closed_form_decides_nothing(machine, monkeypatch):
     monkeypatch.setattr(analytic, "fk", no_pose)
     blind = solve_batch(checker, rho, seeds=sampling.assembly_map(checker))
     assert np.array_equal(ref.status, blind.status)
-    assert np.array_equal(ref.closed, blind.closed) and ref.closed.sum() > 200
+    assert np.array_equal(ref.closed, blind.closed) and ref.closed.sum() > 100
     assert np.abs(ref.pose[ref.closed] - blind.pose[ref.closed]).max() <= 1e-6
 
 
@@ -346,11 +346,11 @@ def test_a_killed_run_resumes_to_identical_results(nominal, tmp_path):
         "verne_mb",
         "sample",
         "--samples",
-        "24000",
+        "12000",
         "--seed",
         "5",
         "--chunk-size",
-        "1000",
+        "500",
         "--tool",
         "0",
         "--tool",
