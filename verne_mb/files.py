@@ -22,6 +22,7 @@ import errno
 import fcntl
 import io
 import json
+import math
 import os
 import re
 import secrets
@@ -82,6 +83,17 @@ def copy(src: str | Path, dst: str | Path) -> Path:
 def write_text(path: str | Path, text: str) -> Path:
     """Write UTF-8 ``text`` to ``path`` atomically."""
     return write_bytes(path, text.encode("utf-8"))
+
+
+def json_safe(obj):
+    """``obj`` with every non-finite float replaced by None (JSON null): what a command prints or streams."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    return obj
 
 
 def write_json(path: str | Path, obj, *, indent: int | None = 1) -> Path:

@@ -8,26 +8,16 @@ zero (:data:`TEXT_NOISE_FLOOR`); progress goes to stderr.
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
+
+from verne_mb.files import json_safe
 
 EXIT_OK, EXIT_NOT_COMPUTED, EXIT_BAD_INPUT = 0, 1, 2
 #: The exit status when stdout's reader has gone (``| head``): 128 + SIGPIPE, as a shell reports it.
 EXIT_BROKEN_PIPE = 141
 #: The exit status of a run stopped by Ctrl-C: 128 + SIGINT.
 EXIT_INTERRUPTED = 130
-
-
-def json_safe(obj):
-    """``obj`` with every non-finite float replaced by None (JSON null)."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_safe(v) for v in obj]
-    return obj
 
 
 #: A value printed in text output with a magnitude below this (mm, deg, or a ratio of them) is noise and prints as

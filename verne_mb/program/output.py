@@ -19,6 +19,7 @@ import math
 
 import numpy as np
 
+from verne_mb import files
 from verne_mb.program.run import BlockRecord, Summary
 
 #: The columns of ``path.csv``.
@@ -48,20 +49,9 @@ CSV_COLUMNS = (
 )
 
 
-def _safe(obj):
-    """``obj`` with non-finite floats as None (strict JSON)."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_safe(v) for v in obj]
-    return obj
-
-
 def dumps(obj) -> str:
     """Strict JSON of ``obj`` (no NaN)."""
-    return json.dumps(_safe(obj), allow_nan=False)
+    return json.dumps(files.json_safe(obj), allow_nan=False)
 
 
 class JsonStream:
