@@ -455,10 +455,8 @@ def fit(
 
     Args:
         base: the input model (its own deviations are the starting point).
-        rows: the measurements (commanded strokes, targets in the platform
-            frame, measured positions, mm).
-        positions_in: ``tracker`` (the positions are in the tracker's unknown
-            frame, identified too) or ``machine`` (already in the machine frame).
+        rows: the measurements (commanded strokes, targets in the platform frame, measured positions, mm).
+        positions_in: ``tracker`` (positions in the tracker's unknown frame, identified too) or ``machine``.
         sigma_mm: the measurement noise, sigma of one coordinate, mm.
         max_iter: Gauss-Newton iterations allowed.
         workspace_draws: random stroke triples for the predicted accuracy (0: none).
@@ -468,36 +466,27 @@ def fit(
         a :class:`Calibration` (``status`` ``not_converged`` is a result, not an error).
 
     Raises:
-        InputError: bad rows (a stroke outside the stroke, a pose where the
-            input model does not assemble, fewer rows than identifiable
-            parameters), naming the row and column; a bad ``positions_in`` or ``sigma_mm``.
+        InputError: bad rows (a stroke outside the stroke, a pose where the input model does not assemble,
+            fewer rows than identifiable parameters), naming the row and column; a bad ``positions_in`` or ``sigma_mm``.
     """
-    _check_inputs(base, rows, positions_in, sigma_mm)
-    with_frame = positions_in == "tracker"
-    theta0 = tl.deviation_vector(base.deviations)
-    machine0 = measurement.build(base, theta0)
-    start, needed = _start(base, rows, theta0, machine0, with_frame)
+    with_frame, theta0, machine0, (start, needed) = _prepare(base, rows, positions_in, sigma_mm)
     targets = np.unique(rows.target_mm, axis=0)
-    state, converged, iterations, rank = _iterate(base, rows, theta0, start, with_frame, max_iter, sigma_mm)
+    settings = (with_frame, max_iter, sigma_mm)
+    state, converged, iterations, rank = _iterate(base, rows, theta0, start, *settings)
     outliers, used = _outliers(rows, state, sigma_mm, needed)
     if outliers:
         rows = _subset(rows, used)
-        state, converged, more, rank = _refit(
-            base, rows, theta0, state, (converged, rank), with_frame, max_iter, sigma_mm
-        )
+        state, converged, more, rank = _refit(base, rows, theta0, state, (converged, rank), *settings)
         iterations += more
         start = _nominal_without_outliers(base, theta0, start.frame, rows, machine0, with_frame)
     dec = decompose(full_jacobian(state, rows, rows.poses()[1], with_frame), rank)
     nominal = _stats(start.residual)
     report = _report(base, rows, state, dec, nominal, converged, iterations, with_frame, sigma_mm, outliers, theta0)
-    workspace = (np.zeros((0, 3)), np.zeros(0))
+    workspace = _workspace(state, dec, sigma_mm, targets, (workspace_draws, seed), with_frame)
     if workspace_draws:
-        cov = _covariance(dec, sigma_mm, len(PARAMETERS) + (6 if with_frame else 0))
-        workspace = predicted_accuracy(state.machine, state.frame, cov, targets, workspace_draws, seed, with_frame)
         report["predicted_accuracy"] = _accuracy_summary(workspace[1])
-    status = "converged" if converged else "not_converged"
     return Calibration(
-        status,
+        "converged" if converged else "not_converged",
         state.theta,
         state.frame,
         report,
@@ -508,8 +497,29 @@ def fit(
         start.residual,
         state.residual,
         iterations=int(iterations),
-        positions_in="tracker" if with_frame else "machine",
+        positions_in=positions_in,
     )
+
+
+def _workspace(state, dec, sigma_mm: float, targets, draws: tuple[int, int], with_frame: bool):
+    """The predicted error over the workspace from the parameters' covariance (:func:`predicted_accuracy`).
+
+    ``draws`` is (stroke triples, seed); with none, empty arrays.
+    """
+    n, seed = draws
+    if not n:
+        return np.zeros((0, 3)), np.zeros(0)
+    cov = _covariance(dec, sigma_mm, len(PARAMETERS) + (6 if with_frame else 0))
+    return predicted_accuracy(state.machine, state.frame, cov, targets, n, seed, with_frame)
+
+
+def _prepare(base: params.Params, rows: data.Rows, positions_in: str, sigma_mm: float):
+    """The inputs checked; (with_frame, the input deviations, the input machine, :func:`_start` on them)."""
+    _check_inputs(base, rows, positions_in, sigma_mm)
+    with_frame = positions_in == "tracker"
+    theta0 = tl.deviation_vector(base.deviations)
+    machine0 = measurement.build(base, theta0)
+    return with_frame, theta0, machine0, _start(base, rows, theta0, machine0, with_frame)
 
 
 def _start(base, rows: data.Rows, theta0, machine0, with_frame: bool) -> tuple[_State, int]:
