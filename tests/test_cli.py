@@ -407,3 +407,25 @@ def test_a_model_file_that_is_not_text_is_named_by_its_option(tmp_path, option, 
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"verne-mb: error: {option}: {binary}: is not UTF-8 text"), err
     assert len(err.splitlines()) == 1 and "<file>" not in err
+
+
+def test_a_comparison_with_no_feasible_sample_is_refused_by_the_library():
+    """The rule "nothing sampled, nothing to compare" is the library's: it names the tool lengths."""
+    from verne_mb.exceptions import InputError
+    from verne_mb.report import compare
+
+    sampled = {"results": [{"tool_mm": 0.0, "feasible_samples": 12}, {"tool_mm": 900.0, "feasible_samples": 0}]}
+    compare.require_feasible({"results": sampled["results"][:1]}, "paper", 20.0)  # something to compare: no error
+    with pytest.raises(InputError) as err:
+        compare.require_feasible(sampled, "paper", 20.0)
+    assert err.value.parameters == ("tools",) and "l_u = 900 mm" in str(err.value)
+
+
+def test_a_tool_tip_path_out_of_reach_names_its_row(tmp_path, capsys):
+    """snapshot --tip-path: a point no strokes reach (3 m to the side) is refused, naming its row."""
+    path = tmp_path / "tips.txt"
+    path.write_text("0 0 1200\n3000 0 1200\n")
+    out = tmp_path / "s.html"
+    assert cli.main(["snapshot", "--tip-path", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "verne-mb: error: --tip-path: row 2 is out of reach", err

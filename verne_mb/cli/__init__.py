@@ -58,6 +58,7 @@ FLAGS = {
     "model": "--model",
     "tool_mm": "--tool",
     "tools": "--tool",
+    "tip_path": "--tip-path",
     "collisions": "--collisions",
     "ignore": "--ignore",
     "out_dir": "--out",

@@ -6,7 +6,6 @@ from pathlib import Path
 
 from verne_mb.cli.options import add_collisions, add_number, add_tools, step_and_tools
 from verne_mb.cli.output import EXIT_OK, emit, load_params, progress_bar
-from verne_mb.exceptions import InputError
 
 
 def add_arguments(parser) -> None:
@@ -34,12 +33,7 @@ def run(args) -> int:
     sampled = sampling.run(
         p, plan, tools, args.collisions, out / "sample", workers=args.workers, progress=progress_bar("sampling")
     )
-    empty = sorted({r["tool_mm"] for r in sampled["results"] if r["feasible_samples"] == 0})
-    if empty:
-        raise InputError(
-            f"--tool: no feasible pose was sampled with l_u = {', '.join(f'{t:g}' for t in empty)} "
-            f"mm ({args.collisions} model, step {args.step:g} mm); nothing to compare"
-        )
+    compare.require_feasible(sampled, args.collisions, args.step)
     geo = geometric.run(p, tools, out / "geometric")
     result, _ = compare.compare_run(
         p,

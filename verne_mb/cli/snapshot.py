@@ -30,8 +30,6 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     """Run ``verne-mb snapshot``; returns the exit status."""
-    import numpy as np
-
     from verne_mb.kinematics import closure
     from verne_mb.report import analysis, viewer
     from verne_mb.verdict.checker import Checker
@@ -44,12 +42,9 @@ def run(args) -> int:
     if args.path:
         path = _read_rows(args.path, "--path", "RHO1 RHO2 RHO3 (mm)")
     elif args.tip_path:
-        path = analysis.strokes_of_tool_tips(
+        path = analysis.strokes_along_tool_tips(
             checker.machine, _read_rows(args.tip_path, "--tip-path", "X Y Z (mm)"), p.l_p1 + args.tool
         )
-        if np.isnan(path).any():
-            bad = int(np.flatnonzero(np.isnan(path).any(axis=1))[0])
-            raise InputError(f"--tip-path: row {bad + 1} is out of reach")
     try:
         snap = viewer.snapshot(checker, args.rho, args.tool, args.workspace, path, args.out, infeasible=args.infeasible)
     except ValueError as exc:

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from verne_mb.exceptions import InputError
 from verne_mb.kinematics import closure, inverse
 
 
@@ -129,4 +130,17 @@ def strokes_of_tool_tips(machine, tips_mm, d_pu_mm: float) -> np.ndarray:
         stroke is not checked.
     """
     rho, _ = inverse.strokes_of_points(machine, tips_mm, d_pu_mm=d_pu_mm)
+    return rho
+
+
+def strokes_along_tool_tips(machine, tips_mm, d_pu_mm: float) -> np.ndarray:
+    """:func:`strokes_of_tool_tips` for a path to draw: every point must be reached.
+
+    Raises:
+        InputError: naming ``tip_path`` and the first row (1-based) out of reach.
+    """
+    rho = strokes_of_tool_tips(machine, tips_mm, d_pu_mm)
+    lost = np.flatnonzero(np.isnan(rho).any(axis=1))
+    if len(lost):
+        raise InputError(f"row {int(lost[0]) + 1} is out of reach", parameter="tip_path", value=int(lost[0]) + 1)
     return rho

@@ -35,6 +35,7 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from verne_mb import ties
+from verne_mb.exceptions import InputError
 from verne_mb.geometric import method as geometric
 from verne_mb.kinematics import analytic, closure, inverse
 from verne_mb.model.params import Params
@@ -53,6 +54,27 @@ CAUSES = {
     "coal_allows": "the paper's inequalities (7, 9) fail where coal's real shapes do not touch",
     "discretisation": "within the tolerance of the other side's boundary (polygon chords, alpha bins)",
 }
+
+
+def require_feasible(sampled: dict, collisions: str, step_mm: float) -> None:
+    """Refuse a comparison with nothing to compare: a tool length whose sampling found no feasible pose.
+
+    Args:
+        sampled: the summary of the forward sampling (:func:`verne_mb.workspace.sampling.run`).
+        collisions: its interference model (for the message).
+        step_mm: its grid step, mm (for the message).
+
+    Raises:
+        InputError: naming ``tools`` and the tool lengths l_u (mm) with no feasible sample.
+    """
+    empty = sorted({r["tool_mm"] for r in sampled["results"] if r["feasible_samples"] == 0})
+    if empty:
+        raise InputError(
+            f"no feasible pose was sampled with l_u = {', '.join(f'{t:g}' for t in empty)} "
+            f"mm ({collisions} model, step {step_mm:g} mm); nothing to compare",
+            parameter="tools",
+            value=empty,
+        )
 
 
 def explain_geometric(gm: geometric.GeometricModel, x, y, z, tool_mm: float) -> list[list[str]]:

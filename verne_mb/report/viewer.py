@@ -173,6 +173,11 @@ for (const text of verne_commands) {{
 """
 
 
+def _mm_text(rho_mm) -> str:
+    """A slider triple for a message: ``[400, 420.5, 420]`` (mm, to 0.001 mm)."""
+    return "[" + ", ".join(f"{float(r):.3f}".rstrip("0").rstrip(".") for r in rho_mm) + "]"
+
+
 def _material(colour: int, opacity: float = 1.0):
     return mg.MeshLambertMaterial(color=colour, opacity=opacity, transparent=opacity < 1.0)
 
@@ -250,7 +255,7 @@ class Snapshot:
         v = self.checker.check(rho_mm, self.tool_mm, "coal", table_deg=table_deg)
         self.verdict = v
         if not v.computed:
-            raise ValueError(f"the machine does not assemble at rho = {list(rho_mm)}: {v.fk.message}")
+            raise ValueError(f"the machine does not assemble at rho = {_mm_text(rho_mm)} mm: {v.fk.message}")
         m, gm = self.machine, self.visual
         gd = pin.GeometryData(gm)
         pin.updateGeometryPlacements(m.model, m.data, gm, gd, v.fk.q)
@@ -342,7 +347,7 @@ class Snapshot:
         for i, rho in enumerate(rho_path):
             res = closure.solve(m, rho, q)
             if not res.ok:
-                raise ValueError(f"animation frame {i}: rho = {list(rho)} does not assemble ({res.status})")
+                raise ValueError(f"animation frame {i}: rho = {_mm_text(rho)} mm does not assemble ({res.status})")
             q = res.q
             pin.updateGeometryPlacements(m.model, m.data, gm, gd, q)
             collision.turn_table(m, gd, self._table, tables[i])
