@@ -731,3 +731,20 @@ def test_a_chord_tolerance_too_fine_for_any_arc_is_refused_naming_the_arc(capsys
     f.write_text("G90 G0 X0 Y0 Z20\nG2 X0 Y0 I5 J0 F500\n")
     code, out, err = run_cli(capsys, "program", str(f), "--chord", chord)
     assert code == 2 and out == "" and "line 2: " in err and "chord tolerance" in err and err.count("\n") == 1
+
+
+def test_a_program_from_a_pipe_is_refused_not_passed_empty(tmp_path):
+    """FILE is read twice (parsed whole before checking): a pipe would give nothing the second time and pass an
+    empty program; it is refused with exit 2, one line naming FILE."""
+    text = "G21 G90\nG0 X0 Y0 Z20\n"
+    proc = subprocess.run(
+        [sys.executable, "-m", "verne_mb", "program", "/dev/stdin"],
+        input=text,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert (
+        proc.stderr.strip() == "verne-mb: error: FILE: /dev/stdin is not a regular file (a pipe cannot be read twice)"
+    )

@@ -40,8 +40,18 @@ def _positive(value: float, parameter: str) -> None:
 
 
 def _lines(path: str):
-    """The program's lines (bytes, the parser decodes them), or an error naming FILE."""
+    """The program's lines (bytes, the parser decodes them), or an error naming FILE.
+
+    FILE must be a regular file: it is read twice (parsed whole before the first block is checked), which a
+    pipe or a terminal cannot give.
+    """
+    import os
+    import stat
+
     try:
+        if not stat.S_ISREG(os.stat(path).st_mode):
+            why = "is a directory" if os.path.isdir(path) else "is not a regular file (a pipe cannot be read twice)"
+            raise InputError(f"{path} {why}", parameter="program_file", value=path)
         return open(path, "rb")  # noqa: SIM115 - closed by the caller's with
     except OSError as exc:
         raise InputError(f"cannot read {path}: {exc.strerror}", parameter="program_file", value=path) from None

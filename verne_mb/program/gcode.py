@@ -1,10 +1,9 @@
 """The G-code dialect of ``verne-mb program``: lines in, blocks out, streamed.
 
-Beyond the issue-23 contract (additions; nothing of it changed): ``parse`` also takes
-``start`` and ``start_ac`` (the modal position before the first line; the standalone G28 home
-is ``start``, the contract's (0, 0, 0) by default); a G28 sends the table to A = C = 0 and its
-block carries ``via_ac``; an ``Arc`` carries ``end_radius_mm`` too; ``GCodeError`` is built as
-``GCodeError(line, word, reason)``.
+``parse`` takes the modal position before the first line (``start``, ``start_ac``; without a
+``resolve`` hook, G28's home is ``start``, by default (0, 0, 0)); a G28 sends the table to
+A = C = 0 and its block carries ``via_ac``; an ``Arc`` carries its end radius
+(``end_radius_mm``); ``GCodeError`` is built as ``GCodeError(line, word, reason)``.
 
 ``parse(lines)`` reads a part program line by line (any iterable of str or
 bytes, e.g. an open file) and yields one :class:`Block` per line that moves or
