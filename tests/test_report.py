@@ -385,6 +385,20 @@ def test_critical_path_holds_a_forked_stage_only_when_the_run_waited_for_it(tmp_
     assert wait() == os.getpid() and wait() == os.getpid() and [s[1] for s in r.steps] == ["inline"]
 
 
+def test_what_ran_after_a_fork_is_never_before_the_forked_stage_on_the_critical_path(tmp_path):
+    """However fast a stage run after a fork ends (here within the slack of the fork's start), it ran beside
+    the forked stage, not before it: the path is the forked stage and what followed the wait."""
+    from verne_mb.report.stages import Runner
+
+    r = Runner(tmp_path / "d")
+    r.steps[:] = [("fork", "long"), ("run", "short"), ("wait", "long", 0.02, 1.5), ("run", "last")]
+    r.spans.update({"long": (0.0, 1.5), "short": (0.001, 0.01), "last": (1.5, 1.6)})
+    assert r.critical_path() == ["long", "last"]
+    r.steps[:] = [("run", "first"), ("fork", "long"), ("wait", "long", 0.3, 1.5), ("run", "last")]
+    r.spans.update({"first": (0.0, 0.2), "long": (0.2, 1.5)})
+    assert r.critical_path() == ["first", "long", "last"]  # what ran before the fork does precede it
+
+
 def test_slices_of_the_geometric_workspace_are_its_classifier_at_each_point(nominal):
     """The slice figure's geometric workspace (all heights classified per column at once) against the
     pointwise classifier of the geometric method at random points of the grid."""

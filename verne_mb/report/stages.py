@@ -264,6 +264,7 @@ class Runner:
         with workers.sigint_blocked():
             pool = multiprocessing.get_context("fork").Pool(1, initializer=workers.ignore_sigint)
         self._pools.append(pool)
+        self.steps.append(("fork", stage.name))  # what this process ran after it cannot have come before it
         future = pool.apply_async(_call_pending)
 
         @functools.cache  # waited for once; later calls give the same result
@@ -299,23 +300,30 @@ class Runner:
         stage this process ran is on the path; a forked stage whose work
         ended more than ``slack_s`` seconds after this process began to wait
         for it is on it too, and the walk goes on from where that stage
-        began. A forked stage that had ended when waited for is not: it ran
-        beside the path.
+        began, skipping what this process did after that stage was forked. A
+        forked stage that had ended when waited for is not: it ran beside the
+        path.
         """
         steps = list(self.steps)
         if last is not None:
-            steps = steps[: next(i for i, s in enumerate(steps) if s[1] == last) + 1]
+            steps = steps[: next(i for i, s in enumerate(steps) if s[1] == last and s[0] != "fork") + 1]
         path: list[str] = []
         t = math.inf
+        forked_on_path = None  # the forked stage the walk went to, until its fork is passed
         for step in reversed(steps):
-            name = step[1]
-            if step[0] == "run":
+            kind, name = step[0], step[1]
+            if kind == "fork":
+                forked_on_path = None if name == forked_on_path else forked_on_path
+            elif forked_on_path is not None:  # recorded after that fork: it ran beside the stage, not before
+                continue
+            elif kind == "run":
                 if self.spans[name][1] <= t + slack_s:
                     path.append(name)
                     t = self.spans[name][0]
             elif self.spans[name][1] > step[2] + slack_s and step[3] <= t + slack_s:
                 path.append(name)
                 t = self.spans[name][0]
+                forked_on_path = name
         return path[::-1]
 
     def __enter__(self) -> Runner:
