@@ -115,17 +115,17 @@ def _inf_norm(a: np.ndarray) -> np.ndarray:
 def _steps(f: np.ndarray, J: np.ndarray, lam: np.ndarray) -> np.ndarray:
     """Newton (lam = 0, square J) or damped Gauss-Newton steps (M, n); NaN rows where singular."""
     M, m, n = J.shape
-    out = np.full((M, n), np.nan)
-    plain = (lam == 0.0) if m == n else np.zeros(M, dtype=bool)
     with np.errstate(all="ignore"):
         if n == 1 and m == 1:  # scalar problems: no LAPACK call
             denom = J[:, 0, 0] + lam / np.where(J[:, 0, 0] == 0.0, 1.0, J[:, 0, 0])
             return (-f[:, 0] / denom)[:, None]
-        if plain.all():  # one LAPACK call for the whole stack (non-finite rows come out NaN)
+        if m == n and not lam.any():  # one LAPACK call for the whole stack (non-finite rows come out NaN)
             try:
                 return np.linalg.solve(J, -f[..., None])[..., 0]
             except np.linalg.LinAlgError:  # an exactly singular system: the careful path below
                 pass
+        out = np.full((M, n), np.nan)
+        plain = (lam == 0.0) if m == n else np.zeros(M, dtype=bool)
         for rows, normal in ((np.flatnonzero(plain), False), (np.flatnonzero(~plain), True)):
             if not len(rows):
                 continue
@@ -165,20 +165,27 @@ def _directions(f: np.ndarray, J: np.ndarray, lam: np.ndarray, step) -> np.ndarr
 
 
 class _Batch:
-    """The points of one :func:`solve` still iterating (``idx`` and their f, J, |f|, damping) and everyone's outcome."""
+    """The points of one :func:`solve` still iterating and everyone's outcome.
+
+    The active points' unknowns ``xa``, residuals ``f``, Jacobians ``J``,
+    ``|f|`` and damping are kept apart from the batch's arrays and written
+    back when a point leaves (:meth:`leave`) or the solve ends
+    (:meth:`finish`). Every active point has taken ``it`` steps: all take
+    one step per iteration.
+    """
 
     def __init__(self, x: np.ndarray, active: np.ndarray, residual, final_ftol: float | None = None):
         N = len(x)
-        self.x, self.residual, self.evaluations, self.final_ftol = x, residual, 0, final_ftol
+        self.x, self.residual, self.evaluations, self.final_ftol, self.it = x, residual, 0, final_ftol, 0
         self.idx = np.flatnonzero(active)
         self.status = np.where(active, MAX_STEPS, SKIPPED)
         self.steps = np.zeros(N, dtype=int)
         self.converged = np.zeros(N, dtype=bool)
         self.f_out = np.full((N, 0), np.nan)
         if len(self.idx):
-            self.f, self.J = self.evaluate(x[self.idx])
+            self.xa = x[self.idx]
+            self.f, self.J = self.evaluate(self.xa)
             self.f_out = np.full((N, self.f.shape[1]), np.nan)
-            self.f_out[self.idx] = self.f
             self.norm, self.lam = _inf_norm(self.f), np.zeros(len(self.idx))
 
     def evaluate(self, x: np.ndarray):
@@ -188,59 +195,60 @@ class _Batch:
 
     def keep(self, rows: np.ndarray) -> None:
         """Keep only the active points of mask ``rows``."""
-        if rows.all():
-            return
-        self.idx, self.f, self.J, self.norm, self.lam = (
-            a[rows] for a in (self.idx, self.f, self.J, self.norm, self.lam)
+        self.idx, self.xa, self.f, self.J, self.norm, self.lam = (
+            a[rows] for a in (self.idx, self.xa, self.f, self.J, self.norm, self.lam)
         )
 
-    def mark(self, rows: np.ndarray, status: int) -> None:
-        """Set the status of the active points of mask ``rows``."""
-        if not rows.any():
-            return
-        self.status[self.idx[rows]] = status
+    def leave(self, rows: np.ndarray, status: int, steps: int) -> None:
+        """The active points of mask ``rows`` stop with ``status`` after ``steps`` steps: written back, dropped."""
+        i = self.idx[rows]
+        self.x[i], self.f_out[i], self.status[i], self.steps[i] = self.xa[rows], self.f[rows], status, steps
         if status == CONVERGED:
-            self.converged[self.idx[rows]] = True
+            self.converged[i] = True
+        self.keep(~rows)
+
+    def finish(self) -> None:
+        """Write back the points still active when the solve ends (out of steps)."""
+        if len(self.idx):
+            self.x[self.idx], self.f_out[self.idx], self.steps[self.idx] = self.xa, self.f, self.it
 
     def settle(self, ftol: float, max_steps: int) -> bool:
-        """Mark the converged points, drop them and those out of steps; False when none is left."""
+        """Drop the converged points; False when none is left or the others are out of steps."""
         done = self.norm <= ftol
-        self.mark(done, CONVERGED)
-        out = done | (self.steps[self.idx] >= max_steps)
-        if out.all():
-            return False
-        self.keep(~out)
-        return True
+        if done.any():
+            self.leave(done, CONVERGED, self.it)
+        return len(self.idx) > 0 and self.it < max_steps
 
     def directions(self, step) -> np.ndarray:
         """The steps (M, n) of the active points; those with a singular system are marked and dropped."""
         dx = _directions(self.f, self.J, self.lam, step)
-        bad = ~np.all(np.isfinite(dx), axis=1)
+        bad = ~np.isfinite(dx).all(axis=1)
         if bad.any():
-            self.mark(bad, SINGULAR)
-            self.keep(~bad)
+            self.leave(bad, SINGULAR, self.it)
             dx = dx[~bad]
         return dx
 
+    def take_final(self, trial: np.ndarray) -> np.ndarray:
+        """The points within ``final_ftol`` take their ``trial`` step unevaluated and stop; the other trials."""
+        final = self.norm <= self.final_ftol
+        if final.any():  # taken without evaluating again (quadratic convergence), then stopped
+            self.xa[final] = trial[final]
+            self.leave(final, CONVERGED, self.it + 1)
+            trial = trial[~final]
+        return trial
+
     def take_steps(self, dx, project, damping: bool, lam0: float, lam_max: float, xtol: float, accept: float) -> None:
         """Try the steps ``dx`` of the active points, keep those taken, and drop the points that stop."""
-        x_old = self.x[self.idx]
-        trial = x_old + dx
+        trial = self.xa + dx
         if project is not None:
             trial = project(trial, self.idx)
         if self.final_ftol is not None:
-            final = self.norm <= self.final_ftol
-            if final.any():  # taken without evaluating again (quadratic convergence), then stopped
-                self.x[self.idx[final]] = trial[final]
-                self.steps[self.idx[final]] += 1
-                self.mark(final, CONVERGED)
-                self.keep(~final)
-                x_old, trial = x_old[~final], trial[~final]
-                if not len(self.idx):
-                    return
+            trial = self.take_final(trial)
+            if not len(self.idx):
+                return
+        x_old = self.xa
         f_t, J_t = self.evaluate(trial)
-        idx = self.idx
-        self.steps[idx] += 1
+        self.it += 1
         norm_t = _inf_norm(f_t)
         finite = np.isfinite(norm_t)  # max |f| is finite exactly where every component is
         if damping:
@@ -250,22 +258,22 @@ class _Batch:
             take = finite
         every = take.all()
         if every:
-            self.x[idx], self.f, self.J, self.norm = trial, f_t, J_t, norm_t
-            self.f_out[idx] = f_t
+            self.xa, self.f, self.J, self.norm = trial, f_t, J_t, norm_t
         else:
-            self.x[idx[take]] = trial[take]
-            self.f[take], self.J[take], self.norm[take] = f_t[take], J_t[take], norm_t[take]
-            self.f_out[idx[take]] = f_t[take]
+            self.xa = x_old.copy()
+            self.xa[take], self.f[take], self.J[take], self.norm[take] = trial[take], f_t[take], J_t[take], norm_t[take]
         small = np.abs(trial - x_old).max(axis=1) <= xtol * (1.0 + np.abs(x_old).max(axis=1))
         if not every:
             small &= take
         lost = (self.lam > lam_max) if damping else ~finite
         if small.any() or lost.any():
             small_ok = small & (self.norm <= accept)
-            self.mark(small_ok, CONVERGED)
-            self.mark(small & ~small_ok, STALLED)
-            self.mark(lost & ~small, STALLED if damping else SINGULAR)
-            self.keep(~(small | lost))
+            status = np.where(small_ok, CONVERGED, np.where(small, STALLED, STALLED if damping else SINGULAR))
+            for code in (CONVERGED, STALLED, SINGULAR):
+                rows = (small | lost) & (status == code)
+                if rows.any():
+                    self.leave(rows, code, self.it)
+                    small, lost, status = small[~rows], lost[~rows], status[~rows]
 
 
 def solve(
@@ -326,6 +334,7 @@ def solve(
             if not len(b.idx):
                 break
             b.take_steps(dx if cap is None else _capped(dx, cap), project, damping, lam0, lam_max, xtol, accept)
+        b.finish()
     return Result(b.x, b.f_out, b.converged, b.status, b.steps, b.evaluations)
 
 
