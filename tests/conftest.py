@@ -1,14 +1,29 @@
-"""Shared fixtures: the nominal model, its multibody machine, seeded poses."""
+"""Shared fixtures: the nominal model, its multibody machine, seeded poses; Ctrl-C reaching the children."""
 
 from __future__ import annotations
 
 import json
 import math
+import signal
 
 import pytest
 
 from verne_mb.kinematics import analytic, closure
 from verne_mb.model import params
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _children_take_ctrl_c():
+    """The commands the tests start see SIGINT as in a terminal, however the test run was started.
+
+    A run started in the background of a non-interactive shell ignores
+    SIGINT, and so would every command it starts (an ignored signal is
+    inherited): the tests of what Ctrl-C does would then watch a command
+    that cannot hear it. A handled signal is reset to its default in a new
+    program, so handling it here gives the commands Python's own.
+    """
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(scope="session")
