@@ -289,3 +289,31 @@ def test_the_step_controller_halves_doubles_ends_on_one_and_gives_up():
         tried.append(short.propose()[0])
         going = short.retreat()
     assert tried == [1.0, 0.5]
+
+
+@pytest.mark.parametrize("length", [0.0, 30.0, 200.0, 201.0, 999.9, 5000.0])
+def test_a_walk_covers_its_path_in_the_fewest_sub_steps_no_longer_than_its_step(length):
+    """A walk's sub-steps, fixed or adaptive, are never longer than its step (in the path's unit), and
+    the fixed schedule is the shortest that respects it unless its budget caps it."""
+    walk = newton.Walk(step=200.0, max_steps=20, min_step=1.0)
+    n = walk.substeps(length)
+    assert 1 <= n <= walk.max_steps
+    assert length / n <= walk.step or n == walk.max_steps
+    assert n == 1 or length / (n - 1) > walk.step
+    # every adaptive step succeeding: the fractions reached move by at most one step's length, and end on 1
+    path, reached = walk.controller(length), [0.0]
+    while path.t < 1.0:
+        f, _ = path.propose()
+        path.advance()
+        reached.append(f)
+    assert reached[-1] == 1.0
+    assert max(np.diff(reached)) * length <= walk.step * (1 + 1e-12)
+    # every step failing: halved until a failed step is no longer than min_step (a path shorter than it: none)
+    stuck, tried = walk.controller(length), []
+    while True:
+        tried.append(stuck.propose()[0] * length)
+        if not stuck.retreat():
+            break
+    assert tried[-1] <= walk.min_step or length <= walk.min_step or len(tried) == walk.max_steps
+    assert len(tried) == 1 or tried[-2] > walk.min_step  # not given up before
+    assert all(b == a / 2 for a, b in zip(tried, tried[1:]))

@@ -40,12 +40,11 @@ from verne_mb.kinematics.continuation import (  # noqa: F401 (re-exported)
     tangent_step,
 )
 from verne_mb.kinematics.forward import (  # noqa: F401 (re-exported)
-    MAX_WALK_STEPS,
     SIGMA_TOL,
     STROKE_MARGIN,
     TOL,
     TOL_STOP,
-    WALK_STEP_MM,
+    WALK,
     FKResult,
     Pose,
     passive_sigma_min,

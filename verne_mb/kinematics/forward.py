@@ -56,10 +56,9 @@ SIGMA_TOL = 1e-6
 #: with ``check_stroke=False`` still runs (to show the pose a verdict judges);
 #: beyond it the answer is ``out_of_stroke`` without solving.
 STROKE_MARGIN = 0.1
-#: Largest slider move (mm) of one sub-step of a cold solve from home.
-WALK_STEP_MM = 200.0
-#: Most sub-steps of one walk from home (the margin keeps far fewer needed).
-MAX_WALK_STEPS = 20
+#: The walk of a cold solve from home: equal sub-steps of at most 200 mm of
+#: slider travel, at most 20 of them (the stroke margin keeps far fewer needed).
+WALK = newton.Walk(step=200.0, max_steps=20)
 _MM = 1e-3
 
 
@@ -163,7 +162,7 @@ def solve(
         rho_mm: rho1, rho2, rho3 in mm.
         q0: warm start (any configuration; its sliders are replaced by
             ``rho_mm``). Without one (a cold solve) the sliders are walked
-            from the home pose in sub-steps of at most ``WALK_STEP_MM``,
+            from the home pose in sub-steps of at most ``WALK.step`` mm,
             solving at each, so the answer lies on the home pose's branch.
         tol: closure residual accepted, m.
         max_iter: Newton / LM steps allowed.
@@ -218,7 +217,7 @@ def outside_stroke(p: Params, rho_mm: tuple[float, float, float], check_stroke: 
 
 
 def _walk_from_home(machine: Machine, rho_mm, home, tol, max_iter, sigma):
-    """Solve at ``rho_mm`` (mm) by sub-steps of at most :data:`WALK_STEP_MM` from the home pose.
+    """Solve at ``rho_mm`` (mm) by the sub-steps of :data:`WALK` from the home pose.
 
     A fixed schedule of equal sub-steps, not the adaptive
     :class:`verne_mb.kinematics.newton.StepController`: a cold solve has no
@@ -228,7 +227,7 @@ def _walk_from_home(machine: Machine, rho_mm, home, tol, max_iter, sigma):
     """
     rho_home = machine.rho(home) / _MM
     target = np.asarray(rho_mm, dtype=float)
-    substeps = min(MAX_WALK_STEPS, max(1, math.ceil(np.abs(target - rho_home).max() / WALK_STEP_MM)))
+    substeps = WALK.substeps(np.abs(target - rho_home).max())
     q, steps = home, 0
     for k in range(1, substeps + 1):
         rho_k = target if k == substeps else rho_home + (target - rho_home) * (k / substeps)

@@ -20,7 +20,7 @@ This module solves the inverse problem on that model:
   damping takes over when a full step does not reduce the residual;
 * where the closed form finds no pose (the deviated machine may reach a
   little beyond the ideal one), the point is **walked** from the home pose in
-  sub-steps of at most :data:`WALK_STEP_MM`, solving at each, so the answer
+  sub-steps of at most ``WALK.step`` (:data:`WALK`), solving at each, so the answer
   lies on the home pose's assembly branch.
 
 Statuses (:data:`STATUSES`):
@@ -60,14 +60,10 @@ STATUSES = ("ok", "out_of_stroke", "unreachable", "not_converged")
 POINT_TOL_MM = 1e-9
 #: Residual (stacked closures and point, m) at which Newton stops iterating.
 STOP_M = 1e-13
-#: Largest move of the point (mm) in one sub-step of a walk from home.
-WALK_STEP_MM = 50.0
-#: Most sub-steps of one walk (halvings where a step fails included).
-MAX_WALK_STEPS = 64
-#: Newton steps allowed in one sub-step of a walk (a sub-step starts next to its solution).
-WALK_ITER = 12
-#: Smallest sub-step of a walk, mm: where even this fails, the home branch ends.
-MIN_WALK_STEP_MM = 0.01
+#: The walk of the point from home: sub-steps of at most 50 mm, halved where
+#: one fails down to 0.01 mm (where even that fails, the home branch ends), at
+#: most 64 sub-steps, 12 Newton steps each (a sub-step starts next to its solution).
+WALK = newton.Walk(step=50.0, max_steps=64, newton_steps=12, min_step=0.01)
 _MM = 1e-3
 
 
@@ -316,25 +312,21 @@ def _classify(machine: Machine, raw: _Raw, target, d_pu_mm: float, seed: str) ->
 def _walk_from_home(machine: Machine, target, d_pu_mm: float, max_iter: int) -> IKResult:
     """Move the point from the home pose to ``target`` in sub-steps, solving at each.
 
-    A failed sub-step is halved; where a sub-step of :data:`MIN_WALK_STEP_MM`
-    still fails, the home pose's branch ends before the target
-    (``unreachable``). ``not_converged`` only when the budget of
-    :data:`MAX_WALK_STEPS` sub-steps runs out while the walk still advances.
+    The sub-steps of :data:`WALK`: a failed one is halved; where one of
+    ``WALK.min_step`` still fails, the home pose's branch ends before the
+    target (``unreachable``). ``not_converged`` only when the budget of
+    ``WALK.max_steps`` sub-steps runs out while the walk still advances.
     """
     home = machine.home_q if machine.home_q is not None else machine.neutral()
     P, R = machine.platform_placement(home)
     start = (P + R @ np.array([0.0, 0.0, d_pu_mm * _MM])) / _MM
     goal = np.asarray(target, dtype=float)
-    distance = max(float(np.linalg.norm(goal - start)), 1e-300)
-    longest = min(1.0, WALK_STEP_MM / distance)
-    path = newton.StepController(
-        h_max=longest, h_min=MIN_WALK_STEP_MM / distance, h_floor=0.0, max_tries=MAX_WALK_STEPS
-    )
+    path = WALK.controller(float(np.linalg.norm(goal - start)))
     q, spent, last, lost = home, 0, None, False
-    while path.t < 1.0 and path.tries < MAX_WALK_STEPS:
+    while path.t < 1.0 and path.tries < path.max_tries:
         f_next, _ = path.propose()
         point = start + (goal - start) * f_next
-        raw = _newton(machine, point * _MM, d_pu_mm, q, min(max_iter, WALK_ITER))
+        raw = _newton(machine, point * _MM, d_pu_mm, q, min(max_iter, WALK.newton_steps))
         spent += raw.iterations
         last = _classify(machine, raw, tuple(float(v) for v in point), d_pu_mm, "walk")
         if last.solved:

@@ -53,11 +53,13 @@ undamped steps use LAPACK's dgesv, and the step cap (``max |dx| <= 1``)
 applies only while ``|f|^2`` exceeds a threshold. Without damping, its
 first refused step ends the solve (a caller with a better start halves its
 step instead). :class:`StepController` is the one step controller of the
-continuations that carry a solution along a path.
+continuations that carry a solution along a path; :class:`Walk` holds the
+settings of a walk, a continuation over a path with a length.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -488,3 +490,39 @@ class StepController:
             return False
         self.h, self.halvings = max(0.5 * self.h, self.h_floor), self.halvings + 1
         return True
+
+
+@dataclass(frozen=True)
+class Walk:
+    """The settings of a walk: a solution carried along a straight path of known length by sub-steps.
+
+    Lengths are in the unit of the path's length (the caller's: mm of
+    slider travel or of a point's move in this project).
+
+    Attributes:
+        step: longest sub-step.
+        max_steps: most sub-steps of one walk (failed ones included).
+        newton_steps: Newton steps allowed in one sub-step (None: the solve's own budget).
+        min_step: where a sub-step this short fails, the walk ends (0: only ``max_steps`` ends it).
+    """
+
+    step: float
+    max_steps: int
+    newton_steps: int | None = None
+    min_step: float = 0.0
+
+    def substeps(self, length: float) -> int:
+        """How many equal sub-steps of at most :attr:`step` cover ``length`` (1 to :attr:`max_steps`)."""
+        return min(self.max_steps, max(1, math.ceil(length / self.step)))
+
+    def controller(self, length: float) -> StepController:
+        """The adaptive :class:`StepController` of a path of ``length``.
+
+        Steps of at most :attr:`step`, halved without a floor where one
+        fails; given up once a failed step was :attr:`min_step` or shorter,
+        or after :attr:`max_steps` tries.
+        """
+        length = max(length, 1e-300)
+        return StepController(
+            h_max=min(1.0, self.step / length), h_min=self.min_step / length, h_floor=0.0, max_tries=self.max_steps
+        )
