@@ -3,6 +3,10 @@ and their verification by the multibody verdict (verne_mb.workspace.usable)."""
 
 from __future__ import annotations
 
+import json
+import re
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -14,6 +18,7 @@ from verne_mb.verdict.checker import Checker
 from verne_mb.verdict.constraints import constraint_names
 from verne_mb.workspace import sampling, usable, volumes
 
+DOC = Path(__file__).resolve().parent.parent / "docs" / "usable.md"
 shapes = st.tuples(st.integers(1, 6), st.integers(1, 6), st.integers(1, 6))
 #: small boolean grids: any (Hypothesis shrinks them) or dense random ones (large boxes)
 grids = st.one_of(
@@ -133,6 +138,12 @@ def test_a_small_box_around_a_feasible_pose_passes_and_the_same_box_stretched_be
     bad = usable.verify(usable.TipVerdict(checker, tool), stretched, face_step_mm=10.0, interior_step_mm=20.0)
     assert not bad.ok and bad.failed_face > 0 and bad.causes
     assert bad.failed_mm[:, 2].min() > small.max_mm[2]  # only beyond the box that passed
+    # the JSON carries the same verdict, under the keys docs/usable.md lists, and a copy of the causes
+    row = next(line for line in DOC.read_text().splitlines() if line.startswith("| `verification` |"))
+    data = bad.as_dict()
+    assert list(data) == re.findall(r"`(\w+)`", row.split("|")[2])
+    assert data["ok"] is False and data["failed_face"] == bad.failed_face and data["causes"] == bad.causes
+    assert data["causes"] is not bad.causes and json.loads(json.dumps(data)) == data
 
 
 def test_the_verdict_at_tool_tips_agrees_with_the_one_pose_check_of_the_closed_form_strokes(checker, nominal):

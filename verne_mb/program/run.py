@@ -92,6 +92,10 @@ class BlockRecord:
         }
 
 
+#: The keys of the JSON ``summary`` object (``docs/cli.md``), in their order: attributes of :class:`Summary`.
+SUMMARY_KEYS = ("blocks", "points", "max_slider_speed_mm_s", "max_position_error_mm", "machining_time_s")
+
+
 @dataclass
 class Summary:
     """The program's totals, added up record by record."""
@@ -127,14 +131,8 @@ class Summary:
         return "ok" if self.failing_blocks == 0 else "fails"
 
     def as_dict(self) -> dict:
-        """The JSON ``summary`` object."""
-        return {
-            "blocks": self.blocks,
-            "points": self.points,
-            "max_slider_speed_mm_s": self.max_slider_speed_mm_s,
-            "max_position_error_mm": self.max_position_error_mm,
-            "machining_time_s": self.machining_time_s,
-        }
+        """The JSON ``summary`` object: the attributes named in :data:`SUMMARY_KEYS`."""
+        return {k: getattr(self, k) for k in SUMMARY_KEYS}
 
 
 class Program:

@@ -407,6 +407,19 @@ def _lattice(face_axes, inner_axes) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate([face, inside]), np.r_[np.ones(len(face), bool), np.zeros(len(inside), bool)]
 
 
+#: The keys of a verification's JSON (``docs/usable.md``), in their order: attributes of :class:`Verification`.
+VERIFICATION_KEYS = (
+    "ok",
+    "face_points",
+    "interior_points",
+    "failed_face",
+    "failed_interior",
+    "causes",
+    "face_step_mm",
+    "interior_step_mm",
+)
+
+
 @dataclass(frozen=True)
 class Verification:
     """The multibody verdict on a lattice of tool-tip points over a box.
@@ -437,17 +450,10 @@ class Verification:
         return self.failed_face == 0 and self.failed_interior == 0
 
     def as_dict(self) -> dict:
-        """Counts and steps, for JSON."""
-        return {
-            "ok": self.ok,
-            "face_points": self.face_points,
-            "interior_points": self.interior_points,
-            "failed_face": self.failed_face,
-            "failed_interior": self.failed_interior,
-            "causes": dict(self.causes),
-            "face_step_mm": self.face_step_mm,
-            "interior_step_mm": self.interior_step_mm,
-        }
+        """Counts and steps, for JSON: the attributes named in :data:`VERIFICATION_KEYS` (``causes`` a copy)."""
+        out = {k: getattr(self, k) for k in VERIFICATION_KEYS}
+        out["causes"] = dict(self.causes)
+        return out
 
 
 def verify(
