@@ -418,3 +418,28 @@ def test_a_configuration_reads_its_own_rod_vectors_after_another_evaluation(mach
     machine.residual(a.copy())
     np.testing.assert_array_equal(tips_a, np.array([cd.oMc1.translation for cd in machine.constraint_datas]))
     np.testing.assert_allclose(tips_b - A_b, rods_b, rtol=0, atol=1e-12)  # two ways to the rod vectors, m
+
+
+def test_a_forward_solve_carries_the_configuration_it_ends_on(machine, nominal):
+    """An FKResult's configuration is its end point: its residual gives the reported residual_m, its
+    rod vectors give the working mode, its Jacobian (when carried) is the closure Jacobian at q, each
+    the same as a fresh evaluation at a copy of q after the Machine evaluated another pose."""
+    _, _, _, _, rho = random_working_poses(nominal, 3, seed=11)
+    cold = closure.solve(machine, rho[0])
+    warm = closure.solve(machine, rho[1], machine.home_q)
+    far = closure.solve(machine, rho[2], sigma=True)
+    outside = closure.solve(machine, (2000.0, 420.0, 420.0))
+    assert outside.configuration is None and outside.q is None and outside.jacobian is None
+    for res in (cold, warm, far):
+        at = res.configuration
+        assert res.ok and res.q is at.q and res.jacobian is at.jacobian
+        machine.residual(machine.home_q.copy())  # the data hold another pose
+        fresh = machine.evaluate(res.q.copy(), jacobian=True)
+        np.testing.assert_array_equal(machine.closure_errors(at.residual), machine.closure_errors(fresh.residual))
+        assert machine.closure_errors(fresh.residual).max() == res.residual_m
+        rods = at.rod_vectors()
+        np.testing.assert_array_equal(rods, machine.evaluate(res.q.copy()).hold().rod_vectors())
+        assert res.working_mode == bool(closure.working_mode(rods, at.platform_rotation()))
+        if res.jacobian is not None:
+            np.testing.assert_array_equal(res.jacobian, fresh.jacobian)
+    assert far.jacobian is not None  # sigma asked for: the Jacobian was evaluated, and is carried

@@ -58,14 +58,9 @@ class Linearization:
     tangent: np.ndarray
 
 
-def _jacobian(machine: Machine, result: FKResult) -> np.ndarray:
-    """The closure Jacobian at ``result.q`` (evaluated when the result does not carry it)."""
-    return result.jacobian if result.jacobian is not None else machine.residual_and_jacobian(result.q)[1]
-
-
 def linearize(machine: Machine, result: FKResult) -> Linearization:
-    """Factor the closure Jacobian of a solved ``result``."""
-    J = _jacobian(machine, result)
+    """Factor the closure Jacobian of a solved ``result`` (evaluated at its configuration if it carries none)."""
+    J = result.configuration.with_jacobian().jacobian
     Jp_inv = np.linalg.inv(J[:, machine.passive_v])
     return Linearization(result.q, machine.rho(result.q).copy(), Jp_inv, -Jp_inv @ J[:, machine.rho_v])
 

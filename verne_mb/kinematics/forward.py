@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg.lapack import dgesv as _dgesv
@@ -88,12 +88,13 @@ class FKResult:
         pose: platform pose (None when not solved).
         residual_m: largest closure distance at the returned ``q``, m.
         iterations: Newton / LM steps taken.
-        q: Pinocchio configuration at the end (None when not solved).
+        configuration: the end point, its closure residual and (when
+            evaluated) Jacobian (:class:`verne_mb.model.machine.Configuration`;
+            None when not solved). :attr:`q` and :attr:`jacobian` are its.
         working_mode: every rod points down from its slider at ``q``.
         sigma_min: smallest singular value of the passive closure Jacobian
             at ``q`` (NaN when not computed).
         message: a sentence for the user when the status is not ``ok``.
-        jacobian: closure Jacobian d r / d v at ``q`` (18, nv), for predictors.
     """
 
     status: str
@@ -101,16 +102,25 @@ class FKResult:
     pose: Pose | None = None
     residual_m: float = math.nan
     iterations: int = 0
-    q: np.ndarray | None = None
+    configuration: Configuration | None = None
     working_mode: bool = False
     sigma_min: float = math.nan
     message: str = ""
-    jacobian: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def ok(self) -> bool:
         """The status is ``ok``."""
         return self.status == "ok"
+
+    @property
+    def q(self) -> np.ndarray | None:
+        """Pinocchio configuration at the end (m, rad; None when not solved)."""
+        return None if self.configuration is None else self.configuration.q
+
+    @property
+    def jacobian(self) -> np.ndarray | None:
+        """Closure Jacobian d r / d v at ``q`` (18, nv), for predictors (None when not evaluated)."""
+        return None if self.configuration is None else self.configuration.jacobian
 
     def as_dict(self) -> dict:
         """JSON object of ``verne-mb fk`` (mm, degrees)."""
@@ -317,7 +327,7 @@ def classify_end(machine: Machine, rho_mm, at: Configuration, steps: int, tol, s
             status, message = "singular", f"passive closure Jacobian singular (sigma_min = {smin:.3g})"
         else:
             status, message = "not_converged", f"residual {err:.3g} m after {steps} steps"
-    return FKResult(status, tuple(rho_mm), pose_of(machine, q), err, steps, q, in_mode, smin, message, J)
+    return FKResult(status, tuple(rho_mm), pose_of(machine, q), err, steps, at, in_mode, smin, message)
 
 
 def platform_tangent(machine: Machine, q: np.ndarray) -> np.ndarray:

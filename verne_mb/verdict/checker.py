@@ -310,12 +310,11 @@ class Checker:
         ac = table_angles(self.machine.params, table_deg, 1)
         fk = closure.solve(self.machine, rho_mm, q0, check_stroke=False, sigma=margins)
         rho = np.asarray(fk.rho_mm, dtype=float).reshape(1, 3)
-        if fk.q is not None:
-            Q = fk.q.reshape(1, -1).copy()
-            self.machine.ensure_evaluated(fk.q)
-            r = self.machine.residual(fk.q)
-            residual = np.array([np.sqrt((r.reshape(6, 3) ** 2).sum(axis=1)).max()])
-            R_rod, R_housing = closure_frame_rotations(self.machine)
+        if fk.configuration is not None:
+            at = fk.configuration
+            Q = at.q.reshape(1, -1).copy()
+            residual = np.array([np.sqrt((at.residual.reshape(6, 3) ** 2).sum(axis=1)).max()])
+            R_rod, R_housing = closure_frame_rotations(at.hold())
         else:
             Q = self.machine.neutral().reshape(1, -1)
             residual = np.array([np.inf])
