@@ -80,6 +80,33 @@ def test_batch_newton_least_squares_and_skipped_points():
     assert res.x[0, 0] == pytest.approx(3.0, abs=1e-10)
 
 
+def test_a_batch_result_cannot_be_changed_by_its_caller_and_leaves_the_start_alone():
+    """newton.Result's arrays are read-only (a write raises) and its own: the caller's start is not
+    moved by the solve, and the solutions stay what was returned."""
+    c = np.array([4.0, 9.0])
+
+    def residual(x, i):
+        return x**2 - c[i, None], 2.0 * x[:, :, None]
+
+    x0 = np.ones((2, 1))
+    res = newton.solve(residual, x0, ftol=1e-12)
+    assert np.array_equal(x0, np.ones((2, 1)))  # the start is the caller's
+    assert not np.shares_memory(res.x, x0)
+    for name in ("x", "f", "converged", "status", "steps"):
+        a = getattr(res, name)
+        with pytest.raises(ValueError, match="read-only"):
+            a[0] = a[1]
+        with pytest.raises(ValueError, match="read-only"):
+            a[...] += 1
+    view = res.x[:, 0]  # a view of the result's x is read-only as well
+    with pytest.raises(ValueError, match="read-only"):
+        view[0] = 0.0
+    np.testing.assert_allclose(res.x[:, 0], [2.0, 3.0], rtol=0, atol=1e-12)
+    x = res.x.copy()  # a copy is the caller's to change
+    x[0] = 0.0
+    assert res.x[0, 0] == pytest.approx(2.0)
+
+
 def test_alpha_equals_the_bracketed_root_of_the_old_solver(nominal):
     rng = np.random.default_rng(7)
     x, y = rng.uniform(-600, 600, 40_000), rng.uniform(-600, 600, 40_000)

@@ -89,6 +89,9 @@ class Result:
             or :data:`SKIPPED` (not active: never iterated).
         steps: (N,) int, the steps each point took (refused damped steps included).
         evaluations: callback calls made for the whole batch.
+
+    The arrays are the result's own (:func:`solve` hands over its working
+    arrays) and read-only: a caller that needs to change them copies them.
     """
 
     x: np.ndarray
@@ -97,6 +100,10 @@ class Result:
     status: np.ndarray
     steps: np.ndarray
     evaluations: int
+
+    def __post_init__(self):
+        for a in (self.x, self.f, self.converged, self.status, self.steps):
+            a.flags.writeable = False
 
 
 def _capped(dx: np.ndarray, cap) -> np.ndarray:
