@@ -135,17 +135,51 @@ def evaluate_chunk(
 
 
 @dataclass(frozen=True)
+class RunSpec:
+    """What a run samples and how it judges each sample (checked by :meth:`make`).
+
+    Attributes:
+        plan: which samples.
+        tools: tool lengths l_u, mm (each judged).
+        collisions: ``"coal"`` or ``"paper"``.
+        ignore: constraints left out of feasibility (still counted), sorted, each once.
+    """
+
+    plan: Plan
+    tools: tuple[float, ...]
+    collisions: str
+    ignore: tuple[str, ...]
+
+    @classmethod
+    def make(cls, plan: Plan, tools, collisions: str, ignore=()) -> RunSpec:
+        """Check the tool lengths and constraint names.
+
+        Raises:
+            InputError: a negative or NaN tool length (``tools``), an unknown
+                constraint (``ignore``) or interference model (``collisions``).
+        """
+        names = constraint_names(collisions)
+        tools = tuple(float(t) for t in tools)
+        for t in tools:
+            if not t >= 0:
+                raise InputError(f"a tool length cannot be negative, got {t:g} mm", parameter="tools", value=t)
+        for name in ignore:
+            if name not in names:
+                raise InputError(
+                    f"unknown constraint {name!r} (known: {', '.join(names)})", parameter="ignore", value=name
+                )
+        return cls(plan, tools, collisions, tuple(sorted(set(ignore))))
+
+
+@dataclass(frozen=True)
 class ChunkJob:
     """One chunk to compute: everything a worker process needs, picklable.
 
     Attributes:
         source: the model file's path (for messages), or None.
         raw: the model file's contents, as a dict.
-        chunk: the chunk number in ``plan``.
-        plan: the run's plan.
-        tools: tool lengths l_u, mm.
-        collisions: ``"coal"`` or ``"paper"``.
-        ignore: constraints left out of feasibility.
+        chunk: the chunk number in ``spec.plan``.
+        spec: what the run samples and how it judges.
         chunk_dir: the directory of the chunk files.
         map_path: the run's assembly map file.
     """
@@ -153,17 +187,15 @@ class ChunkJob:
     source: str | None
     raw: dict
     chunk: int
-    plan: Plan
-    tools: tuple[float, ...]
-    collisions: str
-    ignore: tuple[str, ...]
+    spec: RunSpec
     chunk_dir: str
     map_path: str
 
     @property
     def samples(self) -> int:
         """Number of samples in this chunk."""
-        return min(self.plan.chunk_size, self.plan.samples - self.chunk * self.plan.chunk_size)
+        plan = self.spec.plan
+        return min(plan.chunk_size, plan.samples - self.chunk * plan.chunk_size)
 
 
 _CHECKERS: dict = {}
@@ -189,7 +221,8 @@ def compute_chunk(job: ChunkJob) -> tuple[int, float]:
         (chunk number, compute time in s).
     """
     t0 = time.perf_counter()
-    idx, rho = job.plan.chunk(job.chunk)
+    spec = job.spec
+    idx, rho = spec.plan.chunk(job.chunk)
     stat = os.stat(job.map_path)
     key = (job.map_path, stat.st_mtime_ns, stat.st_size)
     if key not in _MAPS:
@@ -197,7 +230,7 @@ def compute_chunk(job: ChunkJob) -> tuple[int, float]:
             _MAPS.clear()
         _MAPS[key] = closure.AssemblyMap.from_arrays(_read_chunk(Path(job.map_path)))
     checker = _checker_for(job.source, job.raw)
-    arrays = evaluate_chunk(checker, rho, job.tools, job.collisions, job.ignore, _MAPS[key])
+    arrays = evaluate_chunk(checker, rho, spec.tools, spec.collisions, spec.ignore, _MAPS[key])
     arrays["index"] = idx
     arrays["compute_s"] = np.array(time.perf_counter() - t0)
     files.write_npz(Path(job.chunk_dir) / _chunk_name(job.chunk), arrays)
@@ -244,16 +277,17 @@ def _map_ok(path: Path) -> bool:
     return True
 
 
-def run_signature(p: Params, plan: Plan, tools, collisions, ignore) -> dict:
+def run_signature(p: Params, spec: RunSpec) -> dict:
     """What identifies a run: reusing chunks is allowed only when it matches."""
     model = hashlib.sha256(json.dumps(p.raw, sort_keys=True).encode()).hexdigest()
+    plan = spec.plan
     signature = {
         "format": FORMAT,
         "model_sha256": model,
         "plan": plan.describe(),
-        "tools_mm": [float(t) for t in tools],
-        "collisions": collisions,
-        "ignore": sorted(ignore),
+        "tools_mm": [float(t) for t in spec.tools],
+        "collisions": spec.collisions,
+        "ignore": sorted(spec.ignore),
     }
     if plan.mode == "random":  # random streams per block (older random runs drew one per chunk)
         signature["random_block"] = RANDOM_BLOCK
@@ -266,20 +300,14 @@ class PreparedRun:
 
     Attributes:
         p: the model.
-        plan: the plan.
-        tools: tool lengths l_u, mm.
-        collisions: ``"coal"`` or ``"paper"``.
-        ignore: constraints left out of feasibility.
+        spec: what the run samples and how it judges.
         out: the output directory.
         jobs: one :func:`compute_chunk` job per chunk still missing (or damaged).
         reused: chunks found complete on disk.
     """
 
     p: Params
-    plan: Plan
-    tools: tuple[float, ...]
-    collisions: str
-    ignore: tuple[str, ...]
+    spec: RunSpec
     out: Path
     jobs: list[ChunkJob]
     reused: int
@@ -303,18 +331,10 @@ def prepare(p: Params, plan: Plan, tools, collisions: str, out_dir, ignore=()) -
         InputError: a bad tool length (``tools``), constraint name
             (``ignore``) or output directory (``out_dir``).
     """
-    names = constraint_names(collisions)
-    tools = tuple(float(t) for t in tools)
-    for t in tools:
-        if not t >= 0:
-            raise InputError(f"a tool length cannot be negative, got {t:g} mm", parameter="tools", value=t)
-    for name in ignore:
-        if name not in names:
-            raise InputError(f"unknown constraint {name!r} (known: {', '.join(names)})", parameter="ignore", value=name)
-    ignore = tuple(sorted(set(ignore)))
+    spec = RunSpec.make(plan, tools, collisions, ignore)
     out = files.prepare_directory(out_dir, "out_dir")
     chunk_dir = files.prepare_directory(out / "chunks", "out_dir")
-    signature = run_signature(p, plan, tools, collisions, ignore)
+    signature = run_signature(p, spec)
     sig_path = out / "run.json"
     if sig_path.exists():
         try:
@@ -331,13 +351,13 @@ def prepare(p: Params, plan: Plan, tools, collisions: str, out_dir, ignore=()) -
         files.write_json(sig_path, signature)
     for directory in (out, chunk_dir, out / "meshes"):
         files.remove_stale_temporaries(directory)
-    todo = [c for c in range(plan.n_chunks) if not _chunk_ok(chunk_dir / _chunk_name(c), plan, c, len(tools))]
+    todo = [c for c in range(plan.n_chunks) if not _chunk_ok(chunk_dir / _chunk_name(c), plan, c, len(spec.tools))]
     map_path = out / MAP_FILE
     if todo and not _map_ok(map_path):
         # deterministic: a map recomputed after a crash is the one the finished chunks used
         files.write_npz(map_path, assembly_map(_checker_for(p.source, p.raw), plan).arrays())
-    jobs = [ChunkJob(p.source, p.raw, c, plan, tools, collisions, ignore, str(chunk_dir), str(map_path)) for c in todo]
-    return PreparedRun(p, plan, tools, collisions, ignore, out, jobs, plan.n_chunks - len(todo))
+    jobs = [ChunkJob(p.source, p.raw, c, spec, str(chunk_dir), str(map_path)) for c in todo]
+    return PreparedRun(p, spec, out, jobs, plan.n_chunks - len(todo))
 
 
 def finish(
@@ -366,13 +386,13 @@ def finish(
     """
     t_summary = time.perf_counter()
     stage = stage or (lambda name: None)
-    p, plan, out = run.p, run.plan, run.out
+    p, spec, out = run.p, run.spec, run.out
     stage("the boundary correction")
     data = load(out)
     grids: dict = {}
     crossings = boundary_crossings(run, data, workers)
     stage("the volumes")
-    summary = summarize(p, plan, data, run.tools, run.collisions, run.ignore, voxel_mm, grids, crossings)
+    summary = summarize(p, spec.plan, data, spec.tools, spec.collisions, spec.ignore, voxel_mm, grids, crossings)
     if meshes:
         stage("the surfaces")
         _write_surfaces(grids, summary["results"], out)
@@ -390,10 +410,10 @@ def finish(
     errors = None
     if p.deviated:
         stage("the pose errors")
-        errors = pose_errors_of_run(p, data, run.tools, run.collisions, run.ignore)
+        errors = pose_errors_of_run(p, data, spec.tools, spec.collisions, spec.ignore)
         summary["pose_error"] = _pose_error_entry(run, data, errors)
     stage("the feasible files")
-    write_feasible(out, p, data, run.tools, run.collisions, run.ignore, plan, errors)
+    write_feasible(out, p, data, spec.tools, spec.collisions, spec.ignore, spec.plan, errors)
     summary["elapsed_s"] = elapsed + (time.perf_counter() - t_summary)
     files.write_json(out / "summary.json", summary)
     return summary
@@ -423,9 +443,10 @@ def _write_surfaces(grids: dict, results: list[dict], out: Path) -> None:
 
 def _pose_error_entry(run: PreparedRun, data, errors) -> dict:
     """The summary's ``pose_error``: the pose errors over the feasible samples of the shortest tool (mm, deg)."""
-    t_min = int(np.argmin(run.tools))
-    feas = volumes.feasible_mask(data, t_min, constraint_names(run.collisions), run.ignore)
-    return {"tool_mm": float(run.tools[t_min]), **pose_error.summary(errors, feas)}
+    spec = run.spec
+    t_min = int(np.argmin(spec.tools))
+    feas = volumes.feasible_mask(data, t_min, constraint_names(spec.collisions), spec.ignore)
+    return {"tool_mm": float(spec.tools[t_min]), **pose_error.summary(errors, feas)}
 
 
 def boundary_crossings(run: PreparedRun, data, workers: int) -> list[boundary.Crossings] | None:
@@ -435,17 +456,18 @@ def boundary_crossings(run: PreparedRun, data, workers: int) -> list[boundary.Cr
     ``workers`` processes); None for a random plan, whose volumes keep the
     uncorrected estimate.
     """
-    plan = run.plan
+    spec = run.spec
+    plan = spec.plan
     if plan.mode != "grid":
         return None
     checker = _checker_for(run.p.source, run.p.raw)
     path = run.out / MAP_FILE
     seeds = closure.AssemblyMap.from_arrays(_read_chunk(path)) if _map_ok(path) else assembly_map(checker, plan)
-    names = constraint_names(run.collisions)
+    names = constraint_names(spec.collisions)
     n = plan.n_per_axis
-    F = np.stack([volumes.feasible_mask(data, t, names, run.ignore).reshape(n, n, n) for t in range(len(run.tools))])
+    F = np.stack([volumes.feasible_mask(data, t, names, spec.ignore).reshape(n, n, n) for t in range(len(spec.tools))])
     return boundary.locate(
-        checker, seeds, plan.rho_min, plan.step_mm, F, run.tools, run.collisions, run.ignore, workers=max(1, workers)
+        checker, seeds, plan.rho_min, plan.step_mm, F, spec.tools, spec.collisions, spec.ignore, workers=max(1, workers)
     )
 
 
