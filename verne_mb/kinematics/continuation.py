@@ -248,11 +248,9 @@ def continue_to(machine: Machine, q_from: np.ndarray, tangent: np.ndarray, rho_m
     next one (never beyond the rest of the segment). No step is shorter than
     1 / 2**STEP_HALVINGS of the segment and at most :data:`MAX_CONTINUATION_STEPS`
     steps are taken, so a branch creeping toward a fold ends in bounded
-    time (it did not, before: halving after each success let the steps
-    shrink without end). The answer is that of
-    the last step: ``ok`` at the target; ``unassemblable`` with
-    ``rods_up`` / ``platform_turned`` where the branch closes outside the
-    working mode (the branch is not followed beyond); after the shortest
+    time. The answer is that of the last step: ``ok`` at the target;
+    ``unassemblable`` with ``rods_up`` / ``platform_turned`` where the branch
+    closes outside the working mode (the branch is not followed beyond); after the shortest
     step fails, its classification (``no_closure``: the rods cannot reach,
     ``singular``, or ``not_converged``).
     """

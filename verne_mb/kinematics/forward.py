@@ -172,7 +172,7 @@ def solve(
         rho_mm: rho1, rho2, rho3 in mm.
         q0: warm start (any configuration; its sliders are replaced by
             ``rho_mm``). Without one (a cold solve) the sliders are walked
-            from the home pose in sub-steps of at most ``WALK.step`` mm,
+            from the home pose in sub-steps of at most 200 mm (:data:`WALK`),
             solving at each, so the answer lies on the home pose's branch.
         tol: closure residual accepted, m.
         max_iter: Newton / LM steps allowed.

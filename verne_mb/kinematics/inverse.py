@@ -20,7 +20,7 @@ This module solves the inverse problem on that model:
   damping takes over when a full step does not reduce the residual;
 * where the closed form finds no pose (the deviated machine may reach a
   little beyond the ideal one), the point is **walked** from the home pose in
-  sub-steps of at most ``WALK.step`` (:data:`WALK`), solving at each, so the answer
+  sub-steps of at most 50 mm (:data:`WALK`), solving at each, so the answer
   lies on the home pose's assembly branch.
 
 Statuses (:data:`STATUSES`):
