@@ -80,6 +80,33 @@ def test_batch_newton_least_squares_and_skipped_points():
     assert res.x[0, 0] == pytest.approx(3.0, abs=1e-10)
 
 
+def test_a_batch_result_cannot_be_changed_by_its_caller_and_leaves_the_start_alone():
+    """newton.Result's arrays are read-only (a write raises) and its own: the caller's start is not
+    moved by the solve, and the solutions stay what was returned."""
+    c = np.array([4.0, 9.0])
+
+    def residual(x, i):
+        return x**2 - c[i, None], 2.0 * x[:, :, None]
+
+    x0 = np.ones((2, 1))
+    res = newton.solve(residual, x0, ftol=1e-12)
+    assert np.array_equal(x0, np.ones((2, 1)))  # the start is the caller's
+    assert not np.shares_memory(res.x, x0)
+    for name in ("x", "f", "converged", "status", "steps"):
+        a = getattr(res, name)
+        with pytest.raises(ValueError, match="read-only"):
+            a[0] = a[1]
+        with pytest.raises(ValueError, match="read-only"):
+            a[...] += 1
+    view = res.x[:, 0]  # a view of the result's x is read-only as well
+    with pytest.raises(ValueError, match="read-only"):
+        view[0] = 0.0
+    np.testing.assert_allclose(res.x[:, 0], [2.0, 3.0], rtol=0, atol=1e-12)
+    x = res.x.copy()  # a copy is the caller's to change
+    x[0] = 0.0
+    assert res.x[0, 0] == pytest.approx(2.0)
+
+
 def test_alpha_equals_the_bracketed_root_of_the_old_solver(nominal):
     rng = np.random.default_rng(7)
     x, y = rng.uniform(-600, 600, 40_000), rng.uniform(-600, 600, 40_000)
@@ -289,3 +316,31 @@ def test_the_step_controller_halves_doubles_ends_on_one_and_gives_up():
         tried.append(short.propose()[0])
         going = short.retreat()
     assert tried == [1.0, 0.5]
+
+
+@pytest.mark.parametrize("length", [0.0, 30.0, 200.0, 201.0, 999.9, 5000.0])
+def test_a_walk_covers_its_path_in_the_fewest_sub_steps_no_longer_than_its_step(length):
+    """A walk's sub-steps, fixed or adaptive, are never longer than its step (in the path's unit), and
+    the fixed schedule is the shortest that respects it unless its budget caps it."""
+    walk = newton.Walk(step=200.0, max_steps=20, min_step=1.0)
+    n = walk.substeps(length)
+    assert 1 <= n <= walk.max_steps
+    assert length / n <= walk.step or n == walk.max_steps
+    assert n == 1 or length / (n - 1) > walk.step
+    # every adaptive step succeeding: the fractions reached move by at most one step's length, and end on 1
+    path, reached = walk.controller(length), [0.0]
+    while path.t < 1.0:
+        f, _ = path.propose()
+        path.advance()
+        reached.append(f)
+    assert reached[-1] == 1.0
+    assert max(np.diff(reached)) * length <= walk.step * (1 + 1e-12)
+    # every step failing: halved until a failed step is no longer than min_step (a path shorter than it: none)
+    stuck, tried = walk.controller(length), []
+    while True:
+        tried.append(stuck.propose()[0] * length)
+        if not stuck.retreat():
+            break
+    assert tried[-1] <= walk.min_step or length <= walk.min_step or len(tried) == walk.max_steps
+    assert len(tried) == 1 or tried[-2] > walk.min_step  # not given up before
+    assert all(b == a / 2 for a, b in zip(tried, tried[1:]))

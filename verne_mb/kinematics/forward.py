@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg.lapack import dgesv as _dgesv
@@ -56,10 +56,9 @@ SIGMA_TOL = 1e-6
 #: with ``check_stroke=False`` still runs (to show the pose a verdict judges);
 #: beyond it the answer is ``out_of_stroke`` without solving.
 STROKE_MARGIN = 0.1
-#: Largest slider move (mm) of one sub-step of a cold solve from home.
-WALK_STEP_MM = 200.0
-#: Most sub-steps of one walk from home (the margin keeps far fewer needed).
-MAX_WALK_STEPS = 20
+#: The walk of a cold solve from home: equal sub-steps of at most 200 mm of
+#: slider travel, at most 20 of them (the stroke margin keeps far fewer needed).
+WALK = newton.Walk(step=200.0, max_steps=20)
 _MM = 1e-3
 
 
@@ -89,12 +88,13 @@ class FKResult:
         pose: platform pose (None when not solved).
         residual_m: largest closure distance at the returned ``q``, m.
         iterations: Newton / LM steps taken.
-        q: Pinocchio configuration at the end (None when not solved).
+        configuration: the end point, its closure residual and (when
+            evaluated) Jacobian (:class:`verne_mb.model.machine.Configuration`;
+            None when not solved). :attr:`q` and :attr:`jacobian` are its.
         working_mode: every rod points down from its slider at ``q``.
         sigma_min: smallest singular value of the passive closure Jacobian
             at ``q`` (NaN when not computed).
         message: a sentence for the user when the status is not ``ok``.
-        jacobian: closure Jacobian d r / d v at ``q`` (18, nv), for predictors.
     """
 
     status: str
@@ -102,16 +102,25 @@ class FKResult:
     pose: Pose | None = None
     residual_m: float = math.nan
     iterations: int = 0
-    q: np.ndarray | None = None
+    configuration: Configuration | None = None
     working_mode: bool = False
     sigma_min: float = math.nan
     message: str = ""
-    jacobian: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def ok(self) -> bool:
         """The status is ``ok``."""
         return self.status == "ok"
+
+    @property
+    def q(self) -> np.ndarray | None:
+        """Pinocchio configuration at the end (m, rad; None when not solved)."""
+        return None if self.configuration is None else self.configuration.q
+
+    @property
+    def jacobian(self) -> np.ndarray | None:
+        """Closure Jacobian d r / d v at ``q`` (18, nv), for predictors (None when not evaluated)."""
+        return None if self.configuration is None else self.configuration.jacobian
 
     def as_dict(self) -> dict:
         """JSON object of ``verne-mb fk`` (mm, degrees)."""
@@ -163,7 +172,7 @@ def solve(
         rho_mm: rho1, rho2, rho3 in mm.
         q0: warm start (any configuration; its sliders are replaced by
             ``rho_mm``). Without one (a cold solve) the sliders are walked
-            from the home pose in sub-steps of at most ``WALK_STEP_MM``,
+            from the home pose in sub-steps of at most 200 mm (:data:`WALK`),
             solving at each, so the answer lies on the home pose's branch.
         tol: closure residual accepted, m.
         max_iter: Newton / LM steps allowed.
@@ -218,7 +227,7 @@ def outside_stroke(p: Params, rho_mm: tuple[float, float, float], check_stroke: 
 
 
 def _walk_from_home(machine: Machine, rho_mm, home, tol, max_iter, sigma):
-    """Solve at ``rho_mm`` (mm) by sub-steps of at most :data:`WALK_STEP_MM` from the home pose.
+    """Solve at ``rho_mm`` (mm) by the sub-steps of :data:`WALK` from the home pose.
 
     A fixed schedule of equal sub-steps, not the adaptive
     :class:`verne_mb.kinematics.newton.StepController`: a cold solve has no
@@ -228,7 +237,7 @@ def _walk_from_home(machine: Machine, rho_mm, home, tol, max_iter, sigma):
     """
     rho_home = machine.rho(home) / _MM
     target = np.asarray(rho_mm, dtype=float)
-    substeps = min(MAX_WALK_STEPS, max(1, math.ceil(np.abs(target - rho_home).max() / WALK_STEP_MM)))
+    substeps = WALK.substeps(np.abs(target - rho_home).max())
     q, steps = home, 0
     for k in range(1, substeps + 1):
         rho_k = target if k == substeps else rho_home + (target - rho_home) * (k / substeps)
@@ -318,7 +327,7 @@ def classify_end(machine: Machine, rho_mm, at: Configuration, steps: int, tol, s
             status, message = "singular", f"passive closure Jacobian singular (sigma_min = {smin:.3g})"
         else:
             status, message = "not_converged", f"residual {err:.3g} m after {steps} steps"
-    return FKResult(status, tuple(rho_mm), pose_of(machine, q), err, steps, q, in_mode, smin, message, J)
+    return FKResult(status, tuple(rho_mm), pose_of(machine, q), err, steps, at, in_mode, smin, message)
 
 
 def platform_tangent(machine: Machine, q: np.ndarray) -> np.ndarray:
