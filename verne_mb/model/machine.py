@@ -262,8 +262,14 @@ class Machine:
         return r, J
 
     def closure_errors(self, r: np.ndarray) -> np.ndarray:
-        """Per-closure distance (6,), m, from a stacked residual."""
-        return np.linalg.norm(np.reshape(r, (-1, 3)), axis=1)
+        """Per-closure distance (6,), m, from a stacked residual.
+
+        ``sqrt(sum of squares)`` per closure: what ``np.linalg.norm(..., axis=1)``
+        computes, bit for bit, without its dispatch (this runs once per solved
+        sample).
+        """
+        r3 = np.reshape(r, (-1, 3))
+        return np.sqrt(np.add.reduce(r3 * r3, axis=1))
 
     def evaluate(self, q: np.ndarray, jacobian: bool = False) -> Configuration:
         """The :class:`Configuration` of ``q``: its closure residual (and Jacobian) evaluated now."""
