@@ -73,3 +73,17 @@ def write_model(tmp_path, raw: dict, name: str = "m.toml"):
     path = tmp_path / name
     path.write_text(model_toml(raw))
     return path
+
+
+def pytest_collection_modifyitems(config, items):
+    """The tests of a module that use one of its module-scoped fixtures run on one worker of ``pytest -n``.
+
+    A module fixture (a sampling run, a whole report) is built once per
+    worker that needs it: grouped (``--dist loadgroup``), it is built once.
+    The module's other tests are spread over the workers.
+    """
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)
+        defs = info.name2fixturedefs.values() if info else ()
+        if any(d and d[-1].scope == "module" for d in defs):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
