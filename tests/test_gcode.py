@@ -525,7 +525,24 @@ def test_a_line_without_end_is_refused_without_reading_the_file_whole(tmp_path):
         with open(path, mode) as lines:
             error = refusal_of(parse(lines))
             assert error.line == 2 and "longer than" in str(error)
-            assert lines.tell() < 200_000  # the reader stopped after a bounded piece of it
+            assert lines.tell() < 300_000  # the reader stopped after one bounded piece of the 2 MB (4 x 65537)
+
+
+def test_a_long_line_of_wide_characters_is_one_line_in_either_mode(tmp_path):
+    """A line's length is counted in characters: a comment of 40,000 two-byte characters (80 kB) is one line
+    read whole, the next line numbered 3, in text and in binary mode; one of 70,000 is refused on its line,
+    never cut in the middle of a character."""
+    path = tmp_path / "wide.nc"
+    path.write_text("G0 X1\n(" + "\u00e9" * 40_000 + ")\nG0 X2 Y3\n", encoding="utf-8")
+    for mode in ("rb", "r"):
+        with open(path, mode) as lines:
+            blocks = list(parse(lines))
+        assert [b.line for b in blocks] == [1, 3] and tuple(blocks[-1].end[:2]) == (2.0, 3.0)
+    path.write_text("G0 X1\n(" + "\u00e9" * 70_000 + ")\n", encoding="utf-8")
+    for mode in ("rb", "r"):
+        with open(path, mode) as lines:
+            error = refusal_of(parse(lines))
+        assert error.line == 2 and "longer than" in str(error)
 
 
 def refusal_of(iterator):

@@ -254,6 +254,8 @@ def _numbered(lines: Iterable[str | bytes]) -> Iterator[tuple[int, str]]:
         except UnicodeDecodeError:
             raise GCodeError(number + 1, "", NOT_TEXT) from None
         number += 1
+        if len(raw) >= _PIECE and raw[-1:] not in ("\n", b"\n"):  # a piece of a longer line: not decoded
+            raise GCodeError(number, "", f"the line is longer than {MAX_LINE_CHARS} characters (not a part program?)")
         if isinstance(raw, bytes | bytearray):
             try:
                 raw = bytes(raw).decode("utf-8")
@@ -265,16 +267,23 @@ def _numbered(lines: Iterable[str | bytes]) -> Iterator[tuple[int, str]]:
         yield number, (text.removeprefix("\ufeff") if number == 1 else text)
 
 
-def _bounded(lines: Iterable[str | bytes]) -> Iterator[str | bytes]:
-    """The lines; from a file (``readline``) at most ``MAX_LINE_CHARS + 1`` at a time.
+#: Most a file's ``readline`` returns at a time: characters (text mode) or bytes (binary mode), room for a line
+#: of ``MAX_LINE_CHARS`` characters of up to 4 bytes each in UTF-8 and its newline. A piece this long without a
+#: newline is part of a longer line.
+_PIECE = 4 * (MAX_LINE_CHARS + 1)
 
-    So a file without newlines is never read whole.
+
+def _bounded(lines: Iterable[str | bytes]) -> Iterator[str | bytes]:
+    """The lines; from a file (``readline``) at most :data:`_PIECE` characters or bytes at a time.
+
+    So a file without newlines is never read whole, and a line of
+    ``MAX_LINE_CHARS`` characters of any width is read in one piece.
     """
     readline = getattr(lines, "readline", None)
     if readline is None:
         yield from lines
         return
-    while raw := readline(MAX_LINE_CHARS + 1):
+    while raw := readline(_PIECE):
         yield raw
 
 
