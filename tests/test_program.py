@@ -246,7 +246,8 @@ def test_table_range_and_table_speed_and_their_precedence(program, nominal):
 def test_as_built_errors_at_block_ends_equal_an_independent_solve(nominal):
     """The machine as built driven by the nominal controller: at each block end the tool tip's error equals that
     of an independent path (the nominal multibody IK, then the as-built machine's cold forward solve); with the
-    as-built model as its own controller the error vanishes (what compensation leaves)."""
+    as-built model as its own controller its strokes are the as-built multibody IK's, whose cold forward solve puts
+    the tool tip on the path (what compensation leaves)."""
     built = params.load(AS_BUILT)
     prog = Program(ProgramChecker(built, nominal, TOOL, "paper"), frames.load_setup(None, built.z_table), 5.0, 0.01)
     recs, s = check(prog, "G90 G0 X-30 Y20 Z40\nG1 X30 F2000\nG1 Y-20 Z20\n")
@@ -262,7 +263,15 @@ def test_as_built_errors_at_block_ends_equal_an_independent_solve(nominal):
         assert r.as_dict()["end_position_error_mm"] == pytest.approx(expected, abs=1e-7)
     same = Program(ProgramChecker(built, built, TOOL, "paper"), frames.load_setup(None, built.z_table), 5.0, 0.01)
     recs, _ = check(same, "G90 G0 X-30 Y20 Z40\nG1 X30 F2000\n")
-    assert all(r.as_dict()["max_position_error_mm"] == 0.0 for r in recs)
+    for r in recs:  # the controller's strokes are the machine's own inverse kinematics: the tip lands on the path
+        U = r.path.machine_mm[-1]
+        ik = inverse.solve(real, U, d_pu_mm=built.l_p1 + TOOL)
+        assert np.allclose(r.result.rho_mm[-1], ik.rho_mm, atol=1e-6)
+        fk = closure.solve(real, ik.rho_mm)
+        P = np.array([fk.pose.x_mm, fk.pose.y_mm, fk.pose.z_mm])
+        R = closure.matrices_from_rpy_deg([fk.pose.alpha_deg, fk.pose.rot_y_deg, fk.pose.rot_z_deg])
+        assert np.linalg.norm(P + R[:, 2] * (built.l_p1 + TOOL) - U) < 1e-6
+        assert r.as_dict()["max_position_error_mm"] == 0.0
     diff = Program(ProgramChecker(built, params.load(AS_BUILT), TOOL, "paper"), same.setup, 5.0, 0.01)
     assert diff.checker.same_model  # the same file: one model
 
