@@ -757,3 +757,36 @@ def test_a_program_from_a_pipe_is_refused_not_passed_empty(tmp_path):
     assert (
         proc.stderr.strip() == "verne-mb: error: FILE: /dev/stdin is not a regular file (a pipe cannot be read twice)"
     )
+
+
+def test_the_page_summarises_the_whole_program_at_one_resolution_and_keeps_every_peak():
+    """The page's bounded summary of a long program: every kept point stands for the same number of points of
+    the program (its start as finely as its end), at most twice the bound are kept, and no peak speed, no
+    largest error and no failure is lost in the merging."""
+    from types import SimpleNamespace
+
+    from verne_mb.program.page import Recorder
+
+    rng = np.random.default_rng(7)
+    lengths = rng.integers(1, 400, 60)
+    rec, speeds, statuses = Recorder(max_points=50), [], []
+    for k, n in enumerate(lengths):
+        speed, error = rng.uniform(0, 10, (n, 3)), rng.uniform(0, 1e-3, n)
+        status = ["ok"] * n
+        if k == 1:
+            speed[0, 1], error[0], status[-1] = 99.0, 5e-3, "collision"  # early: a peak, an error, a failure
+        path = SimpleNamespace(s_mm=np.arange(1.0, n + 1), machine_mm=np.zeros((n, 3)), ac_deg=np.zeros((n, 2)))
+        rec.add(SimpleNamespace(path=path, result=SimpleNamespace(rho_mm=np.zeros((n, 3)), slider_speed_mm_s=speed,
+                                                                   error_mm=error, status=status)))  # fmt: skip
+        speeds.append(speed)
+        statuses += status
+    a = rec.arrays()
+    assert len(a["s"]) <= 2 * 50 + 1 and rec.stride > 1
+    gaps = np.diff(a["s"])  # the program's points lie 1 mm apart along its path
+    assert np.all(gaps == rec.stride), np.unique(gaps)
+    assert a["s"][0] == 1.0 and a["s"][-1] <= lengths.sum()
+    assert a["speed"].max() == np.vstack(speeds).max() == 99.0 and a["error"].max() == 5e-3
+    assert list(a["status"]).count("collision") == 1
+    failing_at = statuses.index("collision") + 1.0  # its s, mm
+    (kept,) = np.flatnonzero(a["status"] == "collision")
+    assert a["s"][kept] <= failing_at < a["s"][kept] + rec.stride

@@ -10,8 +10,9 @@ limit and the tool tip's position error, both along the program's
 machine-frame path length.
 
 The page keeps a bounded summary of the points (:class:`Recorder`): at most
-:data:`MAX_POINTS`, neighbours merged by pairs as the program grows (speeds
-and errors by their maximum, so no peak is lost; a status by its first
+twice :data:`MAX_POINTS`, each standing for the same number of consecutive
+points of the program, neighbours merged as the program grows (speeds and
+errors by their maximum, so no peak is lost; a status by its first
 failure). Units: mm, mm/s.
 """
 
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import base64
 import html as _html
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -42,50 +44,75 @@ _OTHER = (1.0, 0.5, 0.05)
 
 
 class Recorder:
-    """The points of a program as the page needs them, bounded by :data:`MAX_POINTS` (see the module docstring)."""
+    """The points of a program as the page needs them, bounded by :data:`MAX_POINTS` (see the module docstring).
+
+    Every kept point but the last stands for ``stride`` consecutive points of
+    the program; the last for ``stride`` or fewer (``open``: how many, while
+    fewer). A block's points first complete the last kept point, then come in
+    groups of ``stride`` merged into one; when more than twice
+    :data:`MAX_POINTS` are kept, kept neighbours are merged by pairs and
+    ``stride`` doubles. So the whole program is summarised at one
+    resolution, its start as finely as its end.
+    """
 
     def __init__(self, max_points: int = MAX_POINTS):
         self.max_points = max_points
         self.s0 = 0.0
-        self.cols: dict[str, list[np.ndarray]] = {k: [] for k in ("s", "xyz", "ac", "rho", "speed", "error", "status")}
+        self.stride, self.open = 1, 0
+        self.cols: dict[str, list[np.ndarray]] = {k: [] for k in _COLUMNS}
         self.n = 0
 
     def add(self, rec) -> None:
         """Keep one block's points (machine-frame path length counted along the whole program)."""
         p, r = rec.path, rec.result
-        self.cols["s"].append(self.s0 + p.s_mm)
+        block = {
+            "s": self.s0 + p.s_mm,
+            "xyz": p.machine_mm,
+            "ac": p.ac_deg,
+            "rho": r.rho_mm,
+            "speed": r.slider_speed_mm_s,
+            "error": r.error_mm,
+            "status": np.asarray(r.status, dtype=object),
+        }
         self.s0 += float(p.s_mm[-1])
-        self.cols["xyz"].append(p.machine_mm)
-        self.cols["ac"].append(p.ac_deg)
-        self.cols["rho"].append(r.rho_mm)
-        self.cols["speed"].append(r.slider_speed_mm_s)
-        self.cols["error"].append(r.error_mm)
-        self.cols["status"].append(np.asarray(r.status, dtype=object))
-        self.n += len(p)
+        m, used = len(block["s"]), 0
+        if self.open:  # complete the last kept point first
+            used = min(self.stride - self.open, m)
+            last = {k: np.concatenate([self.cols[k][-1][-1:], block[k][:used]]) for k in _COLUMNS}
+            for k, v in _merged(last, used + 1, used + 1).items():
+                self.cols[k][-1] = np.concatenate([self.cols[k][-1][:-1], v])
+            self.open = (self.open + used) % self.stride
+        rest = {k: v[used:] for k, v in block.items()}
+        whole = (m - used) // self.stride * self.stride
+        pieces = [_merged(rest, self.stride, whole)] if whole else []
+        if m - used > whole:  # the leftover points: a new last point, open
+            tail = {k: v[whole:] for k, v in rest.items()}
+            pieces.append(_merged(tail, m - used - whole, m - used - whole))
+            self.open = m - used - whole
+        for piece in pieces:
+            for k in _COLUMNS:
+                self.cols[k].append(piece[k])
+            self.n += len(piece["s"])
         while self.n > 2 * self.max_points:
             self._halve()
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The kept points, one array per column."""
-        return {k: np.concatenate(v) if v else np.zeros(0) for k, v in self.cols.items()}
+        return _joined(self.cols)
 
     def _halve(self) -> None:
-        a = self.arrays()
+        """Merge the kept points by pairs (an odd last one alone, then open) and double ``stride``."""
+        a = _joined(self.cols)
         n = len(a["s"]) // 2 * 2
-        pair = lambda x: x[:n].reshape((n // 2, 2) + x.shape[1:])  # noqa: E731
-        st = pair(a["status"])
-        merged = {
-            "s": pair(a["s"])[:, 0],
-            "xyz": pair(a["xyz"])[:, 0],
-            "ac": pair(a["ac"])[:, 0],
-            "rho": pair(a["rho"])[:, 0],
-            "speed": np.nanmax(pair(a["speed"]), axis=1),
-            "error": np.fmax(pair(a["error"])[:, 0], pair(a["error"])[:, 1]),
-            "status": np.where(st[:, 0] != "ok", st[:, 0], st[:, 1]),
-        }
-        for k in merged:
+        merged = _merged(a, 2, n)
+        for k in _COLUMNS:
             rest = a[k][n:]
             self.cols[k] = [merged[k], rest] if len(rest) else [merged[k]]
+        last = self.open or self.stride  # what the last point stands for: alone when the count is odd
+        if n == len(a["s"]):  # else paired with a whole point
+            last += self.stride
+        self.stride *= 2
+        self.open = 0 if last == self.stride else last
         self.n = sum(len(x) for x in self.cols["s"])
 
     def write(self, path: Path, program, summary, args) -> Path:
@@ -100,6 +127,39 @@ class Recorder:
         from verne_mb import files
 
         return files.write_text(path, scene.recorder.html(f"verne_mb: {_html.escape(str(args.file))}", legend))
+
+
+#: The columns a :class:`Recorder` keeps per point.
+_COLUMNS = ("s", "xyz", "ac", "rho", "speed", "error", "status")
+
+
+def _joined(cols: dict[str, list[np.ndarray]]) -> dict[str, np.ndarray]:
+    """Each column's pieces as one array."""
+    return {k: np.concatenate(v) if v else np.zeros(0) for k, v in cols.items()}
+
+
+def _merged(a: dict[str, np.ndarray], k: int, n: int) -> dict[str, np.ndarray]:
+    """The first ``n`` points of ``a`` (a multiple of ``k``) merged by groups of ``k``.
+
+    A group keeps its first point's place, the greatest speeds and error
+    (NaN only where all are NaN) and its first status that is not ``ok``.
+    """
+    group = lambda x: x[:n].reshape((n // k, k) + x.shape[1:])  # noqa: E731
+    st = group(a["status"])
+    failing = st != "ok"
+    first = np.where(failing.any(axis=1), failing.argmax(axis=1), 0)
+    with warnings.catch_warnings():  # an all-NaN group (points not reached) stays NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        speed, error = np.nanmax(group(a["speed"]), axis=1), np.nanmax(group(a["error"]), axis=1)
+    return {
+        "s": group(a["s"])[:, 0],
+        "xyz": group(a["xyz"])[:, 0],
+        "ac": group(a["ac"])[:, 0],
+        "rho": group(a["rho"])[:, 0],
+        "speed": speed,
+        "error": error,
+        "status": st[np.arange(len(st)), first],
+    }
 
 
 def _speed_figure(a, limit: float, path: Path) -> Path:
