@@ -607,3 +607,94 @@ def test_an_unusable_out_is_refused_and_nothing_is_written(tmp_path, monkeypatch
     err = capsys.readouterr().err
     assert "--out" in err and len(err.strip().splitlines()) == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["FILE"] and (tmp_path / "FILE").read_text() == "keep me"
+
+
+def _run_files(out) -> dict:
+    """Every file of a run folder (lock aside): per relative path its arrays (.npz), object (.json) or bytes."""
+    found = {}
+    for f in sorted(out.rglob("*")):
+        rel = str(f.relative_to(out))
+        if not f.is_file() or f.name == ".lock":
+            continue
+        if f.suffix == ".npz":
+            with np.load(f) as z:
+                found[rel] = {k: z[k] for k in z.files if k != "compute_s"}
+        elif f.suffix == ".json":
+            found[rel] = json.loads(f.read_text())
+        else:
+            found[rel] = f.read_bytes()
+    return found
+
+
+_TIMES = ("sampling_s", "samples_per_s", "elapsed_s", "compute_s")
+
+
+def _assert_same_run(a, b, bookkeeping=()) -> None:
+    """Two run folders hold the same files, arrays bit for bit (NaN included), summaries times aside
+    (and the keys of ``bookkeeping``: what a resumed run did)."""
+    fa, fb = _run_files(a), _run_files(b)
+    assert sorted(fa) == sorted(fb)
+    for rel, x in fa.items():
+        y = fb[rel]
+        if rel.endswith(".npz"):
+            assert sorted(x) == sorted(y), rel
+            for k, u in x.items():
+                v = y[k]
+                assert u.dtype == v.dtype and np.array_equal(u, v, equal_nan=u.dtype.kind == "f"), (rel, k)
+                assert u.tobytes() == v.tobytes(), (rel, k)  # bit for bit, NaN payloads and -0.0 included
+        elif rel == "summary.json":
+            skip = (*_TIMES, *bookkeeping)
+            assert {k: v for k, v in x.items() if k not in skip} == {k: v for k, v in y.items() if k not in skip}
+        else:
+            assert x == y, rel
+
+
+def test_both_models_in_one_pass_write_what_each_run_alone_writes(nominal, tmp_path):
+    """The multibody solve of a slider triple does not depend on the interference model: sampling both models
+    in one pass (each chunk solved once, judged per model) leaves each model's folder as its own run does
+    (chunks array for array, the tangents only where that model is feasible, summary, feasible files,
+    surfaces, map); with chunks lost in one folder only, a rerun computes those and no other."""
+    plan = sampling.Plan.make(nominal, step_mm=110.0, chunk_size=300)
+    tools = [0.0, 200.0]
+    models = ("paper", "coal")
+    kw = {"voxel_mm": 20.0}  # coarse voxels: small surfaces, a fast test
+    for m in models:
+        sampling.run(nominal, plan, tools, m, tmp_path / "one" / m, workers=2, **kw)
+    dirs = {m: tmp_path / "both" / m for m in models}
+    both = sampling.run_models(nominal, plan, tools, dirs, workers=2, **kw)
+    assert list(both) == list(models)
+    for m in models:
+        _assert_same_run(tmp_path / "one" / m, dirs[m])
+    # the models disagree on some sample, so each folder's tangents are masked by its own verdict
+    paper, coal = sampling.load(dirs["paper"]), sampling.load(dirs["coal"])
+    names = {m: both[m]["constraints"] for m in models}
+    fp, fc = (volumes.feasible_mask(d, 0, names[m], ()) for d, m in ((paper, "paper"), (coal, "coal")))
+    assert (fp & ~fc).any() and np.isnan(coal["tangent"][fp & ~fc]).all()
+    assert np.isfinite(paper["tangent"][fp]).all()
+    # resumed per folder: chunk 1 lost in paper, chunk 2 in coal, chunk 3 in both
+    lost = {"paper": (1, 3), "coal": (2, 3)}
+    for m, chunks in lost.items():
+        for c in chunks:
+            (dirs[m] / "chunks" / f"chunk_{c:06d}.npz").unlink()
+    again = sampling.run_models(nominal, plan, tools, dirs, workers=1, **kw)
+    for m in models:
+        assert again[m]["reused_chunks"] == plan.n_chunks - 2
+        assert again[m]["computed_samples"] == sum(len(plan.chunk_indices(c)) for c in lost[m])
+        _assert_same_run(tmp_path / "one" / m, dirs[m], ("reused_chunks", "computed_samples", "workers"))
+
+
+def test_one_pass_refuses_two_models_in_one_folder_before_writing(nominal, tmp_path):
+    """Two interference models cannot share a folder, nor can a constraint unknown to one of them be ignored:
+    refused naming the argument, and no folder is claimed."""
+    from verne_mb.exceptions import InputError
+
+    plan = sampling.Plan.make(nominal, step_mm=80.0)
+    with pytest.raises(InputError) as err:
+        sampling.run_models(nominal, plan, [0.0], {"paper": tmp_path / "x", "coal": tmp_path / "x"})
+    assert err.value.parameter == "out_dirs"
+    only_coal = next(n for n in sampling.constraint_names("coal") if n not in sampling.constraint_names("paper"))
+    dirs = {"coal": tmp_path / "c", "paper": tmp_path / "p"}
+    with pytest.raises(InputError) as err:
+        sampling.run_models(nominal, plan, [0.0], dirs, ignore=(only_coal,))
+    assert err.value.parameter == "ignore"
+    assert not (tmp_path / "c").exists() and not (tmp_path / "p").exists()

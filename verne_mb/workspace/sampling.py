@@ -14,15 +14,19 @@ complete and recomputes any that are missing or damaged. Results are the
 same for any number of worker processes and, for both kinds of plan, any
 chunk size: a sample depends only on its index in the plan. One run at a
 time writes an output directory (a lock held for the whole run).
+:func:`run_models` samples several interference models in one pass, each
+chunk solved once and judged per model, each model into its own directory.
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import hashlib
 import json
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -100,23 +104,42 @@ def evaluate_chunk(
     Returns:
         The arrays stored in a chunk file (see :func:`load`).
     """
-    names = constraint_names(collisions)
-    keep = np.array([n not in ignore for n in names])
+    return evaluate_judged(checker, rho, tools, ((collisions, ignore),), seeds)[0]
+
+
+def evaluate_judged(
+    checker: Checker,
+    rho: np.ndarray,
+    tools: tuple[float, ...],
+    judged: Sequence[tuple[str, tuple[str, ...]]],
+    seeds: closure.AssemblyMap | None = None,
+) -> list[dict[str, np.ndarray]]:
+    """Solve one chunk of slider triples once and judge it by several verdicts, for every tool length.
+
+    The multibody solve does not depend on the interference model: each
+    verdict's arrays are those :func:`evaluate_chunk` gives for it alone. The
+    tangents are computed once, at the samples feasible for some verdict.
+
+    Args:
+        checker: the model's checker.
+        rho: (n, 3) slider triples, mm.
+        tools: tool lengths l_u, mm.
+        judged: per verdict, ``(collisions, ignore)``: the interference model (``"coal"`` or
+            ``"paper"``) and the constraints left out of feasibility.
+        seeds: the run's assembly map (default: built here, see :func:`assembly_map`).
+
+    Returns:
+        Per verdict, in order, the arrays stored in a chunk file (see :func:`load`).
+    """
     if seeds is None:
         seeds = assembly_map(checker)
     state = solve_batch(checker, rho, seeds=seeds)
-    bits = np.zeros((len(tools), len(rho)), dtype=np.uint16)
-    feasible_any = np.zeros(len(rho), dtype=bool)
-    weights = (1 << np.arange(len(names))).astype(np.uint16)
-    for t, tool in enumerate(tools):
-        v = judge_batch(checker, state, tool, collisions)
-        bits[t] = (v.violated * weights).sum(axis=1).astype(np.uint16)
-        feasible_any |= state.closed & ~v.violated[:, keep].any(axis=1)
+    verdicts = [_judge(checker, state, tools, collisions, ignore) for collisions, ignore in judged]
     tangent = np.full((len(rho), 6, 3), np.nan)
     m = checker.machine
-    for n in np.flatnonzero(feasible_any):
+    for n in np.flatnonzero(np.logical_or.reduce([feasible for _, feasible in verdicts])):
         tangent[n] = closure.platform_tangent(m, state.q[n])
-    return {
+    solved = {
         "rho_mm": rho,
         "status": np.array([Status(s).code for s in state.status], dtype=np.uint8),
         "reason": state.reason.astype(np.uint8),
@@ -126,9 +149,30 @@ def evaluate_chunk(
         "margins_deg": state.margins.astype(np.float32),
         "serial_margin_deg": state.serial_margin.astype(np.float32),
         "residual_m": state.residual,
-        "bits": bits,
-        "tangent": tangent,
     }
+    return [
+        {**solved, "bits": bits, "tangent": np.where(feasible[:, None, None], tangent, np.nan)}
+        for bits, feasible in verdicts
+    ]
+
+
+def _judge(checker: Checker, state, tools, collisions: str, ignore) -> tuple[np.ndarray, np.ndarray]:
+    """The violation bits of a solved batch and its samples feasible for some tool length.
+
+    Returns:
+        ``(bits, feasible_any)``: (tools, n), bit k set where constraint k of ``collisions``
+        fails; (n,), closed and no constraint outside ``ignore`` failing for some tool length.
+    """
+    names = constraint_names(collisions)
+    keep = np.array([n not in ignore for n in names])
+    bits = np.zeros((len(tools), len(state.closed)), dtype=np.uint16)
+    feasible_any = np.zeros(len(state.closed), dtype=bool)
+    weights = (1 << np.arange(len(names))).astype(np.uint16)
+    for t, tool in enumerate(tools):
+        v = judge_batch(checker, state, tool, collisions)
+        bits[t] = (v.violated * weights).sum(axis=1).astype(np.uint16)
+        feasible_any |= state.closed & ~v.violated[:, keep].any(axis=1)
+    return bits, feasible_any
 
 
 # -- running -----------------------------------------------------------------
@@ -220,21 +264,46 @@ def compute_chunk(job: ChunkJob) -> tuple[int, float]:
     Returns:
         (chunk number, compute time in s).
     """
+    return compute_together((job,))
+
+
+def compute_together(jobs: tuple[ChunkJob, ...]) -> tuple[int, float]:
+    """Evaluate one chunk for several runs that differ only in their verdict; write each run's file atomically.
+
+    The runs share the model, plan, tool lengths and assembly map (that of
+    ``jobs[0]``): the chunk is solved once and judged per run
+    (:func:`evaluate_judged`). Each file's ``compute_s`` is the time of the
+    whole evaluation.
+
+    Returns:
+        (chunk number, compute time in s).
+
+    Raises:
+        ValueError: the jobs are not one chunk of one model, plan and tool lengths.
+    """
     t0 = time.perf_counter()
-    spec = job.spec
-    idx, rho = spec.plan.chunk(job.chunk)
-    stat = os.stat(job.map_path)
-    key = (job.map_path, stat.st_mtime_ns, stat.st_size)
+    first = jobs[0]
+    spec = first.spec
+    if any(
+        (j.raw, j.chunk, j.spec.plan, j.spec.tools) != (first.raw, first.chunk, spec.plan, spec.tools) for j in jobs
+    ):
+        raise ValueError("jobs computed together must be one chunk of one model, plan and tool lengths")
+    idx, rho = spec.plan.chunk(first.chunk)
+    stat = os.stat(first.map_path)
+    key = (first.map_path, stat.st_mtime_ns, stat.st_size)
     if key not in _MAPS:
         if len(_MAPS) > 8:
             _MAPS.clear()
-        _MAPS[key] = closure.AssemblyMap.from_arrays(_read_chunk(Path(job.map_path)))
-    checker = _checker_for(job.source, job.raw)
-    arrays = evaluate_chunk(checker, rho, spec.tools, spec.collisions, spec.ignore, _MAPS[key])
-    arrays["index"] = idx
-    arrays["compute_s"] = np.array(time.perf_counter() - t0)
-    files.write_npz(Path(job.chunk_dir) / _chunk_name(job.chunk), arrays)
-    return job.chunk, float(arrays["compute_s"])
+        _MAPS[key] = closure.AssemblyMap.from_arrays(_read_chunk(Path(first.map_path)))
+    checker = _checker_for(first.source, first.raw)
+    judged = [(j.spec.collisions, j.spec.ignore) for j in jobs]
+    results = evaluate_judged(checker, rho, spec.tools, judged, _MAPS[key])
+    compute_s = np.array(time.perf_counter() - t0)
+    for job, arrays in zip(jobs, results, strict=True):
+        arrays["index"] = idx
+        arrays["compute_s"] = compute_s
+        files.write_npz(Path(job.chunk_dir) / _chunk_name(job.chunk), arrays)
+    return first.chunk, float(compute_s)
 
 
 def _chunk_name(c: int) -> str:
@@ -318,14 +387,25 @@ class PreparedRun:
         return sum(job.samples for job in self.jobs)
 
 
-def prepare(p: Params, plan: Plan, tools, collisions: str, out_dir, ignore=()) -> PreparedRun:
+def prepare(
+    p: Params,
+    plan: Plan,
+    tools,
+    collisions: str,
+    out_dir,
+    ignore=(),
+    map_arrays: Callable[[], dict[str, np.ndarray]] | None = None,
+) -> PreparedRun:
     """Check the arguments and ``out_dir``, and list the chunks to compute.
 
     A new directory is claimed (``run.json`` written); an existing one must
     hold the same run. Chunk files that are missing, truncated or damaged
-    are listed for computing. Temporary files of writers no longer running
-    are removed (never those of a live run). The caller should hold the
-    directory's lock (:func:`run` does).
+    are listed for computing, and the assembly map is written if it is
+    missing or damaged while chunks remain: ``map_arrays()`` gives its
+    arrays (default: :func:`assembly_map` of the model and plan, built here).
+    Temporary files of writers no longer running are removed (never those
+    of a live run). The caller should hold the directory's lock (:func:`run`
+    does).
 
     Raises:
         InputError: a bad tool length (``tools``), constraint name
@@ -355,7 +435,8 @@ def prepare(p: Params, plan: Plan, tools, collisions: str, out_dir, ignore=()) -
     map_path = out / MAP_FILE
     if todo and not _map_ok(map_path):
         # deterministic: a map recomputed after a crash is the one the finished chunks used
-        files.write_npz(map_path, assembly_map(_checker_for(p.source, p.raw), plan).arrays())
+        arrays = map_arrays() if map_arrays else assembly_map(_checker_for(p.source, p.raw), plan).arrays()
+        files.write_npz(map_path, arrays)
     jobs = [ChunkJob(p.source, p.raw, c, spec, str(chunk_dir), str(map_path)) for c in todo]
     return PreparedRun(p, spec, out, jobs, plan.n_chunks - len(todo))
 
@@ -509,13 +590,17 @@ def check_workers(workers: int | None) -> int:
     return int(workers)
 
 
-def _compute_in_pool(jobs: list[ChunkJob], workers: int, chunk_dir: Path, on_done: Callable[[], None]) -> None:
+def _compute_in_pool(
+    groups: list[tuple[ChunkJob, ...]], workers: int, chunk_dirs: list[Path], on_done: Callable[[int], None]
+) -> None:
+    """Compute the groups of jobs (:func:`compute_together`) in a pool; ``on_done(chunk)`` as each ends."""
     try:
-        with worker_pool(min(workers, len(jobs))) as pool:
-            for _ in pool.imap_unordered(compute_chunk, jobs):
-                on_done()
+        with worker_pool(min(workers, len(groups))) as pool:
+            for chunk, _ in pool.imap_unordered(compute_together, groups):
+                on_done(chunk)
     finally:
-        files.remove_stale_temporaries(chunk_dir)  # of workers stopped mid-write
+        for chunk_dir in chunk_dirs:
+            files.remove_stale_temporaries(chunk_dir)  # of workers stopped mid-write
 
 
 def run(
@@ -556,28 +641,153 @@ def run(
         InputError: a bad argument or output directory, or a directory in
             use by another live run; the message names the option.
     """
+    summaries = run_models(
+        p,
+        plan,
+        tools,
+        {collisions: out_dir},
+        workers=workers,
+        ignore=ignore,
+        voxel_mm=voxel_mm,
+        meshes=meshes,
+        progress=progress,
+        stage=stage,
+    )
+    return summaries[collisions]
+
+
+def run_models(
+    p: Params,
+    plan: Plan,
+    tools,
+    out_dirs: Mapping[str, str | Path],
+    *,
+    workers: int | None = None,
+    ignore=(),
+    voxel_mm: float = 8.0,
+    meshes: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+    stage: Callable[[str], None] | None = None,
+) -> dict[str, dict]:
+    """:func:`run` for several interference models in one pass: each chunk solved once, judged per model.
+
+    Each output directory ends as :func:`run` with its model alone writes
+    it (chunks, ``run.json``, ``summary.json``, feasible files, surfaces,
+    assembly map; only the times differ), is locked for the whole run and
+    resumed on its own: a chunk complete in a directory is not computed for
+    its model again; a chunk missing in some directories is solved and
+    judged for those only. The assembly map is built once for the
+    directories that need it; each chunk is solved with the map of its
+    directory (chunks of directories whose maps on disk differ are solved
+    apart). Ctrl-C and the workers as in :func:`run`; each model's summary
+    has the whole sampling's time as its ``sampling_s``.
+
+    Args:
+        p: the model.
+        plan: which samples.
+        tools: tool lengths l_u, mm.
+        out_dirs: per interference model (``"coal"``, ``"paper"``) its output
+            directory, each a different one.
+        workers: worker processes (default: the number of cores).
+        ignore: constraint names left out of feasibility (still counted), for every model.
+        voxel_mm: voxel size of the independent volume estimate, mm.
+        meshes: also write the workspace surfaces (see :func:`run`).
+        progress: called with (chunks finished in every directory, total chunks) as chunks finish.
+        stage: called with the name of each stage after the chunks as it starts; with several
+            models the name ends with its model in parentheses.
+
+    Returns:
+        Per interference model, in the order of ``out_dirs``, its summary.
+
+    Raises:
+        InputError: no model, two models writing one directory (``out_dirs``), or an error of :func:`run`.
+    """
     workers = check_workers(workers)
     volumes.check_voxel(voxel_mm)
-    with files.locked_directory(out_dir, "out_dir") as out:
+    _check_distinct(out_dirs)
+    for m in out_dirs:  # every argument checked before any directory is claimed
+        RunSpec.make(plan, tools, m, ignore)
+    with contextlib.ExitStack() as locks:
+        outs = {m: locks.enter_context(files.locked_directory(d, "out_dir")) for m, d in out_dirs.items()}
         t0 = time.perf_counter()  # the assembly map (built in prepare) counts in the run's time
-        prepared = prepare(p, plan, tools, collisions, out, ignore)
-        done = prepared.reused
+        built = functools.cache(lambda: assembly_map(_checker_for(p.source, p.raw), plan).arrays())
+        prepared = {m: prepare(p, plan, tools, m, out, ignore, map_arrays=built) for m, out in outs.items()}
+        groups = _groups(list(prepared.values()))
+        left = {}  # per chunk still missing somewhere: its groups not yet computed
+        for group in groups:
+            left[group[0].chunk] = left.get(group[0].chunk, 0) + 1
+        done = plan.n_chunks - len(left)
 
-        def one_done() -> None:
+        def one_done(chunk: int) -> None:
             nonlocal done
-            done += 1
-            if progress:
-                progress(done, plan.n_chunks)
+            left[chunk] -= 1
+            if left[chunk] == 0:
+                done += 1
+                if progress:
+                    progress(done, plan.n_chunks)
 
         if progress:
             progress(done, plan.n_chunks)
-        if workers == 1 or len(prepared.jobs) <= 1:
-            for job in prepared.jobs:
-                compute_chunk(job)
-                one_done()
+        if workers == 1 or len(groups) <= 1:
+            for group in groups:
+                one_done(compute_together(group)[0])
         else:
-            _compute_in_pool(prepared.jobs, workers, out / "chunks", one_done)
-        return finish(prepared, time.perf_counter() - t0, workers, voxel_mm, meshes, stage)
+            _compute_in_pool(groups, workers, [out / "chunks" for out in outs.values()], one_done)
+        elapsed = time.perf_counter() - t0
+
+        def stage_of(m: str) -> Callable[[str], None] | None:
+            if stage is None or len(outs) == 1:
+                return stage
+            return lambda name: stage(f"{name} ({m})")
+
+        return {m: finish(run, elapsed, workers, voxel_mm, meshes, stage_of(m)) for m, run in prepared.items()}
+
+
+def _check_distinct(out_dirs: Mapping[str, str | Path]) -> None:
+    """Raise InputError (``out_dirs``) unless there is a model and no two models share a directory."""
+    if not out_dirs:
+        raise InputError("expected at least one interference model and its directory", parameter="out_dirs")
+    seen: dict[Path, str] = {}
+    for m, d in out_dirs.items():
+        key = Path(d).resolve()
+        if key in seen:
+            raise InputError(
+                f"the models {seen[key]!r} and {m!r} cannot both write {d}", parameter="out_dirs", value=str(d)
+            )
+        seen[key] = m
+
+
+def _groups(runs: list[PreparedRun]) -> list[tuple[ChunkJob, ...]]:
+    """The jobs of the runs grouped by chunk, in chunk order, each group computed together (:func:`compute_together`).
+
+    A run whose assembly map differs from that of a group's first job is computed apart.
+    """
+    by_chunk: dict[int, list[ChunkJob]] = {}
+    for prepared in runs:
+        for job in prepared.jobs:
+            by_chunk.setdefault(job.chunk, []).append(job)
+    maps: dict[str, dict] = {}
+
+    def same_map(a: ChunkJob, b: ChunkJob) -> bool:
+        if a.map_path == b.map_path:
+            return True
+        for path in (a.map_path, b.map_path):
+            if path not in maps:
+                maps[path] = _read_chunk(Path(path))
+        x, y = maps[a.map_path], maps[b.map_path]
+        return set(x) == set(y) and all(np.array_equal(x[k], y[k]) for k in x)
+
+    groups = []
+    for chunk in sorted(by_chunk):
+        parts: list[list[ChunkJob]] = []
+        for job in by_chunk[chunk]:
+            part = next((g for g in parts if same_map(g[0], job)), None)
+            if part is None:
+                parts.append([job])
+            else:
+                part.append(job)
+        groups += [tuple(g) for g in parts]
+    return groups
 
 
 def load(out_dir: str | Path) -> dict[str, np.ndarray]:
