@@ -3,8 +3,9 @@
 Walks both folders (sampling runs, report folders: any tree ``verne-mb``
 writes) and compares every file found in either: ``.npz`` array by array
 (names, dtype, shape and bytes: bit for bit, NaN included), ``.json`` as
-objects with the timing fields left out (their keys listed below, at any
-depth, and a report's ``stages``, ``elapsed_s`` and ``provenance``), every
+objects with the timing fields left out (their keys, see
+:data:`TIMING_KEYS`, at any depth, and a report's ``stages`` and
+``provenance``), every
 other file byte for byte (STL surfaces, CSV tables). Lock files, temporary
 files and, unless ``--cache``, the report's ``.cache`` folder are skipped;
 ``--skip NAME`` skips more (a file or folder name, e.g. ``index.html``,
@@ -25,14 +26,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-#: Keys of a JSON object that hold times (s, or per s) and nothing else.
-TIMING_KEYS = {"sampling_s", "samples_per_s", "elapsed_s", "compute_s", "seconds", "cpu_s", "start_s"}
+#: Keys of a JSON object that hold times (s, or per s) and nothing else: these, and any key with ``_s`` as
+#: a word of its name (``elapsed_s``, ``verify_s``, ``sampling_chunks_s_in_workers``).
+TIMING_KEYS = {"seconds", "timings", "samples_per_s"}
 #: Keys of a report's ``report.json`` that hold the run and not its results.
 RUN_KEYS = {"stages", "provenance"}
 _SKIPPED = {".lock"}
@@ -47,11 +50,13 @@ def _files(root: Path, skip: set[str]) -> set[str]:
     return found
 
 
+def _is_time(key: str) -> bool:
+    return key in TIMING_KEYS or re.search(r"_s(_|$)", key) is not None
+
+
 def _without_times(obj, top: bool = True):
     if isinstance(obj, dict):
-        return {
-            k: _without_times(v, False) for k, v in obj.items() if k not in TIMING_KEYS and not (top and k in RUN_KEYS)
-        }
+        return {k: _without_times(v, False) for k, v in obj.items() if not _is_time(k) and not (top and k in RUN_KEYS)}
     if isinstance(obj, list):
         return [_without_times(v, False) for v in obj]
     return obj

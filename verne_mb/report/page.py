@@ -396,7 +396,7 @@ def _start_tolerance(runner: Runner, p: Params, model: str, tolerances: tl.Toler
 
 
 def _run_sampling(runner: Runner, p: Params, plan, tools: tuple, model: str, workers: int):
-    """Run the forward sampling of both interference models, one after the other.
+    """Run the forward sampling of both interference models in one pass: each chunk solved once, judged per model.
 
     Args:
         runner: the report's stage runner.
@@ -407,18 +407,21 @@ def _run_sampling(runner: Runner, p: Params, plan, tools: tuple, model: str, wor
         workers: worker processes.
 
     Returns:
-        ``(run_dirs, summaries)``: per interference model its run folder and its ``summary.json`` object.
+        ``(run_dirs, summaries)``: per interference model its run folder (in the stage's folder) and its
+        ``summary.json`` object.
     """
-    run_dirs, summaries = {}, {}
-    code = code_digest(*_SAMPLING_CODE)
-    for m in MODELS:
-        inputs = {"model": model, "plan": plan.describe(), "tools": tools, "collisions": m, "code": code}
-        stage = Stage(f"sample_{m}", inputs, None)
-        run_dirs[m] = runner.directory(stage)
-        stage.run = lambda prog, m=m: sampling.run(p, plan, tools, m, run_dirs[m], workers=workers, progress=prog)
-        stage.valid = lambda m=m: (run_dirs[m] / "summary.json").is_file()
-        summaries[m] = runner.run(stage)
-    return run_dirs, summaries
+    inputs = {
+        "model": model,
+        "plan": plan.describe(),
+        "tools": tools,
+        "collisions": list(MODELS),
+        "code": code_digest(*_SAMPLING_CODE),
+    }
+    stage = Stage("sample", inputs, None)
+    run_dirs = {m: runner.directory(stage) / m for m in MODELS}
+    stage.run = lambda prog: sampling.run_models(p, plan, tools, run_dirs, workers=workers, progress=prog)
+    stage.valid = lambda: all((d / "summary.json").is_file() for d in run_dirs.values())
+    return run_dirs, runner.run(stage)
 
 
 def _run_compare(runner: Runner, p: Params, run_dirs: dict, geo: dict, workers: int, gm) -> tuple[dict, dict]:
@@ -438,7 +441,7 @@ def _run_compare(runner: Runner, p: Params, run_dirs: dict, geo: dict, workers: 
                 "code": code_digest("report/compare.py"),
             },
             lambda prog: compare.compare_runs(p, run_dirs, geo, workers=workers, progress=prog, gm=gm()),
-            after=("sample_paper", "sample_coal", "geometric"),
+            after=("sample", "geometric"),
         )
     )
     return {m: both[m][0] for m in MODELS}, {m: both[m][1] for m in MODELS}
@@ -468,7 +471,7 @@ def _run_margins(runner: Runner, checker: Checker, run_data):
             "margins",
             {"n": 1500, "seed": 0, "code": code_digest("kinematics", "report/analysis.py")},
             lambda prog: analysis.singularity_margins(checker.machine, *run_data("coal")),
-            after=("sample_coal",),
+            after=("sample",),
         )
     )
 
@@ -493,7 +496,7 @@ def _run_slices(runner: Runner, gm, model: str, tool_mm: float, run_data):
 
     code = code_digest(*_GEOMETRIC_CODE, "report/figures.py")
     inputs = {"model": model, "tool": tool_mm, "dz": 5.0, "dalpha_deg": 0.2, "dt_mm": 1.0, "code": code}
-    return runner.run(Stage("slices", inputs, slices, after=tuple(f"sample_{m}" for m in MODELS)))
+    return runner.run(Stage("slices", inputs, slices, after=("sample",)))
 
 
 def _run_figures(runner: Runner, p: Params, tables: list, drawn: tuple, tools: tuple, step_mm: float, geo, geo_dir):
@@ -557,7 +560,7 @@ def _run_viewer(runner: Runner, checker: Checker, p: Params, model: str, tool_mm
         "viewer",
         {"points": VIEWER_POINTS, "model": model, "tool": tool_mm, "code": code_viewer},
         None,
-        after=("sample_coal", "usable_a", "usable_b"),
+        after=("sample", "usable_a", "usable_b"),
     )
     view_dir = runner.directory(stage)
 
@@ -689,7 +692,7 @@ def _usable_stages(runner: Runner, p, coal_dir, tools, checker):
                 if subset
                 else {}
             ),
-            after=("sample_coal",),
+            after=("sample",),
         )
 
     waits = [runner.start(stage(name)) for name in halves]

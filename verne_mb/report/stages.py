@@ -52,7 +52,7 @@ class Stage:
     """One step of the report.
 
     Attributes:
-        name: a file-name-safe name, unique in the report (``sample_coal``).
+        name: a file-name-safe name, unique in the report (``sample``).
         inputs: what the result depends on, as JSON-serialisable values
             (options, hashes of files); the package version is added.
         run: computes the result; called with ``progress(done, total)``.
