@@ -775,7 +775,9 @@ def _groups(runs: list[PreparedRun]) -> list[tuple[ChunkJob, ...]]:
             if path not in maps:
                 maps[path] = _read_chunk(Path(path))
         x, y = maps[a.map_path], maps[b.map_path]
-        return set(x) == set(y) and all(np.array_equal(x[k], y[k]) for k in x)
+        return set(x) == set(y) and all(
+            (x[k].dtype, x[k].shape, x[k].tobytes()) == (y[k].dtype, y[k].shape, y[k].tobytes()) for k in x
+        )  # bit for bit (NaN included)
 
     groups = []
     for chunk in sorted(by_chunk):
