@@ -35,14 +35,18 @@ def main():
     tools = (0.0, 50.0, 100.0, 150.0, 200.0)
     out = Path(args.out)
     rows = []
-    for model in ("paper", "coal"):
+    models = ("paper", "coal")
 
-        def progress(done, total, model=model):
-            sys.stderr.write(f"\r{model}: {done}/{total} chunks")
-            sys.stderr.flush()
+    def progress(done, total):
+        sys.stderr.write(f"\r{' and '.join(models)}: {done}/{total} chunks")
+        sys.stderr.flush()
 
-        s = sampling.run(p, plan, tools, model, out / model, workers=args.workers, progress=progress)
-        sys.stderr.write("\n")
+    # one pass over the chunks: each solved once, judged in both interference models
+    summaries = sampling.run_models(
+        p, plan, tools, {m: out / m for m in models}, workers=args.workers, progress=progress
+    )
+    sys.stderr.write("\n")
+    for model, s in summaries.items():
         for r in s["results"]:
             rows.append(
                 {
