@@ -641,19 +641,8 @@ def run(
         InputError: a bad argument or output directory, or a directory in
             use by another live run; the message names the option.
     """
-    summaries = run_models(
-        p,
-        plan,
-        tools,
-        {collisions: out_dir},
-        workers=workers,
-        ignore=ignore,
-        voxel_mm=voxel_mm,
-        meshes=meshes,
-        progress=progress,
-        stage=stage,
-    )
-    return summaries[collisions]
+    options = dict(workers=workers, ignore=ignore, voxel_mm=voxel_mm, meshes=meshes, progress=progress, stage=stage)
+    return run_models(p, plan, tools, {collisions: out_dir}, **options)[collisions]
 
 
 def run_models(
