@@ -33,9 +33,30 @@ from pathlib import Path
 
 import numpy as np
 
-#: Keys of a JSON object that hold times (s, or per s) and nothing else: these, and any key with ``_s`` as
-#: a word of its name (``elapsed_s``, ``verify_s``, ``sampling_chunks_s_in_workers``).
-TIMING_KEYS = {"seconds", "timings", "samples_per_s"}
+#: Keys of a JSON object that hold how long the run took (s, or per s) and nothing else: these, and the
+#: worker totals ``sampling_<key>_in_workers``. Results that are times or speeds (``machining_time_s``,
+#: ``max_slider_speed_mm_s``) are compared.
+TIMING_KEYS = {
+    "seconds",
+    "timings",
+    "samples_per_s",
+    "elapsed_s",
+    "compute_s",
+    "cpu_s",
+    "start_s",
+    "chunks_s",
+    "prepare_s",
+    "sampling_s",
+    "verification_sampling_s",
+    "verify_s",
+    "search_s",
+    "fit_s",
+    "figures_s",
+    "results_s",
+    "sensitivities_s",
+    "synthesis_s",
+    "linear_and_corners_s",
+}
 #: Keys of a report's ``report.json`` that hold the run and not its results.
 RUN_KEYS = {"stages", "provenance"}
 _SKIPPED = {".lock"}
@@ -51,7 +72,7 @@ def _files(root: Path, skip: set[str]) -> set[str]:
 
 
 def _is_time(key: str) -> bool:
-    return key in TIMING_KEYS or re.search(r"_s(_|$)", key) is not None
+    return key in TIMING_KEYS or re.fullmatch(r"sampling_\w+_in_workers", key) is not None
 
 
 def _without_times(obj, top: bool = True):

@@ -20,10 +20,15 @@ def _children_take_ctrl_c():
     SIGINT, and so would every command it starts (an ignored signal is
     inherited): the tests of what Ctrl-C does would then watch a command
     that cannot hear it. A handled signal is reset to its default in a new
-    program, so handling it here gives the commands Python's own.
+    program, so handling it here gives the commands Python's own; the
+    ignored signal is put back when the session ends.
     """
-    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    ignored = signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+    if ignored:
         signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    if ignored:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 @pytest.fixture(scope="session")

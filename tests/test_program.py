@@ -781,7 +781,7 @@ def test_the_page_summarises_the_whole_program_at_one_resolution_and_keeps_every
         speeds.append(speed)
         statuses += status
     a = rec.arrays()
-    assert len(a["s"]) <= 2 * 50 + 1 and rec.stride > 1
+    assert len(a["s"]) <= 2 * 50 and rec.stride > 1
     gaps = np.diff(a["s"])  # the program's points lie 1 mm apart along its path
     assert np.all(gaps == rec.stride), np.unique(gaps)
     assert a["s"][0] == 1.0 and a["s"][-1] <= lengths.sum()

@@ -102,6 +102,7 @@ class Result:
     evaluations: int
 
     def __post_init__(self):
+        """Make the arrays read-only (those given are frozen in place: :func:`solve` gives its own)."""
         for a in (self.x, self.f, self.converged, self.status, self.steps):
             a.flags.writeable = False
 

@@ -254,7 +254,9 @@ def _numbered(lines: Iterable[str | bytes]) -> Iterator[tuple[int, str]]:
         except UnicodeDecodeError:
             raise GCodeError(number + 1, "", NOT_TEXT) from None
         number += 1
-        if len(raw) >= _PIECE and raw[-1:] not in ("\n", b"\n"):  # a piece of a longer line: not decoded
+        if len(raw) >= _PIECE and not raw.endswith(
+            b"\n" if isinstance(raw, bytes | bytearray) else "\n"
+        ):  # a piece of a longer line: not decoded
             raise GCodeError(number, "", f"the line is longer than {MAX_LINE_CHARS} characters (not a part program?)")
         if isinstance(raw, bytes | bytearray):
             try:

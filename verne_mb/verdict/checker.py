@@ -313,7 +313,7 @@ class Checker:
         if fk.configuration is not None:
             at = fk.configuration
             Q = at.q.reshape(1, -1).copy()
-            residual = np.array([np.sqrt((at.residual.reshape(6, 3) ** 2).sum(axis=1)).max()])
+            residual = np.array([at.closure_error_m()])
             R_rod, R_housing = closure_frame_rotations(at.hold())
         else:
             Q = self.machine.neutral().reshape(1, -1)

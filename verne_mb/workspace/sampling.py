@@ -669,7 +669,10 @@ def run_models(
     directories that need it; each chunk is solved with the map of its
     directory (chunks of directories whose maps on disk differ are solved
     apart). Ctrl-C and the workers as in :func:`run`; each model's summary
-    has the whole sampling's time as its ``sampling_s``.
+    has the whole sampling's time as its ``sampling_s`` (and its ``samples_per_s`` counts its own
+    samples over that time), and its ``elapsed_s`` adds its own finishing only. The folders are
+    prepared in turn: when a later one is refused (it holds another run), the earlier ones already
+    hold this run's ``run.json`` and map, which a rerun resumes.
 
     Args:
         p: the model.
