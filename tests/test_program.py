@@ -752,6 +752,8 @@ def test_a_program_from_a_pipe_is_refused_not_passed_empty(tmp_path):
         capture_output=True,
         text=True,
         timeout=120,
+        env=dict(os.environ, PYTHONPATH=str(REPO)),
+        cwd=str(REPO),
     )
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert (
