@@ -209,12 +209,14 @@ class _Batch:
             a[rows] for a in (self.idx, self.xa, self.f, self.J, self.norm, self.lam)
         )
 
-    def leave(self, rows: np.ndarray, status: int, steps: int) -> None:
-        """The active points of mask ``rows`` stop with ``status`` after ``steps`` steps: written back, dropped."""
+    def leave(self, rows: np.ndarray, status, steps: int) -> None:
+        """The active points of mask ``rows`` stop with ``status`` (one, or one per row) after ``steps`` steps.
+
+        They are written back and dropped from the active points.
+        """
         i = self.idx[rows]
         self.x[i], self.f_out[i], self.status[i], self.steps[i] = self.xa[rows], self.f[rows], status, steps
-        if status == CONVERGED:
-            self.converged[i] = True
+        self.converged[i] = np.equal(status, CONVERGED)
         self.keep(~rows)
 
     def finish(self) -> None:
@@ -276,14 +278,11 @@ class _Batch:
         if not every:
             small &= take
         lost = (self.lam > lam_max) if damping else ~finite
-        if small.any() or lost.any():
-            small_ok = small & (self.norm <= accept)
-            status = np.where(small_ok, CONVERGED, np.where(small, STALLED, STALLED if damping else SINGULAR))
-            for code in (CONVERGED, STALLED, SINGULAR):
-                rows = (small | lost) & (status == code)
-                if rows.any():
-                    self.leave(rows, code, self.it)
-                    small, lost, status = small[~rows], lost[~rows], status[~rows]
+        stop = small | lost
+        if stop.any():
+            converged = small & (self.norm <= accept)
+            status = np.where(converged, CONVERGED, np.where(small, STALLED, STALLED if damping else SINGULAR))
+            self.leave(stop, status[stop], self.it)
 
 
 def solve(
