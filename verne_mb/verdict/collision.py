@@ -109,7 +109,8 @@ class CollisionModel:
         tool_mm: the tool length l_u it was built for.
         geom_model, geom_data: Pinocchio's GeometryModel and its data.
         pairs: the (body, body) names of each collision pair, in order.
-        pool: Pinocchio's GeometryPool of the batched checks (one thread).
+        pool: Pinocchio's broad-phase pool of the batched checks (one thread; see
+            :meth:`any_collision_batch`).
         table: the geometry id of body ``table`` (None without it).
     """
 
@@ -117,7 +118,7 @@ class CollisionModel:
     geom_model: pin.GeometryModel
     geom_data: pin.GeometryData
     pairs: list[tuple[str, str]]
-    pool: pin.GeometryPool
+    pool: pin.BroadPhaseManagerPool_DynamicAABBTreeCollisionManager
     table: int | None
 
     def check(self, machine: Machine, q: np.ndarray, distances: bool = True, table_deg=(0.0, 0.0)):
@@ -171,10 +172,16 @@ class CollisionModel:
 
         ``table_deg``: the table's (A, C) in degrees, one pair or (N, 2);
         None: level. The configurations with a level table go in one call
-        into Pinocchio's batched collision check (the GeometryPool, one
-        thread: parallelism comes from the worker processes); those with a
-        turned table one by one, the table's body placed by
-        :func:`verne_mb.model.table.table_pose`.
+        into Pinocchio's batched collision check (one thread: parallelism
+        comes from the worker processes) through a broad phase: coal's
+        dynamic AABB tree hands the narrow phase only the pairs of the model
+        whose boxes overlap, and a configuration stops at its first
+        colliding pair. Shapes whose axis-aligned boxes are apart cannot
+        touch (the requests have no security margin), so the verdict is the
+        one of every pair checked, at about 2.5x less cost (measured on
+        38,000 configurations near the workspace boundary: 7 us against 17 us
+        each). Those with a turned table go one by one, the table's body
+        placed by :func:`verne_mb.model.table.table_pose`.
         """
         Q = np.asarray(Q, dtype=float)
         out = np.zeros(len(Q), dtype=bool)
@@ -182,7 +189,7 @@ class CollisionModel:
         turned = np.any(ac != 0.0, axis=1) if self.table is not None else np.zeros(len(Q), dtype=bool)
         level = ~turned
         if level.any():
-            out[level] = pin.computeCollisionsInParallel(1, self.pool, np.ascontiguousarray(Q[level].T), False)
+            out[level] = pin.computeCollisionsInParallel(1, self.pool, np.ascontiguousarray(Q[level].T), True)
         if turned.any():
             rows = np.flatnonzero(turned)
             R, t = table_pose(machine.params, ac[rows, 0], ac[rows, 1])  # every pose at once
@@ -244,7 +251,10 @@ def _robust_requests(geom_data: pin.GeometryData) -> None:
     * with ``enable_contact = False`` (Pinocchio's default) ``collide`` missed
       a spindle (cylinder) 49 mm deep inside the table (box) that
       ``distance`` measured, and found it with the shapes swapped: ask for
-      the contact, which takes coal's other, correct path.
+      the contact, which takes coal's other, correct path;
+    * a pair collides only where its shapes intersect (no security margin):
+      the broad phase of :meth:`CollisionModel.any_collision_batch` skips the
+      pairs whose bounding boxes are apart, which is exact only then.
     """
     import warnings
 
@@ -253,6 +263,7 @@ def _robust_requests(geom_data: pin.GeometryData) -> None:
         for request in geom_data.collisionRequests:
             request.enable_cached_gjk_guess = False
             request.enable_contact = True
+            request.security_margin = 0.0
 
 
 def build(machine: Machine, tool_mm: float, only_with: str | None = None) -> CollisionModel:
@@ -279,7 +290,7 @@ def build(machine: Machine, tool_mm: float, only_with: str | None = None) -> Col
             pairs.append((a, b))
     gd = pin.GeometryData(gm)
     _robust_requests(gd)
-    pool = pin.GeometryPool(machine.model, gm, 1)
+    pool = pin.BroadPhaseManagerPool_DynamicAABBTreeCollisionManager(machine.model, gm, 1)
     for pool_data in pool.getGeometryDatas():
         _robust_requests(pool_data)
     table = gm.getGeometryId("table") if "table" in by_body else None
