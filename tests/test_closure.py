@@ -205,6 +205,20 @@ def test_jacobian_matches_finite_differences_of_the_residual(machine):
     assert np.abs(fd - J).max() <= 1e-6
 
 
+def test_batched_residuals_are_the_one_pose_residuals_bit_for_bit(machine):
+    """The closure residual of many configurations at once (one array) is,
+    row by row, the residual of each evaluated alone, to the last bit; and
+    the model's data are not taken to hold any one of them afterwards."""
+    rng = np.random.default_rng(11)
+    Q = np.array([machine.integrate(machine.home_q, rng.normal(0, 0.1, machine.model.nv)) for _ in range(200)])
+    R = machine.residuals(Q)
+    assert R.shape == (200, 18) and np.abs(R).max() > 1e-3  # far from closed: the rows carry real numbers
+    assert machine.evaluated_q is None
+    for q, r in zip(Q, R):
+        assert np.array_equal(machine.residual(q), r)
+    assert machine.residuals(Q[:0]).shape == (0, 18)
+
+
 def test_stroke_outside_the_limits_is_out_of_stroke(machine, nominal):
     for rho in ((-0.001, 500, 500), (500, 1100.5, 500), (500, 500, 5000)):
         res = closure.solve(machine, rho)

@@ -373,6 +373,22 @@ def test_batched_collisions_do_not_depend_on_the_order_of_the_batch(checker, mac
     assert np.array_equal(forward, backward) and np.array_equal(forward, one_by_one)
 
 
+@pytest.mark.parametrize("tool_mm", [0.0, TOOL, 200.0])
+def test_the_broad_phase_skips_no_colliding_pair(checker, machine, tool_mm):
+    """The batched coal verdict goes through a broad phase (boxes first) and
+    stops at a configuration's first hit; over 3000 poses of the whole
+    stroke range, about a third of them colliding, it is the verdict of every
+    pair of the model checked one by one (Pinocchio's computeCollisions)."""
+    rho = np.random.default_rng(46).uniform(-20, 1120, (3000, 3))
+    state = solve_batch(checker, rho)
+    Q = state.q[state.closed]
+    cm = checker.collision_model(tool_mm)
+    batched = cm.any_collision_batch(machine, Q)
+    one_by_one = np.array([bool(cm.colliding_pairs(machine, q)) for q in Q])
+    assert len(Q) > 1000 and 0.1 < one_by_one.mean() < 0.9
+    assert np.array_equal(batched, one_by_one)
+
+
 def test_coal_collide_agrees_with_coal_distance_pair_by_pair(checker, machine):
     """Two coal queries, one question: a pair collides exactly where its
     signed distance is negative. (coal 3.0.3 without the contact asked for

@@ -249,6 +249,24 @@ class Machine:
             c.calc(model, data, cd)
         return np.concatenate([cd.constraint_position_error for cd in self.constraint_datas])
 
+    def residuals(self, Q: np.ndarray) -> np.ndarray:
+        """Closure residuals (N, 18), m, of configurations ``Q`` (N, nq): :meth:`residual` of each row.
+
+        Each row runs the model's forward kinematics, as :meth:`residual`
+        does (the same numbers, bit for bit), written straight into one
+        array; the data then hold no named configuration.
+        """
+        Q = np.asarray(Q, dtype=float)
+        model, data, pairs, datas = self.model, self.data, self._pairs, self.constraint_datas
+        out = np.empty((len(Q), 3 * len(datas)))
+        for q, row in zip(Q, out):
+            pin.forwardKinematics(model, data, q)
+            for c, cd in pairs:
+                c.calc(model, data, cd)
+            np.concatenate([cd.constraint_position_error for cd in datas], out=row)
+        self.evaluated_q = None
+        return out
+
     def residual_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Closure residual (18,) and its Jacobian d r / d v (18, nv) at ``q``."""
         model, data = self.model, self.data

@@ -411,7 +411,7 @@ def solve_batch(
         residual[n] = err
 
     if seeds is None:
-        _solve_each(m, rho, Q, far, status, max_iter, keep)
+        _solve_each(m, rho, Q, far, status, residual, max_iter, keep)
     else:
         dropped = _follow_branch(m, seeds, rho, Q, predicted, far, status, reason, keep)
         residual[dropped] = np.inf  # kept by the shortcut, then not reached by the continuation
@@ -436,15 +436,18 @@ def _starts(m: Machine, rho: np.ndarray, q0: np.ndarray | None) -> tuple[np.ndar
     return Q, predicted
 
 
-def _solve_each(m: Machine, rho, Q, far, status, max_iter, keep) -> None:
-    """The full solve of every triple from its start in ``Q``; ``keep`` the closed ones."""
-    stop2 = closure.TOL_STOP**2
-    for n in np.flatnonzero(~far):
-        r = m.residual(Q[n])
-        if r @ r <= stop2:
-            keep(n, Q[n], float(m.closure_errors(r).max()))
-            continue
-        # the predictor is not close enough: solve on the model
+def _solve_each(m: Machine, rho, Q, far, status, residual, max_iter, keep) -> None:
+    """The full solve of every triple from its start in ``Q``; ``keep`` the closed ones.
+
+    A start whose closure residual on the model is already within the
+    solver's stopping residual is closed as it stands (its closure error,
+    m, written to ``residual``); every other is solved by :func:`closure.solve`.
+    """
+    todo = np.flatnonzero(~far)
+    r = m.residuals(Q[todo])
+    closed = np.einsum("ij,ij->i", r, r) <= closure.TOL_STOP**2
+    residual[todo[closed]] = m.closure_errors(r[closed]).reshape(-1, len(m.constraints)).max(axis=1)
+    for n in todo[~closed]:  # the predictor is not close enough: solve on the model
         res = closure.solve(m, rho[n], Q[n], check_stroke=False, sigma=False, max_iter=max_iter)
         status[n] = res.status
         if res.residual_m <= closure.TOL:
