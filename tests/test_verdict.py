@@ -389,6 +389,27 @@ def test_the_broad_phase_skips_no_colliding_pair(checker, machine, tool_mm):
     assert np.array_equal(batched, one_by_one)
 
 
+def test_one_pass_over_every_pair_equals_tool_free_pairs_plus_tool_pairs(checker, machine):
+    """A batch judged first with a tool is checked in one pass over every
+    pair; judged first without, in two (the tool-free bodies, then the
+    tool's pairs). Both give each pose the verdict of every pair of the
+    tool's model checked one by one, whichever tool length comes first."""
+    rho = np.random.default_rng(47).uniform(-20, 1120, (1500, 3))
+    tools = (TOOL, 200.0)
+    one_pass = solve_batch(checker, rho)
+    first = {t: checker.collision_hits(one_pass, t) for t in tools}  # TOOL in one pass, 200 in two
+    two_passes = solve_batch(checker, rho)
+    checker.collision_hits(two_passes, 0.0)
+    closed = one_pass.closed
+    for t in tools:
+        cm = checker.collision_model(t)
+        one_by_one = np.array([bool(cm.colliding_pairs(machine, q)) for q in one_pass.q[closed]])
+        assert 0.1 < one_by_one.mean() < 0.9
+        assert np.array_equal(first[t][closed], one_by_one)
+        assert np.array_equal(checker.collision_hits(two_passes, t), first[t])
+    assert not first[TOOL][~closed].any()
+
+
 def test_coal_collide_agrees_with_coal_distance_pair_by_pair(checker, machine):
     """Two coal queries, one question: a pair collides exactly where its
     signed distance is negative. (coal 3.0.3 without the contact asked for
@@ -587,8 +608,9 @@ def test_a_batch_taken_apart_keeps_the_level_tables_hits_and_recomputes_a_turned
     state = solve_batch(checker, rho)
     hits = checker.collision_hits(state, TOOL, ac)
     checker.collision_hits(state, TOOL)
+    assert len(state.memo) == 2  # the turned table's hits and the level table's
     flipped = state.take(np.array([2, 1, 0]))
-    assert list(flipped.memo) == [("base_hits", None)]
+    assert list(flipped.memo) == [("hits", TOOL, None)]
     again = checker.collision_hits(flipped, TOOL, ac)  # the same rows of angles, other samples
     expected = [
         bool(checker.check(tuple(rho[n]), TOOL, "coal", table_deg=tuple(ac[k])).collisions)

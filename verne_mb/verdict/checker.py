@@ -64,7 +64,8 @@ class BatchState:
             filled on first use, not part of the result: the coal hits of the
             tool-free bodies, (N,), keyed ``("base_hits", None)`` on the
             level table and ``("base_hits", bytes of the (N, 2) angles)``
-            on a turned one.
+            on a turned one; those of every pair with one tool length,
+            ``("hits", l_u in mm, the same angles key)``.
     """
 
     rho: np.ndarray
@@ -86,11 +87,12 @@ class BatchState:
     def take(self, idx: np.ndarray) -> BatchState:
         """The samples ``idx`` (indices or a mask) of the batch, with what the memo holds of them on the level table.
 
-        The entries of a turned table are keyed by the whole batch's angles,
-        which the samples taken no longer match: they are left out.
+        The entries of a turned table are keyed by the whole batch's angles
+        (the last element of their key), which the samples taken no longer
+        match: they are left out.
         """
         arrays = {f.name: getattr(self, f.name)[idx] for f in fields(self) if f.name != "memo"}
-        return BatchState(**arrays, memo={k: v[idx] for k, v in self.memo.items() if k[1] is None})
+        return BatchState(**arrays, memo={k: v[idx] for k, v in self.memo.items() if k[-1] is None})
 
 
 @dataclass(frozen=True)
@@ -235,10 +237,22 @@ class Checker:
         ``table_deg``: the table's (A, C), degrees, one pair or (N, 2); None:
         level. The tool-free bodies are checked once per batch and table
         angles (kept in ``state.memo``), the tool's pairs once per tool length.
+        A batch judged with a tool before any tool-free verdict was asked for
+        is checked in one pass over every pair with that tool (kept too): a
+        batch judged for one tool length pays one pass, not two; with
+        several tool lengths the passes are as many as before.
         """
         ok = state.closed
         ac = table_angles(self.machine.params, table_deg, len(ok))
-        key = ("base_hits", ac.tobytes() if np.any(ac) else None)
+        angles = ac.tobytes() if np.any(ac) else None
+        key = ("base_hits", angles)
+        if tool_mm > 0.0 and key not in state.memo:
+            every = ("hits", float(tool_mm), angles)
+            if every not in state.memo:
+                hits = np.zeros(len(ok), dtype=bool)
+                hits[ok] = self.collision_model(tool_mm).any_collision_batch(self.machine, state.q[ok], ac[ok])
+                state.memo[every] = hits
+            return state.memo[every].copy()
         if key not in state.memo:
             hits = np.zeros(len(ok), dtype=bool)
             hits[ok] = self.collision_model(0.0).any_collision_batch(self.machine, state.q[ok], ac[ok])
