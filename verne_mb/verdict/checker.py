@@ -458,14 +458,25 @@ def _solve_each(m: Machine, rho, Q, far, status, residual, max_iter, keep) -> No
     m, written to ``residual``); every other is solved by :func:`closure.solve`.
     """
     todo = np.flatnonzero(~far)
-    r = m.residuals(Q[todo])
-    closed = np.einsum("ij,ij->i", r, r) <= closure.TOL_STOP**2
-    residual[todo[closed]] = m.closure_errors(r[closed]).reshape(-1, len(m.constraints)).max(axis=1)
+    closed, err = _closed_as_they_stand(m, Q[todo])
+    residual[todo[closed]] = err
     for n in todo[~closed]:  # the predictor is not close enough: solve on the model
         res = closure.solve(m, rho[n], Q[n], check_stroke=False, sigma=False, max_iter=max_iter)
         status[n] = res.status
         if res.residual_m <= closure.TOL:
             keep(n, res.q)
+
+
+def _closed_as_they_stand(m: Machine, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Which configurations ``Q`` (k, nq) close within the solver's stopping residual, and their closure errors.
+
+    The residual of each on the model (:meth:`Machine.residuals`), tested as
+    Newton's first test (:data:`closure.TOL_STOP`). Returns (closed (k,),
+    the largest closure distance (m) of each closed one).
+    """
+    r = m.residuals(Q)
+    closed = np.einsum("ij,ij->i", r, r) <= closure.TOL_STOP**2
+    return closed, m.closure_errors(r[closed]).reshape(-1, len(m.constraints)).max(axis=1)
 
 
 def _follow_branch(m: Machine, seeds: closure.AssemblyMap, rho, Q, predicted, far, status, reason, keep) -> np.ndarray:
@@ -488,10 +499,16 @@ def _follow_branch(m: Machine, seeds: closure.AssemblyMap, rho, Q, predicted, fa
     lost = todo & ~(dist <= seeds.reach_mm)
     status[lost], reason[lost] = "unassemblable", Reason.NOT_REACHED.code
     todo &= ~lost
-    # the closed-form seed, closed on the model, kept when on the node's branch
+    # the closed-form seed, closed on the model, kept when on the node's branch: the seeds already closed
+    # (residual within the stopping one) as they stand, the others by Newton (read_batch judges the mode)
     shortcut = np.zeros(len(rho), dtype=bool)
-    for n in np.flatnonzero(todo & predicted):
-        end = closure.newton_at(m, rho[n], Q[n], judge=False)  # read_batch judges the mode
+    seeded = np.flatnonzero(todo & predicted)
+    closed, err = _closed_as_they_stand(m, Q[seeded])
+    for n, e in zip(seeded[closed], err):
+        keep(n, Q[n], float(e))
+    shortcut[seeded[closed]] = True
+    for n in seeded[~closed]:
+        end = closure.newton_at(m, rho[n], Q[n], judge=False)
         if end.status == "ok":
             keep(n, end.q, end.residual_m)
             shortcut[n] = True
