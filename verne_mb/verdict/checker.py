@@ -13,6 +13,7 @@ platform rotation, joint angles. Outputs in mm and degrees.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, fields
 
@@ -56,10 +57,12 @@ class BatchState:
         P_m: (N, 3) platform origin, m; R: (N, 3, 3) platform rotation.
         pose: (N, 6) x, y, z (mm), alpha, rot_y, rot_z (deg); NaN where not closed.
         rod_vec: (N, 6, 3) A_ij -> B_ij, m, world.
-        joints: (N, 12, 2) delta, beta (deg); margins: (N, 12) GLK margins (deg);
+        joints: (N, 12, 2) delta, beta (deg); margins: (N, 12) GLK margins (deg),
+            read off ``joints`` when first asked for (:attr:`margins`);
         inside: (N, 12) within the GLK limit; serial_margin: (N,) degrees.
         reason: (N,) why a sample is ``unassemblable``: codes of
             :class:`verne_mb.kinematics.status.Reason` (0 otherwise).
+        glk: the ball joints' limit curve the margins are measured to.
         memo: a cache of what the verdicts derive from the batch and reuse,
             filled on first use, not part of the result: the coal hits of the
             tool-free bodies, (N,), keyed ``("base_hits", None)`` on the
@@ -78,11 +81,23 @@ class BatchState:
     pose: np.ndarray
     rod_vec: np.ndarray
     joints: np.ndarray
-    margins: np.ndarray
     inside: np.ndarray
     serial_margin: np.ndarray
     reason: np.ndarray
+    glk: GLKLimit = field(repr=False, compare=False)
     memo: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @functools.cached_property
+    def margins(self) -> np.ndarray:
+        """(N, 12) signed distance (deg) of each joint's (delta, beta) to the GLK limit curve; NaN where not closed.
+
+        Positive inside. Computed on first use (a verdict reads only
+        :attr:`inside`; sampling and the one-pose check read the margins).
+        """
+        margins = np.full(self.joints.shape[:2], np.nan)  # the limit is read where the pose exists
+        closed = self.joints[self.closed]
+        margins[self.closed] = self.glk.margin(closed[..., 0], closed[..., 1])
+        return margins
 
     def take(self, idx: np.ndarray) -> BatchState:
         """The samples ``idx`` (indices or a mask) of the batch, with what the memo holds of them on the level table.
@@ -91,8 +106,8 @@ class BatchState:
         (the last element of their key), which the samples taken no longer
         match: they are left out.
         """
-        arrays = {f.name: getattr(self, f.name)[idx] for f in fields(self) if f.name != "memo"}
-        return BatchState(**arrays, memo={k: v[idx] for k, v in self.memo.items() if k[-1] is None})
+        arrays = {f.name: getattr(self, f.name)[idx] for f in fields(self) if f.name not in ("glk", "memo")}
+        return BatchState(**arrays, glk=self.glk, memo={k: v[idx] for k, v in self.memo.items() if k[-1] is None})
 
 
 @dataclass(frozen=True)
@@ -597,15 +612,12 @@ def read_batch(checker: Checker, rho, Q, status, residual, R_rod, R_housing, rea
     alpha, rot_y, rot_z = rpy_from_matrices(R)
     pose = np.c_[P_m / _MM, np.degrees(alpha), np.degrees(rot_y), np.degrees(rot_z)] * nan[:, None]
     joints = joint_angles_of_frames(Q[:, m.universal_q], R_housing, R_rod) * nan[:, None, None]
-    glk = checker.glk
-    margins = np.full(joints.shape[:2], np.nan)  # the limit is read where the pose exists
     inside = np.zeros(joints.shape[:2], dtype=bool)
-    margins[closed] = glk.margin(joints[closed][..., 0], joints[closed][..., 1])
-    inside[closed] = glk.inside(joints[closed][..., 0], joints[closed][..., 1])
+    inside[closed] = checker.glk.inside(joints[closed][..., 0], joints[closed][..., 1])
     with np.errstate(invalid="ignore"):
         u = rod_vec / np.linalg.norm(rod_vec, axis=-1)[..., None]
         serial = np.degrees(np.arcsin(np.clip(u[..., 2], -1.0, 1.0))).min(axis=1) * nan
-    return BatchState(rho, Q, closed, status, residual, P_m, R, pose, rod_vec, joints, margins, inside, serial, why)
+    return BatchState(rho, Q, closed, status, residual, P_m, R, pose, rod_vec, joints, inside, serial, why, checker.glk)
 
 
 def judge_batch(checker: Checker, state: BatchState, tool_mm: float, collisions: str, table_deg=None) -> BatchVerdict:
