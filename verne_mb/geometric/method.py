@@ -484,10 +484,17 @@ def _in_S1_points(gm: GeometricModel, x, y, alpha, alpha_bin_deg: float | None) 
         L = p.rod_length(rod)
         inside &= hx * hx + hy * hy <= L * L
         inside[inside] = shapely.contains_xy(gm.base_shapes[rod], hx[inside], hy[inside])
-        for b in np.unique(bins[inside]):
-            sel = inside & (bins == b)
-            a_b = levels[b] if step is None else b * step
-            inside[sel] = shapely.contains_xy(gm.platform_shape(rod, a_b), hx[sel], hy[sel])
+        # each point against the region of its own bin, in one call (the points sorted by bin)
+        idx = np.flatnonzero(inside)
+        if not len(idx):
+            break
+        order = np.argsort(bins[idx], kind="stable")
+        idx = idx[order]
+        b_sorted = bins[idx]
+        first = np.flatnonzero(np.r_[True, b_sorted[1:] != b_sorted[:-1]])
+        shapes = [gm.platform_shape(rod, levels[b] if step is None else b * step) for b in b_sorted[first]]
+        regions = np.repeat(np.array(shapes, dtype=object), np.diff(np.r_[first, len(idx)]))
+        inside[idx] = shapely.contains_xy(regions, hx[idx], hy[idx])
     return inside
 
 
