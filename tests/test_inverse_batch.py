@@ -181,6 +181,33 @@ def test_batch_strokes_equal_the_multibody_inverse_kinematics(nominal, built, mo
         np.testing.assert_allclose(r, res.rho_mm, rtol=0, atol=1e-8)
 
 
+@pytest.mark.parametrize("model", ["nominal", "as_built"])
+@pytest.mark.parametrize("tool", [0.0, 150.0])
+def test_starts_at_the_inverse_kinematics_pose_close_the_loops_and_put_the_point_there(nominal, built, model, tool):
+    """The starts the inverse kinematics hands the multibody solve: on the
+    ideal machine the loops already close there (to the solver's stopping
+    residual); on the machine as built they close to its distance
+    equations' precision; on both
+    the multibody solve from them puts the tool tip on the point (1e-9 mm)."""
+    p = nominal if model == "nominal" else built
+    machine = closure.build(p)
+    d_pu = p.l_p1 + tool
+    U = _tool_tips(p, 200, 23, d_pu)
+    rho, q0, ok = inverse.strokes_and_starts(machine, U, d_pu)
+    assert ok.all()
+    np.testing.assert_array_equal(rho, inverse.strokes_of_many_points(p, U, d_pu)[0])
+    np.testing.assert_array_equal(q0[:, machine.rho_q], rho * 1e-3)
+    r = machine.residuals(q0)
+    closure_m = np.sqrt(np.einsum("ij,ij->i", r, r))
+    # as built: the distance equations stop at 1e-9 mm; measured 7e-13 m
+    assert closure_m.max() <= (closure.TOL_STOP if model == "nominal" else 1e-11)
+    for n in range(0, 200, 20):
+        fk = closure.solve(machine, rho[n], q0[n], check_stroke=False, sigma=False)
+        assert fk.status == "ok", fk.message
+        P, R = machine.platform_placement(fk.q)
+        np.testing.assert_allclose((P + R[:, 2] * d_pu * 1e-3) * 1e3, U[n], rtol=0, atol=1e-9)
+
+
 def test_shifted_verdicts_change_only_where_flagged(nominal):
     # _may_change must flag every stroke triple whose verdict a shift of the exact band changes
     rng = np.random.default_rng(2)

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from verne_mb import cli
-from verne_mb.kinematics import analytic
+from verne_mb.kinematics import analytic, closure
 from verne_mb.model import params, symbols, tolerances
 from verne_mb.report import compare
 from verne_mb.verdict.checker import Checker
@@ -274,7 +274,7 @@ def test_tool_tips_taken_back_to_P_per_column_give_the_same_strokes(nominal):
     x, y = np.round(rng.uniform(-300, 200, 200) / 8) * 8, np.round(rng.uniform(-300, 300, 200) / 8) * 8
     U = np.c_[np.repeat(x, 6), np.repeat(y, 6), rng.uniform(900, 1450, 1200)]
     a, ok_a = inverse.strokes_of_many_points(nominal, U, 250.0)
-    b, ok_b = compare._strokes(nominal, U, 250.0)
+    b, _, ok_b = compare._strokes(closure.build(nominal), U, 250.0)
     assert ok_a.sum() > 600 and (ok_a == ok_b).all()
     assert np.nanmax(np.abs(a - b)) < 1e-9
 

@@ -53,6 +53,7 @@ from verne_mb.kinematics import analytic, closure, distance_equations, newton
 from verne_mb.kinematics.closure import Pose
 from verne_mb.model.machine import Configuration, Machine
 from verne_mb.model.params import Params
+from verne_mb.rotations import matrices_from_rpy_deg
 
 STATUSES = ("ok", "out_of_stroke", "unreachable", "not_converged")
 #: Largest distance between the point asked for and the point reached, mm,
@@ -354,6 +355,41 @@ def _walk_from_home(machine: Machine, target, d_pu_mm: float, max_iter: int) -> 
         seed="walk",
         message=f"{why} near ({', '.join(f'{v:.1f}' for v in reached)}) mm",
     )
+
+
+def strokes_and_starts(machine: Machine, points_mm, d_pu_mm: float = 0.0):
+    """The strokes of many points (:func:`strokes_of_many_points`) and configurations at the poses they were found at.
+
+    The inverse kinematics that gives the strokes also gives the platform's
+    pose: on the ideal machine P and ``Rx(alpha)`` (Eq. 5, 17), on a machine
+    as built the rotation its distance equations solved for, P then
+    ``d_pu_mm`` above the point along the platform z axis. A start is that
+    pose with the sliders at the strokes and every rod aimed at its
+    platform joint (:meth:`verne_mb.model.machine.Machine.aim_rods`): a
+    seed of the multibody solve, which decides (as the forward closed form's
+    pose would be; this one costs no forward solve).
+
+    Args:
+        machine: the multibody model.
+        points_mm: (N, 3) points, mm, world frame: P, or the point ``d_pu_mm`` below it.
+        d_pu_mm: 0 for P, ``l_p1 + l_u`` for the tool tip, mm.
+
+    Returns:
+        (rho, q0, ok): strokes (N, 3) mm (NaN where not reached), starts
+        (N, nq) (meaningless where not ok) and the mask of the points reached
+        in the working mode (strokes not checked).
+    """
+    p = machine.params
+    pts = np.asarray(points_mm, dtype=float).reshape(-1, 3)
+    if p.deviated:
+        rho, angles_deg, ok = distance_equations.solve_strokes(pts, p, d_pu_mm)
+        R = matrices_from_rpy_deg(np.where(ok[:, None], angles_deg, 0.0))
+        P = pts - d_pu_mm * R[:, :, 2]
+    else:
+        rho, alpha_deg, P, ok = analytic.ik_of_tool_tip(pts, d_pu_mm, p)
+        R = matrices_from_rpy_deg(np.c_[np.where(ok, alpha_deg, 0.0), np.zeros((len(pts), 2))])
+    q0 = machine.aim_rods(np.where(ok[:, None], rho, 0.0) * _MM, np.where(ok[:, None], P, 0.0) * _MM, R)
+    return rho, q0, ok
 
 
 def strokes_of_many_points(p: Params, points_mm, d_pu_mm: float = 0.0) -> tuple[np.ndarray, np.ndarray]:

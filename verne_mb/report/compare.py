@@ -167,21 +167,22 @@ def geometric_sample(gm, bounds_lo, bounds_hi, tool_mm: float, n: int, seed: int
 CHUNK = 4096
 
 
-def _strokes(p: Params, P: np.ndarray, d_pu_mm: float) -> tuple[np.ndarray, np.ndarray]:
-    """The machine's strokes (N, 3), mm, of points P (or tool tips, ``d_pu_mm`` > 0), and where reached.
+def _strokes(machine, P: np.ndarray, d_pu_mm: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The machine's strokes (N, 3), mm, of points P (or tool tips, ``d_pu_mm`` > 0), starts, and where reached.
 
-    :func:`verne_mb.kinematics.inverse.strokes_of_many_points`; for tool tips of the
+    :func:`verne_mb.kinematics.inverse.strokes_and_starts`; for tool tips of the
     ideal machine the tool tip is first taken back to P once per vertical column
     (alpha, and so P_y and P_z - U_z, depend on the column only: Eq. 5, 17).
     """
+    p = machine.params
     if not d_pu_mm or p.deviated or len(P) == 0:
-        return inverse.strokes_of_many_points(p, P, d_pu_mm)
+        return inverse.strokes_and_starts(machine, P, d_pu_mm)
     cols, inv = np.unique(P[:, :2], axis=0, return_inverse=True)
     inv = inv.ravel()
     Pc, _, valid = analytic.platform_of_tool_tip(np.c_[cols, np.zeros(len(cols))], d_pu_mm, p)
-    rho, ok = inverse.strokes_of_many_points(p, np.c_[P[:, 0], Pc[inv, 1], P[:, 2] + Pc[inv, 2]], 0.0)
+    rho, q0, ok = inverse.strokes_and_starts(machine, np.c_[P[:, 0], Pc[inv, 1], P[:, 2] + Pc[inv, 2]], 0.0)
     ok &= valid[inv]
-    return np.where(ok[:, None], rho, np.nan), ok
+    return np.where(ok[:, None], rho, np.nan), q0, ok
 
 
 def multibody_verdicts(
@@ -190,7 +191,8 @@ def multibody_verdicts(
     """The multibody verdict at task-space points (N, 3), mm, in several interference models at once.
 
     The machine's strokes of the points (:func:`_strokes`), one solve on the
-    multibody model (:func:`verne_mb.verdict.checker.solve_batch`) judged in
+    multibody model from the pose the strokes were found at
+    (:func:`verne_mb.verdict.checker.solve_batch`) judged in
     each model of ``models`` (:func:`verne_mb.verdict.checker.judge_batch`),
     in batches of :data:`CHUNK`. The points are P, or with ``d_pu_mm`` > 0 the
     tool tip ``d_pu_mm`` below P.
@@ -201,15 +203,14 @@ def multibody_verdicts(
         ``unreachable``.
     """
     P = np.asarray(P, dtype=float).reshape(-1, 3)
-    p = checker.machine.params
     feasible = {m: np.zeros(len(P), dtype=bool) for m in models}
     viol = {m: [["unreachable"] for _ in range(len(P))] if violations else None for m in models}
     for start in range(0, len(P), CHUNK):
-        rho, ok = _strokes(p, P[start : start + CHUNK], d_pu_mm)
+        rho, q0, ok = _strokes(checker.machine, P[start : start + CHUNK], d_pu_mm)
         idx = np.flatnonzero(ok)
         if not len(idx):
             continue
-        state = solve_batch(checker, rho[idx])
+        state = solve_batch(checker, rho[idx], q0[idx])
         for m in models:
             bv = judge_batch(checker, state, tool_mm, m)
             keep = [k for k, n in enumerate(bv.names) if n not in ignore]
@@ -558,7 +559,7 @@ def _violations_between(checker: Checker, a, b, point: str, tool_mm: float, coll
         return []
     mid = 0.5 * (np.asarray(a) + np.asarray(b))
     d_pu = checker.machine.params.l_p1 + tool_mm if point == "U" else 0.0
-    rho, ok = _strokes(checker.machine.params, mid[None], d_pu)
+    rho, _, ok = _strokes(checker.machine, mid[None], d_pu)
     if not ok[0]:
         return ["unreachable"]
     v = checker.check(rho[0], tool_mm, collisions, margins=False)

@@ -251,8 +251,8 @@ class Checker:
 
         ``table_deg``: the table's (A, C), degrees, one pair or (N, 2); None:
         level. The tool-free bodies are checked once per batch and table
-        angles (kept in ``state.memo``), the tool's pairs once per tool length.
-        A batch judged with a tool before any tool-free verdict was asked for
+        angles (kept in ``state.memo``), the tool's pairs once per tool length
+        where no tool-free pair collides. A batch judged with a tool before any tool-free verdict was asked for
         is checked in one pass over every pair with that tool (kept too): a
         batch judged for one tool length pays one pass, not two; with
         several tool lengths the passes are as many as before.
@@ -273,8 +273,9 @@ class Checker:
             hits[ok] = self.collision_model(0.0).any_collision_batch(self.machine, state.q[ok], ac[ok])
             state.memo[key] = hits
         hit = state.memo[key].copy()
-        if tool_mm > 0.0:
-            hit[ok] |= self.tool_collision_model(tool_mm).any_collision_batch(self.machine, state.q[ok], ac[ok])
+        if tool_mm > 0.0:  # the tool's pairs where no tool-free pair collides already
+            free = ok & ~hit
+            hit[free] = self.tool_collision_model(tool_mm).any_collision_batch(self.machine, state.q[free], ac[free])
         return hit
 
     def min_distances(self, state: BatchState, tool_mm: float, table_deg=None) -> np.ndarray:

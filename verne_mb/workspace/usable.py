@@ -318,9 +318,9 @@ def verdict_at_tool_tips(
     """The full multibody verdict at tool-tip points (N, 3), mm, machine frame.
 
     Each point is mapped to slider strokes by the machine's inverse kinematics
-    (:func:`verne_mb.kinematics.inverse.strokes_of_many_points`, tool tip at
+    (:func:`verne_mb.kinematics.inverse.strokes_and_starts`, tool tip at
     ``l_p1 + l_u`` below P), the strokes are solved on the multibody model
-    (:func:`verne_mb.verdict.checker.solve_batch`) and judged
+    from the pose they were found at (:func:`verne_mb.verdict.checker.solve_batch`) and judged
     (:func:`verne_mb.verdict.checker.judge_batch`) with the tool of ``tool_mm``;
     the tool tip of the solved pose must lie within :data:`TIP_TOL_MM` of the
     point.
@@ -333,13 +333,13 @@ def verdict_at_tool_tips(
     tips = np.asarray(tips_mm, dtype=float).reshape(-1, 3)
     names = constraint_names(collisions)
     keep = np.array([n not in ignore for n in names])
-    rho, ok = inverse.strokes_of_many_points(checker.machine.params, tips, checker.machine.params.l_p1 + tool_mm)
+    rho, q0, ok = inverse.strokes_and_starts(checker.machine, tips, checker.machine.params.l_p1 + tool_mm)
     feasible = np.zeros(len(tips), dtype=bool)
     counts: dict[str, int] = {"unreachable": int((~ok).sum()), "tip_mismatch": 0}
     idx = np.flatnonzero(ok)
     for s in range(0, len(idx), _BATCH):
         part = idx[s : s + _BATCH]
-        bv = judge_batch(checker, solve_batch(checker, rho[part]), tool_mm, collisions)
+        bv = judge_batch(checker, solve_batch(checker, rho[part], q0[part]), tool_mm, collisions)
         with np.errstate(invalid="ignore"):
             reached = np.linalg.norm(bv.tool_tip - tips[part], axis=1) <= TIP_TOL_MM
         closed = bv.state.closed
