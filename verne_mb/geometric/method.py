@@ -438,7 +438,9 @@ def _kept_arcs(kz: np.ndarray, idx1: np.ndarray, z: np.ndarray, a: float, x_all,
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """(first, last) index of each run of True values."""
-    d = np.diff(np.r_[0, mask.astype(np.int8), 0])
+    padded = np.zeros(len(mask) + 2, dtype=np.int8)
+    padded[1:-1] = mask
+    d = padded[1:] - padded[:-1]
     starts = np.flatnonzero(d == 1)
     ends = np.flatnonzero(d == -1) - 1
     return list(zip(starts, ends))
@@ -459,7 +461,7 @@ def f2_points(gm: GeometricModel, f1_rows: np.ndarray, dx_mm: float = 10.0) -> n
             continue
         s = np.sqrt(np.clip(1 - ((xs - c) / a_x) ** 2, 0.0, 1.0))
         # which branch of the arc (t < pi/2: x > c) the run lies on is kept by sign(x - c)
-        out.append(np.c_[xs, beta * s, np.full(len(xs), z), np.full(len(xs), a_deg)])
+        out.append(np.column_stack((xs, beta * s, np.full(len(xs), z), np.full(len(xs), a_deg))))
     return np.vstack(out) if out else np.zeros((0, 4))
 
 
