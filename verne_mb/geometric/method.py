@@ -29,6 +29,7 @@ Jacobian of (x, alpha, z_P) -> U, ``|dy/dalpha - d_pu cos alpha| dx``.
 
 from __future__ import annotations
 
+import functools
 import io
 import math
 import time
@@ -77,17 +78,27 @@ def glk_boundary(p: Params, step_deg: float = 0.25) -> np.ndarray:
     return np.radians(np.vstack([upper, lower]))
 
 
-def _directions(H: np.ndarray, boundary: np.ndarray) -> np.ndarray:
-    """Unit directions (K, 3) ``H Ry(delta) Rx(beta) e_z`` along a boundary (paper Eq. 10-11)."""
+def _housing_directions(boundary: np.ndarray) -> np.ndarray:
+    """Unit directions (K, 3) ``Ry(delta) Rx(beta) e_z`` along a boundary, in the housing's frame (Eq. 10-11)."""
     d, b = boundary[:, 0], boundary[:, 1]
-    local = np.c_[np.sin(d) * np.cos(b), -np.sin(b), np.cos(d) * np.cos(b)]
+    return np.c_[np.sin(d) * np.cos(b), -np.sin(b), np.cos(d) * np.cos(b)]
+
+
+def _directions(H: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """The directions ``local`` (K, 3) of :func:`_housing_directions` in the frame the housing rotation H maps to."""
     return local @ H.T
+
+
+@functools.cache
+def _disk(radius: float) -> Polygon:
+    """:func:`_circle` about the origin, built once per radius (a region is clipped to its rod's disk)."""
+    return _circle(radius)
 
 
 def _region(points_xy: np.ndarray, L: float) -> Polygon:
     """The interior of a traced curve, kept inside the disk |h| <= L."""
     poly = shapely.make_valid(Polygon(points_xy))
-    return poly.intersection(_circle(L)) if not poly.is_empty else poly
+    return poly.intersection(_disk(float(L))) if not poly.is_empty else poly
 
 
 @dataclass
@@ -103,6 +114,7 @@ class GeometricModel:
 
     p: Params
     boundary: np.ndarray = field(init=False)
+    _local: np.ndarray = field(init=False, repr=False)  # the boundary's directions in a housing's frame
     base_shapes: dict = field(init=False)
     _s1_cache: dict = field(init=False, default_factory=dict)
     _platform_cache: dict = field(init=False, default_factory=dict)
@@ -110,9 +122,10 @@ class GeometricModel:
     def __post_init__(self):
         p = self.p
         self.boundary = glk_boundary(p)
+        self._local = _housing_directions(self.boundary)
         self.base_shapes = {}
         for rod in STUDIED:
-            u = _directions(housing_rotation(*p.housings["A" + rod]), self.boundary)
+            u = _directions(housing_rotation(*p.housings["A" + rod]), self._local)
             self.base_shapes[rod] = _region(p.rod_length(rod) * u[:, :2], p.rod_length(rod))
             shapely.prepare(self.base_shapes[rod])
         self.alpha1 = math.acos(p.r1 / p.R1)  # Eq. 16
@@ -143,7 +156,7 @@ class GeometricModel:
         key = (rod, round(float(alpha), 12))
         if key not in self._platform_cache:
             H = rot_x(alpha) @ housing_rotation(*self.p.housings["B" + rod])
-            u = -_directions(H, self.boundary)
+            u = -_directions(H, self._local)
             shape = _region(self.p.rod_length(rod) * u[:, :2], self.p.rod_length(rod))
             shapely.prepare(shape)
             if len(self._platform_cache) > 20000:
