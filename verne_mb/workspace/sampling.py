@@ -448,6 +448,7 @@ def finish(
     voxel_mm: float = 8.0,
     meshes: bool = True,
     stage: Callable[[str], None] | None = None,
+    located: tuple | None = None,
 ) -> dict:
     """Summarize a run whose chunks are all on disk.
 
@@ -460,18 +461,25 @@ def finish(
     Args:
         run: the prepared run.
         elapsed: wall time of the sampling (the assembly map and the chunks), s.
-        workers: worker processes used (recorded).
+        workers: worker processes used (recorded; the boundary correction's).
         voxel_mm: voxel size of the second volume estimate, mm.
         meshes: also write the surfaces.
         stage: called with the name of each summary stage as it starts (for a terminal's progress).
+        located: ``(data, crossings, seconds)`` when the run's data are loaded and its boundary
+            crossings (:func:`boundary_crossings`) located already, in that many seconds of
+            this summary (:func:`run_models`); default: both done here.
     """
     t_summary = time.perf_counter()
     stage = stage or (lambda name: None)
     p, spec, out = run.p, run.spec, run.out
-    stage("the boundary correction")
-    data = load(out)
+    if located is None:
+        stage("the boundary correction")
+        data = load(out)
+        crossings = boundary_crossings(run, data, workers)
+        spent = 0.0
+    else:
+        data, crossings, spent = located
     grids: dict = {}
-    crossings = boundary_crossings(run, data, workers)
     stage("the volumes")
     summary = summarize(p, spec.plan, data, spec.tools, spec.collisions, spec.ignore, voxel_mm, grids, crossings)
     if meshes:
@@ -495,9 +503,52 @@ def finish(
         summary["pose_error"] = _pose_error_entry(run, data, errors)
     stage("the feasible files")
     write_feasible(out, p, data, spec.tools, spec.collisions, spec.ignore, spec.plan, errors)
-    summary["elapsed_s"] = elapsed + (time.perf_counter() - t_summary)
+    summary["elapsed_s"] = elapsed + spent + (time.perf_counter() - t_summary)
     files.write_json(out / "summary.json", summary)
     return summary
+
+
+#: What a forked worker of :func:`_finish_all` reads: per model the arguments of its :func:`finish`.
+_FINISHING: dict = {}
+
+
+def _finish_one(model: str) -> tuple[str, dict]:
+    return model, finish(**_FINISHING[model])
+
+
+def _finish_all(prepared: dict, elapsed: float, workers: int, voxel_mm: float, meshes: bool, stage_of) -> dict:
+    """:func:`finish` of every run of :func:`run_models`, per model in the order of ``prepared``.
+
+    The boundary crossings of each run are located first, one run after the
+    other, each over ``workers`` processes; then the rest of each summary
+    (volumes, surfaces, feasible files: one process each) runs for the
+    models side by side in forked workers, when there are several models
+    and workers. Every file and summary is what :func:`finish` alone gives.
+    """
+    if len(prepared) == 1 or workers == 1:
+        return {m: finish(run, elapsed, workers, voxel_mm, meshes, stage_of(m)) for m, run in prepared.items()}
+    _FINISHING.clear()
+    for m, run in prepared.items():
+        t0 = time.perf_counter()
+        stage = stage_of(m) or (lambda name: None)
+        stage("the boundary correction")
+        data = load(run.out)
+        located = (data, boundary_crossings(run, data, workers), time.perf_counter() - t0)
+        _FINISHING[m] = {
+            "run": run,
+            "elapsed": elapsed,
+            "workers": workers,
+            "voxel_mm": voxel_mm,
+            "meshes": meshes,
+            "stage": stage_of(m),
+            "located": located,
+        }
+    try:
+        with worker_pool(min(workers, len(prepared))) as pool:
+            done = dict(pool.imap_unordered(_finish_one, list(prepared)))
+    finally:
+        _FINISHING.clear()
+    return {m: done[m] for m in prepared}
 
 
 def _write_surfaces(grids: dict, results: list[dict], out: Path) -> None:
@@ -732,7 +783,7 @@ def run_models(
                 return stage
             return lambda name: stage(f"{name} ({m})")
 
-        return {m: finish(run, elapsed, workers, voxel_mm, meshes, stage_of(m)) for m, run in prepared.items()}
+        return _finish_all(prepared, elapsed, workers, voxel_mm, meshes, stage_of)
 
 
 def _check_distinct(out_dirs: Mapping[str, str | Path]) -> None:
