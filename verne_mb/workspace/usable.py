@@ -630,10 +630,12 @@ def _grown_candidates(lo, hi, kind: str, shape) -> list[tuple[tuple, tuple]]:
 
 
 def _new_voxels(lo, hi, lo2, hi2) -> np.ndarray:
-    """Indices (M, 3) of the voxels of box ``lo2..hi2`` outside box ``lo..hi`` (inclusive bounds)."""
-    ijk = np.stack(np.meshgrid(*[np.arange(a, b + 1) for a, b in zip(lo2, hi2)], indexing="ij"), -1).reshape(-1, 3)
-    inside = np.all((ijk >= np.array(lo)) & (ijk <= np.array(hi)), axis=1)
-    return ijk[~inside]
+    """Indices (M, 3) of the voxels of box ``lo2..hi2`` outside box ``lo..hi`` (inclusive bounds), in C order."""
+    axes = [np.arange(a, b + 1) for a, b in zip(lo2, hi2)]
+    within = [(ax >= l) & (ax <= h) for ax, l, h in zip(axes, lo, hi)]
+    inside = within[0][:, None, None] & within[1][None, :, None] & within[2][None, None, :]
+    outside = np.flatnonzero(~inside.ravel())
+    return np.stack(np.unravel_index(outside, inside.shape), -1) + np.array(lo2)
 
 
 def _verification_lattice(lo, hi, k_face: int, k_inner: int) -> tuple[np.ndarray, np.ndarray]:
