@@ -314,10 +314,13 @@ def build(
         usable_wait = _usable_stages(runner, p, run_dirs["coal"], tools, checker)
         gm = functools.cache(lambda: compare.shared_geometric_model(p, _feasible_poses(run_data)))
         geo = geo_result()
+        # the margins and the slices read the sampling only: they run beside the comparison
+        margins_wait = _start_margins(runner, checker, run_data)
+        slices_wait = _start_slices(runner, gm, model, tools[0], run_data)
         comparisons, disagreements = _run_compare(runner, p, run_dirs, geo, workers, gm)
-        margins = _run_margins(runner, checker, run_data)
+        margins = margins_wait()
         tables = _tables(comparisons, summaries)
-        drawn = (_run_slices(runner, gm, model, tools[0], run_data), run_data, disagreements, names, margins)
+        drawn = (slices_wait(), run_data, disagreements, names, margins)
         fig_dir, fig_list = _run_figures(runner, p, tables, drawn, tools, step_mm, geo, geo_dir)
         usable_found = usable_wait()
         view_dir = _run_viewer(runner, checker, p, model, tools[0], run_dirs["coal"], usable_found[0])
@@ -464,9 +467,12 @@ def _run_data_loader(run_dirs: dict, names: dict):
     return run_data
 
 
-def _run_margins(runner: Runner, checker: Checker, run_data):
-    """Run the singularity margins over the coal model's feasible samples (1500 of them for sigma_min)."""
-    return runner.run(
+def _start_margins(runner: Runner, checker: Checker, run_data):
+    """Start the singularity margins over the coal model's feasible samples (1500 of them for sigma_min).
+
+    In a forked process; returns a function that waits for the result.
+    """
+    return runner.start(
         Stage(
             "margins",
             {"n": 1500, "seed": 0, "code": code_digest("kinematics", "report/analysis.py")},
@@ -481,12 +487,14 @@ def _feasible_poses(run_data) -> np.ndarray:
     return np.vstack([run_data(m)[0]["pose"][run_data(m)[1]] for m in MODELS])
 
 
-def _run_slices(runner: Runner, gm, model: str, tool_mm: float, run_data):
-    """Run the geometric method's slices of the slice figure for one tool length l_u, mm.
+def _start_slices(runner: Runner, gm, model: str, tool_mm: float, run_data):
+    """Start the geometric method's slices of the slice figure for one tool length l_u, mm.
 
     Its finer scan (5 mm in z, 0.2 deg, 1 mm) gives the heights; the workspace in each slice is classified
     on a 4 mm grid around the feasible samples (:func:`verne_mb.report.figures.geometric_slices`), with the
-    geometric model ``gm()`` (the comparison's, whose regions are built).
+    geometric model ``gm()`` (the comparison's, whose regions are built). In a forked process; when it is
+    computed, ``gm()`` is built here first, so that it and the comparison's workers share its regions.
+    Returns a function that waits for the result.
     """
 
     def slices(prog):
@@ -496,7 +504,11 @@ def _run_slices(runner: Runner, gm, model: str, tool_mm: float, run_data):
 
     code = code_digest(*_GEOMETRIC_CODE, "report/figures.py")
     inputs = {"model": model, "tool": tool_mm, "dz": 5.0, "dalpha_deg": 0.2, "dt_mm": 1.0, "code": code}
-    return runner.run(Stage("slices", inputs, slices, after=("sample",)))
+    stage = Stage("slices", inputs, slices, after=("sample",))
+    if not runner.holds(stage):
+        with runner.timed("regions"):  # the platform joint regions, the one step between sampling and comparison
+            gm()
+    return runner.start(stage)
 
 
 def _run_figures(runner: Runner, p: Params, tables: list, drawn: tuple, tools: tuple, step_mm: float, geo, geo_dir):

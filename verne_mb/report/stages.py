@@ -188,12 +188,15 @@ class Runner:
         if self.on_event:
             self.on_event(event)
 
+    def holds(self, stage: Stage) -> bool:
+        """Whether the cache holds a result for the stage's key (and its files, for a stage that has them)."""
+        return stage.cached and self.path(stage).exists() and (stage.valid is None or stage.valid())
+
     def _cached(self, stage: Stage):
         """(True, result) if the cache holds the stage's result for its key, else (False, None)."""
-        path = self.path(stage)
-        if stage.cached and path.exists() and (stage.valid is None or stage.valid()):
+        if self.holds(stage):
             try:
-                return True, pickle.loads(gzip.decompress(path.read_bytes()))
+                return True, pickle.loads(gzip.decompress(self.path(stage).read_bytes()))
             except Exception:  # noqa: BLE001 - a damaged cache file is computed again
                 pass
         return False, None
