@@ -109,3 +109,29 @@ def test_margin_is_continuous_across_the_boundary(glk):
         step = np.linalg.norm(np.subtract(end, start)) / 20_000
         assert np.abs(np.diff(m)).max() <= step * (1 + 1e-9)
         assert m[0] * m[-1] < 0  # each line does cross the boundary
+
+
+@pytest.mark.parametrize("turned_tips", [False, True])
+def test_batched_frame_rotations_are_those_pinocchio_places(nominal, turned_tips):
+    """The rod-tip and platform-housing frame rotations read off many
+    configurations at once (housing times universal joint, platform times
+    housing) are the frames Pinocchio places at each configuration, also
+    with every tip frame turned from its rod's joint frame (the batched
+    formula then applies the tip's own rotation)."""
+    import pinocchio as pin
+
+    from verne_mb.verdict.limits import closure_frame_rotations, closure_frame_rotations_of
+
+    machine = closure.build(nominal)
+    if turned_tips:
+        R = pin.utils.rpyToMatrix(0.3, -0.2, 0.5)
+        for c in machine.constraints:
+            c.joint1_placement = pin.SE3(R, c.joint1_placement.translation)
+    rng = np.random.default_rng(5)
+    Q = np.array([machine.integrate(machine.home_q, rng.normal(0, 0.2, machine.model.nv)) for _ in range(50)])
+    R_rod, R_housing = closure_frame_rotations_of(machine, Q)
+    for q, rod, housing in zip(Q, R_rod, R_housing):
+        machine.residual(q)
+        placed_rod, placed_housing = closure_frame_rotations(machine)
+        assert np.abs(rod - placed_rod).max() <= 1e-14
+        assert np.abs(housing - placed_housing).max() <= 1e-14

@@ -117,9 +117,10 @@ def closure_frame_rotations_of(machine: Machine, Q: np.ndarray) -> tuple[np.ndar
 
     The sliders translate only, so a rod's tip frame turns as its base
     housing times the universal joint, ``H_ij Ry(delta) Rx(beta)`` (then the
-    tip frame's fixed placement), and a platform housing frame as the
-    platform, ``R P_ij``. Equal to :func:`closure_frame_rotations` after a
-    residual evaluation at each configuration (a test checks it).
+    tip frame's fixed placement, skipped where it does not turn: the same
+    bits), and a platform housing frame as the platform, ``R P_ij``. Equal
+    to :func:`closure_frame_rotations` after a residual evaluation at each
+    configuration (a test checks it, also with turned tip frames).
     """
     Q = np.asarray(Q, dtype=float)
     u = Q[:, machine.universal_q]  # (N, 6, 2): delta, beta
@@ -131,7 +132,9 @@ def closure_frame_rotations_of(machine: Machine, Q: np.ndarray) -> tuple[np.ndar
     J[..., 2, 0], J[..., 2, 1], J[..., 2, 2] = -sd, cd * sb, cd * cb
     tip = np.array([c.joint1_placement.rotation for c in machine.constraints])
     housing = np.array([c.joint2_placement.rotation for c in machine.constraints])
-    R_rod = np.einsum("kij,nkjl,klm->nkim", machine.base_housing, J, tip)
+    R_rod = np.einsum("kij,nkjl->nkil", machine.base_housing, J)
+    if np.any(tip != np.eye(3)):  # a tip frame turned from its rod's joint frame (none in the URDFs written here)
+        R_rod = np.einsum("nkil,klm->nkim", R_rod, tip)
     pq = machine.platform_q
     R = matrices_from_quaternions(Q[:, pq + 3 : pq + 7])
     R_housing = np.einsum("nij,kjl->nkil", R, housing)
