@@ -111,10 +111,8 @@ def explain_geometric(gm: geometric.GeometricModel, x, y, z, tool_mm: float) -> 
         d2 = hx * hx + hy * hy
         mark(~((d2 >= r_in**2) & (d2 <= r_out**2)), f"rod{rod}_stroke")
         mark(~shapely.contains_xy(gm.base_shapes[rod], hx, hy), f"rod{rod}_base")
-        plat = np.array(
-            [bool(shapely.contains_xy(gm.platform_shape(rod, ai), hxi, hyi)) for ai, hxi, hyi in zip(a, hx, hy)]
-        )
-        mark(~plat, f"rod{rod}_platform")
+        regions = np.array([gm.platform_shape(rod, ai) for ai in a], dtype=object)
+        mark(~shapely.contains_xy(regions, hx, hy), f"rod{rod}_platform")
     return fails
 
 
