@@ -321,9 +321,10 @@ def build(
         margins = margins_wait()
         tables = _tables(comparisons, summaries)
         drawn = (slices_wait(), run_data, disagreements, names, margins)
-        fig_dir, fig_list = _run_figures(runner, p, tables, drawn, tools, step_mm, geo, geo_dir)
         usable_found = usable_wait()
-        view_dir = _run_viewer(runner, checker, p, model, tools[0], run_dirs["coal"], usable_found[0])
+        view_dir, viewer_wait = _start_viewer(runner, checker, p, model, tools[0], run_dirs["coal"], usable_found[0])
+        fig_dir, fig_list = _run_figures(runner, p, tables, drawn, tools, step_mm, geo, geo_dir)
+        viewer_wait()
         # -- what the reader gets: copies and the page (fast, every run) ------------------------
         tolerance = tol_result()
         with runner.timed("page"):
@@ -552,8 +553,10 @@ def _run_figures(runner: Runner, p: Params, tables: list, drawn: tuple, tools: t
     return fig_dir, runner.run(stage)
 
 
-def _run_viewer(runner: Runner, checker: Checker, p: Params, model: str, tool_mm: float, coal_dir, first: dict):
-    """Run the stage that writes the 3-D viewer: the machine at home, the coal workspace, the usable box and cube.
+def _start_viewer(runner: Runner, checker: Checker, p: Params, model: str, tool_mm: float, coal_dir, first: dict):
+    """Start the stage that writes the 3-D viewer (the machine at home, the coal workspace, the usable box and cube).
+
+    In a process of its own, beside the figures.
 
     Args:
         runner: the report's stage runner.
@@ -565,7 +568,7 @@ def _run_viewer(runner: Runner, checker: Checker, p: Params, model: str, tool_mm
         first: the usable volume of the first tool length (``largest_box``, ``largest_cube``).
 
     Returns:
-        the stage's folder (it holds ``viewer.html``).
+        ``(folder, wait)``: the stage's folder (it holds ``viewer.html``) and a function that waits for it.
     """
     code_viewer = code_digest("report/viewer.py", "report/analysis.py", "report/figures.py")
     stage = Stage(
@@ -580,8 +583,7 @@ def _run_viewer(runner: Runner, checker: Checker, p: Params, model: str, tool_mm
         checker, p.home_rho, tool_mm, coal_dir, first, view_dir / "viewer.html", VIEWER_POINTS
     )
     stage.valid = lambda: (view_dir / "viewer.html").is_file()
-    runner.run(stage)
-    return view_dir
+    return view_dir, runner.start(stage)
 
 
 def _publish_figures(fig_dir: Path, fig_list: list, tol_dir: Path, figs: Path) -> list[dict]:
