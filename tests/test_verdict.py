@@ -410,6 +410,24 @@ def test_one_pass_over_every_pair_equals_tool_free_pairs_plus_tool_pairs(checker
     assert not first[TOOL][~closed].any()
 
 
+@pytest.mark.parametrize("model", ["coal", "paper"])
+def test_feasibility_alone_is_the_full_verdicts_feasibility(checker, model):
+    """Asked for feasibility only, the verdict judges coal last and only
+    where every other constraint holds; each pose is feasible exactly when
+    the full verdict (every constraint judged everywhere) finds it so, with
+    and without ignored constraints, on the level and on a turned table."""
+    from verne_mb.verdict.checker import feasible_batch, judge_batch
+
+    rho = np.random.default_rng(48).uniform(-20, 1120, (1500, 3))
+    state = solve_batch(checker, rho)
+    for ignore, table in (((), None), (("glk_base",), None), ((), (20.0, 45.0))):
+        bv = judge_batch(checker, state, TOOL, model, table)
+        keep = [k for k, n in enumerate(bv.names) if n not in ignore]
+        full = state.closed & ~bv.violated[:, keep].any(axis=1)
+        assert 0.05 < full.mean() < 0.95
+        assert np.array_equal(feasible_batch(checker, state, TOOL, model, ignore, table), full)
+
+
 def test_coal_collide_agrees_with_coal_distance_pair_by_pair(checker, machine):
     """Two coal queries, one question: a pair collides exactly where its
     signed distance is negative. (coal 3.0.3 without the contact asked for

@@ -39,7 +39,7 @@ from verne_mb.exceptions import InputError
 from verne_mb.geometric import method as geometric
 from verne_mb.kinematics import analytic, closure, inverse
 from verne_mb.model.params import Params
-from verne_mb.verdict.checker import Checker, judge_batch, solve_batch
+from verne_mb.verdict.checker import Checker, feasible_batch, judge_batch, solve_batch
 from verne_mb.workers import pool as worker_pool
 from verne_mb.workspace import sampling, volumes
 
@@ -210,12 +210,14 @@ def multibody_verdicts(
             continue
         state = solve_batch(checker, rho[idx], q0[idx])
         for m in models:
+            if not violations:  # feasibility alone: the costly constraints only where the others hold
+                feasible[m][start + idx] = feasible_batch(checker, state, tool_mm, m, ignore)
+                continue
             bv = judge_batch(checker, state, tool_mm, m)
             keep = [k for k, n in enumerate(bv.names) if n not in ignore]
             feasible[m][start + idx] = state.closed & ~bv.violated[:, keep].any(axis=1)
-            if violations:
-                for j, i in enumerate(idx):
-                    viol[m][start + i] = bv.violations(j)
+            for j, i in enumerate(idx):
+                viol[m][start + i] = bv.violations(j)
     return {m: (feasible[m], viol[m]) for m in models}
 
 

@@ -621,6 +621,35 @@ def read_batch(checker: Checker, rho, Q, status, residual, R_rod, R_housing, rea
     return BatchState(rho, Q, closed, status, residual, P_m, R, pose, rod_vec, joints, inside, serial, why, checker.glk)
 
 
+def feasible_batch(
+    checker: Checker, state: BatchState, tool_mm: float, collisions: str, ignore=(), table_deg=None
+) -> np.ndarray:
+    """(N,) where a solved batch is feasible with a tool of ``tool_mm`` (mm): closed, no constraint violated.
+
+    The feasibility :func:`judge_batch` gives (closed and no constraint of
+    ``collisions`` outside ``ignore`` violated), without the list of what
+    fails: the costly constraints (:attr:`Constraint.costly`: coal) are
+    judged last, on the samples every other constraint accepts only.
+    ``table_deg`` as in :func:`judge_batch`.
+    """
+    constraints = [c for c in constraints_of(collisions) if c.name not in ignore]
+    _check_tool(tool_mm)
+    p = checker.machine.params
+    ac = table_angles(p, table_deg, len(state.closed))
+    s = Situation(state, p, float(tool_mm), checker, ac)
+    ok = state.closed.copy()
+    for c in constraints:
+        if not c.costly:
+            ok &= ~c.violated(s)
+    rows = np.flatnonzero(ok)
+    costly = [c for c in constraints if c.costly]
+    if costly and len(rows):
+        sub = Situation(state.take(rows), p, float(tool_mm), checker, ac[rows])
+        for c in costly:
+            ok[rows] &= ~c.violated(sub)
+    return ok
+
+
 def judge_batch(checker: Checker, state: BatchState, tool_mm: float, collisions: str, table_deg=None) -> BatchVerdict:
     """Every constraint of the registry for a solved batch with a tool of ``tool_mm`` (mm).
 

@@ -111,6 +111,9 @@ class Constraint(ABC):
         margin_unit: unit of :meth:`margin` (``None``: no margin).
         on_assembled: judged only where the closures hold in the working
             mode (False for the two that are judged everywhere).
+        costly: far dearer to judge than the others (the coal shapes): where
+            only feasibility is asked, judged last and only on the samples
+            every other constraint accepts.
     """
 
     name: ClassVar[str]
@@ -118,6 +121,7 @@ class Constraint(ABC):
     model: ClassVar[str] = "all"
     margin_unit: ClassVar[str | None] = None
     on_assembled: ClassVar[bool] = True
+    costly: ClassVar[bool] = False
 
     @abstractmethod
     def _fails(self, s: Situation) -> np.ndarray:
@@ -279,6 +283,7 @@ class Collision(Constraint):
     meaning = "no two bodies of the collision model intersect (coal, the pairs of the model file)"
     model = "coal"
     margin_unit = "mm"
+    costly = True
 
     def _fails(self, s):
         return s.checker.collision_hits(s.state, s.tool_mm, s.table_deg)
