@@ -392,22 +392,23 @@ def test_the_broad_phase_skips_no_colliding_pair(checker, machine, tool_mm):
 def test_one_pass_over_every_pair_equals_tool_free_pairs_plus_tool_pairs(checker, machine):
     """A batch judged first with a tool is checked in one pass over every
     pair; judged first without, in two (the tool-free bodies, then the
-    tool's pairs). Both give each pose the verdict of every pair of the
-    tool's model checked one by one, whichever tool length comes first."""
+    tool's pairs). In every order of the tool lengths asked for (a tool
+    first, the tool-free bodies in between, a tool asked for again), each
+    pose gets the verdict of every pair of the tool's model checked one by
+    one."""
     rho = np.random.default_rng(47).uniform(-20, 1120, (1500, 3))
-    tools = (TOOL, 200.0)
-    one_pass = solve_batch(checker, rho)
-    first = {t: checker.collision_hits(one_pass, t) for t in tools}  # TOOL in one pass, 200 in two
-    two_passes = solve_batch(checker, rho)
-    checker.collision_hits(two_passes, 0.0)
-    closed = one_pass.closed
-    for t in tools:
+    state = solve_batch(checker, rho)
+    closed = state.closed
+    expected = {}
+    for t in (0.0, TOOL, 200.0):
         cm = checker.collision_model(t)
-        one_by_one = np.array([bool(cm.colliding_pairs(machine, q)) for q in one_pass.q[closed]])
-        assert 0.1 < one_by_one.mean() < 0.9
-        assert np.array_equal(first[t][closed], one_by_one)
-        assert np.array_equal(checker.collision_hits(two_passes, t), first[t])
-    assert not first[TOOL][~closed].any()
+        expected[t] = np.zeros(len(rho), dtype=bool)
+        expected[t][closed] = [bool(cm.colliding_pairs(machine, q)) for q in state.q[closed]]
+        assert 0.1 < expected[t][closed].mean() < 0.9
+    for order in ((TOOL, 0.0, TOOL, 200.0), (0.0, TOOL, 200.0, TOOL), (200.0, TOOL)):
+        fresh = solve_batch(checker, rho)
+        for t in order:
+            assert np.array_equal(checker.collision_hits(fresh, t), expected[t]), (order, t)
 
 
 @pytest.mark.parametrize("model", ["coal", "paper"])

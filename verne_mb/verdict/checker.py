@@ -252,17 +252,17 @@ class Checker:
         ``table_deg``: the table's (A, C), degrees, one pair or (N, 2); None:
         level. The tool-free bodies are checked once per batch and table
         angles (kept in ``state.memo``), the tool's pairs once per tool length
-        where no tool-free pair collides. A batch judged with a tool before any tool-free verdict was asked for
-        is checked in one pass over every pair with that tool (kept too): a
-        batch judged for one tool length pays one pass, not two; with
-        several tool lengths the passes are as many as before.
+        where no tool-free pair collides. A batch judged with a tool before
+        any tool-free verdict was asked for is checked in one pass over every
+        pair with that tool (kept too): a batch judged for one tool length
+        pays one pass, not two, and one judged for several no more than a
+        pass per tool length and one for the tool-free bodies.
         """
         ok = state.closed
         ac = table_angles(self.machine.params, table_deg, len(ok))
         angles = ac.tobytes() if np.any(ac) else None
-        key = ("base_hits", angles)
-        if tool_mm > 0.0 and key not in state.memo:
-            every = ("hits", float(tool_mm), angles)
+        key, every = ("base_hits", angles), ("hits", float(tool_mm), angles)
+        if tool_mm > 0.0 and (every in state.memo or key not in state.memo):
             if every not in state.memo:
                 hits = np.zeros(len(ok), dtype=bool)
                 hits[ok] = self.collision_model(tool_mm).any_collision_batch(self.machine, state.q[ok], ac[ok])
@@ -487,11 +487,18 @@ def _closed_as_they_stand(m: Machine, Q: np.ndarray) -> tuple[np.ndarray, np.nda
     """Which configurations ``Q`` (k, nq) close within the solver's stopping residual, and their closure errors.
 
     The residual of each on the model (:meth:`Machine.residuals`), tested as
-    Newton's first test (:data:`closure.TOL_STOP`). Returns (closed (k,),
-    the largest closure distance (m) of each closed one).
+    Newton's first test (:data:`closure.TOL_STOP`): ``r @ r <= TOL_STOP**2``,
+    decided for all rows at once and, for the rows within a relative 1e-12
+    of the bound (where the batched sum of squares could round the other
+    way), by ``r @ r`` itself. Returns (closed (k,), the largest closure
+    distance (m) of each closed one).
     """
     r = m.residuals(Q)
-    closed = np.einsum("ij,ij->i", r, r) <= closure.TOL_STOP**2
+    stop2 = closure.TOL_STOP**2
+    norm2 = np.einsum("ij,ij->i", r, r)
+    for n in np.flatnonzero(np.abs(norm2 - stop2) <= 1e-12 * stop2):
+        norm2[n] = r[n] @ r[n]
+    closed = norm2 <= stop2
     return closed, m.closure_errors(r[closed]).reshape(-1, len(m.constraints)).max(axis=1)
 
 

@@ -178,10 +178,9 @@ class CollisionModel:
         whose boxes overlap, and a configuration stops at its first
         colliding pair. Shapes whose axis-aligned boxes are apart cannot
         touch (the requests have no security margin), so the verdict is the
-        one of every pair checked, at about 2.5x less cost (measured on
-        38,000 configurations near the workspace boundary: 7 us against 17 us
-        each). Those with a turned table go one by one, the table's body
-        placed by :func:`verne_mb.model.table.table_pose`.
+        one of every pair checked (docs/sampling.md gives the cost). Those
+        with a turned table go one by one, the table's body placed by
+        :func:`verne_mb.model.table.table_pose`.
         """
         Q = np.asarray(Q, dtype=float)
         out = np.zeros(len(Q), dtype=bool)

@@ -522,16 +522,19 @@ def _finish_all(prepared: dict, elapsed: float, workers: int, voxel_mm: float, m
     The boundary crossings of each run are located first, one run after the
     other, each over ``workers`` processes; then the rest of each summary
     (volumes, surfaces, feasible files: one process each) runs for the
-    models side by side in forked workers, when there are several models
-    and workers. Every file and summary is what :func:`finish` alone gives.
+    models side by side in forked workers, when there are several models and
+    workers and no stage callback (``stage_of(m)`` None: with one, every
+    summary runs here, so that the callback sees each stage in order).
+    Every file and summary is what :func:`finish` alone gives; the loaded
+    data of every model are held at once. Workers stopped midway (Ctrl-C,
+    an error) leave no temporary file. One call at a time per process: the
+    workers read a module-level table (:data:`_FINISHING`).
     """
-    if len(prepared) == 1 or workers == 1:
+    if len(prepared) == 1 or workers == 1 or any(stage_of(m) is not None for m in prepared):
         return {m: finish(run, elapsed, workers, voxel_mm, meshes, stage_of(m)) for m, run in prepared.items()}
     _FINISHING.clear()
     for m, run in prepared.items():
         t0 = time.perf_counter()
-        stage = stage_of(m) or (lambda name: None)
-        stage("the boundary correction")
         data = load(run.out)
         located = (data, boundary_crossings(run, data, workers), time.perf_counter() - t0)
         _FINISHING[m] = {
@@ -540,7 +543,6 @@ def _finish_all(prepared: dict, elapsed: float, workers: int, voxel_mm: float, m
             "workers": workers,
             "voxel_mm": voxel_mm,
             "meshes": meshes,
-            "stage": stage_of(m),
             "located": located,
         }
     try:
@@ -548,6 +550,9 @@ def _finish_all(prepared: dict, elapsed: float, workers: int, voxel_mm: float, m
             done = dict(pool.imap_unordered(_finish_one, list(prepared)))
     finally:
         _FINISHING.clear()
+        for run in prepared.values():  # of workers stopped mid-write
+            for directory in (run.out, run.out / "meshes"):
+                files.remove_stale_temporaries(directory)
     return {m: done[m] for m in prepared}
 
 
@@ -737,7 +742,8 @@ def run_models(
         meshes: also write the workspace surfaces (see :func:`run`).
         progress: called with (chunks finished in every directory, total chunks) as chunks finish.
         stage: called with the name of each stage after the chunks as it starts; with several
-            models the name ends with its model in parentheses.
+            models the name ends with its model in parentheses. Without it, the summaries of
+            several models run side by side (:func:`_finish_all`).
 
     Returns:
         Per interference model, in the order of ``out_dirs``, its summary.

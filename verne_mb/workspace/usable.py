@@ -26,10 +26,12 @@ How they are verified (:func:`verify`, :func:`usable_volume`): the tool-tip
 points of a lattice over the box (every :data:`FACE_STEP_MM` or finer on the
 six faces, every :data:`INTERIOR_STEP_MM` inside) are mapped to slider strokes
 by the machine's own inverse kinematics
-(:func:`verne_mb.kinematics.inverse.strokes_of_many_points`), solved on the
-multibody model and judged by the full verdict (every constraint of the
-interference model, the tool length's collision bodies), and the tool tip of
-the solved pose must be the point asked for. Where some point fails, its
+(:func:`verne_mb.kinematics.inverse.strokes_and_starts`), solved on the
+multibody model from the pose that inverse kinematics found and judged by
+the full verdict (every constraint of the interference model, the tool
+length's collision bodies), and the tool tip of the solved pose must be the
+point asked for (a solve that drifted from its start to another pose of the
+same strokes would fail it). Where some point fails, its
 voxel is removed from the grid and the search runs again; the points already
 judged are not judged again. A box that passes is then grown: one voxel layer
 at a time on one face (a cube: on three faces, one per axis), kept when the
@@ -323,7 +325,8 @@ def verdict_at_tool_tips(
     from the pose they were found at (:func:`verne_mb.verdict.checker.solve_batch`) and judged
     (:func:`verne_mb.verdict.checker.judge_batch`) with the tool of ``tool_mm``;
     the tool tip of the solved pose must lie within :data:`TIP_TOL_MM` of the
-    point.
+    point (the solve starts at the pose the inverse kinematics found: this
+    catches a solve that drifts to another pose of the same strokes).
 
     Returns:
         (feasible (N,), counts): counts of the failing points per cause:
