@@ -18,6 +18,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -503,6 +504,31 @@ def test_blocks_stream_before_the_end_and_ctrl_c_exits_130_with_one_line(tmp_pat
     assert proc.returncode == 130
     assert err.decode().strip().count("\n") == 0 and "interrupted" in err.decode()
     assert not (tmp_path / "o" / "path.csv").exists() and not list((tmp_path / "o").glob(".*.tmp"))
+
+
+def test_a_ctrl_c_whose_exception_is_lost_still_stops_the_block_loop():
+    """Inside the command line's Ctrl-C counting, a SIGINT whose KeyboardInterrupt something swallows is still
+    seen between two steps of a loop (the program's blocks check it); outside it, Python's own handler is back,
+    and an ignored SIGINT stays ignored."""
+    from verne_mb import workers
+
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the test session's (tests/conftest.py)
+    with workers.counted_sigint():
+        workers.raise_if_interrupted()  # nothing pressed yet
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(1.0)  # the handler runs here
+        except KeyboardInterrupt:
+            pass  # lost on its way up
+        with pytest.raises(KeyboardInterrupt):
+            workers.raise_if_interrupted()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with workers.counted_sigint():
+            assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _peak_rss_kb(tmp_path: Path, name: str, lines) -> int:

@@ -16,6 +16,42 @@ import multiprocessing
 import signal
 from collections.abc import Iterator
 
+#: Ctrl-C presses received inside :func:`counted_sigint` (this process).
+_SIGINTS = [0]
+
+
+def _on_sigint(signum, frame) -> None:
+    """Python's own Ctrl-C (KeyboardInterrupt), counted first."""
+    _SIGINTS[0] += 1
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def counted_sigint() -> Iterator[None]:
+    """Ctrl-C raises KeyboardInterrupt as Python's own handler does, and is counted too.
+
+    A KeyboardInterrupt can be lost on its way up (measured: about one
+    Ctrl-C in ten during ``verne-mb program``'s block loop ran the program
+    to its end); a loop that calls :func:`raise_if_interrupted` between its
+    steps then stops at the next one. Where SIGINT is ignored or has
+    another handler, nothing changes.
+    """
+    if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        yield
+        return
+    _SIGINTS[0] = 0
+    signal.signal(signal.SIGINT, _on_sigint)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def raise_if_interrupted() -> None:
+    """Raise KeyboardInterrupt if Ctrl-C was pressed inside :func:`counted_sigint` (whatever became of its own)."""
+    if _SIGINTS[0]:
+        raise KeyboardInterrupt
+
 
 def ignore_sigint() -> None:
     """Pool initializer: ignore Ctrl-C (the parent handles it) and release the SIGINT held back at the start."""

@@ -20,6 +20,7 @@ import os
 import sys
 from pathlib import Path
 
+from verne_mb import workers
 from verne_mb.cli.options import Parser, common
 from verne_mb.cli.output import (  # noqa: F401 (re-exported)
     EXIT_BAD_INPUT,
@@ -164,7 +165,8 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write(f"verne-mb: error: --model: {model} is a directory, not a model file\n")
         return EXIT_BAD_INPUT
     try:
-        status = _run(args)
+        with workers.counted_sigint():
+            status = _run(args)
         sys.stdout.flush()  # a reader gone (``| head``) is found here, not in the interpreter's exit
         return status
     except InputError as exc:

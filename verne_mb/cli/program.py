@@ -136,6 +136,7 @@ def _check(program, args, total: int, stack: contextlib.ExitStack):
     from verne_mb.cli.output import progress_bar
     from verne_mb.program import output, page
     from verne_mb.program.run import Summary
+    from verne_mb.workers import raise_if_interrupted
 
     streams, csv, recorder = [sys.stdout if getattr(args, "json", False) else None], None, None
     if args.out is not None:
@@ -149,6 +150,7 @@ def _check(program, args, total: int, stack: contextlib.ExitStack):
     summary = Summary()
     bar = progress_bar("checking blocks") if sys.stderr.isatty() else None
     for rec in program.records(_blocks(program, args.file), workers=_workers(total)):
+        raise_if_interrupted()  # a Ctrl-C whose KeyboardInterrupt got lost stops here
         summary.add(rec)
         stream.block(rec)
         if csv is not None:
