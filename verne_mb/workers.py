@@ -30,8 +30,8 @@ def _on_sigint(signum, frame) -> None:
 def counted_sigint() -> Iterator[None]:
     """Ctrl-C raises KeyboardInterrupt as Python's own handler does, and is counted too.
 
-    A KeyboardInterrupt can be lost on its way up (measured: about one
-    Ctrl-C in ten during ``verne-mb program``'s block loop ran the program
+    A KeyboardInterrupt raised at an arbitrary point can be lost on its way
+    up (in ``verne-mb program``'s block loop a lost one let the program run
     to its end); a loop that calls :func:`raise_if_interrupted` between its
     steps then stops at the next one. Where SIGINT is ignored or has
     another handler, nothing changes.
