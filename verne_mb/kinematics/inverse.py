@@ -131,13 +131,18 @@ def seeds(machine: Machine, points_mm, d_pu_mm: float = 0.0) -> tuple[np.ndarray
         P, _, valid = analytic.platform_of_tool_tip(U, d_pu_mm, p)
     rho, alpha_deg, ok = analytic.ik(P[:, 0], P[:, 1], P[:, 2], p)
     valid &= ok
-    rho = np.where(valid[:, None], rho, 0.0)
-    P = np.where(valid[:, None], P, 0.0)
     a = np.radians(np.where(valid, alpha_deg, 0.0))
     R = np.zeros((len(U), 3, 3))
     R[:, 0, 0] = 1.0
     R[:, 1, 1], R[:, 1, 2], R[:, 2, 1], R[:, 2, 2] = np.cos(a), -np.sin(a), np.sin(a), np.cos(a)
-    return machine.aim_rods(rho * _MM, P * _MM, R), valid
+    return _aimed(machine, rho, P, R, valid), valid
+
+
+def _aimed(machine: Machine, rho_mm: np.ndarray, P_mm: np.ndarray, R: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Configurations (N, nq): sliders at ``rho_mm``, platform at ``P_mm`` and ``R``, rods aimed (0 where not valid)."""
+    rho = np.where(valid[:, None], rho_mm, 0.0)
+    P = np.where(valid[:, None], P_mm, 0.0)
+    return machine.aim_rods(rho * _MM, P * _MM, R)
 
 
 def solve(
@@ -388,8 +393,7 @@ def strokes_and_starts(machine: Machine, points_mm, d_pu_mm: float = 0.0):
     else:
         rho, alpha_deg, P, ok = analytic.ik_of_tool_tip(pts, d_pu_mm, p)
         R = matrices_from_rpy_deg(np.c_[np.where(ok, alpha_deg, 0.0), np.zeros((len(pts), 2))])
-    q0 = machine.aim_rods(np.where(ok[:, None], rho, 0.0) * _MM, np.where(ok[:, None], P, 0.0) * _MM, R)
-    return rho, q0, ok
+    return rho, _aimed(machine, rho, P, R, ok), ok
 
 
 def strokes_of_many_points(p: Params, points_mm, d_pu_mm: float = 0.0) -> tuple[np.ndarray, np.ndarray]:

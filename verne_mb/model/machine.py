@@ -240,30 +240,31 @@ class Machine:
         return self.base_offset + rho_m[..., self.slider_of_rod, None] * self.guideway_axes[self.slider_of_rod]
 
     # -- closures ----------------------------------------------------------
-    def residual(self, q: np.ndarray) -> np.ndarray:
-        """Closure residual (18,), m, at ``q`` (runs forward kinematics)."""
+    def _closures_at(self, q: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """The stacked closure residual (18,), m, at ``q``: forward kinematics, then every closure (into ``out``)."""
         model, data = self.model, self.data
         pin.forwardKinematics(model, data, q)
-        self.evaluated_q = q
         for c, cd in self._pairs:
             c.calc(model, data, cd)
-        return np.concatenate([cd.constraint_position_error for cd in self.constraint_datas])
+        return np.concatenate([cd.constraint_position_error for cd in self.constraint_datas], out=out)
+
+    def residual(self, q: np.ndarray) -> np.ndarray:
+        """Closure residual (18,), m, at ``q`` (runs forward kinematics)."""
+        r = self._closures_at(q)
+        self.evaluated_q = q
+        return r
 
     def residuals(self, Q: np.ndarray) -> np.ndarray:
         """Closure residuals (N, 18), m, of configurations ``Q`` (N, nq): :meth:`residual` of each row.
 
-        Each row runs the model's forward kinematics, as :meth:`residual`
-        does (the same numbers, bit for bit), written straight into one
-        array; the data then hold no named configuration.
+        Each row is evaluated as :meth:`residual` evaluates one (the same
+        numbers, bit for bit), written straight into one array; the data then
+        hold no named configuration.
         """
         Q = np.asarray(Q, dtype=float)
-        model, data, pairs, datas = self.model, self.data, self._pairs, self.constraint_datas
-        out = np.empty((len(Q), 3 * len(datas)))
+        out = np.empty((len(Q), 3 * len(self.constraint_datas)))
         for q, row in zip(Q, out):
-            pin.forwardKinematics(model, data, q)
-            for c, cd in pairs:
-                c.calc(model, data, cd)
-            np.concatenate([cd.constraint_position_error for cd in datas], out=row)
+            self._closures_at(q, row)
         self.evaluated_q = None
         return out
 

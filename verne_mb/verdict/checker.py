@@ -640,10 +640,7 @@ def feasible_batch(
     ``table_deg`` as in :func:`judge_batch`.
     """
     constraints = [c for c in constraints_of(collisions) if c.name not in ignore]
-    _check_tool(tool_mm)
-    p = checker.machine.params
-    ac = table_angles(p, table_deg, len(state.closed))
-    s = Situation(state, p, float(tool_mm), checker, ac)
+    s = _situation(checker, state, tool_mm, table_deg)
     ok = state.closed.copy()
     for c in constraints:
         if not c.costly:
@@ -651,7 +648,7 @@ def feasible_batch(
     rows = np.flatnonzero(ok)
     costly = [c for c in constraints if c.costly]
     if costly and len(rows):
-        sub = Situation(state.take(rows), p, float(tool_mm), checker, ac[rows])
+        sub = Situation(state.take(rows), s.params, s.tool_mm, checker, s.table_deg[rows])
         for c in costly:
             ok[rows] &= ~c.violated(sub)
     return ok
@@ -664,9 +661,14 @@ def judge_batch(checker: Checker, state: BatchState, tool_mm: float, collisions:
     (N, 2); None: the level table (A = C = 0).
     """
     constraints = constraints_of(collisions)
-    _check_tool(tool_mm)
-    ac = table_angles(checker.machine.params, table_deg, len(state.closed))
-    s = Situation(state, checker.machine.params, float(tool_mm), checker, ac)
+    s = _situation(checker, state, tool_mm, table_deg)
     violated = np.column_stack([c.violated(s) for c in constraints])
     tool_tip = (state.P_m / _MM + state.R[:, :, 2] * s.d_pu_mm) * np.where(state.closed, 1.0, np.nan)[:, None]
-    return BatchVerdict(state, float(tool_mm), tuple(c.name for c in constraints), violated, tool_tip, ac)
+    return BatchVerdict(state, float(tool_mm), tuple(c.name for c in constraints), violated, tool_tip, s.table_deg)
+
+
+def _situation(checker: Checker, state: BatchState, tool_mm: float, table_deg) -> Situation:
+    """What the constraints read of a solved batch: the tool ``tool_mm`` (mm, checked), the table at ``table_deg``."""
+    _check_tool(tool_mm)
+    ac = table_angles(checker.machine.params, table_deg, len(state.closed))
+    return Situation(state, checker.machine.params, float(tool_mm), checker, ac)
